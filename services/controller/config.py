@@ -1,0 +1,160 @@
+"""Controller settings: PILQR / LQR / PI2 hyperparameters, built per task from ``common.tasks``.
+
+Defaults follow GPS's PILQR configuration (Chebotar et al. 2017) with the step multiplier
+bounds the right way round (GPS: min 0.01, max 10; the VEG authors' configs had them
+swapped).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from common.tasks import get_task
+
+Algorithm = Literal["pilqr", "lqr", "pi2"]
+ALGORITHMS: tuple[str, ...] = ("pilqr", "lqr", "pi2")
+
+
+def _positive(obj: Any, prefix: str, *names: str, strict: bool = True) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not np.isfinite(v) or (v <= 0 if strict else v < 0):
+            rel = ">" if strict else ">="
+            raise ValueError(f"{prefix}{n} must be finite and {rel} 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """GMM dynamics prior (GPS DynamicsPriorGMM)."""
+
+    max_clusters: int = 20
+    min_samples_per_cluster: int = 20
+    max_samples: int = 20  # rollouts kept for the GMM
+    strength: float = 1.0  # 0 disables the prior (plain per-step least squares)
+    em_iterations: int = 100
+
+    def __post_init__(self) -> None:
+        for n in ("max_clusters", "min_samples_per_cluster", "max_samples", "em_iterations"):
+            v = getattr(self, n)
+            if not isinstance(v, (int, np.integer)) or v < (2 if n == "max_clusters" else 1):
+                raise ValueError(f"prior.{n} must be an integer >= {2 if n == 'max_clusters' else 1}, got {v!r}")
+        _positive(self, "prior.", "strength", strict=False)
+
+
+@dataclass(frozen=True)
+class PI2Config:
+    kl_threshold: float = 1.0  # REPS-style KL threshold for the per-step temperatures
+    min_temperature: float = 1e-3
+    covariance_damping: float = 2.0  # <= 0: plain weighted covariance
+
+    def __post_init__(self) -> None:
+        _positive(self, "pi2.", "kl_threshold", "min_temperature")
+        if not np.isfinite(self.covariance_damping):
+            raise ValueError(f"pi2.covariance_damping must be finite, got {self.covariance_damping!r}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    task: str = ""
+    algorithm: Algorithm = "pilqr"
+    iterations: int = 15
+    rollouts: int = 8  # per update
+    episode_length: int = 30  # T
+    init_var: tuple[float, ...] = (0.001, 0.001, 0.001, 0.02)  # initial policy variance per action dim
+    min_variance: float = 1e-6  # floor for zero init variances and for overridden action dims
+    # KL bound per step: kl_step at t = 0, linearly to kl_step_final at T-1 (None: constant).
+    kl_step: float = 0.4
+    kl_step_final: float | None = 0.2
+    min_step_mult: float = 0.01
+    max_step_mult: float = 10.0
+    # LQR-only step rule: per-iteration factor on the multiplier, clipped to [min_mult, max_mult].
+    min_mult: float = 0.1
+    max_mult: float = 5.0
+    # PILQR step rule: residual / total cost-to-go above dec halves, below inc doubles the step.
+    res_ratio_dec: float = 0.2
+    res_ratio_inc: float = 0.05
+    min_eta: float = 1e-8
+    max_eta: float = 1e16
+    kl_tolerance: float = 0.1  # relative tolerance of the per-step KL constraint
+    eta_iterations: int = 60
+    dynamics_regularization: float = 1e-6
+    initial_state_var: float = 1e-6
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    pi2: PI2Config = field(default_factory=PI2Config)
+    seed: int = 0
+    max_workers: int = 8  # threads stepping envs in parallel
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
+        for n, low in (("iterations", 0), ("rollouts", 2), ("episode_length", 2), ("eta_iterations", 1), ("max_workers", 1)):
+            v = getattr(self, n)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
+                raise ValueError(f"{n} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.seed, (int, np.integer)):
+            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        iv = np.asarray(self.init_var, float)
+        if iv.ndim != 1 or iv.size == 0 or not np.all(np.isfinite(iv)) or np.any(iv < 0):
+            raise ValueError(f"init_var must be non-negative finite variances per action dim, got {self.init_var!r}")
+        _positive(
+            self, "", "min_variance", "kl_step", "min_step_mult", "max_step_mult", "min_mult",
+            "max_mult", "res_ratio_dec", "res_ratio_inc", "min_eta", "max_eta", "kl_tolerance",
+        )
+        _positive(self, "", "dynamics_regularization", "initial_state_var", strict=False)
+        if self.kl_step_final is not None:
+            _positive(self, "", "kl_step_final")
+        if self.min_step_mult > self.max_step_mult:
+            raise ValueError(
+                f"min_step_mult ({self.min_step_mult}) > max_step_mult ({self.max_step_mult}); "
+                "they look swapped (GPS: min 0.01, max 10)"
+            )
+        if self.min_mult > self.max_mult:
+            raise ValueError(f"min_mult ({self.min_mult}) > max_mult ({self.max_mult})")
+        if self.res_ratio_inc > self.res_ratio_dec:
+            raise ValueError(
+                f"res_ratio_inc ({self.res_ratio_inc}) > res_ratio_dec ({self.res_ratio_dec})"
+            )
+        if self.min_eta >= self.max_eta:
+            raise ValueError(f"min_eta ({self.min_eta}) >= max_eta ({self.max_eta})")
+        if self.kl_tolerance >= 1:
+            raise ValueError(f"kl_tolerance must be < 1, got {self.kl_tolerance}")
+        if not isinstance(self.prior, PriorConfig):
+            raise ValueError(f"prior must be a PriorConfig, got {type(self.prior).__name__}")
+        if not isinstance(self.pi2, PI2Config):
+            raise ValueError(f"pi2 must be a PI2Config, got {type(self.pi2).__name__}")
+
+    @property
+    def dU(self) -> int:
+        return len(self.init_var)
+
+    def policy_init_var(self) -> np.ndarray:
+        """Initial variance per action dim, zeros (e.g. the stack gripper) floored."""
+        return np.maximum(np.asarray(self.init_var, float), self.min_variance)
+
+    def kl_bounds(self) -> np.ndarray:
+        """Base KL bound per step, (T,)."""
+        end = self.kl_step if self.kl_step_final is None else self.kl_step_final
+        return np.linspace(self.kl_step, end, self.episode_length)
+
+    def with_(self, **changes: Any) -> ControllerConfig:
+        return replace(self, **changes)
+
+    @classmethod
+    def for_task(cls, name: str, **overrides: Any) -> ControllerConfig:
+        """Settings for a task of ``common.tasks`` (episode length, rollouts, init variance)."""
+        task = get_task(name)
+        known = {f.name for f in fields(cls)}
+        unknown = set(overrides) - known
+        if unknown:
+            raise ValueError(f"unknown ControllerConfig field(s): {sorted(unknown)}")
+        base: dict[str, Any] = dict(
+            task=task.name,
+            rollouts=task.rollouts_per_update,
+            episode_length=task.episode_length,
+            init_var=tuple(float(g) for g in task.controller_gains),
+        )
+        base.update(overrides)
+        return cls(**base)

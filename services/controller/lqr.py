@@ -1,0 +1,246 @@
+"""LQR under a per-time-step KL bound to the previous policy (model-based half of PILQR).
+
+Backward pass (per step ``t``, dual variable ``eta_t``): with the Q-function of the raw
+quadratic cost and fitted dynamics, the new policy is the minimiser of
+``E[Q_t]/eta_t + KL(pi_t || pi_prev_t)``::
+
+    prec_t = Quu/eta_t + P_prev,   K_t = -prec_t^-1 (Qux/eta_t - P_prev K_prev),
+    k_t = -prec_t^-1 (qu/eta_t - P_prev k_prev),   cov_t = prec_t^-1
+
+and the value function is that of the new policy's mean. ``eta -> 0`` gives plain LQR.
+Each ``eta_t`` is found by a simultaneous geometric bracketing search on ``log eta`` so that
+the expected KL at step ``t`` (under the new state marginals) matches its bound.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .cost import QuadraticCostApprox
+from .dynamics import LinearDynamics
+from .policy import LinearGaussianPolicy
+
+LOG = logging.getLogger(__name__)
+_LN10 = float(np.log(10.0))
+
+
+def forward(policy: LinearGaussianPolicy, dyn: LinearDynamics) -> tuple[np.ndarray, np.ndarray]:
+    """State-action marginals: mu (T, dX+dU), sigma (T, dX+dU, dX+dU)."""
+    T, dU, dX = policy.K.shape
+    mu = np.zeros((T, dX + dU))
+    sigma = np.zeros((T, dX + dU, dX + dU))
+    mx, sx = dyn.x0mu.copy(), dyn.x0sigma.copy()
+    for t in range(T):
+        K = policy.K[t]
+        KS = K @ sx
+        sigma[t, :dX, :dX] = sx
+        sigma[t, dX:, :dX] = KS
+        sigma[t, :dX, dX:] = KS.T
+        sigma[t, dX:, dX:] = KS @ K.T + policy.cov[t]
+        mu[t, :dX] = mx
+        mu[t, dX:] = K @ mx + policy.k[t]
+        if t < T - 1:
+            F = dyn.Fm[t]
+            mx = F @ mu[t] + dyn.fv[t]
+            sx = F @ sigma[t] @ F.T + dyn.cov[t]
+            sx = 0.5 * (sx + sx.T)
+    return mu, sigma
+
+
+def kl_per_step(
+    new: LinearGaussianPolicy, prev: LinearGaussianPolicy, mu: np.ndarray, sigma: np.ndarray
+) -> np.ndarray:
+    """E_{x ~ p_new(x_t)} KL(new(u|x) || prev(u|x)) for each step, (T,)."""
+    dX, dU = new.dX, new.dU
+    P = prev.inv_cov
+    dK = prev.K - new.K
+    dm = np.einsum("tux,tx->tu", dK, mu[:, :dX]) + (prev.k - new.k)
+    logdet_prev = 2 * np.sum(np.log(np.diagonal(prev.chol, axis1=1, axis2=2)), axis=1)
+    logdet_new = 2 * np.sum(np.log(np.diagonal(new.chol, axis1=1, axis2=2)), axis=1)
+    tr_cov = np.einsum("tij,tji->t", P, new.cov)
+    maha = np.einsum("ti,tij,tj->t", dm, P, dm)
+    PdK = np.einsum("tij,tjx->tix", P, dK)
+    tr_state = np.einsum("tix,tiy,tyx->t", dK, PdK, sigma[:, :dX, :dX])
+    kl = 0.5 * (logdet_prev - logdet_new - dU + tr_cov + maha + tr_state)
+    return np.maximum(kl, 0.0)
+
+
+def backward(
+    prev: LinearGaussianPolicy,
+    dyn: LinearDynamics,
+    cost: QuadraticCostApprox,
+    eta: np.ndarray,
+    max_eta: float = 1e16,
+    del0: float = 1e-4,
+) -> tuple[LinearGaussianPolicy, np.ndarray]:
+    """One backward pass with per-step duals ``eta`` (T,).
+
+    Where ``prec_t`` is not positive definite, ``eta_t`` is raised (geometrically, from
+    ``del0``) until it is; the duals actually used are returned.
+    """
+    T, dU, dX = prev.K.shape
+    ix, iu = slice(dX), slice(dX, dX + dU)
+    eta = np.array(eta, float, copy=True)
+    PK = np.einsum("tij,tjx->tix", prev.inv_cov, prev.K)
+    Pk = np.einsum("tij,tj->ti", prev.inv_cov, prev.k)
+    K = np.zeros((T, dU, dX))
+    k = np.zeros((T, dU))
+    cov = np.zeros((T, dU, dU))
+    chol = np.zeros((T, dU, dU))
+    prec = np.zeros((T, dU, dU))
+    Vxx = np.zeros((dX, dX))
+    vx = np.zeros(dX)
+    eye = np.eye(dU)
+    for t in range(T - 1, -1, -1):
+        Qtt = cost.Cm[t].copy()
+        qt = cost.cv[t].copy()
+        if t < T - 1:
+            F = dyn.Fm[t]
+            Qtt += F.T @ Vxx @ F
+            qt += F.T @ (vx + Vxx @ dyn.fv[t])
+        Qtt = 0.5 * (Qtt + Qtt.T)
+        Quu, Qux, qu = Qtt[iu, iu], Qtt[iu, ix], qt[iu]
+        step = del0
+        while True:
+            pt = Quu / eta[t] + prev.inv_cov[t]
+            try:
+                L = np.linalg.cholesky(pt)
+                break
+            except np.linalg.LinAlgError:
+                eta[t] = max(2.0 * eta[t], eta[t] + step)
+                step *= 2.0
+                if eta[t] > max_eta:
+                    if not (np.all(np.isfinite(dyn.Fm)) and np.all(np.isfinite(dyn.fv))):
+                        raise ValueError("NaNs in the fitted dynamics") from None
+                    raise ValueError(
+                        f"LQR backward pass: no positive-definite Q_uu at step {t} even for "
+                        f"eta={eta[t]:.3g}; check that dynamics and cost are well conditioned"
+                    ) from None
+        rhs = np.concatenate([eye, (qu / eta[t] - Pk[t])[:, None], Qux / eta[t] - PK[t]], axis=1)
+        sol = scipy.linalg.cho_solve((L, True), rhs, check_finite=False)
+        cov[t] = sol[:, :dU]
+        k[t] = -sol[:, dU]
+        K[t] = -sol[:, dU + 1 :]
+        prec[t] = pt
+        Kt, kt = K[t], k[t]
+        QxuK = Qtt[ix, iu] @ Kt
+        Vxx = Qtt[ix, ix] + Kt.T @ Quu @ Kt + QxuK + QxuK.T
+        Vxx = 0.5 * (Vxx + Vxx.T)
+        vx = qt[ix] + Kt.T @ qu + Kt.T @ (Quu @ kt) + Qtt[ix, iu] @ kt
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    try:
+        chol = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError as e:  # numerically singular prec^-1
+        raise ValueError(f"LQR backward pass produced a singular policy covariance: {e}") from None
+    return LinearGaussianPolicy(K, k, cov, chol, prec), eta
+
+
+@dataclass
+class LQRResult:
+    policy: LinearGaussianPolicy
+    eta: np.ndarray  # (T,)
+    kl: np.ndarray  # (T,)
+    converged: bool
+    iterations: int
+
+
+def lqr_update(
+    prev: LinearGaussianPolicy,
+    dyn: LinearDynamics,
+    cost: QuadraticCostApprox,
+    kl_bound: np.ndarray,
+    eta0: np.ndarray | float = 1.0,
+    min_eta: float = 1e-8,
+    max_eta: float = 1e16,
+    tolerance: float = 0.1,
+    max_iterations: int = 60,
+) -> LQRResult:
+    """New policy with ``KL_t ≈ kl_bound_t`` per step (``|KL_t - bound_t| <= tol * bound_t``,
+    or ``KL_t < bound_t`` with ``eta_t`` at ``min_eta`` where the bound is inactive).
+
+    Search: per step, bracket ``log eta`` and move geometrically (at most a decade per
+    iteration, bisecting once bracketed); brackets are re-opened when coupling between steps
+    (later duals change the value function, earlier ones the state marginals) invalidates
+    them. If not converged, duals of steps still over their bound are raised until every
+    ``KL_t <= (1 + tol) bound_t``.
+    """
+    T = prev.T
+    bound = np.broadcast_to(np.asarray(kl_bound, float), (T,)).copy()
+    if np.any(bound <= 0):
+        raise ValueError(f"kl_bound must be positive, got min {bound.min()}")
+    lmin, lmax = np.log(min_eta), np.log(max_eta)
+    le = np.clip(np.log(np.broadcast_to(np.asarray(eta0, float), (T,))), lmin, lmax)
+    lo = np.full(T, lmin)
+    hi = np.full(T, lmax)
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        pol, eta_used = backward(prev, dyn, cost, np.exp(le), max_eta=max_eta)
+        le_used = np.log(eta_used)
+        lo = np.where(le_used > le + 1e-12, np.maximum(lo, le_used), lo)
+        le = le_used
+        mu, sigma = forward(pol, dyn)
+        kl = kl_per_step(pol, prev, mu, sigma)
+        con = kl - bound
+        ok = (np.abs(con) <= tolerance * bound) | ((con < 0) & (le <= lmin + 1e-9))
+        if ok.all():
+            converged = True
+            break
+        up = con > 0  # KL too large: eta too small
+        lo = np.where(~ok & up, le, lo)
+        hi = np.where(~ok & ~up, le, hi)
+        bad = lo >= hi - 1e-9
+        hi = np.where(bad & up, np.minimum(lo + 2 * _LN10, lmax), hi)
+        lo = np.where(bad & ~up, np.maximum(hi - 2 * _LN10, lmin), lo)
+        mid = 0.5 * (lo + hi)
+        new = np.where(up, np.minimum(mid, le + _LN10), np.maximum(mid, le - _LN10))
+        le = np.where(ok, le, np.clip(new, lmin, lmax))
+    if not converged:
+        for _ in range(40):
+            over = kl > (1 + tolerance) * bound
+            if not over.any():
+                break
+            le = np.where(over, np.minimum(le + 0.5 * _LN10, lmax), le)
+            pol, eta_used = backward(prev, dyn, cost, np.exp(le), max_eta=max_eta)
+            le = np.log(eta_used)
+            mu, sigma = forward(pol, dyn)
+            kl = kl_per_step(pol, prev, mu, sigma)
+        LOG.debug("eta search not converged after %d iterations; mean KL %.3g / %.3g", it, kl.mean(), bound.mean())
+    return LQRResult(pol, np.exp(le), kl, converged, it)
+
+
+def estimate_cost(
+    policy: LinearGaussianPolicy, dyn: LinearDynamics, cost: QuadraticCostApprox
+) -> np.ndarray:
+    """Expected cost per step (T,) under the linear-Gaussian model (Laplace estimate)."""
+    mu, sigma = forward(policy, dyn)
+    return (
+        cost.cc
+        + 0.5 * np.einsum("tij,tji->t", sigma, cost.Cm)
+        + 0.5 * np.einsum("ti,tij,tj->t", mu, cost.Cm, mu)
+        + np.einsum("ti,ti->t", mu, cost.cv)
+    )
+
+
+def approximated_cost(
+    noise: np.ndarray, policy: LinearGaussianPolicy, dyn: LinearDynamics, cost: QuadraticCostApprox
+) -> np.ndarray:
+    """The model's cost (N, T) of each sample's noise sequence (N, T, dU) under ``policy``.
+
+    Each sample's noise is replayed through the mean fitted dynamics from ``x0mu`` and the
+    quadratic cost approximation is evaluated on the result (GPS's ``approximated_cost``).
+    """
+    N, T, dU = noise.shape
+    dX = policy.dX
+    Y = np.zeros((N, T, dX + dU))
+    x = np.broadcast_to(dyn.x0mu, (N, dX)).copy()
+    for t in range(T):
+        u = x @ policy.K[t].T + policy.k[t] + noise[:, t] @ policy.chol[t].T
+        Y[:, t, :dX], Y[:, t, dX:] = x, u
+        if t < T - 1:
+            x = Y[:, t] @ dyn.Fm[t].T + dyn.fv[t]
+    return cost.evaluate(Y)

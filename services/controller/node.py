@@ -1,0 +1,215 @@
+"""The rollout loop without transport: collect N rollouts with the current policy, cost them,
+update. The Zenoh wiring (``__main__``) puts each env behind the bus; here an env is anything
+with ``reset(seed) -> x0`` and ``step(u) -> x``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .config import ControllerConfig
+from .cost import Cost, evaluate_samples
+from .optimizer import TrajectoryOptimizer, UpdateInfo
+from .policy import LinearGaussianPolicy, clamp_to_override, init_lqr
+from .samples import Samples
+
+
+@runtime_checkable
+class RolloutEnv(Protocol):
+    def reset(self, seed: int) -> np.ndarray:
+        """Reset to the task's initial configuration; returns the state x0 (dX,)."""
+        ...
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply action u (dU,); returns the next state (dX,)."""
+        ...
+
+
+EnvSource = Sequence[RolloutEnv] | Callable[[], RolloutEnv]
+
+
+def _check_override(override: np.ndarray | None, T: int, dU: int) -> np.ndarray | None:
+    if override is None:
+        return None
+    override = np.asarray(override, float)
+    if override.shape != (T, dU):
+        raise ValueError(f"action_override has shape {override.shape}, expected (T, dU) = {(T, dU)}")
+    return override
+
+
+def rollout(
+    env: RolloutEnv,
+    policy: LinearGaussianPolicy,
+    seed: int,
+    noise: np.ndarray,
+    action_override: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One episode of ``policy.T`` steps; returns X (T, dX) and the executed U (T, dU)."""
+    T, dU, dX = policy.K.shape
+    X = np.zeros((T, dX))
+    U = np.zeros((T, dU))
+    x = np.asarray(env.reset(int(seed)), float)
+    for t in range(T):
+        if x.shape != (dX,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"env returned a bad state at step {t}: shape {x.shape}, expected ({dX},), finite")
+        u = policy.act(t, x, noise[t])
+        if action_override is not None:
+            mask = ~np.isnan(action_override[t])
+            u[mask] = action_override[t, mask]
+        X[t], U[t] = x, u
+        if t < T - 1:
+            x = np.asarray(env.step(u), float)
+        else:
+            env.step(u)  # the last action is executed too; its outcome is not part of the cost
+    return X, U
+
+
+def _resolve_envs(envs: EnvSource, n: int, max_workers: int) -> list[RolloutEnv]:
+    if callable(envs) and not isinstance(envs, RolloutEnv):
+        return [envs() for _ in range(min(n, max_workers))]
+    envs = list(envs)  # type: ignore[arg-type]
+    if not envs:
+        raise ValueError("no envs given")
+    return envs
+
+
+def collect_rollouts(
+    envs: EnvSource,
+    policy: LinearGaussianPolicy,
+    n_rollouts: int,
+    rng: np.random.Generator,
+    action_override: np.ndarray | None = None,
+    max_workers: int = 8,
+) -> Samples:
+    """``n_rollouts`` episodes, spread over the envs (one thread per env, each env serial).
+
+    Reset seeds and exploration noise are drawn from ``rng`` up front, so the result does
+    not depend on thread scheduling.
+    """
+    pool = _resolve_envs(envs, n_rollouts, max_workers)
+    override = _check_override(action_override, policy.T, policy.dU)
+    seeds = rng.integers(0, 2**31 - 1, size=n_rollouts)
+    noise = rng.standard_normal((n_rollouts, policy.T, policy.dU))
+    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_rollouts
+
+    def work(e: int) -> None:
+        for i in range(e, n_rollouts, len(pool)):
+            results[i] = rollout(pool[e], policy, int(seeds[i]), noise[i], override)
+
+    if len(pool) == 1:
+        work(0)
+    else:
+        with ThreadPoolExecutor(max_workers=min(len(pool), max_workers)) as ex:
+            for f in [ex.submit(work, e) for e in range(len(pool))]:
+                f.result()
+    X = np.stack([r[0] for r in results])  # type: ignore[index]
+    U = np.stack([r[1] for r in results])  # type: ignore[index]
+    return Samples(X, U, noise)
+
+
+def run_iteration(
+    envs: EnvSource,
+    policy: LinearGaussianPolicy,
+    cost: Cost,
+    rng: np.random.Generator,
+    n_rollouts: int = 8,
+    action_override: np.ndarray | None = None,
+    max_workers: int = 8,
+) -> Samples:
+    """Collect ``n_rollouts`` with ``policy`` and fill in their per-step costs."""
+    samples = collect_rollouts(envs, policy, n_rollouts, rng, action_override, max_workers)
+    samples.costs = np.stack([cost.eval(x, u).l for x, u in zip(samples.X, samples.U)])
+    return samples
+
+
+def initial_policy(
+    config: ControllerConfig, x0: np.ndarray, action_override: np.ndarray | None = None
+) -> LinearGaussianPolicy:
+    """GPS-style init_lqr policy (holds x0; variance ``config.init_var`` per action dim)."""
+    pol = init_lqr(x0, config.dU, config.episode_length, config.policy_init_var())
+    return clamp_to_override(pol, action_override, config.min_variance)
+
+
+class ControllerNode:
+    """Holds the policy and the optimiser state; ``step()`` = rollouts + one update."""
+
+    def __init__(
+        self,
+        config: ControllerConfig,
+        envs: EnvSource,
+        cost: Cost,
+        policy: LinearGaussianPolicy | None = None,
+        action_override: np.ndarray | None = None,
+    ) -> None:
+        self.config = config
+        self.cost = cost
+        self.envs = _resolve_envs(envs, config.rollouts, config.max_workers)
+        self.override = _check_override(action_override, config.episode_length, config.dU)
+        self.rng = np.random.default_rng(config.seed)
+        if policy is None:
+            x0 = np.asarray(self.envs[0].reset(config.seed), float)
+            policy = initial_policy(config, x0, self.override)
+        if policy.T != config.episode_length or policy.dU != config.dU:
+            raise ValueError(
+                f"policy (T={policy.T}, dU={policy.dU}) does not match config "
+                f"(T={config.episode_length}, dU={config.dU})"
+            )
+        self.policy = policy
+        self.optimizer = TrajectoryOptimizer(config, self.override)
+
+    def collect(self) -> Samples:
+        return collect_rollouts(
+            self.envs, self.policy, self.config.rollouts, self.rng, self.override, self.config.max_workers
+        )
+
+    def step(self) -> tuple[Samples, UpdateInfo]:
+        samples = self.collect()
+        self.policy, info = self.optimizer.update(self.policy, samples, self.cost)
+        return samples, info
+
+
+@dataclass
+class ImitationResult:
+    policy: LinearGaussianPolicy
+    costs: np.ndarray  # (n_iterations + 1,) mean total rollout cost; [i] = after i updates
+    X: np.ndarray  # final rollouts (N, T, dX), from the final policy
+    U: np.ndarray  # (N, T, dU)
+    info: list[UpdateInfo] = field(default_factory=list)
+
+
+def imitate(
+    config: ControllerConfig,
+    envs: EnvSource,
+    cost: Cost,
+    n_iterations: int | None = None,
+    progress: bool = True,
+    action_override: np.ndarray | None = None,
+    policy: LinearGaussianPolicy | None = None,
+    callback: Callable[[int, Samples, UpdateInfo], None] | None = None,
+) -> ImitationResult:
+    """Run ``n_iterations`` (default ``config.iterations``) updates, then one last batch of
+    rollouts with the final policy. ``callback(i, samples, info)`` runs after each update.
+    """
+    n_iterations = config.iterations if n_iterations is None else n_iterations
+    node = ControllerNode(config, envs, cost, policy, action_override)
+    costs: list[float] = []
+    infos: list[UpdateInfo] = []
+    bar = tqdm(range(n_iterations), desc=f"{config.algorithm} {config.task}".strip(), disable=not progress)
+    for i in bar:
+        samples, info = node.step()
+        costs.append(info.mean_cost)
+        infos.append(info)
+        bar.set_postfix(cost=f"{info.mean_cost:.4g}", mult=f"{info.step_mult:.2g}")
+        if callback is not None:
+            callback(i, samples, info)
+    final = node.collect()
+    final.costs, _ = evaluate_samples(cost, final.X, final.U)
+    costs.append(float(final.total_costs().mean()))
+    bar.close()
+    return ImitationResult(node.policy, np.asarray(costs), final.X, final.U, infos)

@@ -1,0 +1,101 @@
+"""PI2 update of the feedforward terms and covariances (model-free half of PILQR).
+
+Per step ``t`` the samples are re-weighted by ``softmax(-S_t / eta_t)`` of their cost-to-go
+``S_t``; the temperature ``eta_t`` is the minimiser of the REPS dual
+``g(eta) = eta*eps + eta*log mean exp(-S/eta)`` for the KL threshold ``eps`` (Theodorou et
+al. 2010; Peters et al. 2010). The new mean is the weighted mean of the samples' feedforward
+actions and the new covariance their weighted scatter, optionally damped as a power
+``1/damping`` of a scalar multiple of the old covariance (Chebotar et al. 2017).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.optimize
+
+
+def cost_to_go(costs: np.ndarray) -> np.ndarray:
+    """(N, T) -> (N, T) sums of the costs from each step to the end."""
+    return np.flip(np.cumsum(np.flip(costs, axis=1), axis=1), axis=1)
+
+
+def _weights(ctg: np.ndarray, eta: np.ndarray) -> np.ndarray:
+    """Softmax of -ctg/eta over samples, per step: (N, T)."""
+    z = -(ctg - ctg.min(axis=0)) / eta
+    w = np.exp(z - z.max(axis=0))
+    return w / w.sum(axis=0)
+
+
+def solve_temperatures(ctg: np.ndarray, kl_threshold: float, min_temperature: float) -> np.ndarray:
+    """Per-step temperatures (T,) minimising the (separable) REPS duals, via L-BFGS-B on log eta."""
+    N, T = ctg.shape
+    c = ctg - ctg.min(axis=0)  # >= 0, min 0: the dual shifts by a constant only
+
+    def dual(s: np.ndarray) -> tuple[float, np.ndarray]:
+        eta = np.exp(s)
+        z = -c / eta
+        zmax = z.max(axis=0)
+        e = np.exp(z - zmax)
+        se = e.sum(axis=0)
+        lme = np.log(se / N) + zmax
+        g = eta * kl_threshold + eta * lme
+        w = e / se
+        dg_deta = kl_threshold + lme + np.sum(w * c, axis=0) / eta
+        return float(g.sum()), dg_deta * eta
+
+    spread = np.maximum(c.std(axis=0), min_temperature)
+    res = scipy.optimize.minimize(
+        dual,
+        np.log(spread),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(np.log(min_temperature), None)] * T,
+    )
+    return np.maximum(np.exp(res.x), min_temperature)
+
+
+def pi2_update(
+    samples: np.ndarray,
+    costs: np.ndarray,
+    cov_old: np.ndarray,
+    temperatures: np.ndarray | None = None,
+    kl_threshold: float = 1.0,
+    min_temperature: float = 1e-3,
+    covariance_damping: float = 2.0,
+    temperature_costs: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """New feedforward means (T, dU) and covariances (T, dU, dU), and the temperatures used.
+
+    ``samples`` (N, T, dU) are the feedforward actions, ``costs`` (N, T) the per-step costs
+    that weight them. Temperatures come from ``temperatures`` if given, else from the KL
+    dual on ``temperature_costs`` (default ``costs``) cost-to-go.
+    """
+    N, T, dU = samples.shape
+    if costs.shape != (N, T):
+        raise ValueError(f"costs shape {costs.shape} != (N, T) = {(N, T)}")
+    ctg = cost_to_go(costs)
+    if temperatures is None:
+        tc = costs if temperature_costs is None else temperature_costs
+        temperatures = solve_temperatures(cost_to_go(tc), kl_threshold, min_temperature)
+    eta = np.array(np.broadcast_to(temperatures, (T,)), float)
+    for _ in range(60):
+        w = _weights(ctg, eta)
+        mean = np.einsum("nt,ntu->tu", w, samples)
+        d = samples - mean
+        cov = np.einsum("nt,nti,ntj->tij", w, d, d)
+        if covariance_damping > 0:
+            inv_old = np.linalg.inv(cov_old)
+            mult = np.einsum("tij,tji->t", inv_old, cov) / dU
+            mult = np.maximum(mult, 1e-12) ** (1.0 / covariance_damping)
+            cov = mult[:, None, None] * cov_old
+        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+        eig_min = np.linalg.eigvalsh(cov)[:, 0]
+        bad = eig_min <= 1e-12 * np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-300)
+        if not bad.any():
+            return mean, cov, eta
+        # Too peaked a weighting for a non-singular covariance: flatten it at those steps.
+        eta = np.where(bad, eta * 2.0, eta)
+    raise ValueError(
+        f"PI2: covariance stays singular at steps {np.nonzero(bad)[0].tolist()} "
+        f"(N={N} samples for dU={dU}; use covariance damping or more rollouts)"
+    )
