@@ -1,0 +1,538 @@
+"""The project's thin layer over a Zenoh session: typed publishers, subscribers, RPC, liveliness.
+
+* :class:`BusConfig` says how to join the network: peer mode on loopback by default (the
+  first process binds the rendezvous port, the others connect to it and find each other
+  by gossip; no router needed), explicit listen/connect endpoints, multicast scouting
+  off unless asked, client mode to a ``zenohd`` router for several hosts, or a whole
+  Zenoh config file (``ZENOH_CONFIG``).
+* :class:`Subscription` never does work inside Zenoh's callback (its docs forbid blocking
+  there): the callback only queues the sample, a thread of ours decodes it and calls the
+  handler. Two delivery modes: ``latest`` (a ring of one, for frames into detectors:
+  older frames are overwritten and counted) and ``reliable`` (a bounded FIFO, for
+  commands and recording: overflow is counted, never blocks the bus).
+* A malformed payload is counted, logged once in a while, and dropped; the subscription
+  goes on.
+* RPC over queryables: :meth:`Bus.serve` and :meth:`Bus.call`, with timeouts and error
+  replies that carry the remote exception's type and text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic
+
+import zenoh
+
+from common import keys
+from common.messages import DecodeError, M, Message, RpcError, decode, encode
+
+log = logging.getLogger("veg.bus")
+
+DEFAULT_PORT = 7447
+MODES = ("peer", "client")
+
+
+class BusError(RuntimeError):
+    """The bus could not do what was asked (bad config, no reply, remote failure)."""
+
+
+class RpcTimeout(BusError):
+    """No service answered a call in time."""
+
+
+class RemoteError(BusError):
+    """The remote procedure raised; ``kind`` is its exception type."""
+
+    def __init__(self, key: str, kind: str, text: str):
+        self.key, self.kind, self.text = key, kind, text
+        super().__init__(f"{key}: {kind}: {text}")
+
+
+# --------------------------------------------------------------------------- config
+
+
+def _check_endpoint(ep: str) -> str:
+    proto, sep, addr = ep.partition("/")
+    if not sep or proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws") or not addr:
+        raise ValueError(f"bad endpoint {ep!r}: expected <proto>/<address>, e.g. tcp/127.0.0.1:7447")
+    return ep
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the Zenoh network."""
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    port: int = DEFAULT_PORT  # loopback rendezvous port of the peer default
+    multicast: bool = False
+    config_file: str | None = None
+    shared_memory: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"bus mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"bus port {self.port} is out of range 1-65535")
+        for ep in (*self.connect, *self.listen):
+            _check_endpoint(ep)
+        if self.config_file is not None and not os.path.isfile(self.config_file):
+            raise ValueError(f"Zenoh config file {self.config_file!r} does not exist")
+
+    # -- building -----------------------------------------------------------
+
+    @classmethod
+    def from_env(cls, env: dict[str, str] | None = None, **overrides: Any) -> "BusConfig":
+        """Settings from ``VEG_BUS_MODE``, ``VEG_BUS_CONNECT``/``VEG_BUS_LISTEN`` (comma-separated),
+        ``VEG_BUS_PORT``, ``VEG_BUS_MULTICAST`` (1/0), ``VEG_BUS_SHM`` (1/0) and ``ZENOH_CONFIG``;
+        ``overrides`` (not None) win."""
+        env = dict(os.environ if env is None else env)
+        split = lambda s: tuple(p.strip() for p in s.split(",") if p.strip())  # noqa: E731
+        flag = lambda name, s: _parse_flag(name, s)  # noqa: E731
+        values: dict[str, Any] = {}
+        if "VEG_BUS_MODE" in env:
+            values["mode"] = env["VEG_BUS_MODE"]
+        if "VEG_BUS_CONNECT" in env:
+            values["connect"] = split(env["VEG_BUS_CONNECT"])
+        if "VEG_BUS_LISTEN" in env:
+            values["listen"] = split(env["VEG_BUS_LISTEN"])
+        if "VEG_BUS_PORT" in env:
+            try:
+                values["port"] = int(env["VEG_BUS_PORT"])
+            except ValueError:
+                raise ValueError(f"VEG_BUS_PORT={env['VEG_BUS_PORT']!r} is not a port number") from None
+        if "VEG_BUS_MULTICAST" in env:
+            values["multicast"] = flag("VEG_BUS_MULTICAST", env["VEG_BUS_MULTICAST"])
+        if "VEG_BUS_SHM" in env:
+            values["shared_memory"] = flag("VEG_BUS_SHM", env["VEG_BUS_SHM"])
+        if env.get("ZENOH_CONFIG"):
+            values["config_file"] = env["ZENOH_CONFIG"]
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+    @staticmethod
+    def add_arguments(parser: argparse.ArgumentParser) -> None:
+        g = parser.add_argument_group("bus", "how to join the Zenoh network (defaults from VEG_BUS_* and ZENOH_CONFIG)")
+        g.add_argument("--mode", choices=MODES, help="peer (default, no router needed) or client of a zenohd router")
+        g.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+        g.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on (repeatable)")
+        g.add_argument("--bus-port", type=int, dest="bus_port", help=f"loopback rendezvous port of the peer default ({DEFAULT_PORT})")
+        g.add_argument("--multicast", action="store_true", default=None, help="turn on multicast scouting")
+        g.add_argument("--zenoh-config", dest="zenoh_config", help="a Zenoh JSON5 config file")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "BusConfig":
+        return cls.from_env(
+            mode=args.mode,
+            connect=tuple(args.connect) if args.connect else None,
+            listen=tuple(args.listen) if args.listen else None,
+            port=args.bus_port,
+            multicast=args.multicast,
+            config_file=args.zenoh_config,
+        )
+
+    def to_env(self) -> dict[str, str]:
+        """The environment that gives a child process this same config."""
+        env = {
+            "VEG_BUS_MODE": self.mode,
+            "VEG_BUS_PORT": str(self.port),
+            "VEG_BUS_MULTICAST": "1" if self.multicast else "0",
+            "VEG_BUS_SHM": "1" if self.shared_memory else "0",
+        }
+        if self.connect:
+            env["VEG_BUS_CONNECT"] = ",".join(self.connect)
+        if self.listen:
+            env["VEG_BUS_LISTEN"] = ",".join(self.listen)
+        if self.config_file:
+            env["ZENOH_CONFIG"] = self.config_file
+        return env
+
+    def zenoh_config(self) -> zenoh.Config:
+        import json
+
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        rendezvous = f"tcp/127.0.0.1:{self.port}"
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        if self.mode == "peer":
+            listen = list(self.listen) or [rendezvous, "tcp/127.0.0.1:0"]
+            connect = list(self.connect) or ([] if self.listen else [rendezvous])
+        else:
+            listen, connect = list(self.listen), list(self.connect) or [rendezvous]
+        if listen or not self.config_file:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+            # The rendezvous port is taken by whichever process came first: not an error.
+            conf.insert_json5("listen/exit_on_failure", "false")
+        if connect or not self.config_file:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+            conf.insert_json5("connect/exit_on_failure", "false")
+            conf.insert_json5("connect/timeout_ms", "0")
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        return conf
+
+
+def _parse_flag(name: str, s: str) -> bool:
+    low = s.strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off", ""):
+        return False
+    raise ValueError(f"{name}={s!r}: expected 1 or 0")
+
+
+# --------------------------------------------------------------------------- data types
+
+
+@dataclass
+class RawSample:
+    """A received sample before decoding: what the recorder stores."""
+
+    key: str
+    payload: bytes
+    encoding: str
+    recv_ns: int
+
+
+@dataclass
+class SubscriptionStats:
+    received: int = 0
+    delivered: int = 0
+    malformed: int = 0
+    overwritten: int = 0  # latest mode: older samples replaced before they were handled
+    dropped: int = 0  # reliable mode: queue full
+    handler_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class Publisher(Generic[M]):
+    """Publishes messages of one type on one key; numbers them with ``header.seq``."""
+
+    def __init__(self, zpub: zenoh.Publisher, key: str, cls: type[M] | None):
+        self._pub, self.key, self.cls = zpub, key, cls
+        self._encoding = zenoh.Encoding(cls.encoding()) if cls else None
+        self.seq = 0
+
+    def publish(self, msg: M) -> None:
+        if self.cls is not None and not isinstance(msg, self.cls):
+            raise TypeError(f"publisher on {self.key} takes {self.cls.__name__}, got {type(msg).__name__}")
+        msg.header.seq = self.seq
+        self.seq += 1
+        self._pub.put(encode(msg), encoding=self._encoding or zenoh.Encoding(msg.encoding()))
+
+    def put_raw(self, payload: bytes, encoding: str) -> None:
+        """Publish an already encoded payload as it is (replay)."""
+        self._pub.put(payload, encoding=zenoh.Encoding(encoding))
+        self.seq += 1
+
+    @property
+    def matched(self) -> bool:
+        """Whether any subscriber matches. (``matching_status`` itself is always truthy.)"""
+        return bool(self._pub.matching_status.matching)
+
+    def wait_matched(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not self.matched:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Subscription(Generic[M]):
+    """Queues samples from Zenoh's callback and hands them, decoded, to ``handler`` on its own thread."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        cls: type[M] | None,
+        handler: Callable[[Any], None],
+        *,
+        mode: str = "latest",
+        capacity: int = 1024,
+    ):
+        if mode not in ("latest", "reliable"):
+            raise ValueError(f"subscription mode {mode!r}: expected latest or reliable")
+        if capacity < 1:
+            raise ValueError(f"subscription capacity {capacity} must be at least 1")
+        self.key, self.cls, self.mode = key, cls, mode
+        self.capacity = 1 if mode == "latest" else capacity
+        self.stats = SubscriptionStats()
+        self._handler = handler
+        self._queue: collections.deque[tuple[int, zenoh.Sample]] = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self._last_warning = 0.0
+        self._thread = threading.Thread(target=self._run, name=f"sub:{key}", daemon=True)
+        self._thread.start()
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    # Runs on a Zenoh thread: only queue, never block.
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        recv_ns = time.time_ns()
+        with self._cond:
+            self.stats.received += 1
+            if len(self._queue) >= self.capacity:
+                if self.mode == "latest":
+                    self._queue.popleft()
+                    self.stats.overwritten += 1
+                else:
+                    self.stats.dropped += 1
+                    return
+            self._queue.append((recv_ns, sample))
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if not self._queue:
+                    return
+                recv_ns, sample = self._queue.popleft()
+            self._deliver(recv_ns, sample)
+
+    def _deliver(self, recv_ns: int, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            payload = sample.payload.to_bytes()
+            if self.cls is None:
+                item: Any = RawSample(key, payload, str(sample.encoding), recv_ns)
+            else:
+                want = self.cls.encoding()
+                got = str(sample.encoding)
+                if got != want:
+                    raise DecodeError(f"encoding {got!r}, expected {want!r}", key=key, schema=self.cls.SCHEMA)
+                item = decode(payload, self.cls, key=key)
+        except DecodeError as e:
+            self.stats.malformed += 1
+            self._warn(f"dropped a malformed message: {e}")
+            return
+        try:
+            self._handler(item)
+            self.stats.delivered += 1
+        except Exception:  # noqa: BLE001 - a handler bug must not kill the subscription
+            self.stats.handler_errors += 1
+            log.exception("handler for %s failed", key)
+
+    def _warn(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self._last_warning > 5.0:
+            self._last_warning = now
+            log.warning("%s (%d malformed so far on %s)", text, self.stats.malformed, self.key)
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._queue)
+
+    def drain(self, timeout: float = 5.0) -> bool:
+        """Wait until every queued sample was handled; False if ``timeout`` passed first."""
+        deadline = time.monotonic() + timeout
+        while self.pending() or self._busy():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def _busy(self) -> bool:
+        s = self.stats
+        return s.received - s.overwritten - s.dropped > s.delivered + s.malformed + s.handler_errors
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:  # noqa: BLE001 - already gone with its session
+            pass
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=10.0)
+
+
+class Served:
+    """A procedure served over a queryable; handled on a thread of ours, one call at a time."""
+
+    def __init__(self, session: zenoh.Session, key: str, req_cls: type[Message], handler: Callable[[Any], Message]):
+        self.key, self.calls, self.errors = key, 0, 0
+        self._queue: collections.deque[zenoh.Query] = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self._req_cls, self._handler = req_cls, handler
+        self._thread = threading.Thread(target=self._run, name=f"rpc:{key}", daemon=True)
+        self._thread.start()
+        self._queryable = session.declare_queryable(key, self._on_query)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._cond:
+            self._queue.append(query)
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if not self._queue:
+                    return
+                query = self._queue.popleft()
+            self._answer(query)
+
+    def _answer(self, query: zenoh.Query) -> None:
+        self.calls += 1
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = decode(payload, self._req_cls, key=self.key)
+            reply = self._handler(request)
+            query.reply(self.key, encode(reply), encoding=zenoh.Encoding(reply.encoding()))
+        except Exception as e:  # noqa: BLE001 - every failure goes back to the caller
+            self.errors += 1
+            if not isinstance(e, (DecodeError, ValueError)):
+                log.exception("procedure %s failed", self.key)
+            err = RpcError(kind=type(e).__name__, text=str(e))
+            try:
+                query.reply_err(encode(err), encoding=zenoh.Encoding(RpcError.encoding()))
+            except Exception:  # noqa: BLE001
+                log.exception("could not send the error reply of %s", self.key)
+        finally:
+            query.drop()
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._thread.join(timeout=10.0)
+
+
+# --------------------------------------------------------------------------- the bus
+
+
+@dataclass
+class Bus:
+    """One Zenoh session and everything declared on it; use as a context manager."""
+
+    config: BusConfig = field(default_factory=BusConfig.from_env)
+    session: zenoh.Session | None = None
+    _owned: list[Any] = field(default_factory=list)
+
+    def __enter__(self) -> "Bus":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def open(self) -> "Bus":
+        if self.session is None:
+            try:
+                self.session = zenoh.open(self.config.zenoh_config())
+            except Exception as e:  # noqa: BLE001 - zenoh raises plain exceptions
+                raise BusError(f"could not open a Zenoh session ({self.config}): {e}") from e
+        return self
+
+    @property
+    def _s(self) -> zenoh.Session:
+        if self.session is None:
+            raise BusError("the bus is not open")
+        return self.session
+
+    def publisher(self, key: str, cls: type[M] | None = None, *, reliable: bool = False) -> Publisher[M]:
+        """A publisher on ``key``. ``reliable`` blocks on congestion (commands); otherwise frames may be dropped."""
+        zpub = self._s.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(cls.encoding()) if cls else None,
+            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+            reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT,
+            express=not reliable,
+        )
+        pub: Publisher[M] = Publisher(zpub, key, cls)
+        self._owned.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        key: str,
+        cls: type[M] | None,
+        handler: Callable[[Any], None],
+        *,
+        mode: str = "latest",
+        capacity: int = 1024,
+    ) -> Subscription[M]:
+        """Subscribe to ``key``; ``cls`` None hands :class:`RawSample` s to ``handler`` undecoded."""
+        sub: Subscription[M] = Subscription(self._s, key, cls, handler, mode=mode, capacity=capacity)
+        self._owned.append(sub)
+        return sub
+
+    def serve(self, key: str, req_cls: type[Message], handler: Callable[[Any], Message]) -> Served:
+        served = Served(self._s, key, req_cls, handler)
+        self._owned.append(served)
+        return served
+
+    def call(self, key: str, request: Message, reply_cls: type[M], *, timeout: float = 10.0) -> M:
+        """Call the procedure at ``key``; raises :class:`RpcTimeout` or :class:`RemoteError`."""
+        replies = self._s.get(
+            key,
+            payload=encode(request),
+            encoding=zenoh.Encoding(request.encoding()),
+            timeout=timeout,
+            target=zenoh.QueryTarget.BEST_MATCHING,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
+            err = reply.err
+            try:
+                e = decode(err.payload.to_bytes(), RpcError, key=key)
+                raise RemoteError(key, e.kind, e.text)
+            except DecodeError:
+                raise RemoteError(key, "Error", err.payload.to_string()) from None
+        raise RpcTimeout(f"no reply from {key} within {timeout:g} s: is that service running? (`veg list`)")
+
+    # -- liveliness ------------------------------------------------------------
+
+    def declare_alive(self, rig: str, service: str, instance: str) -> zenoh.LivelinessToken:
+        token = self._s.liveliness().declare_token(keys.alive(rig, service, instance))
+        self._owned.append(token)
+        return token
+
+    def alive(self, rig: str | None = None, timeout: float = 1.0) -> list[keys.AliveToken]:
+        """The live services, from their liveliness tokens."""
+        found = []
+        for reply in self._s.liveliness().get(keys.alive_pattern(rig), timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    found.append(keys.AliveToken.parse(str(reply.ok.key_expr)))
+                except ValueError:
+                    continue
+        return sorted(set(found), key=lambda t: (t.rig, t.service, t.instance))
+
+    def close(self) -> None:
+        for obj in reversed(self._owned):
+            try:
+                obj.close() if hasattr(obj, "close") else obj.undeclare()
+            except Exception:  # noqa: BLE001 - closing must go on
+                log.debug("closing %r failed", obj, exc_info=True)
+        self._owned.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+

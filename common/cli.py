@@ -1,0 +1,211 @@
+"""The ``veg`` command: one entry point for every service and tool.
+
+Each command lives in its own module and parses its own flags; this file only
+dispatches (so ``veg <command> --help`` is each command's own help).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+import threading
+import time
+from collections import deque
+
+from common import record
+from common.bus import Bus, RawSample
+from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
+from common.service import parse_service_args, service_parser, setup_logging
+
+# command -> ("module:function", one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
+    "record": ("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
+    "replay": ("services.recorder.__main__:replay_main", "republish a recording on its keys"),
+    "info": ("common.cli:info_main", "channels, schemas, counts, rates and duration of a recording"),
+    "echo": ("common.cli:echo_main", "print the messages on a key"),
+    "hz": ("common.cli:hz_main", "measure the rate of messages on a key"),
+    "list": ("common.cli:list_main", "live services (from liveliness tokens)"),
+    "sim": ("services.sim.__main__:main", "the simulated workspace service"),
+    "camera": ("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
+    "controller": ("services.controller.__main__:main", "the PILQR controller"),
+    "demo": ("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
+    "imitate": ("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
+}
+
+
+def _usage() -> str:
+    width = max(map(len, COMMANDS))
+    lines = ["usage: veg <command> [flags]   (veg <command> --help for its flags)", "", "commands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"veg: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module, func = COMMANDS[name][0].split(":")
+    try:
+        result = getattr(importlib.import_module(module), func)(rest)
+    except KeyboardInterrupt:
+        return 130
+    return int(result or 0)
+
+
+# --------------------------------------------------------------------------- info
+
+
+def info_main(argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording.")
+    parser.add_argument("file")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    args = parser.parse_args(argv)
+    try:
+        inf = record.info(args.file)
+    except FileNotFoundError as e:
+        parser.error(str(e))
+    if args.json:
+        print(json.dumps({
+            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete,
+            "metadata": inf.metadata,
+            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz} for c in inf.channels],
+        }))
+        return 0
+    print(f"file:      {inf.path}{'' if inf.complete else '  (cut off: no summary; read up to the last complete chunk)'}")
+    print(f"messages:  {inf.messages}")
+    print(f"duration:  {inf.duration_s:.3f} s")
+    print(f"channels:  {len(inf.channels)}")
+    if inf.channels:
+        kw = max(len(c.key) for c in inf.channels)
+        sw = max(len(c.schema or "-") for c in inf.channels)
+        print(f"  {'key':<{kw}}  {'schema':<{sw}}  {'count':>7}  {'rate':>8}  {'MB':>8}")
+        for c in inf.channels:
+            print(f"  {c.key:<{kw}}  {c.schema or '-':<{sw}}  {c.count:>7}  {c.rate_hz:>6.1f}Hz  {c.bytes / 1e6:>8.2f}")
+    for name, data in inf.metadata.items():
+        print(f"metadata {name}: {json.dumps(data)}")
+    return 0
+
+
+# --------------------------------------------------------------------------- echo / hz / list
+
+
+def _summary(sample: RawSample, full: bool) -> str:
+    parsed = schema_of_encoding(sample.encoding)
+    if not parsed or parsed[0] not in REGISTRY:
+        return f"{sample.key} [{sample.encoding or 'no encoding'}] {len(sample.payload)} bytes"
+    try:
+        msg = decode(sample.payload, REGISTRY[parsed[0]], key=sample.key)
+    except DecodeError as e:
+        return f"{sample.key} MALFORMED: {e}"
+    text = repr(msg) if full else _short(msg)
+    return f"{sample.key} {parsed[0]} {text}"
+
+
+def _short(msg: object) -> str:
+    import dataclasses
+
+    import numpy as np
+
+    parts = []
+    for f in dataclasses.fields(msg):  # type: ignore[arg-type]
+        v = getattr(msg, f.name)
+        if isinstance(v, np.ndarray):
+            parts.append(f"{f.name}={v.dtype}{list(v.shape)}" if v.size > 8 else f"{f.name}={np.round(v, 4).tolist()}")
+        elif dataclasses.is_dataclass(v):
+            parts.append(f"{f.name}=<{_short(v)}>")
+        else:
+            parts.append(f"{f.name}={v!r}")
+    return " ".join(parts)
+
+
+def echo_main(argv: list[str]) -> int:
+    parser = service_parser("echo", "Print the messages on a key (a Zenoh key expression, e.g. veg/robot/**).")
+    parser.add_argument("key")
+    parser.add_argument("-n", "--count", type=int, default=0, help="stop after this many messages")
+    parser.add_argument("--full", action="store_true", help="print whole messages, arrays too")
+    args = parse_service_args(parser, argv)
+    setup_logging(args.log_level or "WARNING")
+    done = threading.Event()
+    seen = [0]
+
+    def on(sample: RawSample) -> None:
+        print(_summary(sample, args.full), flush=True)
+        seen[0] += 1
+        if args.count and seen[0] >= args.count:
+            done.set()
+
+    with Bus(args.bus_config) as bus:
+        bus.subscribe(args.key, None, on, mode="reliable")
+        try:
+            done.wait()
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def hz_main(argv: list[str]) -> int:
+    parser = service_parser("hz", "Measure the rate of messages on a key.")
+    parser.add_argument("key")
+    parser.add_argument("--window", type=int, default=100, help="messages in the moving window")
+    parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds")
+    args = parse_service_args(parser, argv)
+    setup_logging(args.log_level or "WARNING")
+    times: deque[tuple[float, int]] = deque(maxlen=max(args.window, 2))
+    lock = threading.Lock()
+
+    def on(sample: RawSample) -> None:
+        with lock:
+            times.append((time.monotonic(), len(sample.payload)))
+
+    start = time.monotonic()
+    with Bus(args.bus_config) as bus:
+        bus.subscribe(args.key, None, on, mode="reliable")
+        try:
+            while not args.duration or time.monotonic() - start < args.duration:
+                time.sleep(1.0)
+                with lock:
+                    snap = list(times)
+                if len(snap) < 2:
+                    print(f"{args.key}: no messages", flush=True)
+                    continue
+                span = snap[-1][0] - snap[0][0]
+                rate = (len(snap) - 1) / span if span > 0 else 0.0
+                gaps = [b[0] - a[0] for a, b in zip(snap, snap[1:])]
+                mb = sum(n for _, n in snap[1:]) / span / 1e6 if span > 0 else 0.0
+                print(f"{args.key}: {rate:.1f} Hz  {mb:.1f} MB/s  min {min(gaps) * 1e3:.1f} ms  max {max(gaps) * 1e3:.1f} ms  window {len(snap)}", flush=True)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def list_main(argv: list[str]) -> int:
+    parser = service_parser("list", "List the live services of every rig, or of --rig (from their liveliness tokens).")
+    parser.add_argument("--timeout", type=float, default=1.0)
+    parser.add_argument("--json", action="store_true")
+    args = parse_service_args(parser, argv)
+    setup_logging(args.log_level or "WARNING")
+    with Bus(args.bus_config) as bus:
+        time.sleep(0.3)  # let the session find its peers
+        only_rig = args.rig if any(a == "--rig" or a.startswith("--rig=") for a in argv) else None
+        tokens = bus.alive(only_rig, timeout=args.timeout)
+    if args.json:
+        print(json.dumps([t.__dict__ for t in tokens]))
+    elif not tokens:
+        print("no live services")
+    else:
+        for t in tokens:
+            print(f"{t.rig:<8} {t.service:<12} {t.instance}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

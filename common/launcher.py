@@ -1,0 +1,198 @@
+"""``veg up``: start services as separate processes, prefix their logs, restart crashes, stop all on Ctrl-C.
+
+    veg up sim camera recorder
+    veg up sim camera --args camera="--source folder --folder ../shared/data/real/rgbd/tum_via_open3d"
+    veg up sim@demo sim@robot        # one simulator per rig
+
+A service that exits with status 2 (a bad flag or config) is not restarted: the
+launcher stops everything and says which one failed. Any other non-zero exit is a
+crash: the service is restarted with a growing delay, up to ``--max-restarts`` times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+from common import keys
+from common.bus import BusConfig
+
+# Services that exist as processes today; the perception services join as they are built.
+SERVICES = {
+    "sim": "services.sim",
+    "camera": "services.camera",
+    "recorder": "services.recorder",
+    "controller": "services.controller",
+}
+PLANNED = ("hands", "objects", "descriptors", "graph")
+USAGE_ERROR = 2
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    finished: bool = False
+    reader: threading.Thread | None = field(default=None, repr=False)
+
+
+def parse_spec(spec: str) -> tuple[str, str | None]:
+    """``sim@demo`` -> (``sim``, ``demo``); ``camera`` -> (``camera``, None)."""
+    name, _, rig = spec.partition("@")
+    if name in PLANNED:
+        raise ValueError(f"service {name!r} is not built yet (planned: {', '.join(PLANNED)})")
+    if name not in SERVICES:
+        raise ValueError(f"unknown service {name!r}; services: {', '.join(SERVICES)}")
+    if rig:
+        keys.check_rig(rig)
+    return name, rig or None
+
+
+class Launcher:
+    def __init__(self, children: list[Child], *, restart: bool = True, max_restarts: int = 5, out=sys.stdout):
+        self.children, self.restart, self.max_restarts, self.out = children, restart, max_restarts, out
+        self.stop = threading.Event()
+        self.failed: str | None = None
+        self._print_lock = threading.Lock()
+        self._width = max((len(c.name) for c in children), default=4)
+
+    def _say(self, name: str, line: str) -> None:
+        with self._print_lock:
+            self.out.write(f"{name:>{self._width}} | {line.rstrip()}\n")
+            self.out.flush()
+
+    def _start(self, c: Child) -> None:
+        c.proc = subprocess.Popen(
+            c.argv, env=c.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            text=True, bufsize=1, start_new_session=True,
+        )
+        c.reader = threading.Thread(target=self._pump, args=(c, c.proc), daemon=True)
+        c.reader.start()
+        self._say("up", f"started {c.name} (pid {c.proc.pid}): {shlex.join(c.argv[2:])}")
+
+    def _pump(self, c: Child, proc: subprocess.Popen) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            self._say(c.name, line)
+
+    def run(self) -> int:
+        for c in self.children:
+            self._start(c)
+        while not self.stop.is_set():
+            self._check()
+            if all(c.finished for c in self.children):
+                break
+            self.stop.wait(0.2)
+        self.shutdown()
+        if self.failed:
+            self._say("up", f"stopped: {self.failed}")
+            return 1
+        return 0
+
+    def _check(self) -> None:
+        now = time.monotonic()
+        for c in self.children:
+            if c.finished or c.proc is None:
+                if not c.finished and c.proc is None and now >= c.next_start:
+                    self._start(c)
+                continue
+            code = c.proc.poll()
+            if code is None:
+                continue
+            if c.reader is not None:
+                c.reader.join(timeout=1.0)
+            if code == 0:
+                self._say("up", f"{c.name} finished")
+                c.finished = True
+            elif code == USAGE_ERROR:
+                self.failed = f"{c.name} rejected its flags or config (exit 2); fix them and run again"
+                c.finished = True
+                self.stop.set()
+            elif not self.restart or c.restarts >= self.max_restarts:
+                self.failed = f"{c.name} exited with status {code}" + (f" after {c.restarts} restarts" if c.restarts else "")
+                c.finished = True
+                self.stop.set()
+            else:
+                c.restarts += 1
+                delay = min(2.0 ** (c.restarts - 1), 30.0)
+                self._say("up", f"{c.name} crashed (status {code}); restart {c.restarts}/{self.max_restarts} in {delay:g} s")
+                c.proc, c.next_start = None, now + delay
+
+    def shutdown(self, grace_s: float = 5.0) -> None:
+        running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        for c in running:
+            try:
+                os.killpg(c.proc.pid, signal.SIGTERM)  # type: ignore[union-attr]
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace_s
+        for c in running:
+            try:
+                c.proc.wait(timeout=max(deadline - time.monotonic(), 0.01))  # type: ignore[union-attr]
+            except subprocess.TimeoutExpired:
+                self._say("up", f"{c.name} did not stop in {grace_s:g} s: killing it")
+                os.killpg(c.proc.pid, signal.SIGKILL)  # type: ignore[union-attr]
+                c.proc.wait()  # type: ignore[union-attr]
+        for c in running:
+            if c.reader is not None:
+                c.reader.join(timeout=1.0)
+
+
+def build_children(specs: list[str], extra: dict[str, list[str]], bus: BusConfig) -> list[Child]:
+    children, names = [], set()
+    for spec in specs:
+        name, rig = parse_spec(spec)
+        label = f"{name}@{rig}" if rig else name
+        if label in names:
+            raise ValueError(f"service {label} named twice")
+        names.add(label)
+        argv = [sys.executable, "-m", SERVICES[name], *extra.get(label, extra.get(name, []))]
+        if rig:
+            argv += ["--rig", rig]
+        env = {**os.environ, **bus.to_env(), "PYTHONUNBUFFERED": "1"}
+        children.append(Child(label, argv, env))
+    unknown = set(extra) - names - {n.partition("@")[0] for n in names}
+    if unknown:
+        raise ValueError(f"--args for {', '.join(sorted(unknown))}, which is not started")
+    return children
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="veg up", description=__doc__.split("\n\n")[0], epilog="services: " + ", ".join(SERVICES))
+    parser.add_argument("services", nargs="+", metavar="SERVICE[@RIG]")
+    parser.add_argument("--args", action="append", default=[], metavar='NAME="FLAGS"', help="flags for one service (repeatable)")
+    parser.add_argument("--no-restart", action="store_true", help="do not restart crashed services")
+    parser.add_argument("--max-restarts", type=int, default=5)
+    BusConfig.add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        extra: dict[str, list[str]] = {}
+        for item in args.args:
+            name, sep, flags = item.partition("=")
+            if not sep:
+                raise ValueError(f"--args {item!r}: expected NAME=\"FLAGS\"")
+            extra[name] = shlex.split(flags)
+        bus = BusConfig.from_args(args)
+        children = build_children(args.services, extra, bus)
+    except ValueError as e:
+        parser.error(str(e))
+    launcher = Launcher(children, restart=not args.no_restart, max_restarts=args.max_restarts)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        launcher._say("up", f"{signal.Signals(signum).name}: stopping all")
+        launcher.stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return launcher.run()

@@ -1,0 +1,118 @@
+"""What every service process shares: flags, logging, the bus, a liveliness token, clean shutdown.
+
+A service's ``__main__.py`` stays thin::
+
+    def main(argv=None) -> int:
+        parser = service_parser("sim", "The simulated workspace.")
+        add_dataclass_arguments(parser, SimConfig)
+        args = parser.parse_args(argv)
+        config = dataclass_from_args(SimConfig, args)    # bad values fail here, before work
+        with ServiceRuntime.from_args("sim", args) as rt:
+            node = SimNode(config)
+            rt.bus.serve(...)
+            rt.wait()
+        return 0
+
+SIGINT and SIGTERM set :attr:`ServiceRuntime.stop`; leaving the ``with`` block closes
+every subscription, queryable, token and the session, so nothing is left hanging.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from types import FrameType
+from typing import Any
+
+from common import keys
+from common.bus import Bus, BusConfig
+
+LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname).1s %(name)s: %(message)s"
+
+
+def setup_logging(level: str | None = None) -> None:
+    logging.basicConfig(
+        level=(level or os.environ.get("VEG_LOG", "INFO")).upper(),
+        format=LOG_FORMAT,
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def default_instance() -> str:
+    host = socket.gethostname().split(".")[0].lower() or "host"
+    clean = "".join(c if c.isalnum() or c in "-_" else "-" for c in host).strip("-_") or "host"
+    return f"{clean}-{os.getpid()}"
+
+
+def service_parser(name: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"veg {name}", description=description)
+    parser.add_argument("--rig", default=os.environ.get("VEG_RIG", "robot"), help="workspace: demo or robot (default: robot, or VEG_RIG)")
+    parser.add_argument("--instance", default=None, help="instance name for liveliness (default: <host>-<pid>)")
+    parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default: INFO, or VEG_LOG)")
+    BusConfig.add_arguments(parser)
+    return parser
+
+
+def parse_service_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse and check the common flags; any error exits with status 2 before work starts."""
+    args = parser.parse_args(argv)
+    try:
+        keys.check_rig(args.rig)
+        if args.instance is not None:
+            keys.alive(args.rig, "x", args.instance)
+        args.bus_config = BusConfig.from_args(args)
+    except ValueError as e:
+        parser.error(str(e))
+    return args
+
+
+class ServiceRuntime:
+    """The running process of one service."""
+
+    def __init__(self, service: str, rig: str, bus_config: BusConfig, instance: str | None = None):
+        self.service, self.rig = service, rig
+        self.instance = instance or default_instance()
+        self.bus = Bus(bus_config)
+        self.stop = threading.Event()
+        self.log = logging.getLogger(f"veg.{service}")
+        self._previous: dict[int, Any] = {}
+
+    @classmethod
+    def from_args(cls, service: str, args: argparse.Namespace) -> "ServiceRuntime":
+        setup_logging(args.log_level)
+        return cls(service, args.rig, args.bus_config, args.instance)
+
+    def __enter__(self) -> "ServiceRuntime":
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        self.bus.open()
+        self.bus.declare_alive(self.rig, self.service, self.instance)
+        self.log.info("up: rig=%s instance=%s bus=%s", self.rig, self.instance, self.bus.config.mode)
+        return self
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self.log.info("%s: stopping", signal.Signals(signum).name)
+        self.stop.set()
+
+    def wait(self, stats_every: float = 0.0, stats: Any = None) -> None:
+        """Block until SIGINT/SIGTERM (or :attr:`stop` is set); log ``stats()`` now and then."""
+        last = time.monotonic()
+        while not self.stop.wait(0.2):
+            if stats_every and stats is not None and time.monotonic() - last > stats_every:
+                last = time.monotonic()
+                self.log.info("%s", stats())
+
+    def __exit__(self, *exc: Any) -> None:
+        self.bus.close()
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self.log.info("down")

@@ -1,0 +1,105 @@
+"""The bus between real processes on loopback."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common import keys, messages as m
+from common.bus import Bus, BusConfig, RemoteError, RpcTimeout
+from tests.conftest import wait_for
+
+KEY = keys.camera_rgbd("robot", "front")
+
+
+def test_frames_between_processes(bus, procs):
+    got = []
+    bus.subscribe(KEY, m.RGBDFrame, got.append, mode="reliable")
+    p = procs.start("-m", "tests.helpers.publish_frames", KEY, "50")
+    assert p.wait(timeout=60) == 0, p.stdout.read()
+    assert wait_for(lambda: len(got) == 50)
+    assert [int(f.depth.data[0, 0]) for f in got] == list(range(50))
+    assert [f.header.seq for f in got] == list(range(50))
+
+
+def test_garbage_is_counted_and_dropped_and_the_stream_goes_on(bus, procs):
+    got = []
+    sub = bus.subscribe(KEY, m.RGBDFrame, got.append, mode="reliable")
+    p = procs.start("-m", "tests.helpers.publish_frames", KEY, "20", "10")
+    assert p.wait(timeout=60) == 0
+    assert wait_for(lambda: len(got) == 20)
+    assert sub.stats.malformed == 1 and sub.stats.delivered == 20
+
+
+def test_latest_mode_keeps_only_the_newest(bus):
+    seen, release = [], threading.Event()
+
+    def slow(msg):
+        release.wait(5)
+        seen.append(msg.t)
+
+    sub = bus.subscribe("veg/robot/x/state", m.RobotState, slow, mode="latest")
+    pub = bus.publisher("veg/robot/x/state", m.RobotState)
+    pub.wait_matched(5)
+    pub.publish(m.RobotState(t=0))
+    wait_for(lambda: sub.stats.received == 1)
+    for t in range(1, 10):
+        pub.publish(m.RobotState(t=t))
+    wait_for(lambda: sub.stats.received == 10)
+    release.set()
+    assert wait_for(lambda: seen and seen[-1] == 9)
+    assert seen == [0, 9] and sub.stats.overwritten == 8
+
+
+def test_handler_errors_do_not_stop_the_subscription(bus):
+    got = []
+
+    def handler(msg):
+        if msg.t == 1:
+            raise RuntimeError("boom")
+        got.append(msg.t)
+
+    sub = bus.subscribe("veg/robot/x/state", m.RobotState, handler, mode="reliable")
+    pub = bus.publisher("veg/robot/x/state", m.RobotState, reliable=True)
+    pub.wait_matched(5)
+    for t in range(3):
+        pub.publish(m.RobotState(t=t))
+    assert wait_for(lambda: got == [0, 2])
+    assert sub.stats.handler_errors == 1
+
+
+def test_rpc_reply_error_and_timeout(bus_port):
+    with Bus(BusConfig(port=bus_port)) as server, Bus(BusConfig(port=bus_port)) as client:
+        def reset(req):
+            if req.task == "nope":
+                raise ValueError("unknown task 'nope'")
+            return m.RobotState(t=req.seed)
+
+        server.serve(keys.rpc("robot", "sim", "reset"), m.ResetRequest, reset)
+        time.sleep(0.3)
+        assert client.call(keys.rpc("robot", "sim", "reset"), m.ResetRequest(seed=5), m.RobotState).t == 5
+        with pytest.raises(RemoteError) as e:
+            client.call(keys.rpc("robot", "sim", "reset"), m.ResetRequest(task="nope"), m.RobotState)
+        assert e.value.kind == "ValueError" and "nope" in e.value.text
+        with pytest.raises(RemoteError, match="DecodeError"):
+            client.call(keys.rpc("robot", "sim", "reset"), m.Action(), m.RobotState)
+        with pytest.raises(RpcTimeout, match="veg list"):
+            client.call(keys.rpc("robot", "nobody", "reset"), m.ResetRequest(), m.RobotState, timeout=0.5)
+
+
+@pytest.mark.parametrize(
+    "kw,text",
+    [({"mode": "router"}, "mode"), ({"connect": ("127.0.0.1:7447",)}, "endpoint"), ({"port": 0}, "port"), ({"config_file": "/nonexistent.json5"}, "does not exist")],
+)
+def test_bad_bus_config_is_named(kw, text):
+    with pytest.raises(ValueError, match=text):
+        BusConfig(**kw)
+
+
+def test_bus_config_from_env():
+    c = BusConfig.from_env({"VEG_BUS_MODE": "client", "VEG_BUS_CONNECT": "tcp/10.1.2.3:7447, tcp/10.1.2.4:7447", "VEG_BUS_PORT": "7600"})
+    assert c.mode == "client" and c.connect == ("tcp/10.1.2.3:7447", "tcp/10.1.2.4:7447") and c.port == 7600
+    assert BusConfig.from_env(c.to_env()) == c
+    with pytest.raises(ValueError, match="VEG_BUS_PORT"):
+        BusConfig.from_env({"VEG_BUS_PORT": "x"})

@@ -1,0 +1,91 @@
+import msgpack
+import numpy as np
+import pytest
+
+from common import messages as m
+from tests.helpers.publish_frames import frame
+
+
+def roundtrip(msg):
+    return m.decode(m.encode(msg), type(msg), key="veg/robot/x/y")
+
+
+def test_rgbd_roundtrip_is_exact_and_zero_copy_views():
+    f = frame(7, 640, 480)
+    g = roundtrip(f)
+    assert g.header == f.header
+    assert np.array_equal(g.color.data, f.color.data) and g.color.data.dtype == np.uint8
+    assert np.array_equal(g.depth.data, f.depth.data) and g.depth.data.dtype == np.uint16
+    assert np.array_equal(g.calibration.K, f.calibration.K)
+    assert not g.color.data.flags.writeable  # a view on the received bytes, not a copy
+
+
+def test_arrays_are_binary_not_lists():
+    raw = msgpack.unpackb(m.encode(frame(1)))
+    data = raw["fields"]["color"]["data"]
+    assert set(data) == {"dtype", "shape", "data"} and isinstance(data["data"], bytes)
+    assert raw["schema"] == "veg.RGBDFrame" and raw["version"] == 1
+
+
+def test_encoding_carries_schema():
+    assert m.RGBDFrame.encoding() == "application/msgpack;veg.RGBDFrame/1"
+    assert m.schema_of_encoding(m.RGBDFrame.encoding()) == ("veg.RGBDFrame", 1)
+    assert m.schema_of_encoding("text/plain") is None
+
+
+def test_decode_without_class_uses_registry():
+    msg = m.RobotState(t=3, joint_positions=np.arange(7.0))
+    assert isinstance(m.decode(m.encode(msg)), m.RobotState)
+
+
+def _tamper(msg, path, value):
+    raw = msgpack.unpackb(m.encode(msg))
+    node = raw
+    for p in path[:-1]:
+        node = node[p]
+    node[path[-1]] = value
+    return msgpack.packb(raw)
+
+
+@pytest.mark.parametrize(
+    "path,value,field,text",
+    [
+        (("fields", "depth", "data", "dtype"), "<f4", "depth.data", "bytes"),
+        (("fields", "calibration", "K", "shape"), [9], "calibration.K", "shape"),
+        (("fields", "depth_scale"), "x", "depth_scale", "number"),
+        (("fields", "color", "encoding"), "yuv", "color", "encoding"),
+        (("header", "seq"), "one", "header.seq", "int"),
+    ],
+)
+def test_strict_decoding_names_key_schema_and_field(path, value, field, text):
+    with pytest.raises(m.DecodeError) as e:
+        m.decode(_tamper(frame(1), path, value), m.RGBDFrame, key="veg/robot/camera/front/rgbd")
+    assert e.value.field == field and e.value.schema == "veg.RGBDFrame" and e.value.key == "veg/robot/camera/front/rgbd"
+    assert text in str(e.value) and "veg/robot/camera/front/rgbd" in str(e.value)
+
+
+def test_wrong_schema_version_and_garbage():
+    with pytest.raises(m.DecodeError, match="expected 'veg.RGBDFrame'"):
+        m.decode(m.encode(m.Action()), m.RGBDFrame)
+    with pytest.raises(m.DecodeError, match="version"):
+        m.decode(_tamper(m.Action(), ("version",), 9), m.Action)
+    with pytest.raises(m.DecodeError, match="not msgpack"):
+        m.decode(b"\xc1\xc1", m.Action)
+    with pytest.raises(m.DecodeError, match="unknown field"):
+        m.decode(_tamper(m.Action(), ("fields", "extra"), 1), m.Action)
+    with pytest.raises(m.DecodeError, match="missing field"):
+        raw = msgpack.unpackb(m.encode(m.Action()))
+        del raw["fields"]["u"]
+        m.decode(msgpack.packb(raw), m.Action)
+
+
+def test_cross_field_validation():
+    f = frame(1, 64, 48)
+    f.depth = m.RawImage.of(np.zeros((10, 10), np.uint16), "16UC1")
+    with pytest.raises(m.DecodeError, match="depth is 10x10"):
+        m.decode(m.encode(f), m.RGBDFrame)
+
+
+def test_image_construction_checks_encoding():
+    with pytest.raises(ValueError, match="needs uint8"):
+        m.RawImage.of(np.zeros((4, 4), np.uint16), "rgb8")

@@ -1,0 +1,84 @@
+"""Shared fixtures: every test gets its own loopback bus port, so tests never hear each other."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from common.bus import Bus, BusConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def bus_port(monkeypatch: pytest.MonkeyPatch) -> int:
+    port = free_port()
+    monkeypatch.setenv("VEG_BUS_PORT", str(port))
+    monkeypatch.setenv("VEG_BUS_MODE", "peer")
+    return port
+
+
+@pytest.fixture
+def bus(bus_port: int) -> Iterator[Bus]:
+    with Bus(BusConfig(port=bus_port)) as b:
+        yield b
+
+
+class Procs:
+    """Child processes of a test; all are killed at the end."""
+
+    def __init__(self, port: int):
+        self.port = port
+        self.procs: list[subprocess.Popen] = []
+
+    def env(self) -> dict[str, str]:
+        return {**os.environ, "VEG_BUS_PORT": str(self.port), "VEG_BUS_MODE": "peer", "PYTHONUNBUFFERED": "1"}
+
+    def start(self, *args: str, **kw) -> subprocess.Popen:
+        p = subprocess.Popen([sys.executable, *args], env=self.env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+        self.procs.append(p)
+        return p
+
+    def veg(self, *args: str, **kw) -> subprocess.Popen:
+        return self.start("-m", "common.cli", *args, **kw)
+
+    def run_veg(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "common.cli", *args], env=self.env(), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+            if p.stdout:
+                p.stdout.close()
+
+
+@pytest.fixture
+def procs(bus_port: int) -> Iterator[Procs]:
+    p = Procs(bus_port)
+    yield p
+    p.close()
+
+
+def wait_for(cond: Callable[[], bool], timeout: float = 10.0, every: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(every)
+    return cond()

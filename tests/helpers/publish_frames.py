@@ -1,0 +1,39 @@
+"""A separate process that publishes N RGB-D frames (numbered in their pixels) on a key."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from common.bus import Bus, BusConfig
+from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
+
+
+def frame(i: int, w: int = 64, h: int = 48) -> RGBDFrame:
+    color = np.full((h, w, 3), i % 256, np.uint8)
+    depth = np.full((h, w), i, np.uint16)
+    return RGBDFrame(header=Header.now("front"), color=RawImage.of(color, "rgb8"), depth=RawImage.of(depth, "16UC1"),
+                     calibration=CameraCalibration.pinhole(np.array([[50.0, 0, w / 2], [0, 50.0, h / 2], [0, 0, 1]]), w, h))
+
+
+def main() -> None:
+    key, n = sys.argv[1], int(sys.argv[2])
+    garbage_at = int(sys.argv[3]) if len(sys.argv) > 3 else -1
+    with Bus(BusConfig.from_env()) as bus:
+        pub = bus.publisher(key, RGBDFrame, reliable=True)
+        if not pub.wait_matched(20.0):
+            sys.exit("no subscriber")
+        time.sleep(0.2)
+        for i in range(n):
+            if i == garbage_at:
+                bus.session.put(key, b"\x93not a veg message", encoding=RGBDFrame.encoding())
+            pub.publish(frame(i))
+            time.sleep(0.005)
+        time.sleep(0.5)
+    print("published", n, flush=True)
+
+
+if __name__ == "__main__":
+    main()
