@@ -1,0 +1,73 @@
+"""``veg record`` and ``veg replay``: thin wiring of services/recorder/node.py to the bus."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from common.config import add_dataclass_arguments, dataclass_from_args
+from common.service import ServiceRuntime, parse_service_args, service_parser
+from services.recorder.config import RecorderConfig, ReplayConfig
+from services.recorder.node import Player, RecorderNode
+
+
+def record_main(argv: list[str] | None = None) -> int:
+    parser = service_parser("record", "Record veg/<rig>/** to an MCAP file until Ctrl-C.")
+    add_dataclass_arguments(parser, RecorderConfig)
+    parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: run until Ctrl-C)")
+    args = parse_service_args(parser, argv)
+    try:
+        config = dataclass_from_args(RecorderConfig, args)
+    except ValueError as e:
+        parser.error(str(e))
+    if args.duration < 0:
+        parser.error(f"--duration {args.duration}: must not be negative")
+    with ServiceRuntime.from_args("recorder", args) as rt:
+        node = RecorderNode(config, {"veg.command": {"argv": json.dumps(sys.argv)}})
+        subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue) for p in node.patterns()]
+
+        def stats() -> dict:
+            s = node.stats()
+            s["dropped"] = sum(x.stats.dropped for x in subs)
+            return s
+
+        if args.duration:
+            rt.stop.wait(args.duration)
+        else:
+            rt.wait(stats_every=5.0, stats=stats)
+        for sub in subs:
+            sub.drain(timeout=10.0)
+            sub.close()
+        final = stats()
+        node.close()
+        rt.log.info("wrote %s: %s", config.out, final)
+        if final["dropped"]:
+            rt.log.warning("%d messages were dropped: the writer could not keep up (raise --queue or use --compression none)", final["dropped"])
+    return 0
+
+
+def replay_main(argv: list[str] | None = None) -> int:
+    parser = service_parser("replay", "Republish a recording on its original keys (or on another rig).")
+    parser.add_argument("file", help="MCAP file to replay")
+    add_dataclass_arguments(parser, ReplayConfig, skip=("file",))
+    args = parse_service_args(parser, argv)
+    try:
+        config = dataclass_from_args(ReplayConfig, args)
+        player = Player(config)
+    except ValueError as e:
+        parser.error(str(e))
+    with ServiceRuntime.from_args("replay", args) as rt:
+        pubs = {}
+        for key in player.keys():
+            pubs[key] = rt.bus.publisher(key, None, reliable=config.fast)
+        if pubs and config.wait_s:
+            first = next(iter(pubs.values()))
+            if not first.wait_matched(config.wait_s):
+                rt.log.info("no subscriber yet on %s; replaying anyway", first.key)
+        stats = player.run(lambda key, payload, enc: pubs[key].put_raw(payload, enc), rt.stop)
+        rt.log.info("replayed %d messages (%d loop%s)", stats.messages, stats.loops, "" if stats.loops == 1 else "s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(record_main())

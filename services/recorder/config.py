@@ -1,0 +1,52 @@
+"""Settings of the recorder and of replay."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common import keys
+from common.record import COMPRESSIONS
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    out: str = field(default="veg.mcap", metadata={"help": "MCAP file to write"})
+    rigs: tuple[str, ...] = field(default=("demo", "robot"), metadata={"help": "rigs to record (veg/<rig>/**)"})
+    compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
+    chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
+    queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})
+
+    def __post_init__(self) -> None:
+        if not self.out.endswith(".mcap"):
+            raise ValueError(f"out {self.out!r}: the recording's name must end in .mcap")
+        if not self.rigs:
+            raise ValueError("rigs: name at least one rig to record")
+        for rig in self.rigs:
+            keys.check_rig(rig)
+        if self.compression not in COMPRESSIONS:
+            raise ValueError(f"compression {self.compression!r}: expected one of {', '.join(COMPRESSIONS)}")
+        if self.chunk_size < 1024:
+            raise ValueError(f"chunk_size {self.chunk_size}: at least 1024 bytes")
+        if self.queue < 1:
+            raise ValueError(f"queue {self.queue}: at least 1")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    file: str = field(default="", metadata={"help": "MCAP file to replay"})
+    rate: float = field(default=1.0, metadata={"help": "speed multiplier on the recorded log times"})
+    fast: bool = field(default=False, metadata={"help": "ignore the recorded timing: as fast as the subscribers take it"})
+    topics: tuple[str, ...] = field(default=(), metadata={"help": "replay only these keys (Zenoh key expressions)"})
+    loop: bool = field(default=False, metadata={"help": "start again at the end"})
+    rig: str | None = field(default=None, metadata={"help": "republish on this rig instead (veg/robot/... -> veg/<rig>/...)"})
+    wait_s: float = field(default=2.0, metadata={"help": "seconds to wait for a subscriber before the first message"})
+
+    def __post_init__(self) -> None:
+        if not self.file:
+            raise ValueError("file: name the MCAP file to replay")
+        if not self.rate > 0:
+            raise ValueError(f"rate {self.rate}: must be positive")
+        if self.rig is not None:
+            keys.check_rig(self.rig)
+        if self.wait_s < 0:
+            raise ValueError(f"wait_s {self.wait_s}: must not be negative")
