@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse_service_args, service_parser
@@ -47,12 +48,13 @@ def record_main(argv: list[str] | None = None) -> int:
 
 
 def replay_main(argv: list[str] | None = None) -> int:
-    parser = service_parser("replay", "Republish a recording on its original keys (or on another rig).")
+    parser = service_parser("replay", "Republish a recording on its original keys, or with --rig R on rig R (veg/robot/... -> veg/R/...).")
     parser.add_argument("file", help="MCAP file to replay")
-    add_dataclass_arguments(parser, ReplayConfig, skip=("file",))
-    args = parse_service_args(parser, argv)
+    add_dataclass_arguments(parser, ReplayConfig, skip=("file", "rig"))
+    args = parse_service_args(parser, sys.argv[1:] if argv is None else argv)
+    explicit_rig = any(a == "--rig" or a.startswith("--rig=") for a in (sys.argv[1:] if argv is None else argv))
     try:
-        config = dataclass_from_args(ReplayConfig, args)
+        config = dataclass_from_args(ReplayConfig, args, rig=args.rig if explicit_rig else None)
         player = Player(config)
     except ValueError as e:
         parser.error(str(e))
@@ -65,6 +67,7 @@ def replay_main(argv: list[str] | None = None) -> int:
             if not first.wait_matched(config.wait_s):
                 rt.log.info("no subscriber yet on %s; replaying anyway", first.key)
         stats = player.run(lambda key, payload, enc: pubs[key].put_raw(payload, enc), rt.stop)
+        time.sleep(0.3)  # let the last messages leave before the session closes
         rt.log.info("replayed %d messages (%d loop%s)", stats.messages, stats.loops, "" if stats.loops == 1 else "s")
     return 0
 

@@ -8,7 +8,8 @@ import time
 import numpy as np
 
 from common.bus import Bus, BusConfig
-from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
+from common import keys
+from common.messages import CameraCalibration, Header, RawImage, RGBDFrame, RobotState
 
 
 def frame(i: int, w: int = 64, h: int = 48) -> RGBDFrame:
@@ -21,8 +22,10 @@ def frame(i: int, w: int = 64, h: int = 48) -> RGBDFrame:
 def main() -> None:
     key, n = sys.argv[1], int(sys.argv[2])
     garbage_at = int(sys.argv[3]) if len(sys.argv) > 3 else -1
+    mixed = len(sys.argv) > 4 and sys.argv[4] == "mixed"  # also robot states on a second key
     with Bus(BusConfig.from_env()) as bus:
         pub = bus.publisher(key, RGBDFrame, reliable=True)
+        state = bus.publisher(keys.sim_robot_state("robot"), RobotState, reliable=True)
         if not pub.wait_matched(20.0):
             sys.exit("no subscriber")
         time.sleep(0.2)
@@ -30,6 +33,8 @@ def main() -> None:
             if i == garbage_at:
                 bus.session.put(key, b"\x93not a veg message", encoding=RGBDFrame.encoding())
             pub.publish(frame(i))
+            if mixed:
+                state.publish(RobotState(header=Header.now("table"), t=i))
             time.sleep(0.005)
         time.sleep(0.5)
     print("published", n, flush=True)

@@ -1,0 +1,97 @@
+"""The veg command between real processes: list, liveliness, info, echo, launcher."""
+
+import json
+import signal
+import sys
+import time
+
+from common import keys
+from tests.conftest import wait_for
+
+
+def live(procs):
+    r = procs.run_veg("list", "--json")
+    assert r.returncode == 0, r.stderr
+    return [(t["service"], t["instance"]) for t in json.loads(r.stdout)]
+
+
+def test_killed_service_disappears_from_list(procs, tmp_path):
+    rec = procs.veg("record", "--out", str(tmp_path / "a.mcap"), "--instance", "rec-1")
+    assert wait_for(lambda: ("recorder", "rec-1") in live(procs), timeout=30)
+    rec.kill()
+    rec.wait(timeout=10)
+    assert wait_for(lambda: ("recorder", "rec-1") not in live(procs), timeout=30)
+
+
+def test_help_and_unknown_command(procs):
+    r = procs.run_veg("--help")
+    assert r.returncode == 0 and "record" in r.stdout and "replay" in r.stdout
+    r = procs.run_veg("fly")
+    assert r.returncode == 2 and "unknown command 'fly'" in r.stderr
+    for cmd in ("record", "replay", "info", "echo", "hz", "list", "up"):
+        r = procs.run_veg(cmd, "--help")
+        assert r.returncode == 0 and "usage: veg" in r.stdout, cmd
+
+
+def test_bad_bus_flags_fail_before_work(procs):
+    r = procs.run_veg("list", "--connect", "127.0.0.1:7447")
+    assert r.returncode == 2 and "bad endpoint" in r.stderr
+    r = procs.run_veg("list", "--rig", "Robot")
+    assert r.returncode == 2 and "bad rig" in r.stderr
+
+
+def test_info_and_echo(procs, tmp_path):
+    key = keys.camera_rgbd("robot", "front")
+    echo = procs.veg("echo", key, "-n", "3")
+    time.sleep(1.0)
+    rec = procs.veg("record", "--out", str(tmp_path / "a.mcap"))
+    pub = procs.start("-m", "tests.helpers.publish_frames", key, "12")
+    assert pub.wait(timeout=60) == 0
+    out, _ = echo.communicate(timeout=30)
+    assert out.count("veg.RGBDFrame") == 3 and "depth=<width=64 height=48 encoding='16UC1'" in out
+    rec.send_signal(signal.SIGINT)
+    rec.wait(timeout=30)
+    r = procs.run_veg("info", str(tmp_path / "a.mcap"), "--json")
+    info = json.loads(r.stdout)
+    assert info["messages"] == 12 and info["channels"][0]["schema"] == "veg.RGBDFrame" and info["complete"]
+    assert "veg.recorder" in info["metadata"]
+    r = procs.run_veg("info", str(tmp_path / "a.mcap"))
+    assert "veg/robot/camera/front/rgbd" in r.stdout and "veg.RGBDFrame" in r.stdout
+
+
+def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
+    marker = tmp_path / "runs"
+    # A "service" that crashes on its first two runs: the launcher must restart it.
+    crash = f"import pathlib,sys,time; p=pathlib.Path({str(marker)!r}); n=int(p.read_text() if p.exists() else 0)+1; p.write_text(str(n)); print('run', n, flush=True); sys.exit(3) if n<3 else time.sleep(60)"
+    from common import launcher
+
+    children = launcher.build_children(["recorder"], {"recorder": ["--out", str(tmp_path / "up.mcap")]}, launcher.BusConfig(port=procs.port))
+    children.append(launcher.Child("crashy", [sys.executable, "-c", crash], procs.env()))
+    import io
+
+    out = io.StringIO()
+    up = launcher.Launcher(children, max_restarts=5, out=out)
+    import threading
+
+    t = threading.Thread(target=up.run)
+    t.start()
+    assert wait_for(lambda: "crashy | run 3" in out.getvalue(), timeout=30)
+    assert wait_for(lambda: "recorder | " in out.getvalue() and "veg.recorder: up" in out.getvalue(), timeout=30)
+    up.stop.set()
+    t.join(timeout=30)
+    text = out.getvalue()
+    assert text.count("crashed (status 3)") == 2
+    assert "veg.recorder: down" in text
+    assert all(c.proc.poll() is not None for c in children)
+
+
+def test_up_rejects_unknown_and_planned_services(procs):
+    r = procs.run_veg("up", "teleporter")
+    assert r.returncode == 2 and "unknown service 'teleporter'" in r.stderr
+    r = procs.run_veg("up", "graph")
+    assert r.returncode == 2 and "not built yet" in r.stderr
+
+
+def test_up_stops_all_when_a_service_rejects_its_flags(procs):
+    r = procs.run_veg("up", "recorder", "--args", "recorder=--compression brotli", timeout=60)
+    assert r.returncode == 1 and "rejected its flags" in r.stdout

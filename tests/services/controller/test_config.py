@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from common.tasks import TASKS
+from services.controller.config import ControllerConfig, PI2Config, PriorConfig
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_for_task_reads_the_task_settings(name):
+    task = TASKS[name]
+    cfg = ControllerConfig.for_task(name)
+    assert cfg.task == name
+    assert cfg.rollouts == task.rollouts_per_update
+    assert cfg.episode_length == task.episode_length
+    assert cfg.init_var == tuple(task.controller_gains)
+    assert np.all(cfg.policy_init_var() > 0)
+    assert cfg.kl_bounds().shape == (task.episode_length,)
+    assert cfg.min_step_mult < cfg.max_step_mult
+
+
+def test_for_task_overrides_and_unknowns():
+    cfg = ControllerConfig.for_task("pour", algorithm="lqr", seed=3)
+    assert (cfg.algorithm, cfg.seed, cfg.episode_length, cfg.rollouts) == ("lqr", 3, 20, 10)
+    with pytest.raises(ValueError, match="unknown ControllerConfig field"):
+        ControllerConfig.for_task("pour", kl_stepp=1.0)
+    with pytest.raises(ValueError, match="unknown task"):
+        ControllerConfig.for_task("juggle")
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(algorithm="ilqg"), "algorithm"),
+        (dict(rollouts=1), "rollouts"),
+        (dict(iterations=-1), "iterations"),
+        (dict(episode_length=1.5), "episode_length"),
+        (dict(kl_step=0.0), "kl_step"),
+        (dict(kl_step_final=-1.0), "kl_step_final"),
+        (dict(min_step_mult=10.0, max_step_mult=0.01), "min_step_mult"),
+        (dict(min_mult=6.0), "min_mult"),
+        (dict(init_var=(0.1, -0.1)), "init_var"),
+        (dict(init_var=()), "init_var"),
+        (dict(min_eta=1e17), "min_eta"),
+        (dict(kl_tolerance=1.5), "kl_tolerance"),
+        (dict(res_ratio_inc=0.5, res_ratio_dec=0.2), "res_ratio_inc"),
+        (dict(prior="big"), "prior"),
+    ],
+)
+def test_validation_names_the_bad_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        ControllerConfig(**kwargs)
+
+
+def test_swapped_step_mults_are_called_out():
+    with pytest.raises(ValueError, match="swapped"):
+        ControllerConfig(min_step_mult=10.0, max_step_mult=0.01)
+
+
+@pytest.mark.parametrize(
+    "cls, kwargs, field",
+    [
+        (PriorConfig, dict(max_clusters=1), "prior.max_clusters"),
+        (PriorConfig, dict(min_samples_per_cluster=0), "prior.min_samples_per_cluster"),
+        (PriorConfig, dict(strength=-1.0), "prior.strength"),
+        (PI2Config, dict(kl_threshold=0.0), "pi2.kl_threshold"),
+        (PI2Config, dict(min_temperature=-1.0), "pi2.min_temperature"),
+        (PI2Config, dict(covariance_damping=float("nan")), "pi2.covariance_damping"),
+    ],
+)
+def test_nested_validation(cls, kwargs, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        cls(**kwargs)

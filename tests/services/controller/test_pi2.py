@@ -1,0 +1,41 @@
+import numpy as np
+
+from services.controller.pi2 import cost_to_go, pi2_update, solve_temperatures
+
+
+def _weight_kl(ctg, eta):
+    z = -(ctg - ctg.min(0)) / eta
+    w = np.exp(z - z.max(0))
+    w /= w.sum(0)
+    return np.sum(w * np.log(np.maximum(w * ctg.shape[0], 1e-300)), axis=0)
+
+
+def test_cost_to_go():
+    c = np.array([[1.0, 2.0, 3.0]])
+    np.testing.assert_allclose(cost_to_go(c), [[6.0, 5.0, 3.0]])
+
+
+def test_temperatures_meet_the_kl_threshold():
+    rng = np.random.default_rng(0)
+    ctg = cost_to_go(rng.exponential(size=(20, 8)) * np.linspace(1, 100, 8))
+    eps = 0.5
+    eta = solve_temperatures(ctg, eps, 1e-6)
+    # Stationarity of the REPS dual: KL(weights || uniform) equals the threshold.
+    np.testing.assert_allclose(_weight_kl(ctg, eta), eps, rtol=2e-2)
+    # The temperature scales with the cost (the dual is homogeneous).
+    np.testing.assert_allclose(solve_temperatures(10 * ctg, eps, 1e-6), 10 * eta, rtol=1e-3)
+
+
+def test_pi2_moves_the_mean_towards_cheap_samples():
+    rng = np.random.default_rng(1)
+    N, T, dU = 64, 5, 2
+    samples = rng.standard_normal((N, T, dU))
+    costs = np.zeros((N, T))
+    costs[:, -1] = np.sum((samples[:, -1] - 1.0) ** 2, axis=1)  # best near u = 1 at the last step
+    cov_old = np.repeat(np.eye(dU)[None], T, 0)
+    mean, cov, eta = pi2_update(samples, costs, cov_old, kl_threshold=1.0, covariance_damping=0.0)
+    assert np.all(mean[-1] > 0.3)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    _, cov_d, _ = pi2_update(samples, costs, cov_old, kl_threshold=1.0, covariance_damping=2.0)
+    # Damped: a scalar multiple of the old covariance.
+    np.testing.assert_allclose(cov_d / cov_d[:, :1, :1], cov_old, atol=1e-12)
