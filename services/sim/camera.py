@@ -1,0 +1,117 @@
+"""Pinhole RGB-D cameras in the table frame, rendered with pybullet.
+
+Conventions: intrinsics ``K`` (3x3) map camera coordinates to pixels with pixel centres
+at integer coordinates; extrinsics ``T_table_camera`` (4x4) is the camera's pose in
+the table frame in the OpenCV convention (x right, y down, z forward). Depth is the
+z coordinate in the camera frame (metres, float32), linearised from the z-buffer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from services.sim.config import CameraPose, Lighting
+
+# OpenCV camera axes -> OpenGL camera axes (y and z flip).
+_CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One rendered view."""
+
+    camera: str
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) float32, metres along the optical axis
+    K: np.ndarray  # (3, 3) float64
+    T_table_camera: np.ndarray  # (4, 4) float64
+    segmentation: np.ndarray | None = None  # (H, W) int32 body ids (-1: none)
+
+
+def intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
+    """K for a symmetric frustum with vertical field of view ``fov_deg``."""
+    f = (height / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """T_table_camera (OpenCV axes) of a camera at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, dtype=float)
+    z = np.asarray(target, dtype=float) - eye
+    z /= np.linalg.norm(z)
+    up = np.asarray(up, dtype=float)
+    if abs(float(z @ up)) > 0.999:  # looking straight along up: pick another up vector
+        up = np.array([1.0, 0.0, 0.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+def view_matrix(T_table_camera: np.ndarray) -> list[float]:
+    """pybullet's (column-major) view matrix for a camera pose in OpenCV axes."""
+    V = _CV_TO_GL @ np.linalg.inv(T_table_camera)
+    return V.T.reshape(-1).tolist()
+
+
+def projection_matrix(width: int, height: int, fov_deg: float, near: float, far: float) -> list[float]:
+    return list(p.computeProjectionMatrixFOV(fov_deg, width / height, near, far))
+
+
+def linearize_depth(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
+    """OpenGL z-buffer in [0, 1] -> metric depth along the optical axis (float32)."""
+    zbuf = np.asarray(zbuf, dtype=np.float64)
+    return (far * near / (far - (far - near) * zbuf)).astype(np.float32)
+
+
+def project(K: np.ndarray, T_table_camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Table-frame points (N,3) -> pixel coordinates (N,2) and depths (N,)."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    T_cam_table = np.linalg.inv(T_table_camera)
+    pc = pts @ T_cam_table[:3, :3].T + T_cam_table[:3, 3]
+    uv = pc @ K.T
+    return uv[:, :2] / uv[:, 2:3], pc[:, 2]
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A camera with a fixed or per-frame pose."""
+
+    name: str
+    fov_deg: float
+    near: float
+    far: float
+    T_table_camera: np.ndarray  # fixed pose, or the latest pose for wrist cameras
+
+    @classmethod
+    def from_pose(cls, name: str, pose: CameraPose) -> "CameraSpec":
+        return cls(name, pose.fov_deg, pose.near, pose.far, look_at(pose.eye, pose.target))
+
+
+def render(bc, spec: CameraSpec, width: int, height: int, lighting: Lighting, renderer: int,
+           segmentation: bool = False) -> Frame:
+    """Render ``spec`` with the client ``bc`` (TinyRenderer or hardware OpenGL)."""
+    view = view_matrix(spec.T_table_camera)
+    proj = projection_matrix(width, height, spec.fov_deg, spec.near, spec.far)
+    flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+    _, _, rgba, zbuf, seg = bc.getCameraImage(
+        width, height, view, proj,
+        lightDirection=list(lighting.direction), lightColor=list(lighting.color),
+        lightAmbientCoeff=lighting.ambient, lightDiffuseCoeff=lighting.diffuse,
+        lightSpecularCoeff=lighting.specular, shadow=int(lighting.shadows),
+        renderer=renderer, flags=flags)
+    rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)
+    depth = linearize_depth(np.asarray(zbuf).reshape(height, width), spec.near, spec.far)
+    seg_img = None
+    if segmentation:
+        seg_img = np.asarray(seg, dtype=np.int32).reshape(height, width)
+        seg_img = np.where(seg_img >= 0, seg_img & ((1 << 24) - 1), -1).astype(np.int32)
+    K = intrinsics(width, height, spec.fov_deg)
+    return Frame(spec.name, np.ascontiguousarray(rgba[..., :3]), depth, K,
+                 spec.T_table_camera.copy(), seg_img)

@@ -1,0 +1,259 @@
+"""Configuration of the simulator: the engine settings and the scene variation.
+
+Two dataclasses:
+
+* :class:`SimConfig` - how the simulator runs (renderer, resolution, physics sub-steps).
+  Fixed for the life of a :class:`~services.sim.node.SimNode`.
+* :class:`SceneConfig` - what the scene looks like; passed at every ``reset`` so each
+  episode can vary (seeded start perturbation, clutter, object substitution, camera
+  poses, lighting, colours).
+
+Both parse from plain dicts (``from_dict``) and from ``key=value`` strings
+(``parse_overrides``), raising ``ValueError`` that names the offending field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence, TypeVar, get_type_hints
+
+RENDERERS = ("tiny", "egl")
+RIGS = ("robot", "demo")
+BLOCKS = ("octagon", "square")  # "square" is the paper's smaller, flatter orange block
+CANS = ("can", "tall_can")  # "tall_can": the novel container for pouring
+RESOLUTIONS = ((320, 240), (640, 480))
+
+
+def _check_vec(name: str, v: Sequence[float], n: int, lo: float = -math.inf, hi: float = math.inf) -> None:
+    if len(v) != n or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+        raise ValueError(f"{name} must be {n} finite numbers, got {v!r}")
+    if any(not lo <= x <= hi for x in v):
+        raise ValueError(f"{name} entries must be in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """A fixed camera looking from ``eye`` at ``target`` (table frame, metres)."""
+
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov_deg: float = 50.0  # vertical field of view
+    near: float = 0.05
+    far: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check_vec("eye", self.eye, 3)
+        _check_vec("target", self.target, 3)
+        if not 5.0 <= self.fov_deg <= 150.0:
+            raise ValueError(f"fov_deg must be in [5, 150], got {self.fov_deg}")
+        if not 0.0 < self.near < self.far:
+            raise ValueError(f"need 0 < near < far, got near={self.near}, far={self.far}")
+        d = [a - b for a, b in zip(self.target, self.eye)]
+        if math.hypot(*d) < 1e-6:
+            raise ValueError("camera eye and target coincide")
+
+
+# Camera poses in the table frame (origin on the table top at the workspace centre,
+# x pointing away from the robot, y to the robot's left, z up). The robot's base
+# sits at x = -0.55.
+FRONT_CAMERA = CameraPose(eye=(0.42, 0.0, 0.5), target=(-0.12, 0.0, 0.04), fov_deg=55.0)
+SIDE_CAMERA = CameraPose(eye=(0.0, -0.5, 0.4), target=(-0.02, 0.0, 0.03), fov_deg=55.0)
+DEMO_CAMERA = CameraPose(eye=(0.38, 0.14, 0.38), target=(-0.03, 0.0, 0.03), fov_deg=50.0)
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """TinyRenderer/EGL lighting parameters (see ``getCameraImage``)."""
+
+    direction: tuple[float, float, float] = (0.4, -0.3, 1.0)
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ambient: float = 0.6
+    diffuse: float = 0.45
+    specular: float = 0.05
+    shadows: bool = False
+
+    def __post_init__(self) -> None:
+        _check_vec("direction", self.direction, 3)
+        _check_vec("color", self.color, 3, lo=0.0, hi=1.0)
+        for name in ("ambient", "diffuse", "specular"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 2.0:
+                raise ValueError(f"lighting.{name} must be in [0, 2], got {v}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Engine settings of one simulator instance."""
+
+    renderer: str = "tiny"  # "tiny" (p.ER_TINY_RENDERER) or "egl" (hardware OpenGL via EGL)
+    width: int = 320
+    height: int = 240
+    substeps: int = 96  # physics sub-steps per 0.4 s control step (96 -> 240 Hz)
+    ik_every: int = 8  # re-solve IK on the interpolated target every this many sub-steps
+    solver_iterations: int = 50
+    gui: bool = False
+
+    def __post_init__(self) -> None:
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {self.renderer!r}")
+        if (self.width, self.height) not in RESOLUTIONS:
+            raise ValueError(f"width x height must be one of {RESOLUTIONS}, got {self.width}x{self.height}")
+        if not 8 <= self.substeps <= 2000:
+            raise ValueError(f"substeps must be in [8, 2000], got {self.substeps}")
+        if not 1 <= self.ik_every <= self.substeps:
+            raise ValueError(f"ik_every must be in [1, substeps], got {self.ik_every}")
+        if not 1 <= self.solver_iterations <= 1000:
+            raise ValueError(f"solver_iterations must be in [1, 1000], got {self.solver_iterations}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "SimConfig":
+        return _from_dict(cls, d)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Per-episode variation of the scene. All randomness derives from the reset seed."""
+
+    # Start perturbation: every object's xy and the end effector's xyz are displaced
+    # uniformly within a ball of this diameter (paper: 6 cm).
+    perturbation_diameter: float = 0.06
+    yaw_jitter: float = 0.0  # objects' start yaw jitter, +- radians (0: none)
+    clutter: int = 0  # number of distractor objects
+    block: str = "octagon"  # object substitution for pushing/stacking
+    can: str = "can"  # object substitution for pouring
+    n_spheres: int = 12  # the "liquid" in the can
+    robot_camera: CameraPose = FRONT_CAMERA
+    demo_camera: CameraPose = DEMO_CAMERA
+    side_camera: CameraPose = SIDE_CAMERA
+    lighting: Lighting = field(default_factory=Lighting)
+    table_color: tuple[float, float, float, float] = (0.62, 0.6, 0.58, 1.0)
+    background_color: tuple[float, float, float, float] = (0.3, 0.32, 0.36, 1.0)
+    demo_table_color: tuple[float, float, float, float] | None = None  # None: table_color
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.perturbation_diameter <= 0.2:
+            raise ValueError(f"perturbation_diameter must be in [0, 0.2] m, got {self.perturbation_diameter}")
+        if not 0.0 <= self.yaw_jitter <= math.pi:
+            raise ValueError(f"yaw_jitter must be in [0, pi], got {self.yaw_jitter}")
+        if not 0 <= self.clutter <= 12:
+            raise ValueError(f"clutter must be in [0, 12], got {self.clutter}")
+        if self.block not in BLOCKS:
+            raise ValueError(f"block must be one of {BLOCKS}, got {self.block!r}")
+        if self.can not in CANS:
+            raise ValueError(f"can must be one of {CANS}, got {self.can!r}")
+        if not 1 <= self.n_spheres <= 30:
+            raise ValueError(f"n_spheres must be in [1, 30], got {self.n_spheres}")
+        for name in ("table_color", "background_color"):
+            _check_vec(name, getattr(self, name), 4, lo=0.0, hi=1.0)
+        if self.demo_table_color is not None:
+            _check_vec("demo_table_color", self.demo_table_color, 4, lo=0.0, hi=1.0)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "SceneConfig":
+        """Build from a (possibly nested) dict; unknown or malformed fields raise ValueError."""
+        return _from_dict(cls, d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+T = TypeVar("T")
+
+
+def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    """``["clutter=3", "lighting.ambient=0.4", "robot_camera.eye=0.6,0,0.5"]`` -> nested dict.
+
+    Values are parsed as numbers, comma-separated tuples of numbers, booleans, or kept
+    as strings; the dataclass then validates them.
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ValueError(f"override {pair!r} is not of the form key=value")
+        key, raw = pair.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ValueError(f"override {pair!r} has an empty key")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {pair!r} conflicts with an earlier one")
+        node[parts[-1]] = _parse_scalar(raw.strip())
+    return out
+
+
+def _parse_scalar(raw: str) -> Any:
+    low = raw.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    if "," in raw:
+        return tuple(_parse_scalar(x.strip()) for x in raw.split(","))
+    for conv in (int, float):
+        try:
+            return conv(raw)
+        except ValueError:
+            pass
+    return raw
+
+
+def _from_dict(cls: type[T], d: Mapping[str, Any] | None, prefix: str = "") -> T:
+    if d is None:
+        return cls()
+    if isinstance(d, cls):
+        return d
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{prefix or cls.__name__} must be a mapping, got {type(d).__name__}")
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in d.items():
+        path = f"{prefix}{key}"
+        if key not in names:
+            raise ValueError(f"unknown field {path!r}; known fields: {', '.join(sorted(names))}")
+        kwargs[key] = _coerce(hints[key], value, path)
+    try:
+        return cls(**kwargs)
+    except ValueError as e:
+        raise ValueError(f"{prefix}{e}" if prefix else str(e)) from None
+    except TypeError as e:
+        raise ValueError(f"{prefix or cls.__name__}: {e}") from None
+
+
+def _coerce(hint: Any, value: Any, path: str) -> Any:
+    """Convert ``value`` to the field type named by ``hint``; ValueError names ``path``."""
+    if dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, prefix=f"{path}.")
+    text = str(hint)
+    if value is None:
+        if "None" in text:
+            return None
+        raise ValueError(f"field {path!r} must not be None")
+    try:
+        if "tuple[" in text:
+            if isinstance(value, str) or not isinstance(value, Sequence):
+                raise TypeError
+            return tuple(float(v) for v in value)
+        if hint is bool:
+            if not isinstance(value, bool):
+                raise TypeError
+            return value
+        if hint is int:
+            if isinstance(value, bool) or float(value) != int(value):
+                raise TypeError
+            return int(value)
+        if hint is float:
+            if isinstance(value, bool):
+                raise TypeError
+            return float(value)
+        if hint is str:
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+    except (TypeError, ValueError):
+        raise ValueError(f"field {path!r} has a malformed value {value!r} (expected {text})") from None
+    return value

@@ -1,0 +1,342 @@
+"""The logic behind the sim service: one simulated workspace, reset and stepped by RPC.
+
+Usage::
+
+    node = SimNode(SimConfig())
+    state = node.reset("push-straight", seed=3)                # robot rig
+    state = node.step(np.array([0.01, 0.0, 0.0, 0.0]))         # 0.4 s of simulated time
+    frame = node.render("front")
+    node.reset("push-straight", seed=3, rig="demo")             # the human demonstration
+    for hand in run_demonstration(node, "push-straight", 3): ...
+
+Actions are 4-D: end-effector Δxyz (m) plus the task's 4th dimension (Δyaw for
+pushing, gripper command in [0 closed, 1 open] for stacking, Δtilt for pouring); see
+:class:`common.tasks.ActionSpace`. The node clamps every action to the task's limits
+and the workspace bounds and never trusts the sender.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pybullet as p
+from pybullet_utils import bullet_client
+
+from common.tasks import ActionSpace, TaskSettings
+from services.sim import camera as cam
+from services.sim import demos
+from services.sim import objects as obj
+from services.sim import tasks as tk
+from services.sim.config import RIGS, SceneConfig, SimConfig
+from services.sim.hand import HandState
+from services.sim.robot import FINGER_MAX, HAND_LINK, orientation, tilt_of, yaw_of
+from services.sim.scene import Scene, build
+
+DT = 0.4
+GRAVITY = -9.81
+SETTLE_SUBSTEPS = 48  # physics sub-steps at reset before t = 0 (objects and grasps settle)
+WORKSPACE_LO = np.array([-0.3, -0.35, 0.008])
+WORKSPACE_HI = np.array([0.32, 0.35, 0.40])
+MAX_LAG = 0.05  # commanded end-effector target stays within this of the actual one (m)
+WRIST_EYE = np.array([0.1, 0.0, -0.03])  # wrist camera in the panda_hand frame (z: approach)
+WRIST_LOOK = np.array([0.0, 0.0, 0.25])  # ... looking at this point ahead of the fingers
+WRIST_POSE = dict(fov_deg=70.0, near=0.02, far=2.0)
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """The robot after a reset or a step (table frame)."""
+
+    t: int  # step index: 0 after reset, k after k steps
+    joint_positions: np.ndarray  # (7,) rad
+    ee_position: np.ndarray  # (3,) m, panda_grasptarget
+    ee_yaw: float  # rad: heading of the hand's x axis ("down") or approach axis ("side")
+    ee_tilt: float  # rad: pour tilt ("side"); 0 for a hand pointing straight down
+    ee_quaternion: np.ndarray  # (4,) x, y, z, w
+    gripper: float  # distance between the fingers, m (0 closed .. 0.08 open)
+    clamped: bool  # the last action was clamped to the limits or the workspace
+
+
+class SimNode:
+    """One pybullet world (its own DIRECT client), reset per episode."""
+
+    def __init__(self, config: SimConfig | Mapping[str, Any] | None = None) -> None:
+        self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
+        self.bc = bullet_client.BulletClient(connection_mode=p.GUI if self.config.gui else p.DIRECT)
+        self._renderer = p.ER_TINY_RENDERER
+        if self.config.renderer == "egl":
+            self._load_egl()
+        self.scene: Scene | None = None
+        self.settings: TaskSettings | None = None
+        self.variation = SceneConfig()
+        self.t = 0
+        self._clamped = False
+
+    def _load_egl(self) -> None:
+        # Must happen before any body exists, or EGL renders an empty scene.
+        import pkgutil
+
+        egl = pkgutil.get_loader("eglRenderer")
+        plugin = self.bc.loadPlugin(egl.get_filename(), "_eglRendererPlugin") if egl else -1
+        if plugin < 0:
+            plugin = self.bc.loadPlugin("eglRendererPlugin")
+        if plugin < 0:
+            raise RuntimeError("renderer='egl' requested but the pybullet EGL plugin could not be loaded")
+        self._renderer = p.ER_BULLET_HARDWARE_OPENGL
+
+    # --- episode --------------------------------------------------------------------------------
+    def reset(self, task: str, seed: int, variation: SceneConfig | Mapping[str, Any] | None = None,
+              rig: str = "robot") -> RobotState | HandState:
+        """Build ``task``'s world for ``seed``; returns the robot's (or, rig="demo", the hand's) state."""
+        settings = tk.settings(task)
+        if rig not in RIGS:
+            raise ValueError(f"unknown rig {rig!r}; known rigs: {', '.join(RIGS)}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        variation = variation if isinstance(variation, SceneConfig) else SceneConfig.from_dict(variation)
+        bc = self.bc
+        bc.resetSimulation()
+        bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0) if self.config.gui else None
+        bc.setGravity(0, 0, GRAVITY)
+        bc.setTimeStep(DT / self.config.substeps)
+        bc.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations,
+                                     deterministicOverlappingPairs=1, enableConeFriction=1)
+        self.scene = build(bc, task, int(seed), variation, rig)
+        bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1) if self.config.gui else None
+        self.settings, self.variation, self.t, self._clamped = settings, variation, 0, False
+        self._goal = self._compute_goal()
+        if rig == "robot":
+            self._layout = tk.LAYOUTS[task]
+            pos, quat = self.scene.robot.ee_pose()
+            self._target = self.scene.ee_start.copy()
+            self._angle = self._layout.ee_angle
+            self._finger = self.scene.robot.finger_target
+            self._physics(self._target, self._angle, self._target, self._angle, SETTLE_SUBSTEPS)
+            return self.robot_state()
+        self._script = demos.trajectory(demos.hand_script(self.scene, variation), settings.episode_length)
+        row = self._script[0]
+        self._hand_physics(row, row, SETTLE_SUBSTEPS)
+        return self.scene.hand.state(0)
+
+    def _require(self, rig: str | None = None) -> Scene:
+        if self.scene is None:
+            raise RuntimeError("call reset(task, seed) first")
+        if rig is not None and self.scene.rig != rig:
+            other = "step(action)" if self.scene.rig == "robot" else "demo_step()"
+            raise RuntimeError(f"this episode uses rig={self.scene.rig!r}; use {other}")
+        return self.scene
+
+    @property
+    def episode_length(self) -> int:
+        self._require()
+        return self.settings.episode_length
+
+    @property
+    def done(self) -> bool:
+        return self.scene is not None and self.t >= self.settings.episode_length
+
+    def step(self, action) -> RobotState:
+        """Apply one 4-D action for 0.4 s (clamped; NaN/inf or a wrong shape raise ValueError)."""
+        scene = self._require("robot")
+        if self.done:
+            raise RuntimeError(f"episode is over after {self.settings.episode_length} steps; reset first")
+        a = validate_action(action)
+        s = self.settings
+        d = np.clip(a[:3], -s.max_translation, s.max_translation)
+        clamped = bool(np.any(d != a[:3]))
+        angle = self._angle
+        if s.action_space is ActionSpace.STACK:
+            g = float(np.clip(a[3], 0.0, 1.0))
+            clamped |= g != a[3]
+            self._finger = g * FINGER_MAX
+        else:
+            r = float(np.clip(a[3], -s.max_rotation, s.max_rotation))
+            clamped |= r != a[3]
+            angle = angle + r
+            if s.action_space is ActionSpace.POUR:
+                lo, hi = tk.TILT_RANGE
+                clamped |= not lo <= angle <= hi
+                angle = float(np.clip(angle, lo, hi))
+            else:
+                angle = (angle + math.pi) % (2 * math.pi) - math.pi
+        want = self._target + d
+        target = np.clip(want, WORKSPACE_LO, WORKSPACE_HI)
+        clamped |= bool(np.any(target != want))
+        actual, _ = scene.robot.ee_pose()
+        lag = target - actual
+        if np.linalg.norm(lag) > MAX_LAG:  # no wind-up when pushing against something
+            target = actual + lag * (MAX_LAG / np.linalg.norm(lag))
+        if s.gripper_closed:
+            self._finger = 0.0
+        self._physics(self._target, self._angle, target, angle, self.config.substeps)
+        self._target, self._angle, self._clamped = target, angle, clamped
+        self.t += 1
+        return self.robot_state()
+
+    def _physics(self, p0: np.ndarray, a0: float, p1: np.ndarray, a1: float, n: int) -> None:
+        """``n`` sub-steps moving the IK target from (p0, a0) to (p1, a1) over 3/4 of them."""
+        robot, cfg = self.scene.robot, self.config
+        robot.set_gripper(self._finger)
+        ramp = max(1.0, 0.75 * n)
+        for k in range(n):
+            if k % cfg.ik_every == 0:
+                f = min(1.0, (k + cfg.ik_every) / ramp)
+                robot.command_pose(p0 + f * (p1 - p0), orientation(self._layout.ee_mode, a0 + f * (a1 - a0)))
+            self.bc.stepSimulation()
+
+    def demo_step(self) -> HandState:
+        """Advance the scripted demonstration by one 0.4 s step (rig="demo")."""
+        scene = self._require("demo")
+        if self.done:
+            raise RuntimeError(f"demonstration is over after {self.settings.episode_length} steps")
+        self._hand_physics(self._script[self.t], self._script[self.t + 1], self.config.substeps)
+        self.t += 1
+        return scene.hand.state(self.t)
+
+    def _hand_physics(self, r0: np.ndarray, r1: np.ndarray, n: int) -> None:
+        hand = self.scene.hand
+        graspable = {name: self.scene.names[name] for name in self.scene.roles.values()}
+        for k in range(n):
+            r = r0 + (k + 1) / n * (r1 - r0)
+            hand.command(r[:3], r[3], r[4], r[5])
+            self.bc.stepSimulation()
+            if k % 4 == 3:
+                hand.update_grasp(graspable)
+
+    # --- observation ----------------------------------------------------------------------------
+    def robot_state(self) -> RobotState:
+        robot = self._require("robot").robot
+        pos, quat = robot.ee_pose()
+        R = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        if self._layout.ee_mode == "side":
+            yaw, tilt = math.atan2(R[1, 2], R[0, 2]), tilt_of(quat)
+        else:
+            yaw, tilt = yaw_of(quat), math.acos(float(np.clip(-R[2, 2], -1.0, 1.0)))
+        return RobotState(self.t, robot.joint_positions(), pos, float(yaw), float(tilt), quat,
+                          robot.finger_opening(), self._clamped)
+
+    def cameras(self) -> list[str]:
+        """Names accepted by :meth:`render` in the current episode."""
+        scene = self._require()
+        return ["front", "side", "wrist"] if scene.rig == "robot" else ["front", "side"]
+
+    def camera_spec(self, camera: str = "front") -> cam.CameraSpec:
+        scene = self._require()
+        v = self.variation
+        if camera == "front":
+            return cam.CameraSpec.from_pose("front", v.robot_camera if scene.rig == "robot" else v.demo_camera)
+        if camera == "side":
+            return cam.CameraSpec.from_pose("side", v.side_camera)
+        if camera == "wrist" and scene.rig == "robot":
+            s = self.bc.getLinkState(scene.robot.body, HAND_LINK, computeForwardKinematics=True)
+            R = np.asarray(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+            o = np.asarray(s[4])
+            T = cam.look_at(o + R @ WRIST_EYE, o + R @ WRIST_LOOK, up=-R[:, 0])
+            return cam.CameraSpec("wrist", T_table_camera=T, **WRIST_POSE)
+        raise ValueError(f"unknown camera {camera!r}; cameras in this episode: {', '.join(self.cameras())}")
+
+    def render(self, camera: str = "front", segmentation: bool = False) -> cam.Frame:
+        """RGB-D frame of ``camera`` with its intrinsics and table-frame extrinsics."""
+        spec = self.camera_spec(camera)
+        return cam.render(self.bc, spec, self.config.width, self.config.height, self.variation.lighting,
+                          self._renderer, segmentation)
+
+    def object_poses(self) -> dict[str, np.ndarray]:
+        scene = self._require()
+        out = {}
+        for name, body in scene.names.items():
+            pos, quat = self.bc.getBasePositionAndOrientation(body)
+            out[name] = np.array([*pos, *quat])
+        return out
+
+    def ground_truth(self) -> dict[str, Any]:
+        """Object poses (name -> [x, y, z, qx, qy, qz, qw]), roles, goal, and the robot or hand."""
+        scene = self._require()
+        gt: dict[str, Any] = {"t": self.t, "task": scene.task, "rig": scene.rig,
+                              "objects": self.object_poses(), "roles": dict(scene.roles),
+                              "goal": None if self._goal is None else self._goal.copy()}
+        if scene.rig == "robot":
+            pos, quat = scene.robot.ee_pose()
+            gt["ee"] = np.array([*pos, *quat])
+            gt["gripper"] = scene.robot.finger_opening()
+        else:
+            hs = scene.hand.state(self.t)
+            gt["hand"] = hs.keypoints
+            gt["aperture"] = hs.aperture
+            gt["grasping"] = hs.grasping
+        return gt
+
+    def _compute_goal(self) -> np.ndarray | None:
+        scene = self.scene
+        if tk.is_push(scene.task):
+            return tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])[-1]
+        return None
+
+    def success(self) -> bool:
+        """The task's success check on the current state (see :mod:`services.sim.tasks`)."""
+        scene = self._require()
+        bc = self.bc
+        if tk.is_push(scene.task):
+            pos, _ = bc.getBasePositionAndOrientation(scene.body("block"))
+            return tk.push_success(np.asarray(pos), self._goal)
+        if scene.task in ("stack", "stack-simple"):
+            block = scene.body("block")
+            pos, quat = bc.getBasePositionAndOrientation(block)
+            ring_pos, _ = bc.getBasePositionAndOrientation(scene.body("ring"))
+            up = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2]
+            speed = float(np.linalg.norm(bc.getBaseVelocity(block)[0]))
+            if scene.rig == "robot":
+                touched = scene.robot.touches_any(block)
+            else:
+                touched = scene.hand.grasping is not None or len(bc.getContactPoints(scene.hand.body, block)) > 0
+            geo = tk.block_geometry(self.variation.block)
+            return tk.stack_success(np.asarray(pos), up, geo.height, np.asarray(ring_pos), speed, touched)
+        return tk.pour_success(self.spheres_in_mug())
+
+    def spheres_in_mug(self) -> np.ndarray:
+        scene = self._require()
+        pos = np.array([self.bc.getBasePositionAndOrientation(s)[0] for s in scene.spheres])
+        mug_pos, mug_q = self.bc.getBasePositionAndOrientation(scene.body("mug"))
+        return tk.spheres_in_container(pos, np.asarray(mug_pos), np.asarray(mug_q), obj.MUG)
+
+    def close(self) -> None:
+        if self.bc is not None:
+            self.bc.disconnect()
+            self.bc = None
+            self.scene = None
+
+    def __enter__(self) -> "SimNode":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def validate_action(action) -> np.ndarray:
+    """The action as a float (4,) array; ValueError for a wrong shape or non-finite entries."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be 4 numbers, got {action!r}") from None
+    if a.shape != (4,):
+        raise ValueError(f"action must have shape (4,), got shape {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise ValueError(f"action has non-finite entries at {bad.tolist()}: {a.tolist()}")
+    return a
+
+
+def run_demonstration(node: SimNode, task: str, seed: int,
+                      variation: SceneConfig | Mapping[str, Any] | None = None) -> Iterator[HandState]:
+    """Reset ``node`` to the demo rig and yield the hand's state after each of the task's steps.
+
+    The first item is the state at t = 0 (before any step); render between items to
+    record the demonstration video.
+    """
+    yield node.reset(task, seed, variation, rig="demo")
+    while not node.done:
+        yield node.demo_step()
