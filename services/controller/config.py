@@ -86,11 +86,12 @@ class ControllerConfig:
     pi2: PI2Config = field(default_factory=PI2Config)
     seed: int = 0
     max_workers: int = 8  # threads stepping envs in parallel
+    blas_threads: int = 1  # BLAS threads during an update (small matrices: 1 is fastest)
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
-        for n, low in (("iterations", 0), ("rollouts", 2), ("episode_length", 2), ("eta_iterations", 1), ("max_workers", 1)):
+        for n, low in (("iterations", 0), ("rollouts", 2), ("episode_length", 2), ("eta_iterations", 1), ("max_workers", 1), ("blas_threads", 1)):
             v = getattr(self, n)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
                 raise ValueError(f"{n} must be an integer >= {low}, got {v!r}")

@@ -160,12 +160,14 @@ def lqr_update(
     max_iterations: int = 60,
 ) -> LQRResult:
     """New policy with ``KL_t ≈ kl_bound_t`` per step (``|KL_t - bound_t| <= tol * bound_t``,
-    or ``KL_t < bound_t`` with ``eta_t`` at ``min_eta`` where the bound is inactive).
+    or ``KL_t < bound_t`` with ``eta_t`` at ``min_eta``, or at the smallest eta for which the
+    step's Q_uu term is positive definite, where the bound is inactive).
 
-    Search: per step, bracket ``log eta`` and move geometrically (at most a decade per
-    iteration, bisecting once bracketed); brackets are re-opened when coupling between steps
-    (later duals change the value function, earlier ones the state marginals) invalidates
-    them. If not converged, duals of steps still over their bound are raised until every
+    Search: all duals move together, each by a secant step on ``log KL_t`` against
+    ``log eta_t`` (at most a decade per iteration). Measuring the slope with every dual
+    moving accounts for the coupling between steps (later duals change the value function,
+    earlier ones the state marginals), which makes per-step brackets go stale. If not
+    converged, duals of steps still over their bound are raised until every
     ``KL_t <= (1 + tol) bound_t``.
     """
     T = prev.T
@@ -174,31 +176,34 @@ def lqr_update(
         raise ValueError(f"kl_bound must be positive, got min {bound.min()}")
     lmin, lmax = np.log(min_eta), np.log(max_eta)
     le = np.clip(np.log(np.broadcast_to(np.asarray(eta0, float), (T,))), lmin, lmax)
-    lo = np.full(T, lmin)
-    hi = np.full(T, lmax)
+    floor = np.full(T, lmin)  # below this eta, Q_uu/eta + P_prev was not positive definite
+    prev_le = prev_r = None
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):
         pol, eta_used = backward(prev, dyn, cost, np.exp(le), max_eta=max_eta)
         le_used = np.log(eta_used)
-        lo = np.where(le_used > le + 1e-12, np.maximum(lo, le_used), lo)
+        floor = np.where(le_used > le + 1e-12, np.maximum(floor, le_used), floor)
         le = le_used
         mu, sigma = forward(pol, dyn)
         kl = kl_per_step(pol, prev, mu, sigma)
         con = kl - bound
-        ok = (np.abs(con) <= tolerance * bound) | ((con < 0) & (le <= lmin + 1e-9))
+        ok = (np.abs(con) <= tolerance * bound) | ((con < 0) & (le <= floor + 1e-9))
         if ok.all():
             converged = True
             break
-        up = con > 0  # KL too large: eta too small
-        lo = np.where(~ok & up, le, lo)
-        hi = np.where(~ok & ~up, le, hi)
-        bad = lo >= hi - 1e-9
-        hi = np.where(bad & up, np.minimum(lo + 2 * _LN10, lmax), hi)
-        lo = np.where(bad & ~up, np.maximum(hi - 2 * _LN10, lmin), lo)
-        mid = 0.5 * (lo + hi)
-        new = np.where(up, np.minimum(mid, le + _LN10), np.maximum(mid, le - _LN10))
-        le = np.where(ok, le, np.clip(new, lmin, lmax))
+        # Secant step on log KL vs log eta per step (slope measured with all duals moving,
+        # so it includes the coupling); -1 until measured, at most a decade per iteration.
+        r = np.log(np.maximum(kl, 1e-300)) - np.log(bound)
+        slope = np.full(T, -1.0)
+        if prev_le is not None:
+            dle = le - prev_le
+            meas = np.abs(dle) > 1e-6
+            sec = np.where(meas, (r - prev_r) / np.where(meas, dle, 1.0), -1.0)
+            slope = np.where(meas & (sec < -0.05), np.maximum(sec, -4.0), -1.0)
+        step = np.clip(-r / slope, -_LN10, _LN10)
+        prev_le, prev_r = le, r
+        le = np.where(ok, le, np.clip(le + step, floor, lmax))
     if not converged:
         for _ in range(40):
             over = kl > (1 + tolerance) * bound

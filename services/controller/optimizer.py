@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .config import ControllerConfig
 from .cost import Cost, QuadraticCostApprox, evaluate_samples
@@ -104,7 +105,15 @@ class TrajectoryOptimizer:
 
     # -- the update -------------------------------------------------------------
     def update(self, policy: LinearGaussianPolicy, samples: Samples, cost: Cost) -> tuple[LinearGaussianPolicy, UpdateInfo]:
-        """New policy from rollouts of ``policy`` (their costs are filled in on ``samples``)."""
+        """New policy from rollouts of ``policy`` (their costs are filled in on ``samples``).
+
+        BLAS runs single-threaded here by default (``config.blas_threads``): the matrices
+        are small and multi-threaded BLAS was several times slower on them.
+        """
+        with threadpool_limits(limits=self.config.blas_threads):
+            return self._update(policy, samples, cost)
+
+    def _update(self, policy: LinearGaussianPolicy, samples: Samples, cost: Cost) -> tuple[LinearGaussianPolicy, UpdateInfo]:
         cfg = self.config
         if samples.T != cfg.episode_length or policy.T != cfg.episode_length:
             raise ValueError(

@@ -28,6 +28,10 @@ class PointMassEnv:
         start: np.ndarray | None = None,
         start_noise: float = 0.01,
         process_noise: float = 0.005,
+        max_force: float | None = None,
+        mud_center: np.ndarray | None = None,
+        mud_radius: float = 0.2,
+        mud_friction: float = 0.0,
     ) -> None:
         self.dim = dim
         self.dt = dt
@@ -39,6 +43,10 @@ class PointMassEnv:
         self.start = np.zeros(dim) if start is None else np.asarray(start, float)
         self.start_noise = start_noise
         self.process_noise = process_noise
+        self.max_force = max_force
+        self.mud_center = None if mud_center is None else np.asarray(mud_center, float)
+        self.mud_radius = mud_radius
+        self.mud_friction = mud_friction
         self._rng = np.random.default_rng(0)
         self._x = np.zeros(2 * dim)
 
@@ -60,10 +68,16 @@ class PointMassEnv:
         u = np.asarray(u, float)
         if u.shape != (self.dim,):
             raise ValueError(f"PointMassEnv.step: action shape {u.shape}, expected ({self.dim},)")
+        if self.max_force is not None:
+            u = np.clip(u, -self.max_force, self.max_force)
         p, v = self._x[: self.dim].copy(), self._x[self.dim :].copy()
         h = self.dt / self.substeps
         for _ in range(self.substeps):
-            f = u - self.viscous * v - self.coulomb * np.tanh(v / self.v0)
+            mu = self.coulomb
+            if self.mud_center is not None and self.mud_friction > 0:
+                r = np.linalg.norm(p - self.mud_center)
+                mu = mu + self.mud_friction / (1.0 + np.exp((r - self.mud_radius) / 0.02))
+            f = u - self.viscous * v - mu * np.tanh(v / self.v0)
             v = v + h * f / self.mass
             p = p + h * v
         v = v + self.process_noise * self._rng.standard_normal(self.dim)
