@@ -1,0 +1,65 @@
+"""End to end on the nonlinear toy: the three update rules lower the cost from a poor start."""
+
+import numpy as np
+import pytest
+
+from services.controller import ControllerConfig, imitate
+from services.controller.node import ControllerNode
+from services.controller.toy import PointMassEnv, reach_cost
+
+T = 30
+
+
+def _run(alg, iters, seed=0):
+    cfg = ControllerConfig(algorithm=alg, rollouts=8, episode_length=T, init_var=(1.0, 1.0), seed=seed)
+    cost = reach_cost(2, T, np.array([1.0, 0.5]))
+    return imitate(cfg, [PointMassEnv(2, coulomb=1.0, max_force=2.0)], cost, n_iterations=iters, progress=False)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pilqr_lowers_the_cost_on_the_nonlinear_toy(seed):
+    res = _run("pilqr", 8, seed)
+    c = res.costs
+    assert c[0] > 100  # the zero-mean initial policy does not move towards the goal
+    assert c[-1] < 0.05 * c[0]
+    assert np.all(c[3:] < c[0])
+    assert np.min(c[:4]) > c[-1]  # still improving after the first few updates
+    # The final policy actually brings the mass to the goal.
+    np.testing.assert_allclose(res.X[:, -1, :2].mean(0), [1.0, 0.5], atol=0.05)
+    assert all(np.isfinite(i.residual_ratio) for i in res.info[1:])
+
+
+def test_lqr_and_pi2_also_improve_pi2_slowest():
+    lqr, pi2 = _run("lqr", 6), _run("pi2", 6)
+    assert lqr.costs[-1] < 0.1 * lqr.costs[0]
+    assert pi2.costs[-1] < 0.9 * pi2.costs[0]
+    assert pi2.costs[-1] > lqr.costs[-1]
+
+
+def test_pilqr_lqr_step_respects_its_per_step_kl_bounds():
+    cfg = ControllerConfig(algorithm="pilqr", rollouts=8, episode_length=T, init_var=(1.0, 1.0), seed=0)
+    cost = reach_cost(2, T, np.array([1.0, 0.5]))
+    node = ControllerNode(cfg, [PointMassEnv(2, coulomb=1.0, max_force=2.0)], cost)
+    import services.controller.optimizer as opt
+
+    seen = []
+    orig = opt.lqr_update
+
+    def spy(*a, **k):
+        r = orig(*a, **k)
+        seen.append((r, np.asarray(a[3])))
+        return r
+
+    opt.lqr_update = spy
+    try:
+        for _ in range(4):
+            node.step()
+    finally:
+        opt.lqr_update = orig
+    assert len(seen) == 4
+    for r, bound in seen:
+        assert r.converged
+        assert np.all(r.kl <= (1 + cfg.kl_tolerance) * bound)
+    # Step multipliers stay within [min, max].
+    assert np.all(node.optimizer.step_mult >= cfg.min_step_mult)
+    assert np.all(node.optimizer.step_mult <= cfg.max_step_mult)
