@@ -215,6 +215,8 @@ def _from_dict(cls: type[T], d: Mapping[str, Any] | None, prefix: str = "") -> T
         path = f"{prefix}{key}"
         if key not in names:
             raise ValueError(f"unknown field {path!r}; known fields: {', '.join(sorted(names))}")
+        if dataclasses.is_dataclass(hints[key]) and isinstance(value, Mapping):
+            value = {**dataclasses.asdict(_default(cls, key)), **value}  # partial nested override
         kwargs[key] = _coerce(hints[key], value, path)
     try:
         return cls(**kwargs)
@@ -222,6 +224,15 @@ def _from_dict(cls: type[T], d: Mapping[str, Any] | None, prefix: str = "") -> T
         raise ValueError(f"{prefix}{e}" if prefix else str(e)) from None
     except TypeError as e:
         raise ValueError(f"{prefix or cls.__name__}: {e}") from None
+
+
+def _default(cls: type, name: str) -> Any:
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise ValueError(f"field {name!r} of {cls.__name__} has no default to override")
 
 
 def _coerce(hint: Any, value: Any, path: str) -> Any:

@@ -230,14 +230,15 @@ def robot_push_action(ee: np.ndarray, ee_yaw: float, block: np.ndarray, goal: np
     rel = ee[:2] - contact
     along = float(rel @ u)
     lateral = rel - along * u
-    if np.linalg.norm(lateral) > 0.015 or along > 0.02:  # not lined up behind the block
-        tgt = contact - u * 0.03
-        z = 0.012 if np.linalg.norm(ee[:2] - tgt) < 0.04 else 0.06
-    else:
-        tgt = contact + u * min(0.015, dist)
+    lined_up = np.linalg.norm(lateral) <= 0.015 and along <= 0.02 and ee[2] < 0.025
+    if lined_up:  # push: aim a little beyond the contact point
+        tgt = contact + u * min(0.012, 0.7 * dist)
         z = 0.012
+    else:  # go (over the top if far) to a point behind the block, then down
+        tgt = contact - u * 0.03
+        z = 0.012 if np.linalg.norm(ee[:2] - tgt) < 0.02 else 0.06
     a[:2] = np.clip(tgt - ee[:2], -max_t, max_t)
     a[2] = np.clip(z - ee[2], -max_t, max_t)
-    want = math.atan2(u[1], u[0]) + math.pi / 2
-    a[3] = np.clip((want - ee_yaw + math.pi) % (2 * math.pi) - math.pi, -max_r, max_r)
+    want = math.atan2(u[1], u[0]) + math.pi / 2  # finger axis along u; either finger may lead
+    a[3] = np.clip((want - ee_yaw + math.pi / 2) % math.pi - math.pi / 2, -max_r, max_r)
     return a

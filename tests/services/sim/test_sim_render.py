@@ -1,0 +1,140 @@
+"""Cameras: determinism, intrinsics/extrinsics consistency, the hand's appearance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.sim import camera as cam
+from services.sim import objects as obj
+from services.sim.config import SimConfig
+from services.sim.node import SimNode, run_demonstration
+
+
+def _skin_mask(rgb: np.ndarray) -> np.ndarray:
+    """Skin-toned pixels: red > green > blue with the hand's ratios (not yellow/orange/grey)."""
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    return (r > 120) & (r - g >= 20) & (r - g <= 80) & (g > b) & (b >= 0.45 * r) & (b <= 0.85 * r)
+
+
+def test_same_seed_same_frames(node: SimNode) -> None:
+    other = SimNode(SimConfig())
+    try:
+        frames = []
+        for n in (node, other):
+            n.reset("push-straight", 11, {"clutter": 3})
+            n.step(np.array([0.02, 0.01, -0.02, 0.1]))
+            frames.append([n.render(c) for c in n.cameras()])
+        for fa, fb in zip(*frames):
+            assert np.array_equal(fa.rgb, fb.rgb) and np.array_equal(fa.depth, fb.depth)
+        # The same node reset again reproduces itself too.
+        node.reset("push-straight", 11, {"clutter": 3})
+        node.step(np.array([0.02, 0.01, -0.02, 0.1]))
+        again = node.render("front")
+        assert np.array_equal(again.rgb, frames[0][0].rgb) and np.array_equal(again.depth, frames[0][0].depth)
+        # A different seed differs.
+        node.reset("push-straight", 12, {"clutter": 3})
+        assert not np.array_equal(node.render("front").rgb, frames[0][0].rgb)
+    finally:
+        other.close()
+
+
+def test_frame_shapes_and_types(node: SimNode) -> None:
+    node.reset("stack", 0)
+    assert node.cameras() == ["front", "side", "wrist"]
+    for c in node.cameras():
+        f = node.render(c)
+        assert f.camera == c
+        assert f.rgb.shape == (240, 320, 3) and f.rgb.dtype == np.uint8
+        assert f.depth.shape == (240, 320) and f.depth.dtype == np.float32
+        assert f.K.shape == (3, 3) and f.T_table_camera.shape == (4, 4)
+        R = f.T_table_camera[:3, :3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
+        assert np.all((f.depth > 0.0) & (f.depth < 3.01))
+    with pytest.raises(ValueError, match="front, side, wrist"):
+        node.render("ceiling")
+
+
+@pytest.mark.parametrize("camera", ["front", "side", "wrist"])
+def test_projection_hits_object_at_expected_depth(node: SimNode, camera: str) -> None:
+    node.reset("push-straight", 4)
+    f = node.render(camera, segmentation=True)
+    gt = node.ground_truth()["objects"]["yellow_octagon"][:3]
+    uv, zs = cam.project(f.K, f.T_table_camera, gt)
+    (u, v), z = uv[0], zs[0]
+    ui, vi = int(round(u)), int(round(v))
+    assert 0 <= ui < 320 and 0 <= vi < 240, (u, v)
+    # The pixel shows the octagon, at the depth of its near surface (within its size).
+    assert f.segmentation[vi, ui] == node.scene.names["yellow_octagon"]
+    assert z - obj.OCTAGON.radius - 0.005 <= f.depth[vi, ui] <= z + 0.002
+
+
+def test_depth_of_table_matches_ray_plane_intersection(node: SimNode) -> None:
+    node.reset("push-straight", 0)
+    f = node.render("front", segmentation=True)
+    table = 0  # the first body created is the table
+    K_inv = np.linalg.inv(f.K)
+    checked = 0
+    for v in range(10, 240, 23):
+        for u in range(10, 320, 29):
+            if f.segmentation[v, u] != table:
+                continue
+            ray = f.T_table_camera[:3, :3] @ (K_inv @ np.array([u, v, 1.0]))  # z_cam = 1 per unit
+            o = f.T_table_camera[:3, 3]
+            s = -o[2] / ray[2]  # intersection with z = 0, in units of camera depth
+            assert f.depth[v, u] == pytest.approx(s, rel=0.01, abs=0.003), (u, v)
+            checked += 1
+    assert checked > 30
+
+
+def test_hand_is_skin_coloured_robot_is_not(node: SimNode) -> None:
+    for _ in run_demonstration(node, "push-straight", 0):
+        if node.t == 10:
+            break
+    demo = node.render("front", segmentation=True)
+    hand_px = demo.segmentation == node.scene.hand.body
+    assert hand_px.sum() > 300
+    skin = _skin_mask(demo.rgb)
+    assert (skin & hand_px).sum() > 0.25 * hand_px.sum()  # the rest is the blue sleeve and shading
+    assert (skin & ~hand_px).sum() < 20  # nothing else in the scene is skin-toned
+    node.reset("push-straight", 0)
+    robot = node.render("front", segmentation=True)
+    assert (robot.segmentation == node.scene.robot.body).sum() > 300
+    assert _skin_mask(robot.rgb).sum() < 20
+
+
+def test_demo_camera_differs_from_robot_camera(node: SimNode) -> None:
+    node.reset("stack", 0, rig="demo")
+    demo_T = node.render("front").T_table_camera
+    assert node.cameras() == ["front", "side"]
+    node.reset("stack", 0)
+    robot_T = node.render("front").T_table_camera
+    assert np.linalg.norm(demo_T[:3, 3] - robot_T[:3, 3]) > 0.05
+
+
+def test_wrist_camera_follows_hand(node: SimNode) -> None:
+    node.reset("push-straight", 0)
+    a = node.render("wrist").T_table_camera
+    node.step(np.array([0.03, 0.0, 0.0, 0.0]))
+    b = node.render("wrist").T_table_camera
+    assert b[0, 3] - a[0, 3] == pytest.approx(0.03, abs=0.006)
+
+
+def test_intrinsics_and_linearisation() -> None:
+    K = cam.intrinsics(640, 480, 60.0)
+    assert K[0, 0] == K[1, 1] == pytest.approx(240 / np.tan(np.radians(30)))
+    assert (K[0, 2], K[1, 2]) == (319.5, 239.5)
+    near, far = 0.1, 2.0
+    for d in (0.1, 0.5, 1.7, 2.0):
+        zbuf = (far + near) / (far - near) / 2 - far * near / ((far - near) * d) + 0.5  # OpenGL, mapped to [0,1]
+        assert cam.linearize_depth(np.array(zbuf), near, far) == pytest.approx(d, rel=1e-5)
+
+
+def test_high_resolution_available() -> None:
+    n = SimNode(SimConfig(width=640, height=480, substeps=24))
+    try:
+        n.reset("pour", 0)
+        f = n.render("front")
+        assert f.rgb.shape == (480, 640, 3) and f.K[0, 2] == pytest.approx(319.5)
+    finally:
+        n.close()
