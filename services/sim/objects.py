@@ -153,9 +153,11 @@ def make_container(bc, pos, geometry: Geometry, color: Color, mass: float, sides
     r_in = geometry.radius - WALL
     bottom = 0.006
     he, ps, orn = _polygon_walls(sides, r_in, WALL, geometry.height - bottom, bottom)
-    he = [[geometry.radius * 0.98, geometry.radius * 0.98, bottom / 2]] + he
-    ps = [[0, 0, bottom / 2]] + ps
-    orn = [[0, 0, 0, 1]] + orn
+    # Octagonal bottom plate: two squares, the second turned by 45 degrees.
+    b = geometry.radius * 0.7
+    he = [[b, b, bottom / 2]] * 2 + he
+    ps = [[0, 0, bottom / 2]] * 2 + ps
+    orn = [[0, 0, 0, 1], _yaw_q(math.pi / 4)] + orn
     if handle:  # a C-shaped handle on the +x side: two arms and a grip bar
         hx = geometry.radius + 0.012
         he += [[0.012, 0.006, 0.005], [0.012, 0.006, 0.005], [0.005, 0.006, 0.025]]

@@ -138,3 +138,16 @@ def test_high_resolution_available() -> None:
         assert f.rgb.shape == (480, 640, 3) and f.K[0, 2] == pytest.approx(319.5)
     finally:
         n.close()
+
+
+def test_egl_renderer_agrees_with_tiny_renderer_on_depth(node: SimNode) -> None:
+    egl = SimNode(SimConfig(renderer="egl"))
+    try:
+        egl.reset("stack", 0)
+        node.reset("stack", 0)
+        a, b = egl.render("front"), node.render("front")
+        assert a.rgb.shape == b.rgb.shape and a.rgb.std() > 10  # a real image, not an empty scene
+        close = np.abs(a.depth - b.depth) < 0.01
+        assert close.mean() > 0.97
+    finally:
+        egl.close()

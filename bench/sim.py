@@ -1,0 +1,94 @@
+"""Simulator throughput: physics steps/s, rendered frames/s, wall time of an episode per task.
+
+    python bench/sim.py [--quick] [--width 320 --height 240] [--substeps 96]
+
+Prints its figures, then exactly one JSON line with ``step_hz`` (physics sub-steps per
+second, robot push-straight scene), ``render_hz`` (front camera frames per second) and
+``episode_s`` (the MAX over tasks of one full robot episode with a front render after
+reset and after every step); ``episode_s_mean`` and per-task times are included too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from common.tasks import TASKS
+from services.sim.config import SimConfig
+from services.sim.node import SimNode
+
+
+def bench_physics(node: SimNode, seconds: float) -> float:
+    node.reset("push-straight", 0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(100):
+            node.bc.stepSimulation()
+        n += 100
+    return n / (time.perf_counter() - t0)
+
+
+def bench_render(node: SimNode, seconds: float, camera: str = "front") -> float:
+    node.reset("stack", 0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds or n < 3:
+        node.render(camera)
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def bench_episode(node: SimNode, task: str, seed: int = 0) -> float:
+    """One robot episode of ``task`` with small random actions, rendering every step."""
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    node.reset(task, seed)
+    node.render("front")
+    s = TASKS[task]
+    for _ in range(s.episode_length):
+        a = rng.uniform(-1, 1, 4) * np.array([s.max_translation] * 3 + [s.max_rotation]) * 0.5
+        if task.startswith("stack"):
+            a[3] = 1.0
+        node.step(a)
+        node.render("front")
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short measurements (under 30 s in all)")
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--substeps", type=int, default=SimConfig.substeps)
+    ap.add_argument("--renderer", default="tiny", choices=("tiny", "egl"))
+    args = ap.parse_args()
+    span = 1.0 if args.quick else 4.0
+    node = SimNode(SimConfig(renderer=args.renderer, width=args.width, height=args.height, substeps=args.substeps))
+    try:
+        step_hz = bench_physics(node, span)
+        print(f"physics: {step_hz:,.0f} sub-steps/s ({step_hz / args.substeps:,.1f} control steps/s at "
+              f"{args.substeps} sub-steps per 0.4 s)")
+        render_hz = bench_render(node, span)
+        print(f"render: {render_hz:.1f} frames/s at {args.width}x{args.height} ({args.renderer}), "
+              f"{1000 / render_hz:.0f} ms/frame")
+        episodes = {}
+        for task in TASKS:
+            reps = 1 if args.quick else 2
+            episodes[task] = min(bench_episode(node, task, seed) for seed in range(reps))
+            print(f"episode {task:>22}: {episodes[task]:.2f} s ({TASKS[task].episode_length} steps, "
+                  f"render every step)")
+    finally:
+        node.close()
+    worst = max(episodes.values())
+    print(f"episode_s = max over tasks = {worst:.2f} s (mean {np.mean(list(episodes.values())):.2f} s)")
+    print(json.dumps({"step_hz": round(step_hz, 1), "render_hz": round(render_hz, 2), "episode_s": round(worst, 3),
+                      "episode_s_mean": round(float(np.mean(list(episodes.values()))), 3),
+                      "episode_s_by_task": {k: round(v, 3) for k, v in episodes.items()},
+                      "width": args.width, "height": args.height, "substeps": args.substeps,
+                      "renderer": args.renderer, "quick": args.quick}))
+
+
+if __name__ == "__main__":
+    main()
