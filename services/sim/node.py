@@ -100,18 +100,19 @@ class SimNode:
         variation = variation if isinstance(variation, SceneConfig) else SceneConfig.from_dict(variation)
         bc = self.bc
         bc.resetSimulation()
-        bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0) if self.config.gui else None
+        if self.config.gui:
+            bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0)
         bc.setGravity(0, 0, GRAVITY)
         bc.setTimeStep(DT / self.config.substeps)
         bc.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations,
                                      deterministicOverlappingPairs=1, enableConeFriction=1)
         self.scene = build(bc, task, int(seed), variation, rig)
-        bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1) if self.config.gui else None
+        if self.config.gui:
+            bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1)
         self.settings, self.variation, self.t, self._clamped = settings, variation, 0, False
         self._goal = self._compute_goal()
         if rig == "robot":
             self._layout = tk.LAYOUTS[task]
-            pos, quat = self.scene.robot.ee_pose()
             self._target = self.scene.ee_start.copy()
             self._angle = self._layout.ee_angle
             self._finger = self.scene.robot.finger_target
