@@ -488,24 +488,27 @@ class Bus:
         return served
 
     def call(self, key: str, request: Message, reply_cls: type[M], *, timeout: float = 10.0) -> M:
-        """Call the procedure at ``key``; raises :class:`RpcTimeout` or :class:`RemoteError`."""
-        replies = self._s.get(
-            key,
-            payload=encode(request),
-            encoding=zenoh.Encoding(request.encoding()),
-            timeout=timeout,
-            target=zenoh.QueryTarget.BEST_MATCHING,
-        )
-        for reply in replies:
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
-            err = reply.err
-            try:
-                e = decode(err.payload.to_bytes(), RpcError, key=key)
+        """Call the procedure at ``key``; raises :class:`RpcTimeout` or :class:`RemoteError`.
+
+        While no service answers (none is up yet, say) the call is retried until ``timeout``.
+        """
+        payload, encoding = encode(request), zenoh.Encoding(request.encoding())
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            replies = self._s.get(key, payload=payload, encoding=encoding, timeout=max(left, 0.01), target=zenoh.QueryTarget.BEST_MATCHING)
+            for reply in replies:
+                if reply.ok is not None:
+                    return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
+                err = reply.err
+                try:
+                    e = decode(err.payload.to_bytes(), RpcError, key=key)
+                except DecodeError:
+                    raise RemoteError(key, "Error", err.payload.to_string()) from None
                 raise RemoteError(key, e.kind, e.text)
-            except DecodeError:
-                raise RemoteError(key, "Error", err.payload.to_string()) from None
-        raise RpcTimeout(f"no reply from {key} within {timeout:g} s: is that service running? (`veg list`)")
+            if time.monotonic() + 0.05 >= deadline:
+                raise RpcTimeout(f"no reply from {key} within {timeout:g} s: is that service running? (`veg list`)")
+            time.sleep(0.05)
 
     # -- liveliness ------------------------------------------------------------
 

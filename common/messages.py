@@ -566,7 +566,8 @@ class RobotState(Message):
     ee_position: np.ndarray = array("float64", (3,), default_factory=lambda: np.zeros(3))
     ee_quaternion: np.ndarray = array("float64", (4,), default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     ee_yaw: float = 0.0
-    gripper: float = 1.0
+    ee_tilt: float = 0.0
+    gripper: float = 0.08  # finger opening, m
     clamped: bool = False
 
 
@@ -627,3 +628,36 @@ class RpcError(Message):
 @message("veg.Empty")
 class Empty(Message):
     """A request or reply with no fields."""
+
+
+@message("veg.HandState")
+class HandState(Message):
+    """The simulated demonstrator's hand after a step: simulator ground truth, for evaluation only."""
+
+    t: int = 0
+    keypoint_names: list[str] = field(default_factory=list)
+    keypoints: np.ndarray = array("float64", (None, 3), default_factory=lambda: np.zeros((0, 3)))
+    aperture: float = 0.0
+    grasping: str = ""
+
+    def validate(self) -> None:
+        if len(self.keypoint_names) != len(self.keypoints):
+            raise ValueError(f"{len(self.keypoint_names)} keypoint names for {len(self.keypoints)} keypoints")
+
+
+@message("veg.RenderRequest")
+class RenderRequest(Message):
+    camera: str = "front"
+
+
+@message("veg.EpisodeStatus")
+class EpisodeStatus(Message):
+    """Where the simulator's episode stands."""
+
+    task: str = ""
+    rig: str = ""
+    t: int = 0
+    episode_length: int = 0
+    done: bool = False
+    success: bool = False
+    cameras: list[str] = field(default_factory=list)

@@ -84,6 +84,7 @@ class ServiceRuntime:
         self.stop = threading.Event()
         self.log = logging.getLogger(f"veg.{service}")
         self._previous: dict[int, Any] = {}
+        self._alive = False
 
     @classmethod
     def from_args(cls, service: str, args: argparse.Namespace) -> "ServiceRuntime":
@@ -95,9 +96,15 @@ class ServiceRuntime:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._on_signal)
         self.bus.open()
-        self.bus.declare_alive(self.rig, self.service, self.instance)
-        self.log.info("up: rig=%s instance=%s bus=%s", self.rig, self.instance, self.bus.config.mode)
         return self
+
+    def ready(self) -> None:
+        """Declare the liveliness token: call once the service's procedures and streams are declared
+        (:meth:`wait` does it if the service has not)."""
+        if not self._alive:
+            self.bus.declare_alive(self.rig, self.service, self.instance)
+            self._alive = True
+            self.log.info("up: rig=%s instance=%s bus=%s", self.rig, self.instance, self.bus.config.mode)
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.log.info("%s: stopping", signal.Signals(signum).name)
@@ -105,6 +112,7 @@ class ServiceRuntime:
 
     def wait(self, stats_every: float = 0.0, stats: Any = None) -> None:
         """Block until SIGINT/SIGTERM (or :attr:`stop` is set); log ``stats()`` now and then."""
+        self.ready()
         last = time.monotonic()
         while not self.stop.wait(0.2):
             if stats_every and stats is not None and time.monotonic() - last > stats_every:

@@ -1,0 +1,69 @@
+# veg across hosts: a zenohd router and one container per service, each a Zenoh client of it.
+#   docker compose up router sim camera recorder controller
+#   docker compose --profile perception up      # the GPU perception services, as they are built
+# The router's image is pinned to the eclipse-zenoh Python package's version (1.10.2):
+# version skew between router and clients breaks links.
+
+x-veg: &veg
+  build: .
+  image: veg:0.1.0
+  restart: unless-stopped
+  depends_on: [router]
+  environment: &veg-env
+    VEG_BUS_MODE: client
+    VEG_BUS_CONNECT: tcp/router:7447
+    VEG_LOG: INFO
+
+x-gpu: &gpu
+  deploy:
+    resources:
+      reservations:
+        devices:
+          - driver: nvidia
+            count: 1
+            capabilities: [gpu]
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    restart: unless-stopped
+    ports:
+      - "7447:7447"
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+
+  sim:
+    <<: *veg
+    command: ["sim", "--rig", "robot"]
+
+  camera:
+    <<: *veg
+    command: ["camera", "--rig", "robot", "--source", "sim"]
+
+  controller:
+    <<: *veg
+    command: ["controller", "--rig", "robot"]
+
+  recorder:
+    <<: *veg
+    command: ["record", "--out", "/recordings/veg.mcap"]
+    volumes:
+      - recordings:/recordings
+
+  # Perception services: each scales on its own (docker compose up --scale objects=2).
+  objects:
+    <<: [*veg, *gpu]
+    profiles: [perception]
+    command: ["objects", "--rig", "robot"]
+
+  descriptors:
+    <<: [*veg, *gpu]
+    profiles: [perception]
+    command: ["descriptors", "--rig", "robot"]
+
+  hands:
+    <<: [*veg, *gpu]
+    profiles: [perception]
+    command: ["hands", "--rig", "demo"]
+
+volumes:
+  recordings:

@@ -1,0 +1,166 @@
+"""The sim service's procedures and streams, free of Zenoh: :class:`SimService` wraps a
+:class:`~services.sim.node.SimNode` and speaks messages.
+
+Procedures (``veg/<rig>/@rpc/sim/<name>``): ``reset``, ``step`` (robot rig), ``demo_step``
+(demo rig), ``render`` and ``status``. After every reset and step the service publishes,
+before it replies, so a caller holding the reply knows the frames are out:
+
+* ``veg/<rig>/sim/robot/state``: RobotState (robot rig);
+* ``veg/<rig>/camera/<camera>/rgbd``: RGBDFrame with calibration, one per published camera;
+* ``veg/<rig>/sim/groundtruth/scene``: GroundTruth (object poses, hand keypoints) - for
+  evaluation and named oracle ablations only, never for perception;
+* ``veg/<rig>/sim/episode``: Episode events (reset, end with success).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import keys
+from common.messages import (
+    Action,
+    Empty,
+    Episode,
+    EpisodeStatus,
+    GroundTruth,
+    HandState,
+    Header,
+    Message,
+    RenderRequest,
+    ResetRequest,
+    RGBDFrame,
+    RobotState,
+    StepRequest,
+)
+from services.camera.node import frame_from_arrays
+from services.sim.camera import Frame
+from services.sim.config import SceneConfig
+from services.sim.node import SimNode
+
+DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
+
+
+@dataclass(frozen=True)
+class SimServiceConfig:
+    rig: str = "robot"
+    cameras: tuple[str, ...] = field(default=("front",), metadata={"help": "cameras rendered and published after each reset and step"})
+    publish_frames: bool = field(default=True, metadata={"help": "publish camera frames after each reset and step"})
+    ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
+
+    def __post_init__(self) -> None:
+        keys.check_rig(self.rig)
+        if self.rig not in ("robot", "demo") and not self.rig.startswith(("robot", "demo")):
+            raise ValueError(f"rig {self.rig!r}: a sim rig is demo or robot (or robot-N for parallel workers)")
+        for c in self.cameras:
+            keys.stream(self.rig, "camera", c, "rgbd")
+
+    @property
+    def scene_rig(self) -> str:
+        """``demo`` for demonstration rigs, ``robot`` for every robot worker (robot, robot-1, ...)."""
+        return "demo" if self.rig.startswith("demo") else "robot"
+
+
+def frame_message(frame: Frame, stamp_ns: int) -> RGBDFrame:
+    return frame_from_arrays(frame.rgb, frame.depth, frame.K, depth_scale=DEPTH_SCALE, camera=frame.camera, pose=frame.T_table_camera, stamp_ns=stamp_ns)
+
+
+def robot_message(state, stamp_ns: int) -> RobotState:
+    return RobotState(header=Header(stamp_ns, "table", 0), t=state.t, joint_positions=np.asarray(state.joint_positions, np.float64),
+                      ee_position=np.asarray(state.ee_position, np.float64), ee_quaternion=np.asarray(state.ee_quaternion, np.float64),
+                      ee_yaw=float(state.ee_yaw), ee_tilt=float(state.ee_tilt), gripper=float(state.gripper), clamped=bool(state.clamped))
+
+
+def hand_message(state, stamp_ns: int) -> HandState:
+    names = list(state.keypoints)
+    pts = np.array([state.keypoints[n] for n in names], np.float64).reshape(-1, 3)
+    return HandState(header=Header(stamp_ns, "table", 0), t=state.t, keypoint_names=names, keypoints=pts,
+                     aperture=float(state.aperture), grasping=state.grasping or "")
+
+
+def ground_truth_message(gt: dict, stamp_ns: int) -> GroundTruth:
+    names = sorted(gt["objects"])
+    poses = np.array([gt["objects"][n] for n in names], np.float64).reshape(-1, 7)
+    kp = gt.get("hand") or {}
+    kp_names = list(kp)
+    if "ee" in gt:
+        kp_names, kp_pts = ["ee"], np.asarray(gt["ee"][:3], np.float64).reshape(1, 3)
+    else:
+        kp_pts = np.array([kp[n] for n in kp_names], np.float64).reshape(-1, 3)
+    return GroundTruth(header=Header(stamp_ns, "table", 0), object_names=names, object_poses=poses, keypoint_names=kp_names, keypoints=kp_pts)
+
+
+class SimService:
+    """Procedures over one SimNode; ``publish(key, message)`` sends a stream message."""
+
+    def __init__(self, node: SimNode, config: SimServiceConfig, publish: Callable[[str, Message], None]):
+        self.node, self.config, self.publish = node, config, publish
+        self._lock = threading.Lock()  # procedures and the action stream share one world
+        self.episodes = 0
+
+    # -- procedures ------------------------------------------------------------
+
+    def reset(self, req: ResetRequest) -> Message:
+        variation = SceneConfig.from_dict(req.variation)
+        with self._lock:
+            state = self.node.reset(req.task, req.seed, variation, rig=self.config.scene_rig)
+            self.episodes += 1
+            now = time.time_ns()
+            self.publish(keys.sim_episode(self.config.rig), Episode(header=Header(now, "table", 0), event="reset", task=req.task, seed=req.seed, variation=dict(req.variation)))
+            return self._after(state, now)
+
+    def step(self, req: StepRequest | Action) -> RobotState:
+        if self.config.scene_rig != "robot":
+            raise ValueError("step is for robot rigs; the demo rig advances with demo_step")
+        with self._lock:
+            state = self.node.step(req.u)
+            return self._after(state, time.time_ns())  # type: ignore[return-value]
+
+    def demo_step(self, _req: Empty) -> HandState:
+        if self.config.scene_rig != "demo":
+            raise ValueError("demo_step is for the demo rig; robot rigs advance with step")
+        with self._lock:
+            state = self.node.demo_step()
+            return self._after(state, time.time_ns())  # type: ignore[return-value]
+
+    def render(self, req: RenderRequest) -> RGBDFrame:
+        with self._lock:
+            self._check_camera(req.camera)
+            return frame_message(self.node.render(req.camera), time.time_ns())
+
+    def status(self, _req: Empty) -> EpisodeStatus:
+        with self._lock:
+            node = self.node
+            if node.scene is None:
+                return EpisodeStatus(header=Header.now("table"), rig=self.config.rig)
+            return EpisodeStatus(header=Header.now("table"), task=node.scene.task, rig=self.config.rig, t=node.t,
+                                 episode_length=node.episode_length, done=node.done, success=node.success(), cameras=node.cameras())
+
+    def on_action(self, msg: Action) -> None:
+        """The action stream: applied like a step call."""
+        self.step(msg)
+
+    # -- streams -----------------------------------------------------------------
+
+    def _check_camera(self, camera: str) -> None:
+        if camera not in self.node.cameras():
+            raise ValueError(f"unknown camera {camera!r}; this rig has {', '.join(self.node.cameras())}")
+
+    def _after(self, state, stamp_ns: int) -> Message:
+        rig = self.config.rig
+        reply: Message = robot_message(state, stamp_ns) if self.config.scene_rig == "robot" else hand_message(state, stamp_ns)
+        if isinstance(reply, RobotState):
+            self.publish(keys.sim_robot_state(rig), reply)
+        if self.config.publish_frames:
+            for camera in self.config.cameras:
+                self._check_camera(camera)
+                self.publish(keys.camera_rgbd(rig, camera), frame_message(self.node.render(camera), stamp_ns))
+        if self.config.ground_truth:
+            self.publish(keys.sim_ground_truth(rig), ground_truth_message(self.node.ground_truth(), stamp_ns))
+        if self.node.done:
+            self.publish(keys.sim_episode(rig), Episode(header=Header(stamp_ns, "table", 0), event="end", task=self.node.scene.task, success=self.node.success()))
+        return reply

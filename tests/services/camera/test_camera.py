@@ -1,0 +1,63 @@
+"""The camera service: the real RGB-D folder with its intrinsics, and bad sources."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from common import keys
+from common.messages import RGBDFrame
+from services.camera.node import FolderSource, SourceError
+from tests.conftest import SHARED, wait_for
+
+TUM = SHARED / "data" / "real" / "rgbd" / "tum_via_open3d"
+needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason="the real RGB-D sample (../shared/data/real/rgbd) is not on this machine")
+
+
+@needs_tum
+def test_folder_source_reads_the_real_frame_with_its_intrinsics():
+    src = FolderSource(TUM, "front")
+    (frame,) = list(src.frames())
+    assert (frame.color.width, frame.color.height) == (640, 480)
+    assert frame.calibration.K[0, 0] == 525.0 and frame.calibration.K[1, 2] == 239.5
+    assert frame.depth_scale == pytest.approx(1 / 5000)
+    d = frame.depth_m()
+    valid = d[d > 0]
+    assert 0.7 < valid.size / d.size < 0.9  # README: 19% of pixels have no reading
+    assert 1.4 < float(np.median(valid)) < 3.5  # README: median 2.4 m
+
+
+@needs_tum
+def test_camera_service_publishes_the_real_folder(bus, procs):
+    got = []
+    bus.subscribe(keys.camera_rgbd("robot", "front"), RGBDFrame, got.append, mode="reliable")
+    cam = procs.veg("camera", "--source", "folder", "--folder", str(TUM), "--loop", "--count", "3", "--rate-hz", "20")
+    out, _ = cam.communicate(timeout=60)
+    assert cam.returncode == 0, out
+    assert wait_for(lambda: len(got) == 3)
+    assert all(f.calibration.K[0, 0] == 525.0 and f.color.data.shape == (480, 640, 3) for f in got)
+    assert [f.header.seq for f in got] == [0, 1, 2]
+
+
+def test_bad_folders_are_named(tmp_path, procs):
+    with pytest.raises(SourceError, match="intrinsics.json"):
+        FolderSource(tmp_path, "front")
+    (tmp_path / "intrinsics.json").write_text(json.dumps({"width": 640, "height": 480, "fx": 1, "fy": 1, "cx": 0}))
+    with pytest.raises(SourceError, match="missing cy"):
+        FolderSource(tmp_path, "front")
+    r = procs.run_veg("camera", "--source", "folder", "--folder", str(tmp_path))
+    assert r.returncode == 2 and "missing cy" in r.stderr
+    r = procs.run_veg("camera", "--source", "folder")
+    assert r.returncode == 2 and "needs --folder" in r.stderr
+
+
+@needs_tum
+def test_mismatched_sizes_are_named(tmp_path):
+    shutil.copy(TUM / "TUM_color.png", tmp_path / "a_color.png")
+    shutil.copy(TUM / "TUM_depth.png", tmp_path / "a_depth.png")
+    meta = json.loads((TUM / "intrinsics.json").read_text())
+    meta["width"] = 320
+    (tmp_path / "intrinsics.json").write_text(json.dumps(meta))
+    with pytest.raises(SourceError, match="intrinsics.json says 320x480"):
+        FolderSource(tmp_path, "front")

@@ -1,0 +1,85 @@
+"""The sim service: in-process procedures, and reset/step between two real processes over Zenoh."""
+
+import numpy as np
+import pytest
+
+from common import keys
+from common.bus import RemoteError
+from common.messages import Action, Empty, EpisodeStatus, GroundTruth, HandState, RenderRequest, ResetRequest, RGBDFrame, RobotState, StepRequest, encode
+from services.sim.service import SimService, SimServiceConfig
+from tests.conftest import wait_for
+
+
+def test_service_publishes_state_frames_and_ground_truth_before_replying(node):
+    sent = []
+    svc = SimService(node, SimServiceConfig(rig="robot", cameras=("front",)), lambda k, m: sent.append((k, m)))
+    state = svc.reset(ResetRequest(task="push-straight", seed=1))
+    assert isinstance(state, RobotState) and state.t == 0
+    got = {k: m for k, m in sent}
+    assert isinstance(got[keys.camera_rgbd("robot", "front")], RGBDFrame)
+    assert isinstance(got[keys.sim_ground_truth("robot")], GroundTruth)
+    frame = got[keys.camera_rgbd("robot", "front")]
+    assert frame.depth.encoding == "16UC1" and frame.depth_scale == 0.001
+    valid = frame.depth_m()[frame.depth.data > 0]
+    assert 0.2 < float(np.median(valid)) < 2.0  # the table is tens of centimetres away
+    sent.clear()
+    s1 = svc.step(StepRequest(u=np.array([1.0, 0.0, 0.0, 0.0])))
+    assert s1.t == 1 and s1.clamped  # 1 m in one step is far beyond the limit
+    assert [k for k, _ in sent][0] == keys.sim_robot_state("robot")
+    with pytest.raises(ValueError, match="demo_step is for the demo rig"):
+        svc.demo_step(Empty())
+    with pytest.raises(ValueError, match="unknown camera 'top'"):
+        svc.render(RenderRequest(camera="top"))
+
+
+def test_demo_rig_steps_the_hand(node):
+    sent = []
+    svc = SimService(node, SimServiceConfig(rig="demo", cameras=("front",)), lambda k, m: sent.append((k, m)))
+    h = svc.reset(ResetRequest(task="push-straight", seed=0))
+    assert isinstance(h, HandState) and "wrist" in h.keypoint_names
+    h1 = svc.demo_step(Empty())
+    assert h1.t == 1
+    assert keys.camera_rgbd("demo", "front") in [k for k, _ in sent]
+    with pytest.raises(ValueError, match="step is for robot rigs"):
+        svc.step(StepRequest())
+
+
+def test_bad_variation_is_named(node):
+    svc = SimService(node, SimServiceConfig(), lambda k, m: None)
+    with pytest.raises(ValueError, match="clutter"):
+        svc.reset(ResetRequest(task="push-straight", seed=0, variation={"clutter": 99}))
+
+
+def test_reset_and_step_over_zenoh_between_processes(bus, procs):
+    sim = procs.veg("sim", "--rig", "robot", "--substeps", "48")
+    frames, states = [], []
+    bus.subscribe(keys.camera_rgbd("robot", "front"), RGBDFrame, frames.append, mode="reliable")
+    bus.subscribe(keys.sim_robot_state("robot"), RobotState, states.append, mode="reliable")
+    ready = lambda: any(t.service == "sim" for t in bus.alive("robot"))  # noqa: E731
+    assert wait_for(ready, timeout=60), sim.stdout.read() if sim.poll() is not None else "sim did not come up"
+    s0 = bus.call(keys.rpc("robot", "sim", "reset"), ResetRequest(task="push-straight", seed=4), RobotState, timeout=60)
+    s1 = bus.call(keys.rpc("robot", "sim", "step"), StepRequest(u=np.array([0.01, 0.0, 0.0, 0.0])), RobotState, timeout=30)
+    assert s1.t == 1 and s1.ee_position[0] - s0.ee_position[0] == pytest.approx(0.01, abs=0.004)
+    with pytest.raises(RemoteError, match="non-finite"):
+        bus.call(keys.rpc("robot", "sim", "step"), StepRequest(u=np.array([np.nan, 0, 0, 0])), RobotState, timeout=30)
+    with pytest.raises(RemoteError, match="unknown task"):
+        bus.call(keys.rpc("robot", "sim", "reset"), ResetRequest(task="juggle"), RobotState, timeout=30)
+    # A garbage payload on the action stream is counted and dropped; the service goes on.
+    bus.session.put(keys.sim_action("robot"), b"\x00garbage", encoding=Action.encoding())
+    bus.session.put(keys.sim_action("robot"), encode(Action(u=np.zeros(4))), encoding=Action.encoding())
+    assert wait_for(lambda: any(s.t == 2 for s in states), timeout=30)
+    status = bus.call(keys.rpc("robot", "sim", "status"), Empty(), EpisodeStatus, timeout=30)
+    assert status.t == 2 and status.task == "push-straight" and "front" in status.cameras
+    assert wait_for(lambda: len(frames) >= 3, timeout=10)
+    assert frames[0].calibration.K[0, 0] > 100 and frames[0].color.width == 320
+    sim.terminate()
+    out, _ = sim.communicate(timeout=30)
+    assert sim.returncode == 0, out
+    assert "dropped a malformed message" in out and "veg.Action" in out
+
+
+def test_bad_sim_flags_fail_before_work(procs):
+    r = procs.run_veg("sim", "--width", "333")
+    assert r.returncode == 2 and "width x height" in r.stderr
+    r = procs.run_veg("sim", "--cameras", "Front")
+    assert r.returncode == 2 and "camera" in r.stderr
