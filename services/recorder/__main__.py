@@ -32,6 +32,7 @@ def record_main(argv: list[str] | None = None) -> int:
             s["dropped"] = sum(x.stats.dropped for x in subs)
             return s
 
+        rt.ready()
         if args.duration:
             rt.stop.wait(args.duration)
         else:
@@ -59,6 +60,7 @@ def replay_main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         parser.error(str(e))
     with ServiceRuntime.from_args("replay", args) as rt:
+        rt.ready()
         pubs = {}
         for key in player.keys():
             pubs[key] = rt.bus.publisher(key, None, reliable=config.fast)
