@@ -92,3 +92,8 @@ def to_dict(obj: Any) -> dict[str, Any]:
         return str(v)
 
     return clean(d)
+
+
+def to_metadata(obj: Any) -> dict[str, str]:
+    """A dataclass as MCAP metadata: strings as they are, everything else as JSON."""
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in to_dict(obj).items()}

@@ -661,3 +661,15 @@ class EpisodeStatus(Message):
     done: bool = False
     success: bool = False
     cameras: list[str] = field(default_factory=list)
+
+
+@message("veg.IterationReport")
+class IterationReport(Message):
+    """One policy update of the controller: what it cost and how it stepped."""
+
+    task: str = ""
+    algorithm: str = ""
+    cost_name: str = ""
+    iteration: int = 0
+    mean_cost: float = 0.0
+    step_mult: float = 0.0

@@ -159,3 +159,57 @@ class ControllerConfig:
         )
         base.update(overrides)
         return cls(**base)
+
+
+COSTS = ("stand-in",)  # "graph" joins when the graph service exists
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One imitation run over the bus (``veg controller`` / ``veg imitate``)."""
+
+    task: str = field(default="push-straight", metadata={"help": "task of common.tasks"})
+    algorithm: str = field(default="pilqr", metadata={"help": "update rule", "choices": ALGORITHMS})
+    iterations: int = field(default=10, metadata={"help": "policy updates"})
+    rollouts: int = field(default=0, metadata={"help": "rollouts per update (0: the task's, paper: 8, pour 10)"})
+    seed: int = field(default=0, metadata={"help": "scene seed of the run (start perturbation) and of the exploration noise"})
+    variation: dict = field(default_factory=dict, metadata={"help": "scene variation for every reset, as JSON"})
+    rigs: tuple[str, ...] = field(default=("robot",), metadata={"help": "simulator workers' rigs (veg controller)"})
+    cost: str = field(default="stand-in", metadata={"help": "cost: only the stand-in exists until the graph service does", "choices": COSTS})
+    standin_offset: tuple[float, float, float] = field(default=(0.10, 0.0, 0.0), metadata={"help": "stand-in cost: end-effector path from its start (m)"})
+    gripper_schedule: str = field(default="", metadata={"help": "stack tasks: gripper per step, e.g. open*12,closed*18"})
+    out: str = field(default="", metadata={"help": "output folder (default out/imitate-<task>)"})
+    record_final: bool = field(default=True, metadata={"help": "record the final rollouts to <out>/final_rollouts.mcap"})
+    step_timeout_s: float = field(default=60.0, metadata={"help": "seconds to wait for a simulator reply"})
+
+    def __post_init__(self) -> None:
+        from common import keys
+
+        get_task(self.task)
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm {self.algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations {self.iterations}: at least 1")
+        if self.rollouts != 0 and self.rollouts < 2:
+            raise ValueError(f"rollouts {self.rollouts}: at least 2 (or 0 for the task's)")
+        if not self.rigs:
+            raise ValueError("rigs: name at least one simulator rig")
+        for rig in self.rigs:
+            keys.check_rig(rig)
+        if len(set(self.rigs)) != len(self.rigs):
+            raise ValueError(f"rigs {self.rigs}: each rig once")
+        if self.cost not in COSTS:
+            raise ValueError(f"cost {self.cost!r}: expected one of {', '.join(COSTS)}")
+        if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
+            raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
+        if not self.step_timeout_s > 0:
+            raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
+
+    @property
+    def out_dir(self) -> str:
+        return self.out or f"out/imitate-{self.task}"
+
+    def controller_config(self) -> ControllerConfig:
+        extra = {"rollouts": self.rollouts} if self.rollouts else {}
+        return ControllerConfig.for_task(self.task, algorithm=self.algorithm, iterations=self.iterations, seed=self.seed,
+                                         max_workers=len(self.rigs), **extra)

@@ -15,6 +15,7 @@ class RecorderConfig:
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})
+    metadata: dict = field(default_factory=dict, metadata={"help": "extra MCAP metadata (record 'veg.run'), as a JSON object"})
 
     def __post_init__(self) -> None:
         if not self.out.endswith(".mcap"):

@@ -14,7 +14,7 @@ import zenoh  # only for key-expression matching of the topic filter, no session
 
 from common import keys
 from common.bus import RawSample
-from common.config import to_dict
+from common.config import to_metadata
 from common.record import McapSink, read
 from services.recorder.config import RecorderConfig, ReplayConfig
 
@@ -26,7 +26,9 @@ class RecorderNode:
 
     def __init__(self, config: RecorderConfig, extra_metadata: dict[str, dict[str, str]] | None = None):
         self.config = config
-        meta = {"veg.recorder": {k: v if isinstance(v, str) else json.dumps(v) for k, v in to_dict(config).items()}}
+        meta = {"veg.recorder": {k: v for k, v in to_metadata(config).items() if k != "metadata"}}
+        if config.metadata:
+            meta["veg.run"] = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in config.metadata.items()}
         meta.update(extra_metadata or {})
         self._sink = McapSink(config.out, compression=config.compression, chunk_size=config.chunk_size, metadata=meta)
         self._lock = threading.Lock()

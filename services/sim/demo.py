@@ -1,0 +1,118 @@
+"""``veg demo record``: render a demonstration by the simulated hand and record it.
+
+    veg demo record --task push-straight --out demo.mcap --preview demo.png
+    veg demo record --task pour --seed 3 --set clutter=4 --set can=tall_can --out pour.mcap
+
+Runs as separate processes on the bus: a simulator on the ``demo`` rig and a recorder of
+``veg/demo/**``; this process drives the demonstration step by step over RPC. The
+recording holds the camera frames with their calibration, which is all that perception
+may use. Simulator ground truth (object poses, hand keypoints) goes on
+``veg/demo/sim/groundtruth/scene``, named as such in the file's metadata, for evaluation
+only (``--no-ground-truth`` leaves it out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+from common import keys, record
+from common.bus import Bus, BusConfig, BusError
+from common.launcher import Launcher, build_children
+from common.messages import Empty, EpisodeStatus, HandState, ResetRequest, RGBDFrame, decode
+from common.service import setup_logging
+from common.tasks import TASKS
+from services.sim.config import SceneConfig, parse_overrides
+from services.sim.preview import contact_sheet
+
+RIG = "demo"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="veg demo", description="Demonstrations by the simulated human hand.")
+    sub = parser.add_subparsers(dest="action", required=True)
+    rec = sub.add_parser("record", help="render a demonstration and record it to MCAP", description=__doc__.split("\n\n")[0])
+    rec.add_argument("--task", required=True, choices=list(TASKS))
+    rec.add_argument("--out", required=True, help="MCAP file to write")
+    rec.add_argument("--seed", type=int, default=0, help="scene seed (start perturbation, clutter)")
+    rec.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scene variation, e.g. clutter=3, block=square, demo_camera.eye=0.4,0.1,0.4")
+    rec.add_argument("--variation", type=json.loads, default=None, metavar="JSON", help="scene variation as a JSON object (--set entries win)")
+    rec.add_argument("--preview", default=None, metavar="PNG", help="write a contact sheet (first, middle, last frame)")
+    rec.add_argument("--cameras", default="front,side", help="cameras to record (comma-separated)")
+    rec.add_argument("--no-ground-truth", action="store_true", help="leave simulator ground truth out of the recording")
+    rec.add_argument("--sim-args", default="", help="extra flags for the simulator, e.g. \"--width 640 --height 480\"")
+    rec.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the services")
+    BusConfig.add_arguments(rec)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import shlex
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(None)
+    try:
+        variation = dict(args.variation or {})
+        variation.update(parse_overrides(args.set))
+        SceneConfig.from_dict(variation)  # a bad variation fails here, before any process starts
+        out = Path(args.out)
+        if out.suffix != ".mcap":
+            raise ValueError(f"--out {out}: the recording's name must end in .mcap")
+        if not out.parent.exists():
+            out.parent.mkdir(parents=True)
+        cameras = [c.strip() for c in args.cameras.split(",") if c.strip()]
+        for c in cameras:
+            keys.camera_rgbd(RIG, c)
+        bus_config = BusConfig.from_args(args)
+    except (ValueError, json.JSONDecodeError) as e:
+        parser.error(str(e))
+    meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
+                       "ground_truth_use": "evaluation only: never an input to perception"})
+    sim_flags = ["--cameras", *cameras] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
+    children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, bus_config)
+    launcher = Launcher(children, max_restarts=0, out=sys.stderr)
+    thread = threading.Thread(target=launcher.run, daemon=True)
+    thread.start()
+    try:
+        with Bus(bus_config) as bus:
+            status = drive(bus, args.task, args.seed, variation, args.timeout, launcher)
+    except (BusError, RuntimeError) as e:
+        print(f"veg demo: {e}", file=sys.stderr)
+        launcher.stop.set()
+        thread.join(timeout=30)
+        return 1
+    launcher.stop.set()
+    thread.join(timeout=60)
+    frames = [decode(r.payload, RGBDFrame, key=r.key).color.data for r in record.read(out, topics=[keys.camera_rgbd(RIG, cameras[0])])]
+    print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check'}; "
+          f"{len(frames)} frames of camera {cameras[0]!r} in {out}")
+    if args.preview:
+        print(f"preview: {contact_sheet(frames, args.preview)}")
+    return 0 if status.success else 3
+
+
+def drive(bus: Bus, task: str, seed: int, variation: dict, timeout: float, launcher: Launcher) -> EpisodeStatus:
+    deadline = time.monotonic() + timeout
+    while True:
+        live = {(t.rig, t.service) for t in bus.alive(timeout=0.5)}
+        if {(RIG, "sim"), (RIG, "recorder")} <= live:
+            break
+        if launcher.failed or time.monotonic() > deadline:
+            raise RuntimeError(launcher.failed or f"the simulator and recorder did not come up within {timeout:g} s")
+        time.sleep(0.1)
+    time.sleep(0.5)  # let the recorder's subscription reach the simulator
+    bus.call(keys.rpc(RIG, "sim", "reset"), ResetRequest(task=task, seed=seed, variation=variation), HandState, timeout=timeout)
+    while True:
+        status = bus.call(keys.rpc(RIG, "sim", "status"), Empty(), EpisodeStatus, timeout=timeout)
+        if status.done:
+            return status
+        bus.call(keys.rpc(RIG, "sim", "demo_step"), Empty(), HandState, timeout=timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

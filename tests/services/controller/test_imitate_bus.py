@@ -1,0 +1,36 @@
+"""PILQR over the bus: simulator workers as separate processes, the stand-in cost, the outputs."""
+
+import json
+
+from common import keys, record
+from common.messages import RobotState, decode
+
+
+def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
+    out = tmp_path / "run"
+    r = procs.run_veg("imitate", "--task", "push-straight", "--iterations", "2", "--rollouts", "4", "--workers", "2",
+                      "--sim-args", "--substeps 48", "--out", str(out), "--no-progress", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["cost"] == "stand-in" and summary["workers"] == 2
+    assert summary["final_cost"] < 0.8 * summary["initial_cost"]
+    costs = json.loads((out / "costs.json").read_text())["costs"]
+    assert len(costs) == 3 and costs[-1] < costs[0]
+    assert (out / "cost.png").stat().st_size > 1000 and (out / "policy.npz").exists()
+    recorded = list(record.read(out / "final_rollouts.mcap"))
+    states = [decode(x.payload, RobotState, key=x.key) for x in recorded if x.key.endswith("/sim/robot/state")]
+    assert {x.key for x in recorded if x.key.endswith("/sim/robot/state")} == {keys.sim_robot_state("robot-0"), keys.sim_robot_state("robot-1")}
+    assert len(states) == 4 * 31  # 4 final rollouts: the reset and 30 steps each
+    assert any(x.key.endswith("/camera/front/rgbd") for x in recorded)
+    assert "STAND-IN" in r.stderr
+
+
+def test_bad_imitate_flags_fail_before_work(procs, tmp_path):
+    r = procs.run_veg("imitate", "--task", "juggle")
+    assert r.returncode == 2 and "unknown task 'juggle'" in r.stderr
+    r = procs.run_veg("imitate", "--task", "push-straight", "--gripper-schedule", "open*30")
+    assert r.returncode == 2 and "no gripper action" in r.stderr
+    r = procs.run_veg("imitate", "--task", "push-straight", "--workers", "0")
+    assert r.returncode == 2 and "--workers" in r.stderr
+    r = procs.run_veg("controller", "--task", "push-straight", "--rigs", "Robot")
+    assert r.returncode == 2 and "bad rig" in r.stderr

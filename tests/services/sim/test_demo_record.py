@@ -1,0 +1,29 @@
+"""``veg demo record``: the simulated hand's demonstration, recorded by separate processes."""
+
+import json
+
+import cv2
+
+from common import keys, record
+from common.messages import RGBDFrame, decode
+
+
+def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, tmp_path):
+    out, png = tmp_path / "demo.mcap", tmp_path / "demo.png"
+    r = procs.run_veg("demo", "record", "--task", "push-straight", "--seed", "1", "--out", str(out), "--preview", str(png), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "demonstration succeeded" in r.stdout
+    recs = list(record.read(out))
+    front = [decode(x.payload, RGBDFrame, key=x.key) for x in recs if x.key == keys.camera_rgbd("demo", "front")]
+    assert len(front) == 31 and all(f.calibration.K[0, 0] > 100 for f in front)
+    assert any(x.key == keys.sim_ground_truth("demo") for x in recs)
+    meta = record.info(out).metadata["veg.run"]
+    assert meta["task"] == "push-straight" and json.loads(meta["ground_truth_keys"]) == [keys.sim_ground_truth("demo")]
+    sheet = cv2.imread(str(png))
+    assert sheet.shape == (240, 3 * 320, 3)
+
+
+def test_bad_variation_fails_before_any_process(procs, tmp_path):
+    r = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), "--set", "clutter=99")
+    assert r.returncode == 2 and "clutter" in r.stderr
+    assert not (tmp_path / "d.mcap").exists()
