@@ -1,0 +1,39 @@
+"""compose.yaml, checked by parsing (no Docker engine here; `docker compose config` needs one)."""
+
+from importlib.metadata import version
+
+import yaml
+
+from common.bus import BusConfig
+from common.cli import COMMANDS
+from common.launcher import PLANNED
+from tests.conftest import ROOT
+
+COMPOSE = yaml.safe_load((ROOT / "compose.yaml").read_text())
+SERVICES = COMPOSE["services"]
+
+
+def test_router_is_pinned_to_the_python_package_version():
+    assert SERVICES["router"]["image"] == f"eclipse/zenoh:{version('eclipse-zenoh')}"
+
+
+def test_every_veg_service_is_a_client_of_the_router():
+    for name, svc in SERVICES.items():
+        if name == "router":
+            continue
+        env = svc["environment"]
+        config = BusConfig.from_env(env)
+        assert config.mode == "client" and config.connect == ("tcp/router:7447",), name
+        assert "router" in svc["depends_on"], name
+        command = svc["command"][0]
+        assert command in COMMANDS or command in PLANNED, f"{name}: {command} is no veg command"
+
+
+def test_gpu_reservations_for_perception_and_a_volume_for_the_recorder():
+    for name in ("objects", "descriptors", "hands"):
+        devices = SERVICES[name]["deploy"]["resources"]["reservations"]["devices"]
+        assert devices[0]["capabilities"] == ["gpu"], name
+    for name in ("sim", "camera", "controller", "recorder"):
+        assert "deploy" not in SERVICES[name], name
+    assert any(v.endswith(":/recordings") for v in SERVICES["recorder"]["volumes"])
+    assert "recordings" in COMPOSE["volumes"]
