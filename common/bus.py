@@ -214,6 +214,54 @@ class SubscriptionStats:
         return dict(self.__dict__)
 
 
+class _Worker:
+    """One thread handing queued items to ``handle`` in order. :meth:`offer` never blocks: when
+    ``capacity`` items wait, it replaces the oldest (``overwrite``) or refuses the new one."""
+
+    def __init__(self, name: str, handle: Callable[[Any], None], capacity: int | None = None, overwrite: bool = False):
+        self._handle, self._capacity, self._overwrite = handle, capacity, overwrite
+        self._queue: collections.deque[Any] = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def offer(self, item: Any) -> str:
+        """``"queued"``, ``"overwrote"`` (an older item was dropped for it) or ``"full"`` (refused)."""
+        with self._cond:
+            outcome = "queued"
+            if self._capacity is not None and len(self._queue) >= self._capacity:
+                if not self._overwrite:
+                    return "full"
+                self._queue.popleft()
+                outcome = "overwrote"
+            self._queue.append(item)
+            self._cond.notify()
+            return outcome
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._queue)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if not self._queue:
+                    return
+                item = self._queue.popleft()
+            self._handle(item)
+
+    def close(self) -> None:
+        """Hand over what is queued, then stop."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=10.0)
+
+
 class Publisher(Generic[M]):
     """Publishes messages of one type on one key; numbers them with ``header.seq``."""
 
@@ -272,40 +320,21 @@ class Subscription(Generic[M]):
         self.capacity = 1 if mode == "latest" else capacity
         self.stats = SubscriptionStats()
         self._handler = handler
-        self._queue: collections.deque[tuple[int, zenoh.Sample]] = collections.deque()
-        self._cond = threading.Condition()
-        self._closed = False
         self._last_warning = 0.0
-        self._thread = threading.Thread(target=self._run, name=f"sub:{key}", daemon=True)
-        self._thread.start()
+        self._worker = _Worker(f"sub:{key}", self._deliver, self.capacity, overwrite=mode == "latest")
         self._sub = session.declare_subscriber(key, self._on_sample)
 
     # Runs on a Zenoh thread: only queue, never block.
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        recv_ns = time.time_ns()
-        with self._cond:
-            self.stats.received += 1
-            if len(self._queue) >= self.capacity:
-                if self.mode == "latest":
-                    self._queue.popleft()
-                    self.stats.overwritten += 1
-                else:
-                    self.stats.dropped += 1
-                    return
-            self._queue.append((recv_ns, sample))
-            self._cond.notify()
+        self.stats.received += 1
+        outcome = self._worker.offer((time.time_ns(), sample))
+        if outcome == "overwrote":
+            self.stats.overwritten += 1
+        elif outcome == "full":
+            self.stats.dropped += 1
 
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while not self._queue and not self._closed:
-                    self._cond.wait()
-                if not self._queue:
-                    return
-                recv_ns, sample = self._queue.popleft()
-            self._deliver(recv_ns, sample)
-
-    def _deliver(self, recv_ns: int, sample: zenoh.Sample) -> None:
+    def _deliver(self, item: tuple[int, zenoh.Sample]) -> None:
+        recv_ns, sample = item
         key = str(sample.key_expr)
         if sample.kind != zenoh.SampleKind.PUT:
             return
@@ -337,8 +366,7 @@ class Subscription(Generic[M]):
             log.warning("%s (%d malformed so far on %s)", text, self.stats.malformed, self.key)
 
     def pending(self) -> int:
-        with self._cond:
-            return len(self._queue)
+        return self._worker.pending()
 
     def drain(self, timeout: float = 5.0) -> bool:
         """Wait until every queued sample was handled; False if ``timeout`` passed first."""
@@ -358,11 +386,7 @@ class Subscription(Generic[M]):
             self._sub.undeclare()
         except Exception:  # noqa: BLE001 - already gone with its session
             pass
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-        if threading.current_thread() is not self._thread:
-            self._thread.join(timeout=10.0)
+        self._worker.close()
 
 
 class Served:
@@ -370,28 +394,9 @@ class Served:
 
     def __init__(self, session: zenoh.Session, key: str, req_cls: type[Message], handler: Callable[[Any], Message]):
         self.key, self.calls, self.errors = key, 0, 0
-        self._queue: collections.deque[zenoh.Query] = collections.deque()
-        self._cond = threading.Condition()
-        self._closed = False
         self._req_cls, self._handler = req_cls, handler
-        self._thread = threading.Thread(target=self._run, name=f"rpc:{key}", daemon=True)
-        self._thread.start()
-        self._queryable = session.declare_queryable(key, self._on_query)
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        with self._cond:
-            self._queue.append(query)
-            self._cond.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while not self._queue and not self._closed:
-                    self._cond.wait()
-                if not self._queue:
-                    return
-                query = self._queue.popleft()
-            self._answer(query)
+        self._worker = _Worker(f"rpc:{key}", self._answer)
+        self._queryable = session.declare_queryable(key, self._worker.offer)
 
     def _answer(self, query: zenoh.Query) -> None:
         self.calls += 1
@@ -415,12 +420,9 @@ class Served:
     def close(self) -> None:
         try:
             self._queryable.undeclare()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - already gone with its session
             pass
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-        self._thread.join(timeout=10.0)
+        self._worker.close()
 
 
 # --------------------------------------------------------------------------- the bus

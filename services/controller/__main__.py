@@ -15,12 +15,13 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from common import keys
-from common.bus import Bus
+from common.bus import Bus, BusError
 from common.config import add_dataclass_arguments, dataclass_from_args, to_metadata
 from common.messages import Header, IterationReport, ResetRequest, RobotState, StepRequest
 from common.service import ServiceRuntime, parse_service_args, service_parser
@@ -47,9 +48,11 @@ class BusSimClient:
         return self.bus.call(self._step, StepRequest(u=u), RobotState, timeout=self.timeout)
 
 
-def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: threading.Event) -> None:
+def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: threading.Event, failed: Callable[[], str | None] = lambda: None) -> None:
     deadline = time.monotonic() + timeout
     while not stop.is_set():
+        if failed():
+            raise RuntimeError(f"a simulator worker failed: {failed()}")
         live = {(t.rig, t.service) for t in bus.alive(timeout=0.5)}
         missing = [r for r in rigs if (r, "sim") not in live]
         if not missing:
@@ -59,13 +62,13 @@ def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: thre
         time.sleep(0.2)
 
 
-def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True) -> dict:
+def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None) -> dict:
     """One imitation run; returns the summary it also writes to ``<out>/summary.json``."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ccfg = config.controller_config()
     override = gripper_schedule(config.gripper_schedule, config.task)
-    wait_for_workers(rt.bus, config.rigs, 120.0, rt.stop)
+    wait_for_workers(rt.bus, config.rigs, 120.0, rt.stop, failed)
     envs = [SimEnv(BusSimClient(rt.bus, rig, config.step_timeout_s), config.task, config.seed, config.variation) for rig in config.rigs]
     x0 = envs[0].reset(config.seed)
     reference = stand_in_reference(x0, ccfg.episode_length, config.standin_offset)
@@ -131,17 +134,24 @@ def _parse(name: str, description: str, argv: list[str] | None, *, workers: bool
     return parser, args, config
 
 
+def _run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None) -> int:
+    try:
+        summary = run(rt, config, progress=progress, failed=failed)
+    except KeyboardInterrupt:
+        rt.log.info("interrupted")
+        return 130
+    except (RuntimeError, BusError) as e:
+        rt.log.error("%s", e)
+        return 1
+    print(json.dumps(summary))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     _, args, config = _parse("controller", "Learn a task by PILQR against running simulator workers.", argv, workers=False)
     with ServiceRuntime.from_args("controller", args) as rt:
         rt.ready()
-        try:
-            summary = run(rt, config, progress=not args.no_progress)
-        except KeyboardInterrupt:
-            rt.log.info("interrupted")
-            return 130
-    print(json.dumps(summary))
-    return 0
+        return _run_and_report(rt, config, not args.no_progress)
 
 
 def imitate_main(argv: list[str] | None = None) -> int:
@@ -160,18 +170,10 @@ def imitate_main(argv: list[str] | None = None) -> int:
         rt.ready()
         workers.start()
         try:
-            summary = run(rt, config, progress=not args.no_progress)
-        except KeyboardInterrupt:
-            rt.log.info("interrupted")
-            return 130
-        except RuntimeError as e:
-            rt.log.error("%s", e)
-            return 1
+            return _run_and_report(rt, config, not args.no_progress, lambda: launcher.failed)
         finally:
             launcher.stop.set()
             workers.join(timeout=30)
-    print(json.dumps(summary))
-    return 0
 
 
 if __name__ == "__main__":
