@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import struct
+import threading
 import time
 import types
 import typing
@@ -58,9 +60,13 @@ class ArraySpec:
     dtypes: tuple[str, ...] | None
     shape: tuple[int | None, ...] | None
 
+    def __post_init__(self) -> None:
+        # np.dtype equality is much cheaper than dtype.name, which builds a string each time.
+        object.__setattr__(self, "_allowed", None if self.dtypes is None else frozenset(np.dtype(d) for d in self.dtypes))
+
     def check(self, a: np.ndarray) -> str | None:
-        if self.dtypes is not None and a.dtype.name not in self.dtypes:
-            return f"dtype {a.dtype.name}, expected {' or '.join(self.dtypes)}"
+        if self._allowed is not None and a.dtype not in self._allowed:  # type: ignore[attr-defined]
+            return f"dtype {a.dtype.name}, expected {' or '.join(self.dtypes or ())}"
         if self.dtypes is None and a.dtype.kind not in "biuf":
             return f"dtype {a.dtype.name}, expected a numeric dtype"
         if self.shape is not None:
@@ -77,11 +83,22 @@ def array(dtype: str | tuple[str, ...] | None = None, shape: tuple[int | None, .
     return field(metadata={"array": ArraySpec(dtypes, shape)}, **kw)
 
 
+# Array data of at least this many bytes is not copied into msgpack's buffer: it is packed as a
+# placeholder and spliced in afterwards, in a bin32 header, exactly as msgpack would write it.
+_SPLICE_MIN = 1 << 16
+_PLACEHOLDER = b"\x00veg-splice:" + os.urandom(8)
+_splice = threading.local()
+
+
 def _pack_array(a: np.ndarray) -> dict:
     a = np.ascontiguousarray(a)
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": memoryview(a).cast("B") if a.size else b""}
+    data: Any = memoryview(a).cast("B") if a.size else b""
+    if a.nbytes >= _SPLICE_MIN and getattr(_splice, "parts", None) is not None:
+        _splice.parts.append(data)
+        data = _PLACEHOLDER + len(_splice.parts).to_bytes(4, "big")
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": data}
 
 
 _DTYPES: dict[str, np.dtype] = {}
@@ -366,12 +383,29 @@ def _encode_plan(plan: _Plan, obj: Any, skip: str = "") -> dict:
 
 
 def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg``."""
+    """The msgpack payload of ``msg``.
+
+    Large arrays are copied once, straight into the result (msgpack's own buffer would copy
+    them twice); the bytes are the same as ``msgpack.packb`` of the message map.
+    """
     plan = _plan(type(msg))
-    return msgpack.packb(
-        {"schema": msg.SCHEMA, "version": msg.VERSION, "header": _encode_plan(_plan(Header), msg.header), "fields": _encode_plan(plan, msg, skip="header")},
-        use_bin_type=True,
-    )
+    _splice.parts = parts = []
+    try:
+        wire = {"schema": msg.SCHEMA, "version": msg.VERSION, "header": _encode_plan(_plan(Header), msg.header), "fields": _encode_plan(plan, msg, skip="header")}
+    finally:
+        _splice.parts = None
+    packed = msgpack.packb(wire, use_bin_type=True)
+    if not parts:
+        return packed
+    marker = b"\xc4" + bytes([len(_PLACEHOLDER) + 4]) + _PLACEHOLDER  # the placeholder as packed: bin8
+    chunks: list[Any] = []
+    start = 0
+    for i, data in enumerate(parts, 1):
+        at = packed.index(marker + i.to_bytes(4, "big"), start)
+        chunks += [packed[start:at], b"\xc6" + data.nbytes.to_bytes(4, "big"), data]
+        start = at + len(marker) + 4
+    chunks.append(packed[start:])
+    return b"".join(chunks)
 
 
 class _FieldError(ValueError):
