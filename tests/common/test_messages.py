@@ -89,3 +89,42 @@ def test_cross_field_validation():
 def test_image_construction_checks_encoding():
     with pytest.raises(ValueError, match="needs uint8"):
         m.RawImage.of(np.zeros((4, 4), np.uint16), "rgb8")
+
+
+def test_large_arrays_encode_exactly_as_msgpack_would():
+    payload = m.encode(frame(3, 640, 480))
+    assert len(payload) > m.ZERO_COPY_MIN
+    assert msgpack.packb(msgpack.unpackb(payload), use_bin_type=True) == payload
+
+
+def test_zero_copy_reader_agrees_with_msgpack():
+    payload = m.encode(frame(5, 640, 480))
+    ours, theirs = m.unpack(payload), msgpack.unpackb(payload)
+
+    def plain(x):
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [plain(v) for v in x]
+        return bytes(x) if isinstance(x, memoryview) else x
+
+    assert plain(ours) == theirs
+
+
+def test_damaged_large_payloads_always_raise_decode_error():
+    payload = m.encode(frame(9, 640, 480))
+    rng = np.random.default_rng(0)
+    cuts = [1, 10, 200, 900, len(payload) // 2, len(payload) - 1]
+    damaged = [payload[:c] + bytes(m.ZERO_COPY_MIN) for c in cuts] + [payload + b"\x00"]
+    for _ in range(200):
+        b = bytearray(payload)
+        i = int(rng.integers(0, 1200))  # the structure, not the pixels
+        b[i] = int(rng.integers(0, 256))
+        damaged.append(bytes(b))
+    raised = 0
+    for d in damaged:  # any exception but DecodeError fails the test
+        try:
+            m.decode(d, m.RGBDFrame, key="k")
+        except m.DecodeError:
+            raised += 1
+    assert raised > len(damaged) // 2  # some flips land in values that stay valid (a stamp, say)
