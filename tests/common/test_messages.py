@@ -112,14 +112,18 @@ def test_zero_copy_reader_agrees_with_msgpack():
 
 
 def test_damaged_large_payloads_always_raise_decode_error():
-    payload = m.encode(frame(9, 640, 480))
+    f = frame(9, 640, 480)
+    payload = m.encode(f)
+    # The bytes that are not pixels: the structure, whose damage must be caught.
+    c0 = payload.index(f.color.data.tobytes())
+    d0 = payload.index(f.depth.data.tobytes(), c0 + f.color.data.nbytes)
+    structure = [*range(0, c0), *range(c0 + f.color.data.nbytes, d0), *range(d0 + f.depth.data.nbytes, len(payload))]
     rng = np.random.default_rng(0)
     cuts = [1, 10, 200, 900, len(payload) // 2, len(payload) - 1]
     damaged = [payload[:c] + bytes(m.ZERO_COPY_MIN) for c in cuts] + [payload + b"\x00"]
-    for _ in range(200):
+    for i in rng.choice(structure, 300, replace=False):
         b = bytearray(payload)
-        i = int(rng.integers(0, 1200))  # the structure, not the pixels
-        b[i] = int(rng.integers(0, 256))
+        b[i] ^= 0xFF
         damaged.append(bytes(b))
     raised = 0
     for d in damaged:  # any exception but DecodeError fails the test
@@ -127,4 +131,5 @@ def test_damaged_large_payloads_always_raise_decode_error():
             m.decode(d, m.RGBDFrame, key="k")
         except m.DecodeError:
             raised += 1
-    assert raised > len(damaged) // 2  # some flips land in values that stay valid (a stamp, say)
+    # Flips inside numbers (the stamp, the calibration's floats) can stay valid; most cannot.
+    assert raised > len(damaged) // 2
