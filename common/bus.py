@@ -433,7 +433,7 @@ class Served:
             query.reply(self.key, encode(reply), encoding=zenoh.Encoding(reply.encoding()))
         except Exception as e:  # noqa: BLE001 - every failure goes back to the caller
             self.errors += 1
-            if not isinstance(e, (DecodeError, ValueError)):
+            if not isinstance(e, (ValueError, LookupError)):  # bad requests are the caller's to report
                 log.exception("procedure %s failed", self.key)
             err = RpcError(kind=type(e).__name__, text=str(e))
             try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from common import keys
-from common.bus import BusError
+from common.bus import BusError, RemoteError
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.messages import RenderRequest, RGBDFrame
 from common.service import ServiceRuntime, parse_service_args, service_parser
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
             def render(camera: str) -> RGBDFrame:
                 return rt.bus.call(render_key, RenderRequest(camera=camera), RGBDFrame, timeout=config.render_timeout_s)
 
-            source = make_source(config, render)
+            source = make_source(config, render, rt.stop)
         key = keys.camera_rgbd(args.rig, config.camera)
         pub = rt.bus.publisher(key, RGBDFrame, reliable=config.source != "sim")
         if config.source != "sim" and not pub.wait_matched(5.0):
@@ -37,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
         rt.ready()
         try:
             n = run(source, pub.publish, rt.stop, config.rate_hz, config.count)
+        except RemoteError as e:
+            rt.log.error("the simulator refused: %s", e)
+            return 2 if e.kind == "ValueError" else 1  # an unknown camera is a config error: no restart
         except BusError as e:
             rt.log.error("%s", e)
             return 1

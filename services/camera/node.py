@@ -182,22 +182,42 @@ class RecordingSource(FrameSource):
 
 
 class SimSource(FrameSource):
-    def __init__(self, render: Callable[[str], RGBDFrame], camera: str):
-        self.render, self.camera = render, camera
+    """Renders of the simulator. Until it is up and has an episode, the source waits and
+    says so now and then; a request the simulator rejects (an unknown camera) ends it."""
+
+    def __init__(self, render: Callable[[str], RGBDFrame], camera: str, stop: threading.Event | None = None, retry_s: float = 0.5):
+        self.render, self.camera, self.retry_s = render, camera, retry_s
+        self.stop = stop or threading.Event()
+        self.waits = 0
 
     def frames(self) -> Iterator[RGBDFrame]:
-        while True:
-            yield self.render(self.camera)
+        from common.bus import RemoteError, RpcTimeout
+
+        while not self.stop.is_set():
+            try:
+                yield self.render(self.camera)
+            except RemoteError as e:
+                if e.kind != "NoEpisode":
+                    raise
+                self._wait(f"the simulator has no episode yet ({e.text})")
+            except RpcTimeout as e:
+                self._wait(str(e))
+
+    def _wait(self, why: str) -> None:
+        if self.waits % 20 == 0:
+            log.info("waiting: %s", why)
+        self.waits += 1
+        self.stop.wait(self.retry_s)
 
 
-def make_source(config, render: Callable[[str], RGBDFrame] | None = None) -> FrameSource:
+def make_source(config, render: Callable[[str], RGBDFrame] | None = None, stop: threading.Event | None = None) -> FrameSource:
     if config.source == "folder":
         return FolderSource(config.folder, config.camera, config.loop)
     if config.source == "recording":
         return RecordingSource(config.recording, config.camera, config.loop)
     if render is None:
         raise SourceError("the sim source needs a render function")
-    return SimSource(render, config.camera)
+    return SimSource(render, config.camera, stop)
 
 
 def run(source: FrameSource, publish: Callable[[RGBDFrame], None], stop: threading.Event, rate_hz: float, count: int = 0) -> int:

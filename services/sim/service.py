@@ -45,6 +45,10 @@ from services.sim.node import SimNode
 DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
 
 
+class NoEpisode(LookupError):
+    """Asked for a render or a step before any reset: nothing to show yet (callers may retry)."""
+
+
 @dataclass(frozen=True)
 class SimServiceConfig:
     rig: str = "robot"
@@ -117,6 +121,8 @@ class SimService:
         if self.config.scene_rig != "robot":
             raise ValueError("step is for robot rigs; the demo rig advances with demo_step")
         with self._lock:
+            if self.node.scene is None:
+                raise NoEpisode("no episode yet: reset first")
             state = self.node.step(req.u)
             return self._after(state, time.time_ns())  # type: ignore[return-value]
 
@@ -124,11 +130,15 @@ class SimService:
         if self.config.scene_rig != "demo":
             raise ValueError("demo_step is for the demo rig; robot rigs advance with step")
         with self._lock:
+            if self.node.scene is None:
+                raise NoEpisode("no episode yet: reset first")
             state = self.node.demo_step()
             return self._after(state, time.time_ns())  # type: ignore[return-value]
 
     def render(self, req: RenderRequest) -> RGBDFrame:
         with self._lock:
+            if self.node.scene is None:
+                raise NoEpisode("no episode yet: reset first")
             self._check_camera(req.camera)
             return frame_message(self.node.render(req.camera), time.time_ns())
 

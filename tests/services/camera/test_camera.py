@@ -61,3 +61,48 @@ def test_mismatched_sizes_are_named(tmp_path):
     (tmp_path / "intrinsics.json").write_text(json.dumps(meta))
     with pytest.raises(SourceError, match="intrinsics.json says 320x480"):
         FolderSource(tmp_path, "front")
+
+
+def test_sim_source_waits_for_an_episode_and_stops_on_request():
+    import threading
+
+    from common.bus import RemoteError
+    from services.camera.node import SimSource
+
+    calls = []
+    stop = threading.Event()
+
+    def render(camera):
+        calls.append(camera)
+        if len(calls) < 3:
+            raise RemoteError("veg/robot/@rpc/sim/render", "NoEpisode", "no episode yet: reset first")
+        if len(calls) == 5:
+            stop.set()
+        return f"frame-{len(calls)}"
+
+    got = list(SimSource(render, "front", stop, retry_s=0.01).frames())
+    assert got == ["frame-3", "frame-4", "frame-5"]
+
+    def refuse(camera):
+        raise RemoteError("veg/robot/@rpc/sim/render", "ValueError", "unknown camera 'top'")
+
+    with pytest.raises(RemoteError, match="unknown camera"):
+        next(SimSource(refuse, "top").frames())
+
+
+def test_camera_service_streams_from_the_simulator(bus, procs):
+    import numpy as np
+
+    from common.messages import ResetRequest, RobotState
+
+    got = []
+    bus.subscribe(keys.camera_rgbd("robot", "wrist"), RGBDFrame, got.append, mode="reliable")
+    cam = procs.veg("camera", "--source", "sim", "--camera", "wrist", "--rate-hz", "20", "--count", "4")
+    sim = procs.veg("sim", "--cameras", "front")  # the camera waits for the simulator's first episode
+    bus.call(keys.rpc("robot", "sim", "reset"), ResetRequest(task="push-straight", seed=0), RobotState, timeout=60)
+    out, _ = cam.communicate(timeout=60)
+    assert cam.returncode == 0, out
+    assert wait_for(lambda: len(got) == 4)
+    assert not np.allclose(got[0].calibration.pose, np.eye(4))  # the wrist camera's pose in the table frame
+    sim.terminate()
+    sim.wait(timeout=30)
