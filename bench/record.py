@@ -61,7 +61,9 @@ def live(seconds: float, tmp: Path) -> dict:
     sent = 0
     with Bus(BusConfig(port=port)) as bus:
         cams = {cam: bus.publisher(keys.camera_rgbd("robot", cam), RGBDFrame) for cam in frames}
-        small = [bus.publisher(keys.stream("robot", s, "front", "detections"), GroundTruth) for s in ("objects", "hands", "descriptors")]
+        # Frames go best effort (dropped under congestion, the camera default); small
+        # perception outputs go reliable, as the services publish them.
+        small = [bus.publisher(keys.stream("robot", s, "front", "detections"), GroundTruth, reliable=True) for s in ("objects", "hands", "descriptors")]
         state = bus.publisher(keys.sim_robot_state("robot"), RobotState, reliable=True)
         if not all(p.wait_matched(30) for p in [state, *cams.values(), *small]):
             raise SystemExit("the recorder did not come up")
@@ -125,7 +127,7 @@ def main() -> None:
         cap = capacity(tmp, 60 if args.quick else 300)
     print(f"live: {res['sent']} messages sent over {res['seconds']:.1f} s, {res['recorded']} recorded, {res['dropped']} dropped; "
           f"{res['stream_mb_s']:.1f} MB/s of payload, file {res['file_mb']:.1f} MB for {res['payload_mb']:.1f} MB")
-    print(f"  recorded per key: {res['per_key']}")
+    print(f"  recorded per key: {res['per_key']} (sent {res['sent'] // 6} on each)")
     for line in res["log"]:
         print(f"  recorder: {line}")
     for comp in ("none", "lz4", "zstd"):
