@@ -49,6 +49,10 @@ class NoEpisode(LookupError):
     """Asked for a render or a step before any reset: nothing to show yet (callers may retry)."""
 
 
+class EpisodeOver(LookupError):
+    """Asked for a step after the episode's last one: reset first."""
+
+
 @dataclass(frozen=True)
 class SimServiceConfig:
     rig: str = "robot"
@@ -121,8 +125,7 @@ class SimService:
         if self.config.scene_rig != "robot":
             raise ValueError("step is for robot rigs; the demo rig advances with demo_step")
         with self._lock:
-            if self.node.scene is None:
-                raise NoEpisode("no episode yet: reset first")
+            self._check_steppable()
             state = self.node.step(req.u)
             return self._after(state, time.time_ns())  # type: ignore[return-value]
 
@@ -130,8 +133,7 @@ class SimService:
         if self.config.scene_rig != "demo":
             raise ValueError("demo_step is for the demo rig; robot rigs advance with step")
         with self._lock:
-            if self.node.scene is None:
-                raise NoEpisode("no episode yet: reset first")
+            self._check_steppable()
             state = self.node.demo_step()
             return self._after(state, time.time_ns())  # type: ignore[return-value]
 
@@ -155,6 +157,12 @@ class SimService:
         self.step(msg)
 
     # -- streams -----------------------------------------------------------------
+
+    def _check_steppable(self) -> None:
+        if self.node.scene is None:
+            raise NoEpisode("no episode yet: reset first")
+        if self.node.done:
+            raise EpisodeOver(f"the episode is over after {self.node.episode_length} steps: reset first")
 
     def _check_camera(self, camera: str) -> None:
         if camera not in self.node.cameras():

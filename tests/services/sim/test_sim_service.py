@@ -83,3 +83,23 @@ def test_bad_sim_flags_fail_before_work(procs):
     assert r.returncode == 2 and "width x height" in r.stderr
     r = procs.run_veg("sim", "--cameras", "Front")
     assert r.returncode == 2 and "camera" in r.stderr
+
+
+def test_steps_outside_an_episode_are_refused_by_name(node):
+    from services.sim.node import SimNode
+    from services.sim.service import EpisodeOver, NoEpisode
+
+    fresh = SimNode()
+    try:
+        svc = SimService(fresh, SimServiceConfig(publish_frames=False), lambda k, m: None)
+        with pytest.raises(NoEpisode, match="reset first"):
+            svc.step(StepRequest())
+        with pytest.raises(NoEpisode):
+            svc.render(RenderRequest())
+        svc.reset(ResetRequest(task="pour", seed=0))
+        for _ in range(20):
+            svc.step(StepRequest())
+        with pytest.raises(EpisodeOver, match="after 20 steps"):
+            svc.step(StepRequest())
+    finally:
+        fresh.close()
