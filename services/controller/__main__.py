@@ -5,7 +5,9 @@ already running. ``veg imitate --task T --workers 2`` starts the workers itself,
 processes, then does the same, and stops them at the end.
 
 Outputs in ``--out``: ``policy.npz``, ``costs.json``, ``cost.png``, ``summary.json`` and
-``final_rollouts.mcap`` (everything the workers published during the final rollouts).
+``final_rollouts.mcap`` (everything the workers published during the final rollouts), and
+two pictures: ``paths.png`` (the final rollouts' end-effector paths, top view) and
+``final_rollout.png`` (first, middle and last frame of one final rollout).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from common.service import ServiceRuntime, parse_service_args, service_parser
 from services.controller.config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.node import imitate
-from services.controller.plot import plot_cost_curve
+from services.controller.plot import plot_cost_curve, plot_paths
 from services.controller.rollout import EE, SimEnv, gripper_schedule, stand_in_reference
 from services.recorder.config import RecorderConfig
 from services.recorder.node import RecorderNode
@@ -101,12 +103,17 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     result.policy.save(out / "policy.npz")
     (out / "costs.json").write_text(json.dumps({"cost": config.cost, "algorithm": ccfg.algorithm, "costs": result.costs.tolist()}))
     plot_cost_curve({f"{ccfg.algorithm} ({config.cost} cost)": result.costs}, out / "cost.png", title=f"{config.task}: stand-in cost per iteration")
+    plot_paths(result.X[:, :, list(EE)], reference, out / "paths.png", title=f"{config.task}: final rollouts vs the stand-in reference (top view)")
+    if recorder:
+        sheet = _rollout_sheet(out / "final_rollouts.mcap", config.rigs[0], out / "final_rollout.png")
+        if sheet is None:
+            rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
     final_ee = result.X[:, -1, list(EE)]
     summary = {
         "task": config.task, "algorithm": ccfg.algorithm, "cost": config.cost, "iterations": ccfg.iterations, "rollouts": ccfg.rollouts,
         "workers": len(envs), "seconds": round(seconds, 1), "initial_cost": float(result.costs[0]), "final_cost": float(result.costs[-1]),
         "final_ee_error_m": float(np.linalg.norm(final_ee - reference[-1], axis=1).mean()),
-        "files": sorted(p.name for p in out.iterdir()),
+        "files": sorted({p.name for p in out.iterdir()} | {"summary.json"}),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     rt.log.info("cost %.4g -> %.4g in %.0f s; wrote %s", summary["initial_cost"], summary["final_cost"], seconds, out)
@@ -132,6 +139,24 @@ def _parse(name: str, description: str, argv: list[str] | None, *, workers: bool
     except ValueError as e:
         parser.error(str(e))
     return parser, args, config
+
+
+def _rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:
+    """A contact sheet (first, middle, last frame) of the first final rollout of ``rig``."""
+    from common import record
+    from common.messages import RGBDFrame, decode
+    from services.sim.preview import contact_sheet
+
+    key = keys.camera_rgbd(rig, "front")
+    frames, episodes = [], 0
+    for rec in record.read(recording):
+        if rec.key == keys.sim_episode(rig):
+            episodes += 1
+            if episodes > 2:  # reset, end: the first rollout is complete
+                break
+        elif rec.key == key and episodes >= 1:
+            frames.append(decode(rec.payload, RGBDFrame, key=rec.key).color.data)
+    return contact_sheet(frames, png) if frames else None
 
 
 def _run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None) -> int:

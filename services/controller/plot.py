@@ -33,3 +33,26 @@ def plot_cost_curve(
     finally:
         plt.close(fig)
     return path
+
+
+def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title: str = "end-effector paths") -> Path:
+    """Top view (x, y) of rollouts' end-effector paths (N, T, 3) against a reference (T, 3)."""
+    paths, reference = np.asarray(paths, float), np.asarray(reference, float)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    try:
+        for i, p in enumerate(paths):
+            ax.plot(p[:, 0], p[:, 1], color="tab:blue", alpha=0.5, lw=1, label="rollouts" if i == 0 else None)
+        ax.plot(reference[:, 0], reference[:, 1], color="tab:red", lw=2, ls="--", label="reference")
+        ax.scatter(reference[-1, 0], reference[-1, 1], color="tab:red", zorder=3)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return path

@@ -17,6 +17,7 @@ def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     costs = json.loads((out / "costs.json").read_text())["costs"]
     assert len(costs) == 3 and costs[-1] < costs[0]
     assert (out / "cost.png").stat().st_size > 1000 and (out / "policy.npz").exists()
+    assert (out / "paths.png").exists() and (out / "final_rollout.png").exists()
     recorded = list(record.read(out / "final_rollouts.mcap"))
     states = [decode(x.payload, RobotState, key=x.key) for x in recorded if x.key.endswith("/sim/robot/state")]
     assert {x.key for x in recorded if x.key.endswith("/sim/robot/state")} == {keys.sim_robot_state("robot-0"), keys.sim_robot_state("robot-1")}
