@@ -27,12 +27,9 @@ def plot_cost_curve(
         ax.grid(True, alpha=0.3)
         if len(curves) > 1:
             ax.legend()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100, bbox_inches="tight")
+        return _save(fig, path)
     finally:
         plt.close(fig)
-    return path
 
 
 def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title: str = "end-effector paths") -> Path:
@@ -50,9 +47,13 @@ def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
         ax.legend()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100, bbox_inches="tight")
+        return _save(fig, path)
     finally:
         plt.close(fig)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     return path
