@@ -28,7 +28,7 @@ def test_help_and_unknown_command(procs):
     assert r.returncode == 0 and "record" in r.stdout and "replay" in r.stdout
     r = procs.run_veg("fly")
     assert r.returncode == 2 and "unknown command 'fly'" in r.stderr
-    for cmd in ("record", "replay", "info", "echo", "hz", "list", "up"):
+    for cmd in ("record", "replay", "info", "echo", "hz", "list", "up", "sim", "camera", "controller", "imitate"):
         r = procs.run_veg(cmd, "--help")
         assert r.returncode == 0 and "usage: veg" in r.stdout, cmd
 
@@ -95,3 +95,8 @@ def test_up_rejects_unknown_and_planned_services(procs):
 def test_up_stops_all_when_a_service_rejects_its_flags(procs):
     r = procs.run_veg("up", "recorder", "--args", "recorder=--compression brotli", timeout=60)
     assert r.returncode == 1 and "rejected its flags" in r.stdout
+
+
+def test_demo_help(procs):
+    r = procs.run_veg("demo", "record", "--help")
+    assert r.returncode == 0 and "--preview" in r.stdout and "--task" in r.stdout
