@@ -345,6 +345,7 @@ class Subscription(Generic[M]):
         self.key, self.cls, self.mode = key, cls, mode
         self.capacity = 1 if mode == "latest" else capacity
         self.stats = SubscriptionStats()
+        self._encoding = cls.encoding() if cls is not None else None
         self._handler = handler
         self._last_warning = 0.0
         self._worker = _Worker(f"sub:{key}", self._deliver, self.capacity, overwrite=mode == "latest")
@@ -369,10 +370,9 @@ class Subscription(Generic[M]):
             if self.cls is None:
                 item: Any = RawSample(key, payload, str(sample.encoding), recv_ns)
             else:
-                want = self.cls.encoding()
                 got = str(sample.encoding)
-                if got != want:
-                    raise DecodeError(f"encoding {got!r}, expected {want!r}", key=key, schema=self.cls.SCHEMA)
+                if got != self._encoding:
+                    raise DecodeError(f"encoding {got!r}, expected {self._encoding!r}", key=key, schema=self.cls.SCHEMA)
                 item = decode(payload, self.cls, key=key)
         except DecodeError as e:
             self.stats.malformed += 1

@@ -103,8 +103,10 @@ class Launcher:
     def _check(self) -> None:
         now = time.monotonic()
         for c in self.children:
-            if c.finished or c.proc is None:
-                if not c.finished and c.proc is None and now >= c.next_start:
+            if c.finished:
+                continue
+            if c.proc is None:  # waiting to be restarted
+                if now >= c.next_start:
                     self._start(c)
                 continue
             code = c.proc.poll()

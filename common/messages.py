@@ -472,15 +472,6 @@ def _decode_plan(plan: _Plan, obj: Any, path: str, preset: dict[str, Any] | None
         raise _FieldError(path.rstrip(".") or "fields", str(err)) from None
 
 
-def peek_schema(payload: bytes | memoryview) -> str:
-    """The schema name a payload claims, without decoding its fields (DecodeError if unreadable)."""
-    try:
-        obj = msgpack.unpackb(payload, raw=False)
-        return str(obj["schema"])
-    except Exception as e:  # noqa: BLE001 - anything unreadable is a decode error
-        raise DecodeError(f"unreadable payload: {e}") from None
-
-
 def decode(payload: bytes | memoryview, cls: type[M] | None = None, *, key: str | None = None) -> M:
     """Decode ``payload`` into ``cls`` (or into whatever registered schema it names)."""
     want = cls.SCHEMA if cls else None

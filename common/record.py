@@ -199,6 +199,22 @@ def read(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterat
             log.warning("%s ends early after %d messages (cut off while recording?): %s %s", path, count, type(e).__name__, e)
 
 
+def channels(path: str | os.PathLike) -> list[tuple[str, str]]:
+    """(key, schema) of every channel, in the order they were registered: from the file's
+    summary when it has one, else (a cut-off file) by reading its messages."""
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception:  # noqa: BLE001 - no summary section: a cut-off file
+            summary = None
+    if summary is not None:
+        return [(c.topic, summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "") for _, c in sorted(summary.channels.items())]
+    seen: dict[tuple[str, str], None] = {}
+    for rec in read(path):
+        seen.setdefault((rec.key, rec.schema))
+    return list(seen)
+
+
 @dataclass
 class ChannelInfo:
     key: str

@@ -154,7 +154,7 @@ class RecordingSource(FrameSource):
         self.path, self.camera, self.loop = Path(path), camera, loop
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such recording")
-        if not any(self._mine(r.key, r.schema) for r in record.read(self.path)):
+        if not any(self._mine(key, schema) for key, schema in record.channels(self.path)):
             raise SourceError(f"{self.path}: no RGBDFrame messages of camera {camera!r} (keys veg/<rig>/camera/{camera}/rgbd)")
 
     def _mine(self, key: str, schema: str) -> bool:

@@ -13,7 +13,6 @@ GPS's conditions. Runs differ by their seed (the paper's 6 cm start perturbation
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -98,10 +97,3 @@ def schedule_from_apertures(apertures: np.ndarray, threshold: float) -> np.ndarr
     thresholding, for the hands service to feed."""
     return (np.asarray(apertures, float) > threshold).astype(float)
 
-
-@dataclass
-class RolloutSummary:
-    """How the final rollouts ended, for the summary file."""
-
-    ee_error_m: float  # mean distance of the final end-effector position to the reference end
-    final_ee: list[list[float]]

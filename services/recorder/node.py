@@ -15,7 +15,7 @@ import zenoh  # only for key-expression matching of the topic filter, no session
 from common import keys
 from common.bus import RawSample
 from common.config import to_metadata
-from common.record import McapSink, read
+from common.record import McapSink, channels, read
 from services.recorder.config import RecorderConfig, ReplayConfig
 
 log = logging.getLogger("veg.recorder")
@@ -71,12 +71,8 @@ class Player:
         self.stats = ReplayStats()
 
     def keys(self) -> list[str]:
-        """The (remapped) keys the recording will publish on, in order of first appearance."""
-        seen: dict[str, None] = {}
-        for rec in read(self.config.file):
-            if self._wanted(rec.key):
-                seen.setdefault(self._remap(rec.key))
-        return list(seen)
+        """The (remapped) keys the recording will publish on."""
+        return list(dict.fromkeys(self._remap(key) for key, _ in channels(self.config.file) if self._wanted(key)))
 
     def _wanted(self, key: str) -> bool:
         return not self._filters or any(f.intersects(zenoh.KeyExpr(key)) for f in self._filters)

@@ -62,7 +62,7 @@ class SimServiceConfig:
 
     def __post_init__(self) -> None:
         keys.check_rig(self.rig)
-        if self.rig not in ("robot", "demo") and not self.rig.startswith(("robot", "demo")):
+        if not self.rig.startswith(("robot", "demo")):
             raise ValueError(f"rig {self.rig!r}: a sim rig is demo or robot (or robot-N for parallel workers)")
         for c in self.cameras:
             keys.stream(self.rig, "camera", c, "rgbd")
