@@ -23,7 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
     "record": ("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
     "replay": ("services.recorder.__main__:replay_main", "republish a recording on its keys"),
-    "info": ("common.cli:info_main", "channels, schemas, counts, rates and duration of a recording"),
+    "info": ("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
+    "recover": ("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
     "echo": ("common.cli:echo_main", "print the messages on a key"),
     "hz": ("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": ("common.cli:list_main", "live services (from liveliness tokens)"),
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 def info_main(argv: list[str]) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording.")
+    parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording, with the rest of its series (r.mcap, r.1.mcap, ...).")
     parser.add_argument("file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args(argv)
@@ -75,23 +76,52 @@ def info_main(argv: list[str]) -> int:
         parser.error(str(e))
     if args.json:
         print(json.dumps({
-            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete,
+            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
             "metadata": inf.metadata,
-            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz} for c in inf.channels],
+            "parts": [{"path": p.path, "messages": p.messages, "complete": p.complete, "stats": p.metadata.get("veg.recorder.stats")} for p in inf.parts],
+            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz, "gaps": c.gaps} for c in inf.channels],
         }))
         return 0
-    print(f"file:      {inf.path}{'' if inf.complete else '  (cut off: no summary; read up to the last complete chunk)'}")
+    print(f"file:      {inf.path}")
+    for p in inf.parts if len(inf.parts) > 1 or not inf.complete else []:
+        note = "" if p.complete else f"  CUT OFF (no summary; read up to its last complete chunk): `veg recover {p.path} OUT.mcap` makes a complete copy"
+        print(f"  part:    {p.path}  {p.messages} messages{note}")
     print(f"messages:  {inf.messages}")
+    print(f"gaps:      {inf.gaps} missing sequence numbers")
     print(f"duration:  {inf.duration_s:.3f} s")
     print(f"channels:  {len(inf.channels)}")
     if inf.channels:
         kw = max(len(c.key) for c in inf.channels)
         sw = max(len(c.schema or "-") for c in inf.channels)
-        print(f"  {'key':<{kw}}  {'schema':<{sw}}  {'count':>7}  {'rate':>8}  {'MB':>8}")
+        print(f"  {'key':<{kw}}  {'schema':<{sw}}  {'count':>7}  {'rate':>8}  {'MB':>8}  {'gaps':>6}")
         for c in inf.channels:
-            print(f"  {c.key:<{kw}}  {c.schema or '-':<{sw}}  {c.count:>7}  {c.rate_hz:>6.1f}Hz  {c.bytes / 1e6:>8.2f}")
+            print(f"  {c.key:<{kw}}  {c.schema or '-':<{sw}}  {c.count:>7}  {c.rate_hz:>6.1f}Hz  {c.bytes / 1e6:>8.2f}  {c.gaps:>6}")
     for name, data in inf.metadata.items():
         print(f"metadata {name}: {json.dumps(data)}")
+    for p in inf.parts[1:]:
+        if "veg.recorder.stats" in p.metadata:
+            print(f"metadata veg.recorder.stats of {p.path}: {json.dumps(p.metadata['veg.recorder.stats'])}")
+    return 0
+
+
+def recover_main(argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="veg recover", description="Rewrite a recording cut off mid-write (a killed recorder's) as a valid MCAP file "
+                                     "with summary and index, keeping everything up to its last complete chunk.")
+    parser.add_argument("file", help="the cut-off recording")
+    parser.add_argument("out", help="the MCAP file to write (must not exist)")
+    args = parser.parse_args(argv)
+    if not args.out.endswith(".mcap"):
+        parser.error(f"{args.out}: the recovered file's name must end in .mcap")
+    try:
+        got = record.recover(args.file, args.out)
+    except (FileNotFoundError, FileExistsError) as e:
+        parser.error(str(e))
+    if got.stopped:
+        print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
+    else:
+        print(f"{args.out}: {got.messages} messages on {got.channels} channels; {args.file} was complete, copied as it was")
     return 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse_service_args, service_parser
@@ -23,13 +24,22 @@ def record_main(argv: list[str] | None = None) -> int:
         parser.error(str(e))
     if args.duration < 0:
         parser.error(f"--duration {args.duration}: must not be negative")
+    folder = Path(config.out).parent
+    if not folder.is_dir():
+        parser.error(f"--out {config.out}: folder {folder} does not exist")
     with ServiceRuntime.from_args("recorder", args) as rt:
-        node = RecorderNode(config, {"veg.command": {"argv": json.dumps(sys.argv)}})
+        try:
+            node = RecorderNode(config, {"veg.command": {"argv": json.dumps(sys.argv)}})
+        except (ValueError, OSError) as e:
+            rt.log.error("cannot record: %s", e)
+            return 1
+        node.on_error = lambda _e: rt.stop.set()
+        rt.log.info("recording to %s", node.path)
         subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue) for p in node.patterns()]
 
         def stats() -> dict:
             s = node.stats()
-            s["dropped"] = sum(x.stats.dropped for x in subs)
+            s["dropped"] += sum(x.stats.dropped for x in subs)
             return s
 
         rt.ready()
@@ -40,11 +50,15 @@ def record_main(argv: list[str] | None = None) -> int:
         for sub in subs:
             sub.drain(timeout=10.0)
             sub.close()
-        final = stats()
-        node.close()
-        rt.log.info("wrote %s: %s", config.out, final)
+        final = node.close(stats())
+        rt.log.info("wrote %s: %s", node.path, final)
         if final["dropped"]:
-            rt.log.warning("%d messages were dropped: the writer could not keep up (raise --queue or use --compression none)", final["dropped"])
+            rt.log.warning("%d messages were dropped: the writer could not keep up (raise --queue / --queue-mb or use --compression none)", final["dropped"])
+        if final["gaps"]:
+            rt.log.warning("%d sequence numbers are missing from the recording (per key: %s) (dropped here or lost on the way)",
+                           final["gaps"], {k: v for k, v in node.gaps.by_key.items() if v})
+        if node.error is not None:
+            return 1
     return 0
 
 

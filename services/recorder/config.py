@@ -10,11 +10,14 @@ from common.record import COMPRESSIONS
 
 @dataclass(frozen=True)
 class RecorderConfig:
-    out: str = field(default="veg.mcap", metadata={"help": "MCAP file to write"})
+    out: str = field(default="veg.mcap", metadata={"help": "MCAP file to write; if it exists, the next of its series (veg.1.mcap, veg.2.mcap ...)"})
+    overwrite: bool = field(default=False, metadata={"help": "replace the file and delete the rest of its series instead (never under a restarting launcher)"})
     rigs: tuple[str, ...] = field(default=("demo", "robot"), metadata={"help": "rigs to record (veg/<rig>/**)"})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})
+    queue_mb: float = field(default=256.0, metadata={"help": "megabytes held while the writer catches up; beyond it messages are dropped and counted"})
+    max_message_mb: float = field(default=64.0, metadata={"help": "larger messages are not recorded (counted as oversized)"})
     metadata: dict = field(default_factory=dict, metadata={"help": "extra MCAP metadata (record 'veg.run'), as a JSON object"})
 
     def __post_init__(self) -> None:
@@ -30,6 +33,10 @@ class RecorderConfig:
             raise ValueError(f"chunk_size {self.chunk_size}: at least 1024 bytes")
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")
+        if not self.queue_mb > 0:
+            raise ValueError(f"queue_mb {self.queue_mb}: must be positive")
+        if not 0 < self.max_message_mb <= self.queue_mb:
+            raise ValueError(f"max_message_mb {self.max_message_mb}: must be positive and at most queue_mb ({self.queue_mb})")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import threading
@@ -12,34 +13,141 @@ from pathlib import Path
 
 import zenoh  # only for key-expression matching of the topic filter, no session
 
-from common import keys
+from common import keys, record
 from common.bus import RawSample
 from common.config import to_metadata
-from common.record import McapSink, channels, read
+from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
+from common.record import UNDECODABLE, GapCounter, McapSink, channels, next_in_series, read_series, series
 from services.recorder.config import RecorderConfig, ReplayConfig
 
 log = logging.getLogger("veg.recorder")
 
 
 class RecorderNode:
-    """Writes every sample it is handed to one MCAP file (thread-safe)."""
+    """Writes the samples it is handed to an MCAP file, on a writer thread of its own.
+
+    :meth:`on_sample` never blocks: a sample waits in a queue bounded in messages
+    (``queue``) and in bytes (``queue_mb``); beyond either it is dropped and counted, and
+    a sample larger than ``max_message_mb`` is refused and counted as oversized. The
+    writer records each payload under the schema its Zenoh encoding names only if it
+    decodes as one; any other payload goes on the channel ``@undecodable/<key>``, counted.
+    Missing header sequence numbers are counted per key (``gaps``). A file that exists is
+    never truncated: the recording goes to the next file of its series
+    (:func:`common.record.next_in_series`) unless ``overwrite``.
+    """
 
     def __init__(self, config: RecorderConfig, extra_metadata: dict[str, dict[str, str]] | None = None):
         self.config = config
+        self.path, self.index = self._target(config)
         meta = {"veg.recorder": {k: v for k, v in to_metadata(config).items() if k != "metadata"}}
+        meta["veg.series"] = {"first": config.out, "index": str(self.index)}
         if config.metadata:
             meta["veg.run"] = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in config.metadata.items()}
         meta.update(extra_metadata or {})
-        self._sink = McapSink(config.out, compression=config.compression, chunk_size=config.chunk_size, metadata=meta)
-        self._lock = threading.Lock()
+        self._sink = McapSink(self.path, compression=config.compression, chunk_size=config.chunk_size, metadata=meta, overwrite=config.overwrite)
+        self._max_bytes = int(config.max_message_mb * 1e6)
+        self._queue_bytes_max = int(config.queue_mb * 1e6)
+        self._queue: collections.deque[RawSample] = collections.deque()
+        self._queued_bytes = 0
+        self._cond = threading.Condition()
+        self._closed = False
+        self.dropped = 0  # queue full (messages or bytes)
+        self.oversized = 0
+        self.undecodable: dict[str, int] = {}
+        self.gaps = GapCounter()
+        self.error: BaseException | None = None
+        self.on_error: Callable[[BaseException], None] | None = None
+        self._warned: dict[str, float] = {}
         self.started = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _target(config: RecorderConfig) -> tuple[Path, int]:
+        out = Path(config.out)
+        if config.overwrite:
+            for part in series(out)[1:]:
+                log.warning("--overwrite: deleting %s of the series of %s", part, out)
+                part.unlink()
+            return out, 0
+        path, index = next_in_series(out)
+        if index:
+            log.warning("%s exists: recording to %s, the next file of its series (a recording is never overwritten)", out, path)
+            before = series(out)[-1]
+            if record.cut_off(before):
+                log.warning("%s was cut off (no summary): `veg recover %s OUT` makes a complete copy", before, before)
+        return path, index
 
     def patterns(self) -> list[str]:
         return [keys.rig_streams(rig) for rig in self.config.rigs]
 
+    # Runs on the subscription's thread: queue only, never block.
     def on_sample(self, sample: RawSample) -> None:
-        with self._lock:
-            self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns)
+        n = len(sample.payload)
+        if n > self._max_bytes:
+            self.oversized += 1
+            self._warn("oversized", f"not recording a {n / 1e6:.1f} MB message on {sample.key}: larger than --max-message-mb {self.config.max_message_mb:g} ({self.oversized} so far)")
+            return
+        with self._cond:
+            if self._closed or len(self._queue) >= self.config.queue or self._queued_bytes + n > self._queue_bytes_max:
+                self.dropped += 1
+                full = True
+            else:
+                self._queue.append(sample)
+                self._queued_bytes += n
+                self._cond.notify()
+                full = False
+        if full:
+            self._warn("dropped", f"queue full ({self.config.queue} messages / {self.config.queue_mb:g} MB): dropped a message on {sample.key} ({self.dropped} so far)")
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if not self._queue:
+                    return
+                sample = self._queue.popleft()
+                self._queued_bytes -= len(sample.payload)
+            try:
+                self._write(sample)
+            except Exception as e:  # noqa: BLE001 - a failed write (disk full, say) ends the recording
+                log.exception("writing %s failed", self.path)
+                self.error = e
+                with self._cond:
+                    self._closed = True
+                    self.dropped += len(self._queue)
+                    self._queue.clear()
+                if self.on_error:
+                    self.on_error(e)
+                return
+
+    def _write(self, sample: RawSample) -> None:
+        parsed = schema_of_encoding(sample.encoding)
+        cls = REGISTRY.get(parsed[0]) if parsed else None
+        problem = ""
+        if cls is None:
+            problem = f"encoding {sample.encoding!r} names no veg message"
+        elif parsed[1] != cls.VERSION:
+            problem = f"encoding {sample.encoding!r}: version {parsed[1]}, expected {cls.VERSION}"
+        else:
+            try:
+                msg = decode(sample.payload, cls, key=sample.key)
+            except DecodeError as e:
+                problem = str(e)
+        if problem:
+            self.undecodable[sample.key] = self.undecodable.get(sample.key, 0) + 1
+            self._warn("undecodable", f"{sample.key}: {problem}: recorded on {UNDECODABLE}{sample.key} ({sum(self.undecodable.values())} so far)")
+            self._sink.write_undecodable(sample.key, sample.payload, sample.encoding, sample.recv_ns)
+            return
+        self.gaps.see(sample.key, msg.header.seq)
+        self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, msg.header.stamp_ns)
+
+    def _warn(self, kind: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(kind, -1e9) > 5.0:
+            self._warned[kind] = now
+            log.warning("%s", text)
 
     @property
     def messages(self) -> int:
@@ -47,11 +155,26 @@ class RecorderNode:
 
     def stats(self) -> dict[str, float]:
         secs = max(time.monotonic() - self.started, 1e-9)
-        return {"messages": self._sink.messages, "mb": round(self._sink.bytes / 1e6, 1), "mb_s": round(self._sink.bytes / 1e6 / secs, 1)}
+        return {"messages": self._sink.messages, "mb": round(self._sink.bytes / 1e6, 1), "mb_s": round(self._sink.bytes / 1e6 / secs, 1),
+                "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total}
 
-    def close(self) -> None:
-        with self._lock:
+    def close(self, final: dict | None = None) -> dict:
+        """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata
+        ``veg.recorder.stats`` (with ``gaps_by_key``), and finish the file; returns the stats."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        if threading.current_thread() is not self._thread:
+            self._thread.join()
+        stats = dict(final or self.stats())
+        stats["messages"] = self._sink.messages
+        meta = {k: json.dumps(v) for k, v in stats.items()}
+        meta["gaps_by_key"] = json.dumps(self.gaps.by_key)
+        meta["undecodable_by_key"] = json.dumps(self.undecodable)
+        if not self._sink.closed:
+            self._sink.add_metadata("veg.recorder.stats", meta)
             self._sink.close()
+        return stats
 
 
 @dataclass
@@ -61,20 +184,24 @@ class ReplayStats:
 
 
 class Player:
-    """Plays a recording back through ``publish(key, payload, encoding)``, paced by log time."""
+    """Plays a recording (and the rest of its series) back through ``publish(key, payload,
+    encoding)``, paced by log time. Payloads recorded as undecodable are not replayed."""
 
     def __init__(self, config: ReplayConfig):
         if not Path(config.file).is_file():
             raise ValueError(f"no such recording: {config.file}")
         self.config = config
+        self.files = series(config.file)
         self._filters = [zenoh.KeyExpr(t) for t in config.topics]
         self.stats = ReplayStats()
 
     def keys(self) -> list[str]:
         """The (remapped) keys the recording will publish on."""
-        return list(dict.fromkeys(self._remap(key) for key, _ in channels(self.config.file) if self._wanted(key)))
+        return list(dict.fromkeys(self._remap(key) for f in self.files for key, _ in channels(f) if self._wanted(key)))
 
     def _wanted(self, key: str) -> bool:
+        if key.startswith(UNDECODABLE):
+            return False
         return not self._filters or any(f.intersects(zenoh.KeyExpr(key)) for f in self._filters)
 
     def _remap(self, key: str) -> str:
@@ -85,7 +212,7 @@ class Player:
         while not stop.is_set():
             t0_log = None
             t0_wall = time.monotonic()
-            for rec in read(self.config.file):
+            for rec in read_series(self.config.file):
                 if stop.is_set():
                     break
                 if not self._wanted(rec.key):
