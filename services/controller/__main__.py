@@ -86,7 +86,7 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
         if rt.stop.is_set():
             raise KeyboardInterrupt
         if i == ccfg.iterations - 1 and config.record_final:  # the final rollouts come next
-            node = RecorderNode(RecorderConfig(out=str(out / "final_rollouts.mcap"), rigs=config.rigs),
+            node = RecorderNode(RecorderConfig(out=str(out / "final_rollouts.mcap"), rigs=config.rigs, overwrite=True),
                                 {"veg.imitate": to_metadata(config)})
             recorder["node"] = node
             recorder["subs"] = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=4096) for p in node.patterns()]

@@ -1,11 +1,18 @@
 """Recording and replay between real processes, and recordings cut off by SIGKILL."""
 
+import json
+import os
 import signal
+import threading
+import time
+from pathlib import Path
 
-import pytest
+from mcap.reader import make_reader
 
 from common import keys, record
 from common.messages import RGBDFrame, decode
+from services.recorder.config import ReplayConfig
+from services.recorder.node import Player
 from tests.conftest import wait_for
 
 KEY = keys.camera_rgbd("robot", "front")
@@ -70,6 +77,24 @@ def test_sigkilled_recording_still_reads(procs, tmp_path):
     frames = [decode(r.payload, RGBDFrame, key=r.key) for r in got]
     assert [int(f.depth.data[0, 0]) for f in frames] == list(range(len(frames)))
     assert not record.info(a).complete
+    # The mcap library cannot read it as it is; `veg recover` makes a file it reads whole.
+    with open(a, "rb") as f:
+        try:
+            make_reader(f).get_summary()
+            readable = True
+        except Exception:  # noqa: BLE001 - RecordLengthLimitExceeded, EndOfFile ...
+            readable = False
+    assert not readable
+    assert "veg recover" in procs.run_veg("info", str(a)).stdout
+    r = procs.run_veg("recover", str(a), str(tmp_path / "fixed.mcap"))
+    assert r.returncode == 0 and f"{len(got)} messages" in r.stdout, r.stderr
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == len(got)
+        assert [m.data for _, _, m in reader.iter_messages()] == [g.payload for g in got]
+    assert record.info(tmp_path / "fixed.mcap").complete
+    r = procs.run_veg("recover", str(a), str(tmp_path / "fixed.mcap"))
+    assert r.returncode == 2 and "exists" in r.stderr
 
 
 def test_bad_flags_fail_before_work(procs, tmp_path):
@@ -82,3 +107,97 @@ def test_bad_flags_fail_before_work(procs, tmp_path):
     r = procs.run_veg("record", "--out", str(tmp_path / "nofolder" / "a.mcap"))
     assert r.returncode != 0 and "does not exist" in (r.stderr + r.stdout)
     assert not (tmp_path / "a.mcap").exists()
+
+
+def children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def drain(p) -> list[str]:
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True).start()
+    return lines
+
+
+def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, tmp_path):
+    # As seen: veg up ... recorder --args recorder="--out r.mcap", SIGKILL the recorder, veg up
+    # restarts it: r.mcap held 89 of 360 messages afterwards. Now r.mcap stays as it was and
+    # the restart writes r.1.mcap; info and replay take both.
+    out = tmp_path / "r.mcap"
+    up = procs.veg("up", "recorder", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
+    log = drain(up)
+    pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "50", "600")
+    assert wait_for(lambda: out.exists() and sum(1 for _ in record.read(out)) >= 40, timeout=60), log
+    (first,) = children(up.pid)
+    os.kill(first, signal.SIGKILL)
+    assert wait_for(lambda: first not in children(up.pid), timeout=10)
+    kept = out.read_bytes()
+    part = tmp_path / "r.1.mcap"
+    assert wait_for(lambda: part.exists() and sum(1 for _ in record.read(part)) >= 20, timeout=60), log
+    assert out.read_bytes() == kept
+    pub.kill()
+    up.send_signal(signal.SIGINT)
+    assert up.wait(timeout=30) == 0, log
+    before = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out)]
+    after = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(part)]
+    assert len(before) >= 40 and len(after) >= 20 and before[-1] < after[0]
+    assert record.series(out) == [out, part]
+    info = json.loads(procs.run_veg("info", str(out), "--json").stdout)
+    assert info["messages"] == len(before) + len(after)
+    assert [(p["path"], p["complete"]) for p in info["parts"]] == [(str(out), False), (str(part), True)]
+    seqs = before + after
+    assert info["gaps"] == seqs[-1] - seqs[0] + 1 - len(seqs) > 0  # at least the restart's downtime
+    text = procs.run_veg("info", str(out)).stdout
+    assert "CUT OFF" in text and f"veg recover {out}" in text
+    played = []
+    Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(p))
+    assert len(played) == len(seqs)
+
+
+def test_sigstopped_recorder_reports_the_gap(procs, tmp_path):
+    # As seen: SIGSTOP the recorder for 15 s while frames stream: a third of the sequence
+    # numbers were missing and the stats said dropped: 0. Now the gaps are counted.
+    out = tmp_path / "s.mcap"
+    rec = start_recorder(procs, out)
+    pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "6", "160", "120")
+    assert wait_for(lambda: out.exists() and out.stat().st_size > 0, timeout=60)
+    time.sleep(2.0)
+    rec.send_signal(signal.SIGSTOP)
+    time.sleep(3.0)
+    rec.send_signal(signal.SIGCONT)
+    assert pub.wait(timeout=60) == 0
+    sent = int(pub.stdout.read().split()[-1])
+    code, log = stop(rec)
+    assert code == 0, log
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out)]
+    missing = sent - len(seqs)
+    assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded): no gap to count"
+    inf = record.info(out)
+    stats = inf.metadata["veg.recorder.stats"]
+    assert inf.gaps == int(stats["gaps"]) == json.loads(stats["gaps_by_key"])[KEY] == (seqs[-1] - seqs[0] + 1 - len(seqs))
+    assert inf.gaps >= missing - seqs[0] - (sent - 1 - seqs[-1])
+    assert f"'gaps': {inf.gaps}" in log and "sequence numbers are missing" in log
+    assert f"{inf.gaps} missing" in procs.run_veg("info", str(out)).stdout
+
+
+def test_garbage_on_a_recorded_key_goes_on_its_own_channel(procs, tmp_path):
+    out = tmp_path / "g.mcap"
+    rec = start_recorder(procs, out)
+    pub = procs.start("-m", "tests.helpers.publish_frames", KEY, "20", "5")
+    assert pub.wait(timeout=60) == 0
+    code, log = stop(rec)
+    assert code == 0, log
+    chans = {c.key: c for c in record.info(out).channels}
+    assert chans[KEY].count == 20 and chans[KEY].schema == "veg.RGBDFrame"
+    assert chans[record.UNDECODABLE + KEY].count == 1
+    assert all(decode(r.payload, RGBDFrame) for r in record.read(out, topics=[KEY]))
+    assert record.info(out).metadata["veg.recorder.stats"]["undecodable"] == "1"

@@ -1,0 +1,162 @@
+"""The recorder's logic without a bus: series instead of truncation, bounded queue, separated
+undecodable payloads, gap counting, and recovery of a cut-off file."""
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from common import record
+from common.bus import RawSample
+from common.messages import Action, Header, RobotState, encode
+from services.recorder.config import RecorderConfig
+from services.recorder.node import Player, RecorderNode
+from services.recorder.config import ReplayConfig
+from tests.conftest import ROOT
+
+STATE = "veg/robot/sim/robot/state"
+ACTION = "veg/robot/sim/robot/action"
+
+
+def state(seq: int) -> RawSample:
+    return RawSample(STATE, encode(RobotState(header=Header(stamp_ns=10**9 + seq, seq=seq), t=seq)), RobotState.encoding(), 10**9 + seq)
+
+
+def run_recorder(path, seqs, **kw) -> RecorderNode:
+    node = RecorderNode(RecorderConfig(out=str(path), **kw))
+    for s in seqs:
+        node.on_sample(state(s))
+    node.close()
+    return node
+
+
+def test_a_restarted_recorder_continues_the_series_and_never_truncates(tmp_path):
+    # compose.yaml restarts the recorder with one fixed --out; veg up does the same.
+    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())["services"]["recorder"]
+    assert "--overwrite" not in compose["command"] and compose.get("restart", "unless-stopped") != "no"
+    out = tmp_path / "r.mcap"
+    first = run_recorder(out, range(0, 360))
+    before = out.read_bytes()
+    second = run_recorder(out, range(400, 450))  # the restart
+    third = run_recorder(out, range(450, 460))
+    assert (first.path, second.path, third.path) == (out, tmp_path / "r.1.mcap", tmp_path / "r.2.mcap")
+    assert out.read_bytes() == before
+    assert record.series(out) == [out, tmp_path / "r.1.mcap", tmp_path / "r.2.mcap"]
+    inf = record.info(out)
+    assert inf.messages == 420 and len(inf.parts) == 3 and inf.complete
+    assert inf.gaps == 40  # seqs 360..399 were missed while the recorder was down
+    assert inf.parts[1].metadata["veg.series"] == {"first": str(out), "index": "1"}
+    played = []
+    Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(k))
+    assert len(played) == 420
+    # A numbered part on its own is just that file.
+    assert record.info(tmp_path / "r.1.mcap").messages == 50
+
+
+def test_overwrite_replaces_the_series_only_when_asked(tmp_path):
+    out = tmp_path / "r.mcap"
+    run_recorder(out, range(10))
+    run_recorder(out, range(10))
+    assert len(record.series(out)) == 2
+    node = run_recorder(out, range(3), overwrite=True)
+    assert node.path == out and record.series(out) == [out] and record.info(out).messages == 3
+    with pytest.raises(ValueError, match="never overwritten"):
+        record.McapSink(out)
+
+
+def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
+    out = tmp_path / "g.mcap"
+    node = RecorderNode(RecorderConfig(out=str(out)))
+    for s in [*range(0, 100), *range(257, 300)]:  # 157 missing, as after a 15 s SIGSTOP
+        node.on_sample(state(s))
+    node.on_sample(RawSample(ACTION, encode(Action(header=Header(seq=0))), Action.encoding(), 10**9))
+    node.on_sample(RawSample(ACTION, encode(Action(header=Header(seq=5))), Action.encoding(), 10**9 + 1))
+    stats = node.close()
+    assert stats["gaps"] == 161 and stats["dropped"] == 0
+    meta = record.info(out).metadata["veg.recorder.stats"]
+    assert json.loads(meta["gaps_by_key"]) == {STATE: 157, ACTION: 4}
+    inf = record.info(out)
+    assert {c.key: c.gaps for c in inf.channels} == {STATE: 157, ACTION: 4}
+    # A publisher that restarts numbers from 0 again: not a gap.
+    counter = record.GapCounter()
+    assert [counter.see("k", s) for s in (5, 6, 0, 1, 3)] == [0, 0, 0, 0, 1]
+
+
+def test_oversized_messages_on_an_unknown_key_are_refused_and_counted(tmp_path):
+    big = bytes(200_000_000)  # 15 x 200 MB, labelled veg.Action, on a key nobody uses
+    node = RecorderNode(RecorderConfig(out=str(tmp_path / "o.mcap")))
+    for i in range(15):
+        node.on_sample(RawSample("veg/robot/nobody/knows", big, Action.encoding(), 10**9 + i))
+    node.on_sample(state(0))
+    stats = node.close()
+    assert stats["oversized"] == 15 and stats["messages"] == 1
+    assert (tmp_path / "o.mcap").stat().st_size < 100_000
+
+
+def test_the_queue_is_bounded_in_bytes_while_the_writer_is_stuck(tmp_path):
+    node = RecorderNode(RecorderConfig(out=str(tmp_path / "q.mcap"), queue=10_000, queue_mb=10.0, max_message_mb=2.0))
+    release = threading.Event()
+    write = node._sink.write
+
+    def stuck(*a, **kw):
+        release.wait()
+        write(*a, **kw)
+
+    node._sink.write = stuck
+    payload = encode(RobotState(t=0, joint_positions=np.zeros(120_000)))  # ~1 MB each
+    assert 0.9e6 < len(payload) < 1.1e6
+    for i in range(100):
+        node.on_sample(RawSample(STATE, payload, RobotState.encoding(), 10**9 + i))
+    assert node._queued_bytes <= 10e6
+    release.set()
+    stats = node.close()
+    assert stats["messages"] + stats["dropped"] == 100 and 8 <= stats["messages"] <= 11
+
+
+def test_undecodable_payloads_go_on_their_own_named_channel(tmp_path):
+    out = tmp_path / "u.mcap"
+    node = RecorderNode(RecorderConfig(out=str(out)))
+    rng = np.random.default_rng(0)
+    for i in range(401):  # garbage labelled as actions, on the action key
+        node.on_sample(RawSample(ACTION, rng.bytes(40), Action.encoding(), 10**9 + i))
+    node.on_sample(RawSample(ACTION, encode(RobotState()), Action.encoding(), 10**9))  # a state labelled veg.Action
+    node.on_sample(RawSample(ACTION, b"hello", "text/plain", 10**9))  # not a veg encoding at all
+    node.on_sample(RawSample(ACTION, encode(Action(header=Header(seq=0))), Action.encoding(), 10**9))
+    stats = node.close()
+    assert stats["undecodable"] == 403 and stats["messages"] == 404
+    inf = {c.key: c for c in record.info(out).channels}
+    assert inf[ACTION].count == 1 and inf[ACTION].schema == "veg.Action"
+    assert inf[record.UNDECODABLE + ACTION].count == 403 and inf[record.UNDECODABLE + ACTION].schema == ""
+    # Readers of the action key see only actions; replay skips the undecodable channel.
+    assert [r.key for r in record.read(out, topics=[ACTION])] == [ACTION]
+    played = []
+    Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(k))
+    assert played == [ACTION]
+
+
+def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
+    out = tmp_path / "full.mcap"
+    run_recorder(out, range(2000), chunk_size=8192, queue=5000)
+    data = out.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])  # what SIGKILL leaves: no summary, a partial chunk
+    with open(cut, "rb") as f, pytest.raises(Exception):
+        make_reader(f).get_summary()
+    assert record.cut_off(cut) and not record.info(cut).complete
+    readable = len(list(record.read(cut)))
+    got = record.recover(cut, tmp_path / "fixed.mcap")
+    assert got.messages == readable > 1000 and got.stopped
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == readable
+        assert [m.log_time for _, _, m in reader.iter_messages()] == [10**9 + i for i in range(readable)]
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert "veg.recorder" in meta and meta["veg.recovered"]["messages"] == str(readable)
+    assert record.info(tmp_path / "fixed.mcap").complete
+    with pytest.raises(FileExistsError):
+        record.recover(cut, tmp_path / "fixed.mcap")
