@@ -45,6 +45,8 @@ services:
 
   recorder:
     <<: *veg
+    # A restart never truncates: it records to /recordings/veg.1.mcap, veg.2.mcap ... (the
+    # series `veg info` / `veg replay /recordings/veg.mcap` take whole). No --overwrite here.
     command: ["record", "--out", "/recordings/veg.mcap"]
     volumes:
       - recordings:/recordings

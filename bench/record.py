@@ -1,13 +1,17 @@
 """Recorder under load: two 30 Hz 640x480 RGB-D streams plus small perception-sized streams.
 
 1. Live: a ``veg record`` process records what this process publishes for a few seconds;
-   the recording is read back and compared with what was sent (``dropped``).
+   the recording is read back and compared with what was sent (``dropped``), and its header
+   sequence numbers are checked per key (``gaps``: numbers missing in the file). With
+   ``--pause S`` the recorder is stopped (SIGSTOP) for S seconds in the middle of the run,
+   as a frozen or swapped-out recorder would be: the loss then shows in both.
 2. Capacity: how fast the MCAP writer itself takes the same frames, per compression
    (``write_mb_s`` is that of the default, lz4).
 
-    python bench/record.py [--quick] [--seconds S]
+    python bench/record.py [--quick] [--seconds S] [--pause S]
 
-Last line: JSON with write_mb_s, dropped, seconds (and the live stream's MB/s). Target: dropped = 0.
+Last line: JSON with write_mb_s, dropped, gaps, seconds (and the live stream's MB/s).
+Target: dropped = gaps = 0 in the normal run; with --pause, gaps > 0 (reported, not hidden).
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def live(seconds: float, tmp: Path) -> dict:
+def live(seconds: float, tmp: Path, pause: float = 0.0) -> dict:
     port = free_port()
     out = tmp / "live.mcap"
     env = {**os.environ, "VEG_BUS_PORT": str(port), "PYTHONUNBUFFERED": "1", "VEG_LOG": "WARNING"}
@@ -70,7 +74,14 @@ def live(seconds: float, tmp: Path) -> dict:
         time.sleep(0.5)
         t0 = time.monotonic()
         i = 0
+        paused = resumed = False
         while time.monotonic() - t0 < seconds:
+            if pause and not paused and time.monotonic() - t0 > (seconds - pause) / 2:
+                rec.send_signal(signal.SIGSTOP)
+                paused, stopped_at = True, time.monotonic()
+            if paused and not resumed and time.monotonic() - stopped_at >= pause:
+                rec.send_signal(signal.SIGCONT)
+                resumed = True
             due = t0 + i / 30.0
             while (d := due - time.monotonic()) > 0:
                 time.sleep(d)
@@ -84,6 +95,8 @@ def live(seconds: float, tmp: Path) -> dict:
             sent += 2 + len(small) + 1
             i += 1
         elapsed = time.monotonic() - t0
+        if paused and not resumed:
+            rec.send_signal(signal.SIGCONT)
         time.sleep(0.5)
     rec.send_signal(signal.SIGINT)
     log, _ = rec.communicate(timeout=60)
@@ -92,7 +105,9 @@ def live(seconds: float, tmp: Path) -> dict:
     for r in got:
         per_key[r.key] = per_key.get(r.key, 0) + 1
     nbytes = sum(len(r.payload) for r in got)
-    return {"sent": sent, "recorded": len(got), "dropped": sent - len(got), "seconds": elapsed, "stream_mb_s": nbytes / elapsed / 1e6,
+    inf = record.info(out)
+    gaps = {c.key: c.gaps for c in inf.channels if c.gaps}
+    return {"sent": sent, "recorded": len(got), "dropped": sent - len(got), "gaps": inf.gaps, "gaps_per_key": gaps, "seconds": elapsed, "stream_mb_s": nbytes / elapsed / 1e6,
             "file_mb": out.stat().st_size / 1e6, "payload_mb": nbytes / 1e6, "per_key": per_key, "log": log.strip().splitlines()[-3:]}
 
 
@@ -117,22 +132,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="done within 30 s")
     parser.add_argument("--seconds", type=float, default=None, help="length of the live run")
+    parser.add_argument("--pause", type=float, default=0.0, help="stop the recorder (SIGSTOP) for this many seconds mid-run")
     args = parser.parse_args()
     seconds = args.seconds or (5.0 if args.quick else 30.0)
     if seconds <= 0:
         parser.error("--seconds must be positive")
+    if not 0 <= args.pause < seconds:
+        parser.error(f"--pause {args.pause}: must be at least 0 and shorter than the run ({seconds:g} s)")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        res = live(seconds, tmp)
+        res = live(seconds, tmp, args.pause)
         cap = capacity(tmp, 60 if args.quick else 300)
     print(f"live: {res['sent']} messages sent over {res['seconds']:.1f} s, {res['recorded']} recorded, {res['dropped']} dropped; "
           f"{res['stream_mb_s']:.1f} MB/s of payload, file {res['file_mb']:.1f} MB for {res['payload_mb']:.1f} MB")
     print(f"  recorded per key: {res['per_key']} (sent {res['sent'] // 6} on each)")
+    print(f"  gaps (sequence numbers missing in the file): {res['gaps']} {res['gaps_per_key'] or ''}"
+          + (f"  (recorder stopped for {args.pause:g} s)" if args.pause else ""))
     for line in res["log"]:
         print(f"  recorder: {line}")
     for comp in ("none", "lz4", "zstd"):
         print(f"writer capacity {comp:>4}: {cap[comp]:7.1f} MB/s, file/payload {cap[f'{comp}_ratio']:.2f}")
-    print(json.dumps({"write_mb_s": round(cap["lz4"], 1), "dropped": res["dropped"], "seconds": round(res["seconds"], 2),
+    print(json.dumps({"write_mb_s": round(cap["lz4"], 1), "dropped": res["dropped"], "gaps": res["gaps"], "pause_s": args.pause, "seconds": round(res["seconds"], 2),
                       "stream_mb_s": round(res["stream_mb_s"], 1), "write_mb_s_none": round(cap["none"], 1), "write_mb_s_zstd": round(cap["zstd"], 1), "quick": args.quick}))
 
 
