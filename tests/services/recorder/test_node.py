@@ -3,7 +3,6 @@ undecodable payloads, gap counting, and recovery of a cut-off file."""
 
 import json
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -13,9 +12,8 @@ from mcap.reader import make_reader
 from common import record
 from common.bus import RawSample
 from common.messages import Action, Header, RobotState, encode
-from services.recorder.config import RecorderConfig
+from services.recorder.config import RecorderConfig, ReplayConfig
 from services.recorder.node import Player, RecorderNode
-from services.recorder.config import ReplayConfig
 from tests.conftest import ROOT
 
 STATE = "veg/robot/sim/robot/state"
