@@ -1,0 +1,169 @@
+"""Motion-saliency attention (paper 3.2) and the demonstration resampled to the episode.
+
+An anchor is any object in motion in the demonstration at t; when none moves (the hand is
+still reaching), the closest-in-the-future moving object. After the last motion (the hand
+retreats, nothing moves any more) the paper says nothing; here the anchor stays the object
+that moved last, so the final arrangement is still held. Motion is the speed of the track
+after Savitzky-Golay smoothing (scipy), above ``GraphConfig.motion_threshold``; runs of moving
+frames shorter than ``min_motion_frames`` count as detector jitter.
+
+Tracks are (T_D, n_objects, 3) table-frame centroids, NaN where the object was not seen;
+gaps are bridged linearly for the smoothing only (and held at the ends, the last known
+location), never in the positions the cost compares.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from services.graph.config import GraphConfig
+from services.graph.node import GraphLayout
+
+
+def _fill(track: np.ndarray) -> np.ndarray:
+    """(T, 3) with NaN rows bridged linearly and held at the ends; all-NaN stays NaN."""
+    ok = np.all(np.isfinite(track), axis=1)
+    if ok.all() or not ok.any():
+        return track.copy()
+    t = np.arange(len(track))
+    return np.stack([np.interp(t, t[ok], track[ok, k]) for k in range(3)], axis=1)
+
+
+def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
+    """(T_D, n) speed (m/s) of each smoothed track; 0 for an object never seen."""
+    tracks, stamps = np.asarray(tracks, float), np.asarray(stamps, float)
+    if tracks.ndim != 3 or tracks.shape[2] != 3:
+        raise ValueError(f"tracks must be (T, n_objects, 3), got shape {tracks.shape}")
+    T = tracks.shape[0]
+    if stamps.shape != (T,) or (T > 1 and not np.all(np.diff(stamps) > 0)):
+        raise ValueError(f"stamps must be ({T},) strictly increasing seconds")
+    if T < 2:
+        return np.zeros(tracks.shape[:2])
+    dt = float(np.median(np.diff(stamps)))
+    window = min(config.savgol_window, T if T % 2 else T - 1)
+    out = np.zeros(tracks.shape[:2])
+    for j in range(tracks.shape[1]):
+        x = _fill(tracks[:, j])
+        if not np.all(np.isfinite(x)):
+            continue
+        if window > config.savgol_order:
+            v = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0)
+        else:
+            v = np.gradient(x, dt, axis=0)
+        out[:, j] = np.linalg.norm(v, axis=1)
+    return out
+
+
+def _drop_short_runs(moving: np.ndarray, n: int) -> np.ndarray:
+    out = moving.copy()
+    if n <= 1:
+        return out
+    for j in range(moving.shape[1]):
+        col, t = moving[:, j], 0
+        while t < len(col):
+            if col[t]:
+                e = t
+                while e < len(col) and col[e]:
+                    e += 1
+                if e - t < n:
+                    out[t:e, j] = False
+                t = e
+            else:
+                t += 1
+    return out
+
+
+def moving(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
+    """(T_D, n) bool: object j in motion at frame t."""
+    return _drop_short_runs(speeds(tracks, stamps, config) > config.motion_threshold, config.min_motion_frames)
+
+
+def anchors(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig(),
+            names: tuple[str, ...] | None = None) -> np.ndarray:
+    """(T_D, n) bool anchor mask: the moving objects, else the closest-in-the-future mover, else
+    the last mover. ValueError when no object ever moves (no anchor, no graph)."""
+    m = moving(tracks, stamps, config)
+    if not m.any():
+        what = f" ({', '.join(names)})" if names else ""
+        raise ValueError(f"no demonstration object{what} moves faster than motion_threshold="
+                         f"{config.motion_threshold} m/s: attention has no anchor")
+    T, n = m.shape
+    out = m.copy()
+    frames = np.flatnonzero(m.any(axis=1))
+    for t in range(T):
+        if m[t].any():
+            continue
+        later = frames[frames > t]
+        k = later[0] if later.size else frames[frames < t][-1]
+        out[t] = m[k]
+    return out
+
+
+def active_blocks(layout: GraphLayout, anchor_row: np.ndarray) -> np.ndarray:
+    """(n_blocks,) bool: which blocks of ``layout`` are attended when the objects marked in
+    ``anchor_row`` ((n_objects,) bool, layout.objects order) are anchors. An edge between two
+    anchors is counted once, in the block of the anchor that comes first in ``layout.anchors``."""
+    now = {o for o, a in zip(layout.objects, np.asarray(anchor_row, bool)) if a}
+    rank = {a: i for i, a in enumerate(layout.anchors)}
+    out = np.zeros(len(layout.blocks), bool)
+    for i, b in enumerate(layout.blocks):
+        if b.anchor not in now:
+            continue
+        if b.kind == "object" and b.node in now and rank.get(b.node, 1 << 30) < rank[b.anchor]:
+            continue
+        out[i] = True
+    return out
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """The demonstration resampled to the episode: per step the objects, the hand and the anchors.
+
+    ``objects`` (T, n, 3) and ``hand`` (T, 3, 3) (thumb tip, index tip, wrist) hold NaN where
+    missing; ``anchors`` (T, n) bool.
+    """
+
+    names: tuple[str, ...]
+    objects: np.ndarray
+    hand: np.ndarray
+    anchors: np.ndarray
+
+    def anchor_order(self) -> tuple[str, ...]:
+        """Anchors in order of first appearance."""
+        first = {}
+        for t, row in enumerate(self.anchors):
+            for j in np.flatnonzero(row):
+                first.setdefault(self.names[j], t)
+        return tuple(sorted(first, key=lambda k: (first[k], self.names.index(k))))
+
+
+def plan(names: tuple[str, ...], tracks: np.ndarray, hand: np.ndarray, stamps: np.ndarray, T: int,
+         config: GraphConfig = GraphConfig()) -> DemoPlan:
+    """Attention on the full-rate demonstration, then everything resampled to ``T`` steps: step k
+    sits at demo time ``stamps[0] + k / (T - 1) * duration``; positions linearly interpolated
+    (NaN if a neighbouring frame misses the node), anchors from the nearest frame."""
+    tracks, hand, stamps = np.asarray(tracks, float), np.asarray(hand, float), np.asarray(stamps, float)
+    if tracks.shape[1] != len(names):
+        raise ValueError(f"{len(names)} object names for {tracks.shape[1]} tracks")
+    if hand.shape != (tracks.shape[0], 3, 3):
+        raise ValueError(f"hand must be ({tracks.shape[0]}, 3, 3) (thumb, index, wrist), got {hand.shape}")
+    if T < 1:
+        raise ValueError(f"episode length {T}: must be at least 1")
+    a = anchors(tracks, stamps, config, names)
+    q = stamps[0] + (np.arange(T) / max(T - 1, 1)) * (stamps[-1] - stamps[0])
+    hi = np.clip(np.searchsorted(stamps, q, side="right"), 1, len(stamps) - 1) if len(stamps) > 1 else np.zeros(T, int)
+    lo = np.maximum(hi - 1, 0)
+    span = np.where(stamps[hi] > stamps[lo], stamps[hi] - stamps[lo], 1.0)
+    f = np.clip((q - stamps[lo]) / span, 0.0, 1.0)
+
+    def interp(x: np.ndarray) -> np.ndarray:
+        fx = f.reshape((-1,) + (1,) * (x.ndim - 1))
+        y = (1 - fx) * x[lo] + fx * x[hi]
+        exact = np.isclose(f, 0.0).reshape(fx.shape)  # on a frame: its value, whatever the next holds
+        return np.where(exact, x[lo], np.where(np.isclose(f, 1.0).reshape(fx.shape), x[hi], y))
+
+    nearest = np.where(f < 0.5, lo, hi)
+    return DemoPlan(tuple(names), interp(tracks), interp(hand), a[nearest])

@@ -1,0 +1,55 @@
+"""Settings of the graph: attention, cost smoothing, point nodes and the hand/gripper edges.
+
+The tied edge weights per type (hand, object, point) are task settings and live in
+``common.tasks.EdgeWeights``; everything here is independent of the task.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    savgol_window: int = field(default=7, metadata={
+        "help": "Savitzky-Golay window (demonstration frames, odd) smoothing the object tracks before "
+                "their speed is thresholded; shortened to the track length when the track is shorter"})
+    savgol_order: int = field(default=2, metadata={"help": "Savitzky-Golay polynomial order (< savgol_window)"})
+    motion_threshold: float = field(default=0.01, metadata={
+        "help": "speed of a smoothed object track (m/s) above which the object is in motion (an anchor)"})
+    min_motion_frames: int = field(default=2, metadata={
+        "help": "a run of moving frames shorter than this is detector jitter, not motion"})
+    alpha: float = field(default=1e-4, metadata={
+        "help": "smoothing of the cost norm sqrt(alpha + |d|^2) (m^2); 1e-4 rounds the kink within ~1 cm"})
+    n_points: int = field(default=20, metadata={
+        "help": "point nodes sampled per step on the demonstration's anchor-object mask"})
+    match_max_distance: float = field(default=math.inf, metadata={
+        "help": "a point match whose descriptor distance exceeds this is dropped (inf: keep all)"})
+    wrist_edge: bool = field(default=True, metadata={
+        "help": "include the demonstrator's wrist <-> gripper centre edge (the human wrist sits ~9 cm "
+                "above the pinch, the gripper centre between the pads)"})
+    tip_pairing: str = field(default="nearest", metadata={
+        "help": "thumb/index tips <-> gripper fingertips: 'thumb-left', 'thumb-right', or 'nearest' "
+                "(per step, the pairing with the smaller cost: the parallel gripper is symmetric)",
+        "choices": TIP_PAIRINGS})
+
+    def __post_init__(self) -> None:
+        if self.savgol_window < 1 or self.savgol_window % 2 == 0:
+            raise ValueError(f"savgol_window {self.savgol_window}: must be a positive odd number of frames")
+        if not 0 <= self.savgol_order < self.savgol_window:
+            raise ValueError(f"savgol_order {self.savgol_order}: must be in [0, savgol_window={self.savgol_window})")
+        if not (math.isfinite(self.motion_threshold) and self.motion_threshold > 0):
+            raise ValueError(f"motion_threshold {self.motion_threshold}: must be a positive speed (m/s)")
+        if self.min_motion_frames < 1:
+            raise ValueError(f"min_motion_frames {self.min_motion_frames}: must be at least 1")
+        if not (math.isfinite(self.alpha) and self.alpha > 0):
+            raise ValueError(f"alpha {self.alpha}: must be positive (it keeps the cost differentiable)")
+        if self.n_points < 1:
+            raise ValueError(f"n_points {self.n_points}: must be at least 1")
+        if not self.match_max_distance > 0:
+            raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
+        if self.tip_pairing not in TIP_PAIRINGS:
+            raise ValueError(f"tip_pairing {self.tip_pairing!r}: expected one of {', '.join(TIP_PAIRINGS)}")

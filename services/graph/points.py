@@ -1,0 +1,99 @@
+"""Point nodes (paper 3.1): sample on the demonstration's anchor mask, match by descriptors
+inside the robot-side mask of the same object, lift to 3D, and the point feature phi.
+
+Descriptor images are (H, W, D) float arrays (the descriptors service's dense output); masks
+are (H, W) bool; depth is (H, W) metres along the optical axis; intrinsics K is 3x3; the
+optional ``T_table_camera`` (4x4) maps camera coordinates (x right, y down, z forward, the
+OpenCV convention) into the table frame. Pure numpy, no I/O.
+
+phi, the point feature (paper 3.3, dim 1): the mean over matched pairs of the anchor-relative
+distance ``|(p_D - a_D) - (p_I - a_I)|``, i.e. the mean of Eq. 1's point edges, so that
+translating a whole scene leaves it unchanged and the point weight does not scale with N.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def sample_mask_points(mask: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(m, 2) integer pixels (row, col), m = min(n, mask pixels), drawn without replacement."""
+    mask = np.asarray(mask, bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    rc = np.argwhere(mask)
+    if len(rc) == 0:
+        return np.zeros((0, 2), int)
+    return rc[rng.choice(len(rc), size=min(n, len(rc)), replace=False)]
+
+
+def match_points(desc_demo: np.ndarray, pixels: np.ndarray, desc_robot: np.ndarray, mask_robot: np.ndarray,
+                 max_distance: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest robot-side descriptor inside ``mask_robot`` for each demo pixel.
+
+    Returns (robot pixels (m, 2), descriptor distances (m,), keep (m,) bool: a match exists
+    within ``max_distance``). With an empty robot mask nothing is kept.
+    """
+    desc_demo, desc_robot = np.asarray(desc_demo, float), np.asarray(desc_robot, float)
+    if desc_demo.ndim != 3 or desc_robot.ndim != 3 or desc_demo.shape[2] != desc_robot.shape[2]:
+        raise ValueError(f"descriptor images must be (H, W, D) with the same D, got {desc_demo.shape} "
+                         f"and {desc_robot.shape}")
+    mask_robot = np.asarray(mask_robot, bool)
+    if mask_robot.shape != desc_robot.shape[:2]:
+        raise ValueError(f"robot mask {mask_robot.shape} does not fit its descriptor image {desc_robot.shape[:2]}")
+    pixels = np.asarray(pixels, int).reshape(-1, 2)
+    m = len(pixels)
+    cand = np.argwhere(mask_robot)
+    if m == 0 or len(cand) == 0:
+        return np.zeros((m, 2), int), np.full(m, np.inf), np.zeros(m, bool)
+    query = desc_demo[pixels[:, 0], pixels[:, 1]]
+    dist, idx = cKDTree(desc_robot[cand[:, 0], cand[:, 1]]).query(query, k=1)
+    return cand[idx], dist, dist <= max_distance
+
+
+def lift(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, T_table_camera: np.ndarray | None = None
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """3D points (m, 3) of pixels (row, col) from depth and intrinsics, plus valid (m,) (depth > 0
+    and finite); in the table frame when ``T_table_camera`` is given."""
+    pixels = np.asarray(pixels, int).reshape(-1, 2)
+    depth, K = np.asarray(depth, float), np.asarray(K, float)
+    if K.shape != (3, 3):
+        raise ValueError(f"intrinsics must be 3x3, got shape {K.shape}")
+    z = depth[pixels[:, 0], pixels[:, 1]]
+    ok = np.isfinite(z) & (z > 0)
+    u, v = pixels[:, 1].astype(float), pixels[:, 0].astype(float)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    P = np.stack([x, y, z], axis=1)
+    if T_table_camera is not None:
+        T = np.asarray(T_table_camera, float)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_table_camera must be 4x4, got shape {T.shape}")
+        P = P @ T[:3, :3].T + T[:3, 3]
+    return P, ok
+
+
+def point_feature(demo_points: np.ndarray, demo_anchor: np.ndarray, robot_points: np.ndarray,
+                  robot_anchor: np.ndarray) -> float:
+    """phi: mean of ``|(p_D - a_D) - (p_I - a_I)|`` over the row-matched pairs; NaN with no pair."""
+    D, I = np.asarray(demo_points, float).reshape(-1, 3), np.asarray(robot_points, float).reshape(-1, 3)
+    if D.shape != I.shape:
+        raise ValueError(f"point pairs: {len(D)} demonstration points for {len(I)} robot points")
+    if len(D) == 0:
+        return float("nan")
+    d = (D - np.asarray(demo_anchor, float)) - (I - np.asarray(robot_anchor, float))
+    return float(np.mean(np.linalg.norm(d, axis=1)))
+
+
+def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot, mask_robot, depth_robot,
+                   K_robot, T_robot, n: int, rng: np.random.Generator, max_distance: float = np.inf
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The whole chain for one object at one step: (demo points (m, 3), robot points (m, 3)) in the
+    table frame, only pairs with a match and valid depth on both sides."""
+    pix_d = sample_mask_points(mask_demo, n, rng)
+    pix_i, _, keep = match_points(desc_demo, pix_d, desc_robot, mask_robot, max_distance)
+    P_d, ok_d = lift(pix_d, depth_demo, K_demo, T_demo)
+    P_i, ok_i = lift(pix_i, depth_robot, K_robot, T_robot)
+    ok = keep & ok_d & ok_i
+    return P_d[ok], P_i[ok]

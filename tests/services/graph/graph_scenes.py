@@ -1,0 +1,52 @@
+"""Synthetic demonstrations and robot graphs for the graph tests (no simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.graph.attention import plan
+from services.graph.node import GraphFrame, GraphLayout, ObjectNode
+
+NAMES = ("block", "ring")
+STAMPS = np.arange(40) * 0.1  # 10 Hz demonstration, 4 s
+
+
+def push_demo(jitter: float = 0.0, seed: int = 0):
+    """Hand reaches the block (frames 0-14), pushes it 12 cm along +x (15-29), holds still (30-39)."""
+    rng = np.random.default_rng(seed)
+    T = len(STAMPS)
+    block = np.tile([-0.10, 0.0, 0.02], (T, 1))
+    ring = np.tile([0.15, 0.0, 0.01], (T, 1))
+    push = np.clip((np.arange(T) - 15) / 14, 0, 1)
+    block[:, 0] += 0.12 * push
+    grip = block + np.array([-0.04, 0.0, 0.0])
+    reach = np.clip(np.arange(T) / 14, 0, 1)[:, None]
+    start = np.array([-0.30, 0.10, 0.15])
+    grip = np.where(np.arange(T)[:, None] < 15, start + reach * (grip - start), grip)
+    hand = np.stack([grip + [0, -0.02, 0], grip + [0, 0.02, 0], grip + [0, 0, 0.09]], axis=1)
+    tracks = np.stack([block, ring], axis=1) + jitter * rng.standard_normal((T, 2, 3))
+    return tracks, hand
+
+
+def push_plan(T: int = 30, **kw):
+    tracks, hand = push_demo(**kw)
+    return plan(NAMES, tracks, hand, STAMPS, T)
+
+
+def layout(start: int = 0, wrist_edge: bool = True) -> GraphLayout:
+    return GraphLayout(NAMES, ("block",), wrist_edge, start)
+
+
+def demo_frame(p, t: int) -> GraphFrame:
+    objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(p.names) if np.all(np.isfinite(p.objects[t, j]))}
+    hand = {n: p.hand[t, k] for k, n in enumerate(("thumb_tip", "index_tip", "wrist")) if np.all(np.isfinite(p.hand[t, k]))}
+    return GraphFrame("demo", objs, hand)
+
+
+def robot_like(p, t: int, shift=(0.0, 0.0, 0.0), pairing: str = "thumb-left") -> GraphFrame:
+    """The robot graph that reproduces the demonstration at step t, translated by ``shift``."""
+    s = np.asarray(shift, float)
+    objs = {n: ObjectNode(n, p.objects[t, j] + s) for j, n in enumerate(p.names)}
+    thumb, index, wrist = p.hand[t]
+    left, right = (thumb, index) if pairing == "thumb-left" else (index, thumb)
+    return GraphFrame("robot", objs, {"left_tip": left + s, "right_tip": right + s, "centre": wrist + s})
