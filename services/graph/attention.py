@@ -5,7 +5,9 @@ still reaching), the closest-in-the-future moving object. After the last motion 
 retreats, nothing moves any more) the paper says nothing; here the anchor stays the object
 that moved last, so the final arrangement is still held. Motion is the speed of the track
 after Savitzky-Golay smoothing (scipy), above ``GraphConfig.motion_threshold``; runs of moving
-frames shorter than ``min_motion_frames`` count as detector jitter.
+frames shorter than ``min_motion_frames`` count as detector jitter. The track ends are
+padded with their edge value (``mode="nearest"``): a polynomial extrapolated at the ends
+would turn jitter into speed.
 
 Tracks are (T_D, n_objects, 3) table-frame centroids, NaN where the object was not seen;
 gaps are bridged linearly for the smoothing only (and held at the ends, the last known
@@ -32,6 +34,13 @@ def _fill(track: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, t[ok], track[ok, k]) for k in range(3)], axis=1)
 
 
+def savgol_frames(config: GraphConfig, dt: float, T: int) -> int:
+    """The Savitzky-Golay window in frames: odd, above the order, at most the track length."""
+    w = max(int(round(config.savgol_window_s / dt)), config.savgol_order + 1)
+    w += 1 - w % 2
+    return min(w, T if T % 2 else T - 1)
+
+
 def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
     """(T_D, n) speed (m/s) of each smoothed track; 0 for an object never seen."""
     tracks, stamps = np.asarray(tracks, float), np.asarray(stamps, float)
@@ -43,14 +52,14 @@ def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphCo
     if T < 2:
         return np.zeros(tracks.shape[:2])
     dt = float(np.median(np.diff(stamps)))
-    window = min(config.savgol_window, T if T % 2 else T - 1)
+    window = savgol_frames(config, dt, T)
     out = np.zeros(tracks.shape[:2])
     for j in range(tracks.shape[1]):
         x = _fill(tracks[:, j])
         if not np.all(np.isfinite(x)):
             continue
         if window > config.savgol_order:
-            v = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0)
+            v = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0, mode="nearest")
         else:
             v = np.gradient(x, dt, axis=0)
         out[:, j] = np.linalg.norm(v, axis=1)

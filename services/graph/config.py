@@ -14,11 +14,11 @@ TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
 
 @dataclass(frozen=True)
 class GraphConfig:
-    savgol_window: int = field(default=7, metadata={
-        "help": "Savitzky-Golay window (demonstration frames, odd) smoothing the object tracks before "
-                "their speed is thresholded; shortened to the track length when the track is shorter"})
-    savgol_order: int = field(default=2, metadata={"help": "Savitzky-Golay polynomial order (< savgol_window)"})
-    motion_threshold: float = field(default=0.01, metadata={
+    savgol_window_s: float = field(default=0.9, metadata={
+        "help": "Savitzky-Golay window (s) smoothing the object tracks before their speed is "
+                "thresholded; in frames the nearest odd number above savgol_order, at most the track"})
+    savgol_order: int = field(default=2, metadata={"help": "Savitzky-Golay polynomial order"})
+    motion_threshold: float = field(default=0.02, metadata={
         "help": "speed of a smoothed object track (m/s) above which the object is in motion (an anchor)"})
     min_motion_frames: int = field(default=2, metadata={
         "help": "a run of moving frames shorter than this is detector jitter, not motion"})
@@ -37,10 +37,10 @@ class GraphConfig:
         "choices": TIP_PAIRINGS})
 
     def __post_init__(self) -> None:
-        if self.savgol_window < 1 or self.savgol_window % 2 == 0:
-            raise ValueError(f"savgol_window {self.savgol_window}: must be a positive odd number of frames")
-        if not 0 <= self.savgol_order < self.savgol_window:
-            raise ValueError(f"savgol_order {self.savgol_order}: must be in [0, savgol_window={self.savgol_window})")
+        if not (math.isfinite(self.savgol_window_s) and self.savgol_window_s > 0):
+            raise ValueError(f"savgol_window_s {self.savgol_window_s}: must be a positive duration (s)")
+        if not 0 <= self.savgol_order <= 5:
+            raise ValueError(f"savgol_order {self.savgol_order}: must be in [0, 5]")
         if not (math.isfinite(self.motion_threshold) and self.motion_threshold > 0):
             raise ValueError(f"motion_threshold {self.motion_threshold}: must be a positive speed (m/s)")
         if self.min_motion_frames < 1:
