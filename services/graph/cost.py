@@ -12,6 +12,7 @@ residual ``x[b] - target`` is linear in the state, so the Gauss-Newton Hessian
 ``J^T (d^2 rho) J`` of rho = sqrt(alpha + |r|^2) is exact here:
 ``w (I / s - r r^T / s^3)`` with ``s = sqrt(alpha + |r|^2)``, positive definite for alpha > 0.
 
+A block whose edge type weighs 0 (the push tasks' point edges) is not an edge at all.
 Missing nodes: a demonstration node missing at t has a NaN target, a robot node missing has
 NaN state entries; either drops that block at t. A step with no attended block left is
 invalid: ``valid[t]`` False and ``l[t]`` NaN (derivatives 0), so ``evaluate_samples`` refuses
@@ -77,7 +78,7 @@ class GraphCost:
         lx, lxx = np.zeros((T, dX)), np.zeros((T, dX, dX))
         # vector blocks
         d = X[:, self._vec] - targets  # (T, nb, 3)
-        ok = self.active[:, self._vec_blocks] & np.all(np.isfinite(d), axis=2)
+        ok = self.active[:, self._vec_blocks] & np.all(np.isfinite(d), axis=2) & (self.w[self._vec_blocks] > 0)
         d = np.where(ok[..., None], d, 0.0)
         s = np.sqrt(a + np.sum(d * d, axis=2))
         w = np.where(ok, self.w[self._vec_blocks], 0.0)  # (T, nb)
@@ -91,7 +92,7 @@ class GraphCost:
         # point blocks: phi against 0
         if self._pt.size:
             phi = X[:, self._pt]  # (T, na)
-            okp = self.active[:, self._pt_blocks] & np.isfinite(phi)
+            okp = self.active[:, self._pt_blocks] & np.isfinite(phi) & (self.w[self._pt_blocks] > 0)
             phi = np.where(okp, phi, 0.0)
             sp = np.sqrt(a + phi * phi)
             wp = np.where(okp, self.w[self._pt_blocks], 0.0)

@@ -227,7 +227,7 @@ def step_cost(demo: GraphFrame, robot: GraphFrame, layout: GraphLayout, active: 
     """Eq. 1 between two graphs: sum over attended blocks (``active``, (n_blocks,) bool, from
     ``attention.active_blocks``) with both sides present of ``w_type * |d_D - d_I|``.
 
-    ``phi`` maps an anchor to its point feature (``points.point_feature``); without it the point
+    A block whose type weighs 0 is no edge (NaN term). ``phi`` maps an anchor to its point feature (``points.point_feature``); without it the point
     blocks drop out. ``alpha`` > 0 gives the smoothed norm the controller optimises.
     """
     active = np.asarray(active, bool)
@@ -243,9 +243,9 @@ def step_cost(demo: GraphFrame, robot: GraphFrame, layout: GraphLayout, active: 
         terms = np.full(len(layout.blocks), np.nan)
         xd = offsets(demo, layout, pairs)
         t = w[vec] * norm(xd - xi, alpha)
-        terms[vec] = np.where(active[vec], t, np.nan)
+        terms[vec] = np.where(active[vec] & (w[vec] > 0), t, np.nan)
         for i, b in enumerate(layout.blocks):
-            if b.kind == "point" and active[i] and phi is not None and b.anchor in phi and np.isfinite(phi[b.anchor]):
+            if b.kind == "point" and active[i] and w[i] > 0 and phi is not None and b.anchor in phi and np.isfinite(phi[b.anchor]):
                 terms[i] = w[i] * float(np.sqrt(alpha + phi[b.anchor] ** 2))
         if best is None or np.nansum(terms) < np.nansum(best):
             best = terms

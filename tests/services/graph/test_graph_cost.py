@@ -174,3 +174,13 @@ def test_cost_refuses_a_plan_of_other_objects_or_length():
     with pytest.raises(ValueError, match="steps"):
         cost.eval(np.zeros((29, 13 + cost.layout.dim)), np.zeros((29, 4)))
     assert NAMES == p.names
+
+
+def test_a_zero_weight_edge_type_does_not_make_a_step_valid():
+    p = push_plan()
+    lay = layout(start=13)
+    X = _rollout_state(p, lay, noise=0.02)
+    X[3, 13:13 + 12] = np.nan  # only the point feature is left at step 3 ...
+    U = np.zeros((30, 4))
+    assert not GraphCost(lay, p, W).eval(X, U).valid[3]  # ... and push-straight does not weigh points
+    assert GraphCost(lay, p, EdgeWeights(point=1.0)).eval(X, U).valid[3]
