@@ -6,11 +6,23 @@
    descriptor images) / lifted, the state vector; then the smoothed cost with its gradient and
    Gauss-Newton Hessian over the episode (``GraphCost.eval``). Total / T, median over repeats.
    Perception itself (detectors, descriptor network) is not in this figure.
-2. ``auroc``, ``clutter_delta``, ``wrong_delta`` (``--sim``): see ``bench/graph_sim.py``; without
-   ``--sim`` they are null (not measured).
+2. Figure 3 as a number, ``--perception groundtruth`` (the simulator's ground truth, a NAMED
+   ORACLE: object centres from the simulator, hand keypoints from the simulated hand; the
+   gripper nodes by forward kinematics as always). One stacking demonstration (demo rig,
+   seed 0) against robot executions in the simulator on other scene seeds, driven by a
+   scripted closed-loop stack on the demonstration's timing (also ground truth): ``correct``,
+   ``wrong`` (the same motions on the ring instead of the block), ``halfway`` (stops mid-carry,
+   block held in the air), ``cluttered`` (correct, 3 distractors the demonstration never had),
+   ``held`` (correct up to the release, then holds still instead of retreating). Whether an
+   execution is correct is the simulator's own success check at the end, not its name.
+   Per execution the mean over steps of Eq. 1 (exact norm); ``auroc``: how well that mean
+   separates correct from incorrect executions (sklearn); ``auroc_steps``: the same with every
+   step pooled (steps before an execution goes wrong are identical to correct ones, so this
+   one cannot reach 1); ``clutter_delta`` = mean(cluttered) - mean(correct),
+   ``wrong_delta`` = mean(wrong) - mean(correct). ``--perception none`` skips this part.
 
-Ends with one JSON line: step_ms, step_ms_max, auroc, clutter_delta, wrong_delta, chain_ms
-(null: the per-step chain over real processes is not built yet), perception.
+Ends with one JSON line: step_ms, step_ms_max, auroc, auroc_steps, clutter_delta, wrong_delta,
+chain_ms (null: the per-step chain over real processes is not built yet), perception.
 """
 
 from __future__ import annotations
@@ -81,16 +93,133 @@ def one_episode(rng: np.random.Generator, cfg: GraphConfig, demo, views) -> floa
     return time.perf_counter() - t0
 
 
+# --- 2. executions in the simulator, ground-truth perception (named oracle) -----------------------
+KINDS = ("correct", "wrong", "halfway", "cluttered", "held")
+
+
+def _stack_schedule(o, r, z: float, lift: float, place: float):
+    """Grasp-target waypoints (step, xyz or None for the start, gripper 1 open / 0 closed) on the
+    timing of the simulated demonstrator's stack (services.sim.demos)."""
+    return [(0, None, 1), (5, (*o, z), 1), (8, (*o, z), 0), (10, (*o, z), 0), (13, (*o, lift), 0),
+            (19, (*r, lift), 0), (22, (*r, place), 0), (23, (*r, place), 0), (25, (*r, place), 1),
+            (27, (*r, place + 0.05), 1), (30, (*r, 0.15), 1)]
+
+
+def _waypoint(schedule, start, k: int):
+    pts = [(s, np.asarray(start if x is None else x, float), g) for s, x, g in schedule]
+    for (s0, x0, g0), (s1, x1, g1) in zip(pts, pts[1:]):
+        if s0 <= k <= s1:
+            return x0 + (k - s0) / (s1 - s0) * (x1 - x0), (g0 if k < s1 else g1)
+    return pts[-1][1], pts[-1][2]
+
+
+def _gt_objects(gt, names) -> dict:
+    return {n: ObjectNode(n, gt["objects"][n][:3]) for n in gt["objects"]}
+
+
+def stack_demo(node, seed: int):
+    from services.sim.node import run_demonstration
+
+    frames = []
+    for _ in run_demonstration(node, "stack", seed):
+        gt = node.ground_truth()
+        frames.append(gt)
+    names = (frames[0]["roles"]["block"], frames[0]["roles"]["ring"])
+    tracks = np.array([[f["objects"][n][:3] for n in names] for f in frames])
+    hand = np.array([[f["hand"][k] for k in ("thumb_tip", "index_tip", "wrist")] for f in frames])
+    stamps = np.arange(len(frames)) * get_task("stack").dt
+    return names, tracks, hand, stamps
+
+
+def stack_execution(node, seed: int, kind: str):
+    """Run one scripted execution; (robot graph frames per state, success)."""
+    from services.sim import objects as obj
+    from services.sim import tasks as tk
+
+    s = node.reset("stack", seed, {"clutter": 3} if kind == "cluttered" else None)
+    geo = tk.block_geometry(node.variation.block)
+    o, r = node.scene.start_xy["block"], node.scene.start_xy["ring"]
+    if kind == "wrong":
+        o, r = r, o
+    z = min(0.013, geo.height / 2)
+    sched = _stack_schedule(o, r, z, obj.RING.height + z + 0.05, obj.RING.height + z + 0.003)
+    start = s.ee_position.copy()
+    stop = {"halfway": 15, "held": 25}.get(kind, 10**9)
+    frames = [robot_frame(_gt_objects(node.ground_truth(), None), s)]
+    g = 1.0
+    for k in range(node.episode_length):
+        a = np.zeros(4)
+        if k < stop:
+            tgt, g = _waypoint(sched, start, k + 1)
+            a[:3] = np.clip(tgt - s.ee_position, -0.03, 0.03)
+        a[3] = g
+        s = node.step(a)
+        frames.append(robot_frame(_gt_objects(node.ground_truth(), None), s))
+    return frames, node.success()
+
+
+def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
+    from sklearn.metrics import roc_auc_score
+
+    from services.graph.attention import active_blocks
+    from services.graph.node import step_cost
+    from services.sim.node import SimNode
+
+    t0 = time.perf_counter()
+    weights = get_task("stack").edge_weights
+    with SimNode() as node:
+        names, tracks, hand, stamps = stack_demo(node, 0)
+        p = plan(names, tracks, hand, stamps, len(stamps), cfg)
+        lay = GraphLayout(names, p.anchor_order(), cfg.wrist_edge)
+        demo = [GraphFrame("demo", {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(names)},
+                           dict(zip(("thumb_tip", "index_tip", "wrist"), p.hand[t]))) for t in range(len(stamps))]
+        active = [active_blocks(lay, row) for row in p.anchors]
+        runs = []
+        for seed in seeds:
+            for kind in KINDS:
+                frames, ok = stack_execution(node, seed, kind)
+                c = [step_cost(demo[t], frames[t], lay, active[t], weights, cfg) for t in range(len(frames))]
+                if not all(x.valid for x in c):
+                    raise RuntimeError(f"{kind} seed {seed}: invalid steps {[t for t, x in enumerate(c) if not x.valid]}")
+                runs.append({"kind": kind, "seed": seed, "success": ok, "per_step": np.array([x.value for x in c])})
+    print(f"stacking: 1 demonstration (seed 0, anchors {', '.join(p.anchor_order())}) vs {len(runs)} executions, "
+          f"perception=groundtruth (named oracle), {time.perf_counter() - t0:.1f} s")
+    for r in runs:
+        print(f"  {r['kind']:9s} seed {r['seed']}  success={str(r['success']):5s}  mean cost {r['per_step'].mean():.4f}"
+              f"  final {r['per_step'][-1]:.4f}")
+    y = np.array([not r["success"] for r in runs])
+    score = np.array([r["per_step"].mean() for r in runs])
+    mean = {k: float(np.mean([r["per_step"].mean() for r in runs if r["kind"] == k])) for k in KINDS}
+    out = {"auroc": None, "auroc_steps": None}
+    if y.any() and not y.all():
+        out["auroc"] = float(roc_auc_score(y, score))
+        ys = np.concatenate([np.full(len(r["per_step"]), not r["success"]) for r in runs])
+        out["auroc_steps"] = float(roc_auc_score(ys, np.concatenate([r["per_step"] for r in runs])))
+    else:
+        print("  all executions have the same outcome: no AUROC")
+    out["clutter_delta"] = mean["cluttered"] - mean["correct"]
+    out["wrong_delta"] = mean["wrong"] - mean["correct"]
+    out["mean_cost"] = {k: round(v, 4) for k, v in mean.items()}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats (< 30 s)")
     ap.add_argument("--repeats", type=int, default=None, help="episodes timed (default 20, --quick 5)")
+    ap.add_argument("--perception", choices=("groundtruth", "none"), default="groundtruth",
+                    help="perception for the simulated executions: groundtruth (named oracle) or none (skip)")
+    ap.add_argument("--seeds", type=int, default=None, help="robot scene seeds for the executions (default 4, --quick 2)")
+    ap.add_argument("--no-wrist-edge", action="store_true", help="leave out the wrist <-> gripper centre edge")
     args = ap.parse_args()
     reps = args.repeats or (5 if args.quick else 20)
+    n_seeds = args.seeds or (2 if args.quick else 4)
     if reps < 1:
         ap.error("--repeats must be at least 1")
+    if n_seeds < 1:
+        ap.error("--seeds must be at least 1")
     rng = np.random.default_rng(0)
-    cfg = GraphConfig()
+    cfg = GraphConfig(wrist_edge=not args.no_wrist_edge)
     demo = synthetic_demo(rng)
     views = (images(rng, 100, 140), images(rng, 80, 160))
     one_episode(rng, cfg, demo, views)  # warm-up
@@ -98,15 +227,22 @@ def main() -> None:
     step_ms = 1e3 * np.array(secs) / T
     print(f"graph step ({len(NAMES)} objects + hand + {cfg.n_points} points, T={T}, descriptors {W}x{H}x{D}): "
           f"median {np.median(step_ms):.2f} ms, max {step_ms.max():.2f} ms over {reps} episodes")
+    fig = {"auroc": None, "auroc_steps": None, "clutter_delta": None, "wrong_delta": None}
+    if args.perception == "groundtruth":
+        fig = figure3(list(range(1, n_seeds + 1)), cfg)
+        if fig["auroc"] is not None:
+            print(f"AUROC {fig['auroc']:.3f} (per execution), {fig['auroc_steps']:.3f} (steps pooled); "
+                  f"clutter - correct {fig['clutter_delta']:+.4f}, wrong - correct {fig['wrong_delta']:+.4f}")
+    rnd = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()}
     print(json.dumps({
         "step_ms": round(float(np.median(step_ms)), 3),
         "step_ms_max": round(float(step_ms.max()), 3),
-        "auroc": None,
-        "clutter_delta": None,
-        "wrong_delta": None,
+        **rnd,
         "chain_ms": None,
-        "perception": None,
+        "perception": None if args.perception == "none" else args.perception,
+        "wrist_edge": cfg.wrist_edge,
         "repeats": reps,
+        "seeds": n_seeds if args.perception != "none" else 0,
     }))
 
 

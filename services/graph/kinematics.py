@@ -21,14 +21,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
+OPENING_SLACK = 1e-3  # closed fingers in contact read slightly below 0 (joint penetration): clipped to 0
+
+
 def gripper_nodes(ee_position: np.ndarray, ee_quaternion: np.ndarray, gripper: float) -> dict[str, np.ndarray]:
     """``left_tip``, ``right_tip`` and ``centre`` (table frame) of a parallel gripper."""
     pos = np.asarray(ee_position, float)
     q = np.asarray(ee_quaternion, float)
     if pos.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(pos)) and np.all(np.isfinite(q))):
         raise ValueError(f"gripper pose: need finite position (3,) and quaternion (4,), got {pos} {q}")
-    if not np.isfinite(gripper) or gripper < 0:
+    if not np.isfinite(gripper) or gripper < -OPENING_SLACK:
         raise ValueError(f"gripper opening {gripper}: must be a finite distance >= 0 (m)")
+    gripper = max(float(gripper), 0.0)
     if abs(np.linalg.norm(q) - 1.0) > 1e-3:
         raise ValueError(f"gripper quaternion {q.tolist()} is not unit length")
     y = Rotation.from_quat(q).as_matrix()[:, 1]

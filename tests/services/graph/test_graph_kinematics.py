@@ -36,6 +36,8 @@ def test_fingertips_from_the_end_effector_pose_match_the_panda_model(opening):
 def test_bad_robot_state_is_refused():
     with pytest.raises(ValueError, match="opening"):
         gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -0.01)
+    closed = gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -2e-9)  # pybullet's closed fingers
+    np.testing.assert_array_equal(closed["left_tip"], closed["right_tip"])
     with pytest.raises(ValueError, match="unit length"):
         gripper_nodes(np.zeros(3), np.array([0, 0, 0, 2.0]), 0.02)
     with pytest.raises(ValueError, match="finite"):
