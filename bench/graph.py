@@ -38,6 +38,7 @@ from common.tasks import get_task
 from services.controller.rollout import ROBOT_DIM
 from services.graph.attention import plan
 from services.graph.config import GraphConfig
+from services.graph import groundtruth as gt
 from services.graph.cost import GraphCost
 from services.graph.node import GraphFrame, GraphLayout, ObjectNode
 from services.graph.points import matched_points
@@ -94,68 +95,11 @@ def one_episode(rng: np.random.Generator, cfg: GraphConfig, demo, views) -> floa
 
 
 # --- 2. executions in the simulator, ground-truth perception (named oracle) -----------------------
-KINDS = ("correct", "wrong", "halfway", "cluttered", "held")
-
-
-def _stack_schedule(o, r, z: float, lift: float, place: float):
-    """Grasp-target waypoints (step, xyz or None for the start, gripper 1 open / 0 closed) on the
-    timing of the simulated demonstrator's stack (services.sim.demos)."""
-    return [(0, None, 1), (5, (*o, z), 1), (8, (*o, z), 0), (10, (*o, z), 0), (13, (*o, lift), 0),
-            (19, (*r, lift), 0), (22, (*r, place), 0), (23, (*r, place), 0), (25, (*r, place), 1),
-            (27, (*r, place + 0.05), 1), (30, (*r, 0.15), 1)]
-
-
-def _waypoint(schedule, start, k: int):
-    pts = [(s, np.asarray(start if x is None else x, float), g) for s, x, g in schedule]
-    for (s0, x0, g0), (s1, x1, g1) in zip(pts, pts[1:]):
-        if s0 <= k <= s1:
-            return x0 + (k - s0) / (s1 - s0) * (x1 - x0), (g0 if k < s1 else g1)
-    return pts[-1][1], pts[-1][2]
-
-
-def _gt_objects(gt, names) -> dict:
-    return {n: ObjectNode(n, gt["objects"][n][:3]) for n in gt["objects"]}
-
-
 def stack_demo(node, seed: int):
     from services.sim.node import run_demonstration
 
-    frames = []
-    for _ in run_demonstration(node, "stack", seed):
-        gt = node.ground_truth()
-        frames.append(gt)
-    names = (frames[0]["roles"]["block"], frames[0]["roles"]["ring"])
-    tracks = np.array([[f["objects"][n][:3] for n in names] for f in frames])
-    hand = np.array([[f["hand"][k] for k in ("thumb_tip", "index_tip", "wrist")] for f in frames])
-    stamps = np.arange(len(frames)) * get_task("stack").dt
-    return names, tracks, hand, stamps
-
-
-def stack_execution(node, seed: int, kind: str):
-    """Run one scripted execution; (robot graph frames per state, success)."""
-    from services.sim import objects as obj
-    from services.sim import tasks as tk
-
-    s = node.reset("stack", seed, {"clutter": 3} if kind == "cluttered" else None)
-    geo = tk.block_geometry(node.variation.block)
-    o, r = node.scene.start_xy["block"], node.scene.start_xy["ring"]
-    if kind == "wrong":
-        o, r = r, o
-    z = min(0.013, geo.height / 2)
-    sched = _stack_schedule(o, r, z, obj.RING.height + z + 0.05, obj.RING.height + z + 0.003)
-    start = s.ee_position.copy()
-    stop = {"halfway": 15, "held": 25}.get(kind, 10**9)
-    frames = [robot_frame(_gt_objects(node.ground_truth(), None), s)]
-    g = 1.0
-    for k in range(node.episode_length):
-        a = np.zeros(4)
-        if k < stop:
-            tgt, g = _waypoint(sched, start, k + 1)
-            a[:3] = np.clip(tgt - s.ee_position, -0.03, 0.03)
-        a[3] = g
-        s = node.step(a)
-        frames.append(robot_frame(_gt_objects(node.ground_truth(), None), s))
-    return frames, node.success()
+    frames = [node.ground_truth() for _ in run_demonstration(node, "stack", seed)]
+    return gt.demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
 
 
 def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
@@ -171,13 +115,12 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
         names, tracks, hand, stamps = stack_demo(node, 0)
         p = plan(names, tracks, hand, stamps, len(stamps), cfg)
         lay = GraphLayout(names, p.anchor_order(), cfg.wrist_edge)
-        demo = [GraphFrame("demo", {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(names)},
-                           dict(zip(("thumb_tip", "index_tip", "wrist"), p.hand[t]))) for t in range(len(stamps))]
+        demo = [gt.demo_frame(p, t) for t in range(len(stamps))]
         active = [active_blocks(lay, row) for row in p.anchors]
         runs = []
         for seed in seeds:
-            for kind in KINDS:
-                frames, ok = stack_execution(node, seed, kind)
+            for kind in gt.STACK_VARIANTS:
+                frames, ok = gt.scripted_stack(node, seed, kind)
                 c = [step_cost(demo[t], frames[t], lay, active[t], weights, cfg) for t in range(len(frames))]
                 if not all(x.valid for x in c):
                     raise RuntimeError(f"{kind} seed {seed}: invalid steps {[t for t, x in enumerate(c) if not x.valid]}")
@@ -189,7 +132,7 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
               f"  final {r['per_step'][-1]:.4f}")
     y = np.array([not r["success"] for r in runs])
     score = np.array([r["per_step"].mean() for r in runs])
-    mean = {k: float(np.mean([r["per_step"].mean() for r in runs if r["kind"] == k])) for k in KINDS}
+    mean = {k: float(np.mean([r["per_step"].mean() for r in runs if r["kind"] == k])) for k in gt.STACK_VARIANTS}
     out = {"auroc": None, "auroc_steps": None}
     if y.any() and not y.all():
         out["auroc"] = float(roc_auc_score(y, score))
