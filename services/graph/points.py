@@ -35,7 +35,7 @@ def match_points(desc_demo: np.ndarray, pixels: np.ndarray, desc_robot: np.ndarr
     Returns (robot pixels (m, 2), descriptor distances (m,), keep (m,) bool: a match exists
     within ``max_distance``). With an empty robot mask nothing is kept.
     """
-    desc_demo, desc_robot = np.asarray(desc_demo, float), np.asarray(desc_robot, float)
+    desc_demo, desc_robot = np.asarray(desc_demo), np.asarray(desc_robot)  # no copy: only sampled pixels are read
     if desc_demo.ndim != 3 or desc_robot.ndim != 3 or desc_demo.shape[2] != desc_robot.shape[2]:
         raise ValueError(f"descriptor images must be (H, W, D) with the same D, got {desc_demo.shape} "
                          f"and {desc_robot.shape}")
@@ -47,8 +47,8 @@ def match_points(desc_demo: np.ndarray, pixels: np.ndarray, desc_robot: np.ndarr
     cand = np.argwhere(mask_robot)
     if m == 0 or len(cand) == 0:
         return np.zeros((m, 2), int), np.full(m, np.inf), np.zeros(m, bool)
-    query = desc_demo[pixels[:, 0], pixels[:, 1]]
-    dist, idx = cKDTree(desc_robot[cand[:, 0], cand[:, 1]]).query(query, k=1)
+    query = desc_demo[pixels[:, 0], pixels[:, 1]].astype(np.float64)
+    dist, idx = cKDTree(desc_robot[cand[:, 0], cand[:, 1]].astype(np.float64)).query(query, k=1)
     return cand[idx], dist, dist <= max_distance
 
 
