@@ -17,3 +17,33 @@ def test_every_field_has_help():
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         GraphConfig(**{field: value})
+
+
+def test_flags_round_trip_and_a_bad_flag_names_itself():
+    import argparse
+
+    from common.config import add_dataclass_arguments, dataclass_from_args
+
+    ap = argparse.ArgumentParser()
+    add_dataclass_arguments(ap, GraphConfig)
+    cfg = dataclass_from_args(GraphConfig, ap.parse_args(["--motion-threshold", "0.05", "--no-wrist-edge",
+                                                          "--tip-pairing", "thumb-left"]))
+    assert cfg == GraphConfig(motion_threshold=0.05, wrist_edge=False, tip_pairing="thumb-left")
+    with pytest.raises(ValueError, match="motion_threshold"):
+        dataclass_from_args(GraphConfig, ap.parse_args(["--motion-threshold", "-1"]))
+
+
+def test_the_graph_logic_imports_no_zenoh():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+
+    code = ("import sys, services.graph.node, services.graph.cost, services.graph.attention, services.graph.points, "
+            "services.graph.state, services.graph.kinematics, services.graph.groundtruth; "
+            "print(any('zenoh' in m for m in sys.modules))")
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root, env=env)
+    assert out.stdout.strip() == "False"
