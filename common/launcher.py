@@ -1,4 +1,4 @@
-"""``veg up``: start services as separate processes, prefix their logs, restart crashes, stop all on Ctrl-C.
+"""veg up: start services as separate processes, prefix their logs, restart crashes, stop all on Ctrl-C.
 
     veg up sim camera recorder
     veg up sim camera --args camera="--source folder --folder ../shared/data/real/rgbd/tum_via_open3d"
@@ -6,7 +6,10 @@
 
 A service that exits with status 2 (a bad flag or config) is not restarted: the
 launcher stops everything and says which one failed. Any other non-zero exit is a
-crash: the service is restarted with a growing delay, up to ``--max-restarts`` times.
+crash: the service is restarted after a delay that doubles with each crash, as long as it
+crashed at most ``--max-restarts`` times within the last ``--restart-window`` seconds (like
+systemd's StartLimitBurst / StartLimitIntervalSec): a service that stays up for a window
+starts afresh, with the first delay again.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from common import keys
@@ -41,7 +45,8 @@ class Child:
     argv: list[str]
     env: dict[str, str]
     proc: subprocess.Popen | None = None
-    restarts: int = 0
+    restarts: int = 0  # over the whole run
+    crashes: deque = field(default_factory=deque)  # monotonic times of the crashes within the window
     next_start: float = 0.0
     finished: bool = False
     reader: threading.Thread | None = field(default=None, repr=False)
@@ -60,8 +65,22 @@ def parse_spec(spec: str) -> tuple[str, str | None]:
 
 
 class Launcher:
-    def __init__(self, children: list[Child], *, restart: bool = True, max_restarts: int = 5, out=sys.stdout):
+    """Runs ``children``; a crash is restarted after ``restart_delay_s`` x 2^(crashes in the window - 1)
+    (at most ``max_delay_s``) unless more than ``max_restarts`` crashes fall within ``restart_window_s``.
+
+    ``stop_all_on_failure`` False: a service that gives up (or rejects its flags) is reported in
+    :attr:`gave_up` and the others go on (``veg imitate``'s workers); True (``veg up``): it stops them all.
+    """
+
+    def __init__(self, children: list[Child], *, restart: bool = True, max_restarts: int = 5, out=sys.stdout,
+                 restart_window_s: float = 60.0, restart_delay_s: float = 1.0, max_delay_s: float = 30.0,
+                 stop_all_on_failure: bool = True):
+        if restart_window_s <= 0 or restart_delay_s < 0 or max_delay_s < restart_delay_s or max_restarts < 0:
+            raise ValueError(f"restart window {restart_window_s:g} s (> 0), delay {restart_delay_s:g} s (>= 0, <= max {max_delay_s:g} s), max restarts {max_restarts} (>= 0)")
         self.children, self.restart, self.max_restarts, self.out = children, restart, max_restarts, out
+        self.restart_window_s, self.restart_delay_s, self.max_delay_s = restart_window_s, restart_delay_s, max_delay_s
+        self.stop_all_on_failure = stop_all_on_failure
+        self.gave_up: dict[str, str] = {}
         self.stop = threading.Event()
         self.failed: str | None = None
         self._print_lock = threading.Lock()
@@ -118,18 +137,29 @@ class Launcher:
                 self._say("up", f"{c.name} finished")
                 c.finished = True
             elif code == USAGE_ERROR:
-                self.failed = f"{c.name} rejected its flags or config (exit 2); fix them and run again"
-                c.finished = True
-                self.stop.set()
-            elif not self.restart or c.restarts >= self.max_restarts:
-                self.failed = f"{c.name} exited with status {code}" + (f" after {c.restarts} restarts" if c.restarts else "")
-                c.finished = True
-                self.stop.set()
+                self._give_up(c, f"{c.name} rejected its flags or config (exit 2); fix them and run again")
             else:
+                while c.crashes and now - c.crashes[0] > self.restart_window_s:
+                    c.crashes.popleft()  # healthy for a window since: forgotten
+                if not self.restart or len(c.crashes) >= self.max_restarts:
+                    within = f", {len(c.crashes) + 1} crashes within {self.restart_window_s:g} s" if self.restart else ""
+                    self._give_up(c, f"{c.name} exited with status {code}" + (f" after {c.restarts} restarts" if c.restarts else "") + within)
+                    continue
+                c.crashes.append(now)
                 c.restarts += 1
-                delay = min(2.0 ** (c.restarts - 1), 30.0)
-                self._say("up", f"{c.name} crashed (status {code}); restart {c.restarts}/{self.max_restarts} in {delay:g} s")
+                delay = min(self.restart_delay_s * 2.0 ** (len(c.crashes) - 1), self.max_delay_s)
+                self._say("up", f"{c.name} crashed (status {code}); restart in {delay:g} s "
+                                f"({len(c.crashes)}/{self.max_restarts} within {self.restart_window_s:g} s, {c.restarts} in all)")
                 c.proc, c.next_start = None, now + delay
+
+    def _give_up(self, c: Child, why: str) -> None:
+        c.finished = True
+        self.gave_up[c.name] = why
+        if self.stop_all_on_failure:
+            self.failed = why
+            self.stop.set()
+        else:
+            self._say("up", f"gave up: {why}")
 
     def shutdown(self, grace_s: float = 5.0) -> None:
         running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
@@ -171,11 +201,14 @@ def build_children(specs: list[str], extra: dict[str, list[str]], bus: BusConfig
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="veg up", description=__doc__.split("\n\n")[0], epilog="services: " + ", ".join(SERVICES))
+    parser = argparse.ArgumentParser(prog="veg up", description=__doc__.split("\n\n")[0].removeprefix("veg up: ").capitalize(),
+                                     epilog="services: " + ", ".join(SERVICES))
     parser.add_argument("services", nargs="+", metavar="SERVICE[@RIG]")
     parser.add_argument("--args", action="append", default=[], metavar='NAME="FLAGS"', help="flags for one service (repeatable)")
     parser.add_argument("--no-restart", action="store_true", help="do not restart crashed services")
-    parser.add_argument("--max-restarts", type=int, default=5)
+    parser.add_argument("--max-restarts", type=int, default=5, help="crashes of one service within --restart-window that are restarted (default 5)")
+    parser.add_argument("--restart-window", type=float, default=60.0, metavar="S", help="seconds over which crashes are counted (default 60)")
+    parser.add_argument("--restart-delay", type=float, default=1.0, metavar="S", help="delay before the first restart, doubled for each further crash in the window (default 1)")
     BusConfig.add_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -187,9 +220,10 @@ def main(argv: list[str] | None = None) -> int:
             extra[name] = shlex.split(flags)
         bus = BusConfig.from_args(args)
         children = build_children(args.services, extra, bus)
+        launcher = Launcher(children, restart=not args.no_restart, max_restarts=args.max_restarts,
+                            restart_window_s=args.restart_window, restart_delay_s=args.restart_delay)
     except ValueError as e:
         parser.error(str(e))
-    launcher = Launcher(children, restart=not args.no_restart, max_restarts=args.max_restarts)
 
     def on_signal(signum: int, _frame: object) -> None:
         launcher._say("up", f"{signal.Signals(signum).name}: stopping all")
