@@ -27,8 +27,11 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from types import FrameType
 from typing import Any
+
+import zenoh
 
 from common import keys
 from common.bus import Bus, BusConfig
@@ -72,6 +75,24 @@ def parse_service_args(parser: argparse.ArgumentParser, argv: list[str] | None) 
     except ValueError as e:
         parser.error(str(e))
     return args
+
+
+def watch_alive(bus: Bus, on_change: Callable[[keys.AliveToken, bool], None], rig: str | None = None) -> Any:
+    """Call ``on_change(token, alive)`` for every liveliness token of ``rig`` (or of all rigs):
+    True for those already there and each that appears, False for each that goes (a process that
+    dies loses its token as soon as its connections close). ``on_change`` runs on a Zenoh thread:
+    it must not block. Returns the subscriber (``undeclare()`` it, or leave it to the session)."""
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            token = keys.AliveToken.parse(str(sample.key_expr))
+        except ValueError:
+            return
+        on_change(token, sample.kind == zenoh.SampleKind.PUT)
+
+    if bus.session is None:
+        raise RuntimeError("watch_alive: the bus is not open")
+    return bus.session.liveliness().declare_subscriber(keys.alive_pattern(rig), on_sample, history=True)
 
 
 class ServiceRuntime:

@@ -152,6 +152,7 @@ class RecordingSource(FrameSource):
 
     def __init__(self, path: str | Path, camera: str, loop: bool = False):
         self.path, self.camera, self.loop = Path(path), camera, loop
+        self.skipped = 0  # records of the camera that could not be decoded
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such recording")
         if not any(self._mine(key, schema) for key, schema in record.channels(self.path)):
@@ -169,7 +170,9 @@ class RecordingSource(FrameSource):
                 try:
                     f = decode(r.payload, RGBDFrame, key=r.key)
                 except DecodeError as e:
-                    log.warning("skipped a malformed frame in %s: %s", self.path, e)
+                    self.skipped += 1
+                    if self.skipped == 1 or self.skipped % 100 == 0:
+                        log.warning("skipped a malformed frame in %s (%d so far): %s", self.path, self.skipped, e)
                     continue
                 t0_log = r.log_time_ns if t0_log is None else t0_log
                 delay = t0_wall + (r.log_time_ns - t0_log) / 1e9 - time.monotonic()

@@ -25,29 +25,16 @@ import numpy as np
 from common import keys
 from common.bus import Bus, BusError
 from common.config import add_dataclass_arguments, dataclass_from_args, to_metadata
-from common.messages import Header, IterationReport, ResetRequest, RobotState, StepRequest
-from common.service import ServiceRuntime, parse_service_args, service_parser
+from common.messages import Header, IterationReport
+from common.service import ServiceRuntime, parse_service_args, service_parser, watch_alive
 from services.controller.config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.node import imitate
 from services.controller.plot import plot_cost_curve, plot_paths
-from services.controller.rollout import EE, SimEnv, gripper_schedule, stand_in_reference
+from services.controller.node import EnvLost
+from services.controller.rollout import EE, BadState, SimEnv, SimWorker, WorkerPresence, gripper_schedule, stand_in_reference
 from services.recorder.config import RecorderConfig
 from services.recorder.node import RecorderNode
-
-
-class BusSimClient:
-    """One simulator worker's RPCs."""
-
-    def __init__(self, bus: Bus, rig: str, timeout: float):
-        self.bus, self.rig, self.timeout = bus, rig, timeout
-        self._reset, self._step = keys.rpc(rig, "sim", "reset"), keys.rpc(rig, "sim", "step")
-
-    def reset(self, task: str, seed: int, variation: dict) -> RobotState:
-        return self.bus.call(self._reset, ResetRequest(task=task, seed=seed, variation=variation), RobotState, timeout=self.timeout)
-
-    def step(self, u: np.ndarray) -> RobotState:
-        return self.bus.call(self._step, StepRequest(u=u), RobotState, timeout=self.timeout)
 
 
 def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: threading.Event, failed: Callable[[], str | None] = lambda: None) -> None:
@@ -65,13 +52,31 @@ def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: thre
 
 
 def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None) -> dict:
-    """One imitation run; returns the summary it also writes to ``<out>/summary.json``."""
+    """One imitation run; returns the summary it also writes to ``<out>/summary.json``. A run that
+    ends early (an error, Ctrl-C) still writes ``summary.json`` with the reason and what it has."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    presence = WorkerPresence(config.rigs)
+    watch = watch_alive(rt.bus, lambda tok, alive: tok.service == "sim" and presence.update(tok.rig, tok.instance, alive))
+    costs: list[float] = []
+    try:
+        return _learn(rt, config, out, presence, costs, progress, failed)
+    except BaseException as e:
+        reason = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+        (out / "summary.json").write_text(json.dumps({
+            "task": config.task, "status": "stopped", "reason": reason, "iterations_done": len(costs), "costs": costs,
+            "worker_events": presence.event_dicts(), "files": sorted({p.name for p in out.iterdir()} | {"summary.json"})}, indent=2))
+        raise
+    finally:
+        watch.undeclare()
+
+
+def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
+           failed: Callable[[], str | None]) -> dict:
     ccfg = config.controller_config()
     override = gripper_schedule(config.gripper_schedule, config.task)
     wait_for_workers(rt.bus, config.rigs, 120.0, rt.stop, failed)
-    envs = [SimEnv(BusSimClient(rt.bus, rig, config.step_timeout_s), config.task, config.seed, config.variation) for rig in config.rigs]
+    envs = [SimEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence), config.task, config.seed, config.variation) for rig in config.rigs]
     x0 = envs[0].reset(config.seed)
     reference = stand_in_reference(x0, ccfg.episode_length, config.standin_offset)
     cost = StandInEndEffectorCost(EE, reference)
@@ -81,6 +86,7 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     recorder: dict = {}
 
     def on_iteration(i: int, _samples, info) -> None:
+        costs.append(float(info.mean_cost))
         report.publish(IterationReport(header=Header.now("controller"), task=config.task, algorithm=ccfg.algorithm, cost_name=config.cost,
                                        iteration=i, mean_cost=info.mean_cost, step_mult=info.step_mult))
         if rt.stop.is_set():
@@ -113,6 +119,7 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
         "task": config.task, "algorithm": ccfg.algorithm, "cost": config.cost, "iterations": ccfg.iterations, "rollouts": ccfg.rollouts,
         "workers": len(envs), "seconds": round(seconds, 1), "initial_cost": float(result.costs[0]), "final_cost": float(result.costs[-1]),
         "final_ee_error_m": float(np.linalg.norm(final_ee - reference[-1], axis=1).mean()),
+        "status": "done", "worker_events": presence.event_dicts(),
         "files": sorted({p.name for p in out.iterdir()} | {"summary.json"}),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -126,12 +133,15 @@ def _parse(name: str, description: str, argv: list[str] | None, *, workers: bool
     if workers:
         parser.add_argument("--workers", type=int, default=2, help="simulator processes to start (rigs robot-0 ...)")
         parser.add_argument("--sim-args", default="", help="extra flags for each simulator, e.g. \"--substeps 48\"")
+        parser.add_argument("--worker-restarts", type=int, default=3, help="crashes of one worker (within 60 s) that are restarted; the run goes on without a worker past them")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parse_service_args(parser, argv)
     try:
         if workers:
             if not 1 <= args.workers <= 8:
                 raise ValueError(f"--workers {args.workers}: 1 to 8")
+            if args.worker_restarts < 0:
+                raise ValueError(f"--worker-restarts {args.worker_restarts}: 0 or more")
             config = dataclass_from_args(RunConfig, args, rigs=tuple(f"robot-{i}" for i in range(args.workers)))
         else:
             config = dataclass_from_args(RunConfig, args)
@@ -143,19 +153,9 @@ def _parse(name: str, description: str, argv: list[str] | None, *, workers: bool
 
 def _rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:
     """A contact sheet (first, middle, last frame) of the first final rollout of ``rig``."""
-    from common import record
-    from common.messages import RGBDFrame, decode
-    from services.sim.preview import contact_sheet
+    from services.sim.preview import contact_sheet, first_episode_frames
 
-    key = keys.camera_rgbd(rig, "front")
-    frames, episodes = [], 0
-    for rec in record.read(recording):
-        if rec.key == keys.sim_episode(rig):
-            episodes += 1
-            if episodes > 2:  # reset, end: the first rollout is complete
-                break
-        elif rec.key == key and episodes >= 1:
-            frames.append(decode(rec.payload, RGBDFrame, key=rec.key).color.data)
+    frames = first_episode_frames(recording, keys.camera_rgbd(rig, "front"), keys.sim_episode(rig))
     return contact_sheet(frames, png) if frames else None
 
 
@@ -165,8 +165,8 @@ def _run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, faile
     except KeyboardInterrupt:
         rt.log.info("interrupted")
         return 130
-    except (RuntimeError, BusError) as e:
-        rt.log.error("%s", e)
+    except (RuntimeError, BusError, BadState, EnvLost) as e:
+        rt.log.error("%s (summary.json has the reason)", e)
         return 1
     print(json.dumps(summary))
     return 0
@@ -189,13 +189,13 @@ def imitate_main(argv: list[str] | None = None) -> int:
     children = build_children([f"sim@{rig}" for rig in config.rigs], {f"sim@{rig}": extra for rig in config.rigs}, args.bus_config)
     for c in children:
         c.env = {**c.env, "VEG_LOG": os.environ.get("VEG_LOG", "WARNING")}
-    launcher = Launcher(children, max_restarts=0, out=sys.stderr)
+    launcher = Launcher(children, max_restarts=args.worker_restarts, restart_delay_s=0.5, stop_all_on_failure=False, out=sys.stderr)
     workers = threading.Thread(target=launcher.run, name="workers", daemon=True)
     with ServiceRuntime.from_args("controller", args) as rt:
         rt.ready()
         workers.start()
         try:
-            return _run_and_report(rt, config, not args.no_progress, lambda: launcher.failed)
+            return _run_and_report(rt, config, not args.no_progress, lambda: "; ".join(launcher.gave_up.values()) or None)
         finally:
             launcher.stop.set()
             workers.join(timeout=30)

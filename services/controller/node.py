@@ -5,6 +5,10 @@ with ``reset(seed) -> x0`` and ``step(u) -> x``.
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -19,9 +23,22 @@ from .optimizer import TrajectoryOptimizer, UpdateInfo
 from .policy import LinearGaussianPolicy, clamp_to_override, init_lqr
 from .samples import Samples
 
+log = logging.getLogger("veg.controller")
+
+
+class EnvLost(RuntimeError):
+    """An env's worker went away (its process died): the rollout it was running is redone elsewhere."""
+
+    def __init__(self, worker: str, why: str = "lost"):
+        super().__init__(f"simulator worker {worker} {why}")
+        self.worker = worker
+
 
 @runtime_checkable
 class RolloutEnv(Protocol):
+    """An env may also have ``available`` (bool: whether its worker is up; absent means always) and
+    raise :class:`EnvLost` from ``reset``/``step`` when its worker goes away."""
+
     def reset(self, seed: int) -> np.ndarray:
         """Reset to the task's initial configuration; returns the state x0 (dX,)."""
         ...
@@ -86,31 +103,66 @@ def collect_rollouts(
     rng: np.random.Generator,
     action_override: np.ndarray | None = None,
     max_workers: int = 8,
+    lost_wait_s: float = 60.0,
 ) -> Samples:
-    """``n_rollouts`` episodes, spread over the envs (one thread per env, each env serial).
+    """``n_rollouts`` episodes, spread over the envs (one thread per env, each env serial, each
+    taking the next rollout to do from a shared queue).
 
-    Reset seeds and exploration noise are drawn from ``rng`` up front, so the result does
-    not depend on thread scheduling.
+    Reset seeds and exploration noise are drawn from ``rng`` up front, per rollout, so the result
+    does not depend on thread scheduling nor on which env ran a rollout. An env that raises
+    :class:`EnvLost` stops taking rollouts and its interrupted one goes back to the queue for the
+    others; envs that are not ``available`` are left out; when none is, the rollouts wait up to
+    ``lost_wait_s`` for one to come back (a restarted worker), then raise :class:`EnvLost`.
     """
     pool = _resolve_envs(envs, n_rollouts, max_workers)
     override = _check_override(action_override, policy.T, policy.dU)
     seeds = rng.integers(0, 2**31 - 1, size=n_rollouts)
     noise = rng.standard_normal((n_rollouts, policy.T, policy.dU))
     results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_rollouts
+    todo: deque[int] = deque(range(n_rollouts))
+    lock = threading.Lock()
+    lost: list[EnvLost] = []
 
-    def work(e: int) -> None:
-        for i in range(e, n_rollouts, len(pool)):
-            results[i] = rollout(pool[e], policy, int(seeds[i]), noise[i], override)
+    def work(env: RolloutEnv) -> None:
+        while True:
+            with lock:
+                if not todo:
+                    return
+                i = todo.popleft()
+            try:
+                results[i] = rollout(env, policy, int(seeds[i]), noise[i], override)
+            except EnvLost as e:
+                with lock:
+                    todo.appendleft(i)
+                    lost.append(e)
+                log.warning("%s during rollout %d: redoing it on the other workers", e, i)
+                return
 
-    if len(pool) == 1:
-        work(0)
-    else:
-        with ThreadPoolExecutor(max_workers=min(len(pool), max_workers)) as ex:
-            for f in [ex.submit(work, e) for e in range(len(pool))]:
-                f.result()
+    stalled = 0  # rounds in a row that finished no rollout (every env lost again at once)
+    while todo:
+        active, before = _available(pool, lost_wait_s), len(todo)
+        if not active or stalled > 3 * len(pool):
+            raise EnvLost(", ".join(sorted({e.worker for e in lost})) or "(all)", f"lost, and no worker came back within {lost_wait_s:g} s")
+        if len(active) == 1:
+            work(active[0])
+        else:
+            with ThreadPoolExecutor(max_workers=min(len(active), max_workers)) as ex:
+                for f in [ex.submit(work, env) for env in active[:max_workers]]:
+                    f.result()
+        stalled = stalled + 1 if len(todo) == before else 0
     X = np.stack([r[0] for r in results])  # type: ignore[index]
     U = np.stack([r[1] for r in results])  # type: ignore[index]
     return Samples(X, U, noise)
+
+
+def _available(pool: list[RolloutEnv], wait_s: float) -> list[RolloutEnv]:
+    """The envs whose workers are up, waiting up to ``wait_s`` for one when none is."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        active = [e for e in pool if getattr(e, "available", True)]
+        if active or time.monotonic() >= deadline:
+            return active
+        time.sleep(0.1)
 
 
 def run_iteration(

@@ -12,13 +12,24 @@ GPS's conditions. Runs differ by their seed (the paper's 6 cm start perturbation
 
 from __future__ import annotations
 
+import logging
 import re
-from typing import Protocol
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from typing import Any, Protocol
 
 import numpy as np
 
-from common.messages import RobotState
+from common import keys
+from common.messages import ResetRequest, RobotState, StepRequest
 from common.tasks import ActionSpace, get_task
+
+from .node import EnvLost
+
+log = logging.getLogger("veg.controller")
 
 # Layout of the robot-state vector (the graph's features will be appended after it).
 JOINTS = tuple(range(0, 7))
@@ -35,12 +46,98 @@ def robot_features(msg: RobotState) -> np.ndarray:
     return np.concatenate([joints, msg.ee_position, [msg.ee_yaw, msg.ee_tilt, msg.gripper]]).astype(np.float64)
 
 
+class BadState(ValueError):
+    """A simulator answered a state that cannot be used (non-finite values): names the worker."""
+
+
+def check_state(msg: RobotState, source: str) -> RobotState:
+    """Raise :class:`BadState` naming ``source`` and the fields if ``msg`` holds NaN or inf."""
+    bad = [name for name in ("joint_positions", "ee_position", "ee_quaternion", "ee_yaw", "ee_tilt", "gripper")
+           if not np.all(np.isfinite(np.asarray(getattr(msg, name), float)))]
+    if bad:
+        raise BadState(f"{source} answered a non-finite state (t={msg.t}): {', '.join(f'{n}={getattr(msg, n)}' for n in bad)}")
+    return msg
+
+
 class SimClient(Protocol):
     """What the controller needs of one simulator worker (the wiring calls its RPCs)."""
 
     def reset(self, task: str, seed: int, variation: dict) -> RobotState: ...
 
     def step(self, u: np.ndarray) -> RobotState: ...
+
+
+class WorkerPresence:
+    """Which simulator workers are up, fed from their liveliness tokens (``update``, from any
+    thread). A worker is up while at least one of its instances holds a token; every time its
+    last one goes, its ``losses`` count grows, which aborts the calls in flight to it."""
+
+    def __init__(self, rigs: tuple[str, ...] | list[str]):
+        self._instances: dict[str, set[str]] = {r: set() for r in rigs}
+        self.losses: dict[str, int] = dict.fromkeys(rigs, 0)
+        self._lock = threading.Lock()
+        self.events: list[tuple[float, str, str, bool]] = []  # (wall time, rig, instance, up), for the log and the summary
+
+    def update(self, rig: str, instance: str, alive: bool) -> None:
+        with self._lock:
+            if rig not in self._instances:
+                return
+            live = self._instances[rig]
+            was = bool(live)
+            (live.add if alive else live.discard)(instance)
+            if was and not live:
+                self.losses[rig] += 1
+            if was != bool(live):
+                self.events.append((time.time(), rig, instance, alive))
+                if not alive:
+                    log.warning("simulator worker %s lost (instance %s: its liveliness token went away)", rig, instance)
+                elif self.losses[rig]:
+                    log.warning("simulator worker %s is back (instance %s)", rig, instance)
+
+    def event_dicts(self) -> list[dict]:
+        with self._lock:
+            return [{"time": round(t, 3), "rig": r, "instance": i, "event": "up" if a else "lost"} for t, r, i, a in self.events]
+
+    def up(self, rig: str) -> bool:
+        with self._lock:
+            return bool(self._instances.get(rig))
+
+
+class SimWorker:
+    """One simulator worker's reset/step RPCs. ``call(key, request, reply_cls, timeout)`` is the
+    bus's; each call runs on a helper thread so that the worker's loss (``presence``) ends the wait
+    within ``poll_s`` with :class:`EnvLost` instead of after ``timeout``. A call is never resent."""
+
+    def __init__(self, call: Callable[..., Any], rig: str, timeout: float, presence: WorkerPresence | None = None, poll_s: float = 0.05):
+        self.call, self.rig, self.timeout, self.presence, self.poll_s = call, rig, timeout, presence, poll_s
+        self._reset, self._step = keys.rpc(rig, "sim", "reset"), keys.rpc(rig, "sim", "step")
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{rig}")
+
+    @property
+    def available(self) -> bool:
+        return self.presence is None or self.presence.up(self.rig)
+
+    def _call(self, key: str, request: Any, what: str) -> RobotState:
+        if self.presence is None:
+            return check_state(self.call(key, request, RobotState, timeout=self.timeout), f"simulator {self.rig} ({what})")
+        losses = self.presence.losses[self.rig]
+        if not self.presence.up(self.rig):
+            raise EnvLost(self.rig, "is not up")
+        future = self._pool.submit(self.call, key, request, RobotState, timeout=self.timeout)
+        while True:
+            try:
+                return check_state(future.result(timeout=self.poll_s), f"simulator {self.rig} ({what})")
+            except FutureTimeout:
+                if self.presence.losses[self.rig] != losses:
+                    self._pool.shutdown(wait=False)  # the abandoned call ends with its own timeout
+                    self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{self.rig}")
+                    raise EnvLost(self.rig, f"lost during {what} (its liveliness token went away)") from None
+
+    def reset(self, task: str, seed: int, variation: dict) -> RobotState:
+        return self._call(self._reset, ResetRequest(task=task, seed=seed, variation=variation), "reset")
+
+    def step(self, u: np.ndarray) -> RobotState:
+        return self._call(self._step, StepRequest(u=u), "step")
 
 
 class SimEnv:
@@ -50,6 +147,10 @@ class SimEnv:
         get_task(task)
         self.client, self.task, self.scene_seed, self.variation = client, task, scene_seed, dict(variation or {})
         self.steps = 0
+
+    @property
+    def available(self) -> bool:
+        return getattr(self.client, "available", True)
 
     def reset(self, seed: int) -> np.ndarray:  # noqa: ARG002 - the rollout seed only drives exploration noise
         return robot_features(self.client.reset(self.task, self.scene_seed, self.variation))

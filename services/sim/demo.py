@@ -20,14 +20,14 @@ import threading
 import time
 from pathlib import Path
 
-from common import keys, record
+from common import keys
 from common.bus import Bus, BusConfig, BusError
 from common.launcher import Launcher, build_children
-from common.messages import Empty, EpisodeStatus, HandState, ResetRequest, RGBDFrame, decode
+from common.messages import Empty, EpisodeStatus, HandState, ResetRequest
 from common.service import setup_logging
 from common.tasks import TASKS
 from services.sim.config import SceneConfig, parse_overrides
-from services.sim.preview import contact_sheet
+from services.sim.preview import contact_sheet, read_frames
 
 RIG = "demo"
 
@@ -88,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     launcher.stop.set()
     thread.join(timeout=60)
-    frames = [decode(r.payload, RGBDFrame, key=r.key).color.data for r in record.read(out, topics=[keys.camera_rgbd(RIG, cameras[0])])]
+    frames, skipped = read_frames(out, keys.camera_rgbd(RIG, cameras[0]))
     print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check'}; "
-          f"{len(frames)} frames of camera {cameras[0]!r} in {out}")
-    if args.preview:
+          f"{len(frames)} frames of camera {cameras[0]!r} in {out}" + (f" ({skipped} undecodable skipped)" if skipped else ""))
+    if args.preview and frames:
         print(f"preview: {contact_sheet(frames, args.preview)}")
     return 0 if status.success else 3
 
