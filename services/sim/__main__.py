@@ -33,13 +33,18 @@ def main(argv: list[str] | None = None) -> int:
 
         svc = SimService(node, service_config, publish)
         rig = service_config.rig
-        rt.bus.serve(keys.rpc(rig, "sim", "reset"), ResetRequest, svc.reset)
-        rt.bus.serve(keys.rpc(rig, "sim", "step"), StepRequest, svc.step)
-        rt.bus.serve(keys.rpc(rig, "sim", "demo_step"), Empty, svc.demo_step)
-        rt.bus.serve(keys.rpc(rig, "sim", "render"), RenderRequest, svc.render)
-        rt.bus.serve(keys.rpc(rig, "sim", "status"), Empty, svc.status)
+        served = [rt.bus.serve(keys.rpc(rig, "sim", "reset"), ResetRequest, svc.reset),
+                  rt.bus.serve(keys.rpc(rig, "sim", "step"), StepRequest, svc.step),
+                  rt.bus.serve(keys.rpc(rig, "sim", "demo_step"), Empty, svc.demo_step),
+                  rt.bus.serve(keys.rpc(rig, "sim", "render"), RenderRequest, svc.render),
+                  rt.bus.serve(keys.rpc(rig, "sim", "status"), Empty, svc.status)]
         actions = rt.bus.subscribe(keys.sim_action(rig), Action, svc.on_action, mode="reliable")
-        rt.wait(stats_every=30.0, stats=lambda: {"episodes": svc.episodes, "actions": actions.stats.as_dict()})
+        served.append(actions)
+        try:
+            rt.wait(stats_every=30.0, stats=lambda: {"episodes": svc.episodes, "actions": actions.stats.as_dict()})
+        finally:
+            for s in served:  # finish the calls in flight before their publishers go (else: "Undeclared publisher")
+                s.close()
     return 0
 
 
