@@ -174,17 +174,29 @@ def hz_main(argv: list[str]) -> int:
                 time.sleep(1.0)
                 with lock:
                     snap = list(times)
-                if len(snap) < 2:
-                    print(f"{args.key}: no messages", flush=True)
-                    continue
-                span = snap[-1][0] - snap[0][0]
-                rate = (len(snap) - 1) / span if span > 0 else 0.0
-                gaps = [b[0] - a[0] for a, b in zip(snap, snap[1:])]
-                mb = sum(n for _, n in snap[1:]) / span / 1e6 if span > 0 else 0.0
-                print(f"{args.key}: {rate:.1f} Hz  {mb:.1f} MB/s  min {min(gaps) * 1e3:.1f} ms  max {max(gaps) * 1e3:.1f} ms  window {len(snap)}", flush=True)
+                line = hz_line(args.key, snap, time.monotonic())
+                if line.endswith("stopped"):
+                    with lock:  # a stream that stopped starts a fresh window when it comes back
+                        times.clear()
+                print(line, flush=True)
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def hz_line(key: str, snap: list[tuple[float, int]], now: float) -> str:
+    """One line of ``veg hz`` from (receive time, bytes) of the last messages. A stream silent
+    for three of its mean gaps (at least 1 s) is reported as stopped, not at its last rate."""
+    if len(snap) < 2:
+        return f"{key}: no messages" if not snap or now - snap[-1][0] > 1.0 else f"{key}: 1 message"
+    span = snap[-1][0] - snap[0][0]
+    rate = (len(snap) - 1) / span if span > 0 else 0.0
+    silent = now - snap[-1][0]
+    if silent > max(3.0 * span / (len(snap) - 1), 1.0):
+        return f"{key}: no messages for {silent:.1f} s (was {rate:.1f} Hz): stopped"
+    gaps = [b[0] - a[0] for a, b in zip(snap, snap[1:])]
+    mb = sum(n for _, n in snap[1:]) / span / 1e6 if span > 0 else 0.0
+    return f"{key}: {rate:.1f} Hz  {mb:.1f} MB/s  min {min(gaps) * 1e3:.1f} ms  max {max(gaps) * 1e3:.1f} ms  window {len(snap)}"
 
 
 def list_main(argv: list[str]) -> int:

@@ -224,15 +224,23 @@ def make_source(config, render: Callable[[str], RGBDFrame] | None = None, stop: 
 
 
 def run(source: FrameSource, publish: Callable[[RGBDFrame], None], stop: threading.Event, rate_hz: float, count: int = 0) -> int:
-    """Publish the source's frames (paced at ``rate_hz`` where the source is) until it ends, ``count``, or ``stop``."""
-    n, t0 = 0, time.monotonic()
+    """Publish the source's frames (paced at ``rate_hz`` where the source is) until it ends, ``count``, or ``stop``.
+
+    Pacing is from now: a frame that comes more than a period late (the source waited for the
+    simulator, say) restarts the schedule, so no burst follows to "catch up" on missed frames.
+    """
+    n, period, due = 0, 1.0 / rate_hz, None
     for frame in source.frames():
         if stop.is_set():
             break
+        now = time.monotonic()
+        if due is None or now - due > period:
+            due = now
         publish(frame)
         n += 1
         if count and n >= count:
             break
-        if source.paced and stop.wait(max(t0 + n / rate_hz - time.monotonic(), 0.0)):
+        due += period
+        if source.paced and stop.wait(max(due - time.monotonic(), 0.0)):
             break
     return n

@@ -1,29 +1,66 @@
-"""``veg sim``: the simulated workspace as a Zenoh service (wiring of services/sim/service.py)."""
+"""``veg sim``: the simulated workspace as a Zenoh service (wiring of services/sim/service.py).
+
+    veg sim                              # waits for a reset over RPC (veg imitate, veg demo record do that)
+    veg sim --task push-straight         # starts an episode of the task at once, so frames and state are out
+"""
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
 import sys
+from collections.abc import Iterator
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.messages import Action, Empty, RenderRequest, ResetRequest, StepRequest
 from common.service import ServiceRuntime, parse_service_args, service_parser
+from common.tasks import TASKS, get_task
 from services.sim.config import SimConfig
-from services.sim.node import SimNode
-from services.sim.service import SimService, SimServiceConfig
+
+
+@contextlib.contextmanager
+def quiet_fds(*fds: int) -> Iterator[None]:
+    """Send C-level output on ``fds`` to /dev/null: pybullet's build banner goes to fd 2 when it is
+    imported, its ``argv[0]=`` lines to fd 1 when it connects."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
+    try:
+        with open(os.devnull, "wb") as null:
+            for fd in fds:
+                os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        ctypes.CDLL(None).fflush(None)  # C stdio may buffer: out with it while the fds go nowhere
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("sim", "The simulated workspace: reset/step/demo_step/render/status over RPC, frames and state as streams.")
+    with quiet_fds(1, 2):  # nothing but pybullet's banner is printed while it is imported
+        from services.sim.node import SimNode
+        from services.sim.service import SimService, SimServiceConfig
     add_dataclass_arguments(parser, SimConfig)
     add_dataclass_arguments(parser, SimServiceConfig, skip=("rig",))
+    parser.add_argument("--task", default=None, help=f"start an episode of this task at once ({', '.join(TASKS)})")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed of that episode")
     args = parse_service_args(parser, argv)
     try:
         sim_config = dataclass_from_args(SimConfig, args)
         service_config = dataclass_from_args(SimServiceConfig, args, rig=args.rig)
+        if args.task is not None:
+            get_task(args.task)
     except ValueError as e:
         parser.error(str(e))
-    with ServiceRuntime.from_args("sim", args) as rt, SimNode(sim_config) as node:
+    with quiet_fds(1):
+        node = SimNode(sim_config)
+    with ServiceRuntime.from_args("sim", args) as rt, node:
         pubs: dict = {}
 
         def publish(key: str, msg) -> None:
@@ -40,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
                   rt.bus.serve(keys.rpc(rig, "sim", "status"), Empty, svc.status)]
         actions = rt.bus.subscribe(keys.sim_action(rig), Action, svc.on_action, mode="reliable")
         served.append(actions)
+        if args.task is not None:
+            svc.reset(ResetRequest(task=args.task, seed=args.seed))
+            rt.log.info("episode of %s (seed %d) started: frames and state are out", args.task, args.seed)
         try:
             rt.wait(stats_every=30.0, stats=lambda: {"episodes": svc.episodes, "actions": actions.stats.as_dict()})
         finally:

@@ -100,3 +100,15 @@ def test_up_stops_all_when_a_service_rejects_its_flags(procs):
 def test_demo_help(procs):
     r = procs.run_veg("demo", "record", "--help")
     assert r.returncode == 0 and "--preview" in r.stdout and "--task" in r.stdout
+
+
+def test_hz_says_a_stream_stopped_instead_of_its_last_rate():
+    from common.cli import hz_line
+
+    snap = [(10.0 + 0.1 * i, 1000) for i in range(11)]  # 10 Hz until t=11.0
+    assert hz_line("k", snap, 11.05).startswith("k: 10.0 Hz")
+    assert hz_line("k", snap, 11.5).startswith("k: 10.0 Hz")  # within 1 s: still running
+    assert hz_line("k", snap, 12.5) == "k: no messages for 1.5 s (was 10.0 Hz): stopped"
+    slow = [(10.0 + 2.0 * i, 10) for i in range(4)]  # 0.5 Hz: stopped only after 3 gaps (6 s)
+    assert "Hz  " in hz_line("k", slow, 20.0) and hz_line("k", slow, 22.5).endswith("stopped")
+    assert hz_line("k", [], 0.0) == "k: no messages"

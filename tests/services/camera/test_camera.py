@@ -106,3 +106,24 @@ def test_camera_service_streams_from_the_simulator(bus, procs):
     assert not np.allclose(got[0].calibration.pose, np.eye(4))  # the wrist camera's pose in the table frame
     sim.terminate()
     sim.wait(timeout=30)
+
+
+def test_pacing_restarts_after_a_wait_instead_of_catching_up():
+    # Seen: after waiting 40 s for the simulator, the camera "caught up" at 27 Hz instead of 10.
+    import threading
+    import time
+
+    from services.camera.node import FrameSource, run
+
+    class Stalling(FrameSource):
+        def frames(self):
+            yield "first"
+            time.sleep(1.0)  # the simulator had no episode yet
+            for i in range(8):
+                yield i
+
+    stamps = []
+    n = run(Stalling(), lambda f: stamps.append(time.monotonic()), threading.Event(), rate_hz=20.0)
+    assert n == 9
+    gaps = np.diff(stamps[1:])  # after the wait
+    assert gaps.min() > 0.04, gaps  # 20 Hz (50 ms), no burst of the 20 frames "owed" for the second waited
