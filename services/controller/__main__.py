@@ -76,7 +76,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
     ccfg = config.controller_config()
     override = gripper_schedule(config.gripper_schedule, config.task)
     wait_for_workers(rt.bus, config.rigs, 120.0, rt.stop, failed)
-    envs = [SimEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence), config.task, config.seed, config.variation) for rig in config.rigs]
+    envs = [SimEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), config.task, config.seed, config.variation) for rig in config.rigs]
     x0 = envs[0].reset(config.seed)
     reference = stand_in_reference(x0, ccfg.episode_length, config.standin_offset)
     cost = StandInEndEffectorCost(EE, reference)

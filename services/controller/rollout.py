@@ -108,8 +108,10 @@ class SimWorker:
     bus's; each call runs on a helper thread so that the worker's loss (``presence``) ends the wait
     within ``poll_s`` with :class:`EnvLost` instead of after ``timeout``. A call is never resent."""
 
-    def __init__(self, call: Callable[..., Any], rig: str, timeout: float, presence: WorkerPresence | None = None, poll_s: float = 0.05):
+    def __init__(self, call: Callable[..., Any], rig: str, timeout: float, presence: WorkerPresence | None = None, poll_s: float = 0.05,
+                 stop: threading.Event | None = None):
         self.call, self.rig, self.timeout, self.presence, self.poll_s = call, rig, timeout, presence, poll_s
+        self.stop = stop or threading.Event()  # set (Ctrl-C): the call in flight is left, KeyboardInterrupt
         self._reset, self._step = keys.rpc(rig, "sim", "reset"), keys.rpc(rig, "sim", "step")
         self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{rig}")
 
@@ -128,6 +130,8 @@ class SimWorker:
             try:
                 return check_state(future.result(timeout=self.poll_s), f"simulator {self.rig} ({what})")
             except FutureTimeout:
+                if self.stop.is_set():
+                    raise KeyboardInterrupt from None
                 if self.presence.losses[self.rig] != losses:
                     self._pool.shutdown(wait=False)  # the abandoned call ends with its own timeout
                     self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{self.rig}")
