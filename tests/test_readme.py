@@ -1,0 +1,83 @@
+"""The root README's examples, run as written (``veg`` = ``python -m common.cli``), with short timeouts.
+
+Seen: after ``veg up sim camera recorder ...`` the ``veg echo`` and ``veg hz`` examples showed
+nothing (the simulator published only after a reset), and ``veg hz`` named the wrong camera.
+"""
+
+import json
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from tests.conftest import ROOT, wait_for
+
+
+def examples() -> list[list[str]]:
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"Then, for example:\n\n```sh\n(.*?)```", text, re.S).group(1)
+    cmds = []
+    for line in block.splitlines():
+        line = line.split("  #")[0].strip()
+        if line.startswith("veg "):
+            cmds.append(shlex.split(line)[1:])
+    return cmds
+
+
+def _start(procs, cwd, args):
+    p = subprocess.Popen([sys.executable, "-m", "common.cli", *args], env={**procs.env(), "PYTHONPATH": str(ROOT)}, cwd=cwd,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    procs.procs.append(p)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True).start()
+    return p, lines
+
+
+def _stop(p, timeout=30):
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+    return p.wait(timeout=timeout)
+
+
+def test_readme_examples_work_as_written(procs, tmp_path):
+    cmds = {c[0]: c for c in examples()}
+    assert set(cmds) == {"imitate", "up", "list", "echo", "hz", "replay"}, cmds
+    assert cmds["hz"][1].endswith("/camera/wrist/rgbd")  # the camera the `up` example starts
+
+    # The quickstart's `make demo` writes the file the replay example reads.
+    demo = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "out" / "demo-push-straight.mcap"), timeout=180)
+    assert demo.returncode == 0, demo.stderr[-2000:]
+
+    # imitate: runs (workers up, the loop started); Ctrl-C still leaves a summary with the reason.
+    p, lines = _start(procs, tmp_path, cmds["imitate"])
+    assert wait_for(lambda: any("STAND-IN" in x for x in lines), timeout=120), "".join(lines)
+    assert _stop(p) == 130, "".join(lines)[-3000:]
+    summary = json.loads((tmp_path / "out" / "imitate-push-straight" / "summary.json").read_text())
+    assert summary["status"] == "stopped" and summary["reason"] == "interrupted"
+
+    up, up_lines = _start(procs, tmp_path, cmds["up"])
+    try:
+        assert wait_for(lambda: any("camera | " in x and "veg.camera: up" in x for x in up_lines), timeout=60), "".join(up_lines)
+        assert wait_for(lambda: "veg.recorder: up" in "".join(up_lines), timeout=30)
+        r = procs.run_veg(*cmds["list"], timeout=30)
+        assert all(s in r.stdout for s in ("sim", "camera", "recorder")), r.stdout
+        echo, echo_lines = _start(procs, tmp_path, cmds["echo"])
+        assert echo.wait(timeout=30) == 0
+        assert sum("veg.RGBDFrame" in x for x in echo_lines) == 5, "".join(echo_lines)
+        hz, hz_lines = _start(procs, tmp_path, cmds["hz"])
+        assert wait_for(lambda: any(re.search(r"wrist/rgbd: \d+\.\d Hz", x) for x in hz_lines), timeout=15), "".join(hz_lines)
+        _stop(hz)
+        rate = float(re.search(r"wrist/rgbd: (\d+\.\d) Hz", [x for x in hz_lines if " Hz" in x][-1]).group(1))
+        assert 5.0 < rate < 13.0  # the camera's 10 Hz
+        replay, replay_lines = _start(procs, tmp_path, cmds["replay"])
+        time.sleep(3.0)
+        assert replay.poll() in (None, 0), "".join(replay_lines)
+        _stop(replay)
+    finally:
+        assert _stop(up, timeout=60) in (0, 130)
+    text = "".join(up_lines)
+    assert "pybullet build time" not in text and "argv[0]=" not in text
+    assert "Traceback" not in text and "Undeclared publisher" not in text
