@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from common import keys
-from common.bus import Bus, BusError
+from common.bus import BusError
 from common.config import add_dataclass_arguments, dataclass_from_args, to_metadata
 from common.messages import Header, IterationReport
 from common.service import ServiceRuntime, parse_service_args, service_parser, watch_alive
@@ -37,18 +37,19 @@ from services.recorder.config import RecorderConfig
 from services.recorder.node import RecorderNode
 
 
-def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: threading.Event, failed: Callable[[], str | None] = lambda: None) -> None:
+def wait_for_workers(presence: WorkerPresence, rigs: tuple[str, ...], timeout: float, stop: threading.Event, failed: Callable[[], str | None] = lambda: None) -> None:
+    """Until every rig's simulator holds its liveliness token (as the run's watch sees them)."""
     deadline = time.monotonic() + timeout
     while not stop.is_set():
         if failed():
             raise RuntimeError(f"a simulator worker failed: {failed()}")
-        live = {(t.rig, t.service) for t in bus.alive(timeout=0.5)}
-        missing = [r for r in rigs if (r, "sim") not in live]
+        missing = [r for r in rigs if not presence.up(r)]
         if not missing:
             return
         if time.monotonic() > deadline:
             raise RuntimeError(f"no simulator on rig(s) {', '.join(missing)} after {timeout:g} s (start them with `veg sim --rig RIG`)")
-        time.sleep(0.2)
+        time.sleep(0.1)
+    raise KeyboardInterrupt
 
 
 def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None) -> dict:
@@ -75,7 +76,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
            failed: Callable[[], str | None]) -> dict:
     ccfg = config.controller_config()
     override = gripper_schedule(config.gripper_schedule, config.task)
-    wait_for_workers(rt.bus, config.rigs, 120.0, rt.stop, failed)
+    wait_for_workers(presence, config.rigs, 120.0, rt.stop, failed)
     envs = [SimEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), config.task, config.seed, config.variation) for rig in config.rigs]
     x0 = envs[0].reset(config.seed)
     reference = stand_in_reference(x0, ccfg.episode_length, config.standin_offset)
