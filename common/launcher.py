@@ -142,7 +142,8 @@ class Launcher:
                 while c.crashes and now - c.crashes[0] > self.restart_window_s:
                     c.crashes.popleft()  # healthy for a window since: forgotten
                 if not self.restart or len(c.crashes) >= self.max_restarts:
-                    within = f", {len(c.crashes) + 1} crashes within {self.restart_window_s:g} s" if self.restart else ""
+                    n = len(c.crashes) + 1
+                    within = f", {n} crash{'es' if n > 1 else ''} within {self.restart_window_s:g} s" if self.restart else ""
                     self._give_up(c, f"{c.name} exited with status {code}" + (f" after {c.restarts} restarts" if c.restarts else "") + within)
                     continue
                 c.crashes.append(now)

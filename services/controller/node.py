@@ -135,7 +135,7 @@ def collect_rollouts(
                 with lock:
                     todo.appendleft(i)
                     lost.append(e)
-                log.warning("%s during rollout %d: redoing it on the other workers", e, i)
+                log.warning("%s: redoing its rollout %d on the other workers", e, i)
                 return
 
     stalled = 0  # rounds in a row that finished no rollout (every env lost again at once)

@@ -50,7 +50,7 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
     assert summary["status"] == "done" and summary["iterations"] == 3
     lost = [e for e in summary["worker_events"] if e["event"] == "lost"]
     assert [e["rig"] for e in lost] == ["robot-1"] and lost[0]["time"] - killed < 1.0  # learnt of it within a second
-    assert "simulator worker robot-1 lost" in text and "redoing it on the other workers" in text
+    assert "simulator worker robot-1 lost" in text and "redoing its rollout" in text
     assert "Traceback" not in text and "robot-0 lost" not in text
     assert (out / "final_rollout.png").exists() and (out / "paths.png").exists()
     states = [x for x in record.read(out / "final_rollouts.mcap") if x.key.endswith("/sim/robot/state")]
