@@ -33,5 +33,7 @@ def test_bad_imitate_flags_fail_before_work(procs, tmp_path):
     assert r.returncode == 2 and "no gripper action" in r.stderr
     r = procs.run_veg("imitate", "--task", "push-straight", "--workers", "0")
     assert r.returncode == 2 and "--workers" in r.stderr
+    r = procs.run_veg("imitate", "--task", "push-straight", "--worker-restarts", "-1")
+    assert r.returncode == 2 and "--worker-restarts" in r.stderr
     r = procs.run_veg("controller", "--task", "push-straight", "--rigs", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr
