@@ -29,9 +29,8 @@ from common.messages import Header, IterationReport
 from common.service import ServiceRuntime, parse_service_args, service_parser, watch_alive
 from services.controller.config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
-from services.controller.node import imitate
+from services.controller.node import EnvLost, imitate
 from services.controller.plot import plot_cost_curve, plot_paths
-from services.controller.node import EnvLost
 from services.controller.rollout import EE, BadState, SimEnv, SimWorker, WorkerPresence, gripper_schedule, stand_in_reference
 from services.recorder.config import RecorderConfig
 from services.recorder.node import RecorderNode
@@ -100,13 +99,15 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
             time.sleep(0.5)  # let the subscriptions reach the workers
 
     t0 = time.monotonic()
-    result = imitate(ccfg, envs, cost, progress=progress, action_override=override, callback=on_iteration)
-    seconds = time.monotonic() - t0
-    if recorder:
-        for sub in recorder["subs"]:
+    try:
+        result = imitate(ccfg, envs, cost, progress=progress, action_override=override, callback=on_iteration)
+    finally:  # also when the run ends early: the final rollouts' file is closed, with its summary
+        for sub in recorder.get("subs", []):
             sub.drain(10.0)
             sub.close()
-        recorder["node"].close()
+        if recorder:
+            recorder["node"].close()
+    seconds = time.monotonic() - t0
     result.policy.save(out / "policy.npz")
     (out / "costs.json").write_text(json.dumps({"cost": config.cost, "algorithm": ccfg.algorithm, "costs": result.costs.tolist()}))
     plot_cost_curve({f"{ccfg.algorithm} ({config.cost} cost)": result.costs}, out / "cost.png", title=f"{config.task}: stand-in cost per iteration")
