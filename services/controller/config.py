@@ -1,8 +1,9 @@
 """Controller settings: PILQR / LQR / PI2 hyperparameters, built per task from ``common.tasks``.
 
-Defaults follow GPS's PILQR configuration (Chebotar et al. 2017) with the step multiplier
-bounds the right way round (GPS: min 0.01, max 10; the VEG authors' configs had them
-swapped).
+Defaults follow GPS's PILQR configuration (Chebotar et al. 2017, cbfinn/gps ``ALG_PILQR``):
+the step multiplier bounds are per-time-step schedules, linear over the horizon, min 0.01 -> 0.5
+and max 10 -> 5 (GPS writes them as ``np.linspace(.., .., 100)`` for T=100; here they are
+stretched over T). The VEG authors' configs had min and max swapped.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from common.tasks import get_task
 
 Algorithm = Literal["pilqr", "lqr", "pi2"]
 ALGORITHMS: tuple[str, ...] = ("pilqr", "lqr", "pi2")
+KL_MODES: tuple[str, ...] = ("per_step", "total")
+STEP_RULES: tuple[str, ...] = ("auto", "res_percent", "improvement", "const")
+PI2_COSTS: tuple[str, ...] = ("residual", "full", "none")
 
 
 def _positive(obj: Any, prefix: str, *names: str, strict: bool = True) -> None:
@@ -68,8 +72,19 @@ class ControllerConfig:
     # KL bound per step: kl_step at t = 0, linearly to kl_step_final at T-1 (None: constant).
     kl_step: float = 0.4
     kl_step_final: float | None = 0.2
+    # Per-step clip of the KL multiplier: linear over T from min/max_step_mult (t = 0) to
+    # min/max_step_mult_final (t = T-1); None: constant (GPS's plain LQR uses 0.01 and 10).
     min_step_mult: float = 0.01
     max_step_mult: float = 10.0
+    min_step_mult_final: float | None = 0.5
+    max_step_mult_final: float | None = 5.0
+    # LQR step: one dual per step ("per_step", GPS's cons_per_step, PILQR's) or one dual and
+    # one KL bound on the sum over the trajectory ("total", GPS's default LQR).
+    kl_mode: str = "per_step"
+    # Step rule: "auto" = res_percent for pilqr, improvement for lqr; "const" never adapts.
+    step_rule: str = "auto"
+    # PILQR's PI2 on: "residual" (PILQR), "full" cost (ablation), "none" (LQR policy as is).
+    pi2_cost: str = "residual"
     # LQR-only step rule: per-iteration factor on the multiplier, clipped to [min_mult, max_mult].
     min_mult: float = 0.1
     max_mult: float = 5.0
@@ -107,11 +122,19 @@ class ControllerConfig:
         _positive(self, "", "dynamics_regularization", "initial_state_var", strict=False)
         if self.kl_step_final is not None:
             _positive(self, "", "kl_step_final")
-        if self.min_step_mult > self.max_step_mult:
+        for n in ("min_step_mult_final", "max_step_mult_final"):
+            if getattr(self, n) is not None:
+                _positive(self, "", n)
+        lo, hi = self.step_mult_bounds()
+        if np.any(lo > hi):
+            t = int(np.argmax(lo > hi))
             raise ValueError(
-                f"min_step_mult ({self.min_step_mult}) > max_step_mult ({self.max_step_mult}); "
-                "they look swapped (GPS: min 0.01, max 10)"
+                f"min_step_mult ({lo[t]:g}) > max_step_mult ({hi[t]:g}) at step {t}; "
+                "they look swapped (GPS: min 0.01 -> 0.5, max 10 -> 5)"
             )
+        for n, allowed in (("kl_mode", KL_MODES), ("step_rule", STEP_RULES), ("pi2_cost", PI2_COSTS)):
+            if getattr(self, n) not in allowed:
+                raise ValueError(f"{n} must be one of {allowed}, got {getattr(self, n)!r}")
         if self.min_mult > self.max_mult:
             raise ValueError(f"min_mult ({self.min_mult}) > max_mult ({self.max_mult})")
         if self.res_ratio_inc > self.res_ratio_dec:
@@ -139,6 +162,20 @@ class ControllerConfig:
         """Base KL bound per step, (T,)."""
         end = self.kl_step if self.kl_step_final is None else self.kl_step_final
         return np.linspace(self.kl_step, end, self.episode_length)
+
+    def step_mult_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-step (min, max) of the KL multiplier, each (T,)."""
+        T = self.episode_length
+
+        def ramp(a: float, b: float | None) -> np.ndarray:
+            return np.linspace(a, a if b is None else b, T)
+
+        return ramp(self.min_step_mult, self.min_step_mult_final), ramp(self.max_step_mult, self.max_step_mult_final)
+
+    def resolved_step_rule(self) -> str:
+        if self.step_rule != "auto":
+            return self.step_rule
+        return "improvement" if self.algorithm == "lqr" else "res_percent"
 
     def with_(self, **changes: Any) -> ControllerConfig:
         return replace(self, **changes)

@@ -8,8 +8,14 @@ quadratic cost and fitted dynamics, the new policy is the minimiser of
     k_t = -prec_t^-1 (qu/eta_t - P_prev k_prev),   cov_t = prec_t^-1
 
 and the value function is that of the new policy's mean. ``eta -> 0`` gives plain LQR.
-Each ``eta_t`` is found by a simultaneous geometric bracketing search on ``log eta`` so that
-the expected KL at step ``t`` (under the new state marginals) matches its bound.
+
+Two ways to bound the step (``lqr_update(mode=...)``):
+
+- ``"per_step"`` (PILQR, GPS's ``cons_per_step``): one dual per step; all ``eta_t`` are
+  searched together by secant steps on ``log KL_t`` against ``log eta_t`` until the expected
+  KL at every step (under the new state marginals) matches its bound.
+- ``"total"`` (GPS's default LQR): one dual ``eta`` for all steps, found by Brent's method
+  (scipy) on ``log eta`` so that the KL summed over the trajectory matches the summed bound.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from .cost import QuadraticCostApprox
 from .dynamics import LinearDynamics
@@ -158,6 +165,7 @@ def lqr_update(
     max_eta: float = 1e16,
     tolerance: float = 0.1,
     max_iterations: int = 60,
+    mode: str = "per_step",
 ) -> LQRResult:
     """New policy with ``KL_t ≈ kl_bound_t`` per step (``|KL_t - bound_t| <= tol * bound_t``,
     or ``KL_t < bound_t`` with ``eta_t`` at ``min_eta``, or at the smallest eta for which the
@@ -174,6 +182,10 @@ def lqr_update(
     bound = np.broadcast_to(np.asarray(kl_bound, float), (T,)).copy()
     if np.any(bound <= 0):
         raise ValueError(f"kl_bound must be positive, got min {bound.min()}")
+    if mode == "total":
+        return _lqr_update_total(prev, dyn, cost, float(bound.sum()), eta0, min_eta, max_eta, tolerance, max_iterations)
+    if mode != "per_step":
+        raise ValueError(f"mode must be 'per_step' or 'total', got {mode!r}")
     lmin, lmax = np.log(min_eta), np.log(max_eta)
     le = np.clip(np.log(np.broadcast_to(np.asarray(eta0, float), (T,))), lmin, lmax)
     floor = np.full(T, lmin)  # below this eta, Q_uu/eta + P_prev was not positive definite
@@ -216,6 +228,73 @@ def lqr_update(
             kl = kl_per_step(pol, prev, mu, sigma)
         LOG.debug("eta search not converged after %d iterations; mean KL %.3g / %.3g", it, kl.mean(), bound.mean())
     return LQRResult(pol, np.exp(le), kl, converged, it)
+
+
+def _lqr_update_total(
+    prev: LinearGaussianPolicy,
+    dyn: LinearDynamics,
+    cost: QuadraticCostApprox,
+    bound: float,
+    eta0: np.ndarray | float,
+    min_eta: float,
+    max_eta: float,
+    tolerance: float,
+    max_iterations: int,
+) -> LQRResult:
+    """One dual for the whole trajectory: ``sum_t KL_t`` within ``tolerance`` of ``bound``
+    (or below it at the smallest usable eta), GPS's default (``cons_per_step=False``)."""
+    T = prev.T
+    evals = 0
+    cache: dict[float, tuple[LinearGaussianPolicy, float, np.ndarray]] = {}
+
+    def run(le: float) -> tuple[LinearGaussianPolicy, float, np.ndarray]:
+        nonlocal evals
+        if le in cache:
+            return cache[le]
+        evals += 1
+        pol, eta_used = backward(prev, dyn, cost, np.full(T, np.exp(le)), max_eta=max_eta)
+        if np.any(eta_used > np.exp(le) * (1 + 1e-12)):  # one dual: raise it everywhere
+            pol, eta_used = backward(prev, dyn, cost, np.full(T, eta_used.max()), max_eta=max_eta)
+        mu, sigma = forward(pol, dyn)
+        kl = kl_per_step(pol, prev, mu, sigma)
+        out = (pol, float(np.log(eta_used.max())), kl)
+        cache[le] = out
+        return out
+
+    def gap(le: float) -> float:  # decreasing in log eta
+        return float(np.log(max(run(le)[2].sum(), 1e-300)) - np.log(bound))
+
+    def ok(le: float) -> bool:
+        kl = run(le)[2].sum()
+        return abs(kl - bound) <= tolerance * bound
+
+    lmin, lmax = float(np.log(min_eta)), float(np.log(max_eta))
+    le0 = float(np.clip(np.log(np.max(np.asarray(eta0, float))), lmin, lmax))
+    # The smallest usable dual: below it Q_uu/eta + P_prev is not positive definite.
+    floor = run(lmin)[1]
+    le0 = max(le0, floor)
+    if gap(floor) <= 0:  # the bound is inactive even for the smallest dual
+        pol, le, kl = run(floor)
+        return LQRResult(pol, np.full(T, np.exp(le)), kl, True, evals)
+    # Bracket the root in decades from le0, then Brent.
+    lo, hi = le0, le0
+    if gap(le0) > 0:
+        while gap(hi) > 0 and hi < lmax:
+            lo, hi = hi, min(hi + _LN10, lmax)
+    else:
+        while gap(lo) < 0 and lo > floor:
+            hi, lo = lo, max(lo - _LN10, floor)
+    le = hi
+    if gap(lo) * gap(hi) < 0 and not (ok(lo) or ok(hi)):
+        le = scipy.optimize.brentq(gap, lo, hi, xtol=1e-4, rtol=1e-8, maxiter=max_iterations)
+    elif ok(lo):
+        le = lo
+    pol, le_used, kl = run(le)
+    converged = abs(kl.sum() - bound) <= tolerance * bound or kl.sum() < bound
+    if kl.sum() > (1 + tolerance) * bound:  # brentq's point landed just over: take the safe end
+        pol, le_used, kl = run(hi)
+        converged = kl.sum() <= (1 + tolerance) * bound
+    return LQRResult(pol, np.full(T, np.exp(le_used)), kl, converged, evals)
 
 
 def estimate_cost(

@@ -13,6 +13,11 @@ PILQR (Chebotar et al. 2017), per iteration on the rollouts of the current polic
 
 LQR-only uses GPS's step rule (multiplier from predicted vs actual improvement of the
 model's expected cost); PI2-only keeps K and updates k and cov on the full cost.
+
+Ablations (``config``): ``step_rule="const"`` keeps the multiplier at 1; ``pi2_cost="full"``
+weights PI2's samples by the full cost instead of the residual; ``pi2_cost="none"`` uses
+the LQR policy as is (LQR with PILQR's step rule); ``kl_mode="total"`` bounds the KL summed
+over the trajectory with one dual (GPS's default LQR) instead of one bound per step.
 """
 
 from __future__ import annotations
@@ -79,7 +84,17 @@ class TrajectoryOptimizer:
         )
 
     def _clip_mult(self, mult: np.ndarray) -> np.ndarray:
-        return np.clip(mult, self.config.min_step_mult, self.config.max_step_mult)
+        lo, hi = self.config.step_mult_bounds()
+        return np.clip(mult, lo, hi)
+
+    def _lqr(self, policy: LinearGaussianPolicy, dyn: LinearDynamics, approx: QuadraticCostApprox):
+        cfg = self.config
+        res = lqr_update(
+            policy, dyn, approx, cfg.kl_bounds() * self.step_mult, self.eta,
+            cfg.min_eta, cfg.max_eta, cfg.kl_tolerance, cfg.eta_iterations, mode=cfg.kl_mode,
+        )
+        self.eta = res.eta
+        return res
 
     def _res_percent_step(self, residual: np.ndarray, cs: np.ndarray) -> float:
         cfg = self.config
@@ -135,13 +150,9 @@ class TrajectoryOptimizer:
 
     def _update_lqr(self, policy, samples, dyn, approx, mean_cost):
         cfg = self.config
-        if self.prev is not None:
+        if self.prev is not None and cfg.resolved_step_rule() == "improvement":
             self._improvement_step(policy, dyn, approx)
-        res = lqr_update(
-            policy, dyn, approx, cfg.kl_bounds() * self.step_mult, self.eta,
-            cfg.min_eta, cfg.max_eta, cfg.kl_tolerance, cfg.eta_iterations,
-        )
-        self.eta = res.eta
+        res = self._lqr(policy, dyn, approx)
         return res.policy, UpdateInfo(mean_cost, float(self.step_mult.mean()), float(res.kl.mean()), float("nan"), res.converged)
 
     def _update_pilqr(self, policy, samples, cs, dyn, approx, mean_cost):
@@ -149,18 +160,20 @@ class TrajectoryOptimizer:
         residual = cs - approximated_cost(samples.noise, policy, dyn, approx)
         ratio = float("nan")
         if self.prev is not None:
-            ratio = self._res_percent_step(residual, cs)
-        res = lqr_update(
-            policy, dyn, approx, cfg.kl_bounds() * self.step_mult, self.eta,
-            cfg.min_eta, cfg.max_eta, cfg.kl_tolerance, cfg.eta_iterations,
-        )
-        self.eta = res.eta
+            rule = cfg.resolved_step_rule()
+            if rule == "res_percent":
+                ratio = self._res_percent_step(residual, cs)
+            elif rule == "improvement":
+                self._improvement_step(policy, dyn, approx)
+        res = self._lqr(policy, dyn, approx)
         lqr = res.policy
+        if cfg.pi2_cost == "none":
+            return lqr, UpdateInfo(mean_cost, float(self.step_mult.mean()), float(res.kl.mean()), ratio, res.converged)
         # The samples' exploration re-expressed under the LQR policy's feedforward and covariance.
         ffw = lqr.k + np.einsum("tij,ntj->nti", lqr.chol, samples.noise)
         temps = solve_temperatures(cost_to_go(cs), cfg.pi2.kl_threshold, cfg.pi2.min_temperature)
         k, cov, _ = pi2_update(
-            ffw, residual, lqr.cov, temperatures=temps,
+            ffw, residual if cfg.pi2_cost == "residual" else cs, lqr.cov, temperatures=temps,
             covariance_damping=cfg.pi2.covariance_damping,
         )
         new = LinearGaussianPolicy.from_cov(lqr.K, k, cov)

@@ -26,32 +26,36 @@ def _weights(ctg: np.ndarray, eta: np.ndarray) -> np.ndarray:
     return w / w.sum(axis=0)
 
 
+def _dual(s: np.ndarray, c: np.ndarray, kl_threshold: float) -> tuple[float, np.ndarray]:
+    """REPS dual of one step at ``eta = exp(s)`` and its derivative in ``s``; ``c`` (N,) >= 0."""
+    eta = float(np.exp(s[0]))
+    z = -c / eta
+    zmax = z.max()
+    e = np.exp(z - zmax)
+    se = e.sum()
+    lme = np.log(se / c.size) + zmax
+    g = eta * kl_threshold + eta * lme
+    dg_deta = kl_threshold + lme + np.dot(e / se, c) / eta
+    return float(g), np.array([dg_deta * eta])
+
+
 def solve_temperatures(ctg: np.ndarray, kl_threshold: float, min_temperature: float) -> np.ndarray:
-    """Per-step temperatures (T,) minimising the (separable) REPS duals, via L-BFGS-B on log eta."""
+    """Per-step temperatures (T,): each step's REPS dual minimised on its own (L-BFGS-B on
+    log eta, as GPS's TrajOptPI2), so a step's accuracy does not depend on the cost scale
+    of the others."""
     N, T = ctg.shape
     c = ctg - ctg.min(axis=0)  # >= 0, min 0: the dual shifts by a constant only
-
-    def dual(s: np.ndarray) -> tuple[float, np.ndarray]:
-        eta = np.exp(s)
-        z = -c / eta
-        zmax = z.max(axis=0)
-        e = np.exp(z - zmax)
-        se = e.sum(axis=0)
-        lme = np.log(se / N) + zmax
-        g = eta * kl_threshold + eta * lme
-        w = e / se
-        dg_deta = kl_threshold + lme + np.sum(w * c, axis=0) / eta
-        return float(g.sum()), dg_deta * eta
-
-    spread = np.maximum(c.std(axis=0), min_temperature)
-    res = scipy.optimize.minimize(
-        dual,
-        np.log(spread),
-        jac=True,
-        method="L-BFGS-B",
-        bounds=[(np.log(min_temperature), None)] * T,
-    )
-    return np.maximum(np.exp(res.x), min_temperature)
+    lo = np.log(min_temperature)
+    out = np.empty(T)
+    for t in range(T):
+        ct = c[:, t]
+        s0 = np.log(max(ct.std(), min_temperature))
+        res = scipy.optimize.minimize(
+            _dual, np.array([s0]), args=(ct, kl_threshold), jac=True, method="L-BFGS-B",
+            bounds=[(lo, None)], options={"ftol": 1e-12, "gtol": 1e-10},
+        )
+        out[t] = np.exp(res.x[0])
+    return np.maximum(out, min_temperature)
 
 
 def pi2_update(
