@@ -15,7 +15,6 @@ def test_for_task_reads_the_task_settings(name):
     assert cfg.init_var == tuple(task.controller_gains)
     assert np.all(cfg.policy_init_var() > 0)
     assert cfg.kl_bounds().shape == (task.episode_length,)
-    assert cfg.min_step_mult < cfg.max_step_mult
 
 
 def test_for_task_overrides_and_unknowns():
@@ -44,6 +43,11 @@ def test_for_task_overrides_and_unknowns():
         (dict(kl_tolerance=1.5), "kl_tolerance"),
         (dict(res_ratio_inc=0.5, res_ratio_dec=0.2), "res_ratio_inc"),
         (dict(prior="big"), "prior"),
+        (dict(kl_mode="sum"), "kl_mode"),
+        (dict(step_rule="adaptive"), "step_rule"),
+        (dict(pi2_cost="half"), "pi2_cost"),
+        (dict(min_step_mult_final=-1.0), "min_step_mult_final"),
+        (dict(min_step_mult_final=6.0), "min_step_mult"),
     ],
 )
 def test_validation_names_the_bad_field(kwargs, field):
@@ -70,3 +74,12 @@ def test_swapped_step_mults_are_called_out():
 def test_nested_validation(cls, kwargs, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         cls(**kwargs)
+
+
+def test_step_mult_schedules_are_gps_pilqr_over_the_horizon():
+    lo, hi = ControllerConfig(episode_length=11).step_mult_bounds()
+    np.testing.assert_allclose(lo, np.linspace(0.01, 0.5, 11))
+    np.testing.assert_allclose(hi, np.linspace(10.0, 5.0, 11))
+    lo, hi = ControllerConfig(episode_length=5, min_step_mult_final=None, max_step_mult_final=None).step_mult_bounds()
+    np.testing.assert_allclose(lo, 0.01)
+    np.testing.assert_allclose(hi, 10.0)

@@ -24,17 +24,14 @@ def system():
     return A, B, c, rng
 
 
-@pytest.mark.parametrize("with_prior", [False, True])
-def test_fit_recovers_known_linear_system(system, with_prior):
+def test_fit_recovers_known_linear_system(system):
+    # Plain least squares with plenty of rollouts (the prior barely matters at N=40: see the
+    # few-rollout tests below for where it does).
     A, B, c, rng = system
     dX, dU = B.shape
     noise = 0.01
     X, U = _rollouts(A, B, c, N=40, T=10, noise=noise, rng=rng)
-    prior = None
-    if with_prior:
-        prior = GMMPrior(max_clusters=4, min_samples_per_cluster=20, max_samples=40, seed=0)
-        prior.update(X, U)
-    dyn = fit_dynamics(X, U, prior)
+    dyn = fit_dynamics(X, U, None)
     assert dyn.Fm.shape == (10, dX, dX + dU)
     for t in range(9):
         np.testing.assert_allclose(dyn.Fm[t, :, :dX], A, atol=0.02)
@@ -59,6 +56,30 @@ def test_prior_makes_underdetermined_fit_sensible(system):
     assert np.median(errs) < 0.1
     plain = fit_dynamics(X, U, None)
     assert np.median([np.abs(plain.Fm[t, :, :dX] - A).max() for t in range(19)]) > np.median(errs)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_prior_with_three_rollouts_recovers_dynamics_and_noise(seed):
+    """N=3 rollouts per step for dX+dU=5 unknowns per row: only the prior (pooled over steps
+    and batches, counted as ~n0 = strength rollouts) makes the fit possible. The posterior
+    scatter is divided by N + n0; without n0 the noise estimate is (N + n0) / N too big."""
+    rng = np.random.default_rng(seed)
+    dX, dU = 3, 2
+    A = np.eye(dX) + 0.2 * rng.standard_normal((dX, dX))
+    B = rng.standard_normal((dX, dU))
+    c = rng.standard_normal(dX)
+    noise = 0.01
+    prior = GMMPrior(max_clusters=2, min_samples_per_cluster=40, max_samples=20, seed=0, strength=5.0)
+    for _ in range(5):
+        X, U = _rollouts(A, B, c, N=3, T=20, noise=noise, rng=rng)
+        prior.update(X, U)
+    _, _, m, n0 = prior.eval(np.zeros((1, 2, 2 * dX + dU)))
+    assert m == 5.0 and n0 == pytest.approx(5.0 * (prior.n_points - 2 - 2 * dX - dU) / prior.n_points)
+    dyn = fit_dynamics(X, U, prior)
+    assert np.median([np.abs(dyn.Fm[t, :, :dX] - A).max() for t in range(19)]) < 0.01
+    assert np.median([np.abs(dyn.Fm[t, :, dX:] - B).max() for t in range(19)]) < 0.01
+    ratio = np.median([np.diag(dyn.cov[t]) / noise**2 for t in range(19)])
+    assert 0.6 < ratio < 1.4
 
 
 def test_prior_keeps_only_max_samples_rollouts(system):

@@ -6,15 +6,16 @@ from services.controller.lqr import approximated_cost, backward, estimate_cost, 
 from services.controller.policy import LinearGaussianPolicy
 
 
-def test_riccati_reference_is_optimal_against_perturbations(lq):
-    # Guard on the reference itself: perturbing its gains raises the expected cost.
-    K, k = lq.riccati()
+def test_backward_with_vanishing_eta_is_optimal_against_perturbations(lq):
+    # The code's own LQR solution (not the reference): perturbing its gains or feedforward
+    # raises the model's expected cost.
+    pol, _ = backward(lq.prev, lq.dyn, lq.approx, np.full(lq.T, 1e-10))
     cov = np.repeat(1e-6 * np.eye(lq.dU)[None], lq.T, axis=0)
-    best = estimate_cost(LinearGaussianPolicy.from_cov(K, k, cov), lq.dyn, lq.approx).sum()
+    best = estimate_cost(LinearGaussianPolicy.from_cov(pol.K, pol.k, cov), lq.dyn, lq.approx).sum()
     rng = np.random.default_rng(1)
     for _ in range(5):
-        pert = LinearGaussianPolicy.from_cov(K, k + 0.05 * rng.standard_normal(k.shape), cov)
-        assert estimate_cost(pert, lq.dyn, lq.approx).sum() > best
+        for K, k in ((pol.K + 0.05 * rng.standard_normal(pol.K.shape), pol.k), (pol.K, pol.k + 0.05 * rng.standard_normal(pol.k.shape))):
+            assert estimate_cost(LinearGaussianPolicy.from_cov(K, k, cov), lq.dyn, lq.approx).sum() > best
 
 
 def test_backward_with_vanishing_eta_is_the_riccati_solution(lq):
@@ -104,3 +105,28 @@ def test_approximated_cost_without_noise_is_the_mean_model_cost(lq):
     c = approximated_cost(np.zeros((2, lq.T, lq.dU)), pol, dyn, lq.approx)
     np.testing.assert_allclose(c[0], estimate_cost(pol, dyn, lq.approx), rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(c[0], c[1])
+
+
+@pytest.mark.parametrize("bound", [0.05, 0.5, 2.0])
+def test_total_mode_bounds_the_summed_kl_with_one_dual(lq, bound):
+    bounds = np.linspace(bound, 0.5 * bound, lq.T)
+    res = lqr_update(lq.prev, lq.dyn, lq.approx, bounds, eta0=1.0, tolerance=0.1, mode="total")
+    assert res.converged
+    assert np.ptp(res.eta) == 0  # one dual for all steps
+    mu, sigma = forward(res.policy, lq.dyn)
+    kl = kl_per_step(res.policy, lq.prev, mu, sigma)
+    assert abs(kl.sum() - bounds.sum()) <= 0.1 * bounds.sum()
+    # It spends the budget unevenly (that is the difference from per-step bounds).
+    per_step = lqr_update(lq.prev, lq.dyn, lq.approx, bounds, eta0=1.0, tolerance=0.1)
+    assert np.ptp(per_step.eta) > 0
+    assert np.max(np.abs(kl - bounds)) > 0.1 * bounds.max()
+
+
+def test_total_mode_with_huge_bound_is_plain_lqr(lq):
+    K_ref, k_ref = lq.riccati()
+    res = lqr_update(lq.prev, lq.dyn, lq.approx, np.full(lq.T, 1e9), min_eta=1e-9, mode="total")
+    assert res.converged
+    np.testing.assert_allclose(res.policy.K, K_ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(res.policy.k, k_ref, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="mode"):
+        lqr_update(lq.prev, lq.dyn, lq.approx, np.full(lq.T, 1.0), mode="sum")

@@ -39,3 +39,39 @@ def test_pi2_moves_the_mean_towards_cheap_samples():
     _, cov_d, _ = pi2_update(samples, costs, cov_old, kl_threshold=1.0, covariance_damping=2.0)
     # Damped: a scalar multiple of the old covariance.
     np.testing.assert_allclose(cov_d / cov_d[:, :1, :1], cov_old, atol=1e-12)
+
+
+def test_temperatures_per_step_when_cost_to_go_spans_1e4():
+    # Cost-to-go from ~1e4 at the first steps down to ~1 at the last: a joint solve over the
+    # sum of the duals stops at the big steps' accuracy (weight KL 0.83-1.07 at the small
+    # ones); each step solved on its own meets the threshold everywhere.
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        ctg = cost_to_go(rng.exponential(size=(20, 30)) * np.logspace(3.5, -0.5, 30))
+        assert ctg[:, 0].std() / ctg[:, -1].std() > 1e3
+        eta = solve_temperatures(ctg, 1.0, 1e-6)
+        np.testing.assert_allclose(_weight_kl(ctg, eta), 1.0, atol=5e-3)
+
+
+def test_damping_is_the_power_of_the_covariance_ratio():
+    """Damped covariance = (tr(P_old Σ_w) / dU)^(1/damping) · Σ_old (Chebotar et al. 2017)."""
+    rng = np.random.default_rng(2)
+    N, T, dU = 40, 3, 2
+    samples = rng.standard_normal((N, T, dU))  # spread ~1 against an old covariance of 4 I
+    costs = rng.exponential(size=(N, T))
+    cov_old = np.repeat(4.0 * np.eye(dU)[None], T, 0)
+    eta = solve_temperatures(cost_to_go(costs), 1.0, 1e-3)
+    z = -(cost_to_go(costs) - cost_to_go(costs).min(0)) / eta
+    w = np.exp(z - z.max(0))
+    w /= w.sum(0)
+    mean = np.einsum("nt,ntu->tu", w, samples)
+    d = samples - mean
+    cov_w = np.einsum("nt,nti,ntj->tij", w, d, d)
+    ratio = np.einsum("tij,tji->t", np.linalg.inv(cov_old), cov_w) / dU
+    assert np.all(ratio < 0.5)  # so the power changes the result a lot
+    for damping in (2.0, 4.0):
+        m, cov, _ = pi2_update(samples, costs, cov_old, temperatures=eta, covariance_damping=damping)
+        np.testing.assert_allclose(m, mean, rtol=1e-10)
+        np.testing.assert_allclose(cov, ratio[:, None, None] ** (1 / damping) * cov_old, rtol=1e-10)
+    _, cov0, _ = pi2_update(samples, costs, cov_old, temperatures=eta, covariance_damping=0.0)
+    np.testing.assert_allclose(cov0, cov_w, rtol=1e-10)

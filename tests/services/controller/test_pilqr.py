@@ -32,8 +32,10 @@ def test_pilqr_lowers_the_cost_on_the_nonlinear_toy(seed):
 def test_lqr_and_pi2_also_improve_pi2_slowest():
     lqr, pi2 = _run("lqr", 6), _run("pi2", 6)
     assert lqr.costs[-1] < 0.1 * lqr.costs[0]
-    assert pi2.costs[-1] < 0.9 * pi2.costs[0]
-    assert pi2.costs[-1] > lqr.costs[-1]
+    # PI2 alone: 136 -> 83 over 6 updates on this seed; every update improves.
+    assert pi2.costs[-1] < 0.7 * pi2.costs[0]
+    assert np.all(np.diff(pi2.costs) < 0)
+    assert pi2.costs[-1] > 5 * lqr.costs[-1]
 
 
 def test_pilqr_lqr_step_respects_its_per_step_kl_bounds():
@@ -60,6 +62,5 @@ def test_pilqr_lqr_step_respects_its_per_step_kl_bounds():
     for r, bound in seen:
         assert r.converged
         assert np.all(r.kl <= (1 + cfg.kl_tolerance) * bound)
-    # Step multipliers stay within [min, max].
-    assert np.all(node.optimizer.step_mult >= cfg.min_step_mult)
-    assert np.all(node.optimizer.step_mult <= cfg.max_step_mult)
+    # The bound handed to the LQR step is the base schedule times the current multiplier.
+    assert np.ptp(seen[0][1] / cfg.kl_bounds()) < 1e-12
