@@ -1,0 +1,138 @@
+"""Mutation check for PILQR's defining pieces (issue 13, item 11).
+
+Each mutation removes one piece from a copy of ``services/controller`` (a text replacement
+that must match exactly once) and runs the controller tests against the copy; the check
+passes when every mutation makes at least one test fail. Run::
+
+    PYTHONPATH=$PWD python -m tests.services.controller.mutations [-v] [NAME ...]
+
+``test_mutations.py`` runs it in the suite. Prints, per mutation, the tests that caught it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+TESTS = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    file: str  # under services/controller
+    old: str
+    new: str
+    tests: tuple[str, ...]  # test files (under tests/services/controller) expected to catch it
+
+
+MUTATIONS: tuple[Mutation, ...] = (
+    Mutation(
+        "pi2_removed", "optimizer.py",
+        'if cfg.pi2_cost == "none":',
+        "if True:",
+        ("test_pilqr_pieces.py",),
+    ),
+    Mutation(
+        "pi2_on_full_cost", "optimizer.py",
+        'residual if cfg.pi2_cost == "residual" else cs,',
+        "cs,",
+        ("test_pilqr_pieces.py",),
+    ),
+    Mutation(
+        "step_mult_never_adapts", "optimizer.py",
+        "ratio = self._res_percent_step(residual, cs)",
+        "ratio = float('nan')",
+        ("test_pilqr_pieces.py", "test_pilqr.py"),
+    ),
+    Mutation(
+        "temperatures_from_residual", "optimizer.py",
+        "temps = solve_temperatures(cost_to_go(cs),",
+        "temps = solve_temperatures(cost_to_go(residual),",
+        ("test_pilqr_pieces.py",),
+    ),
+    Mutation(
+        "approximated_cost_ignores_noise", "lqr.py",
+        "u = x @ policy.K[t].T + policy.k[t] + noise[:, t] @ policy.chol[t].T",
+        "u = x @ policy.K[t].T + policy.k[t]",
+        ("test_pilqr_pieces.py", "test_lqr.py"),
+    ),
+    Mutation(
+        "prior_n0_dropped", "dynamics.py",
+        "n0 = self.strength * (self.n_points - 2 - D) / self.n_points",
+        "n0 = 0.0",
+        ("test_dynamics.py",),
+    ),
+    Mutation(
+        "damping_power_ignored", "pi2.py",
+        "mult = np.maximum(mult, 1e-12) ** (1.0 / covariance_damping)",
+        "mult = np.maximum(mult, 1e-12)",
+        ("test_pi2.py",),
+    ),
+)
+
+
+def _copy_tree(dst: Path) -> None:
+    (dst / "services").mkdir()
+    shutil.copy(ROOT / "services" / "__init__.py", dst / "services" / "__init__.py")
+    shutil.copytree(ROOT / "services" / "controller", dst / "services" / "controller",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    os.symlink(ROOT / "common", dst / "common")
+    tests = dst / "ctrl_tests"
+    tests.mkdir()
+    for f in TESTS.glob("*.py"):
+        if f.name.startswith(("test_", "conftest")) and f.name not in ("test_mutations.py", "test_imitate_bus.py"):
+            shutil.copy(f, tests / f.name)
+    (dst / "pytest.ini").write_text("[pytest]\naddopts = -p no:cacheprovider\n")
+
+
+def run(mutation: Mutation) -> list[str]:
+    """Failed test ids with ``mutation`` applied (empty: the mutation survived)."""
+    with tempfile.TemporaryDirectory(prefix=f"mut-{mutation.name}-") as tmp:
+        dst = Path(tmp)
+        _copy_tree(dst)
+        src = dst / "services" / "controller" / mutation.file
+        text = src.read_text()
+        if text.count(mutation.old) != 1:
+            raise RuntimeError(f"mutation {mutation.name}: {mutation.old!r} found {text.count(mutation.old)}x in {mutation.file}")
+        src.write_text(text.replace(mutation.old, mutation.new))
+        env = dict(os.environ, PYTHONPATH=str(dst), PYTHONDONTWRITEBYTECODE="1")
+        files = [f"ctrl_tests/{t}" for t in mutation.tests]
+        p = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-rf", "--no-header", "-p", "no:randomly", *files],
+            cwd=dst, env=env, capture_output=True, text=True, timeout=300,
+        )
+        failed = [ln.split()[1] for ln in p.stdout.splitlines() if ln.startswith("FAILED ")]
+        if p.returncode not in (0, 1):
+            raise RuntimeError(f"mutation {mutation.name}: pytest exit {p.returncode}\n{p.stdout[-2000:]}{p.stderr[-2000:]}")
+        return [f.removeprefix("ctrl_tests/") for f in failed]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", help="mutations to run (default: all)")
+    args = ap.parse_args(argv)
+    known = {m.name: m for m in MUTATIONS}
+    bad = [n for n in args.names if n not in known]
+    if bad:
+        print(f"unknown mutation(s) {bad}; known: {sorted(known)}", file=sys.stderr)
+        return 2
+    caught: dict[str, list[str]] = {}
+    for m in (known[n] for n in args.names) if args.names else MUTATIONS:
+        caught[m.name] = run(m)
+        print(f"{m.name:34s} {'caught by' if caught[m.name] else 'SURVIVED'} {', '.join(caught[m.name])}", flush=True)
+    survived = [n for n, f in caught.items() if not f]
+    print(json.dumps({"mutations": len(caught), "survived": survived}))
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
