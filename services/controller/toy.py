@@ -1,5 +1,9 @@
 """Nonlinear toy systems for tests and benchmarks (implement ``RolloutEnv``).
 
+``PointMassEnv(wall_x=...)`` adds a rigid wall at ``x = wall_x`` (inelastic contact: the
+mass stops there): a discontinuity in the dynamics that a fitted linear model gets wrong
+whenever samples straddle it, the case PILQR's residual PI2 targets.
+
 ``PointMassEnv``: a point mass in ``dim`` dimensions pushed by the action (a force), with
 Coulomb (smoothed: ``mu * tanh(v / v0)``) and viscous friction, integrated with substeps.
 Near zero velocity the Coulomb term makes the response to small forces strongly
@@ -32,6 +36,7 @@ class PointMassEnv:
         mud_center: np.ndarray | None = None,
         mud_radius: float = 0.2,
         mud_friction: float = 0.0,
+        wall_x: float | None = None,
     ) -> None:
         self.dim = dim
         self.dt = dt
@@ -47,6 +52,7 @@ class PointMassEnv:
         self.mud_center = None if mud_center is None else np.asarray(mud_center, float)
         self.mud_radius = mud_radius
         self.mud_friction = mud_friction
+        self.wall_x = wall_x
         self._rng = np.random.default_rng(0)
         self._x = np.zeros(2 * dim)
 
@@ -80,6 +86,9 @@ class PointMassEnv:
             f = u - self.viscous * v - mu * np.tanh(v / self.v0)
             v = v + h * f / self.mass
             p = p + h * v
+            if self.wall_x is not None and p[0] > self.wall_x:  # inelastic contact
+                p[0] = self.wall_x
+                v[0] = min(v[0], 0.0)
         v = v + self.process_noise * self._rng.standard_normal(self.dim)
         self._x = np.concatenate([p, v])
         return self._x.copy()
