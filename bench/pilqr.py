@@ -3,8 +3,9 @@
 1. Iterations to reach a cost threshold on a 2-D point mass (T=30, N=8) tracking a straight
    path and stopping at the goal, with saturating forces (``max_force=2``), on two toys:
    ``friction`` (Coulomb + viscous friction; threshold 5) and ``wall`` (the same with a rigid
-   wall at the goal's x: inelastic contact, a discontinuity the fitted linear model gets
-   wrong when samples straddle it; threshold 4.5). Every variant runs with the same seeds and
+   wall at x = 0.9 in front of the goal at x = 1: the mass ends pressed against it, an
+   inelastic contact, a discontinuity the fitted linear model gets wrong where samples
+   straddle it; the cost floor is higher, threshold 5.6). Every variant runs with the same seeds and
    the same initial policy; a run that never reaches the threshold counts as
    ``max_iters + 1``. Rows:
 
@@ -24,7 +25,8 @@
 
 Ends with one JSON line: pilqr_iters, lqr_iters, pi2_iters (medians on the friction toy),
 pilqr_median, lqr_median, lqr_total_kl_median, no_pi2_median, no_step_rule_median,
-pi2_full_median, the wall toy's medians under "wall", iter_ms (+ context).
+pi2_full_median, final_cost per variant, the wall toy's figures under "wall", iter_ms
+(+ context).
 """
 
 from __future__ import annotations
@@ -49,11 +51,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "lqr_total_kl": dict(algorithm="lqr", kl_mode="total", min_step_mult_final=None, max_step_mult_final=None),
     "pi2": dict(algorithm="pi2"),
 }
-TOYS: dict[str, tuple[dict[str, Any], float]] = {
-    "friction": (dict(coulomb=1.0, max_force=2.0), 5.0),
-    "wall": (dict(coulomb=1.0, max_force=2.0, wall_x=1.0), 4.5),
+TOYS: dict[str, tuple[dict[str, Any], float, tuple[float, ...]]] = {
+    # name: (PointMassEnv arguments, reported threshold, table thresholds)
+    "friction": (dict(coulomb=1.0, max_force=2.0), 5.0, (20.0, 10.0, 6.0, 5.0, 4.5, 4.0)),
+    "wall": (dict(coulomb=1.0, max_force=2.0, wall_x=0.9), 5.6, (20.0, 10.0, 7.0, 6.0, 5.6, 5.4)),
 }
-TABLE_THRESHOLDS = (20.0, 10.0, 6.0, 5.0, 4.5, 4.0)
 
 
 def iterations_to(costs: np.ndarray, threshold: float, cap: int) -> int:
@@ -92,7 +94,7 @@ def time_updates(n_updates: int) -> tuple[float, float]:
     return float(np.median(ms)), float(np.max(ms))
 
 
-def report(toy: str, threshold: float, curves: dict[str, np.ndarray], max_iters: int) -> dict[str, float]:
+def report(toy: str, threshold: float, table: tuple[float, ...], curves: dict[str, np.ndarray], max_iters: int) -> tuple[dict[str, float], dict[str, float]]:
     print(f"\n== toy {toy}: median cost after i updates")
     for name, c in curves.items():
         print(f"  {name:13s}", " ".join(f"{v:6.1f}" for v in np.median(c, axis=0)))
@@ -103,11 +105,15 @@ def report(toy: str, threshold: float, curves: dict[str, np.ndarray], max_iters:
         med[name] = float(np.median(its))
         print(f"  {name:13s} {' '.join(f'{i:2d}' for i in its)}   median {med[name]:g}, mean {its.mean():.2f}")
     print("median iterations over thresholds:")
-    print("  threshold     " + " ".join(f"{th:>6g}" for th in TABLE_THRESHOLDS))
+    print("  threshold     " + " ".join(f"{th:>6g}" for th in table))
     for name, c in curves.items():
-        row = [float(np.median([iterations_to(x, th, max_iters) for x in c])) for th in TABLE_THRESHOLDS]
+        row = [float(np.median([iterations_to(x, th, max_iters) for x in c])) for th in table]
         print(f"  {name:13s} " + " ".join(f"{v:6g}" for v in row))
-    return med
+    # Where the runs settle: mean cost of the last 3 measurements per seed, median over seeds.
+    final = {name: float(np.median(c[:, -3:].mean(axis=1))) for name, c in curves.items()}
+    print("final cost (last 3 iterations' mean per seed, median over seeds):")
+    print("  " + ", ".join(f"{n} {v:.2f}" for n, v in final.items()))
+    return med, final
 
 
 def main() -> None:
@@ -123,8 +129,9 @@ def main() -> None:
     t_start = time.perf_counter()
     print(f"2-D point mass, T=30, N=8, {n_seeds} seeds, <= {max_iters} iterations")
     meds: dict[str, dict[str, float]] = {}
-    for toy, (params, threshold) in TOYS.items():
-        meds[toy] = report(toy, threshold, compare(params, list(range(n_seeds)), max_iters), max_iters)
+    finals: dict[str, dict[str, float]] = {}
+    for toy, (params, threshold, table) in TOYS.items():
+        meds[toy], finals[toy] = report(toy, threshold, table, compare(params, list(range(n_seeds)), max_iters), max_iters)
 
     med_ms, max_ms = time_updates(4 if args.quick else 12)
     print(f"\nPILQR update at T=30, dX=30, dU=4, N=8: median {med_ms:.0f} ms, max {max_ms:.0f} ms")
@@ -135,7 +142,9 @@ def main() -> None:
         "lqr_iters": f["lqr"],
         "pi2_iters": f["pi2"],
         **{f"{name}_median": f[name] for name in VARIANTS if name != "pi2"},
-        "wall": {f"{name}_median": v for name, v in meds["wall"].items()},
+        "final_cost": {k: round(v, 2) for k, v in finals["friction"].items()},
+        "wall": {**{f"{name}_median": v for name, v in meds["wall"].items()},
+                 "final_cost": {k: round(v, 2) for k, v in finals["wall"].items()}},
         "iter_ms": round(med_ms, 1),
         "iter_ms_max": round(max_ms, 1),
         "threshold": TOYS["friction"][1],

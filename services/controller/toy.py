@@ -1,6 +1,6 @@
 """Nonlinear toy systems for tests and benchmarks (implement ``RolloutEnv``).
 
-``PointMassEnv(wall_x=...)`` adds a rigid wall at ``x = wall_x`` (inelastic contact: the
+``PointMassEnv(wall_x=..., wall_axis=i)`` adds a rigid wall at ``p[i] = wall_x`` (inelastic contact: the
 mass stops there): a discontinuity in the dynamics that a fitted linear model gets wrong
 whenever samples straddle it, the case PILQR's residual PI2 targets.
 
@@ -37,6 +37,7 @@ class PointMassEnv:
         mud_radius: float = 0.2,
         mud_friction: float = 0.0,
         wall_x: float | None = None,
+        wall_axis: int = 0,
     ) -> None:
         self.dim = dim
         self.dt = dt
@@ -53,6 +54,9 @@ class PointMassEnv:
         self.mud_radius = mud_radius
         self.mud_friction = mud_friction
         self.wall_x = wall_x
+        self.wall_axis = wall_axis
+        if not 0 <= wall_axis < dim:
+            raise ValueError(f"PointMassEnv: wall_axis {wall_axis} out of range for dim {dim}")
         self._rng = np.random.default_rng(0)
         self._x = np.zeros(2 * dim)
 
@@ -86,9 +90,10 @@ class PointMassEnv:
             f = u - self.viscous * v - mu * np.tanh(v / self.v0)
             v = v + h * f / self.mass
             p = p + h * v
-            if self.wall_x is not None and p[0] > self.wall_x:  # inelastic contact
-                p[0] = self.wall_x
-                v[0] = min(v[0], 0.0)
+            a = self.wall_axis
+            if self.wall_x is not None and p[a] > self.wall_x:  # inelastic contact
+                p[a] = self.wall_x
+                v[a] = min(v[a], 0.0)
         v = v + self.process_noise * self._rng.standard_normal(self.dim)
         self._x = np.concatenate([p, v])
         return self._x.copy()
