@@ -118,12 +118,12 @@ def report(toy: str, threshold: float, table: tuple[float, ...], curves: dict[st
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="2 seeds, 8 iterations, 4 timed updates (< 30 s)")
+    ap.add_argument("--quick", action="store_true", help="2 seeds, 6 iterations, 4 timed updates (< 30 s)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per variant (default 12, quick 2)")
-    ap.add_argument("--iters", type=int, default=None, help="updates per run (default 20, quick 8)")
+    ap.add_argument("--iters", type=int, default=None, help="updates per run (default 20, quick 6)")
     args = ap.parse_args()
     n_seeds = args.seeds or (2 if args.quick else 12)
-    max_iters = args.iters or (8 if args.quick else 20)
+    max_iters = args.iters or (6 if args.quick else 20)
     if n_seeds < 1 or max_iters < 1:
         ap.error("--seeds and --iters must be >= 1")
     t_start = time.perf_counter()

@@ -26,36 +26,41 @@ def _weights(ctg: np.ndarray, eta: np.ndarray) -> np.ndarray:
     return w / w.sum(axis=0)
 
 
-def _dual(s: np.ndarray, c: np.ndarray, kl_threshold: float) -> tuple[float, np.ndarray]:
-    """REPS dual of one step at ``eta = exp(s)`` and its derivative in ``s``; ``c`` (N,) >= 0."""
-    eta = float(np.exp(s[0]))
-    z = -c / eta
-    zmax = z.max()
-    e = np.exp(z - zmax)
-    se = e.sum()
-    lme = np.log(se / c.size) + zmax
-    g = eta * kl_threshold + eta * lme
-    dg_deta = kl_threshold + lme + np.dot(e / se, c) / eta
-    return float(g), np.array([dg_deta * eta])
+def _weight_kl(c: np.ndarray, log_eta: float) -> float:
+    """KL(softmax(-c/eta) || uniform) for one step's costs ``c`` (N,) >= 0."""
+    z = -c / np.exp(log_eta)
+    z = z - z.max()
+    w = np.exp(z)
+    se = w.sum()
+    return float(np.dot(w, z) / se - np.log(se) + np.log(c.size))
 
 
 def solve_temperatures(ctg: np.ndarray, kl_threshold: float, min_temperature: float) -> np.ndarray:
-    """Per-step temperatures (T,): each step's REPS dual minimised on its own (L-BFGS-B on
-    log eta, as GPS's TrajOptPI2), so a step's accuracy does not depend on the cost scale
-    of the others."""
+    """Per-step temperatures (T,), each step's REPS dual ``g(eta) = eta*eps + eta*log mean
+    exp(-S/eta)`` minimised on its own, as GPS's TrajOptPI2, so no step's accuracy depends on
+    the cost scale of the others. The dual is convex with ``g'(eta) = eps - KL(w_eta ||
+    uniform)``; its minimiser is the root of that (Brent's method on log eta, scipy), or
+    ``min_temperature`` where even the sharpest weighting stays below the threshold."""
     N, T = ctg.shape
     c = ctg - ctg.min(axis=0)  # >= 0, min 0: the dual shifts by a constant only
-    lo = np.log(min_temperature)
-    out = np.empty(T)
+    lo = float(np.log(min_temperature))
+    out = np.full(T, min_temperature)
     for t in range(T):
         ct = c[:, t]
-        s0 = np.log(max(ct.std(), min_temperature))
-        res = scipy.optimize.minimize(
-            _dual, np.array([s0]), args=(ct, kl_threshold), jac=True, method="L-BFGS-B",
-            bounds=[(lo, None)], options={"ftol": 1e-12, "gtol": 1e-10},
-        )
-        out[t] = np.exp(res.x[0])
-    return np.maximum(out, min_temperature)
+        spread = ct.max()
+        if spread <= 0:  # all samples equal: any temperature gives uniform weights
+            continue
+
+        def gap(le: float) -> float:
+            return _weight_kl(ct, le) - kl_threshold  # decreasing in log eta
+
+        if gap(lo) <= 0:
+            continue
+        hi = max(lo, float(np.log(spread))) + 1.0
+        while gap(hi) > 0:
+            hi += 2.0
+        out[t] = np.exp(scipy.optimize.brentq(gap, lo, hi, xtol=1e-10, rtol=1e-10))
+    return out
 
 
 def pi2_update(
