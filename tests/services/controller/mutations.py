@@ -4,7 +4,9 @@ Each mutation removes one piece from a copy of ``services/controller`` (a text r
 that must match exactly once) and runs the controller tests against the copy; the check
 passes when every mutation makes at least one test fail. Run::
 
-    PYTHONPATH=$PWD python -m tests.services.controller.mutations [-v] [NAME ...]
+    PYTHONPATH=$PWD python -m tests.services.controller.mutations [NAME ...]
+    # judge an older test suite (every file) against the same mutations:
+    PYTHONPATH=$PWD python -m tests.services.controller.mutations --all-tests --tests /work/main/tests/services/controller
 
 ``test_mutations.py`` runs it in the suite. Prints, per mutation, the tests that caught it.
 """
@@ -49,9 +51,9 @@ MUTATIONS: tuple[Mutation, ...] = (
     ),
     Mutation(
         "step_mult_never_adapts", "optimizer.py",
-        "ratio = self._res_percent_step(residual, cs)",
-        "ratio = float('nan')",
-        ("test_pilqr_pieces.py", "test_pilqr.py"),
+        "self.step_mult = self._clip_mult(self.step_mult * factor)",
+        "self.step_mult = self._clip_mult(self.step_mult)",
+        ("test_pilqr_pieces.py",),
     ),
     Mutation(
         "temperatures_from_residual", "optimizer.py",
@@ -80,7 +82,7 @@ MUTATIONS: tuple[Mutation, ...] = (
 )
 
 
-def _copy_tree(dst: Path) -> None:
+def _copy_tree(dst: Path, tests_dir: Path = TESTS) -> None:
     (dst / "services").mkdir()
     shutil.copy(ROOT / "services" / "__init__.py", dst / "services" / "__init__.py")
     shutil.copytree(ROOT / "services" / "controller", dst / "services" / "controller",
@@ -88,24 +90,27 @@ def _copy_tree(dst: Path) -> None:
     os.symlink(ROOT / "common", dst / "common")
     tests = dst / "ctrl_tests"
     tests.mkdir()
-    for f in TESTS.glob("*.py"):
+    for f in tests_dir.glob("*.py"):
         if f.name.startswith(("test_", "conftest")) and f.name not in ("test_mutations.py", "test_imitate_bus.py"):
             shutil.copy(f, tests / f.name)
     (dst / "pytest.ini").write_text("[pytest]\naddopts = -p no:cacheprovider\n")
 
 
-def run(mutation: Mutation) -> list[str]:
-    """Failed test ids with ``mutation`` applied (empty: the mutation survived)."""
+def run(mutation: Mutation, tests_dir: Path = TESTS, all_tests: bool = False) -> list[str]:
+    """Failed test ids with ``mutation`` applied (empty: the mutation survived).
+
+    ``tests_dir``: another copy of the controller tests (e.g. an older checkout's) to judge;
+    ``all_tests``: run every test file there, not only the mutation's."""
     with tempfile.TemporaryDirectory(prefix=f"mut-{mutation.name}-") as tmp:
         dst = Path(tmp)
-        _copy_tree(dst)
+        _copy_tree(dst, tests_dir)
         src = dst / "services" / "controller" / mutation.file
         text = src.read_text()
         if text.count(mutation.old) != 1:
             raise RuntimeError(f"mutation {mutation.name}: {mutation.old!r} found {text.count(mutation.old)}x in {mutation.file}")
         src.write_text(text.replace(mutation.old, mutation.new))
         env = dict(os.environ, PYTHONPATH=str(dst), PYTHONDONTWRITEBYTECODE="1")
-        files = [f"ctrl_tests/{t}" for t in mutation.tests]
+        files = ["ctrl_tests"] if all_tests else [f"ctrl_tests/{t}" for t in mutation.tests]
         p = subprocess.run(
             [sys.executable, "-m", "pytest", "-q", "-rf", "--no-header", "-p", "no:randomly", *files],
             cwd=dst, env=env, capture_output=True, text=True, timeout=300,
@@ -119,7 +124,12 @@ def run(mutation: Mutation) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", help="mutations to run (default: all)")
+    ap.add_argument("--tests", type=Path, default=TESTS, help="controller test folder to judge (default: this one)")
+    ap.add_argument("--all-tests", action="store_true", help="run every test file, not only each mutation's")
     args = ap.parse_args(argv)
+    if not args.tests.is_dir():
+        print(f"--tests {args.tests}: not a folder", file=sys.stderr)
+        return 2
     known = {m.name: m for m in MUTATIONS}
     bad = [n for n in args.names if n not in known]
     if bad:
@@ -127,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     caught: dict[str, list[str]] = {}
     for m in (known[n] for n in args.names) if args.names else MUTATIONS:
-        caught[m.name] = run(m)
+        caught[m.name] = run(m, args.tests, args.all_tests)
         print(f"{m.name:34s} {'caught by' if caught[m.name] else 'SURVIVED'} {', '.join(caught[m.name])}", flush=True)
     survived = [n for n, f in caught.items() if not f]
     print(json.dumps({"mutations": len(caught), "survived": survived}))
