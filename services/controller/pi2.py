@@ -26,32 +26,41 @@ def _weights(ctg: np.ndarray, eta: np.ndarray) -> np.ndarray:
     return w / w.sum(axis=0)
 
 
+def _weight_kl(c: np.ndarray, log_eta: float) -> float:
+    """KL(softmax(-c/eta) || uniform) for one step's costs ``c`` (N,) >= 0."""
+    z = -c / np.exp(log_eta)
+    z = z - z.max()
+    w = np.exp(z)
+    se = w.sum()
+    return float(np.dot(w, z) / se - np.log(se) + np.log(c.size))
+
+
 def solve_temperatures(ctg: np.ndarray, kl_threshold: float, min_temperature: float) -> np.ndarray:
-    """Per-step temperatures (T,) minimising the (separable) REPS duals, via L-BFGS-B on log eta."""
+    """Per-step temperatures (T,), each step's REPS dual ``g(eta) = eta*eps + eta*log mean
+    exp(-S/eta)`` minimised on its own, as GPS's TrajOptPI2, so no step's accuracy depends on
+    the cost scale of the others. The dual is convex with ``g'(eta) = eps - KL(w_eta ||
+    uniform)``; its minimiser is the root of that (Brent's method on log eta, scipy), or
+    ``min_temperature`` where even the sharpest weighting stays below the threshold."""
     N, T = ctg.shape
     c = ctg - ctg.min(axis=0)  # >= 0, min 0: the dual shifts by a constant only
+    lo = float(np.log(min_temperature))
+    out = np.full(T, min_temperature)
+    for t in range(T):
+        ct = c[:, t]
+        spread = ct.max()
+        if spread <= 0:  # all samples equal: any temperature gives uniform weights
+            continue
 
-    def dual(s: np.ndarray) -> tuple[float, np.ndarray]:
-        eta = np.exp(s)
-        z = -c / eta
-        zmax = z.max(axis=0)
-        e = np.exp(z - zmax)
-        se = e.sum(axis=0)
-        lme = np.log(se / N) + zmax
-        g = eta * kl_threshold + eta * lme
-        w = e / se
-        dg_deta = kl_threshold + lme + np.sum(w * c, axis=0) / eta
-        return float(g.sum()), dg_deta * eta
+        def gap(le: float) -> float:
+            return _weight_kl(ct, le) - kl_threshold  # decreasing in log eta
 
-    spread = np.maximum(c.std(axis=0), min_temperature)
-    res = scipy.optimize.minimize(
-        dual,
-        np.log(spread),
-        jac=True,
-        method="L-BFGS-B",
-        bounds=[(np.log(min_temperature), None)] * T,
-    )
-    return np.maximum(np.exp(res.x), min_temperature)
+        if gap(lo) <= 0:
+            continue
+        hi = max(lo, float(np.log(spread))) + 1.0
+        while gap(hi) > 0:
+            hi += 2.0
+        out[t] = np.exp(scipy.optimize.brentq(gap, lo, hi, xtol=1e-10, rtol=1e-10))
+    return out
 
 
 def pi2_update(
