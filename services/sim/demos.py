@@ -129,7 +129,9 @@ def _grasped_push_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
     geo = tk.block_geometry(cfg.block)
     o, g = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
     u = _unit(g - o)
-    y = pinch_yaw(scene.start_yaw.get("block", 0.0), math.atan2(u[1], u[0]), _block_sides(cfg))
+    # Pinch across the push line: opening the fingers at the goal moves them sideways, not
+    # into the ring just ahead of the block.
+    y = pinch_yaw(scene.start_yaw.get("block", 0.0), math.atan2(u[1], u[0]) + math.pi / 2, _block_sides(cfg))
     z = _grip_z(geo)
     return [
         _wp(0, o, HOVER_Z, y, MAX_APERTURE),
@@ -190,6 +192,8 @@ def _stack_simple_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
 
 
 POUR_TILT = 2.1
+POUR_CLEARANCE = 0.015  # can bottom above the mug's rim while carried over it (m)
+POUR_OFFSET_Y = 0.05  # grip point over the mug centre, on the side away from where the mouth turns (m)
 
 
 def _pour_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
@@ -197,8 +201,8 @@ def _pour_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
     c, m = scene.start_xy["can"], scene.start_xy["mug"]
     held = 2 * geo.radius + 2 * FINGER_R - 0.001
     z0 = geo.height - 0.03
-    over = m + np.array([0.0, 0.02])
-    zp = obj.MUG.height + 0.065
+    over = m + np.array([0.0, POUR_OFFSET_Y])
+    zp = obj.MUG.height + z0 + POUR_CLEARANCE  # the can's bottom passes above the mug's rim
     return [
         _wp(0, c, z0, 0.0, held),
         _wp(1, c, z0, 0.0, held - 0.01),

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -45,6 +45,13 @@ MAX_LAG = 0.05  # commanded end-effector target stays within this of the actual 
 WRIST_EYE = np.array([0.1, 0.0, -0.03])  # wrist camera in the panda_hand frame (z: approach)
 WRIST_LOOK = np.array([0.0, 0.0, 0.25])  # ... looking at this point ahead of the fingers
 WRIST_POSE = dict(fov_deg=70.0, near=0.02, far=2.0)
+# Every limit that may change an action, as reported in RobotState.clamps.
+CLAMPS = ("translation", "rotation", "gripper", "tilt", "workspace", "lag")
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` in [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -58,7 +65,9 @@ class RobotState:
     ee_tilt: float  # rad: pour tilt ("side"); 0 for a hand pointing straight down
     ee_quaternion: np.ndarray  # (4,) x, y, z, w
     gripper: float  # distance between the fingers, m (0 closed .. 0.08 open)
-    clamped: bool  # the last action was clamped to the limits or the workspace
+    clamped: bool  # the last action was changed by any limit (see ``clamps``)
+    applied: np.ndarray = field(default_factory=lambda: np.zeros(4))  # (4,) the action actually applied
+    clamps: tuple[str, ...] = ()  # which limits changed it: CLAMPS
 
 
 class SimNode:
@@ -74,7 +83,9 @@ class SimNode:
         self.settings: TaskSettings | None = None
         self.variation = SceneConfig()
         self.t = 0
-        self._clamped = False
+        self._clamps: tuple[str, ...] = ()
+        self._applied = np.zeros(4)
+        self.history: tk.History | None = None
 
     def _load_egl(self) -> None:
         # Must happen before any body exists, or EGL renders an empty scene.
@@ -109,8 +120,10 @@ class SimNode:
         self.scene = build(bc, task, int(seed), variation, rig)
         if self.config.gui:
             bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1)
-        self.settings, self.variation, self.t, self._clamped = settings, variation, 0, False
+        self.settings, self.variation, self.t = settings, variation, 0
+        self._clamps, self._applied = (), np.zeros(4)
         self._goal = self._compute_goal()
+        self._new_history()
         if rig == "robot":
             self._layout = tk.LAYOUTS[task]
             self._target = self.scene.ee_start.copy()
@@ -147,34 +160,48 @@ class SimNode:
             raise RuntimeError(f"episode is over after {self.settings.episode_length} steps; reset first")
         a = validate_action(action)
         s = self.settings
+        clamps: list[str] = []
         d = np.clip(a[:3], -s.max_translation, s.max_translation)
-        clamped = bool(np.any(d != a[:3]))
+        if np.any(d != a[:3]):
+            clamps.append("translation")
+        applied = a.copy()
         angle = self._angle
         if s.action_space is ActionSpace.STACK:
             g = float(np.clip(a[3], 0.0, 1.0))
-            clamped |= g != a[3]
+            if g != a[3]:
+                clamps.append("gripper")
+            if s.gripper_closed:
+                g = 0.0
             self._finger = g * FINGER_MAX
+            applied[3] = g
         else:
             r = float(np.clip(a[3], -s.max_rotation, s.max_rotation))
-            clamped |= r != a[3]
-            angle = angle + r
+            if r != a[3]:
+                clamps.append("rotation")
             if s.action_space is ActionSpace.POUR:
                 lo, hi = tk.TILT_RANGE
-                clamped |= not lo <= angle <= hi
-                angle = float(np.clip(angle, lo, hi))
+                if not lo <= angle + r <= hi:
+                    clamps.append("tilt")
+                r = float(np.clip(angle + r, lo, hi)) - angle
+                angle = angle + r
             else:
-                angle = (angle + math.pi) % (2 * math.pi) - math.pi
+                angle = wrap_angle(angle + r)
+            applied[3] = r  # the rotation turned (unwrapped)
         want = self._target + d
         target = np.clip(want, WORKSPACE_LO, WORKSPACE_HI)
-        clamped |= bool(np.any(target != want))
+        if np.any(target != want):
+            clamps.append("workspace")
         actual, _ = scene.robot.ee_pose()
         lag = target - actual
         if np.linalg.norm(lag) > MAX_LAG:  # no wind-up when pushing against something
             target = actual + lag * (MAX_LAG / np.linalg.norm(lag))
+            clamps.append("lag")
+        applied[:3] = target - self._target
         if s.gripper_closed:
             self._finger = 0.0
         self._physics(self._target, self._angle, target, angle, self.config.substeps)
-        self._target, self._angle, self._clamped = target, angle, clamped
+        self._target, self._angle = target, angle
+        self._clamps, self._applied = tuple(clamps), applied
         self.t += 1
         return self.robot_state()
 
@@ -183,11 +210,14 @@ class SimNode:
         robot, cfg = self.scene.robot, self.config
         robot.set_gripper(self._finger)
         ramp = max(1.0, 0.75 * n)
+        turn = a1 - a0 if self._layout.ee_mode == "side" else wrap_angle(a1 - a0)  # yaw: the short way round
         for k in range(n):
             if k % cfg.ik_every == 0:
                 f = min(1.0, (k + cfg.ik_every) / ramp)
-                robot.command_pose(p0 + f * (p1 - p0), orientation(self._layout.ee_mode, a0 + f * (a1 - a0)))
+                robot.command_pose(p0 + f * (p1 - p0), orientation(self._layout.ee_mode, a0 + f * turn))
             self.bc.stepSimulation()
+            if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
+                self._observe()
 
     def demo_step(self) -> HandState:
         """Advance the scripted demonstration by one 0.4 s step (rig="demo")."""
@@ -207,6 +237,8 @@ class SimNode:
             self.bc.stepSimulation()
             if k % 4 == 3:
                 hand.update_grasp(graspable)
+            if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
+                self._observe()
 
     # --- observation ----------------------------------------------------------------------------
     def robot_state(self) -> RobotState:
@@ -218,7 +250,7 @@ class SimNode:
         else:
             yaw, tilt = yaw_of(quat), math.acos(float(np.clip(-R[2, 2], -1.0, 1.0)))
         return RobotState(self.t, robot.joint_positions(), pos, float(yaw), float(tilt), quat,
-                          robot.finger_opening(), self._clamped)
+                          robot.finger_opening(), bool(self._clamps), self._applied.copy(), self._clamps)
 
     def cameras(self) -> list[str]:
         """Names accepted by :meth:`render` in the current episode."""
@@ -271,6 +303,25 @@ class SimNode:
             gt["grasping"] = hs.grasping
         return gt
 
+    def _new_history(self) -> None:
+        scene = self.scene
+        path = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"]) if tk.is_push(scene.task) else None
+        self.history = tk.History(scene.task, path, scene.start_xy.get("ring"))
+
+    def _observe(self) -> None:
+        """Feed the success checks' history with the current poses (during the physics)."""
+        scene, bc = self.scene, self.bc
+        kw: dict[str, Any] = {}
+        if "block" in scene.roles:
+            kw["block_pos"] = np.asarray(bc.getBasePositionAndOrientation(scene.body("block"))[0])
+            kw["block_h"] = tk.block_geometry(self.variation.block).height
+        if "ring" in scene.roles:
+            pos, q = bc.getBasePositionAndOrientation(scene.body("ring"))
+            kw["ring_pos"], kw["ring_up"] = np.asarray(pos), _up(q)
+        if "can" in scene.roles:
+            kw["can_up"] = _up(bc.getBasePositionAndOrientation(scene.body("can"))[1])
+        self.history.observe(**kw)
+
     def _compute_goal(self) -> np.ndarray | None:
         scene = self.scene
         if tk.is_push(scene.task):
@@ -282,8 +333,8 @@ class SimNode:
         scene = self._require()
         bc = self.bc
         if tk.is_push(scene.task):
-            pos, _ = bc.getBasePositionAndOrientation(scene.body("block"))
-            return tk.push_success(np.asarray(pos), self._goal)
+            pos, q = bc.getBasePositionAndOrientation(scene.body("block"))
+            return tk.push_success(np.asarray(pos), self._goal, self.history, _up(q))
         if scene.task in ("stack", "stack-simple"):
             block = scene.body("block")
             pos, quat = bc.getBasePositionAndOrientation(block)
@@ -295,14 +346,30 @@ class SimNode:
             else:
                 touched = scene.hand.grasping is not None or len(bc.getContactPoints(scene.hand.body, block)) > 0
             geo = tk.block_geometry(self.variation.block)
-            return tk.stack_success(np.asarray(pos), up, geo.height, np.asarray(ring_pos), speed, touched)
-        return tk.pour_success(self.spheres_in_mug())
+            return tk.stack_success(np.asarray(pos), up, geo.height, np.asarray(ring_pos), speed, touched,
+                                    self.history.ring_stayed)
+        return tk.pour_success(self.spheres_poured(), self.history.max_can_tilt)
+
+    def _sphere_positions(self) -> np.ndarray:
+        return np.array([self.bc.getBasePositionAndOrientation(s)[0] for s in self.scene.spheres])
 
     def spheres_in_mug(self) -> np.ndarray:
+        """Which spheres lie inside the mug's cavity (wherever they came from)."""
         scene = self._require()
-        pos = np.array([self.bc.getBasePositionAndOrientation(s)[0] for s in scene.spheres])
         mug_pos, mug_q = self.bc.getBasePositionAndOrientation(scene.body("mug"))
-        return tk.spheres_in_container(pos, np.asarray(mug_pos), np.asarray(mug_q), obj.MUG)
+        return tk.spheres_in_container(self._sphere_positions(), np.asarray(mug_pos), np.asarray(mug_q), obj.MUG)
+
+    def spheres_in_can(self) -> np.ndarray:
+        scene = self._require()
+        can_pos, can_q = self.bc.getBasePositionAndOrientation(scene.body("can"))
+        return tk.spheres_in_container(self._sphere_positions(), np.asarray(can_pos), np.asarray(can_q),
+                                       obj.CAN_GEOMETRY[self.variation.can])
+
+    def spheres_poured(self) -> np.ndarray:
+        """Spheres that left the can and rest in the mug (what the pour check counts)."""
+        scene = self._require()
+        speed = np.array([np.linalg.norm(self.bc.getBaseVelocity(s)[0]) for s in scene.spheres])
+        return tk.poured(self.spheres_in_mug(), self.spheres_in_can(), speed)
 
     def close(self) -> None:
         if self.bc is not None:
@@ -315,6 +382,11 @@ class SimNode:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _up(quat) -> np.ndarray:
+    """The body's z axis in the table frame."""
+    return np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2]
 
 
 def validate_action(action) -> np.ndarray:
