@@ -69,7 +69,7 @@ def hand_script(scene, cfg: SceneConfig) -> list[Waypoint]:
     task = scene.task
     n = get_task(task).episode_length
     if task in ("push-straight", "push-direction-change"):
-        return _push_script(scene, cfg, n)
+        return push_script(scene, cfg, n)
     if task == "push-straight-grasped":
         return _grasped_push_script(scene, cfg, n)
     if task == "stack":
@@ -81,9 +81,11 @@ def hand_script(scene, cfg: SceneConfig) -> list[Waypoint]:
     raise ValueError(f"no demonstration for task {task!r}")
 
 
-def _push_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
+def push_script(scene, cfg: SceneConfig, n: int, path: list[np.ndarray] | None = None) -> list[Waypoint]:
+    """Push along ``path`` ([start, goal] or [start, turn, goal]; default: the task's)."""
     geo = tk.block_geometry(cfg.block)
-    path = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
+    if path is None:
+        path = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
     c = geo.half_width + FINGER_R + 0.002  # grip point to block centre at contact
     pinch = MIN_APERTURE + 0.005
     if len(path) == 2:

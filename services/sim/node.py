@@ -18,7 +18,7 @@ and the workspace bounds and never trusts the sender.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -101,8 +101,13 @@ class SimNode:
 
     # --- episode --------------------------------------------------------------------------------
     def reset(self, task: str, seed: int, variation: SceneConfig | Mapping[str, Any] | None = None,
-              rig: str = "robot") -> RobotState | HandState:
-        """Build ``task``'s world for ``seed``; returns the robot's (or, rig="demo", the hand's) state."""
+              rig: str = "robot", script: Callable[[Scene], list[demos.Waypoint]] | None = None,
+              ) -> RobotState | HandState:
+        """Build ``task``'s world for ``seed``; returns the robot's (or, rig="demo", the hand's) state.
+
+        ``script`` (demo rig; tests of the success checks) replaces the task's demonstration:
+        it maps the built scene to the hand's waypoints (the first must match the task's).
+        """
         settings = tk.settings(task)
         if rig not in RIGS:
             raise ValueError(f"unknown rig {rig!r}; known rigs: {', '.join(RIGS)}")
@@ -131,7 +136,8 @@ class SimNode:
             self._finger = self.scene.robot.finger_target
             self._physics(self._target, self._angle, self._target, self._angle, SETTLE_SUBSTEPS)
             return self.robot_state()
-        self._script = demos.trajectory(demos.hand_script(self.scene, variation), settings.episode_length)
+        waypoints = demos.hand_script(self.scene, variation) if script is None else script(self.scene)
+        self._script = demos.trajectory(waypoints, settings.episode_length)
         row = self._script[0]
         self._hand_physics(row, row, SETTLE_SUBSTEPS)
         return self.scene.hand.state(0)
