@@ -584,8 +584,11 @@ class RGBDFrame(Message):
         return self.depth.data.astype(np.float32) * np.float32(self.depth_scale)
 
 
-@message("veg.RobotState")
+@message("veg.RobotState", 2)
 class RobotState(Message):
+    """The robot after a reset or step. ``applied``: the action the simulator actually applied
+    (after every limit); ``clamps``: the limits that changed it (empty: applied as commanded)."""
+
     t: int = 0
     joint_positions: np.ndarray = array("float64", (None,))
     ee_position: np.ndarray = array("float64", (3,), default_factory=lambda: np.zeros(3))
@@ -594,6 +597,8 @@ class RobotState(Message):
     ee_tilt: float = 0.0
     gripper: float = 0.08  # finger opening, m
     clamped: bool = False
+    applied: np.ndarray = array("float64", (4,), default_factory=lambda: np.zeros(4))
+    clamps: list[str] = field(default_factory=list)
 
 
 @message("veg.Action")
@@ -603,14 +608,21 @@ class Action(Message):
     u: np.ndarray = array("float64", (4,), default_factory=lambda: np.zeros(4))
 
 
-@message("veg.GroundTruth")
+@message("veg.GroundTruth", 2)
 class GroundTruth(Message):
-    """Simulator ground truth: for evaluation and named oracle ablations only, never for perception."""
+    """Simulator ground truth: for evaluation and named oracle ablations only, never for perception.
+
+    ``aperture``: the hand's thumb-index tip distance or the robot's finger opening (m);
+    ``grasped``/``grasping``: whether, and which object, the hand or gripper holds.
+    """
 
     object_names: list[str] = field(default_factory=list)
     object_poses: np.ndarray = array("float64", (None, 7), default_factory=lambda: np.zeros((0, 7)))
     keypoint_names: list[str] = field(default_factory=list)
     keypoints: np.ndarray = array("float64", (None, 3), default_factory=lambda: np.zeros((0, 3)))
+    aperture: float = 0.0
+    grasped: bool = False
+    grasping: str = ""
 
     def validate(self) -> None:
         if len(self.object_names) != len(self.object_poses):
@@ -619,15 +631,21 @@ class GroundTruth(Message):
             raise ValueError(f"{len(self.keypoint_names)} keypoint names for {len(self.keypoints)} keypoints")
 
 
-@message("veg.Episode")
+@message("veg.Episode", 2)
 class Episode(Message):
-    """An episode event from the simulator: ``reset`` or ``end`` of an episode, with its settings."""
+    """An episode event from the simulator: ``reset`` or ``end`` of an episode, with its settings.
+
+    ``step_s``: simulated seconds per step; ``fps``: camera rate of the frames (0: one per
+    step). Frames stamped ``reset stamp + k * step_s`` are step-aligned (after step k).
+    """
 
     event: str = "reset"
     task: str = ""
     seed: int = 0
     variation: dict = field(default_factory=dict)
     success: bool = False
+    step_s: float = 0.4
+    fps: float = 0.0
 
 
 @message("veg.ResetRequest")

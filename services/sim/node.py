@@ -293,21 +293,38 @@ class SimNode:
         return out
 
     def ground_truth(self) -> dict[str, Any]:
-        """Object poses (name -> [x, y, z, qx, qy, qz, qw]), roles, goal, and the robot or hand."""
+        """Object poses (name -> [x, y, z, qx, qy, qz, qw]), roles, goal, and the robot or hand.
+
+        Robot: ``ee`` pose, ``fingertips`` (name -> xyz), ``aperture`` (= ``gripper``, the finger
+        opening) and ``grasping``; hand: ``hand`` keypoints, ``aperture``, ``grasping``.
+        """
         scene = self._require()
         gt: dict[str, Any] = {"t": self.t, "task": scene.task, "rig": scene.rig,
                               "objects": self.object_poses(), "roles": dict(scene.roles),
                               "goal": None if self._goal is None else self._goal.copy()}
         if scene.rig == "robot":
-            pos, quat = scene.robot.ee_pose()
+            robot = scene.robot
+            pos, quat = robot.ee_pose()
             gt["ee"] = np.array([*pos, *quat])
-            gt["gripper"] = scene.robot.finger_opening()
+            gt["gripper"] = gt["aperture"] = robot.finger_opening()
+            gt["fingertips"] = robot.fingertips()
+            gt["grasping"] = self._robot_grasping()
         else:
             hs = scene.hand.state(self.t)
             gt["hand"] = hs.keypoints
             gt["aperture"] = hs.aperture
             gt["grasping"] = hs.grasping
         return gt
+
+    def _robot_grasping(self) -> str | None:
+        """The task object the gripper holds: fixed to the hand (pour) or touched by both fingers."""
+        scene = self.scene
+        if scene.held_cid is not None:
+            return scene.roles["can"]
+        for role, name in scene.roles.items():
+            if scene.robot.touching(scene.names[name]):
+                return name
+        return None
 
     def _new_history(self) -> None:
         scene = self.scene

@@ -27,6 +27,7 @@ FINGER_MAX = 0.04  # per finger (m); full opening 8 cm
 ARM_FORCES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
 REST_POSE = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
 BASE_POSITION = (-0.55, 0.0, 0.0)
+FINGERTIP_DEPTH = 0.0578  # finger link origin to the pad's tip along the approach axis (m)
 
 
 def orientation(mode: str, angle: float) -> np.ndarray:
@@ -122,6 +123,16 @@ class PandaArm:
     def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.bc.getLinkState(self.body, HAND_LINK, computeForwardKinematics=True)
         return np.asarray(s[4]), np.asarray(s[5])
+
+    def fingertips(self) -> dict[str, np.ndarray]:
+        """Table-frame tips of the two fingers: each finger link's origin plus
+        :data:`FINGERTIP_DEPTH` along the hand's approach axis (the pads' lower edge)."""
+        out = {}
+        for name, j in zip(("left_fingertip", "right_fingertip"), FINGER_JOINTS):
+            s = self.bc.getLinkState(self.body, j, computeForwardKinematics=True)
+            R = np.asarray(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+            out[name] = np.asarray(s[4]) + R[:, 2] * FINGERTIP_DEPTH
+        return out
 
     def touching(self, body: int) -> bool:
         """Whether both fingers touch ``body``."""

@@ -80,7 +80,8 @@ def frame_message(frame: Frame, stamp_ns: int) -> RGBDFrame:
 def robot_message(state, stamp_ns: int) -> RobotState:
     return RobotState(header=Header(stamp_ns, "table", 0), t=state.t, joint_positions=np.asarray(state.joint_positions, np.float64),
                       ee_position=np.asarray(state.ee_position, np.float64), ee_quaternion=np.asarray(state.ee_quaternion, np.float64),
-                      ee_yaw=float(state.ee_yaw), ee_tilt=float(state.ee_tilt), gripper=float(state.gripper), clamped=bool(state.clamped))
+                      ee_yaw=float(state.ee_yaw), ee_tilt=float(state.ee_tilt), gripper=float(state.gripper), clamped=bool(state.clamped),
+                      applied=np.asarray(state.applied, np.float64), clamps=list(state.clamps))
 
 
 def hand_message(state, stamp_ns: int) -> HandState:
@@ -93,13 +94,14 @@ def hand_message(state, stamp_ns: int) -> HandState:
 def ground_truth_message(gt: dict, stamp_ns: int) -> GroundTruth:
     names = sorted(gt["objects"])
     poses = np.array([gt["objects"][n] for n in names], np.float64).reshape(-1, 7)
-    kp = gt.get("hand") or {}
+    kp = dict(gt.get("hand") or {})
+    if "ee" in gt:  # robot: the grasp target and the two fingertips
+        kp = {"ee": np.asarray(gt["ee"][:3]), **gt.get("fingertips", {})}
     kp_names = list(kp)
-    if "ee" in gt:
-        kp_names, kp_pts = ["ee"], np.asarray(gt["ee"][:3], np.float64).reshape(1, 3)
-    else:
-        kp_pts = np.array([kp[n] for n in kp_names], np.float64).reshape(-1, 3)
-    return GroundTruth(header=Header(stamp_ns, "table", 0), object_names=names, object_poses=poses, keypoint_names=kp_names, keypoints=kp_pts)
+    kp_pts = np.array([kp[n] for n in kp_names], np.float64).reshape(-1, 3)
+    held = gt.get("grasping") or ""
+    return GroundTruth(header=Header(stamp_ns, "table", 0), object_names=names, object_poses=poses, keypoint_names=kp_names, keypoints=kp_pts,
+                       aperture=float(gt.get("aperture", 0.0)), grasped=bool(held), grasping=held)
 
 
 class SimService:

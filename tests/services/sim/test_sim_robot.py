@@ -128,3 +128,49 @@ def test_scripted_robot_push_succeeds(node: SimNode, seed: int) -> None:
                                     0.025, st.max_translation, st.max_rotation)
         s = node.step(a)
     assert node.success()
+
+
+def test_yaw_step_across_pi_turns_the_short_way(node: SimNode) -> None:
+    """+0.25 rad from 3.07 rad wraps to -2.96 rad: the wrist turns 0.25 rad, not ~6 (it swept 5.1 before)."""
+    node.reset("push-straight", 0)
+    for _ in range(6):
+        s = node.step(np.array([0.0, 0.0, 0.0, 0.25]))
+    assert s.ee_yaw == pytest.approx(3.07, abs=0.03)
+    wrist = []
+    step = node.bc.stepSimulation
+
+    def recording_step():
+        step()
+        wrist.append(node.scene.robot.joint_positions()[6])
+
+    node.bc.stepSimulation = recording_step
+    try:
+        s = node.step(np.array([0.0, 0.0, 0.0, 0.25]))
+    finally:
+        node.bc.stepSimulation = step
+    travel = float(np.sum(np.abs(np.diff(wrist))))
+    assert travel < 0.4, f"the wrist joint travelled {travel:.2f} rad for a 0.25 rad step"
+    assert s.ee_yaw == pytest.approx(3.32 - 2 * math.pi, abs=0.03)
+    assert s.applied[3] == pytest.approx(0.25) and s.clamps == ()
+
+
+def test_every_clamp_is_reported_with_the_applied_action(node: SimNode) -> None:
+    node.reset("push-straight", 0)
+    # 3 cm on each axis is within the per-axis limit, but 5.2 cm ahead of the end effector:
+    # the hidden lag limit (MAX_LAG) shortens it, and says so.
+    s = node.step(np.array([-0.03, -0.03, 0.03, 0.0]))
+    assert s.clamped and s.clamps == ("lag",)
+    assert np.linalg.norm(s.applied[:3]) < 0.051 and not np.allclose(np.abs(s.applied[:3]), 0.03)
+    node.reset("push-straight", 0)
+    s = node.step(np.array([0.01, 0.0, 0.0, 0.0]))
+    assert not s.clamped and s.clamps == () and np.allclose(s.applied, [0.01, 0.0, 0.0, 0.0], atol=1e-9)
+    s = node.step(np.array([0.5, 0.0, 0.0, 1.0]))
+    assert set(s.clamps) == {"translation", "rotation"}
+    assert s.applied[0] == pytest.approx(0.03, abs=1e-9) and s.applied[3] == pytest.approx(0.25)
+    node.reset("pour", 0)
+    for _ in range(10):
+        s = node.step(np.array([0.0, 0.0, 0.0, 0.25]))
+    assert "tilt" in s.clamps and s.applied[3] < 0.25  # stopped at the tilt range
+    node.reset("stack", 0)
+    s = node.step(np.array([0.0, 0.0, 0.0, 1.5]))
+    assert s.clamps == ("gripper",) and s.applied[3] == 1.0

@@ -103,3 +103,26 @@ def test_steps_outside_an_episode_are_refused_by_name(node):
             svc.step(StepRequest())
     finally:
         fresh.close()
+
+
+def test_ground_truth_carries_aperture_grasp_and_fingertips(node) -> None:
+    from services.sim.service import ground_truth_message
+
+    node.reset("stack-simple", 0)  # starts with the block in the gripper
+    gt = ground_truth_message(node.ground_truth(), 1)
+    assert gt.keypoint_names == ["ee", "left_fingertip", "right_fingertip"]
+    ee, left, right = gt.keypoints
+    opening = node.scene.robot.finger_opening()
+    assert gt.aperture == pytest.approx(opening) and gt.grasped and gt.grasping == "yellow_octagon"
+    assert np.linalg.norm(left - right) == pytest.approx(opening, abs=0.002)  # the tips sit on the finger pads
+    assert 0.005 < ee[2] - (left[2] + right[2]) / 2 < 0.02  # tips just below the grasp target (pointing down)
+    node.reset("push-straight", 0)
+    gt = ground_truth_message(node.ground_truth(), 1)
+    assert not gt.grasped and gt.grasping == "" and gt.aperture > 0.07
+    node.reset("stack-simple", 0, rig="demo")
+    gt = ground_truth_message(node.ground_truth(), 1)
+    assert gt.grasped and gt.grasping == "yellow_octagon" and 0.06 < gt.aperture < 0.075
+    assert "thumb_tip" in gt.keypoint_names
+    from common.messages import decode
+
+    assert decode(encode(gt), GroundTruth).grasping == "yellow_octagon"
