@@ -50,7 +50,8 @@ def rollout(
     noise: np.ndarray,
     action_override: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One episode of ``policy.T`` steps; returns X (T, dX) and the executed U (T, dU)."""
+    """One episode of ``policy.T`` steps; returns X (T, dX) and the executed U (T, dU): the env's
+    ``applied`` action after each step where it has one (the simulator's limits), else the command."""
     T, dU, dX = policy.K.shape
     X = np.zeros((T, dX))
     U = np.zeros((T, dU))
@@ -67,6 +68,9 @@ def rollout(
             x = np.asarray(env.step(u), float)
         else:
             env.step(u)  # the last action is executed too; its outcome is not part of the cost
+        applied = getattr(env, "applied", None)  # an env that limits actions says what it applied:
+        if applied is not None:  # the dynamics are fitted on that, not on the command
+            U[t] = applied
     return X, U
 
 

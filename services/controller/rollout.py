@@ -50,13 +50,18 @@ class SimEnv:
         get_task(task)
         self.client, self.task, self.scene_seed, self.variation = client, task, scene_seed, dict(variation or {})
         self.steps = 0
+        self.applied: np.ndarray | None = None  # the action the simulator applied in the last step
 
     def reset(self, seed: int) -> np.ndarray:  # noqa: ARG002 - the rollout seed only drives exploration noise
+        self.applied = None
         return robot_features(self.client.reset(self.task, self.scene_seed, self.variation))
 
     def step(self, u: np.ndarray) -> np.ndarray:
+        """Send ``u``; the reply's ``applied`` (after the simulator's limits) is kept in :attr:`applied`."""
         self.steps += 1
-        return robot_features(self.client.step(np.asarray(u, np.float64)))
+        msg = self.client.step(np.asarray(u, np.float64))
+        self.applied = np.asarray(msg.applied, np.float64).copy()
+        return robot_features(msg)
 
 
 def stand_in_reference(x0: np.ndarray, T: int, offset: tuple[float, float, float]) -> np.ndarray:

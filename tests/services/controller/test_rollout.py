@@ -58,3 +58,23 @@ def test_gripper_schedule():
     with pytest.raises(ValueError, match="expected open"):
         gripper_schedule("ajar*30", "stack")
     assert schedule_from_apertures(np.array([0.08, 0.05, 0.01]), 0.03).tolist() == [1.0, 1.0, 0.0]
+
+
+def test_rollouts_store_the_applied_action_not_the_command():
+    """The simulator clamps; the dynamics must be fitted on what it applied (RobotState.applied)."""
+    from services.controller.node import rollout
+    from services.controller.policy import LinearGaussianPolicy
+
+    class ClampingSim(FakeSim):
+        def step(self, u):
+            msg = super().step(u)
+            msg.applied = np.clip(u, -0.03, 0.03)
+            msg.clamped = bool(np.any(msg.applied != u))
+            return msg
+
+    env = SimEnv(ClampingSim(), "push-straight", scene_seed=0)
+    T = 3
+    k = np.tile([0.1, 0.0, -0.01, 0.5], (T, 1))
+    policy = LinearGaussianPolicy.from_cov(np.zeros((T, 4, ROBOT_DIM)), k, np.tile(np.eye(4) * 1e-12, (T, 1, 1)))
+    _, U = rollout(env, policy, 0, np.zeros((T, 4)))
+    assert np.allclose(U, [[0.03, 0.0, -0.01, 0.03]] * T)
