@@ -3,7 +3,17 @@
 Conventions: intrinsics ``K`` (3x3) map camera coordinates to pixels with pixel centres
 at integer coordinates; extrinsics ``T_table_camera`` (4x4) is the camera's pose in
 the table frame in the OpenCV convention (x right, y down, z forward). Depth is the
-z coordinate in the camera frame (metres, float32), linearised from the z-buffer.
+z coordinate in the camera frame (metres, float32), linearised from the z-buffer;
+**0 where nothing was hit** within [near, far] (no return, as a real RGB-D camera reports
+it), never the far plane.
+
+The principal point is the one each renderer really rasterises with (measured by
+deprojecting the rendered table against z = 0, see tests/services/sim/test_sim_render.py):
+
+* TinyRenderer (pybullet's CPU default): cx = W/2, cy = H/2 - 1;
+* EGL / OpenGL: cx = (W-1)/2, cy = (H-1)/2 (the OpenGL pixel-centre convention).
+
+Both share f = (H/2) / tan(fov/2).
 """
 
 from __future__ import annotations
@@ -32,10 +42,20 @@ class Frame:
     segmentation: np.ndarray | None = None  # (H, W) int32 body ids (-1: none)
 
 
-def intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
-    """K for a symmetric frustum with vertical field of view ``fov_deg``."""
+RENDERERS = ("tiny", "egl")
+
+
+def intrinsics(width: int, height: int, fov_deg: float, renderer: str = "tiny") -> np.ndarray:
+    """K of a symmetric frustum with vertical field of view ``fov_deg``, as ``renderer``
+    ("tiny" or "egl") rasterises it (see the module docstring)."""
     f = (height / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
-    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    if renderer == "tiny":
+        cx, cy = width / 2.0, height / 2.0 - 1.0
+    elif renderer == "egl":
+        cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    else:
+        raise ValueError(f"unknown renderer {renderer!r}; known: {', '.join(RENDERERS)}")
+    return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -64,10 +84,18 @@ def projection_matrix(width: int, height: int, fov_deg: float, near: float, far:
     return list(p.computeProjectionMatrixFOV(fov_deg, width / height, near, far))
 
 
+# The z-buffer value of a pixel where nothing was drawn: 1.0 with EGL, the largest float32
+# below 1 with TinyRenderer. (A surface there would lie within ~10 um of the far plane.)
+EMPTY_ZBUF = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
+
+
 def linearize_depth(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
-    """OpenGL z-buffer in [0, 1] -> metric depth along the optical axis (float32)."""
+    """OpenGL z-buffer in [0, 1] -> metric depth along the optical axis (float32); 0 where the
+    buffer holds the far plane (nothing rendered there: invalid depth)."""
     zbuf = np.asarray(zbuf, dtype=np.float64)
-    return (far * near / (far - (far - near) * zbuf)).astype(np.float32)
+    depth = far * near / (far - (far - near) * zbuf)
+    depth[zbuf >= EMPTY_ZBUF] = 0.0
+    return depth.astype(np.float32)
 
 
 def project(K: np.ndarray, T_table_camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +140,6 @@ def render(bc, spec: CameraSpec, width: int, height: int, lighting: Lighting, re
     if segmentation:
         seg_img = np.asarray(seg, dtype=np.int32).reshape(height, width)
         seg_img = np.where(seg_img >= 0, seg_img & ((1 << 24) - 1), -1).astype(np.int32)
-    K = intrinsics(width, height, spec.fov_deg)
+    K = intrinsics(width, height, spec.fov_deg, "tiny" if renderer == p.ER_TINY_RENDERER else "egl")
     return Frame(spec.name, np.ascontiguousarray(rgba[..., :3]), depth, K,
                  spec.T_table_camera.copy(), seg_img)

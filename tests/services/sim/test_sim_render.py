@@ -50,7 +50,8 @@ def test_frame_shapes_and_types(node: SimNode) -> None:
         assert f.K.shape == (3, 3) and f.T_table_camera.shape == (4, 4)
         R = f.T_table_camera[:3, :3]
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
-        assert np.all((f.depth > 0.0) & (f.depth < 3.01))
+        assert np.all((f.depth == 0.0) | ((f.depth > 0.0) & (f.depth < 3.0)))  # 0: nothing there (invalid)
+        assert (f.depth > 0).mean() > 0.5
     with pytest.raises(ValueError, match="front, side, wrist"):
         node.render("ceiling")
 
@@ -121,13 +122,18 @@ def test_wrist_camera_follows_hand(node: SimNode) -> None:
 
 
 def test_intrinsics_and_linearisation() -> None:
-    K = cam.intrinsics(640, 480, 60.0)
+    K = cam.intrinsics(640, 480, 60.0, "egl")
     assert K[0, 0] == K[1, 1] == pytest.approx(240 / np.tan(np.radians(30)))
     assert (K[0, 2], K[1, 2]) == (319.5, 239.5)
+    assert tuple(cam.intrinsics(640, 480, 60.0, "tiny")[:2, 2]) == (320.0, 239.0)
+    with pytest.raises(ValueError, match="renderer"):
+        cam.intrinsics(640, 480, 60.0, "povray")
     near, far = 0.1, 2.0
-    for d in (0.1, 0.5, 1.7, 2.0):
+    for d in (0.1, 0.5, 1.7, 1.99):
         zbuf = (far + near) / (far - near) / 2 - far * near / ((far - near) * d) + 0.5  # OpenGL, mapped to [0,1]
-        assert cam.linearize_depth(np.array(zbuf), near, far) == pytest.approx(d, rel=1e-5)
+        assert cam.linearize_depth(np.array([zbuf]), near, far)[0] == pytest.approx(d, rel=1e-5)
+    assert cam.linearize_depth(np.array([1.0]), near, far)[0] == 0.0  # the far plane: nothing there (EGL)
+    assert cam.linearize_depth(np.array([np.nextafter(np.float32(1), np.float32(0))]), near, far)[0] == 0.0  # TinyRenderer
 
 
 def test_high_resolution_available() -> None:
@@ -135,7 +141,7 @@ def test_high_resolution_available() -> None:
     try:
         n.reset("pour", 0)
         f = n.render("front")
-        assert f.rgb.shape == (480, 640, 3) and f.K[0, 2] == pytest.approx(319.5)
+        assert f.rgb.shape == (480, 640, 3) and tuple(f.K[:2, 2]) == (320.0, 239.0)  # TinyRenderer's centre
     finally:
         n.close()
 
@@ -151,3 +157,47 @@ def test_egl_renderer_agrees_with_tiny_renderer_on_depth(node: SimNode) -> None:
         assert close.mean() > 0.97
     finally:
         egl.close()
+
+
+def _table_heights(n: SimNode, up, K: np.ndarray | None = None) -> np.ndarray:
+    """Deproject the rendered table pixels of a front-like camera (``up``: its roll) to table z."""
+    base = n.camera_spec("front")
+    eye = base.T_table_camera[:3, 3]
+    spec = cam.CameraSpec("t", base.fov_deg, base.near, base.far, cam.look_at(eye, eye + base.T_table_camera[:3, 2], up))
+    f = cam.render(n.bc, spec, n.config.width, n.config.height, n.variation.lighting, n._renderer, True)
+    K = f.K if K is None else K
+    v, u = np.nonzero(f.segmentation == 0)  # the table is the scene's first body
+    d = f.depth[v, u].astype(float)
+    pc = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d], axis=1)
+    T = f.T_table_camera
+    return (pc @ T[:3, :3].T + T[:3, 3])[:, 2]
+
+
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
+def test_published_K_deprojects_the_table_onto_z0(renderer: str) -> None:
+    """The K a frame carries is the renderer's own: its depth deprojects onto the table top
+    (z = 0) within 0.3 mm, upright and rolled 90 degrees (which pins cx as well as cy)."""
+    n = SimNode(SimConfig(renderer=renderer))
+    try:
+        n.reset("push-straight", 0)
+        for up in [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0)]:
+            z = _table_heights(n, up)
+            assert z.size > 20000 and np.abs(z).max() < 0.0003, f"{renderer} up={up}: {1000 * np.abs(z).max():.2f} mm"
+        if renderer == "tiny":  # the K published before, (W-1)/2 and (H-1)/2, is half a pixel off here
+            old = cam.intrinsics(320, 240, n.camera_spec("front").fov_deg, "egl")
+            assert np.abs(_table_heights(n, (0.0, 0.0, 1.0), old)).max() > 0.0015
+    finally:
+        n.close()
+
+
+def test_nothing_in_view_is_zero_depth_not_the_far_plane(node: SimNode) -> None:
+    from services.sim.service import frame_message
+
+    node.reset("push-straight", 0)
+    sky = cam.CameraSpec("sky", 60.0, 0.05, 3.0, cam.look_at([0.0, 0.0, 0.5], [0.0, 0.3, 3.0]))
+    f = cam.render(node.bc, sky, 320, 240, node.variation.lighting, node._renderer)
+    assert np.all(f.depth == 0.0)
+    msg = frame_message(f, 1)
+    assert np.all(msg.depth.data == 0)  # uint16 0: invalid, as a RealSense reports it
+    front = node.render("front")
+    assert np.all((front.depth == 0) | ((front.depth > 0.05) & (front.depth < 3.0)))
