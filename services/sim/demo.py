@@ -2,6 +2,7 @@
 
     veg demo record --task push-straight --out demo.mcap --preview demo.png
     veg demo record --task pour --seed 3 --set clutter=4 --set can=tall_can --out pour.mcap
+    veg demo record --task stack --fps 25 --out stack.mcap     # a video at the paper's camera rate
 
 Runs as separate processes on the bus: a simulator on the ``demo`` rig and a recorder of
 ``veg/demo/**``; this process drives the demonstration step by step over RPC. The
@@ -43,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--variation", type=json.loads, default=None, metavar="JSON", help="scene variation as a JSON object (--set entries win)")
     rec.add_argument("--preview", default=None, metavar="PNG", help="write a contact sheet (first, middle, last frame)")
     rec.add_argument("--cameras", default="front,side", help="cameras to record (comma-separated)")
+    rec.add_argument("--fps", type=float, default=0.0, help="camera rate: also render within each 0.4 s step (the paper's camera: 25); "
+                     "0 (default): one frame per step. Step-aligned frames are those stamped reset + k * 0.4 s")
     rec.add_argument("--no-ground-truth", action="store_true", help="leave simulator ground truth out of the recording")
     rec.add_argument("--sim-args", default="", help="extra flags for the simulator, e.g. \"--width 640 --height 480\"")
     rec.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the services")
@@ -65,15 +68,17 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--out {out}: the recording's name must end in .mcap")
         if not out.parent.exists():
             out.parent.mkdir(parents=True)
+        if not 0 <= args.fps < 1000:
+            raise ValueError(f"--fps {args.fps:g}: expected 0 (one frame per step) or a camera rate below 1000")
         cameras = [c.strip() for c in args.cameras.split(",") if c.strip()]
         for c in cameras:
             keys.camera_rgbd(RIG, c)
         bus_config = BusConfig.from_args(args)
     except (ValueError, json.JSONDecodeError) as e:
         parser.error(str(e))
-    meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
+    meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "fps": args.fps, "step_s": 0.4, "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
                        "ground_truth_use": "evaluation only: never an input to perception"})
-    sim_flags = ["--cameras", *cameras] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
+    sim_flags = ["--cameras", *cameras, "--fps", str(args.fps)] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
     children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, bus_config)
     launcher = Launcher(children, max_restarts=0, out=sys.stderr)
     thread = threading.Thread(target=launcher.run, daemon=True)

@@ -225,16 +225,26 @@ class SimNode:
             if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
                 self._observe()
 
-    def demo_step(self) -> HandState:
-        """Advance the scripted demonstration by one 0.4 s step (rig="demo")."""
+    def demo_step(self, fps: float = 0.0, on_frame: Callable[[float], None] | None = None) -> HandState:
+        """Advance the scripted demonstration by one 0.4 s step (rig="demo").
+
+        With ``fps`` > 0, ``on_frame(sim_time_s)`` is called at the sub-steps nearest each
+        camera time strictly inside the step (episode time j / fps), so the caller can render
+        a video at camera rate; the step-aligned frame (after the step) is the caller's as before.
+        """
         scene = self._require("demo")
         if self.done:
             raise RuntimeError(f"demonstration is over after {self.settings.episode_length} steps")
-        self._hand_physics(self._script[self.t], self._script[self.t + 1], self.config.substeps)
+        n = self.config.substeps
+        at = frame_substeps(self.t, fps, n) if fps > 0 and on_frame is not None else {}
+        self._hand_physics(self._script[self.t], self._script[self.t + 1], n,
+                           {s: (lambda s=s: on_frame((self.t + s / n) * DT)) for s in at})
         self.t += 1
         return scene.hand.state(self.t)
 
-    def _hand_physics(self, r0: np.ndarray, r1: np.ndarray, n: int) -> None:
+    def _hand_physics(self, r0: np.ndarray, r1: np.ndarray, n: int,
+                      after: Mapping[int, Callable[[], None]] | None = None) -> None:
+        """``n`` sub-steps towards ``r1``; ``after[s]()`` runs after sub-step s (1..n-1)."""
         hand = self.scene.hand
         graspable = {name: self.scene.names[name] for name in self.scene.roles.values()}
         for k in range(n):
@@ -245,6 +255,8 @@ class SimNode:
                 hand.update_grasp(graspable)
             if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
                 self._observe()
+            if after and k + 1 in after:
+                after[k + 1]()
 
     # --- observation ----------------------------------------------------------------------------
     def robot_state(self) -> RobotState:
@@ -405,6 +417,16 @@ class SimNode:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def frame_substeps(t: int, fps: float, substeps: int) -> list[int]:
+    """Sub-steps (1..substeps-1) of step ``t`` nearest the camera times j / fps strictly inside it."""
+    lo, hi = t * DT, (t + 1) * DT
+    j = np.arange(math.floor(lo * fps) + 1, math.ceil(hi * fps))
+    times = j / fps
+    times = times[(times > lo + 1e-9) & (times < hi - 1e-9)]
+    subs = np.clip(np.rint((times - lo) / DT * substeps).astype(int), 1, substeps - 1)
+    return sorted(set(subs.tolist()))
 
 
 def _up(quat) -> np.ndarray:

@@ -9,7 +9,12 @@ before it replies, so a caller holding the reply knows the frames are out:
 * ``veg/<rig>/camera/<camera>/rgbd``: RGBDFrame with calibration, one per published camera;
 * ``veg/<rig>/sim/groundtruth/scene``: GroundTruth (object poses, hand keypoints) - for
   evaluation and named oracle ablations only, never for perception;
-* ``veg/<rig>/sim/episode``: Episode events (reset, end with success).
+* ``veg/<rig>/sim/episode``: Episode events (reset, end with success); the reset names
+  ``step_s`` and ``fps``.
+
+Stamps are simulated time: the reset's wall-clock time plus the episode's simulated time,
+so the frames after step k are stamped ``reset + k * 0.4 s`` (step-aligned) and, with
+``fps`` > 0 (demo rig), the frames rendered inside a step carry the sub-step's own time.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ from common.messages import (
 from services.camera.node import frame_from_arrays
 from services.sim.camera import Frame
 from services.sim.config import SceneConfig
-from services.sim.node import SimNode
+from services.sim.node import DT, SimNode
 
 DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
 
@@ -59,9 +64,15 @@ class SimServiceConfig:
     cameras: tuple[str, ...] = field(default=("front",), metadata={"help": "cameras rendered and published after each reset and step"})
     publish_frames: bool = field(default=True, metadata={"help": "publish camera frames after each reset and step"})
     ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
+    fps: float = field(default=0.0, metadata={"help": "demo rig: camera rate; also render and publish frames within each 0.4 s step "
+                                                      "(the paper's camera: 25). 0: one frame per step"})
 
     def __post_init__(self) -> None:
         keys.check_rig(self.rig)
+        if not (self.fps >= 0 and self.fps < 1000):
+            raise ValueError(f"fps {self.fps}: expected 0 (one frame per step) or a camera rate below 1000")
+        if self.fps > 0 and not self.rig.startswith("demo"):
+            raise ValueError(f"fps {self.fps}: frames within steps are for the demo rig; robot rigs publish one per step")
         if not self.rig.startswith(("robot", "demo")):
             raise ValueError(f"rig {self.rig!r}: a sim rig is demo or robot (or robot-N for parallel workers)")
         for c in self.cameras:
@@ -111,6 +122,10 @@ class SimService:
         self.node, self.config, self.publish = node, config, publish
         self._lock = threading.Lock()  # procedures and the action stream share one world
         self.episodes = 0
+        self._t0_ns = 0  # wall time of the episode's reset: stamps are t0 + simulated time
+
+    def _stamp(self, sim_s: float) -> int:
+        return self._t0_ns + round(sim_s * 1e9)
 
     # -- procedures ------------------------------------------------------------
 
@@ -119,8 +134,9 @@ class SimService:
         with self._lock:
             state = self.node.reset(req.task, req.seed, variation, rig=self.config.scene_rig)
             self.episodes += 1
-            now = time.time_ns()
-            self.publish(keys.sim_episode(self.config.rig), Episode(header=Header(now, "table", 0), event="reset", task=req.task, seed=req.seed, variation=dict(req.variation)))
+            self._t0_ns = now = time.time_ns()
+            self.publish(keys.sim_episode(self.config.rig), Episode(header=Header(now, "table", 0), event="reset", task=req.task, seed=req.seed, variation=dict(req.variation),
+                                                                    step_s=DT, fps=self.config.fps))
             return self._after(state, now)
 
     def step(self, req: StepRequest | Action) -> RobotState:
@@ -129,22 +145,22 @@ class SimService:
         with self._lock:
             self._check_steppable()
             state = self.node.step(req.u)
-            return self._after(state, time.time_ns())  # type: ignore[return-value]
+            return self._after(state, self._stamp(state.t * DT))  # type: ignore[return-value]
 
     def demo_step(self, _req: Empty) -> HandState:
         if self.config.scene_rig != "demo":
             raise ValueError("demo_step is for the demo rig; robot rigs advance with step")
         with self._lock:
             self._check_steppable()
-            state = self.node.demo_step()
-            return self._after(state, time.time_ns())  # type: ignore[return-value]
+            state = self.node.demo_step(self.config.fps, self._frames_within_step if self.config.publish_frames else None)
+            return self._after(state, self._stamp(state.t * DT))  # type: ignore[return-value]
 
     def render(self, req: RenderRequest) -> RGBDFrame:
         with self._lock:
             if self.node.scene is None:
                 raise NoEpisode("no episode yet: reset first")
             self._check_camera(req.camera)
-            return frame_message(self.node.render(req.camera), time.time_ns())
+            return frame_message(self.node.render(req.camera), self._stamp(self.node.t * DT))
 
     def status(self, _req: Empty) -> EpisodeStatus:
         with self._lock:
@@ -169,6 +185,11 @@ class SimService:
     def _check_camera(self, camera: str) -> None:
         if camera not in self.node.cameras():
             raise ValueError(f"unknown camera {camera!r}; this rig has {', '.join(self.node.cameras())}")
+
+    def _frames_within_step(self, sim_s: float) -> None:
+        """Called by the node at camera times inside a step (``fps``): frames only."""
+        for camera in self.config.cameras:
+            self.publish(keys.camera_rgbd(self.config.rig, camera), frame_message(self.node.render(camera), self._stamp(sim_s)))
 
     def _after(self, state, stamp_ns: int) -> Message:
         rig = self.config.rig

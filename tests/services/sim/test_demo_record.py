@@ -27,3 +27,22 @@ def test_bad_variation_fails_before_any_process(procs, tmp_path):
     r = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), "--set", "clutter=99")
     assert r.returncode == 2 and "clutter" in r.stderr
     assert not (tmp_path / "d.mcap").exists()
+
+
+def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
+    from common.messages import Episode
+
+    out = tmp_path / "pour.mcap"
+    r = procs.run_veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out), timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    recs = list(record.read(out))
+    reset = next(decode(x.payload, Episode) for x in recs if x.key == keys.sim_episode("demo"))
+    front = [decode(x.payload, RGBDFrame, key=x.key) for x in recs if x.key == keys.camera_rgbd("demo", "front")]
+    rel = [f.header.stamp_ns - reset.header.stamp_ns for f in front]
+    assert reset.fps == 25.0 and len(front) == 20 * 10 + 1  # 20 steps of 0.4 s at 25 fps, plus t = 0
+    assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
+
+
+def test_bad_fps_fails_before_any_process(procs, tmp_path):
+    r = procs.run_veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
+    assert r.returncode == 2 and "--fps" in r.stderr

@@ -126,3 +126,31 @@ def test_ground_truth_carries_aperture_grasp_and_fingertips(node) -> None:
     from common.messages import decode
 
     assert decode(encode(gt), GroundTruth).grasping == "yellow_octagon"
+
+
+def test_demo_rig_renders_within_steps_at_camera_rate(node):
+    """fps=25: nine frames inside each 0.4 s step plus the step-aligned one, stamped in simulated time."""
+    from common.messages import Episode
+    from services.sim.node import frame_substeps
+
+    assert frame_substeps(0, 25, 96) == [10, 19, 29, 38, 48, 58, 67, 77, 86]
+    assert frame_substeps(2, 25, 100) == [10, 20, 30, 40, 50, 60, 70, 80, 90]
+    assert frame_substeps(0, 0.5, 96) == []  # slower than one frame per step: only the step-aligned ones
+    sent = []
+    svc = SimService(node, SimServiceConfig(rig="demo", cameras=("front",), fps=25.0), lambda k, m: sent.append((k, m)))
+    svc.reset(ResetRequest(task="push-straight", seed=0))
+    svc.demo_step(Empty())
+    svc.demo_step(Empty())
+    reset = next(m for k, m in sent if isinstance(m, Episode))
+    assert reset.fps == 25.0 and reset.step_s == pytest.approx(0.4)
+    frames = [m for k, m in sent if k == keys.camera_rgbd("demo", "front")]
+    rel = np.array([f.header.stamp_ns - reset.header.stamp_ns for f in frames])
+    assert len(frames) == 1 + 2 * 10 and np.all(np.diff(rel) > 0)
+    aligned = np.flatnonzero(rel % 400_000_000 == 0)
+    assert aligned.tolist() == [0, 10, 20]  # the step-aligned frames: reset, after step 1, after step 2
+    assert np.all(np.abs(np.diff(rel) - 40e6) < 3e6)  # 25 fps, to the nearest 240 Hz sub-step
+    assert not np.array_equal(frames[1].color.data, frames[0].color.data)  # the hand moved in between
+    with pytest.raises(ValueError, match="demo rig"):
+        SimServiceConfig(rig="robot", fps=25.0)
+    with pytest.raises(ValueError, match="fps"):
+        SimServiceConfig(rig="demo", fps=-1.0)
