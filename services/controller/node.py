@@ -50,11 +50,13 @@ def rollout(
     noise: np.ndarray,
     action_override: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One episode of ``policy.T`` steps; returns X (T, dX) and the executed U (T, dU): the env's
-    ``applied`` action after each step where it has one (the simulator's limits), else the command."""
+    """One episode of ``policy.T`` steps; returns X (T, dX), the commanded U (T, dU) and the applied
+    A (T, dU): the env's ``applied`` action after each step where it has one (the simulator's
+    limits), else the command (kept in ``Samples.applied``)."""
     T, dU, dX = policy.K.shape
     X = np.zeros((T, dX))
     U = np.zeros((T, dU))
+    A = np.zeros((T, dU))
     x = np.asarray(env.reset(int(seed)), float)
     for t in range(T):
         if x.shape != (dX,) or not np.all(np.isfinite(x)):
@@ -63,15 +65,15 @@ def rollout(
         if action_override is not None:
             mask = ~np.isnan(action_override[t])
             u[mask] = action_override[t, mask]
-        X[t], U[t] = x, u
+        X[t], U[t], A[t] = x, u, u
         if t < T - 1:
             x = np.asarray(env.step(u), float)
         else:
             env.step(u)  # the last action is executed too; its outcome is not part of the cost
-        applied = getattr(env, "applied", None)  # an env that limits actions says what it applied:
-        if applied is not None:  # the dynamics are fitted on that, not on the command
-            U[t] = applied
-    return X, U
+        applied = getattr(env, "applied", None)  # an env that limits actions says what it applied
+        if applied is not None:
+            A[t] = applied
+    return X, U, A
 
 
 def _resolve_envs(envs: EnvSource, n: int, max_workers: int) -> list[RolloutEnv]:
@@ -100,7 +102,7 @@ def collect_rollouts(
     override = _check_override(action_override, policy.T, policy.dU)
     seeds = rng.integers(0, 2**31 - 1, size=n_rollouts)
     noise = rng.standard_normal((n_rollouts, policy.T, policy.dU))
-    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_rollouts
+    results: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = [None] * n_rollouts
 
     def work(e: int) -> None:
         for i in range(e, n_rollouts, len(pool)):
@@ -114,7 +116,8 @@ def collect_rollouts(
                 f.result()
     X = np.stack([r[0] for r in results])  # type: ignore[index]
     U = np.stack([r[1] for r in results])  # type: ignore[index]
-    return Samples(X, U, noise)
+    A = np.stack([r[2] for r in results])  # type: ignore[index]
+    return Samples(X, U, noise, applied=A)
 
 
 def run_iteration(

@@ -13,6 +13,7 @@ class Samples:
     U: np.ndarray  # (N, T, dU) executed actions
     noise: np.ndarray  # (N, T, dU) standard-normal noise behind the policy's actions
     costs: np.ndarray | None = None  # (N, T)
+    applied: np.ndarray | None = None  # (N, T, dU) what the env applied after its limits (None: = U)
 
     def __post_init__(self) -> None:
         N, T = self.X.shape[:2]

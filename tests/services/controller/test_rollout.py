@@ -60,8 +60,8 @@ def test_gripper_schedule():
     assert schedule_from_apertures(np.array([0.08, 0.05, 0.01]), 0.03).tolist() == [1.0, 1.0, 0.0]
 
 
-def test_rollouts_store_the_applied_action_not_the_command():
-    """The simulator clamps; the dynamics must be fitted on what it applied (RobotState.applied)."""
+def test_rollouts_keep_the_applied_action_beside_the_command():
+    """The simulator clamps; each rollout keeps what it applied (RobotState.applied) beside the command."""
     from services.controller.node import rollout
     from services.controller.policy import LinearGaussianPolicy
 
@@ -76,5 +76,6 @@ def test_rollouts_store_the_applied_action_not_the_command():
     T = 3
     k = np.tile([0.1, 0.0, -0.01, 0.5], (T, 1))
     policy = LinearGaussianPolicy.from_cov(np.zeros((T, 4, ROBOT_DIM)), k, np.tile(np.eye(4) * 1e-12, (T, 1, 1)))
-    _, U = rollout(env, policy, 0, np.zeros((T, 4)))
-    assert np.allclose(U, [[0.03, 0.0, -0.01, 0.03]] * T)
+    _, U, A = rollout(env, policy, 0, np.zeros((T, 4)))
+    assert np.allclose(U, [[0.1, 0.0, -0.01, 0.5]] * T)  # the command
+    assert np.allclose(A, [[0.03, 0.0, -0.01, 0.03]] * T)  # what the simulator applied
