@@ -8,6 +8,10 @@ and controller gains. The simulator adds the physical scene on top
 The appendix's "controller gains" (XYZ 0.001, rotation 0.02) are read here as the
 per-dimension variance of the initial linear-Gaussian policy (GPS's ``init_var``):
 standard deviations of about 3.2 cm per step in translation and 0.14 rad in rotation.
+That translation spread is wider than the simulator's 3 cm step limit (``max_translation``):
+most exploratory actions would be clamped and the dynamics fitted to actions never applied.
+:meth:`TaskSettings.exploration_var` therefore caps each variance at (limit / 2)², so about
+95 % of first-iteration actions stay inside the limits - a named departure from the appendix.
 """
 
 from __future__ import annotations
@@ -53,6 +57,14 @@ class TaskSettings:
     @property
     def action_dim(self) -> int:
         return 4
+
+    def exploration_var(self) -> tuple[float, float, float, float]:
+        """The initial policy variance: ``controller_gains`` capped at (limit / 2)² per dimension
+        (translation: ``max_translation``; rotation or tilt: ``max_rotation``; the stack gripper,
+        a command in [0, 1]: 0.25²)."""
+        fourth = 0.5 if self.action_space is ActionSpace.STACK else self.max_rotation
+        limits = (self.max_translation,) * 3 + (fourth,)
+        return tuple(min(float(g), (lim / 2.0) ** 2) for g, lim in zip(self.controller_gains, limits))  # type: ignore[return-value]
 
 
 _PUSH_GAINS = (0.001, 0.001, 0.001, 0.02)

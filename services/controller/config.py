@@ -182,7 +182,8 @@ class ControllerConfig:
 
     @classmethod
     def for_task(cls, name: str, **overrides: Any) -> ControllerConfig:
-        """Settings for a task of ``common.tasks`` (episode length, rollouts, init variance)."""
+        """Settings for a task of ``common.tasks`` (episode length, rollouts, init variance inside the
+        simulator's action limits: :meth:`~common.tasks.TaskSettings.exploration_var`)."""
         task = get_task(name)
         known = {f.name for f in fields(cls)}
         unknown = set(overrides) - known
@@ -192,7 +193,7 @@ class ControllerConfig:
             task=task.name,
             rollouts=task.rollouts_per_update,
             episode_length=task.episode_length,
-            init_var=tuple(float(g) for g in task.controller_gains),
+            init_var=task.exploration_var(),
         )
         base.update(overrides)
         return cls(**base)

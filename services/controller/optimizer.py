@@ -71,13 +71,15 @@ class TrajectoryOptimizer:
 
     # -- pieces -----------------------------------------------------------------
     def _fit(self, samples: Samples) -> LinearDynamics:
+        """Dynamics fitted on the actions the env applied (after its limits), not the commands."""
         cfg = self.config
         use_prior = cfg.prior.strength > 0
+        U = samples.U if samples.applied is None else samples.applied
         if use_prior:
-            self.prior.update(samples.X, samples.U)
+            self.prior.update(samples.X, U)
         return fit_dynamics(
             samples.X,
-            samples.U,
+            U,
             self.prior if use_prior else None,
             cfg.dynamics_regularization,
             cfg.initial_state_var,

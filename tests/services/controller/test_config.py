@@ -12,7 +12,10 @@ def test_for_task_reads_the_task_settings(name):
     assert cfg.task == name
     assert cfg.rollouts == task.rollouts_per_update
     assert cfg.episode_length == task.episode_length
-    assert cfg.init_var == tuple(task.controller_gains)
+    assert cfg.init_var == task.exploration_var()
+    assert np.all(np.asarray(cfg.init_var) <= np.asarray(task.controller_gains))
+    std = np.sqrt(cfg.init_var)
+    assert np.all(2 * std[:3] <= task.max_translation + 1e-12)  # ~95 % of first actions inside the clamp
     assert np.all(cfg.policy_init_var() > 0)
     assert cfg.kl_bounds().shape == (task.episode_length,)
 
@@ -83,3 +86,15 @@ def test_step_mult_schedules_are_gps_pilqr_over_the_horizon():
     lo, hi = ControllerConfig(episode_length=5, min_step_mult_final=None, max_step_mult_final=None).step_mult_bounds()
     np.testing.assert_allclose(lo, 0.01)
     np.testing.assert_allclose(hi, 10.0)
+
+
+def test_exploration_starts_inside_the_simulators_action_limits():
+    """The appendix's XYZ variance 0.001 (3.2 cm std) exceeds the 3 cm clamp: capped at (3 cm / 2)²."""
+    push = TASKS["push-straight"]
+    assert push.controller_gains[0] == 0.001 and np.sqrt(push.controller_gains[0]) > push.max_translation
+    assert push.exploration_var()[:3] == pytest.approx(((push.max_translation / 2) ** 2,) * 3)
+    assert push.exploration_var()[3] == pytest.approx(min(0.02, (push.max_rotation / 2) ** 2))
+    rng = np.random.default_rng(0)
+    draws = rng.standard_normal((20000, 3)) * np.sqrt(push.exploration_var()[:3])
+    assert np.mean(np.abs(draws) > push.max_translation) < 0.06
+    assert TASKS["stack"].exploration_var()[3] == 0.0  # the stack gripper is not explored

@@ -97,3 +97,23 @@ def test_fit_rejects_bad_input(system):
         fit_dynamics(X, U, None)
     with pytest.raises(ValueError, match="must be"):
         fit_dynamics(X[0], U[0], None)
+
+
+def test_optimizer_fits_dynamics_on_the_applied_actions(system):
+    """The env applies half of every command (a clamp): the fit must see the applied action, so
+    its B is the system's, not half of it."""
+    from services.controller.config import ControllerConfig, PriorConfig
+    from services.controller.optimizer import TrajectoryOptimizer
+    from services.controller.samples import Samples
+
+    A, B, c, rng = system
+    dX, dU = B.shape
+    X, applied = _rollouts(A, B, c, N=40, T=6, noise=0.001, rng=rng)
+    commanded = 2.0 * applied
+    cfg = ControllerConfig(episode_length=6, rollouts=40, init_var=(1.0,) * dU, prior=PriorConfig(strength=0.0))
+    opt = TrajectoryOptimizer(cfg)
+    dyn = opt._fit(Samples(X, commanded, np.zeros_like(commanded), applied=applied))
+    for t in range(5):
+        np.testing.assert_allclose(dyn.Fm[t, :, dX:], B, atol=0.02)
+    on_command = opt._fit(Samples(X, commanded, np.zeros_like(commanded)))  # no applied: the command
+    np.testing.assert_allclose(on_command.Fm[0, :, dX:], B / 2, atol=0.02)
