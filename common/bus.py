@@ -13,7 +13,14 @@
 * A malformed payload is counted, logged once in a while, and dropped; the subscription
   goes on.
 * RPC over queryables: :meth:`Bus.serve` and :meth:`Bus.call`, with timeouts and error
-  replies that carry the remote exception's type and text.
+  replies that carry the remote exception's type and text. Every call carries a request id
+  (the query's attachment); a procedure served with ``once=True`` (step, reset: anything that
+  changes state) runs at most once per id and answers a repeat with its first reply.
+* Nothing that observes may hold up the control loop: publishers drop on congestion unless
+  asked to block (``block=True``: replay, benchmarks). Low-rate streams that must not be missed
+  are published with ``history=N`` (a ``zenoh.ext`` AdvancedPublisher keeping the last N
+  samples); ``reliable`` subscriptions are AdvancedSubscribers that fetch that history when
+  they join late and ask for samples they detect as missed.
 """
 
 from __future__ import annotations
@@ -26,11 +33,14 @@ import os
 import sys
 import threading
 import time
+import uuid
+from datetime import timedelta
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic
 
 import zenoh
+import zenoh.ext as zext
 
 from common import keys
 from common.messages import DecodeError, M, Message, RpcError, decode, encode
@@ -62,6 +72,8 @@ def _tune_malloc() -> None:
 _tune_malloc()
 
 DEFAULT_PORT = 7447
+RECOVERY_PERIOD_S = 1.0  # how often a reliable subscription asks AdvancedPublishers for samples it missed
+ONCE_MEMORY = 256  # replies a once-only procedure keeps to answer repeated requests
 MODES = ("peer", "client")
 
 
@@ -70,7 +82,47 @@ class BusError(RuntimeError):
 
 
 class RpcTimeout(BusError):
-    """No service answered a call in time."""
+    """No reply in time: either no service answers the key (``absent``) or it is up but did not
+    reply within the timeout (slow, stopped or cut off). ``service`` names it."""
+
+    def __init__(self, key: str, service: str, timeout: float, absent: bool, detail: str = ""):
+        self.key, self.service, self.timeout, self.absent = key, service, timeout, absent
+        if absent:
+            text = f"{service}: no service answers {key} within {timeout:g} s: is that service running? (`veg list`)"
+        else:
+            text = f"{service}: no reply from {key} within {timeout:g} s: the service is up but slow or stopped{detail}"
+        super().__init__(text)
+
+
+def service_of(key: str) -> str:
+    """``sim@robot`` for ``veg/robot/@rpc/sim/step``; the key itself when it is not an RPC key."""
+    parts = key.split("/")
+    if len(parts) == 5 and parts[0] == keys.ROOT and parts[2] == keys.RPC:
+        return f"{parts[3]}@{parts[1]}"
+    return key
+
+
+class _LogThrottle:
+    """One log line per kind of event, then at most one every ``every`` seconds with a count of the
+    ones not logged: a stream of the same failure must not flood the log."""
+
+    def __init__(self, logger: logging.Logger, every: float = 5.0):
+        self._log, self._every = logger, every
+        self._last: dict[str, tuple[float, int]] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, kind: str, level: int, msg: str, *args: Any, exc_info: bool = False) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            last, hidden = self._last.get(kind, (None, 0))
+            if last is not None and now - last < self._every:
+                self._last[kind] = (last, hidden + 1)
+                return False
+            self._last[kind] = (now, 0)
+        if hidden:
+            msg += f" ({hidden} more like it in the last {now - last:.0f} s)"
+        self._log.log(level, msg, *args, exc_info=exc_info and last is None)
+        return True
 
 
 class RemoteError(BusError):
@@ -235,6 +287,7 @@ class SubscriptionStats:
     overwritten: int = 0  # latest mode: older samples replaced before they were handled
     dropped: int = 0  # reliable mode: queue full
     handler_errors: int = 0
+    missed: int = 0  # samples Zenoh saw missing from an AdvancedPublisher and could not recover
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -289,10 +342,14 @@ class _Worker:
 
 
 class Publisher(Generic[M]):
-    """Publishes messages of one type on one key; numbers them with ``header.seq``."""
+    """Publishes messages of one type on one key; numbers them with ``header.seq``.
 
-    def __init__(self, zpub: zenoh.Publisher, key: str, cls: type[M] | None):
+    ``zpub`` is a plain or an advanced (``zenoh.ext``) publisher; ``matcher`` a plain publisher
+    on the same key that only answers :attr:`matched` (AdvancedPublisher has no matching status)."""
+
+    def __init__(self, zpub: Any, key: str, cls: type[M] | None, matcher: zenoh.Publisher | None = None):
         self._pub, self.key, self.cls = zpub, key, cls
+        self._matcher = matcher or zpub
         self._encoding = zenoh.Encoding(cls.encoding()) if cls else None
         self.seq = 0
 
@@ -311,7 +368,7 @@ class Publisher(Generic[M]):
     @property
     def matched(self) -> bool:
         """Whether any subscriber matches. (``matching_status`` itself is always truthy.)"""
-        return bool(self._pub.matching_status.matching)
+        return bool(self._matcher.matching_status.matching)
 
     def wait_matched(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -323,6 +380,8 @@ class Publisher(Generic[M]):
 
     def close(self) -> None:
         self._pub.undeclare()
+        if self._matcher is not self._pub:
+            self._matcher.undeclare()
 
 
 class Subscription(Generic[M]):
@@ -348,8 +407,20 @@ class Subscription(Generic[M]):
         self._encoding = cls.encoding() if cls is not None else None
         self._handler = handler
         self._last_warning = 0.0
+        self._throttle = _LogThrottle(log)
         self._worker = _Worker(f"sub:{key}", self._deliver, self.capacity, overwrite=mode == "latest")
-        self._sub = session.declare_subscriber(key, self._on_sample)
+        self._misses: Any = None
+        if mode == "latest":
+            self._sub: Any = session.declare_subscriber(key, self._on_sample)
+        else:
+            # Late joiners get what AdvancedPublishers (history=N) still cache; samples seen missing
+            # from them are asked for again; what cannot be recovered is counted in stats.missed.
+            self._sub = zext.declare_advanced_subscriber(
+                session, key, self._on_sample,
+                history=zext.HistoryConfig(detect_late_publishers=True),
+                recovery=zext.RecoveryConfig(periodic_queries=timedelta(seconds=RECOVERY_PERIOD_S), heartbeat=None),
+            )
+            self._misses = self._sub.sample_miss_listener(self._on_miss)
 
     # Runs on a Zenoh thread: only queue, never block.
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -359,6 +430,10 @@ class Subscription(Generic[M]):
             self.stats.overwritten += 1
         elif outcome == "full":
             self.stats.dropped += 1
+
+    def _on_miss(self, miss: Any) -> None:
+        self.stats.missed += miss.nb
+        self._throttle("miss", logging.WARNING, "%s: missed %d sample(s) from a publisher (%d so far)", self.key, miss.nb, self.stats.missed)
 
     def _deliver(self, item: tuple[int, zenoh.Sample]) -> None:
         recv_ns, sample = item
@@ -381,9 +456,14 @@ class Subscription(Generic[M]):
         try:
             self._handler(item)
             self.stats.delivered += 1
-        except Exception:  # noqa: BLE001 - a handler bug must not kill the subscription
+        except Exception as e:  # noqa: BLE001 - a handler bug must not kill the subscription
             self.stats.handler_errors += 1
-            log.exception("handler for %s failed", key)
+            # Bad input (ValueError, LookupError: an action after the episode's end, say) is one
+            # line; anything else shows its traceback the first time. Either way rate-limited.
+            expected = isinstance(e, (ValueError, LookupError))
+            self._throttle(type(e).__name__, logging.WARNING if expected else logging.ERROR,
+                           "handler for %s failed: %s: %s (%d handler errors so far)", key, type(e).__name__, e,
+                           self.stats.handler_errors, exc_info=not expected)
 
     def _warn(self, text: str) -> None:
         now = time.monotonic()
@@ -408,40 +488,68 @@ class Subscription(Generic[M]):
         return s.received - s.overwritten - s.dropped > s.delivered + s.malformed + s.handler_errors
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:  # noqa: BLE001 - already gone with its session
-            pass
+        for obj in (self._misses, self._sub):
+            try:
+                if obj is not None:
+                    obj.undeclare()
+            except Exception:  # noqa: BLE001 - already gone with its session
+                pass
         self._worker.close()
 
 
 class Served:
-    """A procedure served over a queryable; handled on a thread of ours, one call at a time."""
+    """A procedure served over a queryable; handled on a thread of ours, one call at a time.
 
-    def __init__(self, session: zenoh.Session, key: str, req_cls: type[Message], handler: Callable[[Any], Message]):
-        self.key, self.calls, self.errors = key, 0, 0
+    With ``once`` (procedures that change state: step, reset) a request runs at most once: its id
+    (the query's attachment, set by :meth:`Bus.call`) and reply are kept, and a repeat of the
+    id (a query Zenoh or the caller sent again after the link was lost) gets the first reply.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, req_cls: type[Message], handler: Callable[[Any], Message], once: bool = False):
+        self.key, self.calls, self.errors, self.repeats = key, 0, 0, 0
+        self.once = once
         self._req_cls, self._handler = req_cls, handler
+        self._done: collections.OrderedDict[bytes, tuple[bool, bytes, str]] = collections.OrderedDict()
+        self._throttle = _LogThrottle(log)
         self._worker = _Worker(f"rpc:{key}", self._answer)
         self._queryable = session.declare_queryable(key, self._worker.offer)
 
     def _answer(self, query: zenoh.Query) -> None:
+        try:
+            rid = query.attachment.to_bytes() if self.once and query.attachment is not None else None
+            if rid is not None and rid in self._done:
+                self.repeats += 1
+                self._throttle("repeat", logging.INFO, "%s: request %s came again: answered with its first reply, not run again", self.key, rid.decode(errors="replace"))
+                result = self._done[rid]
+            else:
+                result = self._run(query)
+                if rid is not None:
+                    self._done[rid] = result
+                    while len(self._done) > ONCE_MEMORY:
+                        self._done.popitem(last=False)
+            ok, payload, encoding = result
+            try:
+                if ok:
+                    query.reply(self.key, payload, encoding=zenoh.Encoding(encoding))
+                else:
+                    query.reply_err(payload, encoding=zenoh.Encoding(encoding))
+            except Exception as e:  # noqa: BLE001 - the caller is gone (its link was lost): it may ask again
+                self._throttle("reply", logging.WARNING, "%s: could not send the reply: %s", self.key, e)
+        finally:
+            query.drop()
+
+    def _run(self, query: zenoh.Query) -> tuple[bool, bytes, str]:
         self.calls += 1
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             request = decode(payload, self._req_cls, key=self.key)
             reply = self._handler(request)
-            query.reply(self.key, encode(reply), encoding=zenoh.Encoding(reply.encoding()))
+            return True, encode(reply), reply.encoding()
         except Exception as e:  # noqa: BLE001 - every failure goes back to the caller
             self.errors += 1
             if not isinstance(e, (ValueError, LookupError)):  # bad requests are the caller's to report
-                log.exception("procedure %s failed", self.key)
-            err = RpcError(kind=type(e).__name__, text=str(e))
-            try:
-                query.reply_err(encode(err), encoding=zenoh.Encoding(RpcError.encoding()))
-            except Exception:  # noqa: BLE001
-                log.exception("could not send the error reply of %s", self.key)
-        finally:
-            query.drop()
+                self._throttle(type(e).__name__, logging.ERROR, "procedure %s failed: %s: %s", self.key, type(e).__name__, e, exc_info=True)
+            return False, encode(RpcError(kind=type(e).__name__, text=str(e))), RpcError.encoding()
 
     def close(self) -> None:
         try:
@@ -461,6 +569,10 @@ class Bus:
     config: BusConfig = field(default_factory=BusConfig.from_env)
     session: zenoh.Session | None = None
     _owned: list[Any] = field(default_factory=list)
+    _queriers: dict[str, Any] = field(default_factory=dict)
+    _client_id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
+    _calls: int = 0
+    _calls_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __enter__(self) -> "Bus":
         self.open()
@@ -483,16 +595,36 @@ class Bus:
             raise BusError("the bus is not open")
         return self.session
 
-    def publisher(self, key: str, cls: type[M] | None = None, *, reliable: bool = False) -> Publisher[M]:
-        """A publisher on ``key``. ``reliable`` blocks on congestion (commands); otherwise frames may be dropped."""
-        zpub = self._s.declare_publisher(
-            key,
+    def publisher(self, key: str, cls: type[M] | None = None, *, reliable: bool = False, block: bool | None = None, history: int = 0) -> Publisher[M]:
+        """A publisher on ``key``.
+
+        * ``reliable``: Zenoh's reliable channel, not express (otherwise best effort, express).
+        * ``block``: wait when a subscriber's link is congested (a frozen subscriber then holds
+          the publisher up, for up to 5 s); otherwise the sample is dropped for that subscriber
+          only. Default: ``reliable``. Control loops (the sim) pass ``block=False``.
+        * ``history``: keep the last ``history`` samples for late-joining and recovering
+          subscribers (a ``zenoh.ext`` AdvancedPublisher with sample-miss detection), for
+          one-off and low-rate streams (episode events, states, iteration reports).
+        """
+        if history < 0:
+            raise ValueError(f"history {history} must not be negative")
+        block = reliable if block is None else block
+        qos = dict(
             encoding=zenoh.Encoding(cls.encoding()) if cls else None,
-            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT,
             express=not reliable,
         )
-        pub: Publisher[M] = Publisher(zpub, key, cls)
+        if history:
+            zpub: Any = zext.declare_advanced_publisher(
+                self._s, key, **qos,
+                cache=zext.CacheConfig(history, replies_config=zext.RepliesConfig(congestion_control=zenoh.CongestionControl.DROP)),
+                sample_miss_detection=zext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None),
+                publisher_detection=True,
+            )
+            pub: Publisher[M] = Publisher(zpub, key, cls, matcher=self._s.declare_publisher(key))
+        else:
+            pub = Publisher(self._s.declare_publisher(key, **qos), key, cls)
         self._owned.append(pub)
         return pub
 
@@ -510,33 +642,65 @@ class Bus:
         self._owned.append(sub)
         return sub
 
-    def serve(self, key: str, req_cls: type[Message], handler: Callable[[Any], Message]) -> Served:
-        served = Served(self._s, key, req_cls, handler)
+    def serve(self, key: str, req_cls: type[Message], handler: Callable[[Any], Message], *, once: bool = False) -> Served:
+        """Serve a procedure; ``once`` for those that change state (run at most once per request)."""
+        served = Served(self._s, key, req_cls, handler, once=once)
         self._owned.append(served)
         return served
 
     def call(self, key: str, request: Message, reply_cls: type[M], *, timeout: float = 10.0) -> M:
-        """Call the procedure at ``key``; raises :class:`RpcTimeout` or :class:`RemoteError`.
+        """Call the procedure at ``key``; raises :class:`RpcTimeout` (absent or slow service, named)
+        or :class:`RemoteError` (the procedure raised).
 
-        While no service answers (none is up yet, say) the call is retried until ``timeout``.
+        The call first waits (until ``timeout``) for a service to appear, then sends the request
+        once, with a request id. Only if the query ends with no reply at all (the link to the
+        service was lost: it was stopped for longer than Zenoh's lease, say) is the same request
+        id asked again once the service is back; a ``once`` procedure answers that from memory.
         """
         payload, encoding = encode(request), zenoh.Encoding(request.encoding())
-        deadline = time.monotonic() + timeout
+        with self._calls_lock:
+            self._calls += 1
+            rid = f"{self._client_id}-{self._calls}".encode()
+        service, deadline = service_of(key), time.monotonic() + timeout
+        sent = False
         while True:
-            left = deadline - time.monotonic()
-            replies = self._s.get(key, payload=payload, encoding=encoding, timeout=max(left, 0.01), target=zenoh.QueryTarget.BEST_MATCHING)
+            if not self._wait_for_service(key, deadline):
+                lost = " (the link to it was lost during the call)" if sent else ""
+                raise RpcTimeout(key, service, timeout, absent=not sent, detail=lost)
+            left = max(deadline - time.monotonic(), 0.01)
+            replies = self._s.get(key, payload=payload, encoding=encoding, attachment=rid, timeout=left, target=zenoh.QueryTarget.BEST_MATCHING)
+            sent = True
             for reply in replies:
                 if reply.ok is not None:
                     return decode(reply.ok.payload.to_bytes(), reply_cls, key=key)
                 err = reply.err
+                if str(err.encoding) != RpcError.encoding():  # Zenoh's own error: "Timeout"
+                    text = err.payload.to_string()
+                    if text.strip().lower() == "timeout":
+                        raise RpcTimeout(key, service, timeout, absent=False)
+                    raise RemoteError(key, "ZenohError", text)
                 try:
                     e = decode(err.payload.to_bytes(), RpcError, key=key)
                 except DecodeError:
                     raise RemoteError(key, "Error", err.payload.to_string()) from None
                 raise RemoteError(key, e.kind, e.text)
             if time.monotonic() + 0.05 >= deadline:
-                raise RpcTimeout(f"no reply from {key} within {timeout:g} s: is that service running? (`veg list`)")
+                raise RpcTimeout(key, service, timeout, absent=False, detail=" (the query ended with no reply)")
             time.sleep(0.05)
+
+    def _wait_for_service(self, key: str, deadline: float) -> bool:
+        """Whether a queryable for ``key`` is known (waiting for one until ``deadline``)."""
+        querier = self._queriers.get(key)
+        if querier is None:
+            querier = self._queriers[key] = self._s.declare_querier(key, target=zenoh.QueryTarget.BEST_MATCHING)
+            self._owned.append(querier)
+        while True:
+            status = querier.matching_status
+            if bool(getattr(status, "matching", status)):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
     # -- liveliness ------------------------------------------------------------
 
@@ -563,6 +727,7 @@ class Bus:
             except Exception:  # noqa: BLE001 - closing must go on
                 log.debug("closing %r failed", obj, exc_info=True)
         self._owned.clear()
+        self._queriers.clear()
         if self.session is not None:
             self.session.close()
             self.session = None

@@ -6,7 +6,7 @@ import sys
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.messages import Action, Empty, RenderRequest, ResetRequest, StepRequest
+from common.messages import Action, Empty, Episode, RenderRequest, ResetRequest, RGBDFrame, StepRequest
 from common.service import ServiceRuntime, parse_service_args, service_parser
 from services.sim.config import SimConfig
 from services.sim.node import SimNode
@@ -28,14 +28,18 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(key: str, msg) -> None:
             if key not in pubs:
-                pubs[key] = rt.bus.publisher(key, type(msg), reliable=True)  # the sim is the source: it may wait, not drop
+                # Reliable, but never blocking: a frozen subscriber must not hold up a step. Low-rate
+                # streams (episode events, states, ground truth) keep a history for late joiners.
+                history = 0 if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
+                pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=False, history=history)
             pubs[key].publish(msg)
 
         svc = SimService(node, service_config, publish)
         rig = service_config.rig
-        rt.bus.serve(keys.rpc(rig, "sim", "reset"), ResetRequest, svc.reset)
-        rt.bus.serve(keys.rpc(rig, "sim", "step"), StepRequest, svc.step)
-        rt.bus.serve(keys.rpc(rig, "sim", "demo_step"), Empty, svc.demo_step)
+        # State-changing procedures run at most once per request id (a repeat gets the first reply).
+        rt.bus.serve(keys.rpc(rig, "sim", "reset"), ResetRequest, svc.reset, once=True)
+        rt.bus.serve(keys.rpc(rig, "sim", "step"), StepRequest, svc.step, once=True)
+        rt.bus.serve(keys.rpc(rig, "sim", "demo_step"), Empty, svc.demo_step, once=True)
         rt.bus.serve(keys.rpc(rig, "sim", "render"), RenderRequest, svc.render)
         rt.bus.serve(keys.rpc(rig, "sim", "status"), Empty, svc.status)
         actions = rt.bus.subscribe(keys.sim_action(rig), Action, svc.on_action, mode="reliable")
