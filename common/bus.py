@@ -81,6 +81,11 @@ class BusError(RuntimeError):
     """The bus could not do what was asked (bad config, no reply, remote failure)."""
 
 
+class BusOpenError(BusError):
+    """The session could not be opened (no router in client mode, a bad Zenoh config): a setup
+    error, reported in one line with exit status 2 by the ``veg`` commands."""
+
+
 class RpcTimeout(BusError):
     """No reply in time: either no service answers the key (``absent``) or it is up but did not
     reply within the timeout (slow, stopped or cut off). ``service`` names it."""
@@ -586,7 +591,14 @@ class Bus:
             try:
                 self.session = zenoh.open(self.config.zenoh_config())
             except Exception as e:  # noqa: BLE001 - zenoh raises plain exceptions
-                raise BusError(f"could not open a Zenoh session ({self.config}): {e}") from e
+                text = str(e).split("  at ")[0].strip()  # drop the Rust source location
+                c = self.config
+                if c.mode == "client" and "connect" in text.lower():
+                    where = ", ".join(c.connect) or f"tcp/127.0.0.1:{c.port}"
+                    raise BusOpenError(f"no Zenoh router answers at {where} (client mode needs a running zenohd 1.10.x there; "
+                                       f"start one, or leave out --mode client to use peer mode): {text}") from None
+                raise BusOpenError(f"could not open a Zenoh session (mode {c.mode}, connect {list(c.connect)}, "
+                                   f"listen {list(c.listen)}, config {c.config_file}): {text}") from None
         return self
 
     @property

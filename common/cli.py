@@ -14,7 +14,7 @@ import time
 from collections import deque
 
 from common import record
-from common.bus import Bus, RawSample
+from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.service import parse_service_args, service_parser, setup_logging
 
@@ -56,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
         result = getattr(importlib.import_module(module), func)(rest)
     except KeyboardInterrupt:
         return 130
+    except BusOpenError as e:  # no router, bad Zenoh config: a setup error, named, status 2
+        print(f"veg {name}: error: {e}", file=sys.stderr)
+        return 2
     return int(result or 0)
 
 

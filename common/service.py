@@ -31,7 +31,7 @@ from types import FrameType
 from typing import Any
 
 from common import keys
-from common.bus import Bus, BusConfig
+from common.bus import Bus, BusConfig, BusOpenError
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname).1s %(name)s: %(message)s"
 
@@ -95,7 +95,13 @@ class ServiceRuntime:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._on_signal)
-        self.bus.open()
+        try:
+            self.bus.open()
+        except BusOpenError as e:  # no router, bad Zenoh config: one named line, status 2, no traceback
+            for sig, handler in self._previous.items():
+                signal.signal(sig, handler)
+            print(f"veg {self.service}: error: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
         return self
 
     def ready(self) -> None:
