@@ -73,6 +73,7 @@ _tune_malloc()
 
 DEFAULT_PORT = 7447
 RECOVERY_PERIOD_S = 1.0  # how often a reliable subscription asks AdvancedPublishers for samples it missed
+SETTLE_S = 0.1  # how long the set of peers must stay the same before a matched publisher sends
 ONCE_MEMORY = 256  # replies a once-only procedure keeps to answer repeated requests
 MODES = ("peer", "client")
 
@@ -352,8 +353,10 @@ class Publisher(Generic[M]):
     ``zpub`` is a plain or an advanced (``zenoh.ext``) publisher; ``matcher`` a plain publisher
     on the same key that only answers :attr:`matched` (AdvancedPublisher has no matching status)."""
 
-    def __init__(self, zpub: Any, key: str, cls: type[M] | None, matcher: zenoh.Publisher | None = None):
+    def __init__(self, zpub: Any, key: str, cls: type[M] | None, matcher: zenoh.Publisher | None = None,
+                 peers: Callable[[], set[str]] | None = None):
         self._pub, self.key, self.cls = zpub, key, cls
+        self._peers = peers
         self._matcher = matcher or zpub
         self._encoding = zenoh.Encoding(cls.encoding()) if cls else None
         self.seq = 0
@@ -376,11 +379,21 @@ class Publisher(Generic[M]):
         return bool(self._matcher.matching_status.matching)
 
     def wait_matched(self, timeout: float) -> bool:
+        """Wait until a subscriber matches, then until the session's set of peers has been still
+        for :data:`SETTLE_S`: a session just opened finds the other peers one by one (gossip), and
+        a message sent on the first match would miss the subscribers of peers not linked yet."""
         deadline = time.monotonic() + timeout
         while not self.matched:
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.01)
+        if self._peers is not None:
+            seen, still_since = self._peers(), time.monotonic()
+            while time.monotonic() - still_since < SETTLE_S and time.monotonic() < deadline:
+                time.sleep(0.005)
+                now = self._peers()
+                if now != seen:
+                    seen, still_since = now, time.monotonic()
         return True
 
     def close(self) -> None:
@@ -634,11 +647,14 @@ class Bus:
                 sample_miss_detection=zext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None),
                 publisher_detection=True,
             )
-            pub: Publisher[M] = Publisher(zpub, key, cls, matcher=self._s.declare_publisher(key))
+            pub: Publisher[M] = Publisher(zpub, key, cls, matcher=self._s.declare_publisher(key), peers=self._peer_ids)
         else:
-            pub = Publisher(self._s.declare_publisher(key, **qos), key, cls)
+            pub = Publisher(self._s.declare_publisher(key, **qos), key, cls, peers=self._peer_ids)
         self._owned.append(pub)
         return pub
+
+    def _peer_ids(self) -> set[str]:
+        return {str(z) for z in self._s.info.peers_zid()} | {str(z) for z in self._s.info.routers_zid()}
 
     def subscribe(
         self,

@@ -33,9 +33,10 @@ def test_garbage_is_counted_and_dropped_and_the_stream_goes_on(bus, procs):
 
 
 def test_latest_mode_keeps_only_the_newest(bus):
-    seen, release = [], threading.Event()
+    seen, release, started = [], threading.Event(), threading.Event()
 
     def slow(msg):
+        started.set()
         release.wait(5)
         seen.append(msg.t)
 
@@ -43,7 +44,7 @@ def test_latest_mode_keeps_only_the_newest(bus):
     pub = bus.publisher("veg/robot/x/state", m.RobotState)
     pub.wait_matched(5)
     pub.publish(m.RobotState(t=0))
-    wait_for(lambda: sub.stats.received == 1)
+    assert started.wait(10)  # the handler holds message 0 (received alone is not enough: it could still be overwritten)
     for t in range(1, 10):
         pub.publish(m.RobotState(t=t))
     wait_for(lambda: sub.stats.received == 10)
