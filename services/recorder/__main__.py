@@ -63,7 +63,9 @@ def replay_main(argv: list[str] | None = None) -> int:
         rt.ready()
         pubs = {}
         for key in player.keys():
-            pubs[key] = rt.bus.publisher(key, None, reliable=config.fast)
+            # Reliable; blocking only when --fast (no pacing: back-pressure instead of drops); a short
+            # history so that a subscriber joining late still gets the first messages.
+            pubs[key] = rt.bus.publisher(key, None, reliable=True, block=config.fast, history=8)
         if pubs and config.wait_s:
             first = next(iter(pubs.values()))
             if not first.wait_matched(config.wait_s):
