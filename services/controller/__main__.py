@@ -77,7 +77,7 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     cost = StandInEndEffectorCost(EE, reference)
     rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: STAND-IN (end effector along %s m; tests the loop only)",
                 config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), list(config.standin_offset))
-    report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True)
+    report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     recorder: dict = {}
 
     def on_iteration(i: int, _samples, info) -> None:

@@ -104,3 +104,35 @@ def test_bus_config_from_env():
     assert BusConfig.from_env(c.to_env()) == c
     with pytest.raises(ValueError, match="VEG_BUS_PORT"):
         BusConfig.from_env({"VEG_BUS_PORT": "x"})
+
+
+def test_actions_after_the_episode_end_log_one_line_not_a_traceback_each(bus, procs):
+    """The defect: every action received after an episode was over logged a 10-line traceback at
+    ERROR (21 tracebacks for 21 messages). Now: one line per kind of failure, rate-limited."""
+    sim = procs.veg("sim", "--rig", "robot", "--substeps", "24", "--no-publish-frames", "--no-ground-truth")
+    assert wait_for(lambda: any(t.service == "sim" for t in bus.alive("robot")), timeout=60), sim.poll()
+    bus.call(keys.rpc("robot", "sim", "reset"), m.ResetRequest(task="push-straight", seed=0), m.RobotState, timeout=60)
+    while True:
+        s = bus.call(keys.rpc("robot", "sim", "status"), m.Empty(), m.EpisodeStatus, timeout=30)
+        if s.done:
+            break
+        bus.call(keys.rpc("robot", "sim", "step"), m.StepRequest(u=np.zeros(4)), m.RobotState, timeout=30)
+    actions = bus.publisher(keys.sim_action("robot"), m.Action, reliable=True)
+    assert actions.wait_matched(10)
+    for _ in range(21):
+        actions.publish(m.Action(u=np.zeros(4)))
+    time.sleep(1.0)
+    sim.terminate()
+    out = sim.communicate(timeout=30)[0]
+    failures = [line for line in out.splitlines() if "EpisodeOver" in line]
+    assert "Traceback" not in out and 1 <= len(failures) <= 2, out
+
+
+def test_client_mode_without_a_router_is_a_named_error_with_status_2(procs):
+    from tests.conftest import free_port
+
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    for argv in (("list", "--mode", "client", "--connect", nobody), ("sim", "--mode", "client", "--connect", nobody)):
+        r = procs.run_veg(*argv)
+        assert r.returncode == 2, (argv, r.stderr)
+        assert "Traceback" not in r.stderr and f"no Zenoh router answers at {nobody}" in r.stderr, r.stderr
