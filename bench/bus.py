@@ -103,7 +103,7 @@ def run_case(kind: str, n: int, rate: float | None, port: int) -> dict:
     with Bus(BusConfig(port=port)) as bus:
         end = bus.publisher(END, RobotState, reliable=True)
         if kind == "veg":
-            pub = bus.publisher(KEY, RGBDFrame, reliable=reliable)
+            pub = bus.publisher(KEY, RGBDFrame, reliable=reliable, block=reliable)
             pub.wait_matched(20)
         else:
             zpub = bus.session.declare_publisher(
