@@ -414,6 +414,7 @@ class Subscription(Generic[M]):
         *,
         mode: str = "latest",
         capacity: int = 1024,
+        history: bool | None = None,
     ):
         if mode not in ("latest", "reliable"):
             raise ValueError(f"subscription mode {mode!r}: expected latest or reliable")
@@ -428,7 +429,8 @@ class Subscription(Generic[M]):
         self._throttle = _LogThrottle(log)
         self._worker = _Worker(f"sub:{key}", self._deliver, self.capacity, overwrite=mode == "latest")
         self._misses: Any = None
-        if mode == "latest":
+        self.history = mode == "reliable" if history is None else history
+        if not self.history:
             self._sub: Any = session.declare_subscriber(key, self._on_sample)
         else:
             # Late joiners get what AdvancedPublishers (history=N) still cache; samples seen missing
@@ -664,9 +666,14 @@ class Bus:
         *,
         mode: str = "latest",
         capacity: int = 1024,
+        history: bool | None = None,
     ) -> Subscription[M]:
-        """Subscribe to ``key``; ``cls`` None hands :class:`RawSample` s to ``handler`` undecoded."""
-        sub: Subscription[M] = Subscription(self._s, key, cls, handler, mode=mode, capacity=capacity)
+        """Subscribe to ``key``; ``cls`` None hands :class:`RawSample` s to ``handler`` undecoded.
+
+        ``history`` (default: on in ``reliable`` mode) first hands over what publishers with a
+        history still hold (samples from before this subscription), then recovers missed ones;
+        off, only what is published from now on (a recording of a time window, say)."""
+        sub: Subscription[M] = Subscription(self._s, key, cls, handler, mode=mode, capacity=capacity, history=history)
         self._owned.append(sub)
         return sub
 

@@ -89,7 +89,8 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
             node = RecorderNode(RecorderConfig(out=str(out / "final_rollouts.mcap"), rigs=config.rigs),
                                 {"veg.imitate": to_metadata(config)})
             recorder["node"] = node
-            recorder["subs"] = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=4096) for p in node.patterns()]
+            recorder["subs"] = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=4096, history=False)  # from now on only
+                                for p in node.patterns()]
             time.sleep(0.5)  # let the subscriptions reach the workers
 
     t0 = time.monotonic()
