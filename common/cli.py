@@ -171,7 +171,7 @@ def hz_main(argv: list[str]) -> int:
 
     start = time.monotonic()
     with Bus(args.bus_config) as bus:
-        bus.subscribe(args.key, None, on, mode="reliable")
+        bus.subscribe(args.key, None, on, mode="reliable", history=False)  # a burst of cached samples is no rate
         try:
             while not args.duration or time.monotonic() - start < args.duration:
                 time.sleep(1.0)
