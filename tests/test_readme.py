@@ -66,7 +66,9 @@ def test_readme_examples_work_as_written(procs, tmp_path):
         assert all(s in r.stdout for s in ("sim", "camera", "recorder")), r.stdout
         echo, echo_lines = _start(procs, tmp_path, cmds["echo"])
         assert echo.wait(timeout=30) == 0
-        assert sum("veg.RGBDFrame" in x for x in echo_lines) == 5, "".join(echo_lines)
+        # -n 5: five messages, the low-rate streams' history (state, ground truth, episode) first
+        msgs = [x for x in echo_lines if x.startswith("veg/robot/")]
+        assert len(msgs) == 5 and any("veg.RGBDFrame" in x for x in msgs), "".join(echo_lines)
         hz, hz_lines = _start(procs, tmp_path, cmds["hz"])
         assert wait_for(lambda: any(re.search(r"wrist/rgbd: \d+\.\d Hz", x) for x in hz_lines), timeout=15), "".join(hz_lines)
         _stop(hz)
