@@ -25,13 +25,13 @@ import os
 import struct
 import threading
 import time
-import types
-import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import msgpack
 import numpy as np
+
+from common.fields import FieldType, Kind, fields_of
 
 ENCODING_PREFIX = "application/msgpack"
 
@@ -285,8 +285,8 @@ def schema_of_encoding(encoding: str) -> tuple[str, int] | None:
 
 # --------------------------------------------------------------------------- codec
 #
-# Each dataclass gets a plan, built once from its type hints: a list of
-# (name, kind, detail). Encoding and decoding walk the plan, not typing's objects.
+# Each dataclass gets a plan, built once from its fields as common.fields walks them: a list
+# of (name, kind, detail). Encoding and decoding walk the plan, not typing's objects.
 
 _ARRAY, _NESTED, _FLOAT, _EXACT, _LIST, _MAP, _ANY = range(7)
 
@@ -308,37 +308,32 @@ class _Plan:
 _PLANS: dict[type, _Plan] = {}
 
 
-def _entry(name: str, tp: Any, f: dataclasses.Field | None) -> _Entry:
-    spec = f.metadata.get("array") if f is not None else None
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        inner = [a for a in typing.get_args(tp) if a is not type(None)]
-        e = _entry(name, inner[0], f)
-        e.optional = True
-        return e
-    if spec is not None or tp is np.ndarray:
-        return _Entry(name, _ARRAY, spec)
-    if dataclasses.is_dataclass(tp):
-        return _Entry(name, _NESTED, _plan(tp))
-    if tp is float:
-        return _Entry(name, _FLOAT)
-    if tp in (int, bool, str):
-        return _Entry(name, _EXACT, tp)
-    if origin is list:
-        (item,) = typing.get_args(tp) or (Any,)
-        return _Entry(name, _LIST, _entry(name, item, None))
-    if tp is dict or origin is dict:
-        return _Entry(name, _MAP)
-    if tp is Any:
-        return _Entry(name, _ANY)
-    raise TypeError(f"message field {name} has an unsupported type {tp!r}")
+def _entry(name: str, ft: FieldType) -> _Entry:
+    k = ft.kind
+    if k is Kind.ARRAY:
+        e = _Entry(name, _ARRAY, ft.array)
+    elif k is Kind.NESTED:
+        e = _Entry(name, _NESTED, _plan(ft.cls))  # type: ignore[arg-type]
+    elif k is Kind.FLOAT:
+        e = _Entry(name, _FLOAT)
+    elif k in (Kind.INT, Kind.BOOL, Kind.STR):
+        e = _Entry(name, _EXACT, ft.python_type)
+    elif k is Kind.LIST:
+        e = _Entry(name, _LIST, _entry(name, ft.items[0]))
+    elif k is Kind.DICT:
+        e = _Entry(name, _MAP)
+    elif k is Kind.ANY:
+        e = _Entry(name, _ANY)
+    else:  # a tuple: msgpack has no tuples, a decoded one would come back as a list
+        raise TypeError(f"message field {name} has an unsupported type {ft} (use list[...] or an array)")
+    e.optional = ft.optional
+    return e
 
 
 def _plan(cls: type) -> _Plan:
     plan = _PLANS.get(cls)
     if plan is None:
-        hints = typing.get_type_hints(cls)
-        plan = _Plan(cls, [_entry(f.name, hints[f.name], f) for f in dataclasses.fields(cls) if f.init])
+        plan = _Plan(cls, [_entry(f.name, f.type) for f in fields_of(cls)])
         _PLANS[cls] = plan
     return plan
 

@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import typing
 from typing import Any, TypeVar
+
+from common.fields import Kind, fields_of
 
 T = TypeVar("T")
 
@@ -22,37 +23,36 @@ def _flag(name: str) -> str:
 
 
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, skip: tuple[str, ...] = ()) -> None:
-    """One flag per field of ``cls`` (bool fields get ``--x/--no-x``; dict fields take JSON)."""
-    hints = typing.get_type_hints(cls)
+    """One flag per field of ``cls`` (bool fields get ``--x/--no-x``; tuples take several values;
+    dict fields take JSON). A field of a type no flag can carry raises TypeError naming it."""
     group = parser.add_argument_group(cls.__name__)
-    for f in dataclasses.fields(cls):
-        if f.name in skip or not f.init or f.name.startswith("_"):
+    for f in fields_of(cls):
+        if f.name in skip or f.name.startswith("_"):
             continue
-        tp = hints[f.name]
-        origin = typing.get_origin(tp)
-        default = f.default if f.default is not dataclasses.MISSING else (f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
+        ft = f.type
+        default = f.default()
+        default = None if default is dataclasses.MISSING else default
         helptext = f.metadata.get("help", "") + (f" (default: {default})" if default not in (None, "", ()) else "")
         kw: dict[str, Any] = {"dest": f.name, "default": None, "help": helptext}
-        if tp is bool:
+        if ft.kind is Kind.BOOL:
             group.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
             continue
         if f.metadata.get("choices"):
             kw["choices"] = f.metadata["choices"]
-        if tp in (int, float, str):
-            kw["type"] = tp
-        elif origin in (typing.Union, getattr(__import__("types"), "UnionType")):
-            inner = [a for a in typing.get_args(tp) if a is not type(None)]
-            kw["type"] = inner[0] if inner and inner[0] in (int, float, str) else str
-        elif origin is tuple:
-            args = [a for a in typing.get_args(tp) if a is not Ellipsis]
-            kw["type"] = args[0] if args and args[0] in (int, float, str) else str
-            kw["nargs"] = "+" if Ellipsis in typing.get_args(tp) else len(args)
-        elif tp is dict or origin is dict:
+        if ft.kind in _FLAG_TYPES:
+            kw["type"] = _FLAG_TYPES[ft.kind]
+        elif ft.kind is Kind.TUPLE and ft.items and len({i.kind for i in ft.items}) == 1 and ft.items[0].kind in _FLAG_TYPES and not ft.items[0].optional:
+            kw["type"] = _FLAG_TYPES[ft.items[0].kind]
+            kw["nargs"] = "+" if ft.variadic else len(ft.items)
+        elif ft.kind is Kind.DICT:
             kw["type"] = _json_object
             kw["metavar"] = "JSON"
         else:
-            continue
+            raise TypeError(f"{cls.__name__}.{f.name}: no command-line flag for a field of type {ft}")
         group.add_argument(_flag(f.name), **kw)
+
+
+_FLAG_TYPES = {Kind.INT: int, Kind.FLOAT: float, Kind.STR: str}
 
 
 def _json_object(s: str) -> dict:
@@ -67,11 +67,11 @@ def _json_object(s: str) -> dict:
 
 def dataclass_from_args(cls: type[T], args: argparse.Namespace, base: T | None = None, **fixed: Any) -> T:
     """``cls`` from the flags that were given (others keep ``base``'s or the default values)."""
-    names = {f.name for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
-    values = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
-    for n, v in list(values.items()):
-        if isinstance(v, list):
-            values[n] = tuple(v)
+    values = {}
+    for f in fields_of(cls):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            values[f.name] = tuple(v) if f.type.kind is Kind.TUPLE and isinstance(v, list) else v
     values.update(fixed)
     if base is not None:
         return dataclasses.replace(base, **values)  # type: ignore[type-var]

@@ -8,24 +8,22 @@ the Zenoh encoding kept in the channel metadata so that replay republishes it un
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import logging
 import os
 import struct
-import typing
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import msgpack
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from common.fields import FieldType, Kind, fields_of
 from common.messages import REGISTRY, schema_of_encoding
 
 log = logging.getLogger("veg.record")
@@ -51,37 +49,38 @@ def read_stamp_ns(payload: bytes) -> int:
 
 
 def json_schema(cls: type) -> dict[str, Any]:
-    """A JSON Schema of the msgpack map a message class encodes to."""
+    """A JSON Schema of the msgpack map a message class encodes to (field types from common.fields)."""
 
-    def of(tp: Any, f: dataclasses.Field | None) -> dict[str, Any]:
-        if f is not None and "array" in f.metadata or tp is np.ndarray:
-            spec = f.metadata.get("array") if f is not None else None
-            return {
+    def of(ft: FieldType) -> dict[str, Any]:
+        k = ft.kind
+        if k is Kind.ARRAY:
+            spec = ft.array
+            out: dict[str, Any] = {
                 "type": "object",
                 "description": f"ndarray dtype={spec.dtypes if spec else 'any'} shape={spec.shape if spec else 'any'}",
                 "properties": {"dtype": {"type": "string"}, "shape": {"type": "array", "items": {"type": "integer"}}, "data": {"type": "string", "contentEncoding": "binary"}},
             }
-        if dataclasses.is_dataclass(tp):
-            hints = typing.get_type_hints(tp)
-            return {"type": "object", "properties": {x.name: of(hints[x.name], x) for x in dataclasses.fields(tp)}}
-        simple = {int: "integer", float: "number", str: "string", bool: "boolean", dict: "object"}
-        if tp in simple:
-            return {"type": simple[tp]}
-        if typing.get_origin(tp) is list:
-            return {"type": "array", "items": of(typing.get_args(tp)[0], None)}
-        if typing.get_origin(tp) is dict:
-            return {"type": "object"}
-        return {}
+        elif k is Kind.NESTED:
+            out = {"type": "object", "properties": {x.name: of(x.type) for x in fields_of(ft.cls)}}  # type: ignore[arg-type]
+        elif k is Kind.LIST:
+            out = {"type": "array", "items": of(ft.items[0])}
+        elif k is Kind.TUPLE:
+            out = {"type": "array", "items": of(ft.items[0])} if ft.variadic else {"type": "array", "prefixItems": [of(i) for i in ft.items], "minItems": len(ft.items), "maxItems": len(ft.items)}
+        elif k is Kind.ANY:
+            out = {}
+        else:
+            out = {"type": {Kind.BOOL: "boolean", Kind.INT: "integer", Kind.FLOAT: "number", Kind.STR: "string", Kind.DICT: "object"}[k]}
+        return {"anyOf": [out, {"type": "null"}]} if ft.optional else out
 
-    hints = typing.get_type_hints(cls)
-    body = {x.name: of(hints[x.name], x) for x in dataclasses.fields(cls) if x.name != "header"}
+    walked = {x.name: x.type for x in fields_of(cls)}
+    body = {name: of(ft) for name, ft in walked.items() if name != "header"}
     return {
         "title": cls.SCHEMA,
         "type": "object",
         "properties": {
             "schema": {"const": cls.SCHEMA},
             "version": {"const": cls.VERSION},
-            "header": of(hints["header"], None),
+            "header": of(walked["header"]),
             "fields": {"type": "object", "properties": body},
         },
     }

@@ -17,7 +17,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, TypeVar, get_type_hints
+from typing import Any, Mapping, Sequence, TypeVar
+
+from common.fields import FieldType, Kind, fields_of
 
 RENDERERS = ("tiny", "egl")
 RIGS = ("robot", "demo")
@@ -207,17 +209,20 @@ def _from_dict(cls: type[T], d: Mapping[str, Any] | None, prefix: str = "") -> T
     if isinstance(d, cls):
         return d
     if not isinstance(d, Mapping):
-        raise ValueError(f"{prefix or cls.__name__} must be a mapping, got {type(d).__name__}")
-    hints = get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+        raise ValueError(f"{prefix.rstrip('.') or cls.__name__} must be a mapping, got {type(d).__name__}")
+    walked = {f.name: f for f in fields_of(cls)}
     kwargs: dict[str, Any] = {}
     for key, value in d.items():
         path = f"{prefix}{key}"
-        if key not in names:
-            raise ValueError(f"unknown field {path!r}; known fields: {', '.join(sorted(names))}")
-        if dataclasses.is_dataclass(hints[key]) and isinstance(value, Mapping):
-            value = {**dataclasses.asdict(_default(cls, key)), **value}  # partial nested override
-        kwargs[key] = _coerce(hints[key], value, path)
+        f = walked.get(key)
+        if f is None:
+            raise ValueError(f"unknown field {path!r}; known fields: {', '.join(sorted(walked))}")
+        if f.type.kind is Kind.NESTED and isinstance(value, Mapping):
+            base = f.default()
+            if base is dataclasses.MISSING:
+                raise ValueError(f"field {key!r} of {cls.__name__} has no default to override")
+            value = {**dataclasses.asdict(base), **value}  # partial nested override
+        kwargs[key] = _coerce(f.type, value, path)
     try:
         return cls(**kwargs)
     except ValueError as e:
@@ -226,45 +231,39 @@ def _from_dict(cls: type[T], d: Mapping[str, Any] | None, prefix: str = "") -> T
         raise ValueError(f"{prefix or cls.__name__}: {e}") from None
 
 
-def _default(cls: type, name: str) -> Any:
-    f = next(f for f in dataclasses.fields(cls) if f.name == name)
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    if f.default_factory is not dataclasses.MISSING:
-        return f.default_factory()
-    raise ValueError(f"field {name!r} of {cls.__name__} has no default to override")
-
-
-def _coerce(hint: Any, value: Any, path: str) -> Any:
-    """Convert ``value`` to the field type named by ``hint``; ValueError names ``path``."""
-    if dataclasses.is_dataclass(hint):
-        return _from_dict(hint, value, prefix=f"{path}.")
-    text = str(hint)
+def _coerce(ft: FieldType, value: Any, path: str) -> Any:
+    """Convert ``value`` to the field type ``ft`` (walked by common.fields); ValueError names ``path``."""
     if value is None:
-        if "None" in text:
+        if ft.optional:
             return None
         raise ValueError(f"field {path!r} must not be None")
+    k = ft.kind
+    if k is Kind.NESTED:
+        return _from_dict(ft.cls, value, prefix=f"{path}.")  # type: ignore[arg-type]
     try:
-        if "tuple[" in text:
-            if isinstance(value, str) or not isinstance(value, Sequence):
+        if k is Kind.TUPLE:
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
                 raise TypeError
-            return tuple(float(v) for v in value)
-        if hint is bool:
+            if not ft.variadic and len(value) != len(ft.items):
+                raise TypeError
+            items = ft.items * len(value) if ft.variadic else ft.items
+            return tuple(_coerce(i, v, f"{path}[{n}]") for n, (i, v) in enumerate(zip(items, value)))
+        if k is Kind.BOOL:
             if not isinstance(value, bool):
                 raise TypeError
             return value
-        if hint is int:
+        if k is Kind.INT:
             if isinstance(value, bool) or float(value) != int(value):
                 raise TypeError
             return int(value)
-        if hint is float:
+        if k is Kind.FLOAT:
             if isinstance(value, bool):
                 raise TypeError
             return float(value)
-        if hint is str:
+        if k is Kind.STR:
             if not isinstance(value, str):
                 raise TypeError
             return value
     except (TypeError, ValueError):
-        raise ValueError(f"field {path!r} has a malformed value {value!r} (expected {text})") from None
-    return value
+        raise ValueError(f"field {path!r} has a malformed value {value!r} (expected {ft})") from None
+    raise ValueError(f"field {path!r} of type {ft} cannot be set by an override")
