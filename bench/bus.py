@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.bus import Bus, BusConfig  # noqa: E402
+from common.service import tune_malloc  # noqa: E402
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame, RobotState  # noqa: E402
 
 W, H = 640, 480
@@ -146,6 +147,7 @@ def main() -> None:
     parser.add_argument("--kind", default="veg", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    tune_malloc()  # as a service process does at start-up
     if args.role == "sub":
         run_subscriber(args.kind, args.port)
         return

@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from common import keys, record  # noqa: E402
 from common.bus import Bus, BusConfig  # noqa: E402
+from common.service import tune_malloc  # noqa: E402
 from common.messages import CameraCalibration, GroundTruth, Header, RawImage, RGBDFrame, RobotState, encode  # noqa: E402
 
 W, H = 640, 480
@@ -118,6 +119,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="done within 30 s")
     parser.add_argument("--seconds", type=float, default=None, help="length of the live run")
     args = parser.parse_args()
+    tune_malloc()  # as a service process does at start-up
     seconds = args.seconds or (5.0 if args.quick else 30.0)
     if seconds <= 0:
         parser.error("--seconds must be positive")

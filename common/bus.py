@@ -20,10 +20,8 @@ from __future__ import annotations
 
 import argparse
 import collections
-import ctypes
 import logging
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -37,29 +35,6 @@ from common.messages import DecodeError, M, Message, RpcError, decode, encode
 
 log = logging.getLogger("veg.bus")
 
-
-def _tune_malloc() -> None:
-    """Fix glibc's malloc thresholds for a process that moves megabyte frames.
-
-    glibc raises its mmap threshold as large blocks are freed, so whether a 1.5 MB frame
-    comes from the heap or from fresh pages (and their page faults) depends on what the
-    process allocated before. Measured here between two processes, the same veg publisher
-    ran at 2,200 frames/s or at 900 frames/s depending only on what ran earlier in the
-    process. Fixed thresholds keep frames on the heap: 32 MiB for mmap, 128 MiB kept before
-    trimming. ``VEG_MALLOC_TUNING=0`` leaves malloc alone.
-    """
-    if os.environ.get("VEG_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_mmap_threshold = -1, -3
-        libc.mallopt(m_mmap_threshold, 32 << 20)
-        libc.mallopt(m_trim_threshold, 128 << 20)
-    except (OSError, AttributeError):  # not glibc (musl, say): nothing to tune
-        pass
-
-
-_tune_malloc()
 
 DEFAULT_PORT = 7447
 MODES = ("peer", "client")

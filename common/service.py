@@ -1,4 +1,4 @@
-"""What every service process shares: flags, logging, the bus, a liveliness token, clean shutdown.
+"""What every service process shares: flags, logging, malloc tuning, the bus, a liveliness token, clean shutdown.
 
 A service's ``__main__.py`` stays thin::
 
@@ -20,6 +20,7 @@ every subscription, queryable, token and the session, so nothing is left hanging
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import os
 import signal
@@ -34,6 +35,31 @@ from common import keys
 from common.bus import Bus, BusConfig
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname).1s %(name)s: %(message)s"
+
+
+def tune_malloc() -> bool:
+    """Fix glibc's malloc thresholds for a process that moves megabyte frames; True if tuned.
+
+    glibc raises its mmap threshold as large blocks are freed, so whether a 1.5 MB frame
+    comes from the heap or from fresh pages (and their page faults) depends on what the
+    process allocated before. Measured here between two processes, the same veg publisher
+    ran at 2,200 frames/s or at 900 frames/s depending only on what ran earlier in the
+    process. Fixed thresholds keep frames on the heap: 32 MiB for mmap, 128 MiB kept before
+    trimming. ``VEG_MALLOC_TUNING=0`` leaves malloc alone.
+
+    Process-wide, so called by the service runtime at start-up (and by the benchmarks'
+    processes), never at import.
+    """
+    if os.environ.get("VEG_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        libc.mallopt(m_mmap_threshold, 32 << 20)
+        libc.mallopt(m_trim_threshold, 128 << 20)
+    except (OSError, AttributeError):  # not glibc (musl, say): nothing to tune
+        return False
+    return True
 
 
 def setup_logging(level: str | None = None) -> None:
@@ -78,6 +104,7 @@ class ServiceRuntime:
     """The running process of one service."""
 
     def __init__(self, service: str, rig: str, bus_config: BusConfig, instance: str | None = None):
+        tune_malloc()  # before the bus moves its first frame
         self.service, self.rig = service, rig
         self.instance = instance or default_instance()
         self.bus = Bus(bus_config)

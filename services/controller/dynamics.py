@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 
 @dataclass
@@ -80,7 +79,7 @@ class GMMPrior:
         self.max_em_iterations = max_em_iterations
         self.X: np.ndarray | None = None
         self.U: np.ndarray | None = None
-        self.gmm: GaussianMixture | None = None
+        self.gmm: Any = None  # sklearn's GaussianMixture once fitted
         self.n_points = 0
 
     def update(self, X: np.ndarray, U: np.ndarray) -> None:
@@ -92,6 +91,9 @@ class GMMPrior:
         pts = transitions(self.X, self.U).reshape(-1, 2 * X.shape[2] + U.shape[2])
         n_comp = int(max(2, min(self.max_clusters, len(pts) // self.min_samples_per_cluster)))
         n_comp = min(n_comp, len(pts))
+        from sklearn.exceptions import ConvergenceWarning  # lazily: sklearn costs ~0.5 s to import
+        from sklearn.mixture import GaussianMixture
+
         if self.gmm is None or self.gmm.n_components != n_comp:
             self.gmm = GaussianMixture(
                 n_components=n_comp,

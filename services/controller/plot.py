@@ -1,14 +1,25 @@
-"""Cost curve of an imitation run as a PNG."""
+"""Cost curve and end-effector paths of an imitation run as PNGs.
+
+Figures are drawn on matplotlib's object-oriented ``Figure`` (Agg canvas), imported when a
+plot is made: importing this module neither imports matplotlib nor sets its backend.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+
+def _figure(size: tuple[float, float]) -> tuple["Figure", object]:
+    from matplotlib.figure import Figure  # lazily: matplotlib costs ~0.3 s to import
+
+    fig = Figure(figsize=size)
+    return fig, fig.subplots()
 
 
 def plot_cost_curve(
@@ -16,7 +27,7 @@ def plot_cost_curve(
 ) -> Path:
     """Mean rollout cost per iteration; several curves when given a dict of label -> costs."""
     curves = costs if isinstance(costs, dict) else {"cost": costs}
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _figure((6, 4))
     try:
         for label, c in curves.items():
             c = np.asarray(c, float)
@@ -29,13 +40,13 @@ def plot_cost_curve(
             ax.legend()
         return _save(fig, path)
     finally:
-        plt.close(fig)
+        fig.clear()
 
 
 def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title: str = "end-effector paths") -> Path:
     """Top view (x, y) of rollouts' end-effector paths (N, T, 3) against a reference (T, 3)."""
     paths, reference = np.asarray(paths, float), np.asarray(reference, float)
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = _figure((5, 5))
     try:
         for i, p in enumerate(paths):
             ax.plot(p[:, 0], p[:, 1], color="tab:blue", alpha=0.5, lw=1, label="rollouts" if i == 0 else None)
@@ -49,10 +60,10 @@ def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title
         ax.legend()
         return _save(fig, path)
     finally:
-        plt.close(fig)
+        fig.clear()
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
+def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, bbox_inches="tight")

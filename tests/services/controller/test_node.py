@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from services.controller import ControllerConfig, RolloutEnv, imitate, plot_cost_curve
+from services.controller.config import ControllerConfig
+from services.controller.node import RolloutEnv, imitate
+from services.controller.plot import plot_cost_curve
 from services.controller.node import ControllerNode, collect_rollouts, initial_policy, run_iteration
 from services.controller.policy import LinearGaussianPolicy
 from services.controller.toy import PaddedEnv, PointMassEnv, reach_cost

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from services.controller import ControllerConfig, imitate
+from services.controller.config import ControllerConfig
+from services.controller.node import imitate
 from services.controller.node import ControllerNode
 from services.controller.toy import PointMassEnv, reach_cost
 

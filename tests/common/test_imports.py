@@ -1,0 +1,107 @@
+"""No side effects at import: importing a common module (or a light service module) changes no
+process-wide state and pulls in nothing heavy; the service runtime tunes malloc at start-up."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common import service
+from common.bus import BusConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+COMMON = sorted(f"common.{p.stem}" for p in (ROOT / "common").glob("*.py") if p.stem != "__init__")
+LIGHT = ["services.controller.config", "services.sim.config", "services.camera.config", "services.recorder.config",
+         "services.recorder.node", "services.controller.plot", "services.controller.dynamics"]
+HEAVY = ["matplotlib", "sklearn", "torch", "pybullet", "cv2"]
+
+# Runs in a fresh interpreter: spies on ctypes (the only way to reach mallopt from Python), then
+# imports the modules and reports every process-wide change it can see.
+PROBE = r"""
+import ctypes, json, logging, os, signal, sys, warnings
+opened = []
+class SpyCDLL(ctypes.CDLL):
+    def __init__(self, name, *a, **kw):
+        opened.append(str(name))
+        super().__init__(name, *a, **kw)
+    def __getattr__(self, name):
+        opened.append(name)
+        return super().__getattr__(name)
+ctypes.CDLL = SpyCDLL
+import numpy  # numpy adds its own warning filters when imported: not ours to judge
+before = dict(
+    signals={s.name: repr(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD)},
+    root=(logging.root.level, len(logging.root.handlers)), env=dict(os.environ), filters=len(warnings.filters),
+    switch=sys.getswitchinterval(), recursion=sys.getrecursionlimit(),
+)
+import importlib
+for name in sys.argv[1:]:
+    importlib.import_module(name)
+after = dict(
+    signals={s.name: repr(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD)},
+    root=(logging.root.level, len(logging.root.handlers)), env=dict(os.environ), filters=len(warnings.filters),
+    switch=sys.getswitchinterval(), recursion=sys.getrecursionlimit(),
+)
+changed = sorted(k for k in before if before[k] != after[k])
+print(json.dumps({"ctypes": opened, "changed": changed, "modules": sorted(m.split(".")[0] for m in sys.modules)}))
+"""
+
+
+def probe(*modules: str, env: dict | None = None) -> dict:
+    out = subprocess.run([sys.executable, "-c", PROBE, *modules], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_importing_every_common_module_changes_no_process_state():
+    assert "common.bus" in COMMON and "common.codec" in COMMON and "common.fields" in COMMON
+    got = probe(*COMMON, *LIGHT)
+    assert got["ctypes"] == [], "an import loaded a C library by ctypes (malloc tuning belongs to the service runtime)"
+    assert got["changed"] == []
+    assert not set(HEAVY) & set(got["modules"]), f"heavy modules imported: {set(HEAVY) & set(got['modules'])}"
+
+
+def test_the_probe_sees_malloc_tuning_at_import():
+    # The mutation: a module that tunes malloc when imported (as common/bus.py did) is caught.
+    got = probe("common.service", "tests.helpers.tunes_at_import")
+    assert "mallopt" in got["ctypes"]
+
+
+def test_package_inits_are_empty():
+    for init in sorted((ROOT / "services").glob("*/__init__.py")) + [ROOT / "common" / "__init__.py", ROOT / "services" / "__init__.py"]:
+        assert init.read_text().strip() == "", f"{init.relative_to(ROOT)} is not empty"
+
+
+def test_controller_settings_import_fast():
+    # -X importtime's cumulative figure for the module itself, best of three (the machine is shared).
+    best = 1e9
+    for _ in range(3):
+        out = subprocess.run([sys.executable, "-X", "importtime", "-c", "import services.controller.config"], capture_output=True,
+                             text=True, cwd=ROOT, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert out.returncode == 0, out.stderr
+        line = [x for x in out.stderr.splitlines() if re.search(r"\|\s*services\.controller\.config$", x)][-1]
+        best = min(best, int(line.split("|")[1]) / 1e6)
+    assert best < 0.5, f"import services.controller.config took {best:.2f} s (target well under 0.3 s; it was 1.2 s)"
+
+
+class FakeLibc:
+    def __init__(self, calls: list):
+        self.calls = calls
+
+    def mallopt(self, param: int, value: int) -> int:
+        self.calls.append((param, value))
+        return 1
+
+
+@pytest.mark.parametrize("setting,tuned", [("1", True), ("0", False)])
+def test_the_service_runtime_tunes_malloc_at_start_up(monkeypatch, setting, tuned):
+    calls: list = []
+    monkeypatch.setattr(service.ctypes, "CDLL", lambda name: FakeLibc(calls))
+    monkeypatch.setenv("VEG_MALLOC_TUNING", setting)
+    service.ServiceRuntime("x", "robot", BusConfig(port=7999))
+    assert calls == ([(-3, 32 << 20), (-1, 128 << 20)] if tuned else [])
