@@ -7,9 +7,8 @@ message is one msgpack map::
     {"schema": "veg.RGBDFrame", "version": 1, "header": {...}, "fields": {...}}
 
 numpy arrays travel as ``{"dtype": "<u2", "shape": [480, 640], "data": <bin>}``: never as
-nested lists. Large arrays are spliced into the payload after packing (one copy), and
-large payloads are read by a small zero-copy reader, so decoded arrays are read-only
-views on the received bytes.
+nested lists. msgspec writes and reads the msgpack: arrays are copied once, straight into
+the payload, and decoded arrays are read-only views on the received bytes (no copy).
 
 Decoding is strict: a malformed payload, another schema, an unknown version or a field
 of the wrong type, dtype or shape raises :class:`DecodeError`, whose message names the
@@ -19,16 +18,13 @@ key, the schema and the field. Which field types a message may have is decided b
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import os
-import struct
-import threading
+import re
 import time
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, Callable, ClassVar, TypeVar
 
-import msgpack
+import msgspec
 import numpy as np
 
 from common.fields import FieldType, Kind, fields_of
@@ -80,24 +76,6 @@ def array(dtype: str | tuple[str, ...] | None = None, shape: tuple[int | None, .
     return field(metadata={"array": ArraySpec(dtypes, shape)}, **kw)
 
 
-# Array data of at least this many bytes is not copied into msgpack's buffer: it is packed as a
-# placeholder and spliced in afterwards, in a bin32 header, exactly as msgpack would write it.
-_SPLICE_MIN = 1 << 16
-_PLACEHOLDER = b"\x00veg-splice:" + os.urandom(8)
-_splice = threading.local()
-
-
-def _pack_array(a: np.ndarray) -> dict:
-    a = np.ascontiguousarray(a)
-    if a.dtype.byteorder == ">":
-        a = a.astype(a.dtype.newbyteorder("<"))
-    data: Any = memoryview(a).cast("B") if a.size else b""
-    if a.nbytes >= _SPLICE_MIN and getattr(_splice, "parts", None) is not None:
-        _splice.parts.append(data)
-        data = _PLACEHOLDER + len(_splice.parts).to_bytes(4, "big")
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": data}
-
-
 _DTYPES: dict[str, np.dtype] = {}
 
 
@@ -113,116 +91,6 @@ def _dtype(name: Any) -> np.dtype:
         if len(_DTYPES) < 64:
             _DTYPES[name] = dt
     return dt
-
-
-def _unpack_array(obj: Any) -> np.ndarray:
-    if not isinstance(obj, dict) or len(obj) != 3 or "data" not in obj or "shape" not in obj or "dtype" not in obj:
-        raise ValueError("expected an array map {dtype, shape, data}")
-    dtype = _dtype(obj["dtype"])
-    shape = obj["shape"]
-    if type(shape) is not list or not all(type(n) is int and n >= 0 for n in shape):
-        raise ValueError(f"bad array shape {shape!r}")
-    data = obj["data"]
-    if type(data) is not bytes and type(data) is not memoryview:
-        raise ValueError("array data is not binary")
-    if len(data) != math.prod(shape) * dtype.itemsize:
-        raise ValueError(f"array data has {len(data)} bytes, shape {tuple(shape)} of {dtype} needs {math.prod(shape) * dtype.itemsize}")
-    return np.frombuffer(data, dtype=dtype).reshape(shape)
-
-
-# --------------------------------------------------------------------------- zero-copy reading
-#
-# msgpack-python copies every ``bin`` into a new bytes object. For large payloads (camera
-# frames) a small reader below walks the msgpack map itself and returns each large ``bin``
-# as a memoryview into the payload, so that numpy wraps the received bytes without a copy.
-# Small payloads go through msgpack's C unpacker, which is faster for them.
-
-ZERO_COPY_MIN = 256 * 1024  # payloads from this size are read without copying their bins
-_BIG_BIN = 4096
-_U8, _U16, _U32, _U64 = (struct.Struct(f">{c}").unpack_from for c in "BHIQ")
-_I8, _I16, _I32, _I64 = (struct.Struct(f">{c}").unpack_from for c in "bhiq")
-_F32, _F64 = struct.Struct(">f").unpack_from, struct.Struct(">d").unpack_from
-
-
-def _read(buf: memoryview, i: int) -> tuple[Any, int]:
-    b = buf[i]
-    i += 1
-    if b <= 0x7F:
-        return b, i
-    if b >= 0xE0:
-        return b - 0x100, i
-    if 0x80 <= b <= 0x8F:
-        return _read_map(buf, i, b & 0x0F)
-    if 0x90 <= b <= 0x9F:
-        return _read_list(buf, i, b & 0x0F)
-    if 0xA0 <= b <= 0xBF:
-        n = b & 0x1F
-        return str(buf[i:i + n], "utf-8"), i + n
-    if b == 0xC0:
-        return None, i
-    if b == 0xC2:
-        return False, i
-    if b == 0xC3:
-        return True, i
-    if b in (0xC4, 0xC5, 0xC6, 0xD9, 0xDA, 0xDB):
-        width = {0xC4: 1, 0xC5: 2, 0xC6: 4, 0xD9: 1, 0xDA: 2, 0xDB: 4}[b]
-        n = (_U8, _U16, _U32)[width >> 1](buf, i)[0]
-        i += width
-        if i + n > len(buf):
-            raise ValueError("truncated payload")
-        chunk = buf[i:i + n]
-        if b >= 0xD9:
-            return str(chunk, "utf-8"), i + n
-        return (chunk if n >= _BIG_BIN else bytes(chunk)), i + n
-    if b == 0xCA:
-        return _F32(buf, i)[0], i + 4
-    if b == 0xCB:
-        return _F64(buf, i)[0], i + 8
-    if 0xCC <= b <= 0xCF:
-        w = 1 << (b - 0xCC)
-        return (_U8, _U16, _U32, _U64)[b - 0xCC](buf, i)[0], i + w
-    if 0xD0 <= b <= 0xD3:
-        w = 1 << (b - 0xD0)
-        return (_I8, _I16, _I32, _I64)[b - 0xD0](buf, i)[0], i + w
-    if b in (0xDC, 0xDD):
-        n, i = (_U16(buf, i)[0], i + 2) if b == 0xDC else (_U32(buf, i)[0], i + 4)
-        return _read_list(buf, i, n)
-    if b in (0xDE, 0xDF):
-        n, i = (_U16(buf, i)[0], i + 2) if b == 0xDE else (_U32(buf, i)[0], i + 4)
-        return _read_map(buf, i, n)
-    raise ValueError(f"unsupported msgpack type byte 0x{b:02x}")
-
-
-def _read_map(buf: memoryview, i: int, n: int) -> tuple[dict, int]:
-    out = {}
-    for _ in range(n):
-        k, i = _read(buf, i)
-        if not isinstance(k, str):
-            raise ValueError("map key is not a string")
-        out[k], i = _read(buf, i)
-    return out, i
-
-
-def _read_list(buf: memoryview, i: int, n: int) -> tuple[list, int]:
-    out = []
-    for _ in range(n):
-        v, i = _read(buf, i)
-        out.append(v)
-    return out, i
-
-
-def unpack(payload: bytes | memoryview) -> Any:
-    """msgpack-decode ``payload``; large bins come back as read-only memoryviews into it."""
-    if len(payload) < ZERO_COPY_MIN:
-        return msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    buf = memoryview(payload).toreadonly()
-    try:
-        obj, end = _read(buf, 0)
-    except (IndexError, struct.error, UnicodeDecodeError) as e:
-        raise ValueError(f"truncated or invalid payload: {e}") from None
-    if end != len(buf):
-        raise ValueError(f"{len(buf) - end} bytes of extra data after the message")
-    return obj
 
 
 # --------------------------------------------------------------------------- messages
@@ -285,119 +153,45 @@ def schema_of_encoding(encoding: str) -> tuple[str, int] | None:
 
 # --------------------------------------------------------------------------- codec
 #
-# Each dataclass gets a plan, built once from its fields as common.fields walks them: a list
-# of (name, kind, detail). Encoding and decoding walk the plan, not typing's objects.
-
-_ARRAY, _NESTED, _FLOAT, _EXACT, _LIST, _MAP, _ANY = range(7)
-
-
-@dataclass
-class _Entry:
-    name: str
-    kind: int
-    detail: Any = None  # ArraySpec | _Plan | exact type | item _Entry
-    optional: bool = False
+# msgspec does the msgpack work: encoding dataclasses natively (arrays through a hook), and
+# decoding into typed wire structs generated once per class from common.fields, which check
+# types, missing and unknown fields in C and hand every array's data over as a memoryview on
+# the payload (no copy). A per-class builder then checks each array's dtype and shape and
+# constructs the dataclasses, so their ``__post_init__`` checks run.
 
 
-@dataclass
-class _Plan:
-    cls: type
-    entries: list[_Entry]
+def _array_map(a: np.ndarray) -> dict:
+    a = np.ascontiguousarray(a)
+    if a.dtype.byteorder == ">":
+        a = a.astype(a.dtype.newbyteorder("<"))
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": memoryview(a).cast("B") if a.size else b""}
 
 
-_PLANS: dict[type, _Plan] = {}
+def _enc_hook(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return _array_map(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode a {type(obj).__name__}")
 
 
-def _entry(name: str, ft: FieldType) -> _Entry:
-    k = ft.kind
-    if k is Kind.ARRAY:
-        e = _Entry(name, _ARRAY, ft.array)
-    elif k is Kind.NESTED:
-        e = _Entry(name, _NESTED, _plan(ft.cls))  # type: ignore[arg-type]
-    elif k is Kind.FLOAT:
-        e = _Entry(name, _FLOAT)
-    elif k in (Kind.INT, Kind.BOOL, Kind.STR):
-        e = _Entry(name, _EXACT, ft.python_type)
-    elif k is Kind.LIST:
-        e = _Entry(name, _LIST, _entry(name, ft.items[0]))
-    elif k is Kind.DICT:
-        e = _Entry(name, _MAP)
-    elif k is Kind.ANY:
-        e = _Entry(name, _ANY)
-    else:  # a tuple: msgpack has no tuples, a decoded one would come back as a list
-        raise TypeError(f"message field {name} has an unsupported type {ft} (use list[...] or an array)")
-    e.optional = ft.optional
-    return e
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 
-def _plan(cls: type) -> _Plan:
-    plan = _PLANS.get(cls)
-    if plan is None:
-        plan = _Plan(cls, [_entry(f.name, f.type) for f in fields_of(cls)])
-        _PLANS[cls] = plan
-    return plan
+class _ArrayWire(msgspec.Struct, forbid_unknown_fields=True):
+    dtype: str
+    shape: list[Annotated[int, msgspec.Meta(ge=0)]]
+    data: memoryview  # a view on the payload: numpy wraps it without a copy
 
 
-def _wire(value: Any) -> Any:
-    """A plain value for msgpack: numpy scalars and containers made plain."""
-    if isinstance(value, np.ndarray):
-        return _pack_array(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return _encode_plan(_plan(type(value)), value)
-    if isinstance(value, (list, tuple)):
-        return [_wire(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _wire(v) for k, v in value.items()}
-    return value
+class _Envelope(msgspec.Struct):
+    schema: str
+    version: int
+    header: msgspec.Raw
+    fields: msgspec.Raw
 
 
-def _encode_plan(plan: _Plan, obj: Any, skip: str = "") -> dict:
-    out = {}
-    for e in plan.entries:
-        if e.name == skip:
-            continue
-        v = getattr(obj, e.name)
-        if v is None:
-            out[e.name] = None
-        elif e.kind == _ARRAY:
-            out[e.name] = _pack_array(np.asarray(v))
-        elif e.kind == _NESTED:
-            out[e.name] = _encode_plan(e.detail, v)
-        elif e.kind == _FLOAT:
-            out[e.name] = float(v)
-        elif e.kind == _EXACT:
-            out[e.name] = v.item() if isinstance(v, np.generic) else v
-        else:
-            out[e.name] = _wire(v)
-    return out
-
-
-def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg``.
-
-    Large arrays are copied once, straight into the result (msgpack's own buffer would copy
-    them twice); the bytes are the same as ``msgpack.packb`` of the message map.
-    """
-    plan = _plan(type(msg))
-    _splice.parts = parts = []
-    try:
-        wire = {"schema": msg.SCHEMA, "version": msg.VERSION, "header": _encode_plan(_plan(Header), msg.header), "fields": _encode_plan(plan, msg, skip="header")}
-    finally:
-        _splice.parts = None
-    packed = msgpack.packb(wire, use_bin_type=True)
-    if not parts:
-        return packed
-    marker = b"\xc4" + bytes([len(_PLACEHOLDER) + 4]) + _PLACEHOLDER  # the placeholder as packed: bin8
-    chunks: list[Any] = []
-    start = 0
-    for i, data in enumerate(parts, 1):
-        at = packed.index(marker + i.to_bytes(4, "big"), start)
-        chunks += [packed[start:at], b"\xc6" + data.nbytes.to_bytes(4, "big"), data]
-        start = at + len(marker) + 4
-    chunks.append(packed[start:])
-    return b"".join(chunks)
+_ENVELOPE = msgspec.msgpack.Decoder(_Envelope)
 
 
 class _FieldError(ValueError):
@@ -406,88 +200,164 @@ class _FieldError(ValueError):
         super().__init__(problem)
 
 
-def _value(e: _Entry, value: Any, path: str) -> Any:
-    if value is None:
-        if e.optional:
-            return None
-        raise _FieldError(path, "is nil")
-    k = e.kind
-    if k == _ARRAY:
-        try:
-            a = _unpack_array(value)
-        except ValueError as err:
-            raise _FieldError(path, str(err)) from None
-        problem = e.detail.check(a) if e.detail is not None else None
-        if problem:
-            raise _FieldError(path, problem)
-        return a
-    if k == _NESTED:
-        return _decode_plan(e.detail, value, path + ".")
-    if k == _FLOAT:
-        if type(value) is float or (type(value) is int):
-            return float(value)
-        raise _FieldError(path, f"expected a number, got {type(value).__name__}")
-    if k == _EXACT:
-        if type(value) is not e.detail:
-            raise _FieldError(path, f"expected {e.detail.__name__}, got {type(value).__name__}")
-        return value
-    if k == _LIST:
-        if not isinstance(value, list):
-            raise _FieldError(path, f"expected a list, got {type(value).__name__}")
-        return [_value(e.detail, v, f"{path}[{i}]") for i, v in enumerate(value)]
-    if k == _MAP:
-        if not isinstance(value, dict):
-            raise _FieldError(path, f"expected a map, got {type(value).__name__}")
-        return value
-    return value
+@dataclass
+class _Plan:
+    cls: type
+    wire: Any  # the msgspec struct type of the class's wire map
+    build: Callable[[Any, str, dict | None], Any]  # wire struct, path prefix, preset fields -> instance
+    floats: tuple[str, ...]  # float fields: encoded as floats even when given ints
+    names: tuple[str, ...]
+    decoder: Any = None
 
 
-def _decode_plan(plan: _Plan, obj: Any, path: str, preset: dict[str, Any] | None = None) -> Any:
-    if not isinstance(obj, dict):
-        raise _FieldError(path.rstrip(".") or "fields", f"expected a map, got {type(obj).__name__}")
-    kwargs = dict(preset) if preset else {}
-    n = len(kwargs)
-    for e in plan.entries:
-        if e.name in kwargs:
-            continue
-        try:
-            v = obj[e.name]
-        except KeyError:
-            raise _FieldError(path + e.name, "missing field") from None
-        kwargs[e.name] = _value(e, v, path + e.name)
-    if len(kwargs) - n != len(obj):
-        extra = sorted(set(obj) - set(kwargs))
-        raise _FieldError(path + str(extra[0]), "unknown field")
+_PLANS: dict[tuple[type, str], _Plan] = {}
+
+
+def _wire_type(ft: FieldType, name: str) -> Any:
+    k = ft.kind
+    tp: Any
+    if k is Kind.ARRAY:
+        tp = _ArrayWire
+    elif k is Kind.NESTED:
+        tp = _plan(ft.cls).wire  # type: ignore[arg-type]
+    elif k is Kind.LIST:
+        tp = list[_wire_type(ft.items[0], name)]  # type: ignore[misc]
+    elif k is Kind.DICT:
+        tp = dict
+    elif k is Kind.ANY:
+        tp = Any
+    elif k is Kind.TUPLE:  # msgpack has no tuples, a decoded one would come back as a list
+        raise TypeError(f"message field {name} has an unsupported type {ft} (use list[...] or an array)")
+    else:
+        tp = ft.python_type
+    return (tp | None) if ft.optional else tp
+
+
+def _to_array(w: Any, spec: ArraySpec | None, path: str) -> np.ndarray:
     try:
-        return plan.cls(**kwargs)
-    except (ValueError, TypeError) as err:  # __post_init__ checks of nested parts
-        raise _FieldError(path.rstrip(".") or "fields", str(err)) from None
+        dtype = _dtype(w.dtype)
+    except ValueError as err:
+        raise _FieldError(path, str(err)) from None
+    need = math.prod(w.shape) * dtype.itemsize
+    if len(w.data) != need:
+        raise _FieldError(path, f"array data has {len(w.data)} bytes, shape {tuple(w.shape)} of {dtype} needs {need}")
+    a = np.frombuffer(w.data, dtype=dtype).reshape(w.shape)
+    problem = spec.check(a) if spec is not None else None
+    if problem:
+        raise _FieldError(path, problem)
+    return a
+
+
+def _converter(ft: FieldType) -> Callable[[Any, str], Any] | None:
+    """How a decoded wire value becomes the field's value (None: as it is)."""
+    k = ft.kind
+    if k is Kind.ARRAY:
+        spec = ft.array
+        return lambda w, path: _to_array(w, spec, path)
+    if k is Kind.NESTED:
+        build = _plan(ft.cls).build  # type: ignore[arg-type]
+        return lambda w, path: build(w, path + ".", None)
+    if k is Kind.LIST:
+        item = _converter(ft.items[0])
+        if item is None:
+            return None
+        return lambda v, path: [x if x is None else item(x, f"{path}[{i}]") for i, x in enumerate(v)]
+    return None
+
+
+def _plan(cls: type, skip: str = "") -> _Plan:
+    plan = _PLANS.get((cls, skip))
+    if plan is not None:
+        return plan
+    fields = [f for f in fields_of(cls) if f.name != skip]
+    wire = msgspec.defstruct(f"{cls.__name__}Wire", [(f.name, _wire_type(f.type, f.name)) for f in fields], forbid_unknown_fields=True)
+    parts = [(f.name, _converter(f.type)) for f in fields]
+
+    def build(w: Any, path: str, preset: dict | None) -> Any:
+        kwargs = dict(preset) if preset else {}
+        for name, conv in parts:
+            v = getattr(w, name)
+            kwargs[name] = v if conv is None or v is None else conv(v, path + name)
+        try:
+            return cls(**kwargs)
+        except (ValueError, TypeError) as err:  # __post_init__ checks
+            raise _FieldError(path.rstrip(".") or "fields", str(err)) from None
+
+    floats = tuple(f.name for f in fields if f.type.kind is Kind.FLOAT)
+    plan = _PLANS[(cls, skip)] = _Plan(cls, wire, build, floats, tuple(f.name for f in fields))
+    plan.decoder = msgspec.msgpack.Decoder(wire)
+    return plan
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack payload of ``msg``: the same bytes as ``msgpack.packb`` of the message map.
+
+    Arrays are copied once, straight into the result.
+    """
+    plan = _plan(type(msg), "header")
+    fields = {n: getattr(msg, n) for n in plan.names}
+    for n in plan.floats:
+        v = fields[n]
+        if v is not None and type(v) is not float:
+            fields[n] = float(v)
+    try:
+        return _ENCODER.encode({"schema": msg.SCHEMA, "version": msg.VERSION, "header": msg.header, "fields": fields})
+    except TypeError as e:
+        raise TypeError(f"{type(msg).__name__}: {e}") from None
+
+
+_AT = re.compile(r"^(.*?)(?: - at `\$(.*)`)?$", re.S)
+_OBJECT_FIELD = re.compile(r"^Object (missing required|contains unknown) field `(.*)`$")
+
+
+def _validation_error(e: msgspec.ValidationError, prefix: str) -> _FieldError:
+    """msgspec's ``Expected `int`, got `str` - at `$.header.seq``` as a field path and a problem."""
+    m = _AT.match(str(e))
+    problem, where = (m.group(1), m.group(2) or "") if m else (str(e), "")
+    path = where.lstrip(".")
+    obj = _OBJECT_FIELD.match(problem)
+    if obj:
+        path = f"{path}.{obj.group(2)}" if path else obj.group(2)
+        problem = "missing field" if obj.group(1).startswith("missing") else "unknown field"
+    else:
+        problem = problem.replace("Expected `float`", "expected a number").replace("Expected", "expected").replace("`", "")
+    return _FieldError((prefix + path) if path else (prefix.rstrip(".") or "fields"), problem)
 
 
 def decode(payload: bytes | memoryview, cls: type[M] | None = None, *, key: str | None = None) -> M:
     """Decode ``payload`` into ``cls`` (or into whatever registered schema it names)."""
     want = cls.SCHEMA if cls else None
     try:
-        obj = unpack(payload)
-    except Exception as e:  # noqa: BLE001 - msgpack raises several types
+        env = _ENVELOPE.decode(payload)
+    except msgspec.ValidationError:
+        raise DecodeError("payload is not a veg message map {schema, version, header, fields}", key=key, schema=want) from None
+    except msgspec.DecodeError as e:
         raise DecodeError(f"payload is not msgpack: {e}", key=key, schema=want) from None
-    if not isinstance(obj, dict) or not {"schema", "version", "header", "fields"} <= set(obj):
-        raise DecodeError("payload is not a veg message map {schema, version, header, fields}", key=key, schema=want)
-    schema = obj["schema"]
     if cls is None:
-        cls = REGISTRY.get(schema)  # type: ignore[assignment]
+        cls = REGISTRY.get(env.schema)  # type: ignore[assignment]
         if cls is None:
-            raise DecodeError("unknown schema", key=key, schema=str(schema))
-    elif schema != cls.SCHEMA:
-        raise DecodeError(f"schema is {schema!r}, expected {cls.SCHEMA!r}", key=key, schema=cls.SCHEMA)
-    if obj["version"] != cls.VERSION:
-        raise DecodeError(f"version {obj['version']!r}, expected {cls.VERSION}", key=key, schema=cls.SCHEMA)
+            raise DecodeError("unknown schema", key=key, schema=str(env.schema))
+    elif env.schema != cls.SCHEMA:
+        raise DecodeError(f"schema is {env.schema!r}, expected {cls.SCHEMA!r}", key=key, schema=cls.SCHEMA)
+    if env.version != cls.VERSION:
+        raise DecodeError(f"version {env.version!r}, expected {cls.VERSION}", key=key, schema=cls.SCHEMA)
+    hplan, plan = _plan(Header), _plan(cls, "header")
     try:
-        header = _decode_plan(_plan(Header), obj["header"], "header.")
-        msg = _decode_plan(_plan(cls), obj["fields"], "", preset={"header": header})
+        try:
+            hwire = hplan.decoder.decode(env.header)
+        except msgspec.ValidationError as e:
+            raise _validation_error(e, "header.") from None
+        try:
+            fwire = plan.decoder.decode(env.fields)
+        except msgspec.ValidationError as e:
+            raise _validation_error(e, "") from None
+        header = hplan.build(hwire, "header.", None)
+        msg = plan.build(fwire, "", {"header": header})
         msg.validate()
     except _FieldError as e:
         raise DecodeError(e.problem, key=key, schema=cls.SCHEMA, field=e.path) from None
+    except msgspec.DecodeError as e:
+        raise DecodeError(f"payload is not msgpack: {e}", key=key, schema=cls.SCHEMA) from None
     except ValueError as e:
         raise DecodeError(str(e), key=key, schema=cls.SCHEMA) from None
     return msg

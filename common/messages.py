@@ -21,7 +21,6 @@ import numpy as np
 from common.codec import (  # noqa: F401 - re-exported: the codec's public names
     ENCODING_PREFIX,
     REGISTRY,
-    ZERO_COPY_MIN,
     ArraySpec,
     DecodeError,
     Header,
@@ -32,7 +31,6 @@ from common.codec import (  # noqa: F401 - re-exported: the codec's public names
     encode,
     message,
     schema_of_encoding,
-    unpack,
 )
 
 # --------------------------------------------------------------------------- Foxglove-shaped parts

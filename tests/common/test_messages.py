@@ -93,22 +93,29 @@ def test_image_construction_checks_encoding():
 
 def test_large_arrays_encode_exactly_as_msgpack_would():
     payload = m.encode(frame(3, 640, 480))
-    assert len(payload) > m.ZERO_COPY_MIN
+    assert len(payload) > 1_500_000
     assert msgpack.packb(msgpack.unpackb(payload), use_bin_type=True) == payload
 
 
-def test_zero_copy_reader_agrees_with_msgpack():
+def test_every_schema_encodes_exactly_as_msgpack_would():
+    for cls in m.REGISTRY.values():
+        payload = m.encode(cls())
+        assert msgpack.packb(msgpack.unpackb(payload), use_bin_type=True) == payload, cls.SCHEMA
+        assert m.encode(m.decode(payload, cls)) == payload
+    # float fields given ints go out as floats, numpy scalars as plain numbers
+    p = m.encode(m.RobotState(t=np.int64(3), gripper=0, joint_positions=np.arange(3.0)))
+    assert msgpack.unpackb(p)["fields"]["gripper"] == 0.0 and type(msgpack.unpackb(p)["fields"]["gripper"]) is float
+    assert msgpack.packb(msgpack.unpackb(p), use_bin_type=True) == p
+
+
+def test_decoded_arrays_are_views_on_the_payload():
     payload = m.encode(frame(5, 640, 480))
-    ours, theirs = m.unpack(payload), msgpack.unpackb(payload)
-
-    def plain(x):
-        if isinstance(x, dict):
-            return {k: plain(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [plain(v) for v in x]
-        return bytes(x) if isinstance(x, memoryview) else x
-
-    assert plain(ours) == theirs
+    g = m.decode(payload, m.RGBDFrame)
+    raw = np.frombuffer(payload, np.uint8)
+    assert np.shares_memory(g.color.data, raw) and np.shares_memory(g.depth.data, raw)  # no copy
+    assert not g.color.data.flags.writeable
+    big_endian = m.RobotState(joint_positions=np.arange(3.0).astype(">f8"))
+    assert np.array_equal(m.decode(m.encode(big_endian), m.RobotState).joint_positions, np.arange(3.0))
 
 
 def test_damaged_large_payloads_always_raise_decode_error():
@@ -120,7 +127,7 @@ def test_damaged_large_payloads_always_raise_decode_error():
     structure = [*range(0, c0), *range(c0 + f.color.data.nbytes, d0), *range(d0 + f.depth.data.nbytes, len(payload))]
     rng = np.random.default_rng(0)
     cuts = [1, 10, 200, 900, len(payload) // 2, len(payload) - 1]
-    damaged = [payload[:c] + bytes(m.ZERO_COPY_MIN) for c in cuts] + [payload + b"\x00"]
+    damaged = [payload[:c] + bytes(256 * 1024) for c in cuts] + [payload + b"\x00"]
     for i in rng.choice(structure, 300, replace=False):
         b = bytearray(payload)
         b[i] ^= 0xFF
