@@ -241,7 +241,7 @@ def _to_array(w: Any, spec: ArraySpec | None, path: str) -> np.ndarray:
     need = math.prod(w.shape) * dtype.itemsize
     if len(w.data) != need:
         raise _FieldError(path, f"array data has {len(w.data)} bytes, shape {tuple(w.shape)} of {dtype} needs {need}")
-    a = np.frombuffer(w.data, dtype=dtype).reshape(w.shape)
+    a = np.frombuffer(w.data.toreadonly(), dtype=dtype).reshape(w.shape)  # read-only, also from a bytearray
     problem = spec.check(a) if spec is not None else None
     if problem:
         raise _FieldError(path, problem)

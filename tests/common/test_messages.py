@@ -114,6 +114,7 @@ def test_decoded_arrays_are_views_on_the_payload():
     raw = np.frombuffer(payload, np.uint8)
     assert np.shares_memory(g.color.data, raw) and np.shares_memory(g.depth.data, raw)  # no copy
     assert not g.color.data.flags.writeable
+    assert not m.decode(bytearray(payload), m.RGBDFrame).color.data.flags.writeable  # even from a writable buffer
     big_endian = m.RobotState(joint_positions=np.arange(3.0).astype(">f8"))
     assert np.array_equal(m.decode(m.encode(big_endian), m.RobotState).joint_positions, np.arange(3.0))
 
