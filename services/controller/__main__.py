@@ -29,7 +29,6 @@ from common.messages import Header, IterationReport, ResetRequest, RobotState, S
 from common.service import ServiceRuntime, parse_service_args, service_parser
 from services.controller.config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
-from services.controller.node import imitate
 from services.controller.plot import plot_cost_curve, plot_paths
 from services.controller.rollout import EE, SimEnv, gripper_schedule, stand_in_reference
 from services.recorder.config import RecorderConfig
@@ -66,6 +65,8 @@ def wait_for_workers(bus: Bus, rigs: tuple[str, ...], timeout: float, stop: thre
 
 def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None) -> dict:
     """One imitation run; returns the summary it also writes to ``<out>/summary.json``."""
+    from services.controller.node import imitate  # lazily (scipy, ~0.7 s): a bad flag is rejected without it
+
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ccfg = config.controller_config()
