@@ -23,7 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
     "record": ("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
     "replay": ("services.recorder.__main__:replay_main", "republish a recording on its keys"),
-    "info": ("common.cli:info_main", "channels, schemas, counts, rates and duration of a recording"),
+    "info": ("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
+    "recover": ("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
     "echo": ("common.cli:echo_main", "print the messages on a key"),
     "hz": ("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": ("common.cli:list_main", "live services (from liveliness tokens)"),
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
 def info_main(argv: list[str]) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording.")
+    parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording, with the rest of its series (r.mcap, r.1.mcap, ...).")
     parser.add_argument("file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args(argv)
@@ -75,23 +76,52 @@ def info_main(argv: list[str]) -> int:
         parser.error(str(e))
     if args.json:
         print(json.dumps({
-            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete,
+            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
             "metadata": inf.metadata,
-            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz} for c in inf.channels],
+            "parts": [{"path": p.path, "messages": p.messages, "complete": p.complete, "stats": p.metadata.get("veg.recorder.stats")} for p in inf.parts],
+            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz, "gaps": c.gaps} for c in inf.channels],
         }))
         return 0
-    print(f"file:      {inf.path}{'' if inf.complete else '  (cut off: no summary; read up to the last complete chunk)'}")
+    print(f"file:      {inf.path}")
+    for p in inf.parts if len(inf.parts) > 1 or not inf.complete else []:
+        note = "" if p.complete else f"  CUT OFF (no summary; read up to its last complete chunk): `veg recover {p.path} OUT.mcap` makes a complete copy"
+        print(f"  part:    {p.path}  {p.messages} messages{note}")
     print(f"messages:  {inf.messages}")
+    print(f"gaps:      {inf.gaps} missing sequence numbers")
     print(f"duration:  {inf.duration_s:.3f} s")
     print(f"channels:  {len(inf.channels)}")
     if inf.channels:
         kw = max(len(c.key) for c in inf.channels)
         sw = max(len(c.schema or "-") for c in inf.channels)
-        print(f"  {'key':<{kw}}  {'schema':<{sw}}  {'count':>7}  {'rate':>8}  {'MB':>8}")
+        print(f"  {'key':<{kw}}  {'schema':<{sw}}  {'count':>7}  {'rate':>8}  {'MB':>8}  {'gaps':>6}")
         for c in inf.channels:
-            print(f"  {c.key:<{kw}}  {c.schema or '-':<{sw}}  {c.count:>7}  {c.rate_hz:>6.1f}Hz  {c.bytes / 1e6:>8.2f}")
+            print(f"  {c.key:<{kw}}  {c.schema or '-':<{sw}}  {c.count:>7}  {c.rate_hz:>6.1f}Hz  {c.bytes / 1e6:>8.2f}  {c.gaps:>6}")
     for name, data in inf.metadata.items():
         print(f"metadata {name}: {json.dumps(data)}")
+    for p in inf.parts[1:]:
+        if "veg.recorder.stats" in p.metadata:
+            print(f"metadata veg.recorder.stats of {p.path}: {json.dumps(p.metadata['veg.recorder.stats'])}")
+    return 0
+
+
+def recover_main(argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="veg recover", description="Rewrite a recording cut off mid-write (a killed recorder's) as a valid MCAP file "
+                                     "with summary and index, keeping everything up to its last complete chunk.")
+    parser.add_argument("file", help="the cut-off recording")
+    parser.add_argument("out", help="the MCAP file to write (must not exist)")
+    args = parser.parse_args(argv)
+    if not args.out.endswith(".mcap"):
+        parser.error(f"{args.out}: the recovered file's name must end in .mcap")
+    try:
+        got = record.recover(args.file, args.out)
+    except (FileNotFoundError, FileExistsError) as e:
+        parser.error(str(e))
+    if got.stopped:
+        print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
+    else:
+        print(f"{args.out}: {got.messages} messages on {got.channels} channels; {args.file} was complete, copied as it was")
     return 0
 
 
@@ -138,6 +168,8 @@ def echo_main(argv: list[str]) -> int:
     seen = [0]
 
     def on(sample: RawSample) -> None:
+        if args.count and seen[0] >= args.count:  # more may arrive while the bus closes: -n means n
+            return
         print(_summary(sample, args.full), flush=True)
         seen[0] += 1
         if args.count and seen[0] >= args.count:
@@ -174,17 +206,29 @@ def hz_main(argv: list[str]) -> int:
                 time.sleep(1.0)
                 with lock:
                     snap = list(times)
-                if len(snap) < 2:
-                    print(f"{args.key}: no messages", flush=True)
-                    continue
-                span = snap[-1][0] - snap[0][0]
-                rate = (len(snap) - 1) / span if span > 0 else 0.0
-                gaps = [b[0] - a[0] for a, b in zip(snap, snap[1:])]
-                mb = sum(n for _, n in snap[1:]) / span / 1e6 if span > 0 else 0.0
-                print(f"{args.key}: {rate:.1f} Hz  {mb:.1f} MB/s  min {min(gaps) * 1e3:.1f} ms  max {max(gaps) * 1e3:.1f} ms  window {len(snap)}", flush=True)
+                line = hz_line(args.key, snap, time.monotonic())
+                if line.endswith("stopped"):
+                    with lock:  # a stream that stopped starts a fresh window when it comes back
+                        times.clear()
+                print(line, flush=True)
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def hz_line(key: str, snap: list[tuple[float, int]], now: float) -> str:
+    """One line of ``veg hz`` from (receive time, bytes) of the last messages. A stream silent
+    for three of its mean gaps (at least 1 s) is reported as stopped, not at its last rate."""
+    if len(snap) < 2:
+        return f"{key}: no messages" if not snap or now - snap[-1][0] > 1.0 else f"{key}: 1 message"
+    span = snap[-1][0] - snap[0][0]
+    rate = (len(snap) - 1) / span if span > 0 else 0.0
+    silent = now - snap[-1][0]
+    if silent > max(3.0 * span / (len(snap) - 1), 1.0):
+        return f"{key}: no messages for {silent:.1f} s (was {rate:.1f} Hz): stopped"
+    gaps = [b[0] - a[0] for a, b in zip(snap, snap[1:])]
+    mb = sum(n for _, n in snap[1:]) / span / 1e6 if span > 0 else 0.0
+    return f"{key}: {rate:.1f} Hz  {mb:.1f} MB/s  min {min(gaps) * 1e3:.1f} ms  max {max(gaps) * 1e3:.1f} ms  window {len(snap)}"
 
 
 def list_main(argv: list[str]) -> int:

@@ -152,6 +152,7 @@ class RecordingSource(FrameSource):
 
     def __init__(self, path: str | Path, camera: str, loop: bool = False):
         self.path, self.camera, self.loop = Path(path), camera, loop
+        self.skipped = 0  # records of the camera that could not be decoded
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such recording")
         if not any(self._mine(key, schema) for key, schema in record.channels(self.path)):
@@ -169,7 +170,9 @@ class RecordingSource(FrameSource):
                 try:
                     f = decode(r.payload, RGBDFrame, key=r.key)
                 except DecodeError as e:
-                    log.warning("skipped a malformed frame in %s: %s", self.path, e)
+                    self.skipped += 1
+                    if self.skipped == 1 or self.skipped % 100 == 0:
+                        log.warning("skipped a malformed frame in %s (%d so far): %s", self.path, self.skipped, e)
                     continue
                 t0_log = r.log_time_ns if t0_log is None else t0_log
                 delay = t0_wall + (r.log_time_ns - t0_log) / 1e9 - time.monotonic()
@@ -221,15 +224,23 @@ def make_source(config, render: Callable[[str], RGBDFrame] | None = None, stop: 
 
 
 def run(source: FrameSource, publish: Callable[[RGBDFrame], None], stop: threading.Event, rate_hz: float, count: int = 0) -> int:
-    """Publish the source's frames (paced at ``rate_hz`` where the source is) until it ends, ``count``, or ``stop``."""
-    n, t0 = 0, time.monotonic()
+    """Publish the source's frames (paced at ``rate_hz`` where the source is) until it ends, ``count``, or ``stop``.
+
+    Pacing is from now: a frame that comes more than a period late (the source waited for the
+    simulator, say) restarts the schedule, so no burst follows to "catch up" on missed frames.
+    """
+    n, period, due = 0, 1.0 / rate_hz, None
     for frame in source.frames():
         if stop.is_set():
             break
+        now = time.monotonic()
+        if due is None or now - due > period:
+            due = now
         publish(frame)
         n += 1
         if count and n >= count:
             break
-        if source.paced and stop.wait(max(t0 + n / rate_hz - time.monotonic(), 0.0)):
+        due += period
+        if source.paced and stop.wait(max(due - time.monotonic(), 0.0)):
             break
     return n

@@ -1,0 +1,193 @@
+"""The graph's cost on its own: milliseconds per graph step (and, with the simulator, Figure 3 as a number).
+
+1. ``step_ms``: one episode of T=30 steps against a demonstration of 3 objects + hand
+   (60 frames at 10 Hz) — attention and resampling once per demonstration, then per step the
+   gripper nodes by forward kinematics, 20 point nodes sampled / matched (320x240x4
+   descriptor images) / lifted, the state vector; then the smoothed cost with its gradient and
+   Gauss-Newton Hessian over the episode (``GraphCost.eval``). Total / T, median over repeats.
+   Perception itself (detectors, descriptor network) is not in this figure.
+2. Figure 3 as a number, ``--perception groundtruth`` (the simulator's ground truth, a NAMED
+   ORACLE: object centres from the simulator, hand keypoints from the simulated hand; the
+   gripper nodes by forward kinematics as always). One stacking demonstration (demo rig,
+   seed 0) against robot executions in the simulator on other scene seeds, driven by a
+   scripted closed-loop stack on the demonstration's timing (also ground truth): ``correct``,
+   ``wrong`` (the same motions on the ring instead of the block), ``halfway`` (stops mid-carry,
+   block held in the air), ``cluttered`` (correct, 3 distractors the demonstration never had),
+   ``held`` (correct up to the release, then holds still instead of retreating). Whether an
+   execution is correct is the simulator's own success check at the end, not its name.
+   Per execution the mean over steps of Eq. 1 (exact norm); ``auroc``: how well that mean
+   separates correct from incorrect executions (sklearn); ``auroc_steps``: the same with every
+   step pooled (steps before an execution goes wrong are identical to correct ones, so this
+   one cannot reach 1); ``clutter_delta`` = mean(cluttered) - mean(correct),
+   ``wrong_delta`` = mean(wrong) - mean(correct). ``--perception none`` skips this part.
+
+Ends with one JSON line: step_ms, step_ms_max, auroc, auroc_steps, clutter_delta, wrong_delta,
+chain_ms (null: the per-step chain over real processes is not built yet), perception.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from common.messages import RobotState
+from common.tasks import get_task
+from services.controller.rollout import ROBOT_DIM
+from services.graph.attention import plan
+from services.graph.config import GraphConfig
+from services.graph import groundtruth as gt
+from services.graph.cost import GraphCost
+from services.graph.node import GraphFrame, GraphLayout, ObjectNode
+from services.graph.points import matched_points
+from services.graph.state import full_state, point_features, robot_frame
+
+T = 30
+NAMES = ("block", "ring", "cup")
+H, W, D = 240, 320, 4
+
+
+def synthetic_demo(rng: np.random.Generator):
+    n = 60
+    stamps = np.arange(n) * 0.1
+    tracks = np.tile([[-0.1, 0.05, 0.02], [0.1, -0.05, 0.01], [0.0, 0.2, 0.05]], (n, 1, 1))
+    tracks[:, 0, :2] += np.clip((np.arange(n) - 20) / 20, 0, 1)[:, None] * [0.2, -0.1]
+    tracks += 0.001 * rng.standard_normal(tracks.shape)
+    grip = tracks[:, 0] + [-0.04, 0.0, 0.0]
+    hand = np.stack([grip + [0, -0.02, 0], grip + [0, 0.02, 0], grip + [0, 0, 0.09]], axis=1)
+    return stamps, tracks, hand
+
+
+def images(rng: np.random.Generator, r0: int, c0: int):
+    desc = rng.standard_normal((H, W, D)).astype(np.float32)
+    mask = np.zeros((H, W), bool)
+    mask[r0:r0 + 40, c0:c0 + 40] = True
+    depth = np.full((H, W), 0.8)
+    return desc, mask, depth
+
+
+def one_episode(rng: np.random.Generator, cfg: GraphConfig, demo, views) -> float:
+    """Seconds for attention + T graph steps + the cost's derivatives of one episode."""
+    stamps, tracks, hand = demo
+    K = np.array([[300.0, 0, W / 2], [0, 300.0, H / 2], [0, 0, 1]])
+    t0 = time.perf_counter()
+    p = plan(NAMES, tracks, hand, stamps, T, cfg)
+    lay = GraphLayout(NAMES, p.anchor_order(), cfg.wrist_edge, ROBOT_DIM)
+    cost = GraphCost(lay, p, get_task("pour").edge_weights, cfg)
+    X = np.zeros((T, ROBOT_DIM + lay.dim))
+    (dd, md, zd), (dr, mr, zr) = views
+    for t in range(T):
+        msg = RobotState(t=t, joint_positions=np.zeros(7), ee_position=p.objects[t, 0] + [-0.04, 0, 0.01],
+                         ee_quaternion=np.array([1.0, 0.0, 0.0, 0.0]), gripper=0.04)
+        objs = [ObjectNode(n, p.objects[t, j] + 0.01) for j, n in enumerate(NAMES)]
+        robot = robot_frame(objs, msg)
+        demo_objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(NAMES)}
+        Pd, Pi = matched_points(dd, md, zd, K, None, dr, mr, zr, K, None, cfg.n_points, rng)
+        a = lay.anchors[0]
+        demo_f = GraphFrame("demo", demo_objs, points={a: Pd})
+        robot_f = GraphFrame("robot", robot.objects, robot.hand, points={a: Pi})
+        X[t] = full_state(np.zeros(ROBOT_DIM), robot_f, lay, point_features(demo_f, robot_f, lay))
+    c = cost.eval(X, np.zeros((T, 4)))
+    assert c.valid.all()
+    return time.perf_counter() - t0
+
+
+# --- 2. executions in the simulator, ground-truth perception (named oracle) -----------------------
+def stack_demo(node, seed: int):
+    from services.sim.node import run_demonstration
+
+    frames = [node.ground_truth() for _ in run_demonstration(node, "stack", seed)]
+    return gt.demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
+
+
+def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
+    from sklearn.metrics import roc_auc_score
+
+    from services.graph.attention import active_blocks
+    from services.graph.node import step_cost
+    from services.sim.node import SimNode
+
+    t0 = time.perf_counter()
+    weights = get_task("stack").edge_weights
+    with SimNode() as node:
+        names, tracks, hand, stamps = stack_demo(node, 0)
+        p = plan(names, tracks, hand, stamps, len(stamps), cfg)
+        lay = GraphLayout(names, p.anchor_order(), cfg.wrist_edge)
+        demo = [gt.demo_frame(p, t) for t in range(len(stamps))]
+        active = [active_blocks(lay, row) for row in p.anchors]
+        runs = []
+        for seed in seeds:
+            for kind in gt.STACK_VARIANTS:
+                frames, ok = gt.scripted_stack(node, seed, kind)
+                c = [step_cost(demo[t], frames[t], lay, active[t], weights, cfg) for t in range(len(frames))]
+                if not all(x.valid for x in c):
+                    raise RuntimeError(f"{kind} seed {seed}: invalid steps {[t for t, x in enumerate(c) if not x.valid]}")
+                runs.append({"kind": kind, "seed": seed, "success": ok, "per_step": np.array([x.value for x in c])})
+    print(f"stacking: 1 demonstration (seed 0, anchors {', '.join(p.anchor_order())}) vs {len(runs)} executions, "
+          f"perception=groundtruth (named oracle), {time.perf_counter() - t0:.1f} s")
+    for r in runs:
+        print(f"  {r['kind']:9s} seed {r['seed']}  success={str(r['success']):5s}  mean cost {r['per_step'].mean():.4f}"
+              f"  final {r['per_step'][-1]:.4f}")
+    y = np.array([not r["success"] for r in runs])
+    score = np.array([r["per_step"].mean() for r in runs])
+    mean = {k: float(np.mean([r["per_step"].mean() for r in runs if r["kind"] == k])) for k in gt.STACK_VARIANTS}
+    out = {"auroc": None, "auroc_steps": None}
+    if y.any() and not y.all():
+        out["auroc"] = float(roc_auc_score(y, score))
+        ys = np.concatenate([np.full(len(r["per_step"]), not r["success"]) for r in runs])
+        out["auroc_steps"] = float(roc_auc_score(ys, np.concatenate([r["per_step"] for r in runs])))
+    else:
+        print("  all executions have the same outcome: no AUROC")
+    out["clutter_delta"] = mean["cluttered"] - mean["correct"]
+    out["wrong_delta"] = mean["wrong"] - mean["correct"]
+    out["mean_cost"] = {k: round(v, 4) for k, v in mean.items()}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (< 30 s)")
+    ap.add_argument("--repeats", type=int, default=None, help="episodes timed (default 20, --quick 5)")
+    ap.add_argument("--perception", choices=("groundtruth", "none"), default="groundtruth",
+                    help="perception for the simulated executions: groundtruth (named oracle) or none (skip)")
+    ap.add_argument("--seeds", type=int, default=None, help="robot scene seeds for the executions (default 4, --quick 2)")
+    ap.add_argument("--no-wrist-edge", action="store_true", help="leave out the wrist <-> gripper centre edge")
+    args = ap.parse_args()
+    reps = args.repeats or (5 if args.quick else 20)
+    n_seeds = args.seeds or (2 if args.quick else 4)
+    if reps < 1:
+        ap.error("--repeats must be at least 1")
+    if n_seeds < 1:
+        ap.error("--seeds must be at least 1")
+    rng = np.random.default_rng(0)
+    cfg = GraphConfig(wrist_edge=not args.no_wrist_edge)
+    demo = synthetic_demo(rng)
+    views = (images(rng, 100, 140), images(rng, 80, 160))
+    one_episode(rng, cfg, demo, views)  # warm-up
+    secs = [one_episode(rng, cfg, demo, views) for _ in range(reps)]
+    step_ms = 1e3 * np.array(secs) / T
+    print(f"graph step ({len(NAMES)} objects + hand + {cfg.n_points} points, T={T}, descriptors {W}x{H}x{D}): "
+          f"median {np.median(step_ms):.2f} ms, max {step_ms.max():.2f} ms over {reps} episodes")
+    fig = {"auroc": None, "auroc_steps": None, "clutter_delta": None, "wrong_delta": None}
+    if args.perception == "groundtruth":
+        fig = figure3(list(range(1, n_seeds + 1)), cfg)
+        if fig["auroc"] is not None:
+            print(f"AUROC {fig['auroc']:.3f} (per execution), {fig['auroc_steps']:.3f} (steps pooled); "
+                  f"clutter - correct {fig['clutter_delta']:+.4f}, wrong - correct {fig['wrong_delta']:+.4f}")
+    rnd = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()}
+    print(json.dumps({
+        "step_ms": round(float(np.median(step_ms)), 3),
+        "step_ms_max": round(float(step_ms.max()), 3),
+        **rnd,
+        "chain_ms": None,
+        "perception": None if args.perception == "none" else args.perception,
+        "wrist_edge": cfg.wrist_edge,
+        "repeats": reps,
+        "seeds": n_seeds if args.perception != "none" else 0,
+    }))
+
+
+if __name__ == "__main__":
+    main()
