@@ -40,11 +40,13 @@ def test_bad_bus_flags_fail_before_work(procs):
     assert r.returncode == 2 and "bad rig" in r.stderr
 
 
-def test_info_and_echo(procs, tmp_path):
+def test_info_and_echo(procs, bus, tmp_path):
     key = keys.camera_rgbd("robot", "front")
     echo = procs.veg("echo", key, "-n", "3")
     time.sleep(1.0)
     rec = procs.veg("record", "--out", str(tmp_path / "a.mcap"))
+    # The publisher waits for a subscriber, and echo is one: wait until the recorder is up too.
+    assert wait_for(lambda: any(t.service == "recorder" for t in bus.alive()), timeout=30)
     pub = procs.start("-m", "tests.helpers.publish_frames", key, "12")
     assert pub.wait(timeout=60) == 0
     out, _ = echo.communicate(timeout=30)
