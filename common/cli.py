@@ -171,6 +171,8 @@ def echo_main(argv: list[str]) -> int:
     seen = [0]
 
     def on(sample: RawSample) -> None:
+        if args.count and seen[0] >= args.count:  # more may arrive while the bus closes: -n means n
+            return
         print(_summary(sample, args.full), flush=True)
         seen[0] += 1
         if args.count and seen[0] >= args.count:
