@@ -113,3 +113,8 @@ def sim_ground_truth(rig: str) -> str:
 
 def sim_episode(rig: str) -> str:
     return stream(rig, "sim", "episode")
+
+
+def objects_detections(rig: str, camera: str) -> str:
+    """The objects service's detections in ``camera``'s frames."""
+    return stream(rig, "objects", camera, "detections")

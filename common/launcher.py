@@ -30,8 +30,12 @@ SERVICES = {
     "camera": "services.camera",
     "recorder": "services.recorder",
     "controller": "services.controller",
+    "objects": "services.objects",
 }
-PLANNED = ("hands", "objects", "descriptors", "graph")
+PLANNED = ("hands", "descriptors", "graph")
+# Services that may be named more than once (replicas sharing one stream): the copies are
+# labelled NAME.0, NAME.1 ... and get VEG_REPLICA / VEG_REPLICAS in their environment.
+REPLICABLE = ("objects",)
 USAGE_ERROR = 2
 
 
@@ -153,17 +157,23 @@ class Launcher:
 
 def build_children(specs: list[str], extra: dict[str, list[str]], bus: BusConfig) -> list[Child]:
     children, names = [], set()
+    count = {s: specs.count(s) for s in specs}
+    seen: dict[str, int] = {}
     for spec in specs:
         name, rig = parse_spec(spec)
         label = f"{name}@{rig}" if rig else name
-        if label in names:
+        replica = {}
+        if count[spec] > 1 and name in REPLICABLE:
+            i = seen[spec] = seen.get(spec, -1) + 1
+            replica = {"VEG_REPLICA": str(i), "VEG_REPLICAS": str(count[spec])}
+        if label in names and not replica:
             raise ValueError(f"service {label} named twice")
         names.add(label)
         argv = [sys.executable, "-m", SERVICES[name], *extra.get(label, extra.get(name, []))]
         if rig:
             argv += ["--rig", rig]
-        env = {**os.environ, **bus.to_env(), "PYTHONUNBUFFERED": "1"}
-        children.append(Child(label, argv, env))
+        env = {**os.environ, **bus.to_env(), "PYTHONUNBUFFERED": "1", **replica}
+        children.append(Child(f"{label}.{replica['VEG_REPLICA']}" if replica else label, argv, env))
     unknown = set(extra) - names - {n.partition("@")[0] for n in names}
     if unknown:
         raise ValueError(f"--args for {', '.join(sorted(unknown))}, which is not started")

@@ -698,3 +698,33 @@ class IterationReport(Message):
     iteration: int = 0
     mean_cost: float = 0.0
     step_mult: float = 0.0
+
+
+@dataclass
+class ObjectDetection:
+    """One object in one frame: an object node of the graph (``services.graph.node.ObjectNode``)."""
+
+    name: str = ""
+    score: float = 0.0
+    centroid: np.ndarray = array("float64", (3,), default_factory=lambda: np.zeros(3))  # table frame, m
+    box: np.ndarray = array("float64", (4,), default_factory=lambda: np.zeros(4))  # x0, y0, x1, y1 px (amodal)
+    stale: bool = False  # not seen in this frame: the last known location (mask None)
+    mask: np.ndarray | None = array("uint8", (None, None), default_factory=lambda: None)  # (H, W) 1 on the visible part
+
+
+@message("veg.ObjectDetections")
+class ObjectDetections(Message):
+    """The objects found in one camera frame; the header is the source frame's (stamp, seq, frame_id)."""
+
+    camera: str = ""
+    model: str = ""  # model file the detections came from
+    objects: list[ObjectDetection] = field(default_factory=list)
+    infer_ms: float = 0.0
+
+    def validate(self) -> None:
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"objects named twice: {names}")
+        for o in self.objects:
+            if not np.all(np.isfinite(o.centroid)):
+                raise ValueError(f"object {o.name!r}: centroid {o.centroid.tolist()} is not finite")

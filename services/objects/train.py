@@ -1,0 +1,203 @@
+"""``veg train objects``: a per-scene detector from empty and object frames, with no labels.
+
+    veg train objects --scene demo.mcap demo-empty.mcap --scene robot.mcap robot-empty.mcap \\
+        --names block ring --out out/objects.pt
+    veg train objects --sim stack --out out/stack.pt     # the simulator's demo + robot scenes, in-process
+
+Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: an MCAP recording
+(its first RGBDFrame of ``--camera``), a folder that ``veg camera --source folder`` reads (its
+first pair), or a single colour image (``x_color.png`` with ``x_depth.png`` beside it). The
+optional BARE frame is the table without the hand or robot either; its difference to EMPTY
+is the hand's or gripper's mask, pasted as an occluder. Scene 1 names the objects (``--names``
+left to right, or obj0...); every later scene's proposals are matched to them by appearance.
+
+The model file (``common.training``) holds the U-Net, its settings, the object names, the
+training stats and, per object, the depth offset from its visible surface to its centre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common import training
+from common.config import add_dataclass_arguments, dataclass_from_args
+from common.messages import RGBDFrame
+from services.objects import proposals as pr
+from services.objects.config import ProposalConfig, SynthConfig, TrainConfig, UNetSettings
+from services.objects.detector import UNet, to_tensor, unet_loss
+from services.objects.geometry import surface_offsets
+from services.objects.synth import Generator, SceneSource, crop_of
+
+log = logging.getLogger("veg.objects.train")
+
+
+@dataclass
+class TrainingScene:
+    frame: RGBDFrame  # with the objects
+    empty: RGBDFrame  # the empty workspace (hand or robot still there)
+    bare: RGBDFrame | None = None  # the bare table, for the occluder crop
+
+
+def scene_sources(scenes: list[TrainingScene], names: tuple[str, ...] = (), cfg: ProposalConfig = ProposalConfig()):
+    """Proposals of every scene, named and matched; returns (sources, names, proposals per scene)."""
+    if not scenes:
+        raise ValueError("no training scenes")
+    per_scene = []
+    first = pr.name_proposals(pr.propose(scenes[0].frame, scenes[0].empty, cfg, 0), names)
+    if not first:
+        raise ValueError("scene 1: background subtraction found no object (are the two frames the same view, one without the objects?)")
+    per_scene.append(first)
+    for i, s in enumerate(scenes[1:], 1):
+        per_scene.append(pr.match(first, pr.propose(s.frame, s.empty, cfg, i), cfg.max_match_distance))
+    object_names = [p.name for p in first]
+    sources = []
+    for s, props in zip(scenes, per_scene):
+        rgb = s.frame.color.data
+        occ = []
+        if s.bare is not None:
+            occ = [crop_of(s.empty.color.data, o.mask) for o in pr.propose(s.empty, s.bare, cfg)[:1]]
+        sources.append(SceneSource(s.empty.color.data.copy(), {p.name: crop_of(rgb, p.mask) for p in props}, occ))
+    return sources, object_names, per_scene
+
+
+def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: SynthConfig = SynthConfig()):
+    """Train a U-Net on synthetic images over ``sources``; returns (model, settings, stats)."""
+    torch.manual_seed(cfg.seed)
+    device = training.choose_device(cfg.device)
+    gen = Generator(sources, names, synth, cfg.seed)
+    settings = UNetSettings(n_objects=len(names), width=cfg.width)
+    model = UNet(settings)
+
+    def batch(_step: int):
+        ss = [gen.sample() for _ in range(cfg.batch)]
+        x = to_tensor([s.rgb for s in ss], device)
+        sem = torch.from_numpy(np.stack([s.semantic for s in ss])).to(device)
+        am = torch.from_numpy(np.stack([s.amodal for s in ss])).to(device).float()
+        return x, sem, am
+
+    stats = training.train(model, unet_loss, batch, cfg.steps, lr=cfg.lr, device=device, progress=cfg.progress,
+                           desc="objects", max_seconds=cfg.max_seconds)
+    return model, settings, stats
+
+
+def train_and_save(scenes: list[TrainingScene], cfg: TrainConfig, proposal: ProposalConfig | None = None,
+                   synth: SynthConfig = SynthConfig()) -> tuple[Path, training.TrainStats, list[str]]:
+    proposal = proposal or ProposalConfig(grabcut=cfg.grabcut)
+    if cfg.detector != "unet":
+        from services.objects.detector import MaskRCNNDetector
+
+        MaskRCNNDetector([])  # a clear error without torchvision
+        raise NotImplementedError("Mask R-CNN fine-tuning is wired for GPU hosts only; this build trains --detector unet")
+    t0 = time.perf_counter()
+    sources, names, per_scene = scene_sources(scenes, cfg.names, proposal)
+    log.info("objects: %s; %d scenes (%s proposals)", ", ".join(names), len(scenes), [len(p) for p in per_scene])
+    offsets = surface_offsets([(s.frame, props) for s, props in zip(scenes, per_scene)], names)
+    model, settings, stats = fit(sources, names, cfg, synth)
+    meta = {"names": names, "depth_offset_m": offsets, "image_size": [scenes[0].frame.color.width, scenes[0].frame.color.height],
+            "proposal_seconds": time.perf_counter() - t0 - stats.seconds, "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}}
+    path = training.save_model(cfg.out, model, settings, stats, meta)
+    return path, stats, names
+
+
+# --------------------------------------------------------------------------- frame sources
+
+
+def load_frame(spec: str, camera: str = "front") -> RGBDFrame:
+    """One RGBDFrame from an MCAP file, a camera folder or a colour image with its depth beside it."""
+    from services.camera.node import FolderSource, RecordingSource, SourceError
+
+    p = Path(spec)
+    try:
+        if p.suffix == ".mcap":
+            src = RecordingSource(p, camera)
+            src.paced = False
+            from common import record
+            from common.messages import decode
+
+            for r in record.read(p):
+                if src._mine(r.key, r.schema):
+                    return decode(r.payload, RGBDFrame, key=r.key)
+            raise SourceError(f"{p}: no frame of camera {camera!r}")
+        if p.is_dir():
+            return next(iter(FolderSource(p, camera).frames()))
+        if p.is_file():
+            return next(iter(_single(p, camera).frames()))
+    except SourceError as e:
+        raise ValueError(str(e)) from None
+    raise ValueError(f"{spec}: no such recording, folder or image")
+
+
+def _single(color: Path, camera: str):
+    from services.camera.node import FolderSource
+
+    src = FolderSource(color.parent, camera)
+    src.pairs = [pair for pair in src.pairs if pair[0] == color] or src.pairs[:0]
+    if not src.pairs:
+        raise ValueError(f"{color}: not a colour image of its folder's colour/depth pairs")
+    return src
+
+
+def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[TrainingScene]:
+    """The simulator's demonstration and robot scenes of ``task`` (seed ``seed``), rendered in-process."""
+    from services.objects.simscenes import training_pair
+    from services.sim.node import SimNode
+
+    out = []
+    with SimNode() as node:
+        for rig in ("demo", "robot"):
+            full, empty, bare, _truth = training_pair(node, task, seed, rig, camera=camera)
+            out.append(TrainingScene(full, empty, bare))
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="veg train objects", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    parser.add_argument("--scene", nargs="+", action="append", metavar="FRAMES", default=[],
+                        help="OBJECTS EMPTY [BARE]: frame sources of one scene (MCAP, camera folder or colour image)")
+    parser.add_argument("--sim", metavar="TASK", default=None, help="render the simulator's demo and robot scenes of TASK instead")
+    parser.add_argument("--sim-seed", type=int, default=0)
+    parser.add_argument("--camera", default="front")
+    add_dataclass_arguments(parser, TrainConfig)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(levelname).1s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        cfg = dataclass_from_args(TrainConfig, args)
+        training.choose_device(cfg.device)
+        if bool(args.scene) == bool(args.sim):
+            raise ValueError("give either --scene OBJECTS EMPTY [BARE] (one or more) or --sim TASK")
+        if args.sim:
+            from common.tasks import TASKS
+
+            if args.sim not in TASKS:
+                raise ValueError(f"--sim {args.sim!r}: expected one of {', '.join(TASKS)}")
+        for s in args.scene:
+            if len(s) not in (2, 3):
+                raise ValueError(f"--scene takes OBJECTS EMPTY [BARE], got {len(s)} sources: {' '.join(s)}")
+        scenes = (sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else
+                  [TrainingScene(*[load_frame(x, args.camera) for x in s]) for s in args.scene])
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        path, stats, names = train_and_save(scenes, cfg)
+    except (ValueError, RuntimeError) as e:
+        print(f"veg train objects: {e}", file=sys.stderr)
+        return 1
+    first, last = stats.first_last()
+    print(f"{path}: objects {', '.join(names)}; {stats.steps} steps in {stats.seconds:.1f} s on {stats.device}, loss {first:.3f} -> {last:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
