@@ -98,6 +98,7 @@ class TrainConfig:
     images: int = field(default=400, metadata={"help": "synthetic images generated up front (reused across steps)"})
     lr: float = field(default=3e-3, metadata={"help": "learning rate"})
     width: int = field(default=16, metadata={"help": "U-Net channels of the first level"})
+    input_scale: float = field(default=0.5, metadata={"help": "the network sees frames at this scale (0.5: 320x240 -> 160x120)"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
     detector: str = field(default="unet", metadata={"help": "unet (CPU default) or maskrcnn (needs torchvision, GPU hosts)", "choices": DETECTORS})
     seed: int = field(default=0, metadata={"help": "seed of the synthetic data and the initial weights"})

@@ -66,12 +66,34 @@ def _affine(crop: Crop, cx: float, cy: float, scale: float, angle: float, flip: 
 
 
 def _warp(crop: Crop, M: np.ndarray, size: tuple[int, int], gain: float = 1.0, bias: float = 0.0):
+    """The crop warped by ``M`` into a ``size`` (W, H) canvas, computed in its bounding window only:
+    (rgb, mask, window slices) with ``mask`` False outside the canvas."""
     W, H = size
-    rgb = cv2.warpAffine(crop.rgb, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    m = cv2.warpAffine(crop.mask.astype(np.uint8), M, (W, H), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
+    h, w = crop.mask.shape
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], float) @ M.T
+    x0, y0 = np.floor(corners.min(0)).astype(int) - 1
+    x1, y1 = np.ceil(corners.max(0)).astype(int) + 2
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    Ml = M.copy()
+    Ml[:, 2] -= [x0, y0]
+    rgb = cv2.warpAffine(crop.rgb, Ml, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    m = cv2.warpAffine(crop.mask.astype(np.uint8), Ml, (x1 - x0, y1 - y0), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
     if gain != 1.0 or bias != 0.0:
         rgb = np.clip(rgb.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
-    return rgb, m
+    return rgb, m, np.s_[y0:y1, x0:x1]
+
+
+def _paste(img: np.ndarray, sem: np.ndarray, warped, label: int, amodal: np.ndarray | None = None) -> bool:
+    if warped is None:
+        return False
+    rgb, m, win = warped
+    img[win][m] = rgb[m]
+    sem[win][m] = label
+    if amodal is not None:
+        amodal[win] = m
+    return bool(m.any())
 
 
 def _distractor(rng: np.random.Generator, avoid_hues: Sequence[float]) -> Crop:
@@ -125,7 +147,7 @@ class Generator:
         rng, cfg, H, W = self.rng, self.cfg, self.H, self.W
         K = len(self.names)
         src = self.sources[int(rng.integers(len(self.sources)))]
-        img = np.clip(src.background.astype(np.float32) * rng.uniform(0.9, 1.1) + rng.uniform(-10, 10), 0, 255).astype(np.uint8)
+        img = cv2.convertScaleAbs(src.background, alpha=float(rng.uniform(0.9, 1.1)), beta=float(rng.uniform(-10, 10)))
         sem = np.zeros((H, W), np.int64)
         amodal = np.zeros((K, H, W), bool)
         placed: list[tuple[float, float, float]] = []
@@ -146,11 +168,9 @@ class Generator:
                 cy = crop.centre[1] + rng.uniform(-cfg.max_shift, cfg.max_shift) * H
             cx, cy = float(np.clip(cx, 0.05 * W, 0.95 * W)), float(np.clip(cy, 0.05 * H, 0.95 * H))
             M = _affine(crop, cx, cy, scale, float(rng.uniform(-cfg.max_rotation_deg, cfg.max_rotation_deg)), bool(rng.uniform() < cfg.flip))
-            rgb, m = _warp(crop, M, (W, H), float(rng.uniform(1 - cfg.intensity, 1 + cfg.intensity)), float(rng.uniform(-20, 20)))
-            img[m] = rgb[m]
-            sem[m] = k + 1
-            amodal[k] = m
-            placed.append((cx, cy, size * scale))
+            warped = _warp(crop, M, (W, H), float(rng.uniform(1 - cfg.intensity, 1 + cfg.intensity)), float(rng.uniform(-20, 20)))
+            if _paste(img, sem, warped, k + 1, amodal[k]):
+                placed.append((cx, cy, size * scale))
         for _ in range(int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))):
             d = _distractor(rng, self.hues)
             if placed and rng.uniform() < 0.4:
@@ -158,8 +178,7 @@ class Generator:
                 cx, cy = px + rng.uniform(-0.7, 0.7) * ps, py + rng.uniform(-0.7, 0.7) * ps
             else:
                 cx, cy = rng.uniform(0, W), rng.uniform(0, H)
-            rgb, m = _warp(d, _affine(d, float(cx), float(cy), 1.0, 0.0, False), (W, H))
-            img[m], sem[m] = rgb[m], 0
+            _paste(img, sem, _warp(d, _affine(d, float(cx), float(cy), 1.0, 0.0, False), (W, H)), 0)
         if src.occluders and placed and rng.uniform() < cfg.p_occluder:
             occ = src.occluders[int(rng.integers(len(src.occluders)))]
             px, py, ps = placed[int(rng.integers(len(placed)))]
@@ -168,8 +187,7 @@ class Generator:
             # the occluder's centre so that its edge reaches into the object by a fraction of it
             r = 0.5 * max(oh, ow) * float(rng.uniform(0.4, 0.9)) + 0.5 * ps * float(rng.uniform(-0.2, 0.6))
             M = _affine(occ, float(px + r * np.cos(ang)), float(py + r * np.sin(ang)), float(rng.uniform(0.8, 1.2)), float(rng.uniform(-40, 40)), bool(rng.uniform() < 0.5))
-            rgb, m = _warp(occ, M, (W, H), float(rng.uniform(0.85, 1.15)))
-            img[m], sem[m] = rgb[m], 0
+            _paste(img, sem, _warp(occ, M, (W, H), float(rng.uniform(0.85, 1.15))), 0)
         if rng.uniform() < 0.5:
             img, sem, amodal = img[:, ::-1], sem[:, ::-1], amodal[:, :, ::-1]
         boxes = np.full((K, 4), np.nan)

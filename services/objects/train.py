@@ -73,7 +73,7 @@ def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: S
     torch.manual_seed(cfg.seed)
     device = training.choose_device(cfg.device)
     gen = Generator(sources, names, synth, cfg.seed)
-    settings = UNetSettings(n_objects=len(names), width=cfg.width)
+    settings = UNetSettings(n_objects=len(names), width=cfg.width, input_scale=cfg.input_scale)
     model = UNet(settings)
 
     def batch(_step: int):
