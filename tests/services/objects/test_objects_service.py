@@ -1,0 +1,69 @@
+"""The objects service as a real process on the bus: detections carry the source frame's header."""
+
+import threading
+
+import pytest
+
+from common import keys
+from common.messages import ObjectDetections
+from common.training import save_model
+from services.objects.config import UNetSettings
+from services.objects.detector import UNet
+from tests.conftest import wait_for
+
+
+@pytest.fixture
+def model(tmp_path):
+    # untrained weights: what it detects does not matter here, only what it publishes
+    return save_model(tmp_path / "m.pt", UNet(UNetSettings(n_objects=2, width=4, levels=2)), UNetSettings(n_objects=2, width=4, levels=2),
+                      meta={"names": ["a", "b"], "depth_offset_m": {"a": 0.01, "b": 0.01}})
+
+
+def _collect(bus):
+    got, lock = [], threading.Lock()
+
+    def on(msg: ObjectDetections):
+        with lock:
+            got.append(msg)
+
+    bus.subscribe(keys.objects_detections("robot", "front"), ObjectDetections, on, mode="reliable")
+    return got
+
+
+def _live(bus, n):
+    return lambda: sum(t.service == "objects" for t in bus.alive("robot", timeout=0.5)) >= n
+
+
+def test_the_service_publishes_detections_with_the_source_frames_seq(procs, bus, model):
+    got = _collect(bus)
+    svc = procs.veg("objects", "--model", str(model), "--rig", "robot")
+    assert wait_for(_live(bus, 1), timeout=60)
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "30")
+    assert pub.wait(timeout=60) == 0
+    assert wait_for(lambda: len(got) >= 1 and got[-1].header.seq == 29, timeout=30)  # latest only: the last frame always
+    seqs = [m.header.seq for m in got]
+    assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(30))
+    assert all(m.header.frame_id == "front" and m.camera == "front" and m.model == "m.pt" for m in got)
+    assert svc.poll() is None
+
+
+def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
+    got = _collect(bus)
+    for i in range(2):
+        procs.veg("objects", "--model", str(model), "--rig", "robot", "--replicas", "2", "--replica", str(i))
+    assert wait_for(_live(bus, 2), timeout=60)
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "40")
+    assert pub.wait(timeout=60) == 0
+    assert wait_for(lambda: {38, 39} <= {m.header.seq for m in got}, timeout=30)  # each replica's last frame
+    seqs = [m.header.seq for m in got]
+    assert len(seqs) == len(set(seqs))  # no frame processed twice
+    assert {s % 2 for s in seqs} == {0, 1}
+
+
+def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model, tmp_path):
+    bad = tmp_path / "cut.pt"
+    bad.write_bytes(model.read_bytes()[:300])
+    r = procs.run_veg("objects", "--model", str(bad))
+    assert r.returncode == 2 and "cut.pt: not a readable model file" in r.stderr
+    r = procs.run_veg("objects")
+    assert r.returncode == 2 and "--model is required" in r.stderr
