@@ -14,6 +14,7 @@ from common.record import read_seq
 from common.service import ServiceRuntime, parse_service_args, service_parser
 from common.training import ModelFileError, choose_device
 from services.objects.config import DetectConfig, ObjectsConfig
+from services.objects.draw import save_overlay
 from services.objects.node import ObjectsNode
 
 
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
                     rt.log.warning("dropped a malformed frame: %s", e)
                     continue
                 out = node.process(frame)
+                if config.snapshot and not state.get("snapshot"):
+                    state["snapshot"] = str(save_overlay(config.snapshot, frame, out))
+                    rt.log.info("wrote %s (%d objects)", config.snapshot, len(out.objects))
                 pub.put_raw(encode(out), ObjectDetections.encoding())  # keeps the source frame's header (seq too)
 
         rt.bus.subscribe(keys.camera_rgbd(args.rig, config.camera), None, on_raw, mode="reliable", capacity=64)

@@ -74,6 +74,7 @@ class ObjectsConfig:
     replica: int = field(default=-1, metadata={"help": "this replica's index (-1: from VEG_REPLICA, set by `veg up objects objects`, else 0)"})
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
     min_score: float = field(default=0.5, metadata={"help": "drop detections scoring less"})
+    snapshot: str = field(default="", metadata={"help": "write a PNG of the first processed frame with its detections drawn"})
 
     def __post_init__(self) -> None:
         if not self.model:
@@ -89,13 +90,12 @@ class ObjectsConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """``veg train objects``: images, steps and where the model goes."""
+    """``veg train objects``: steps, batch, network size and where the model goes (images are made afresh each step)."""
 
     out: str = field(default="out/objects.pt", metadata={"help": "model file to write"})
     names: tuple[str, ...] = field(default=(), metadata={"help": "object names, left to right in the first scene (default obj0, obj1, ...)"})
-    steps: int = field(default=600, metadata={"help": "training steps"})
+    steps: int = field(default=300, metadata={"help": "training steps"})
     batch: int = field(default=8, metadata={"help": "synthetic images per step"})
-    images: int = field(default=400, metadata={"help": "synthetic images generated up front (reused across steps)"})
     lr: float = field(default=3e-3, metadata={"help": "learning rate"})
     width: int = field(default=16, metadata={"help": "U-Net channels of the first level"})
     input_scale: float = field(default=0.5, metadata={"help": "the network sees frames at this scale (0.5: 320x240 -> 160x120)"})
@@ -107,8 +107,8 @@ class TrainConfig:
     progress: bool = field(default=True, metadata={"help": "show a progress bar"})
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch < 1 or self.images < 1:
-            raise ValueError("steps, batch and images must be at least 1")
+        if self.steps < 1 or self.batch < 1:
+            raise ValueError("steps and batch must be at least 1")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector {self.detector!r}: expected one of {', '.join(DETECTORS)}")
         if len(set(self.names)) != len(self.names):

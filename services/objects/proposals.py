@@ -120,7 +120,11 @@ def grabcut(rgb: np.ndarray, mask: np.ndarray, iterations: int = 3) -> np.ndarra
 
 def propose(frame: RGBDFrame, empty: RGBDFrame, cfg: ProposalConfig = ProposalConfig(), scene: int = 0) -> list[Proposal]:
     """Unnamed proposals (``name`` empty) of ``frame``, largest first."""
-    fg = foreground(frame, empty, cfg)
+    return components(frame, foreground(frame, empty, cfg), cfg, scene)
+
+
+def components(frame: RGBDFrame, fg: np.ndarray, cfg: ProposalConfig = ProposalConfig(), scene: int = 0) -> list[Proposal]:
+    """Proposals from a foreground mask: connected components, small holes filled, optional GrabCut."""
     n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
     out = []
     for i in range(1, n):

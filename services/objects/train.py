@@ -6,7 +6,9 @@
 
 Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: an MCAP recording
 (its first RGBDFrame of ``--camera``), a folder that ``veg camera --source folder`` reads (its
-first pair), or a single colour image (``x_color.png`` with ``x_depth.png`` beside it). The
+first pair), or a single colour image (``x_color.png`` with ``x_depth.png`` beside it). EMPTY
+``plane:X0,Y0,X1,Y1`` stands for a missing empty picture: the table top is fitted as a plane in
+the depth inside that image rectangle (``plane.py``; an approximation). The
 optional BARE frame is the table without the hand or robot either; its difference to EMPTY
 is the hand's or gripper's mask, pasted as an occluder. Scene 1 names the objects (``--names``
 left to right, or obj0...); every later scene's proposals are matched to them by appearance.
@@ -42,29 +44,38 @@ log = logging.getLogger("veg.objects.train")
 @dataclass
 class TrainingScene:
     frame: RGBDFrame  # with the objects
-    empty: RGBDFrame  # the empty workspace (hand or robot still there)
+    empty: RGBDFrame | None  # the empty workspace (hand or robot still there); None: fit the table plane
     bare: RGBDFrame | None = None  # the bare table, for the occluder crop
+    plane_roi: tuple[int, int, int, int] | None = None  # empty None: where the table top shows
+
+
+def _proposals(s: TrainingScene, i: int, cfg: ProposalConfig):
+    """(proposals, empty-workspace colour image) of one scene."""
+    if s.empty is None:
+        from services.objects.plane import plane_foreground
+
+        fg, background = plane_foreground(s.frame, s.plane_roi)
+        return pr.components(s.frame, fg, cfg, i), background
+    return pr.propose(s.frame, s.empty, cfg, i), s.empty.color.data
 
 
 def scene_sources(scenes: list[TrainingScene], names: tuple[str, ...] = (), cfg: ProposalConfig = ProposalConfig()):
     """Proposals of every scene, named and matched; returns (sources, names, proposals per scene)."""
     if not scenes:
         raise ValueError("no training scenes")
-    per_scene = []
-    first = pr.name_proposals(pr.propose(scenes[0].frame, scenes[0].empty, cfg, 0), names)
+    found = [_proposals(s, i, cfg) for i, s in enumerate(scenes)]
+    first = pr.name_proposals(found[0][0], names)
     if not first:
         raise ValueError("scene 1: background subtraction found no object (are the two frames the same view, one without the objects?)")
-    per_scene.append(first)
-    for i, s in enumerate(scenes[1:], 1):
-        per_scene.append(pr.match(first, pr.propose(s.frame, s.empty, cfg, i), cfg.max_match_distance))
+    per_scene = [first] + [pr.match(first, props, cfg.max_match_distance) for props, _ in found[1:]]
     object_names = [p.name for p in first]
     sources = []
-    for s, props in zip(scenes, per_scene):
+    for s, props, (_, background) in zip(scenes, per_scene, found):
         rgb = s.frame.color.data
         occ = []
-        if s.bare is not None:
+        if s.bare is not None and s.empty is not None:
             occ = [crop_of(s.empty.color.data, o.mask) for o in pr.propose(s.empty, s.bare, cfg)[:1]]
-        sources.append(SceneSource(s.empty.color.data.copy(), {p.name: crop_of(rgb, p.mask) for p in props}, occ))
+        sources.append(SceneSource(background.copy(), {p.name: crop_of(rgb, p.mask) for p in props}, occ))
     return sources, object_names, per_scene
 
 
@@ -99,7 +110,8 @@ def train_and_save(scenes: list[TrainingScene], cfg: TrainConfig, proposal: Prop
     t0 = time.perf_counter()
     sources, names, per_scene = scene_sources(scenes, cfg.names, proposal)
     log.info("objects: %s; %d scenes (%s proposals)", ", ".join(names), len(scenes), [len(p) for p in per_scene])
-    offsets = surface_offsets([(s.frame, props) for s, props in zip(scenes, per_scene)], names)
+    # (a scene without an empty picture has no table frame to measure the offset in: it counts 0)
+    offsets = surface_offsets([(s.frame, props) for s, props in zip(scenes, per_scene) if s.empty is not None], names)
     model, settings, stats = fit(sources, names, cfg, synth)
     meta = {"names": names, "depth_offset_m": offsets, "image_size": [scenes[0].frame.color.width, scenes[0].frame.color.height],
             "proposal_seconds": time.perf_counter() - t0 - stats.seconds, "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}}
@@ -161,6 +173,21 @@ def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[Training
 # --------------------------------------------------------------------------- CLI
 
 
+def _scene(specs: list[str], camera: str) -> TrainingScene:
+    frame = load_frame(specs[0], camera)
+    if specs[1].startswith("plane"):
+        roi = None
+        if specs[1].startswith("plane:"):
+            try:
+                roi = tuple(int(v) for v in specs[1][6:].split(","))
+            except ValueError:
+                roi = ()
+            if len(roi) != 4 or roi[0] >= roi[2] or roi[1] >= roi[3]:
+                raise ValueError(f"{specs[1]}: expected plane:X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1")
+        return TrainingScene(frame, None, None, roi)
+    return TrainingScene(frame, *[load_frame(x, camera) for x in specs[1:]])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="veg train objects", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
@@ -185,8 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in args.scene:
             if len(s) not in (2, 3):
                 raise ValueError(f"--scene takes OBJECTS EMPTY [BARE], got {len(s)} sources: {' '.join(s)}")
-        scenes = (sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else
-                  [TrainingScene(*[load_frame(x, args.camera) for x in s]) for s in args.scene])
+        scenes = sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else [_scene(s, args.camera) for s in args.scene]
     except ValueError as e:
         parser.error(str(e))
     try:

@@ -105,3 +105,23 @@ def test_touching_objects_come_out_as_one_proposal_and_small_holes_are_filled():
     d3 = empty.depth.data.copy()
     d3[:10] = 0
     assert pr.propose(_flat(empty.color.data.copy(), d3), empty) == []
+
+
+def test_without_an_empty_picture_the_table_plane_gives_the_foreground():
+    from services.objects.plane import plane_foreground
+
+    h, w = 120, 160
+    K = np.array([[120.0, 0, w / 2], [0, 120.0, h / 2], [0, 0, 1]])
+    vs, us = np.mgrid[0:h, 0:w].astype(float)
+    # a table plane tilted towards the camera: depth grows towards the top of the image
+    depth = 1.0 + 0.004 * (h - vs)
+    box = (slice(50, 70), slice(60, 90))
+    depth[box] -= 0.05  # a 5 cm object standing on it
+    depth[5:10, 5:10] = 0  # no reading
+    color = np.full((h, w, 3), 150, np.uint8)
+    color[box] = (200, 40, 40)
+    frame = _flat(color, (depth * 1000).astype(np.uint16))
+    frame.calibration.K = K
+    fg, background = plane_foreground(frame)
+    assert fg[box].mean() > 0.9 and fg.sum() < 1.1 * 600
+    assert np.abs(background[box].astype(int) - 150).max() < 40  # the object inpainted away
