@@ -13,7 +13,7 @@ R-CNN MobileNetV3's ms measured in the same run where torchvision is installed (
 ``baseline_ms`` null with the reason). Timings are of a loaded, shared 2-core CPU.
 
     PYTHONPATH=. python bench/objects.py            # full: 300 steps, 4 episodes
-    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a short training, few frames
+    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 14 s training of a smaller net, few frames
 """
 
 from __future__ import annotations
@@ -47,13 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="evaluation seeds (default 11 12; --quick 11)")
     ap.add_argument("--every", type=int, default=None, help="every n-th frame of each episode (default 3; --quick 10)")
     ap.add_argument("--min-visible", type=int, default=50)
-    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads for training and inference (0: one per core)")
     ap.add_argument("--out", default="/tmp/veg_bench_objects.pt")
+    ap.add_argument("--snapshots", default=None, help="write one overlay PNG per rig (its middle evaluated frame) into this folder")
     args = ap.parse_args(argv)
-    if args.threads:
-        import torch
+    from common.training import set_threads
 
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     steps = args.steps or (45 if args.quick else 300)
     seeds = args.seeds or ([11] if args.quick else [11, 12])
     every = args.every or (10 if args.quick else 3)
@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.model)
         train_s = None
     else:
-        path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=4 if args.quick else args.batch, progress=not args.quick,
+        path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=4 if args.quick else args.batch, progress=not args.quick, threads=args.threads,
+                                                            width=8 if args.quick else 16, input_scale=0.25 if args.quick else 0.5, lr=6e-3 if args.quick else 3e-3,
                                                             max_seconds=14.0 if args.quick else 0.0))
         train_s = stats.seconds
         first, last = stats.first_last()
@@ -83,8 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     for rig, var in (("demo", None), ("robot", {"clutter": 3})):
         for seed in seeds:
             obj.last.clear()
-            for frame, truth in episode_frames(node, args.task, seed, rig, var, every=every):
+            frames = episode_frames(node, args.task, seed, rig, var, every=every)
+            for i, (frame, truth) in enumerate(frames):
                 msg = obj.process(frame)
+                if args.snapshots and seed == seeds[0] and i == len(frames) // 2:
+                    from services.objects.draw import save_overlay
+
+                    save_overlay(Path(args.snapshots) / f"sim_{args.task}_{rig}.png", frame, msg)
                 ms.append(msg.infer_ms)
                 got = {o.name: o for o in msg.objects if not o.stale}
                 for name, sn in sim_name.items():

@@ -40,6 +40,21 @@ class ModelFileError(ValueError):
     """A model file that cannot be used: the message names the file and the problem."""
 
 
+def set_threads(n: int) -> None:
+    """torch's CPU threads; 0 keeps torch's default (one per core).
+
+    On a shared, loaded CPU fewer threads run faster: with the load average at 7.6 on this
+    2-core machine one U-Net training step took 2.16 s with 1 thread and 6.69 s with 2
+    (OpenMP threads waiting on each other when the cores are taken).
+    """
+    import torch
+
+    if n < 0:
+        raise ValueError(f"threads {n}: must not be negative")
+    if n:
+        torch.set_num_threads(n)
+
+
 def choose_device(want: str = "cpu") -> str:
     """``cpu`` (default), ``cuda`` (error without a GPU) or ``auto`` (CUDA when torch sees one)."""
     import torch

@@ -12,7 +12,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from common.messages import DecodeError, ObjectDetections, RGBDFrame, decode, encode
 from common.record import read_seq
 from common.service import ServiceRuntime, parse_service_args, service_parser
-from common.training import ModelFileError, choose_device
+from common.training import ModelFileError, choose_device, set_threads
 from services.objects.config import DetectConfig, ObjectsConfig
 from services.objects.draw import save_overlay
 from services.objects.node import ObjectsNode
@@ -26,10 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         config = dataclass_from_args(ObjectsConfig, args)
         replica = config.replica if config.replica >= 0 else int(os.environ.get("VEG_REPLICA", "0"))
         replicas = config.replicas if args.replicas is not None else int(os.environ.get("VEG_REPLICAS", config.replicas))
-        if config.threads:
-            import torch
-
-            torch.set_num_threads(config.threads)
+        set_threads(config.threads)
         node = ObjectsNode.from_file(config.model, choose_device(config.device), camera=config.camera, replica=replica,
                                      replicas=replicas, cfg=DetectConfig(min_score=config.min_score))
     except (ValueError, ModelFileError) as e:

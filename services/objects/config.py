@@ -72,7 +72,7 @@ class ObjectsConfig:
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
     replicas: int = field(default=1, metadata={"help": "replicas sharing the stream: this one takes frames with seq % replicas == replica"})
     replica: int = field(default=-1, metadata={"help": "this replica's index (-1: from VEG_REPLICA, set by `veg up objects objects`, else 0)"})
-    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    threads: int = field(default=1, metadata={"help": "torch CPU threads (0: one per core; 1 is faster on a shared, loaded CPU)"})
     min_score: float = field(default=0.5, metadata={"help": "drop detections scoring less"})
     snapshot: str = field(default="", metadata={"help": "write a PNG of the first processed frame with its detections drawn"})
 
@@ -100,6 +100,7 @@ class TrainConfig:
     width: int = field(default=16, metadata={"help": "U-Net channels of the first level"})
     input_scale: float = field(default=0.5, metadata={"help": "the network sees frames at this scale (0.5: 320x240 -> 160x120)"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
+    threads: int = field(default=1, metadata={"help": "torch CPU threads (0: one per core; 1 is faster on a shared, loaded CPU)"})
     detector: str = field(default="unet", metadata={"help": "unet (CPU default) or maskrcnn (needs torchvision, GPU hosts)", "choices": DETECTORS})
     seed: int = field(default=0, metadata={"help": "seed of the synthetic data and the initial weights"})
     max_seconds: float = field(default=0.0, metadata={"help": "stop training after this long (0: run all steps)"})

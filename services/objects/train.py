@@ -82,6 +82,7 @@ def scene_sources(scenes: list[TrainingScene], names: tuple[str, ...] = (), cfg:
 def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: SynthConfig = SynthConfig()):
     """Train a U-Net on synthetic images over ``sources``; returns (model, settings, stats)."""
     torch.manual_seed(cfg.seed)
+    training.set_threads(cfg.threads)
     device = training.choose_device(cfg.device)
     gen = Generator(sources, names, synth, cfg.seed)
     settings = UNetSettings(n_objects=len(names), width=cfg.width, input_scale=cfg.input_scale)

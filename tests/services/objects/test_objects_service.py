@@ -67,3 +67,23 @@ def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model,
     assert r.returncode == 2 and "cut.pt: not a readable model file" in r.stderr
     r = procs.run_veg("objects")
     assert r.returncode == 2 and "--model is required" in r.stderr
+
+
+def test_veg_up_names_replicas_and_numbers_them():
+    from common import launcher
+
+    children = launcher.build_children(["objects", "objects", "camera"], {"objects": ["--model", "m.pt"]}, launcher.BusConfig(port=1))
+    reps = [c for c in children if c.name.startswith("objects")]
+    assert [c.name for c in reps] == ["objects.0", "objects.1"]
+    assert [(c.env["VEG_REPLICA"], c.env["VEG_REPLICAS"]) for c in reps] == [("0", "2"), ("1", "2")]
+    assert all(c.argv[-2:] == ["--model", "m.pt"] for c in reps)
+    with pytest.raises(ValueError, match="camera named twice"):
+        launcher.build_children(["camera", "camera"], {}, launcher.BusConfig(port=1))
+
+
+def test_help_of_the_objects_commands(procs):
+    for argv in (("objects", "--help"), ("train", "objects", "--help"), ("train", "--help")):
+        r = procs.run_veg(*argv)
+        assert r.returncode == 0 and "usage: veg" in r.stdout, argv
+    r = procs.run_veg("train", "hands")
+    assert r.returncode == 2 and "unknown service 'hands'" in r.stderr
