@@ -4,7 +4,8 @@
         --names block ring --out out/objects.pt
     veg train objects --sim stack --out out/stack.pt     # the simulator's demo + robot scenes, in-process
 
-Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: an MCAP recording
+Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: ``live`` or
+``live:RIG`` (the next frame of ``veg camera`` on the bus, after Enter), an MCAP recording
 (its first RGBDFrame of ``--camera``), a folder that ``veg camera --source folder`` reads (its
 first pair), or a single colour image (``x_color.png`` with ``x_depth.png`` beside it). EMPTY
 ``plane:X0,Y0,X1,Y1`` stands for a missing empty picture: the table top is fitted as a plane in
@@ -123,10 +124,30 @@ def train_and_save(scenes: list[TrainingScene], cfg: TrainConfig, proposal: Prop
 # --------------------------------------------------------------------------- frame sources
 
 
-def load_frame(spec: str, camera: str = "front") -> RGBDFrame:
-    """One RGBDFrame from an MCAP file, a camera folder or a colour image with its depth beside it."""
+def live_frame(rig: str, camera: str, prompt: str = "", timeout: float = 30.0) -> RGBDFrame:
+    """The next frame on ``veg/<rig>/camera/<camera>/rgbd`` (after Enter, when a person is at the terminal)."""
+    import threading
+
+    from common import keys
+    from common.bus import Bus, BusConfig
+
+    if prompt and sys.stdin.isatty():
+        input(f"{prompt}; press Enter to take the picture ")
+    got: list[RGBDFrame] = []
+    done = threading.Event()
+    with Bus(BusConfig.from_env()) as bus:
+        bus.subscribe(keys.camera_rgbd(rig, camera), RGBDFrame, lambda f: (got.append(f), done.set()), mode="latest")
+        if not done.wait(timeout):
+            raise ValueError(f"no frame on {keys.camera_rgbd(rig, camera)} within {timeout:.0f} s (is `veg camera` running?)")
+    return got[0]
+
+
+def load_frame(spec: str, camera: str = "front", prompt: str = "") -> RGBDFrame:
+    """One RGBDFrame: ``live[:RIG]`` (the bus), an MCAP file, a camera folder or a colour image with its depth beside it."""
     from services.camera.node import FolderSource, RecordingSource, SourceError
 
+    if spec == "live" or spec.startswith("live:"):
+        return live_frame(spec.partition(":")[2] or "robot", camera, prompt)
     p = Path(spec)
     try:
         if p.suffix == ".mcap":
@@ -175,7 +196,7 @@ def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[Training
 
 
 def _scene(specs: list[str], camera: str) -> TrainingScene:
-    frame = load_frame(specs[0], camera)
+    frame = load_frame(specs[0], camera, "Put the objects in view, apart from each other")
     if specs[1].startswith("plane"):
         roi = None
         if specs[1].startswith("plane:"):
@@ -186,7 +207,8 @@ def _scene(specs: list[str], camera: str) -> TrainingScene:
             if len(roi) != 4 or roi[0] >= roi[2] or roi[1] >= roi[3]:
                 raise ValueError(f"{specs[1]}: expected plane:X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1")
         return TrainingScene(frame, None, None, roi)
-    return TrainingScene(frame, *[load_frame(x, camera) for x in specs[1:]])
+    prompts = ["Take the objects away (the hand or robot stays)", "Take the hand or robot out of view too"]
+    return TrainingScene(frame, *[load_frame(x, camera, why) for x, why in zip(specs[1:], prompts)])
 
 
 def main(argv: list[str] | None = None) -> int:

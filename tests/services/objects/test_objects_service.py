@@ -87,3 +87,12 @@ def test_help_of_the_objects_commands(procs):
         assert r.returncode == 0 and "usage: veg" in r.stdout, argv
     r = procs.run_veg("train", "hands")
     assert r.returncode == 2 and "unknown service 'hands'" in r.stderr
+
+
+def test_training_takes_a_live_frame_off_the_bus(procs):
+    from services.objects.train import live_frame
+
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "200")
+    frame = live_frame("robot", "front", timeout=30)
+    assert (frame.color.width, frame.color.height) == (64, 48)
+    pub.kill()
