@@ -39,8 +39,11 @@ def main(argv: list[str] | None = None) -> int:
 
         def on_raw(s: RawSample) -> None:  # a cheap header read: frames of other replicas go at once
             seq = read_seq(s.payload)
-            if seq is None or not node.mine(seq):
-                node.stats.skipped += seq is not None
+            if seq is None:  # not a veg message: counted and dropped
+                state["malformed"] += 1
+                return
+            if not node.mine(seq):
+                node.stats.skipped += 1
                 return
             with ready:
                 latest[0] = s  # latest only: a frame waiting here is replaced by a newer one
@@ -59,7 +62,12 @@ def main(argv: list[str] | None = None) -> int:
                     state["malformed"] += 1
                     rt.log.warning("dropped a malformed frame: %s", e)
                     continue
-                out = node.process(frame)
+                try:
+                    out = node.process(frame)
+                except Exception:  # noqa: BLE001 - one bad frame must not stop the service
+                    state["errors"] = state.get("errors", 0) + 1
+                    rt.log.exception("frame seq %d failed", frame.header.seq)
+                    continue
                 if config.snapshot and not state.get("snapshot"):
                     state["snapshot"] = str(save_overlay(config.snapshot, frame, out))
                     rt.log.info("wrote %s (%d objects)", config.snapshot, len(out.objects))

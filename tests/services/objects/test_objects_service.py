@@ -38,13 +38,13 @@ def test_the_service_publishes_detections_with_the_source_frames_seq(procs, bus,
     got = _collect(bus)
     svc = procs.veg("objects", "--model", str(model), "--rig", "robot")
     assert wait_for(_live(bus, 1), timeout=60)
-    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "30")
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "30", "10")  # garbage before frame 10
     assert pub.wait(timeout=60) == 0
     assert wait_for(lambda: len(got) >= 1 and got[-1].header.seq == 29, timeout=30)  # latest only: the last frame always
     seqs = [m.header.seq for m in got]
     assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(30))
     assert all(m.header.frame_id == "front" and m.camera == "front" and m.model == "m.pt" for m in got)
-    assert svc.poll() is None
+    assert svc.poll() is None  # the garbage payload was dropped, the service went on
 
 
 def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
