@@ -89,6 +89,8 @@ class UNet(nn.Module):
 
 def to_tensor(rgb: np.ndarray | list[np.ndarray], device: str = "cpu") -> torch.Tensor:
     a = np.stack(rgb) if isinstance(rgb, list) else rgb[None]
+    if not a.flags.writeable:  # a decoded frame is a read-only view of the payload
+        a = a.copy()
     return torch.from_numpy(np.ascontiguousarray(a)).to(device).permute(0, 3, 1, 2).float().div_(255.0)
 
 
