@@ -13,7 +13,7 @@ R-CNN MobileNetV3's ms measured in the same run where torchvision is installed (
 ``baseline_ms`` null with the reason). Timings are of a loaded, shared 2-core CPU.
 
     PYTHONPATH=. python bench/objects.py            # full: 300 steps, 4 episodes
-    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 14 s training of a smaller net, few frames
+    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 10 s training of a smaller net, few frames (a smoke test)
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=4 if args.quick else args.batch, progress=not args.quick, threads=args.threads,
                                                             width=8 if args.quick else 16, input_scale=0.25 if args.quick else 0.5, lr=6e-3 if args.quick else 3e-3,
-                                                            max_seconds=14.0 if args.quick else 0.0))
+                                                            max_seconds=10.0 if args.quick else 0.0))
         train_s = stats.seconds
         first, last = stats.first_last()
         print(f"trained {stats.steps} steps in {stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}")
