@@ -2,9 +2,10 @@
 
 :class:`UNet` is a per-object semantic segmenter with an amodal head: for each pixel a softmax
 over background + K objects (the **visible** object there) and K sigmoids (object k's **whole**
-extent, also where something covers it). A frame gives, per object, the largest connected
-part of its visible mask, a score (mean probability inside it), and the amodal box (the box of
-the amodal mask around the visible part). One network per scene; its object names come with
+extent, also where something covers it). A frame gives, per object, the visible pixels of its
+class inside the amodal region around the largest visible piece (an occluder in front may
+split the visible part: the pieces stay together; distant stray pixels go), a score (mean
+probability inside), and the amodal box (the box of that amodal region). One network per scene; its object names come with
 the model file.
 
 :class:`MaskRCNNDetector` is the paper's detector (torchvision's Mask R-CNN with a MobileNetV3
@@ -125,16 +126,18 @@ class UNetDetector(Detector):
         amodal = (out[K + 1:] > 0).cpu().numpy()
         dets = []
         for k in range(K):
-            m = label == k + 1
-            if m.sum() < self.min_area:
+            cls = label == k + 1
+            if cls.sum() < self.min_area:
                 continue
-            m = largest_component(m)
-            if m.sum() < self.min_area:
+            core = largest_component(cls)
+            if core.sum() < self.min_area:
                 continue
+            # the amodal part that holds the largest piece; every visible piece inside it is the
+            # object's (an occluder in front, a finger, splits the visible mask into pieces)
+            n, lab = cv2.connectedComponents((amodal[k] | core).astype(np.uint8), connectivity=8)
+            am = np.isin(lab, np.unique(lab[core]))
+            m = cls & am
             score = float(prob[k + 1][m].mean())
-            am = amodal[k] | m
-            n, lab = cv2.connectedComponents(am.astype(np.uint8), connectivity=8)
-            am = np.isin(lab, np.unique(lab[m]))  # the amodal part that holds the visible one
             ys, xs = np.nonzero(am)
             dets.append(Detection2D(k, score, m, np.array([xs.min(), ys.min(), xs.max(), ys.max()], float)))
         return dets
