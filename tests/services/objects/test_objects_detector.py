@@ -1,0 +1,43 @@
+import numpy as np
+import torch
+
+from services.objects.config import UNetSettings
+from services.objects.detector import UNet, UNetDetector
+
+
+class _Logits(UNet):
+    """A U-Net whose output is fixed logits (to test what the detector makes of them)."""
+
+    def __init__(self, out: torch.Tensor):
+        super().__init__(UNetSettings(n_objects=1, width=4, levels=1))
+        self.out = out
+
+    def forward(self, x):
+        return self.out[None]
+
+
+def test_an_object_split_by_an_occluder_keeps_both_pieces_and_drops_strays():
+    H, W = 40, 60
+    out = torch.full((3, H, W), -5.0)  # background / object 0 / object 0 amodal
+    out[0] = 5.0
+    out[1, 10:30, 10:20] = 10.0  # left piece
+    out[1, 10:30, 24:30] = 10.0  # right piece, a finger (background) between them
+    out[1, 2:5, 50:55] = 10.0  # a stray blob far away
+    out[2, 10:30, 10:30] = 5.0  # the amodal head: one object under the finger
+    det = UNetDetector(_Logits(out), ["block"], min_area=10)
+    (d,) = det.detect(np.zeros((H, W, 3), np.uint8))
+    assert d.mask[10:30, 10:20].all() and d.mask[10:30, 24:30].all()
+    assert not d.mask[2:5, 50:55].any() and not d.mask[:, 20:24].any()
+    assert d.box.tolist() == [10, 10, 29, 29]  # amodal: spans the occluded part too
+    assert d.score > 0.99
+    # without the amodal head's help only the largest piece is the object
+    out[2] = -5.0
+    (d,) = UNetDetector(_Logits(out), ["block"], min_area=10).detect(np.zeros((H, W, 3), np.uint8))
+    assert d.mask.sum() == 200 and d.box.tolist() == [10, 10, 19, 29]
+
+
+def test_unet_output_has_the_input_size_and_its_channels():
+    m = UNet(UNetSettings(n_objects=3, width=4, levels=3, input_scale=0.5)).eval()
+    with torch.no_grad():
+        y = m(torch.rand(2, 3, 61, 83))
+    assert y.shape == (2, 7, 61, 83)
