@@ -196,16 +196,16 @@ def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[Training
 
 
 def _scene(specs: list[str], camera: str) -> TrainingScene:
+    roi: tuple[int, ...] | None = None
+    if specs[1].startswith("plane:"):
+        try:
+            roi = tuple(int(v) for v in specs[1][6:].split(","))
+        except ValueError:
+            roi = ()
+        if len(roi) != 4 or roi[0] >= roi[2] or roi[1] >= roi[3]:
+            raise ValueError(f"{specs[1]}: expected plane:X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1")
     frame = load_frame(specs[0], camera, "Put the objects in view, apart from each other")
     if specs[1].startswith("plane"):
-        roi = None
-        if specs[1].startswith("plane:"):
-            try:
-                roi = tuple(int(v) for v in specs[1][6:].split(","))
-            except ValueError:
-                roi = ()
-            if len(roi) != 4 or roi[0] >= roi[2] or roi[1] >= roi[3]:
-                raise ValueError(f"{specs[1]}: expected plane:X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1")
         return TrainingScene(frame, None, None, roi)
     prompts = ["Take the objects away (the hand or robot stays)", "Take the hand or robot out of view too"]
     return TrainingScene(frame, *[load_frame(x, camera, why) for x, why in zip(specs[1:], prompts)])
@@ -232,6 +232,14 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.sim not in TASKS:
                 raise ValueError(f"--sim {args.sim!r}: expected one of {', '.join(TASKS)}")
+        if cfg.detector == "maskrcnn":
+            from services.objects.detector import MaskRCNNDetector
+
+            try:
+                MaskRCNNDetector([])
+            except RuntimeError as e:
+                raise ValueError(str(e)) from None
+            raise ValueError("--detector maskrcnn: its fine-tuning loop is not written yet; this build trains --detector unet")
         for s in args.scene:
             if len(s) not in (2, 3):
                 raise ValueError(f"--scene takes OBJECTS EMPTY [BARE], got {len(s)} sources: {' '.join(s)}")

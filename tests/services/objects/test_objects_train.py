@@ -84,7 +84,8 @@ def test_a_damaged_model_file_gives_a_clear_error(tiny_model, tmp_path):
 def test_train_cli_rejects_bad_arguments_before_work(capsys):
     for argv, text in ((["--sim", "fly"], "--sim 'fly'"), ([], "give either --scene"), (["--sim", "stack", "--steps", "0"], "at least 1"),
                        (["--scene", "a.mcap"], "OBJECTS EMPTY"), (["--scene", "nothere.mcap", "x.mcap"], "nothere.mcap: no such"),
-                       (["--sim", "stack", "--names", "a", "a"], "duplicates")):
+                       (["--sim", "stack", "--names", "a", "a"], "duplicates"), (["--sim", "stack", "--detector", "maskrcnn"], "maskrcnn"),
+                       (["--scene", "a.png", "plane:1,2,3"], "plane:X0,Y0,X1,Y1")):
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2, argv
