@@ -5,7 +5,8 @@ jittered, sometimes flipped), then every object's crop (from any training scene)
 random translation, scale, rotation, horizontal flip and intensity change, in random depth
 order and often overlapping another object, then distractor crops (random shapes in colours
 away from the objects' hues) and, partly in front of an object, the hand's or gripper's crop
-(the difference between the empty workspace and the bare table). Nothing is labelled by hand:
+(the difference between the empty workspace and the bare table; or, 40 % of the time, a narrow
+strip of it, like a finger across the object). Nothing is labelled by hand:
 the generator knows where it pasted everything, so it returns
 
 * ``semantic`` (H, W) int64: 0 background, k + 1 where object k is **visible**;
@@ -120,6 +121,19 @@ def _distractor(rng: np.random.Generator, avoid_hues: Sequence[float]) -> Crop:
     return Crop(rgb, canvas.astype(bool), (s, s))
 
 
+def _strip(crop: Crop, rng: np.random.Generator) -> Crop:
+    """A narrow piece of an occluder crop (a finger of the hand, a finger of the gripper)."""
+    h, w = crop.mask.shape
+    sw = int(rng.integers(max(2, w // 12), max(3, w // 5) + 1))
+    x = int(rng.integers(0, max(w - sw, 1)))
+    mask = crop.mask[:, x:x + sw]
+    rows = np.flatnonzero(mask.any(1))
+    if rows.size < 4:
+        return crop
+    sl = np.s_[rows[0]:rows[-1] + 1, x:x + sw]
+    return Crop(crop.rgb[sl].copy(), crop.mask[sl].copy(), crop.centre)
+
+
 def dominant_hue(crop: Crop) -> float:
     hsv = cv2.cvtColor(crop.rgb, cv2.COLOR_RGB2HSV)
     sel = crop.mask & (hsv[..., 1] > 60)
@@ -181,6 +195,8 @@ class Generator:
             _paste(img, sem, _warp(d, _affine(d, float(cx), float(cy), 1.0, 0.0, False), (W, H)), 0)
         if src.occluders and placed and rng.uniform() < cfg.p_occluder:
             occ = src.occluders[int(rng.integers(len(src.occluders)))]
+            if rng.uniform() < 0.4:
+                occ = _strip(occ, rng)  # a finger-like piece across an object
             px, py, ps = placed[int(rng.integers(len(placed)))]
             oh, ow = occ.mask.shape
             ang = rng.uniform(0, 2 * np.pi)
