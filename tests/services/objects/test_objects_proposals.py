@@ -125,3 +125,15 @@ def test_without_an_empty_picture_the_table_plane_gives_the_foreground():
     fg, background = plane_foreground(frame)
     assert fg[box].mean() > 0.9 and fg.sum() < 1.1 * 600
     assert np.abs(background[box].astype(int) - 150).max() < 40  # the object inpainted away
+
+
+def test_grabcut_refinement_trims_a_loose_proposal_to_the_object():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(100, 140, size=(60, 80, 3)).astype(np.uint8)
+    rgb[20:40, 30:50] = (230, 200, 20)
+    loose = np.zeros((60, 80), bool)
+    loose[16:44, 26:54] = True  # 4 px of table around the object
+    out = pr.grabcut(rgb, loose)
+    obj = np.zeros_like(loose)
+    obj[20:40, 30:50] = True
+    assert (out & obj).sum() / (out | obj).sum() > 0.9 > (loose & obj).sum() / (loose | obj).sum()
