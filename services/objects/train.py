@@ -1,0 +1,260 @@
+"""``veg train objects``: a per-scene detector from empty and object frames, with no labels.
+
+    veg train objects --scene demo.mcap demo-empty.mcap --scene robot.mcap robot-empty.mcap \\
+        --names block ring --out out/objects.pt
+    veg train objects --sim stack --out out/stack.pt     # the simulator's demo + robot scenes, in-process
+
+Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: ``live`` or
+``live:RIG`` (the next frame of ``veg camera`` on the bus, after Enter), an MCAP recording
+(its first RGBDFrame of ``--camera``), a folder that ``veg camera --source folder`` reads (its
+first pair), or a single colour image (``x_color.png`` with ``x_depth.png`` beside it). EMPTY
+``plane:X0,Y0,X1,Y1`` stands for a missing empty picture: the table top is fitted as a plane in
+the depth inside that image rectangle (``plane.py``; an approximation). The
+optional BARE frame is the table without the hand or robot either; its difference to EMPTY
+is the hand's or gripper's mask, pasted as an occluder. Scene 1 names the objects (``--names``
+left to right, or obj0...); every later scene's proposals are matched to them by appearance.
+
+The model file (``common.training``) holds the U-Net, its settings, the object names, the
+training stats and, per object, the depth offset from its visible surface to its centre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common import training
+from common.config import add_dataclass_arguments, dataclass_from_args
+from common.messages import RGBDFrame
+from services.objects import proposals as pr
+from services.objects.config import ProposalConfig, SynthConfig, TrainConfig, UNetSettings
+from services.objects.detector import UNet, to_tensor, unet_loss
+from services.objects.geometry import surface_offsets
+from services.objects.synth import Generator, SceneSource, crop_of
+
+log = logging.getLogger("veg.objects.train")
+
+
+@dataclass
+class TrainingScene:
+    frame: RGBDFrame  # with the objects
+    empty: RGBDFrame | None  # the empty workspace (hand or robot still there); None: fit the table plane
+    bare: RGBDFrame | None = None  # the bare table, for the occluder crop
+    plane_roi: tuple[int, int, int, int] | None = None  # empty None: where the table top shows
+
+
+def _proposals(s: TrainingScene, i: int, cfg: ProposalConfig):
+    """(proposals, empty-workspace colour image) of one scene."""
+    if s.empty is None:
+        from services.objects.plane import plane_foreground
+
+        fg, background = plane_foreground(s.frame, s.plane_roi)
+        return pr.components(s.frame, fg, cfg, i), background
+    return pr.propose(s.frame, s.empty, cfg, i), s.empty.color.data
+
+
+def scene_sources(scenes: list[TrainingScene], names: tuple[str, ...] = (), cfg: ProposalConfig = ProposalConfig()):
+    """Proposals of every scene, named and matched; returns (sources, names, proposals per scene)."""
+    if not scenes:
+        raise ValueError("no training scenes")
+    found = [_proposals(s, i, cfg) for i, s in enumerate(scenes)]
+    first = pr.name_proposals(found[0][0], names)
+    if not first:
+        raise ValueError("scene 1: background subtraction found no object (are the two frames the same view, one without the objects?)")
+    per_scene = [first] + [pr.match(first, props, cfg.max_match_distance) for props, _ in found[1:]]
+    object_names = [p.name for p in first]
+    sources = []
+    for s, props, (_, background) in zip(scenes, per_scene, found):
+        rgb = s.frame.color.data
+        occ = []
+        if s.bare is not None and s.empty is not None:
+            occ = [crop_of(s.empty.color.data, o.mask) for o in pr.propose(s.empty, s.bare, cfg)[:1]]
+        sources.append(SceneSource(background.copy(), {p.name: crop_of(rgb, p.mask) for p in props}, occ))
+    return sources, object_names, per_scene
+
+
+def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: SynthConfig = SynthConfig()):
+    """Train a U-Net on synthetic images over ``sources``; returns (model, settings, stats)."""
+    torch.manual_seed(cfg.seed)
+    training.set_threads(cfg.threads)
+    device = training.choose_device(cfg.device)
+    gen = Generator(sources, names, synth, cfg.seed)
+    settings = UNetSettings(n_objects=len(names), width=cfg.width, input_scale=cfg.input_scale)
+    model = UNet(settings)
+
+    def batch(_step: int):
+        ss = [gen.sample() for _ in range(cfg.batch)]
+        x = to_tensor([s.rgb for s in ss], device)
+        sem = torch.from_numpy(np.stack([s.semantic for s in ss])).to(device)
+        am = torch.from_numpy(np.stack([s.amodal for s in ss])).to(device).float()
+        return x, sem, am
+
+    stats = training.train(model, unet_loss, batch, cfg.steps, lr=cfg.lr, device=device, progress=cfg.progress,
+                           desc="objects", max_seconds=cfg.max_seconds)
+    return model, settings, stats
+
+
+def train_and_save(scenes: list[TrainingScene], cfg: TrainConfig, proposal: ProposalConfig | None = None,
+                   synth: SynthConfig = SynthConfig()) -> tuple[Path, training.TrainStats, list[str]]:
+    proposal = proposal or ProposalConfig(grabcut=cfg.grabcut)
+    if cfg.detector != "unet":
+        from services.objects.detector import MaskRCNNDetector
+
+        MaskRCNNDetector([])  # a clear error without torchvision
+        raise NotImplementedError("Mask R-CNN fine-tuning is wired for GPU hosts only; this build trains --detector unet")
+    t0 = time.perf_counter()
+    sources, names, per_scene = scene_sources(scenes, cfg.names, proposal)
+    log.info("objects: %s; %d scenes (%s proposals)", ", ".join(names), len(scenes), [len(p) for p in per_scene])
+    # (a scene without an empty picture has no table frame to measure the offset in: it counts 0)
+    offsets = surface_offsets([(s.frame, props) for s, props in zip(scenes, per_scene) if s.empty is not None], names)
+    model, settings, stats = fit(sources, names, cfg, synth)
+    meta = {"names": names, "depth_offset_m": offsets, "image_size": [scenes[0].frame.color.width, scenes[0].frame.color.height],
+            "proposal_seconds": time.perf_counter() - t0 - stats.seconds, "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}}
+    path = training.save_model(cfg.out, model, settings, stats, meta)
+    return path, stats, names
+
+
+# --------------------------------------------------------------------------- frame sources
+
+
+def live_frame(rig: str, camera: str, prompt: str = "", timeout: float = 30.0) -> RGBDFrame:
+    """The next frame on ``veg/<rig>/camera/<camera>/rgbd`` (after Enter, when a person is at the terminal)."""
+    import threading
+
+    from common import keys
+    from common.bus import Bus, BusConfig
+
+    if prompt and sys.stdin.isatty():
+        input(f"{prompt}; press Enter to take the picture ")
+    got: list[RGBDFrame] = []
+    done = threading.Event()
+    with Bus(BusConfig.from_env()) as bus:
+        bus.subscribe(keys.camera_rgbd(rig, camera), RGBDFrame, lambda f: (got.append(f), done.set()), mode="latest")
+        if not done.wait(timeout):
+            raise ValueError(f"no frame on {keys.camera_rgbd(rig, camera)} within {timeout:.0f} s (is `veg camera` running?)")
+    return got[0]
+
+
+def load_frame(spec: str, camera: str = "front", prompt: str = "") -> RGBDFrame:
+    """One RGBDFrame: ``live[:RIG]`` (the bus), an MCAP file, a camera folder or a colour image with its depth beside it."""
+    from services.camera.node import FolderSource, RecordingSource, SourceError
+
+    if spec == "live" or spec.startswith("live:"):
+        return live_frame(spec.partition(":")[2] or "robot", camera, prompt)
+    p = Path(spec)
+    try:
+        if p.suffix == ".mcap":
+            src = RecordingSource(p, camera)
+            src.paced = False
+            from common import record
+            from common.messages import decode
+
+            for r in record.read(p):
+                if src._mine(r.key, r.schema):
+                    return decode(r.payload, RGBDFrame, key=r.key)
+            raise SourceError(f"{p}: no frame of camera {camera!r}")
+        if p.is_dir():
+            return next(iter(FolderSource(p, camera).frames()))
+        if p.is_file():
+            return next(iter(_single(p, camera).frames()))
+    except SourceError as e:
+        raise ValueError(str(e)) from None
+    raise ValueError(f"{spec}: no such recording, folder or image")
+
+
+def _single(color: Path, camera: str):
+    from services.camera.node import FolderSource
+
+    src = FolderSource(color.parent, camera)
+    src.pairs = [pair for pair in src.pairs if pair[0] == color] or src.pairs[:0]
+    if not src.pairs:
+        raise ValueError(f"{color}: not a colour image of its folder's colour/depth pairs")
+    return src
+
+
+def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[TrainingScene]:
+    """The simulator's demonstration and robot scenes of ``task`` (seed ``seed``), rendered in-process."""
+    from services.objects.simscenes import training_pair
+    from services.sim.node import SimNode
+
+    out = []
+    with SimNode() as node:
+        for rig in ("demo", "robot"):
+            full, empty, bare, _truth = training_pair(node, task, seed, rig, camera=camera)
+            out.append(TrainingScene(full, empty, bare))
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _scene(specs: list[str], camera: str) -> TrainingScene:
+    roi: tuple[int, ...] | None = None
+    if specs[1].startswith("plane:"):
+        try:
+            roi = tuple(int(v) for v in specs[1][6:].split(","))
+        except ValueError:
+            roi = ()
+        if len(roi) != 4 or roi[0] >= roi[2] or roi[1] >= roi[3]:
+            raise ValueError(f"{specs[1]}: expected plane:X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1")
+    frame = load_frame(specs[0], camera, "Put the objects in view, apart from each other")
+    if specs[1].startswith("plane"):
+        return TrainingScene(frame, None, None, roi)
+    prompts = ["Take the objects away (the hand or robot stays)", "Take the hand or robot out of view too"]
+    return TrainingScene(frame, *[load_frame(x, camera, why) for x, why in zip(specs[1:], prompts)])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="veg train objects", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    parser.add_argument("--scene", nargs="+", action="append", metavar="FRAMES", default=[],
+                        help="OBJECTS EMPTY [BARE]: frame sources of one scene (MCAP, camera folder or colour image)")
+    parser.add_argument("--sim", metavar="TASK", default=None, help="render the simulator's demo and robot scenes of TASK instead")
+    parser.add_argument("--sim-seed", type=int, default=0)
+    parser.add_argument("--camera", default="front")
+    add_dataclass_arguments(parser, TrainConfig)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(levelname).1s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        cfg = dataclass_from_args(TrainConfig, args)
+        training.choose_device(cfg.device)
+        if bool(args.scene) == bool(args.sim):
+            raise ValueError("give either --scene OBJECTS EMPTY [BARE] (one or more) or --sim TASK")
+        if args.sim:
+            from common.tasks import TASKS
+
+            if args.sim not in TASKS:
+                raise ValueError(f"--sim {args.sim!r}: expected one of {', '.join(TASKS)}")
+        if cfg.detector == "maskrcnn":
+            from services.objects.detector import MaskRCNNDetector
+
+            try:
+                MaskRCNNDetector([])
+            except RuntimeError as e:
+                raise ValueError(str(e)) from None
+            raise ValueError("--detector maskrcnn: its fine-tuning loop is not written yet; this build trains --detector unet")
+        for s in args.scene:
+            if len(s) not in (2, 3):
+                raise ValueError(f"--scene takes OBJECTS EMPTY [BARE], got {len(s)} sources: {' '.join(s)}")
+        scenes = sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else [_scene(s, args.camera) for s in args.scene]
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        path, stats, names = train_and_save(scenes, cfg)
+    except (ValueError, RuntimeError) as e:
+        print(f"veg train objects: {e}", file=sys.stderr)
+        return 1
+    first, last = stats.first_last()
+    print(f"{path}: objects {', '.join(names)}; {stats.steps} steps in {stats.seconds:.1f} s on {stats.device}, loss {first:.3f} -> {last:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""The objects service as a real process on the bus: detections carry the source frame's header."""
+
+import threading
+
+import pytest
+
+from common import keys
+from common.messages import ObjectDetections
+from common.training import save_model
+from services.objects.config import UNetSettings
+from services.objects.detector import UNet
+from tests.conftest import wait_for
+
+
+@pytest.fixture
+def model(tmp_path):
+    # untrained weights: what it detects does not matter here, only what it publishes
+    return save_model(tmp_path / "m.pt", UNet(UNetSettings(n_objects=2, width=4, levels=2)), UNetSettings(n_objects=2, width=4, levels=2),
+                      meta={"names": ["a", "b"], "depth_offset_m": {"a": 0.01, "b": 0.01}})
+
+
+def _collect(bus):
+    got, lock = [], threading.Lock()
+
+    def on(msg: ObjectDetections):
+        with lock:
+            got.append(msg)
+
+    bus.subscribe(keys.objects_detections("robot", "front"), ObjectDetections, on, mode="reliable")
+    return got
+
+
+def _live(bus, n):
+    return lambda: sum(t.service == "objects" for t in bus.alive("robot", timeout=0.5)) >= n
+
+
+def test_the_service_publishes_detections_with_the_source_frames_seq(procs, bus, model):
+    got = _collect(bus)
+    svc = procs.veg("objects", "--model", str(model), "--rig", "robot")
+    assert wait_for(_live(bus, 1), timeout=60)
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "30", "10")  # garbage before frame 10
+    assert pub.wait(timeout=60) == 0
+    assert wait_for(lambda: len(got) >= 1 and got[-1].header.seq == 29, timeout=30)  # latest only: the last frame always
+    seqs = [m.header.seq for m in got]
+    assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(30))
+    assert all(m.header.frame_id == "front" and m.camera == "front" and m.model == "m.pt" for m in got)
+    assert svc.poll() is None  # the garbage payload was dropped, the service went on
+
+
+def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
+    got = _collect(bus)
+    for i in range(2):
+        procs.veg("objects", "--model", str(model), "--rig", "robot", "--replicas", "2", "--replica", str(i))
+    assert wait_for(_live(bus, 2), timeout=60)
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "40")
+    assert pub.wait(timeout=60) == 0
+    assert wait_for(lambda: {38, 39} <= {m.header.seq for m in got}, timeout=30)  # each replica's last frame
+    seqs = [m.header.seq for m in got]
+    assert len(seqs) == len(set(seqs))  # no frame processed twice
+    assert {s % 2 for s in seqs} == {0, 1}
+
+
+def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model, tmp_path):
+    bad = tmp_path / "cut.pt"
+    bad.write_bytes(model.read_bytes()[:300])
+    r = procs.run_veg("objects", "--model", str(bad))
+    assert r.returncode == 2 and "cut.pt: not a readable model file" in r.stderr
+    r = procs.run_veg("objects")
+    assert r.returncode == 2 and "--model is required" in r.stderr
+
+
+def test_veg_up_names_replicas_and_numbers_them():
+    from common import launcher
+
+    children = launcher.build_children(["objects", "objects", "camera"], {"objects": ["--model", "m.pt"]}, launcher.BusConfig(port=1))
+    reps = [c for c in children if c.name.startswith("objects")]
+    assert [c.name for c in reps] == ["objects.0", "objects.1"]
+    assert [(c.env["VEG_REPLICA"], c.env["VEG_REPLICAS"]) for c in reps] == [("0", "2"), ("1", "2")]
+    assert all(c.argv[-2:] == ["--model", "m.pt"] for c in reps)
+    with pytest.raises(ValueError, match="camera named twice"):
+        launcher.build_children(["camera", "camera"], {}, launcher.BusConfig(port=1))
+
+
+def test_help_of_the_objects_commands(procs):
+    for argv in (("objects", "--help"), ("train", "objects", "--help"), ("train", "--help")):
+        r = procs.run_veg(*argv)
+        assert r.returncode == 0 and "usage: veg" in r.stdout, argv
+    r = procs.run_veg("train", "hands")
+    assert r.returncode == 2 and "unknown service 'hands'" in r.stderr
+
+
+def test_training_takes_a_live_frame_off_the_bus(procs):
+    from services.objects.train import live_frame
+
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "200")
+    frame = live_frame("robot", "front", timeout=30)
+    assert (frame.color.width, frame.color.height) == (64, 48)
+    pub.kill()
