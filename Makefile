@@ -1,6 +1,7 @@
 # The two commands of the README:
 #   make demo   creates .venv, installs veg, and runs the main job
 #   make test   creates .venv if missing and runs the tests
+#   make mediapipe-env   creates .venv-mediapipe: MediaPipe Hands for real hands (own venv, numpy<2)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -8,7 +9,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 TASK   ?= push-straight
 
-.PHONY: demo test bench bench-quick install clean
+.PHONY: demo test bench bench-quick install clean mediapipe-env
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +19,18 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# The real-hand backend (services/hands/mediapipe_worker.py) runs in its own venv: mediapipe
+# 0.10.21 is the last release that ships its hand models in the package, and it needs numpy<2.
+MP_VENV  ?= .venv-mediapipe
+MP_STAMP := $(MP_VENV)/.installed
+
+$(MP_STAMP):
+	$(PYTHON) -m venv $(MP_VENV)
+	$(MP_VENV)/bin/python -m pip install -q mediapipe==0.10.21 'numpy<2' msgpack
+	touch $(MP_STAMP)
+
+mediapipe-env: $(MP_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/veg demo record --task $(TASK) --out $(OUT)/demo-$(TASK).mcap --preview $(OUT)/demo-$(TASK).png
@@ -33,4 +46,4 @@ bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(MP_VENV) $(OUT) .pytest_cache

@@ -113,3 +113,8 @@ def sim_ground_truth(rig: str) -> str:
 
 def sim_episode(rig: str) -> str:
     return stream(rig, "sim", "episode")
+
+
+def hands_keypoints(rig: str, camera: str) -> str:
+    """The demonstrator's hand keypoints seen by ``camera`` (services/hands: ``HandKeypoints``)."""
+    return stream(rig, "hands", camera, "keypoints")

@@ -34,8 +34,9 @@ SERVICES = {
     "camera": "services.camera",
     "recorder": "services.recorder",
     "controller": "services.controller",
+    "hands": "services.hands",
 }
-PLANNED = ("hands", "objects", "descriptors", "graph")
+PLANNED = ("objects", "descriptors", "graph")
 USAGE_ERROR = 2
 
 

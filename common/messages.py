@@ -698,3 +698,45 @@ class IterationReport(Message):
     iteration: int = 0
     mean_cost: float = 0.0
     step_mult: float = 0.0
+
+
+@message("veg.HandKeypoints")
+class HandKeypoints(Message):
+    """The demonstrator's hand in one camera frame (services/hands); the header is the frame's.
+
+    Per keypoint (``keypoint_names``: wrist, thumb_tip, index_tip, ...): pixels ``uv`` in the
+    source frame, ``confidence`` in [0, 1], the table-frame point ``xyz`` (metres; NaN if never
+    seen) and ``stale`` (True: not measured in this frame, ``xyz`` is the last known location).
+    ``aperture``: thumb-index tip distance (m, NaN unknown); ``grasp``: "open" / "closed" (""
+    until first known); ``event``: "grasp" / "release" when the state changed in this frame.
+    """
+
+    camera: str = ""
+    backend: str = ""
+    detected: bool = False
+    keypoint_names: list[str] = field(default_factory=list)
+    uv: np.ndarray = array("float64", (None, 2), default_factory=lambda: np.zeros((0, 2)))
+    confidence: np.ndarray = array("float64", (None,))
+    xyz: np.ndarray = array("float64", (None, 3), default_factory=lambda: np.zeros((0, 3)))
+    stale: np.ndarray = array("uint8", (None,), default_factory=lambda: np.zeros(0, np.uint8))
+    aperture: float = float("nan")
+    grasp: str = ""
+    event: str = ""
+    infer_ms: float = 0.0
+
+    def validate(self) -> None:
+        n = len(self.keypoint_names)
+        for name in ("uv", "confidence", "xyz", "stale"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} rows for {n} keypoint names")
+        if self.grasp not in ("", "open", "closed"):
+            raise ValueError(f"grasp {self.grasp!r}: expected '', 'open' or 'closed'")
+        if self.event not in ("", "grasp", "release"):
+            raise ValueError(f"event {self.event!r}: expected '', 'grasp' or 'release'")
+
+    def point(self, name: str) -> np.ndarray | None:
+        """The table-frame point of keypoint ``name`` (None when unknown)."""
+        if name not in self.keypoint_names:
+            return None
+        p = self.xyz[self.keypoint_names.index(name)]
+        return p if np.all(np.isfinite(p)) else None

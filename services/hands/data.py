@@ -1,0 +1,140 @@
+"""Training renders of the simulated hand, made by driving ``services.sim`` in-process.
+
+Each scene is a demo-rig world of a random task and seed with a random variation (clutter,
+block and can substitution, table and background colours, lighting, a jittered camera pose).
+In each scene the hand is put into random poses - near the task's own scripted trajectory and
+anywhere over the workspace - with a random aperture, and rendered. The simulator's ground truth
+gives the labels (pixel keypoints, their 3D points, visibility from the segmentation mask);
+it is used for nothing else. At run time the detector sees only pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.tasks import TASKS
+from services.sim import camera as cam
+from services.sim import demos
+from services.sim.config import DEMO_CAMERA, SIDE_CAMERA, CameraPose, Lighting, SceneConfig, SimConfig
+from services.sim.hand import INDEX, MAX_APERTURE, MIN_APERTURE, THUMB, HandDemonstrator
+from services.sim.node import SimNode
+
+KEYPOINTS = ("wrist", "thumb_tip", "index_tip")  # what the detector finds (graph nodes)
+
+
+@dataclass
+class Samples:
+    """Rendered frames and their labels (N frames, K keypoints)."""
+
+    rgb: np.ndarray  # (N, H, W, 3) uint8
+    depth: np.ndarray  # (N, H, W) float32 metres (0: invalid)
+    uv: np.ndarray  # (N, K, 2) float32 pixels
+    xyz: np.ndarray  # (N, K, 3) float64 table frame
+    visible: np.ndarray  # (N, K) bool: the hand is what the camera sees at the keypoint
+    K: np.ndarray  # (N, 3, 3)
+    T: np.ndarray  # (N, 4, 4) camera pose in the table frame
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    @classmethod
+    def concat(cls, parts: list["Samples"]) -> "Samples":
+        return cls(*(np.concatenate([getattr(s, f) for s in parts]) for f in
+                     ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+
+
+def jitter_camera(rng: np.random.Generator, base: CameraPose, eye: float = 0.07, target: float = 0.04) -> CameraPose:
+    """``base`` moved by up to ``eye`` / ``target`` metres per axis."""
+    e = np.asarray(base.eye) + rng.uniform(-eye, eye, 3)
+    e[2] = max(e[2], 0.2)
+    t = np.asarray(base.target) + rng.uniform(-target, target, 3)
+    return CameraPose(tuple(e.tolist()), tuple(t.tolist()), base.fov_deg + float(rng.uniform(-4, 4)), base.near, base.far)
+
+
+def random_variation(rng: np.random.Generator, camera: CameraPose | None = None) -> SceneConfig:
+    """A random scene look: clutter, substitutions, colours, lighting, demo camera."""
+    d = rng.normal(size=3)
+    d[2] = abs(d[2]) + 0.5
+    light = Lighting(direction=tuple(d.tolist()), color=tuple(rng.uniform(0.8, 1.0, 3).tolist()),
+                     ambient=float(rng.uniform(0.35, 0.8)), diffuse=float(rng.uniform(0.25, 0.6)),
+                     specular=float(rng.uniform(0.0, 0.15)))
+
+    def colour() -> tuple[float, float, float, float]:
+        return (*rng.uniform(0.2, 0.85, 3).tolist(), 1.0)
+
+    return SceneConfig(clutter=int(rng.integers(0, 5)), block=str(rng.choice(["octagon", "square"])),
+                       can=str(rng.choice(["can", "tall_can"])), yaw_jitter=float(rng.uniform(0, 0.5)),
+                       lighting=light, demo_table_color=colour() if rng.uniform() < 0.7 else None,
+                       background_color=colour(), demo_camera=camera or jitter_camera(rng, DEMO_CAMERA))
+
+
+def pose_hand(bc, hand: HandDemonstrator, grip, yaw: float, tilt: float, aperture: float) -> None:
+    """Teleport the hand (no physics step): grip point, orientation and thumb-index opening."""
+    pos, quat = hand._base_pose(np.asarray(grip, float), yaw, tilt)
+    bc.resetBasePositionAndOrientation(hand.body, pos.tolist(), quat.tolist())
+    q = hand._finger_q(aperture)
+    for j in (THUMB, INDEX):
+        bc.resetJointState(hand.body, j, q)
+
+
+def label(frame: cam.Frame, keypoints: dict[str, np.ndarray], hand_body: int,
+          names: tuple[str, ...] = KEYPOINTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel keypoints, their 3D points and visibility (the hand in a 5x5 patch of the mask)."""
+    xyz = np.stack([keypoints[n] for n in names])
+    uv, _ = cam.project(frame.K, frame.T_table_camera, xyz)
+    h, w = frame.depth.shape
+    vis = np.zeros(len(names), bool)
+    for k, (u, v) in enumerate(uv):
+        iu, iv = int(round(u)), int(round(v))
+        if 0 <= iu < w and 0 <= iv < h and frame.segmentation is not None:
+            patch = frame.segmentation[max(iv - 2, 0):iv + 3, max(iu - 2, 0):iu + 3]
+            vis[k] = bool(np.any(patch == hand_body))
+    return uv.astype(np.float32), xyz, vis
+
+
+def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, n_poses: int,
+                 side_prob: float = 0.25) -> Samples:
+    """``n_poses`` renders of one random scene of ``task`` with the hand in random poses."""
+    variation = random_variation(rng)
+    node.reset(task, seed, variation, rig="demo")
+    scene = node.scene
+    script = demos.trajectory(demos.hand_script(scene, variation), node.settings.episode_length)
+    bc, hand = node.bc, scene.hand
+    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    side = jitter_camera(rng, SIDE_CAMERA) if rng.uniform() < side_prob else None
+    for _ in range(n_poses):
+        if rng.uniform() < 0.6:  # near the task's own trajectory
+            row = script[int(rng.integers(len(script)))]
+            grip = row[:3] + rng.normal(0, 0.02, 3)
+            yaw, tilt = row[3] + rng.normal(0, 0.25), row[4] + rng.normal(0, 0.1)
+            aperture = row[5] if rng.uniform() < 0.5 else rng.uniform(MIN_APERTURE, MAX_APERTURE)
+        else:  # anywhere over the workspace
+            grip = np.array([rng.uniform(-0.22, 0.25), rng.uniform(-0.25, 0.25), rng.uniform(0.0, 0.22)])
+            yaw, tilt = rng.uniform(-math.pi, math.pi), rng.normal(0, 0.25) if rng.uniform() < 0.85 else rng.uniform(0, 2.2)
+            aperture = rng.uniform(MIN_APERTURE, MAX_APERTURE)
+        grip[2] = max(grip[2], 0.005)
+        pose_hand(bc, hand, grip, float(yaw), float(tilt), float(aperture))
+        spec = cam.CameraSpec.from_pose("side", side) if side is not None else node.camera_spec("front")
+        frame = cam.render(bc, spec, node.config.width, node.config.height, node.variation.lighting,
+                           node._renderer, segmentation=True)
+        uv, xyz, vis = label(frame, hand.keypoints(), hand.body)
+        for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
+                     ("K", frame.K), ("T", frame.T_table_camera)):
+            out[k].append(v)
+    return Samples(**{k: np.stack(v) for k, v in out.items()})
+
+
+def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progress: bool = False,
+             tasks: tuple[str, ...] = tuple(TASKS)) -> Samples:
+    """Renders of ``n_scenes`` random scenes (tasks in turn, scene seeds from ``seed`` on)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    with SimNode(SimConfig()) as node:
+        for i in tqdm(range(n_scenes), desc="render hands", disable=not progress):
+            parts.append(render_scene(node, rng, tasks[i % len(tasks)], seed + i, poses_per_scene))
+    return Samples.concat(parts)

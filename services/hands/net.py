@@ -1,0 +1,177 @@
+"""The keypoint network of the simulated hand: a coarse pass over the whole image, a fine one on a crop.
+
+Both passes are the same small encoder-decoder (:class:`HeatmapNet`) that outputs one heatmap
+per keypoint at half its input resolution. The coarse pass sees the whole frame resized to
+``coarse_w x coarse_h`` and finds the hand; the fine pass sees a square crop around the coarse
+keypoints resized to ``fine_size`` and places them precisely. A heatmap's peak is the keypoint's
+confidence; the location is refined to sub-cell precision by a weighted mean over the 3x3
+cells around the peak.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from services.hands.data import KEYPOINTS
+
+
+@dataclass(frozen=True)
+class NetSettings:
+    keypoints: tuple[str, ...] = KEYPOINTS
+    coarse_w: int = 96
+    coarse_h: int = 72
+    fine_size: int = 64
+    width: int = 16  # channels of the first stage; later stages 1.5x, 2x, 3x
+    sigma: float = 1.0  # target Gaussian, in heatmap cells
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "keypoints", tuple(self.keypoints))
+        for name in ("coarse_w", "coarse_h", "fine_size"):
+            if getattr(self, name) % 8:
+                raise ValueError(f"{name} {getattr(self, name)}: must be a multiple of 8")
+
+
+def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, dilation, dilation=dilation, bias=False),
+                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class HeatmapNet(nn.Module):
+    """(B, 3, H, W) float in [0, 1] -> (B, K, H/2, W/2) heatmaps (sigmoid)."""
+
+    def __init__(self, k: int, w: int) -> None:
+        super().__init__()
+        c1, c2, c3 = w, w * 3 // 2, w * 2
+        self.stem = nn.Sequential(_conv(3, c1, 2), _conv(c1, c1))  # 1/2
+        self.down1 = nn.Sequential(_conv(c1, c2, 2), _conv(c2, c2))  # 1/4
+        self.down2 = nn.Sequential(_conv(c2, c3, 2), _conv(c3, c3, dilation=2), _conv(c3, c3, dilation=2))  # 1/8
+        self.lat2 = nn.Conv2d(c3, c2, 1)
+        self.up1 = _conv(c2, c2)
+        self.lat1 = nn.Conv2d(c2, c1, 1)
+        self.up0 = _conv(c1, c1)
+        self.head = nn.Conv2d(c1, k, 1)
+        nn.init.constant_(self.head.bias, -4.0)  # start near an empty heatmap
+        self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = (x - self.mean) * 4.0
+        f1 = self.stem(x)
+        f2 = self.down1(f1)
+        f3 = self.down2(f2)
+        u2 = self.up1(f2 + F.interpolate(self.lat2(f3), size=f2.shape[-2:], mode="nearest"))
+        u1 = self.up0(f1 + F.interpolate(self.lat1(u2), size=f1.shape[-2:], mode="bilinear", align_corners=False))
+        return torch.sigmoid(self.head(u1))
+
+
+class HandKeypointNet(nn.Module):
+    """The coarse and the fine pass, saved together as one model file."""
+
+    def __init__(self, settings: NetSettings) -> None:
+        super().__init__()
+        self.settings = settings
+        k = len(settings.keypoints)
+        self.coarse = HeatmapNet(k, settings.width)
+        self.fine = HeatmapNet(k, settings.width)
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def crop_box(uv: np.ndarray, min_size: float = 40.0, scale: float = 1.6, margin: float = 16.0) -> tuple[float, float, float]:
+    """Square crop (centre x, centre y, side) around keypoints ``uv`` (K, 2)."""
+    lo, hi = uv.min(0), uv.max(0)
+    c = (lo + hi) / 2
+    side = max(min_size, scale * float(np.max(hi - lo)) + margin)
+    return float(c[0]), float(c[1]), side
+
+
+def crop_affine(cx: float, cy: float, side: float, out: int) -> np.ndarray:
+    """2x3 affine taking image pixels to crop pixels (pixel centres at integers)."""
+    s = out / side
+    return np.array([[s, 0.0, (out - 1) / 2 - s * cx], [0.0, s, (out - 1) / 2 - s * cy]])
+
+
+def to_tensor(img: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) or (B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]."""
+    a = torch.from_numpy(np.ascontiguousarray(img))
+    if a.ndim == 3:
+        a = a[None]
+    return a.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def decode(heat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, h, w) heatmaps -> (K, 2) sub-cell peak locations (cell units) and (K,) peak values."""
+    k, h, w = heat.shape
+    flat = heat.reshape(k, -1)
+    idx = flat.argmax(1)
+    conf = flat[np.arange(k), idx]
+    ys, xs = np.divmod(idx, w)
+    out = np.zeros((k, 2), np.float64)
+    for i in range(k):
+        y0, y1 = max(ys[i] - 1, 0), min(ys[i] + 2, h)
+        x0, x1 = max(xs[i] - 1, 0), min(xs[i] + 2, w)
+        patch = np.clip(heat[i, y0:y1, x0:x1], 0, None).astype(np.float64)
+        gy, gx = np.mgrid[y0:y1, x0:x1]
+        s = patch.sum()
+        out[i] = (float((patch * gx).sum() / s), float((patch * gy).sum() / s)) if s > 0 else (xs[i], ys[i])
+    return out, conf.astype(np.float64)
+
+
+def heat_to_input(xy_cell: np.ndarray) -> np.ndarray:
+    """Heatmap cell coordinates -> input pixel coordinates (the heatmap is at half resolution)."""
+    return xy_cell * 2.0 + 0.5
+
+
+def input_to_heat(xy_in: np.ndarray) -> np.ndarray:
+    return (xy_in - 0.5) / 2.0
+
+
+def gaussian_targets(xy_cell: np.ndarray, amp: np.ndarray, h: int, w: int, sigma: float) -> np.ndarray:
+    """(B, K, 2) cell coordinates, (B, K) amplitudes -> (B, K, h, w) Gaussian heatmaps."""
+    gy, gx = np.mgrid[0:h, 0:w].astype(np.float32)
+    dx = gx[None, None] - xy_cell[..., 0, None, None]
+    dy = gy[None, None] - xy_cell[..., 1, None, None]
+    return (amp[..., None, None] * np.exp(-(dx * dx + dy * dy) / (2 * sigma * sigma))).astype(np.float32)
+
+
+@dataclass
+class Detection2D:
+    """Keypoints of one frame in its pixels, with confidences."""
+
+    uv: np.ndarray  # (K, 2)
+    conf: np.ndarray  # (K,)
+
+
+class Detector:
+    """Run the two passes on one RGB frame (any size; resized to 320 wide internally)."""
+
+    def __init__(self, net: HandKeypointNet, threads: int = 0) -> None:
+        self.net = net.eval()
+        self.s = net.settings
+        if threads:
+            torch.set_num_threads(threads)
+
+    @torch.inference_mode()
+    def __call__(self, rgb: np.ndarray) -> Detection2D:
+        s = self.s
+        h, w = rgb.shape[:2]
+        small = cv2.resize(rgb, (s.coarse_w, s.coarse_h), interpolation=cv2.INTER_AREA)
+        heat = self.net.coarse(to_tensor(small))[0].numpy()
+        xy, _ = decode(heat)
+        scale = np.array([w / s.coarse_w, h / s.coarse_h])
+        uv0 = (heat_to_input(xy) + 0.5) * scale - 0.5
+        cx, cy, side = crop_box(uv0)
+        A = crop_affine(cx, cy, side, s.fine_size)
+        crop = cv2.warpAffine(rgb, A, (s.fine_size, s.fine_size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        heat = self.net.fine(to_tensor(crop))[0].numpy()
+        xy, conf = decode(heat)
+        pc = heat_to_input(xy)
+        Ainv = cv2.invertAffineTransform(A)
+        uv = pc @ Ainv[:, :2].T + Ainv[:, 2]
+        return Detection2D(uv, conf)

@@ -1,0 +1,196 @@
+"""``veg train hands``: render the simulated hand, train the keypoint network, save the model file.
+
+    veg train hands                       # models/hands.pt
+    veg train hands --scenes 60 --steps 50 --out /tmp/tiny.pt   # a quick look
+
+Renders ``--scenes`` random scenes (every task in turn, ``--poses`` hand poses each, see
+:mod:`services.hands.data`), trains the coarse and the fine pass together with
+:func:`common.training.train`, measures the depth offsets of the keypoints on held-back renders
+(:mod:`services.hands.lift`) and writes one model file with :func:`common.training.save_model`.
+:func:`ensure_model` is what ``veg imitate`` calls: it trains only when no model file is there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from common.training import choose_device, load_model, save_model, train
+from services.hands.data import Samples, generate
+from services.hands.lift import lift
+from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, gaussian_targets,
+                                input_to_heat, to_tensor)
+
+DEFAULT_MODEL = Path("models/hands.pt")
+OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)
+
+
+def _augment(img: np.ndarray, uv: np.ndarray, amp: np.ndarray, rng: np.random.Generator) -> None:
+    """In place: colour jitter, noise and, sometimes, an occluding box (keypoints under it: hidden)."""
+    f = img.astype(np.float32)
+    f = f * rng.uniform(0.7, 1.3, 3) + rng.uniform(-25, 25)
+    f += rng.normal(0, rng.uniform(0, 6), f.shape)
+    h, w = img.shape[:2]
+    if rng.uniform() < 0.3:
+        bw, bh = rng.uniform(0.1, 0.45) * w, rng.uniform(0.1, 0.45) * h
+        x0, y0 = rng.uniform(-bw / 2, w - bw / 2), rng.uniform(-bh / 2, h - bh / 2)
+        xa, ya, xb, yb = int(max(x0, 0)), int(max(y0, 0)), int(min(x0 + bw, w)), int(min(y0 + bh, h))
+        f[ya:yb, xa:xb] = rng.uniform(0, 255, 3)
+        inside = (uv[:, 0] >= xa) & (uv[:, 0] < xb) & (uv[:, 1] >= ya) & (uv[:, 1] < yb)
+        amp[inside] = np.minimum(amp[inside], OCCLUDED_AMP)
+    img[:] = np.clip(f, 0, 255).astype(np.uint8)
+
+
+def make_batches(data: Samples, s: NetSettings, batch: int, seed: int = 0):
+    """``batches(step)`` for :func:`common.training.train`: coarse and fine inputs and targets."""
+    import torch
+
+    rng = np.random.default_rng(seed)
+    n, h, w = data.rgb.shape[:3]
+    small = np.stack([cv2.resize(im, (s.coarse_w, s.coarse_h), interpolation=cv2.INTER_AREA) for im in data.rgb])
+    scale = np.array([s.coarse_w / w, s.coarse_h / h])
+    ch, cw, fh = s.coarse_h // 2, s.coarse_w // 2, s.fine_size // 2
+
+    def batches(step: int):
+        idx = rng.integers(0, n, batch)
+        cin = small[idx].copy()
+        fin = np.zeros((batch, s.fine_size, s.fine_size, 3), np.uint8)
+        cxy = np.zeros((batch, len(s.keypoints), 2), np.float32)
+        fxy = np.zeros_like(cxy)
+        camp = np.where(data.visible[idx], 1.0, OCCLUDED_AMP).astype(np.float32)
+        famp = camp.copy()
+        for b, i in enumerate(idx):
+            uv = data.uv[i]
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+            camp[b, ~inside] = 0.0
+            uvc = (uv + 0.5) * scale - 0.5
+            _augment(cin[b], uvc, camp[b], rng)
+            cxy[b] = input_to_heat(uvc)
+            cx, cy, side = crop_box(uv)
+            side *= rng.uniform(0.8, 1.25)
+            cx, cy = cx + rng.normal(0, 0.08 * side), cy + rng.normal(0, 0.08 * side)
+            A = crop_affine(cx, cy, side, s.fine_size)
+            fin[b] = cv2.warpAffine(data.rgb[i], A, (s.fine_size, s.fine_size), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT)
+            uvf = uv @ A[:, :2].T + A[:, 2]
+            famp[b, (uvf < 0).any(1) | (uvf >= s.fine_size).any(1)] = 0.0
+            _augment(fin[b], uvf, famp[b], rng)
+            fxy[b] = input_to_heat(uvf)
+        return (to_tensor(cin), torch.from_numpy(gaussian_targets(cxy, camp, ch, cw, s.sigma)),
+                to_tensor(fin), torch.from_numpy(gaussian_targets(fxy, famp, fh, fh, s.sigma)))
+
+    return batches
+
+
+def loss_fn(model: HandKeypointNet, batch) -> "torch.Tensor":
+    """Sum of squared heatmap errors per keypoint map, mean over maps, both passes."""
+    dev = next(model.parameters()).device
+    cin, ct, fin, ft = (t.to(dev) for t in batch)
+    lc = ((model.coarse(cin) - ct) ** 2).sum((2, 3)).mean()
+    lf = ((model.fine(fin) - ft) ** 2).sum((2, 3)).mean()
+    return lc + lf
+
+
+def depth_offsets(model: HandKeypointNet, data: Samples) -> list[float]:
+    """Per keypoint, the median optical-axis distance from the seen surface to the true keypoint."""
+    det = Detector(model)
+    dz = []
+    for i in range(len(data)):
+        d = det(data.rgb[i])
+        ok = np.linalg.norm(d.uv - data.uv[i], axis=1) < 4.0
+        z_true = (data.xyz[i] - data.T[i][:3, 3]) @ data.T[i][:3, 2]
+        z_seen = (lift(d.uv, data.depth[i], data.K[i], data.T[i]) - data.T[i][:3, 3]) @ data.T[i][:3, 2]
+        dz.append(np.where(ok & data.visible[i], z_true - z_seen, np.nan))
+    med = np.nanmedian(np.array(dz), axis=0)
+    return [float(x) if np.isfinite(x) else 0.0 for x in med]
+
+
+def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 1500, batch: int = 24,
+                lr: float = 3e-3, seed: int = 1000, device: str = "cpu", width: int = 16, progress: bool = True,
+                max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1,
+                ) -> tuple[Path, HandKeypointNet, dict]:
+    """Render, train, calibrate the depth offsets and save; returns (path, model, meta).
+
+    ``threads``: torch CPU threads (1 by default: on a shared, loaded CPU more threads made the
+    steps several times slower, measured).
+    """
+    import torch
+
+    torch.manual_seed(seed)
+    device = choose_device(device)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    if data is None:
+        data = generate(scenes, poses, seed=seed, progress=progress)
+    n_cal = max(1, min(200, len(data) // 10))
+    cal = Samples(*(getattr(data, f)[-n_cal:] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+    train_set = Samples(*(getattr(data, f)[:-n_cal] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T"))) if len(data) > n_cal else data
+    settings = NetSettings(width=width)
+    model = HandKeypointNet(settings)
+    stats = train(model, loss_fn, make_batches(train_set, settings, batch, seed), steps, lr=lr, device=device,
+                  progress=progress, desc="train hands", max_seconds=max_seconds)
+    model.to("cpu").eval()
+    meta = {"depth_offsets": depth_offsets(model, cal), "train_frames": len(train_set), "scenes": scenes,
+            "scene_seeds": [seed, seed + scenes - 1]}
+    path = save_model(out, model, settings, stats, meta)
+    return path, model, meta
+
+
+def ensure_model(path: Path = DEFAULT_MODEL, progress: bool = True, **kw) -> Path:
+    """The model file at ``path``; trains it first when there is none (what ``veg imitate`` calls)."""
+    path = Path(path)
+    if path.is_file():
+        load_model(path, HandKeypointNet)  # a damaged or foreign file is an error, not retrained over
+        return path
+    print(f"hands: no model file at {path}; training one (veg train hands)", file=sys.stderr)
+    return train_model(path, progress=progress, **kw)[0]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="veg train hands", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(DEFAULT_MODEL), help="model file to write")
+    ap.add_argument("--scenes", type=int, default=300, help="random scenes to render")
+    ap.add_argument("--poses", type=int, default=10, help="hand poses rendered per scene")
+    ap.add_argument("--steps", type=int, default=1500, help="training steps")
+    ap.add_argument("--batch", type=int, default=24)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--width", type=int, default=16, help="channels of the network's first stage")
+    ap.add_argument("--seed", type=int, default=1000, help="first scene seed (benchmarks hold out seeds below 1000)")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    ap.add_argument("--max-seconds", type=float, default=0.0, help="stop training after this long (0: no limit)")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--data-cache", default="", help="npz of rendered samples: read if there, else written")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    for name in ("scenes", "poses", "steps", "batch", "width"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} {getattr(a, name)}: must be at least 1")
+    if a.seed < 1000:
+        ap.error(f"--seed {a.seed}: scene seeds below 1000 are held out for evaluation (bench/hands.py)")
+    try:
+        choose_device(a.device)
+    except ValueError as e:
+        ap.error(str(e))
+    data = None
+    if a.data_cache and Path(a.data_cache).is_file():
+        z = np.load(a.data_cache)
+        data = Samples(*(z[f] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+    elif a.data_cache:
+        data = generate(a.scenes, a.poses, seed=a.seed, progress=True)
+        np.savez(a.data_cache, **data.__dict__)
+    path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
+                                    data=data, max_seconds=a.max_seconds, threads=a.threads)
+    print(f"hands: saved {path} (depth offsets {', '.join(f'{x * 100:.1f} cm' for x in meta['depth_offsets'])})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
