@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pybullet as p
 
 from common.tasks import TASKS
 from services.sim import camera as cam
@@ -80,18 +81,40 @@ def pose_hand(bc, hand: HandDemonstrator, grip, yaw: float, tilt: float, apertur
         bc.resetJointState(hand.body, j, q)
 
 
-def label(frame: cam.Frame, keypoints: dict[str, np.ndarray], hand_body: int,
+# the hand's link that carries each keypoint (-1: the palm, which holds the sleeve too)
+KEYPOINT_LINK = {"wrist": -1, "thumb_tip": THUMB, "index_tip": INDEX}
+
+
+def render_with_links(node: SimNode, spec: cam.CameraSpec) -> tuple[cam.Frame, np.ndarray]:
+    """A frame as :func:`services.sim.camera.render` makes it, plus the mask's link indices."""
+    w, h, light = node.config.width, node.config.height, node.variation.lighting
+    _, _, rgba, zbuf, seg = node.bc.getCameraImage(
+        w, h, cam.view_matrix(spec.T_table_camera), cam.projection_matrix(w, h, spec.fov_deg, spec.near, spec.far),
+        lightDirection=list(light.direction), lightColor=list(light.color), lightAmbientCoeff=light.ambient,
+        lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular, shadow=int(light.shadows),
+        renderer=node._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
+    seg = np.asarray(seg, np.int64).reshape(h, w)
+    body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
+    link = np.where(seg >= 0, (seg >> 24) - 1, -2)
+    depth = cam.linearize_depth(np.asarray(zbuf).reshape(h, w), spec.near, spec.far)
+    rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(h, w, 4)[..., :3])
+    return cam.Frame(spec.name, rgb, depth, cam.intrinsics(w, h, spec.fov_deg), spec.T_table_camera.copy(),
+                     body.astype(np.int32)), link
+
+
+def label(frame: cam.Frame, link: np.ndarray, keypoints: dict[str, np.ndarray], hand_body: int,
           names: tuple[str, ...] = KEYPOINTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel keypoints, their 3D points and visibility (the hand in a 5x5 patch of the mask)."""
+    """Pixel keypoints, their 3D points and visibility: the keypoint's own link of the hand is
+    what the camera sees somewhere in a 5x5 patch around it (the palm over a fingertip hides it)."""
     xyz = np.stack([keypoints[n] for n in names])
     uv, _ = cam.project(frame.K, frame.T_table_camera, xyz)
     h, w = frame.depth.shape
     vis = np.zeros(len(names), bool)
     for k, (u, v) in enumerate(uv):
         iu, iv = int(round(u)), int(round(v))
-        if 0 <= iu < w and 0 <= iv < h and frame.segmentation is not None:
-            patch = frame.segmentation[max(iv - 2, 0):iv + 3, max(iu - 2, 0):iu + 3]
-            vis[k] = bool(np.any(patch == hand_body))
+        if 0 <= iu < w and 0 <= iv < h:
+            sl = (slice(max(iv - 2, 0), iv + 3), slice(max(iu - 2, 0), iu + 3))
+            vis[k] = bool(np.any((frame.segmentation[sl] == hand_body) & (link[sl] == KEYPOINT_LINK[names[k]])))
     return uv.astype(np.float32), xyz, vis
 
 
@@ -118,9 +141,8 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
         grip[2] = max(grip[2], 0.005)
         pose_hand(bc, hand, grip, float(yaw), float(tilt), float(aperture))
         spec = cam.CameraSpec.from_pose("side", side) if side is not None else node.camera_spec("front")
-        frame = cam.render(bc, spec, node.config.width, node.config.height, node.variation.lighting,
-                           node._renderer, segmentation=True)
-        uv, xyz, vis = label(frame, hand.keypoints(), hand.body)
+        frame, link = render_with_links(node, spec)
+        uv, xyz, vis = label(frame, link, hand.keypoints(), hand.body)
         for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
                      ("K", frame.K), ("T", frame.T_table_camera)):
             out[k].append(v)

@@ -106,20 +106,30 @@ def to_tensor(img: np.ndarray) -> torch.Tensor:
 
 
 def decode(heat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K, h, w) heatmaps -> (K, 2) sub-cell peak locations (cell units) and (K,) peak values."""
+    """(K, h, w) heatmaps -> (K, 2) sub-cell peak locations (cell units) and (K,) peak values.
+
+    Sub-cell: a parabola through the log of the peak and its two neighbours, per axis (exact
+    for a Gaussian peak).
+    """
     k, h, w = heat.shape
     flat = heat.reshape(k, -1)
     idx = flat.argmax(1)
     conf = flat[np.arange(k), idx]
     ys, xs = np.divmod(idx, w)
-    out = np.zeros((k, 2), np.float64)
+    out = np.stack([xs, ys], 1).astype(np.float64)
+    logh = np.log(np.clip(heat.astype(np.float64), 1e-6, None))
     for i in range(k):
-        y0, y1 = max(ys[i] - 1, 0), min(ys[i] + 2, h)
-        x0, x1 = max(xs[i] - 1, 0), min(xs[i] + 2, w)
-        patch = np.clip(heat[i, y0:y1, x0:x1], 0, None).astype(np.float64)
-        gy, gx = np.mgrid[y0:y1, x0:x1]
-        s = patch.sum()
-        out[i] = (float((patch * gx).sum() / s), float((patch * gy).sum() / s)) if s > 0 else (xs[i], ys[i])
+        y, x = ys[i], xs[i]
+        for axis, inner in enumerate((0 < x < w - 1, 0 < y < h - 1)):
+            if not inner:
+                continue
+            if axis == 0:
+                a, b, cc = logh[i, y, x - 1], logh[i, y, x], logh[i, y, x + 1]
+            else:
+                a, b, cc = logh[i, y - 1, x], logh[i, y, x], logh[i, y + 1, x]
+            den = a - 2 * b + cc
+            if den < -1e-9:
+                out[i, axis] += float(np.clip(0.5 * (a - cc) / den, -0.5, 0.5))
     return out, conf.astype(np.float64)
 
 

@@ -1,0 +1,170 @@
+"""Hand keypoints: 3D error, grasp/release timing and speed on held-out demonstrations; MediaPipe on real photos.
+
+1. Simulated hand (the trained network, ``--model``, default ``models/hands.pt``): held-out
+   demonstrations of every task (scene seeds 0.. - training uses seeds >= 1000 - each with its own
+   random look and a demo-camera pose drawn from a separate generator, never rendered in training),
+   run by ``services.sim`` in-process and seen only through the rendered RGB-D frames (320x240).
+   :func:`services.hands.node.parse_demonstration` lifts, smooths (Savitzky-Golay) and finds the
+   grasp events. Against the simulator's ground truth (evaluation only):
+   ``wrist_cm`` / ``mid_cm``: median 3D error of the wrist and of the thumb-index midpoint;
+   ``err_cm``: the larger of the two; ``grasp_step_err``: mean |step difference| of the grasp
+   and release events against those the same hysteresis finds on the true aperture (a missed or
+   extra event costs the episode length); ``infer_ms``: median detector time per frame.
+2. Real hands (``.venv-mediapipe``, ``make mediapipe-env``): ``real_detect_rate`` over the 9
+   photos in ../shared/data/real/hands, ``real_px_err``: median pixel error of the 21 landmarks
+   on the onehand10k samples (human ground truth), ``video_detect_rate`` over the video's frames
+   (video mode). Without the environment these are null and the reason is printed.
+
+``--quick``: two tasks, one seed, photos only (about 30 s). Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from common.tasks import TASKS, get_task  # noqa: E402
+from services.hands.config import HandsConfig  # noqa: E402
+from services.hands.grasp import event_step_error, grasp_events  # noqa: E402
+
+REAL = ROOT.parent / "shared" / "data" / "real" / "hands"
+PHOTOS = sorted([*REAL.glob("mediapipe_samples/*.jpg"), *REAL.glob("mediapipe_samples/*.png"),
+                 *REAL.glob("mmpose_testdata/onehand10k/*.jpg")])
+
+
+def held_out_demo(task: str, seed: int):
+    """(frames [(rgb, depth, K, T)], truth [(wrist, thumb, index)], true apertures, grasping) of one demo."""
+    from services.hands.data import random_variation
+    from services.sim.node import SimNode, run_demonstration
+
+    rng = np.random.default_rng(10_000 + 97 * seed + list(TASKS).index(task))  # not the training stream
+    variation = random_variation(rng)
+    frames, truth, apertures, grasping = [], [], [], []
+    with SimNode() as node:
+        for hs in run_demonstration(node, task, seed, variation):
+            f = node.render("front")
+            frames.append((f.rgb, f.depth, f.K, f.T_table_camera))
+            truth.append(np.stack([hs.keypoints[k] for k in ("wrist", "thumb_tip", "index_tip")]))
+            apertures.append(hs.aperture)
+            grasping.append(hs.grasping is not None)
+    return frames, np.stack(truth), np.asarray(apertures), grasping
+
+
+def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfig) -> dict:
+    from services.hands.node import SimBackend, parse_demonstration
+
+    backend = SimBackend(model, threads=1)
+    wrist, mid, step_errs, ms, rows = [], [], [], [], []
+    for task in tasks:
+        for seed in seeds:
+            frames, truth, ap_true, _ = held_out_demo(task, seed)
+            demo = parse_demonstration(backend, frames, config)
+            ew = np.linalg.norm(demo.point("wrist") - truth[:, 0], axis=1)
+            m_est = (demo.point("thumb_tip") + demo.point("index_tip")) / 2
+            em = np.linalg.norm(m_est - (truth[:, 1] + truth[:, 2]) / 2, axis=1)
+            _, ev_true = grasp_events(ap_true, config.close_below, config.open_above)
+            se = event_step_error(demo.events, ev_true, get_task(task).episode_length)
+            wrist += ew.tolist()
+            mid += em.tolist()
+            step_errs.append(se)
+            ms += demo.infer_ms
+            rows.append((task, seed, np.nanmedian(ew) * 100, np.nanmedian(em) * 100, demo.events, ev_true, se,
+                         float(np.mean(demo.ok))))
+    print(f"{'task':<24}{'seed':>5}{'wrist cm':>10}{'mid cm':>8}{'measured':>10}  events (found | true)")
+    for task, seed, w, m, ev, evt, se, ok in rows:
+        print(f"{task:<24}{seed:>5}{w:>10.2f}{m:>8.2f}{ok:>10.2f}  {ev} | {evt}  step err {se:.2f}")
+    out = {"wrist_cm": float(np.nanmedian(wrist) * 100), "mid_cm": float(np.nanmedian(mid) * 100),
+           "grasp_step_err": float(np.mean(step_errs)), "infer_ms": float(np.median(ms)),
+           "infer_ms_p90": float(np.percentile(ms, 90)), "demos": len(rows)}
+    out["err_cm"] = max(out["wrist_cm"], out["mid_cm"])
+    return out
+
+
+def bench_real(video: bool) -> dict:
+    import cv2
+
+    from services.hands.mediapipe_backend import MediaPipeHands, environment
+
+    ok, why = environment()
+    if not ok:
+        print(f"real hands: skipped: {why}")
+        return {"real_detect_rate": None, "real_px_err": None, "video_detect_rate": None}
+    gt_file = REAL / "mmpose_testdata" / "onehand10k" / "test_onehand10k.json"
+    gt = json.loads(gt_file.read_text())
+    names = {im["id"]: im["file_name"] for im in gt["images"]}
+    truth = {names[a["image_id"]]: np.asarray(a["keypoints"], float).reshape(21, 3) for a in gt["annotations"]}
+    found, px = 0, []
+    out: dict = {}
+    with MediaPipeHands() as mp:
+        for path in PHOTOS:
+            rgb = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+            hands = mp.detect(rgb, static=True)
+            found += bool(hands)
+            note = ""
+            if hands and path.parent.name == "onehand10k" and path.name in truth:
+                k = truth[path.name]
+                lab = k[:, 2] > 0
+                errs = [np.linalg.norm(h.uv - k[:, :2], axis=1)[lab] for h in hands]
+                best = min(errs, key=np.median)
+                px += best.tolist()
+                note = f"median {np.median(best):.1f} px over {lab.sum()} labelled landmarks"
+            print(f"  {path.name:<44} {'hand' if hands else 'NO HAND':<8} {note}")
+        out["real_detect_rate"] = found / len(PHOTOS)
+        out["real_px_err"] = float(np.median(px)) if px else None
+        out["video_detect_rate"] = None
+        if video:
+            cap = cv2.VideoCapture(str(REAL / "mediapipe_samples" / "hand_landmarker_test_video.mp4"))
+            hits, missed = 0, []
+            n = 0
+            while True:
+                okf, bgr = cap.read()
+                if not okf:
+                    break
+                if mp.detect(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), static=False):
+                    hits += 1
+                else:
+                    missed.append(n)
+                n += 1
+            out["video_detect_rate"] = hits / max(n, 1)
+            print(f"  video: a hand in {hits} of {n} frames; missed frames {missed[:20]}{' ...' if len(missed) > 20 else ''}")
+    print(f"real photos: {found} of {len(PHOTOS)} with a hand")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="two tasks, one seed, photos only (~30 s)")
+    ap.add_argument("--model", default=str(ROOT / "models" / "hands.pt"))
+    ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
+    ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
+    a = ap.parse_args(argv)
+    if not Path(a.model).is_file():
+        ap.error(f"--model {a.model}: no model file (train one: veg train hands)")
+    if a.seeds < 1:
+        ap.error("--seeds must be at least 1")
+    t0 = time.perf_counter()
+    tasks = ["stack", "push-straight-grasped"] if a.quick else list(TASKS)
+    seeds = [0] if a.quick else list(range(a.seeds))
+    res = bench_sim(a.model, tasks, seeds, HandsConfig())
+    print(f"sim hand: wrist {res['wrist_cm']:.2f} cm, thumb-index midpoint {res['mid_cm']:.2f} cm (median), "
+          f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "
+          f"(p90 {res['infer_ms_p90']:.1f}; 1 torch thread, shared loaded CPU)")
+    if not a.no_real:
+        res.update(bench_real(video=not a.quick))
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    keys = ("err_cm", "grasp_step_err", "infer_ms", "real_detect_rate", "real_px_err", "video_detect_rate",
+            "wrist_cm", "mid_cm", "infer_ms_p90", "demos", "seconds")
+    print(json.dumps({k: res.get(k) for k in keys}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

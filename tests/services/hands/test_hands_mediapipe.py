@@ -1,0 +1,42 @@
+"""The real-hand backend: MediaPipe Hands in its own process and environment, on real photos."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from services.hands.mediapipe_backend import BackendError, MediaPipeHands, environment
+from tests.conftest import SHARED
+
+REAL = SHARED / "data" / "real" / "hands"
+ENV_OK, WHY = environment()
+needs_env = pytest.mark.skipif(not ENV_OK, reason=WHY)
+
+
+def read(path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+
+
+@needs_env
+def test_finds_the_hand_in_a_real_photo_where_the_annotators_put_it():
+    gt = __import__("json").loads((REAL / "mmpose_testdata/onehand10k/test_onehand10k.json").read_text())
+    img_id = next(im["id"] for im in gt["images"] if im["file_name"] == "1402.jpg")
+    k = np.asarray(next(a["keypoints"] for a in gt["annotations"] if a["image_id"] == img_id), float).reshape(21, 3)
+    with MediaPipeHands() as mp:
+        hands = mp.detect(read(REAL / "mmpose_testdata/onehand10k/1402.jpg"))
+        assert hands, "MediaPipe found no hand in onehand10k/1402.jpg"
+        err = np.linalg.norm(hands[0].uv - k[:, :2], axis=1)[k[:, 2] > 0]
+        assert np.median(err) < 15.0  # pixels, against human labels
+        # a blank image has no hand: the detection above is not a constant answer
+        assert mp.detect(np.full((240, 320, 3), 127, np.uint8)) == []
+        with pytest.raises(ValueError, match="shape"):
+            mp.detect(np.zeros((10, 10), np.uint8))
+
+
+def test_missing_environment_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("VEG_MEDIAPIPE_PYTHON", str(tmp_path / "nope" / "python"))
+    ok, why = environment()
+    assert not ok and "make mediapipe-env" in why
+    with pytest.raises(BackendError, match="make mediapipe-env"):
+        MediaPipeHands()
