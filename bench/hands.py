@@ -146,17 +146,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
     a = ap.parse_args(argv)
-    if not Path(a.model).is_file():
-        ap.error(f"--model {a.model}: no model file (train one: veg train hands)")
     if a.seeds < 1:
         ap.error("--seeds must be at least 1")
     t0 = time.perf_counter()
     tasks = ["stack", "push-straight-grasped"] if a.quick else list(TASKS)
     seeds = [0] if a.quick else list(range(a.seeds))
-    res = bench_sim(a.model, tasks, seeds, HandsConfig())
-    print(f"sim hand: wrist {res['wrist_cm']:.2f} cm, thumb-index midpoint {res['mid_cm']:.2f} cm (median), "
-          f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "
-          f"(p90 {res['infer_ms_p90']:.1f}; 1 torch thread, shared loaded CPU)")
+    if not Path(a.model).is_file():
+        print(f"sim hand: skipped: no model file {a.model} (train one: veg train hands)")
+        res = {}
+    else:
+        res = bench_sim(a.model, tasks, seeds, HandsConfig())
+    if res:
+        print(f"sim hand: wrist {res['wrist_cm']:.2f} cm, thumb-index midpoint {res['mid_cm']:.2f} cm (median), "
+              f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "
+              f"(p90 {res['infer_ms_p90']:.1f}; 1 torch thread, shared loaded CPU)")
     if not a.no_real:
         res.update(bench_real(video=not a.quick))
     res["seconds"] = round(time.perf_counter() - t0, 1)

@@ -149,9 +149,26 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
     return Samples(**{k: np.stack(v) for k, v in out.items()})
 
 
+def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, every: int = 1) -> Samples:
+    """Every ``every``-th frame of a whole scripted demonstration (physics: objects really held)."""
+    from services.sim.node import run_demonstration
+
+    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    for t, hs in enumerate(run_demonstration(node, task, seed, random_variation(rng))):
+        if t % every:
+            continue
+        frame, link = render_with_links(node, node.camera_spec("front"))
+        uv, xyz, vis = label(frame, link, hs.keypoints, node.scene.hand.body)
+        for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
+                     ("K", frame.K), ("T", frame.T_table_camera)):
+            out[k].append(v)
+    return Samples(**{k: np.stack(v) for k, v in out.items()})
+
+
 def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progress: bool = False,
-             tasks: tuple[str, ...] = tuple(TASKS)) -> Samples:
-    """Renders of ``n_scenes`` random scenes (tasks in turn, scene seeds from ``seed`` on)."""
+             tasks: tuple[str, ...] = tuple(TASKS), n_demos: int = 0) -> Samples:
+    """Renders of ``n_scenes`` random scenes (tasks in turn, scene seeds from ``seed`` on) and of
+    ``n_demos`` whole demonstrations (seeds after those), every other frame."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -159,4 +176,6 @@ def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progres
     with SimNode(SimConfig()) as node:
         for i in tqdm(range(n_scenes), desc="render hands", disable=not progress):
             parts.append(render_scene(node, rng, tasks[i % len(tasks)], seed + i, poses_per_scene))
+        for i in tqdm(range(n_demos), desc="render demonstrations", disable=not progress):
+            parts.append(render_demo(node, rng, tasks[i % len(tasks)], seed + n_scenes + i, every=2))
     return Samples.concat(parts)

@@ -7,9 +7,11 @@ the finger with what it touches or hovers over (the table, the block it pinches)
 *behind* the finger as the camera sees it, so only the nearest cluster counts - values within
 ``band`` of the window's 10th percentile - and its median is the keypoint's depth.
 
-The surface the camera sees is the near side of the finger or palm, while the keypoint is inside
-or on the far side of it: a per-keypoint offset along the optical axis (``offsets``, measured
-once when the detector is trained, stored in the model file) is added before deprojection.
+The surface the camera sees is the near side of the finger or palm, or whatever hides the
+keypoint (the index finger in front of the thumb, the block it pinches), while the keypoint is
+inside or behind it: a per-keypoint offset along the optical axis (``offsets``) is added before
+deprojection. The simulated hand's network predicts it per frame from the RGB-D crop (its
+``dz`` head, trained on the renders' true depths); for MediaPipe it is 0.
 """
 
 from __future__ import annotations

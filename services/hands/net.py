@@ -43,30 +43,48 @@ def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequent
 
 
 class HeatmapNet(nn.Module):
-    """(B, 3, H, W) float in [0, 1] -> (B, K, H/2, W/2) heatmaps (sigmoid)."""
+    """(B, cin, H, W) -> (B, K, H/2, W/2) heatmaps (sigmoid) and, with ``dz``, (B, K, H/2, W/2) depth
+    residuals (metres). Channels 0-2 are RGB in [0, 1]; a 4th is relative depth (see :func:`depth_channel`)."""
 
-    def __init__(self, k: int, w: int) -> None:
+    def __init__(self, k: int, w: int, cin: int = 3, dz: bool = False) -> None:
         super().__init__()
+        self.k, self.dz = k, dz
         c1, c2, c3 = w, w * 3 // 2, w * 2
-        self.stem = nn.Sequential(_conv(3, c1, 2), _conv(c1, c1))  # 1/2
+        self.stem = nn.Sequential(_conv(cin, c1, 2), _conv(c1, c1))  # 1/2
         self.down1 = nn.Sequential(_conv(c1, c2, 2), _conv(c2, c2))  # 1/4
         self.down2 = nn.Sequential(_conv(c2, c3, 2), _conv(c3, c3, dilation=2), _conv(c3, c3, dilation=2))  # 1/8
         self.lat2 = nn.Conv2d(c3, c2, 1)
         self.up1 = _conv(c2, c2)
         self.lat1 = nn.Conv2d(c2, c1, 1)
         self.up0 = _conv(c1, c1)
-        self.head = nn.Conv2d(c1, k, 1)
-        nn.init.constant_(self.head.bias, -4.0)  # start near an empty heatmap
-        self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
+        self.head = nn.Conv2d(c1, k * (2 if dz else 1), 1)
+        with torch.no_grad():
+            self.head.bias[:k] = -4.0  # start near an empty heatmap
+            self.head.bias[k:] = 0.0
+        self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5] + [0.0] * (cin - 3)).view(1, cin, 1, 1))
+        self.register_buffer("gain", torch.tensor([4.0, 4.0, 4.0] + [1.0] * (cin - 3)).view(1, cin, 1, 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = (x - self.mean) * 4.0
+    def forward(self, x: torch.Tensor):
+        x = (x - self.mean) * self.gain
         f1 = self.stem(x)
         f2 = self.down1(f1)
         f3 = self.down2(f2)
         u2 = self.up1(f2 + F.interpolate(self.lat2(f3), size=f2.shape[-2:], mode="nearest"))
         u1 = self.up0(f1 + F.interpolate(self.lat1(u2), size=f1.shape[-2:], mode="bilinear", align_corners=False))
-        return torch.sigmoid(self.head(u1))
+        out = self.head(u1)
+        if not self.dz:
+            return torch.sigmoid(out)
+        return torch.sigmoid(out[:, :self.k]), out[:, self.k:] * DZ_SCALE
+
+
+DZ_SCALE = 0.05  # the dz head's unit output, metres
+DEPTH_SCALE = 0.1  # relative depth channel: metres per unit
+
+
+def depth_channel(depth: np.ndarray, z_ref: float) -> np.ndarray:
+    """Depth (H, W) metres -> (H, W) float32 (depth - z_ref) / DEPTH_SCALE clipped to +-3; holes (0) -> 0."""
+    d = np.where(depth > 0, np.clip((depth - z_ref) / DEPTH_SCALE, -3.0, 3.0), 0.0)
+    return d.astype(np.float32)
 
 
 class HandKeypointNet(nn.Module):
@@ -77,7 +95,7 @@ class HandKeypointNet(nn.Module):
         self.settings = settings
         k = len(settings.keypoints)
         self.coarse = HeatmapNet(k, settings.width)
-        self.fine = HeatmapNet(k, settings.width)
+        self.fine = HeatmapNet(k, settings.width, cin=4, dz=True)
 
 
 # --------------------------------------------------------------------------- geometry helpers
@@ -97,12 +115,17 @@ def crop_affine(cx: float, cy: float, side: float, out: int) -> np.ndarray:
     return np.array([[s, 0.0, (out - 1) / 2 - s * cx], [0.0, s, (out - 1) / 2 - s * cy]])
 
 
-def to_tensor(img: np.ndarray) -> torch.Tensor:
-    """(H, W, 3) or (B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]."""
+def to_tensor(img: np.ndarray, depth: np.ndarray | None = None) -> torch.Tensor:
+    """(H, W, 3) or (B, H, W, 3) uint8 [+ (H, W) / (B, H, W) depth channel] -> (B, C, H, W) float."""
     a = torch.from_numpy(np.ascontiguousarray(img))
     if a.ndim == 3:
         a = a[None]
-    return a.permute(0, 3, 1, 2).float().div_(255.0)
+    a = a.permute(0, 3, 1, 2).float().div_(255.0)
+    if depth is not None:
+        d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+        d = d.reshape(a.shape[0], 1, *a.shape[2:])
+        a = torch.cat([a, d], 1)
+    return a
 
 
 def decode(heat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,6 +179,7 @@ class Detection2D:
 
     uv: np.ndarray  # (K, 2)
     conf: np.ndarray  # (K,)
+    dz: np.ndarray | None = None  # (K,) metres from the surface seen at uv to the keypoint (optical axis)
 
 
 class Detector:
@@ -168,7 +192,7 @@ class Detector:
             torch.set_num_threads(threads)
 
     @torch.inference_mode()
-    def __call__(self, rgb: np.ndarray) -> Detection2D:
+    def __call__(self, rgb: np.ndarray, depth: np.ndarray) -> Detection2D:
         s = self.s
         h, w = rgb.shape[:2]
         small = cv2.resize(rgb, (s.coarse_w, s.coarse_h), interpolation=cv2.INTER_AREA)
@@ -178,10 +202,34 @@ class Detector:
         uv0 = (heat_to_input(xy) + 0.5) * scale - 0.5
         cx, cy, side = crop_box(uv0)
         A = crop_affine(cx, cy, side, s.fine_size)
-        crop = cv2.warpAffine(rgb, A, (s.fine_size, s.fine_size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        heat = self.net.fine(to_tensor(crop))[0].numpy()
+        crop, dcrop = fine_input(rgb, depth, A, s.fine_size)
+        heat, dzmap = self.net.fine(to_tensor(crop, dcrop))
+        heat, dzmap = heat[0].numpy(), dzmap[0].numpy()
         xy, conf = decode(heat)
         pc = heat_to_input(xy)
         Ainv = cv2.invertAffineTransform(A)
         uv = pc @ Ainv[:, :2].T + Ainv[:, 2]
-        return Detection2D(uv, conf)
+        return Detection2D(uv, conf, read_dz(heat, dzmap, xy))
+
+
+def fine_input(rgb: np.ndarray, depth: np.ndarray, A: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The fine pass's crop: RGB (bilinear) and the relative depth channel (nearest; holes stay 0)."""
+    crop = cv2.warpAffine(rgb, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    d = cv2.warpAffine(np.ascontiguousarray(depth, np.float32), A, (size, size), flags=cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    valid = d[size // 4:3 * size // 4, size // 4:3 * size // 4]
+    valid = valid[valid > 0]
+    z_ref = float(np.median(valid)) if valid.size else float(np.median(d[d > 0])) if np.any(d > 0) else 0.0
+    return crop, depth_channel(d, z_ref)
+
+
+def read_dz(heat: np.ndarray, dzmap: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Heatmap-weighted mean of the dz map over the 3x3 cells at each peak."""
+    k, h, w = heat.shape
+    out = np.zeros(k)
+    for i in range(k):
+        x, y = int(round(xy[i, 0])), int(round(xy[i, 1]))
+        sl = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
+        wgt = heat[i][sl]
+        out[i] = float((wgt * dzmap[i][sl]).sum() / max(wgt.sum(), 1e-9))
+    return out

@@ -32,10 +32,10 @@ NAMES = ("wrist", "thumb_tip", "index_tip")
 class Backend(Protocol):
     name: str
     names: tuple[str, ...]
-    offsets: np.ndarray  # (K,) optical-axis depth offsets (m) added before deprojection
 
-    def detect(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(H, W, 3) uint8 RGB -> (K, 2) pixels, (K,) confidences."""
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB (H, W, 3) uint8, depth (H, W) m -> (K, 2) pixels, (K,) confidences, (K,) depth offsets:
+        metres along the optical axis from the surface seen at the pixel to the keypoint."""
 
 
 class SimBackend:
@@ -49,12 +49,12 @@ class SimBackend:
 
         loaded = load_model(model, HandKeypointNet)
         self.names = tuple(loaded.settings.keypoints)
-        self.offsets = np.asarray(loaded.meta.get("depth_offsets", [0.0] * len(self.names)), float)
+        self.meta = loaded.meta
         self.detector = Detector(loaded.model, threads)
 
-    def detect(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = self.detector(rgb)
-        return d.uv, d.conf
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.detector(rgb, depth)
+        return d.uv, d.conf, d.dz
 
 
 class MediaPipeBackend:
@@ -66,16 +66,17 @@ class MediaPipeBackend:
         from services.hands.mediapipe_backend import MediaPipeHands
 
         self.names = NAMES
-        self.offsets = np.zeros(len(NAMES))
         self.static = static
         self.worker = MediaPipeHands()
 
-    def detect(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = len(self.names)
         hands = self.worker.detect(rgb, static=self.static)
         if not hands:
-            return np.full((len(self.names), 2), np.nan), np.zeros(len(self.names))
+            return np.full((k, 2), np.nan), np.zeros(k), np.zeros(k)
         best = hands[0]
-        return np.stack([best.keypoint(n) for n in self.names]), np.full(len(self.names), best.score)
+        # a real fingertip is thin: the surface seen is the keypoint (offset 0)
+        return np.stack([best.keypoint(n) for n in self.names]), np.full(k, best.score), np.zeros(k)
 
     def close(self) -> None:
         self.worker.close()
@@ -117,12 +118,12 @@ def frame_arrays(frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 def measure(backend: Backend, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T: np.ndarray,
             config: HandsConfig) -> Measurement:
     t0 = time.perf_counter()
-    uv, conf = backend.detect(rgb)
+    uv, conf, dz = backend.detect(rgb, depth)
     ms = (time.perf_counter() - t0) * 1000.0
     xyz = np.full((len(uv), 3), np.nan)
     found = (conf >= config.min_confidence) & np.all(np.isfinite(uv), axis=1)
     if found.any():
-        xyz[found] = lift(uv[found], depth, K, T, backend.offsets[found], config.depth_window, config.depth_band)
+        xyz[found] = lift(uv[found], depth, K, T, dz[found], config.depth_window, config.depth_band)
     ok = found & np.all(np.isfinite(xyz), axis=1)
     return Measurement(uv, conf, xyz, ok, ms)
 

@@ -5,8 +5,9 @@
 
 Renders ``--scenes`` random scenes (every task in turn, ``--poses`` hand poses each, see
 :mod:`services.hands.data`), trains the coarse and the fine pass together with
-:func:`common.training.train`, measures the depth offsets of the keypoints on held-back renders
-(:mod:`services.hands.lift`) and writes one model file with :func:`common.training.save_model`.
+:func:`common.training.train` (heatmaps, and the fine pass's depth residual: how far behind the
+surface seen at a keypoint's pixel the keypoint is), measures pixel and 3D errors on held-back
+renders (lifted as :mod:`services.hands.lift` does) and writes one model file with :func:`common.training.save_model`.
 :func:`ensure_model` is what ``veg imitate`` calls: it trains only when no model file is there.
 """
 
@@ -21,12 +22,24 @@ import numpy as np
 
 from common.training import choose_device, load_model, save_model, train
 from services.hands.data import Samples, generate
-from services.hands.lift import lift
-from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, gaussian_targets,
-                                input_to_heat, to_tensor)
+from services.hands.lift import keypoint_depth, lift
+from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, fine_input,
+                                gaussian_targets, input_to_heat, to_tensor)
 
 DEFAULT_MODEL = Path("models/hands.pt")
 OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)
+DZ_WEIGHT = 0.2  # loss per centimetre of depth-residual error
+
+
+def depth_residuals(data: Samples) -> np.ndarray:
+    """(N, K) optical-axis distance from the surface read at the true pixel to the true keypoint (NaN: no depth)."""
+    out = np.full(data.visible.shape, np.nan)
+    for i in range(len(data)):
+        T = data.T[i]
+        z_true = (data.xyz[i] - T[:3, 3]) @ T[:3, 2]
+        for k, (u, v) in enumerate(data.uv[i]):
+            out[i, k] = z_true[k] - keypoint_depth(data.depth[i], u, v)
+    return out
 
 
 def _augment(img: np.ndarray, uv: np.ndarray, amp: np.ndarray, rng: np.random.Generator) -> None:
@@ -54,11 +67,13 @@ def make_batches(data: Samples, s: NetSettings, batch: int, seed: int = 0):
     small = np.stack([cv2.resize(im, (s.coarse_w, s.coarse_h), interpolation=cv2.INTER_AREA) for im in data.rgb])
     scale = np.array([s.coarse_w / w, s.coarse_h / h])
     ch, cw, fh = s.coarse_h // 2, s.coarse_w // 2, s.fine_size // 2
+    dz_all = np.clip(depth_residuals(data), -0.15, 0.15)
 
     def batches(step: int):
         idx = rng.integers(0, n, batch)
         cin = small[idx].copy()
         fin = np.zeros((batch, s.fine_size, s.fine_size, 3), np.uint8)
+        fdep = np.zeros((batch, s.fine_size, s.fine_size), np.float32)
         cxy = np.zeros((batch, len(s.keypoints), 2), np.float32)
         fxy = np.zeros_like(cxy)
         camp = np.where(data.visible[idx], 1.0, OCCLUDED_AMP).astype(np.float32)
@@ -74,46 +89,52 @@ def make_batches(data: Samples, s: NetSettings, batch: int, seed: int = 0):
             side *= rng.uniform(0.8, 1.25)
             cx, cy = cx + rng.normal(0, 0.08 * side), cy + rng.normal(0, 0.08 * side)
             A = crop_affine(cx, cy, side, s.fine_size)
-            fin[b] = cv2.warpAffine(data.rgb[i], A, (s.fine_size, s.fine_size), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT)
+            fin[b], fdep[b] = fine_input(data.rgb[i], data.depth[i], A, s.fine_size)
+            for _ in range(int(rng.integers(0, 3))):  # depth holes
+                x0, y0 = rng.integers(0, s.fine_size, 2)
+                fdep[b, y0:y0 + int(rng.integers(2, 12)), x0:x0 + int(rng.integers(2, 12))] = 0.0
             uvf = uv @ A[:, :2].T + A[:, 2]
             famp[b, (uvf < 0).any(1) | (uvf >= s.fine_size).any(1)] = 0.0
             _augment(fin[b], uvf, famp[b], rng)
             fxy[b] = input_to_heat(uvf)
+        dz = dz_all[idx]
+        dz_ok = (np.isfinite(dz) & (famp > 0)).astype(np.float32)
         return (to_tensor(cin), torch.from_numpy(gaussian_targets(cxy, camp, ch, cw, s.sigma)),
-                to_tensor(fin), torch.from_numpy(gaussian_targets(fxy, famp, fh, fh, s.sigma)))
+                to_tensor(fin, fdep), torch.from_numpy(gaussian_targets(fxy, famp, fh, fh, s.sigma)),
+                torch.from_numpy(np.nan_to_num(dz).astype(np.float32)), torch.from_numpy(dz_ok))
 
     return batches
 
 
 def loss_fn(model: HandKeypointNet, batch) -> "torch.Tensor":
-    """Sum of squared heatmap errors per keypoint map, mean over maps, both passes."""
+    """Sum of squared heatmap errors per keypoint map, mean over maps, both passes; plus the fine
+    pass's depth residual at the keypoint (L1, centimetres, pooled with the target heatmap)."""
     dev = next(model.parameters()).device
-    cin, ct, fin, ft = (t.to(dev) for t in batch)
+    cin, ct, fin, ft, dzt, dzok = (t.to(dev) for t in batch)
     lc = ((model.coarse(cin) - ct) ** 2).sum((2, 3)).mean()
-    lf = ((model.fine(fin) - ft) ** 2).sum((2, 3)).mean()
-    return lc + lf
+    heat, dzp = model.fine(fin)
+    lf = ((heat - ft) ** 2).sum((2, 3)).mean()
+    pooled = (dzp * ft).sum((2, 3)) / ft.sum((2, 3)).clamp_min(1e-6)
+    ldz = ((pooled - dzt).abs() * dzok).sum() / dzok.sum().clamp_min(1.0) * 100.0
+    return lc + lf + DZ_WEIGHT * ldz
 
 
-def depth_offsets(model: HandKeypointNet, data: Samples) -> list[float]:
-    """Per keypoint, the median optical-axis distance from the seen surface to the true keypoint."""
+def evaluate(model: HandKeypointNet, data: Samples) -> dict:
+    """Median pixel and 3D error per keypoint on held-back renders (lifted as the service does)."""
     det = Detector(model)
-    dz = []
+    px, e3 = [], []
     for i in range(len(data)):
-        d = det(data.rgb[i])
-        ok = np.linalg.norm(d.uv - data.uv[i], axis=1) < 4.0
-        z_true = (data.xyz[i] - data.T[i][:3, 3]) @ data.T[i][:3, 2]
-        z_seen = (lift(d.uv, data.depth[i], data.K[i], data.T[i]) - data.T[i][:3, 3]) @ data.T[i][:3, 2]
-        dz.append(np.where(ok & data.visible[i], z_true - z_seen, np.nan))
-    med = np.nanmedian(np.array(dz), axis=0)
-    return [float(x) if np.isfinite(x) else 0.0 for x in med]
+        d = det(data.rgb[i], data.depth[i])
+        px.append(np.linalg.norm(d.uv - data.uv[i], axis=1))
+        e3.append(np.linalg.norm(lift(d.uv, data.depth[i], data.K[i], data.T[i], d.dz) - data.xyz[i], axis=1))
+    return {"val_px": np.nanmedian(px, 0).round(2).tolist(), "val_cm": (np.nanmedian(e3, 0) * 100).round(2).tolist()}
 
 
-def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 1500, batch: int = 24,
+def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 2500, batch: int = 24,
                 lr: float = 3e-3, seed: int = 1000, device: str = "cpu", width: int = 16, progress: bool = True,
-                max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1,
+                max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1, demos: int = 36,
                 ) -> tuple[Path, HandKeypointNet, dict]:
-    """Render, train, calibrate the depth offsets and save; returns (path, model, meta).
+    """Render, train, measure on held-back renders and save; returns (path, model, meta).
 
     ``threads``: torch CPU threads (1 by default: on a shared, loaded CPU more threads made the
     steps several times slower, measured).
@@ -125,7 +146,10 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
     if threads > 0:
         torch.set_num_threads(threads)
     if data is None:
-        data = generate(scenes, poses, seed=seed, progress=progress)
+        data = generate(scenes, poses, seed=seed, progress=progress, n_demos=demos)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(data))  # held-back renders from every kind of scene
+    data = Samples(*(getattr(data, f)[order] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
     n_cal = max(1, min(200, len(data) // 10))
     cal = Samples(*(getattr(data, f)[-n_cal:] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
     train_set = Samples(*(getattr(data, f)[:-n_cal] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T"))) if len(data) > n_cal else data
@@ -134,8 +158,8 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
     stats = train(model, loss_fn, make_batches(train_set, settings, batch, seed), steps, lr=lr, device=device,
                   progress=progress, desc="train hands", max_seconds=max_seconds)
     model.to("cpu").eval()
-    meta = {"depth_offsets": depth_offsets(model, cal), "train_frames": len(train_set), "scenes": scenes,
-            "scene_seeds": [seed, seed + scenes - 1]}
+    meta = {**evaluate(model, cal), "train_frames": len(train_set), "scenes": scenes, "demos": demos,
+            "scene_seeds": [seed, seed + scenes + demos - 1]}
     path = save_model(out, model, settings, stats, meta)
     return path, model, meta
 
@@ -155,7 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default=str(DEFAULT_MODEL), help="model file to write")
     ap.add_argument("--scenes", type=int, default=300, help="random scenes to render")
     ap.add_argument("--poses", type=int, default=10, help="hand poses rendered per scene")
-    ap.add_argument("--steps", type=int, default=1500, help="training steps")
+    ap.add_argument("--demos", type=int, default=36, help="whole scripted demonstrations rendered too (every other frame)")
+    ap.add_argument("--steps", type=int, default=2500, help="training steps")
     ap.add_argument("--batch", type=int, default=24)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--width", type=int, default=16, help="channels of the network's first stage")
@@ -170,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    if a.demos < 0:
+        ap.error(f"--demos {a.demos}: must not be negative")
     for name in ("scenes", "poses", "steps", "batch", "width"):
         if getattr(a, name) < 1:
             ap.error(f"--{name.replace('_', '-')} {getattr(a, name)}: must be at least 1")
@@ -184,11 +211,11 @@ def main(argv: list[str] | None = None) -> int:
         z = np.load(a.data_cache)
         data = Samples(*(z[f] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
     elif a.data_cache:
-        data = generate(a.scenes, a.poses, seed=a.seed, progress=True)
+        data = generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos)
         np.savez(a.data_cache, **data.__dict__)
     path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
-                                    data=data, max_seconds=a.max_seconds, threads=a.threads)
-    print(f"hands: saved {path} (depth offsets {', '.join(f'{x * 100:.1f} cm' for x in meta['depth_offsets'])})")
+                                    data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos)
+    print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}")
     return 0
 
 

@@ -24,7 +24,7 @@ def model_file(tmp_path_factory):
 
     torch.manual_seed(0)
     s = NetSettings()
-    return save_model(tmp_path_factory.mktemp("m") / "hands.pt", HandKeypointNet(s), s, meta={"depth_offsets": [0.0, 0.01, 0.01]})
+    return save_model(tmp_path_factory.mktemp("m") / "hands.pt", HandKeypointNet(s), s)
 
 
 def frame(seq: int, w: int = 320, h: int = 240, calib_w: int | None = None) -> RGBDFrame:

@@ -49,10 +49,10 @@ def test_a_tiny_training_run_lowers_the_loss_and_saves_a_loadable_model(renders,
     stats = __import__("common.training", fromlist=["load_model"]).load_model(path).stats
     first, last = stats.first_last(5)
     assert last < 0.8 * first, stats.losses
-    assert len(meta["depth_offsets"]) == len(KEYPOINTS)
+    assert len(meta["val_cm"]) == len(KEYPOINTS)
     be = SimBackend(path)
-    uv, conf = be.detect(renders.rgb[0])
-    assert uv.shape == (3, 2) and conf.shape == (3,) and np.all((conf >= 0) & (conf <= 1))
+    uv, conf, dz = be.detect(renders.rgb[0], renders.depth[0])
+    assert uv.shape == (3, 2) and conf.shape == dz.shape == (3,) and np.all((conf >= 0) & (conf <= 1))
     assert hands_train.ensure_model(path, progress=False) == path  # there: not trained again
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ModelFileError, match="hands.pt"):
