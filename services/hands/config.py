@@ -14,7 +14,7 @@ class HandsConfig:
     backend: str = field(default="sim", metadata={"help": "sim: the trained network of the simulated hand; mediapipe: real hands", "choices": BACKENDS})
     camera: str = field(default="front", metadata={"help": "camera to read: veg/<rig>/camera/<camera>/rgbd"})
     model: str = field(default="models/hands.pt", metadata={"help": "sim backend: model file (veg train hands)"})
-    min_confidence: float = field(default=0.3, metadata={"help": "a keypoint below this confidence is not measured (stale)"})
+    min_confidence: float = field(default=0.1, metadata={"help": "a keypoint below this confidence is not measured (stale); the sim network peaks at ~1 seen, ~0.5 hidden"})
     close_below: float = field(default=0.075, metadata={"help": "grasp: thumb-index distance (m) below which the hand closes"})
     open_above: float = field(default=0.082, metadata={"help": "release: thumb-index distance (m) above which it opens"})
     depth_window: int = field(default=5, metadata={"help": "depth read-out window (pixels, odd)"})

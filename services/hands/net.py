@@ -44,7 +44,7 @@ def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequent
 
 class HeatmapNet(nn.Module):
     """(B, cin, H, W) -> (B, K, H/2, W/2) heatmaps (sigmoid) and, with ``dz``, (B, K, H/2, W/2) depth
-    residuals (metres). Channels 0-2 are RGB in [0, 1]; a 4th is relative depth (see :func:`depth_channel`)."""
+    residuals (metres) and (B,) the thumb-index aperture (metres, from the pooled deepest features). Channels 0-2 are RGB in [0, 1]; a 4th is relative depth (see :func:`depth_channel`)."""
 
     def __init__(self, k: int, w: int, cin: int = 3, dz: bool = False) -> None:
         super().__init__()
@@ -58,6 +58,7 @@ class HeatmapNet(nn.Module):
         self.lat1 = nn.Conv2d(c2, c1, 1)
         self.up0 = _conv(c1, c1)
         self.head = nn.Conv2d(c1, k * (2 if dz else 1), 1)
+        self.aperture = nn.Sequential(nn.Linear(2 * c3, c3), nn.ReLU(inplace=True), nn.Linear(c3, 1)) if dz else None
         with torch.no_grad():
             self.head.bias[:k] = -4.0  # start near an empty heatmap
             self.head.bias[k:] = 0.0
@@ -74,10 +75,13 @@ class HeatmapNet(nn.Module):
         out = self.head(u1)
         if not self.dz:
             return torch.sigmoid(out)
-        return torch.sigmoid(out[:, :self.k]), out[:, self.k:] * DZ_SCALE
+        pooled = torch.cat([f3.mean((2, 3)), f3.amax((2, 3))], 1)
+        ap = AP_MIN + (AP_MAX - AP_MIN) * torch.sigmoid(self.aperture(pooled)[:, 0])
+        return torch.sigmoid(out[:, :self.k]), out[:, self.k:] * DZ_SCALE, ap
 
 
 DZ_SCALE = 0.05  # the dz head's unit output, metres
+AP_MIN, AP_MAX = 0.0, 0.12  # range of the aperture head (metres)
 DEPTH_SCALE = 0.1  # relative depth channel: metres per unit
 
 
@@ -180,6 +184,7 @@ class Detection2D:
     uv: np.ndarray  # (K, 2)
     conf: np.ndarray  # (K,)
     dz: np.ndarray | None = None  # (K,) metres from the surface seen at uv to the keypoint (optical axis)
+    aperture: float = float("nan")  # thumb-index tip distance (m) the network reads off the crop
 
 
 class Detector:
@@ -203,13 +208,13 @@ class Detector:
         cx, cy, side = crop_box(uv0)
         A = crop_affine(cx, cy, side, s.fine_size)
         crop, dcrop = fine_input(rgb, depth, A, s.fine_size)
-        heat, dzmap = self.net.fine(to_tensor(crop, dcrop))
-        heat, dzmap = heat[0].numpy(), dzmap[0].numpy()
+        heat, dzmap, ap = self.net.fine(to_tensor(crop, dcrop))
+        heat, dzmap, ap = heat[0].numpy(), dzmap[0].numpy(), float(ap[0])
         xy, conf = decode(heat)
         pc = heat_to_input(xy)
         Ainv = cv2.invertAffineTransform(A)
         uv = pc @ Ainv[:, :2].T + Ainv[:, 2]
-        return Detection2D(uv, conf, read_dz(heat, dzmap, xy))
+        return Detection2D(uv, conf, read_dz(heat, dzmap, xy), ap)
 
 
 def fine_input(rgb: np.ndarray, depth: np.ndarray, A: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:

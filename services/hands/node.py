@@ -33,9 +33,10 @@ class Backend(Protocol):
     name: str
     names: tuple[str, ...]
 
-    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """RGB (H, W, 3) uint8, depth (H, W) m -> (K, 2) pixels, (K,) confidences, (K,) depth offsets:
-        metres along the optical axis from the surface seen at the pixel to the keypoint."""
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """RGB (H, W, 3) uint8, depth (H, W) m -> (K, 2) pixels, (K,) confidences, (K,) depth offsets
+        (metres along the optical axis from the surface seen at the pixel to the keypoint) and the
+        thumb-index aperture the detector reads off the image (m; NaN if it has none)."""
 
 
 class SimBackend:
@@ -52,9 +53,9 @@ class SimBackend:
         self.meta = loaded.meta
         self.detector = Detector(loaded.model, threads)
 
-    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         d = self.detector(rgb, depth)
-        return d.uv, d.conf, d.dz
+        return d.uv, d.conf, d.dz, d.aperture
 
 
 class MediaPipeBackend:
@@ -69,14 +70,14 @@ class MediaPipeBackend:
         self.static = static
         self.worker = MediaPipeHands()
 
-    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         k = len(self.names)
         hands = self.worker.detect(rgb, static=self.static)
         if not hands:
-            return np.full((k, 2), np.nan), np.zeros(k), np.zeros(k)
+            return np.full((k, 2), np.nan), np.zeros(k), np.zeros(k), float("nan")
         best = hands[0]
-        # a real fingertip is thin: the surface seen is the keypoint (offset 0)
-        return np.stack([best.keypoint(n) for n in self.names]), np.full(k, best.score), np.zeros(k)
+        # a real fingertip is thin: the surface seen is the keypoint (offset 0); the aperture is the 3D distance
+        return np.stack([best.keypoint(n) for n in self.names]), np.full(k, best.score), np.zeros(k), float("nan")
 
     def close(self) -> None:
         self.worker.close()
@@ -97,6 +98,7 @@ class Measurement:
     xyz: np.ndarray  # (K, 3), NaN without depth
     ok: np.ndarray  # (K,) confident and with depth
     infer_ms: float
+    aperture: float  # the detector's own aperture reading (NaN: none, or the tips not found)
 
 
 def frame_arrays(frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -118,14 +120,16 @@ def frame_arrays(frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 def measure(backend: Backend, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T: np.ndarray,
             config: HandsConfig) -> Measurement:
     t0 = time.perf_counter()
-    uv, conf, dz = backend.detect(rgb, depth)
+    uv, conf, dz, ap = backend.detect(rgb, depth)
     ms = (time.perf_counter() - t0) * 1000.0
     xyz = np.full((len(uv), 3), np.nan)
     found = (conf >= config.min_confidence) & np.all(np.isfinite(uv), axis=1)
     if found.any():
         xyz[found] = lift(uv[found], depth, K, T, dz[found], config.depth_window, config.depth_band)
     ok = found & np.all(np.isfinite(xyz), axis=1)
-    return Measurement(uv, conf, xyz, ok, ms)
+    names = tuple(backend.names)
+    tips = found[names.index("thumb_tip")] and found[names.index("index_tip")]
+    return Measurement(uv, conf, xyz, ok, ms, float(ap) if tips else float("nan"))
 
 
 def aperture_of(names: tuple[str, ...], xyz: np.ndarray) -> float:
@@ -149,7 +153,9 @@ class HandsNode:
         m = measure(self.backend, rgb, depth, K, T, self.config)
         xyz, stale = self.live.update(m.xyz, m.ok)
         thumb_index_fresh = not stale[self.names.index("thumb_tip")] and not stale[self.names.index("index_tip")]
-        aperture = aperture_of(self.names, xyz) if thumb_index_fresh else float("nan")
+        aperture = float("nan")
+        if thumb_index_fresh:
+            aperture = m.aperture if np.isfinite(m.aperture) else aperture_of(self.names, xyz)
         event = self.grasp.update(aperture)
         h = frame.header
         return HandKeypoints(header=Header(h.stamp_ns, h.frame_id, h.seq), camera=self.config.camera,
@@ -172,7 +178,7 @@ class DemoHands:
     xyz: np.ndarray  # (T, K, 3) Savitzky-Golay smoothed
     raw: np.ndarray  # (T, K, 3) per-frame lifts (NaN where not measured)
     ok: np.ndarray  # (T, K)
-    apertures: np.ndarray  # (T,)
+    apertures: np.ndarray  # (T,) what the grasp states come from (see parse_demonstration)
     states: list[str]
     events: list[tuple[int, str]]
     infer_ms: list[float]
@@ -183,13 +189,25 @@ class DemoHands:
 
 def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = None,
                         window: int = 5, order: int = 2) -> DemoHands:
-    """``frames``: iterable of (rgb, depth, K, T) per step -> :class:`DemoHands`."""
+    """``frames``: iterable of (rgb, depth, K, T) per step -> :class:`DemoHands`.
+
+    Apertures: the detector's own reading where it has one (the sim network's aperture head),
+    else the distance of the smoothed tips; a 3-step median over time (it keeps the steps of a
+    grasp sharp, which Savitzky-Golay would soften), gaps interpolated.
+    """
+    from scipy.ndimage import median_filter
+
     config = config or HandsConfig()
     ms = [measure(backend, *f, config) for f in frames]
     raw = np.stack([m.xyz for m in ms])
     ok = np.stack([m.ok for m in ms])
     xyz = smooth_track(raw, ok, window, order)
     names = tuple(backend.names)
-    apertures = np.array([aperture_of(names, x) for x in xyz])
+    ap = np.array([m.aperture for m in ms])
+    ap = np.where(np.isfinite(ap), ap, [aperture_of(names, x) for x in xyz])
+    good = np.flatnonzero(np.isfinite(ap))
+    if good.size:
+        ap = median_filter(np.interp(np.arange(len(ap)), good, ap[good]), size=3, mode="nearest")
+    apertures = ap
     states, events = grasp_events(apertures, config.close_below, config.open_above)
     return DemoHands(names, xyz, raw, ok, apertures, states, events, [m.infer_ms for m in ms])

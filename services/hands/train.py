@@ -29,6 +29,7 @@ from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_aff
 DEFAULT_MODEL = Path("models/hands.pt")
 OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)
 DZ_WEIGHT = 0.2  # loss per centimetre of depth-residual error
+AP_WEIGHT = 0.3  # loss per centimetre of aperture error
 
 
 def depth_residuals(data: Samples) -> np.ndarray:
@@ -68,6 +69,8 @@ def make_batches(data: Samples, s: NetSettings, batch: int, seed: int = 0):
     scale = np.array([s.coarse_w / w, s.coarse_h / h])
     ch, cw, fh = s.coarse_h // 2, s.coarse_w // 2, s.fine_size // 2
     dz_all = np.clip(depth_residuals(data), -0.15, 0.15)
+    ti = [s.keypoints.index("thumb_tip"), s.keypoints.index("index_tip")]
+    ap_all = np.linalg.norm(data.xyz[:, ti[0]] - data.xyz[:, ti[1]], axis=1).astype(np.float32)
 
     def batches(step: int):
         idx = rng.integers(0, n, batch)
@@ -101,33 +104,39 @@ def make_batches(data: Samples, s: NetSettings, batch: int, seed: int = 0):
         dz_ok = (np.isfinite(dz) & (famp > 0)).astype(np.float32)
         return (to_tensor(cin), torch.from_numpy(gaussian_targets(cxy, camp, ch, cw, s.sigma)),
                 to_tensor(fin, fdep), torch.from_numpy(gaussian_targets(fxy, famp, fh, fh, s.sigma)),
-                torch.from_numpy(np.nan_to_num(dz).astype(np.float32)), torch.from_numpy(dz_ok))
+                torch.from_numpy(np.nan_to_num(dz).astype(np.float32)), torch.from_numpy(dz_ok),
+                torch.from_numpy(ap_all[idx]))
 
     return batches
 
 
 def loss_fn(model: HandKeypointNet, batch) -> "torch.Tensor":
     """Sum of squared heatmap errors per keypoint map, mean over maps, both passes; plus the fine
-    pass's depth residual at the keypoint (L1, centimetres, pooled with the target heatmap)."""
+    pass's depth residual at the keypoint (L1, centimetres, pooled with the target heatmap) and its
+    aperture (L1, centimetres)."""
     dev = next(model.parameters()).device
-    cin, ct, fin, ft, dzt, dzok = (t.to(dev) for t in batch)
+    cin, ct, fin, ft, dzt, dzok, apt = (t.to(dev) for t in batch)
     lc = ((model.coarse(cin) - ct) ** 2).sum((2, 3)).mean()
-    heat, dzp = model.fine(fin)
+    heat, dzp, ap = model.fine(fin)
     lf = ((heat - ft) ** 2).sum((2, 3)).mean()
     pooled = (dzp * ft).sum((2, 3)) / ft.sum((2, 3)).clamp_min(1e-6)
     ldz = ((pooled - dzt).abs() * dzok).sum() / dzok.sum().clamp_min(1.0) * 100.0
-    return lc + lf + DZ_WEIGHT * ldz
+    lap = (ap - apt).abs().mean() * 100.0
+    return lc + lf + DZ_WEIGHT * ldz + AP_WEIGHT * lap
 
 
 def evaluate(model: HandKeypointNet, data: Samples) -> dict:
     """Median pixel and 3D error per keypoint on held-back renders (lifted as the service does)."""
     det = Detector(model)
-    px, e3 = [], []
+    ti = [model.settings.keypoints.index("thumb_tip"), model.settings.keypoints.index("index_tip")]
+    px, e3, eap = [], [], []
     for i in range(len(data)):
         d = det(data.rgb[i], data.depth[i])
         px.append(np.linalg.norm(d.uv - data.uv[i], axis=1))
         e3.append(np.linalg.norm(lift(d.uv, data.depth[i], data.K[i], data.T[i], d.dz) - data.xyz[i], axis=1))
-    return {"val_px": np.nanmedian(px, 0).round(2).tolist(), "val_cm": (np.nanmedian(e3, 0) * 100).round(2).tolist()}
+        eap.append(abs(d.aperture - np.linalg.norm(data.xyz[i, ti[0]] - data.xyz[i, ti[1]])))
+    return {"val_px": np.nanmedian(px, 0).round(2).tolist(), "val_cm": (np.nanmedian(e3, 0) * 100).round(2).tolist(),
+            "val_aperture_cm": round(float(np.median(eap)) * 100, 2)}
 
 
 def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 2500, batch: int = 24,
@@ -215,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         np.savez(a.data_cache, **data.__dict__)
     path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
                                     data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos)
-    print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}")
+    print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}, "
+          f"aperture cm {meta['val_aperture_cm']}")
     return 0
 
 

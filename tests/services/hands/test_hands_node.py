@@ -38,7 +38,7 @@ class Oracle:
 
     def detect(self, rgb, depth):
         uv, conf = self.next
-        return uv, conf, np.zeros(3)
+        return uv, conf, np.zeros(3), float("nan")
 
 
 APERTURES = [0.09] * 5 + [0.08, 0.06, 0.06, 0.06, 0.06, 0.079, 0.06, 0.06] + [0.085, 0.09, 0.09]
@@ -82,7 +82,7 @@ def test_parse_demonstration_smooths_and_finds_the_events():
 
     class Replay(Oracle):
         def detect(self, rgb, depth):
-            return uvs.pop(0), np.ones(3), np.zeros(3)
+            return uvs.pop(0), np.ones(3), np.zeros(3), float("nan")
 
     demo = parse_demonstration(Replay(), frames, HandsConfig())
     # Savitzky-Golay (window 5) softens the aperture's steps: each event within a step of the truth

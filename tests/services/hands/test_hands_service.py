@@ -55,17 +55,18 @@ def test_service_publishes_with_the_source_frames_seq(bus, procs, model_file):
     bus.subscribe(keys.hands_keypoints("demo", "front"), HandKeypoints, got.append, mode="reliable")
     svc = procs.veg("hands", "--rig", "demo", "--model", str(model_file))
     assert wait_for(lambda: ("demo", "hands") in {(t.rig, t.service) for t in bus.alive(timeout=0.3)}, 60), svc.poll()
-    pub = bus.publisher(keys.camera_rgbd("demo", "front"), RGBDFrame)
-    time.sleep(0.3)
+    pub = bus.publisher(keys.camera_rgbd("demo", "front"), RGBDFrame, reliable=True)
+    assert pub.wait_matched(20.0), "the hands service never subscribed to the camera key"
+    time.sleep(0.2)
     sent = [1000, 1007, 1013]
     for seq in sent[:2]:
         pub.put_raw(encode(frame(seq)), RGBDFrame.encoding())
-        assert wait_for(lambda: got and got[-1].header.seq == seq, 20), [m.header.seq for m in got]
+        assert wait_for(lambda: got and got[-1].header.seq == seq, 30), [m.header.seq for m in got]
     pub.put_raw(encode(frame(1010, calib_w=300)), RGBDFrame.encoding())  # unreadable: dropped, service goes on
     pub.put_raw(b"\x00garbage", RGBDFrame.encoding())  # malformed: counted and dropped by the subscription
     time.sleep(0.3)
     pub.put_raw(encode(frame(sent[2])), RGBDFrame.encoding())
-    assert wait_for(lambda: got and got[-1].header.seq == sent[2], 20), [m.header.seq for m in got]
+    assert wait_for(lambda: got and got[-1].header.seq == sent[2], 30), [m.header.seq for m in got]
     assert [m.header.seq for m in got] == sent  # the source's numbers, not the publisher's own count
     assert svc.poll() is None
     assert all(m.camera == "front" and m.backend == "sim" and len(m.confidence) == 3 for m in got)

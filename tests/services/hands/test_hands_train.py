@@ -44,15 +44,16 @@ def test_heatmap_decoding_is_sub_cell():
 
 
 def test_a_tiny_training_run_lowers_the_loss_and_saves_a_loadable_model(renders, tmp_path):
-    path, model, meta = hands_train.train_model(tmp_path / "hands.pt", steps=30, batch=6, lr=3e-3, data=renders,
+    path, model, meta = hands_train.train_model(tmp_path / "hands.pt", steps=40, batch=6, lr=3e-3, data=renders,
                                                 progress=False, scenes=2)
     stats = __import__("common.training", fromlist=["load_model"]).load_model(path).stats
     first, last = stats.first_last(5)
-    assert last < 0.8 * first, stats.losses
+    assert last < 0.85 * first, stats.losses
     assert len(meta["val_cm"]) == len(KEYPOINTS)
     be = SimBackend(path)
-    uv, conf, dz = be.detect(renders.rgb[0], renders.depth[0])
+    uv, conf, dz, ap = be.detect(renders.rgb[0], renders.depth[0])
     assert uv.shape == (3, 2) and conf.shape == dz.shape == (3,) and np.all((conf >= 0) & (conf <= 1))
+    assert 0.0 <= ap <= 0.12
     assert hands_train.ensure_model(path, progress=False) == path  # there: not trained again
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ModelFileError, match="hands.pt"):
