@@ -40,3 +40,25 @@ def test_missing_environment_is_a_clear_error(tmp_path, monkeypatch):
     assert not ok and "make mediapipe-env" in why
     with pytest.raises(BackendError, match="make mediapipe-env"):
         MediaPipeHands()
+
+
+@needs_env
+def test_the_service_node_lifts_a_real_hand_with_the_mediapipe_backend():
+    from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
+    from services.hands.config import HandsConfig
+    from services.hands.node import HandsNode, MediaPipeBackend
+
+    rgb = read(REAL / "mmpose_testdata/onehand10k/1402.jpg")
+    h, w = rgb.shape[:2]
+    K = np.array([[500.0, 0, (w - 1) / 2], [0, 500.0, (h - 1) / 2], [0, 0, 1]])
+    depth = np.full((h, w), 800, np.uint16)  # a wall 0.8 m in front of the camera
+    frame = RGBDFrame(header=Header(0, "front", 7), color=RawImage.of(rgb, "rgb8"), depth=RawImage.of(depth, "16UC1"),
+                      calibration=CameraCalibration.pinhole(K, w, h))
+    node = HandsNode(HandsConfig(backend="mediapipe"), MediaPipeBackend(static=True))
+    try:
+        msg = node.process(frame)
+    finally:
+        node.close()
+    assert msg.detected and msg.backend == "mediapipe" and msg.header.seq == 7
+    assert np.allclose(msg.xyz[:, 2], 0.8, atol=1e-6)  # identity pose: camera frame = table frame
+    assert np.isfinite(msg.aperture) and msg.grasp in ("open", "closed")
