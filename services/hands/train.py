@@ -29,7 +29,7 @@ from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_aff
 DEFAULT_MODEL = Path("models/hands.pt")
 OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)
 DZ_WEIGHT = 0.2  # loss per centimetre of depth-residual error
-AP_WEIGHT = 0.3  # loss per centimetre of aperture error
+AP_WEIGHT = 0.6  # loss per centimetre of aperture error
 
 
 def depth_residuals(data: Samples) -> np.ndarray:
