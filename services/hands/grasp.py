@@ -21,8 +21,8 @@ OPEN, CLOSED = "open", "closed"
 
 @dataclass
 class Hysteresis:
-    close_below: float = 0.075
-    open_above: float = 0.082
+    close_below: float = 0.079
+    open_above: float = 0.084
     state: str | None = None
 
     def __post_init__(self) -> None:
@@ -45,7 +45,7 @@ class Hysteresis:
         return None
 
 
-def grasp_events(apertures, close_below: float = 0.075, open_above: float = 0.082) -> tuple[list[str], list[tuple[int, str]]]:
+def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.084) -> tuple[list[str], list[tuple[int, str]]]:
     """Per-step states and the (step, event) list of a sequence of apertures."""
     h = Hysteresis(close_below, open_above)
     states, events = [], []

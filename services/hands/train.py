@@ -139,7 +139,7 @@ def evaluate(model: HandKeypointNet, data: Samples) -> dict:
             "val_aperture_cm": round(float(np.median(eap)) * 100, 2)}
 
 
-def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 2500, batch: int = 24,
+def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 4000, batch: int = 24,
                 lr: float = 3e-3, seed: int = 1000, device: str = "cpu", width: int = 16, progress: bool = True,
                 max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1, demos: int = 36,
                 ) -> tuple[Path, HandKeypointNet, dict]:
@@ -189,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenes", type=int, default=300, help="random scenes to render")
     ap.add_argument("--poses", type=int, default=10, help="hand poses rendered per scene")
     ap.add_argument("--demos", type=int, default=36, help="whole scripted demonstrations rendered too (every other frame)")
-    ap.add_argument("--steps", type=int, default=2500, help="training steps")
+    ap.add_argument("--steps", type=int, default=4000, help="training steps")
     ap.add_argument("--batch", type=int, default=24)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--width", type=int, default=16, help="channels of the network's first stage")
