@@ -88,6 +88,25 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
     return out
 
 
+def validate_thresholds(model: str) -> None:
+    """How the grasp thresholds were picked: a small grid on validation demos (seeds 2000-2001 of
+    every task - neither training seeds nor the bench's), scored like the bench."""
+    from services.hands.node import SimBackend, parse_demonstration
+
+    backend = SimBackend(model, threads=1)
+    series = []
+    for task in TASKS:
+        for seed in (2000, 2001):
+            frames, _, ap_true, _ = held_out_demo(task, seed)
+            series.append((task, ap_true, parse_demonstration(backend, frames, HandsConfig()).apertures))
+    for close in (0.075, 0.077, 0.079, 0.081):
+        for gap in (0.003, 0.005, 0.007):
+            errs = [event_step_error(grasp_events(est, close, close + gap)[1], grasp_events(tr, close, close + gap)[1],
+                                     get_task(t).episode_length) for t, tr, est in series]
+            print(f"close_below {close:.3f} open_above {close + gap:.3f}: mean step error {np.mean(errs):.2f}, "
+                  f"demos off by more than 1: {sum(e > 1 for e in errs)} of {len(errs)}")
+
+
 def bench_real(video: bool) -> dict:
     import cv2
 
@@ -145,7 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=str(ROOT / "models" / "hands.pt"))
     ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
+    ap.add_argument("--validate", action="store_true", help="only the grasp-threshold grid on validation demos (seeds 2000-2001)")
     a = ap.parse_args(argv)
+    if a.validate:
+        if not Path(a.model).is_file():
+            ap.error(f"--model {a.model}: no model file (veg train hands)")
+        validate_thresholds(a.model)
+        return 0
     if a.seeds < 1:
         ap.error("--seeds must be at least 1")
     t0 = time.perf_counter()
