@@ -118,3 +118,8 @@ def sim_episode(rig: str) -> str:
 def objects_detections(rig: str, camera: str) -> str:
     """The objects service's detections in ``camera``'s frames."""
     return stream(rig, "objects", camera, "detections")
+
+
+def hands_keypoints(rig: str, camera: str) -> str:
+    """The demonstrator's hand keypoints seen by ``camera`` (services/hands: ``HandKeypoints``)."""
+    return stream(rig, "hands", camera, "keypoints")

@@ -35,8 +35,9 @@ SERVICES = {
     "recorder": "services.recorder",
     "controller": "services.controller",
     "objects": "services.objects",
+    "hands": "services.hands",
 }
-PLANNED = ("hands", "descriptors", "graph")
+PLANNED = ("descriptors", "graph")
 # Services that may be named more than once (replicas sharing one stream): the copies are
 # labelled NAME.0, NAME.1 ... and get VEG_REPLICA / VEG_REPLICAS in their environment.
 REPLICABLE = ("objects",)
