@@ -13,27 +13,13 @@ import threading
 import time
 from collections import deque
 
-from common import record
+from common import record, registry
 from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.service import parse_service_args, service_parser, setup_logging
 
-# command -> ("module:function", one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "up": ("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
-    "record": ("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
-    "replay": ("services.recorder.__main__:replay_main", "republish a recording on its keys"),
-    "info": ("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
-    "recover": ("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
-    "echo": ("common.cli:echo_main", "print the messages on a key"),
-    "hz": ("common.cli:hz_main", "measure the rate of messages on a key"),
-    "list": ("common.cli:list_main", "live services (from liveliness tokens)"),
-    "sim": ("services.sim.__main__:main", "the simulated workspace service"),
-    "camera": ("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
-    "controller": ("services.controller.__main__:main", "the PILQR controller"),
-    "demo": ("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
-    "imitate": ("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
-}
+# command -> ("module:function", one-line help), from the one registry of services and tools
+COMMANDS: dict[str, tuple[str, str]] = {name: (c.target, c.help) for name, c in registry.commands().items()}
 
 
 def _usage() -> str:
@@ -241,9 +227,8 @@ def list_main(argv: list[str]) -> int:
     args = parse_service_args(parser, argv)
     setup_logging(args.log_level or "WARNING")
     with Bus(args.bus_config) as bus:
-        time.sleep(0.3)  # let the session find its peers
-        only_rig = args.rig if any(a == "--rig" or a.startswith("--rig=") for a in argv) else None
-        tokens = bus.alive(only_rig, timeout=args.timeout)
+        bus.wait_peers(0.3)  # until the session has found a peer (at most 0.3 s: none may be up)
+        tokens = bus.alive(args.rig if args.rig_given else None, timeout=args.timeout)
     if args.json:
         print(json.dumps([t.__dict__ for t in tokens]))
     elif not tokens:

@@ -4,6 +4,7 @@ Every service keeps its settings in a dataclass (``config.py``). :func:`add_data
 turns its fields into ``--flags`` (help from ``field(metadata={"help": ...})``) and
 :func:`dataclass_from_args` builds the dataclass back, so validation in ``__post_init__``
 runs before any work starts, and a bad value fails with a message naming the flag.
+:func:`parse` is the one parse step of every command: flags -> configs, or exit status 2.
 """
 
 from __future__ import annotations
@@ -11,7 +12,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+from collections.abc import Callable
 from typing import Any, TypeVar
+
+from common import keys
 
 from common.fields import Kind, fields_of
 
@@ -97,3 +102,31 @@ def to_dict(obj: Any) -> dict[str, Any]:
 def to_metadata(obj: Any) -> dict[str, str]:
     """A dataclass as MCAP metadata: strings as they are, everything else as JSON."""
     return {k: v if isinstance(v, str) else json.dumps(v) for k, v in to_dict(obj).items()}
+
+
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None, build: Callable[[argparse.Namespace], T] | None = None) -> tuple[argparse.Namespace, T]:
+    """Parse ``argv``, check the common flags, then ``build(args)`` (the configs, and whatever must be
+    checked before work: a source folder, a task name); returns ``(args, build(args))``.
+
+    Any ValueError or OSError on the way (a ``__post_init__`` naming the field, a missing file) is
+    ``parser.error``: one line naming the problem, exit status 2, before the runtime starts.
+    Sets ``args.rig`` (``--rig``, else ``VEG_RIG``, else ``robot``), ``args.rig_given`` (whether
+    ``--rig`` was on the command line) and ``args.bus_config`` where the parser has those flags.
+    """
+    args = parser.parse_args(argv)
+    try:
+        if hasattr(args, "rig"):
+            args.rig_given = args.rig is not None
+            if args.rig is None:
+                args.rig = os.environ.get("VEG_RIG", "robot")
+            keys.check_rig(args.rig)
+        if getattr(args, "instance", None) is not None:
+            keys.alive(args.rig, "x", args.instance)
+        if hasattr(args, "bus_port"):
+            from common.bus_config import BusConfig
+
+            args.bus_config = BusConfig.from_args(args)
+        built = build(args) if build is not None else None
+    except (ValueError, OSError) as e:
+        parser.error(str(e))
+    return args, built  # type: ignore[return-value]

@@ -43,6 +43,16 @@ def check_rig(rig: str) -> str:
     return _check("rig", rig)
 
 
+def rig_kind(rig: str) -> str:
+    """``demo`` or ``robot``: the kind of workspace a simulator rig is (``demo``, ``robot``, or a
+    numbered worker of either: ``robot-1``, ``demo-2``). The one place this rule lives."""
+    check_rig(rig)
+    for kind in RIGS:
+        if rig == kind or rig.startswith(kind + "-"):
+            return kind
+    raise KeyFormatError(f"rig {rig!r}: a simulator rig is demo or robot (or robot-N, demo-N for parallel workers)")
+
+
 def stream(rig: str, service: str, *parts: str) -> str:
     """``veg/<rig>/<service>/<parts...>``, e.g. ``stream("robot", "camera", "front", "rgbd")``."""
     if not parts:

@@ -15,6 +15,7 @@ starts afresh, with the first delay again.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import signal
@@ -23,19 +24,15 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from common import keys
-from common.bus import BusConfig
+from common.bus_config import BusConfig
+from common.registry import BUILT, PLANNED
 
-# Services that exist as processes today; the perception services join as they are built.
-SERVICES = {
-    "sim": "services.sim",
-    "camera": "services.camera",
-    "recorder": "services.recorder",
-    "controller": "services.controller",
-}
-PLANNED = ("hands", "objects", "descriptors", "graph")
+# The processes `veg up` can start, and those planned, from the one registry (common/registry.py).
+SERVICES = BUILT
 USAGE_ERROR = 2
 
 
@@ -153,6 +150,10 @@ class Launcher:
                                 f"({len(c.crashes)}/{self.max_restarts} within {self.restart_window_s:g} s, {c.restarts} in all)")
                 c.proc, c.next_start = None, now + delay
 
+    def failure(self) -> str | None:
+        """What gave up (children that rejected their flags or crashed too often), None while all run."""
+        return self.failed or "; ".join(self.gave_up.values()) or None
+
     def _give_up(self, c: Child, why: str) -> None:
         c.finished = True
         self.gave_up[c.name] = why
@@ -180,6 +181,20 @@ class Launcher:
         for c in running:
             if c.reader is not None:
                 c.reader.join(timeout=1.0)
+
+
+@contextlib.contextmanager
+def launched(children: list[Child], *, join_s: float = 30.0, **kw) -> Iterator[Launcher]:
+    """Run ``Launcher(children, **kw)`` on a thread for the ``with`` block; on leaving it, stop every
+    child and wait (up to ``join_s``) until they are down. ``launcher.failure()`` says what gave up."""
+    launcher = Launcher(children, **kw)
+    thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
+    thread.start()
+    try:
+        yield launcher
+    finally:
+        launcher.stop.set()
+        thread.join(timeout=join_s)
 
 
 def build_children(specs: list[str], extra: dict[str, list[str]], bus: BusConfig) -> list[Child]:

@@ -1,15 +1,14 @@
 """What every service process shares: flags, logging, malloc tuning, the bus, a liveliness token, clean shutdown.
 
-A service's ``__main__.py`` stays thin::
+A service's ``__main__.py`` is wiring only (the template: README "Layout")::
 
     def main(argv=None) -> int:
         parser = service_parser("sim", "The simulated workspace.")
         add_dataclass_arguments(parser, SimConfig)
-        args = parser.parse_args(argv)
-        config = dataclass_from_args(SimConfig, args)    # bad values fail here, before work
+        args, config = parse(parser, argv, lambda a: dataclass_from_args(SimConfig, a))  # bad values: exit 2
+        node = SimNode(config)                                  # built before the runtime starts
         with ServiceRuntime.from_args("sim", args) as rt:
-            node = SimNode(config)
-            rt.bus.serve(...)
+            served = rt.serve(SIM, SimService(node, ...))       # the service's table of procedures
             rt.wait()
         return 0
 
@@ -28,14 +27,13 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
-import zenoh
-
-from common import keys
-from common.bus import Bus, BusConfig, BusOpenError
+from common.bus import Bus, BusConfig, BusOpenError, Served
+from common.config import parse  # noqa: F401 - re-exported: a service's __main__ takes it from here
+from common.liveliness import watch_alive  # noqa: F401 - re-exported (services used it from here)
+from common.procedures import Procedures
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname).1s %(name)s: %(message)s"
 
@@ -83,7 +81,7 @@ def default_instance() -> str:
 
 def service_parser(name: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"veg {name}", description=description)
-    parser.add_argument("--rig", default=os.environ.get("VEG_RIG", "robot"), help="workspace: demo or robot (default: robot, or VEG_RIG)")
+    parser.add_argument("--rig", default=None, help="workspace: demo or robot (default: robot, or VEG_RIG)")
     parser.add_argument("--instance", default=None, help="instance name for liveliness (default: <host>-<pid>)")
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default: INFO, or VEG_LOG)")
     BusConfig.add_arguments(parser)
@@ -91,34 +89,8 @@ def service_parser(name: str, description: str) -> argparse.ArgumentParser:
 
 
 def parse_service_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
-    """Parse and check the common flags; any error exits with status 2 before work starts."""
-    args = parser.parse_args(argv)
-    try:
-        keys.check_rig(args.rig)
-        if args.instance is not None:
-            keys.alive(args.rig, "x", args.instance)
-        args.bus_config = BusConfig.from_args(args)
-    except ValueError as e:
-        parser.error(str(e))
-    return args
-
-
-def watch_alive(bus: Bus, on_change: Callable[[keys.AliveToken, bool], None], rig: str | None = None) -> Any:
-    """Call ``on_change(token, alive)`` for every liveliness token of ``rig`` (or of all rigs):
-    True for those already there and each that appears, False for each that goes (a process that
-    dies loses its token as soon as its connections close). ``on_change`` runs on a Zenoh thread:
-    it must not block. Returns the subscriber (``undeclare()`` it, or leave it to the session)."""
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        try:
-            token = keys.AliveToken.parse(str(sample.key_expr))
-        except ValueError:
-            return
-        on_change(token, sample.kind == zenoh.SampleKind.PUT)
-
-    if bus.session is None:
-        raise RuntimeError("watch_alive: the bus is not open")
-    return bus.session.liveliness().declare_subscriber(keys.alive_pattern(rig), on_sample, history=True)
+    """Parse and check the common flags only (see :func:`parse`)."""
+    return parse(parser, argv)[0]
 
 
 class ServiceRuntime:
@@ -159,6 +131,11 @@ class ServiceRuntime:
             self.bus.declare_alive(self.rig, self.service, self.instance)
             self._alive = True
             self.log.info("up: rig=%s instance=%s bus=%s", self.rig, self.instance, self.bus.config.mode)
+
+    def serve(self, procedures: Procedures, service: Any) -> list[Served]:
+        """Serve every procedure of the table with the method of the same name on ``service``
+        (declared request and reply types, once-only where the table says so)."""
+        return [self.bus.serve_procedure(self.rig, p, getattr(service, p.name)) for p in procedures]
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.log.info("%s: stopping", signal.Signals(signum).name)

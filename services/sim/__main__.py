@@ -14,10 +14,11 @@ from collections.abc import Iterator
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.messages import Action, Empty, Episode, RenderRequest, ResetRequest, RGBDFrame, StepRequest
-from common.service import ServiceRuntime, parse_service_args, service_parser
+from common.messages import Action, Episode, ResetRequest, RGBDFrame
+from common.procedures import SIM
+from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS, get_task
-from services.sim.config import SimConfig
+from services.sim.config import SimConfig, SimServiceConfig
 
 
 @contextlib.contextmanager
@@ -45,19 +46,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = service_parser("sim", "The simulated workspace: reset/step/demo_step/render/status over RPC, frames and state as streams.")
     with quiet_fds(1, 2):  # nothing but pybullet's banner is printed while it is imported
         from services.sim.node import SimNode
-        from services.sim.service import SimService, SimServiceConfig
+        from services.sim.service import SimService
     add_dataclass_arguments(parser, SimConfig)
     add_dataclass_arguments(parser, SimServiceConfig, skip=("rig",))
     parser.add_argument("--task", default=None, help=f"start an episode of this task at once ({', '.join(TASKS)})")
     parser.add_argument("--seed", type=int, default=0, help="scene seed of that episode")
-    args = parse_service_args(parser, argv)
-    try:
-        sim_config = dataclass_from_args(SimConfig, args)
-        service_config = dataclass_from_args(SimServiceConfig, args, rig=args.rig)
-        if args.task is not None:
-            get_task(args.task)
-    except ValueError as e:
-        parser.error(str(e))
+
+    def configs(a) -> tuple[SimConfig, SimServiceConfig]:
+        if a.task is not None:
+            get_task(a.task)
+        return dataclass_from_args(SimConfig, a), dataclass_from_args(SimServiceConfig, a, rig=a.rig)
+
+    args, (sim_config, service_config) = parse(parser, argv, configs)
     with quiet_fds(1):
         node = SimNode(sim_config)
     with ServiceRuntime.from_args("sim", args) as rt, node:
@@ -72,14 +72,8 @@ def main(argv: list[str] | None = None) -> int:
             pubs[key].publish(msg)
 
         svc = SimService(node, service_config, publish)
-        rig = service_config.rig
-        # State-changing procedures run at most once per request id (a repeat gets the first reply).
-        served = [rt.bus.serve(keys.rpc(rig, "sim", "reset"), ResetRequest, svc.reset, once=True),
-                  rt.bus.serve(keys.rpc(rig, "sim", "step"), StepRequest, svc.step, once=True),
-                  rt.bus.serve(keys.rpc(rig, "sim", "demo_step"), Empty, svc.demo_step, once=True),
-                  rt.bus.serve(keys.rpc(rig, "sim", "render"), RenderRequest, svc.render),
-                  rt.bus.serve(keys.rpc(rig, "sim", "status"), Empty, svc.status)]
-        actions = rt.bus.subscribe(keys.sim_action(rig), Action, svc.on_action, mode="reliable")
+        served = rt.serve(SIM, svc)  # state-changing procedures run at most once per request id
+        actions = rt.bus.subscribe(keys.sim_action(rt.rig), Action, svc.on_action, mode="reliable")
         served.append(actions)
         if args.task is not None:
             svc.reset(ResetRequest(task=args.task, seed=args.seed))

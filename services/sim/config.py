@@ -19,10 +19,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence, TypeVar
 
+from common import keys
 from common.fields import FieldType, Kind, fields_of
 
 RENDERERS = ("tiny", "egl")
-RIGS = ("robot", "demo")
+RIGS = keys.RIGS  # the scenes a rig may be built as (common.keys.rig_kind)
 BLOCKS = ("octagon", "square")  # "square" is the paper's smaller, flatter orange block
 CANS = ("can", "tall_can")  # "tall_can": the novel container for pouring
 RESOLUTIONS = ((320, 240), (640, 480))
@@ -89,13 +90,13 @@ class Lighting:
 class SimConfig:
     """Engine settings of one simulator instance."""
 
-    renderer: str = "tiny"  # "tiny" (p.ER_TINY_RENDERER) or "egl" (hardware OpenGL via EGL)
-    width: int = 320
-    height: int = 240
-    substeps: int = 96  # physics sub-steps per 0.4 s control step (96 -> 240 Hz)
-    ik_every: int = 8  # re-solve IK on the interpolated target every this many sub-steps
-    solver_iterations: int = 50
-    gui: bool = False
+    renderer: str = field(default="tiny", metadata={"help": "tiny (pybullet's CPU renderer) or egl (hardware OpenGL via EGL)", "choices": RENDERERS})
+    width: int = field(default=320, metadata={"help": "camera image width (320x240 or 640x480)"})
+    height: int = field(default=240, metadata={"help": "camera image height"})
+    substeps: int = field(default=96, metadata={"help": "physics sub-steps per 0.4 s control step (96: 240 Hz)"})
+    ik_every: int = field(default=8, metadata={"help": "re-solve IK on the interpolated target every this many sub-steps"})
+    solver_iterations: int = field(default=50, metadata={"help": "physics solver iterations per sub-step"})
+    gui: bool = field(default=False, metadata={"help": "open pybullet's GUI window"})
 
     def __post_init__(self) -> None:
         if self.renderer not in RENDERERS:
@@ -267,3 +268,29 @@ def _coerce(ft: FieldType, value: Any, path: str) -> Any:
     except (TypeError, ValueError):
         raise ValueError(f"field {path!r} has a malformed value {value!r} (expected {ft})") from None
     raise ValueError(f"field {path!r} of type {ft} cannot be set by an override")
+
+
+@dataclass(frozen=True)
+class SimServiceConfig:
+    """What the sim service publishes (``veg/<rig>/...``) around its :class:`SimConfig` world."""
+
+    rig: str = field(default="robot", metadata={"help": "workspace served: demo, robot or robot-N"})
+    cameras: tuple[str, ...] = field(default=("front",), metadata={"help": "cameras rendered and published after each reset and step"})
+    publish_frames: bool = field(default=True, metadata={"help": "publish camera frames after each reset and step"})
+    ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
+    fps: float = field(default=0.0, metadata={"help": "demo rig: camera rate; also render and publish frames within each 0.4 s step "
+                                                      "(the paper's camera: 25). 0: one frame per step"})
+
+    def __post_init__(self) -> None:
+        kind = keys.rig_kind(self.rig)
+        if not (self.fps >= 0 and self.fps < 1000):
+            raise ValueError(f"fps {self.fps}: expected 0 (one frame per step) or a camera rate below 1000")
+        if self.fps > 0 and kind != "demo":
+            raise ValueError(f"fps {self.fps}: frames within steps are for the demo rig; robot rigs publish one per step")
+        for c in self.cameras:
+            keys.camera_rgbd(self.rig, c)
+
+    @property
+    def scene_rig(self) -> str:
+        """``demo`` for demonstration rigs, ``robot`` for every robot worker (robot, robot-1, ...)."""
+        return keys.rig_kind(self.rig)

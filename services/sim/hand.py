@@ -64,7 +64,7 @@ def hand_quaternion(yaw: float, tilt: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class HandState:
+class HandSnapshot:
     """What the demonstrator's hand looks like after a step (table frame)."""
 
     t: int
@@ -208,5 +208,5 @@ class HandDemonstrator:
                 for s, f in zip(states, _FINGERS[:2])]
         return float(np.linalg.norm(tips[0] - tips[1]))
 
-    def state(self, t: int) -> HandState:
-        return HandState(t, self.keypoints(), self.aperture(), self.grasping)
+    def state(self, t: int) -> HandSnapshot:
+        return HandSnapshot(t, self.keypoints(), self.aperture(), self.grasping)

@@ -32,11 +32,11 @@ from services.sim import demos
 from services.sim import objects as obj
 from services.sim import tasks as tk
 from services.sim.config import RIGS, SceneConfig, SimConfig
-from services.sim.hand import HandState
+from services.sim.hand import HandSnapshot
 from services.sim.robot import FINGER_MAX, HAND_LINK, orientation, tilt_of, yaw_of
 from services.sim.scene import Scene, build
 
-DT = 0.4
+STEP_S = TaskSettings.dt  # the control step before any task is set (each task's settings say its own)
 GRAVITY = -9.81
 SETTLE_SUBSTEPS = 48  # physics sub-steps at reset before t = 0 (objects and grasps settle)
 WORKSPACE_LO = np.array([-0.3, -0.35, 0.008])
@@ -45,7 +45,7 @@ MAX_LAG = 0.05  # commanded end-effector target stays within this of the actual 
 WRIST_EYE = np.array([0.1, 0.0, -0.03])  # wrist camera in the panda_hand frame (z: approach)
 WRIST_LOOK = np.array([0.0, 0.0, 0.25])  # ... looking at this point ahead of the fingers
 WRIST_POSE = dict(fov_deg=70.0, near=0.02, far=2.0)
-# Every limit that may change an action, as reported in RobotState.clamps.
+# Every limit that may change an action, as reported in RobotState.clamps (common.messages).
 CLAMPS = ("translation", "rotation", "gripper", "tilt", "workspace", "lag")
 
 
@@ -55,8 +55,9 @@ def wrap_angle(a: float) -> float:
 
 
 @dataclass(frozen=True)
-class RobotState:
-    """The robot after a reset or a step (table frame)."""
+class ArmSnapshot:
+    """The robot after a reset or a step (table frame); the service sends it as a
+    :class:`common.messages.RobotState`."""
 
     t: int  # step index: 0 after reset, k after k steps
     joint_positions: np.ndarray  # (7,) rad
@@ -102,7 +103,7 @@ class SimNode:
     # --- episode --------------------------------------------------------------------------------
     def reset(self, task: str, seed: int, variation: SceneConfig | Mapping[str, Any] | None = None,
               rig: str = "robot", script: Callable[[Scene], list[demos.Waypoint]] | None = None,
-              ) -> RobotState | HandState:
+              ) -> ArmSnapshot | HandSnapshot:
         """Build ``task``'s world for ``seed``; returns the robot's (or, rig="demo", the hand's) state.
 
         ``script`` (demo rig; tests of the success checks) replaces the task's demonstration:
@@ -119,7 +120,7 @@ class SimNode:
         if self.config.gui:
             bc.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0)
         bc.setGravity(0, 0, GRAVITY)
-        bc.setTimeStep(DT / self.config.substeps)
+        bc.setTimeStep(settings.dt / self.config.substeps)
         bc.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations,
                                      deterministicOverlappingPairs=1, enableConeFriction=1)
         self.scene = build(bc, task, int(seed), variation, rig)
@@ -151,6 +152,11 @@ class SimNode:
         return self.scene
 
     @property
+    def dt(self) -> float:
+        """The control step of the episode's task (s): its settings' ``dt``."""
+        return self.settings.dt if self.settings is not None else STEP_S
+
+    @property
     def episode_length(self) -> int:
         self._require()
         return self.settings.episode_length
@@ -159,7 +165,7 @@ class SimNode:
     def done(self) -> bool:
         return self.scene is not None and self.t >= self.settings.episode_length
 
-    def step(self, action) -> RobotState:
+    def step(self, action) -> ArmSnapshot:
         """Apply one 4-D action for 0.4 s (clamped; NaN/inf or a wrong shape raise ValueError)."""
         scene = self._require("robot")
         if self.done:
@@ -225,7 +231,7 @@ class SimNode:
             if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
                 self._observe()
 
-    def demo_step(self, fps: float = 0.0, on_frame: Callable[[float], None] | None = None) -> HandState:
+    def demo_step(self, fps: float = 0.0, on_frame: Callable[[float], None] | None = None) -> HandSnapshot:
         """Advance the scripted demonstration by one 0.4 s step (rig="demo").
 
         With ``fps`` > 0, ``on_frame(sim_time_s)`` is called at the sub-steps nearest each
@@ -236,9 +242,9 @@ class SimNode:
         if self.done:
             raise RuntimeError(f"demonstration is over after {self.settings.episode_length} steps")
         n = self.config.substeps
-        at = frame_substeps(self.t, fps, n) if fps > 0 and on_frame is not None else {}
+        at = frame_substeps(self.t, fps, n, self.dt) if fps > 0 and on_frame is not None else {}
         self._hand_physics(self._script[self.t], self._script[self.t + 1], n,
-                           {s: (lambda s=s: on_frame((self.t + s / n) * DT)) for s in at})
+                           {s: (lambda s=s: on_frame((self.t + s / n) * self.dt)) for s in at})
         self.t += 1
         return scene.hand.state(self.t)
 
@@ -259,7 +265,7 @@ class SimNode:
                 after[k + 1]()
 
     # --- observation ----------------------------------------------------------------------------
-    def robot_state(self) -> RobotState:
+    def robot_state(self) -> ArmSnapshot:
         robot = self._require("robot").robot
         pos, quat = robot.ee_pose()
         R = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
@@ -267,7 +273,7 @@ class SimNode:
             yaw, tilt = math.atan2(R[1, 2], R[0, 2]), tilt_of(quat)
         else:
             yaw, tilt = yaw_of(quat), math.acos(float(np.clip(-R[2, 2], -1.0, 1.0)))
-        return RobotState(self.t, robot.joint_positions(), pos, float(yaw), float(tilt), quat,
+        return ArmSnapshot(self.t, robot.joint_positions(), pos, float(yaw), float(tilt), quat,
                           robot.finger_opening(), bool(self._clamps), self._applied.copy(), self._clamps)
 
     def cameras(self) -> list[str]:
@@ -419,13 +425,13 @@ class SimNode:
         self.close()
 
 
-def frame_substeps(t: int, fps: float, substeps: int) -> list[int]:
+def frame_substeps(t: int, fps: float, substeps: int, dt: float = STEP_S) -> list[int]:
     """Sub-steps (1..substeps-1) of step ``t`` nearest the camera times j / fps strictly inside it."""
-    lo, hi = t * DT, (t + 1) * DT
+    lo, hi = t * dt, (t + 1) * dt
     j = np.arange(math.floor(lo * fps) + 1, math.ceil(hi * fps))
     times = j / fps
     times = times[(times > lo + 1e-9) & (times < hi - 1e-9)]
-    subs = np.clip(np.rint((times - lo) / DT * substeps).astype(int), 1, substeps - 1)
+    subs = np.clip(np.rint((times - lo) / dt * substeps).astype(int), 1, substeps - 1)
     return sorted(set(subs.tolist()))
 
 
@@ -449,7 +455,7 @@ def validate_action(action) -> np.ndarray:
 
 
 def run_demonstration(node: SimNode, task: str, seed: int,
-                      variation: SceneConfig | Mapping[str, Any] | None = None) -> Iterator[HandState]:
+                      variation: SceneConfig | Mapping[str, Any] | None = None) -> Iterator[HandSnapshot]:
     """Reset ``node`` to the demo rig and yield the hand's state after each of the task's steps.
 
     The first item is the state at t = 0 (before any step); render between items to

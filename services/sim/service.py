@@ -1,8 +1,9 @@
 """The sim service's procedures and streams, free of Zenoh: :class:`SimService` wraps a
 :class:`~services.sim.node.SimNode` and speaks messages.
 
-Procedures (``veg/<rig>/@rpc/sim/<name>``): ``reset``, ``step`` (robot rig), ``demo_step``
-(demo rig), ``render`` and ``status``. After every reset and step the service publishes,
+Procedures (``veg/<rig>/@rpc/sim/<name>``, declared in :data:`common.procedures.SIM`):
+``reset``, ``step`` (robot rig), ``demo_step`` (demo rig), ``render`` and ``status``; each is a
+method of :class:`SimService` of the same name. After every reset and step the service publishes,
 before it replies, so a caller holding the reply knows the frames are out:
 
 * ``veg/<rig>/sim/robot/state``: RobotState (robot rig);
@@ -22,7 +23,6 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,46 +42,13 @@ from common.messages import (
     RobotState,
     StepRequest,
 )
-from services.camera.node import frame_from_arrays
+from common.frames import frame_from_arrays
+from common.procedures import EpisodeOver, NoEpisode  # noqa: F401 - re-exported: the errors SIM declares
 from services.sim.camera import Frame
-from services.sim.config import SceneConfig
-from services.sim.node import DT, SimNode
+from services.sim.config import SceneConfig, SimServiceConfig  # noqa: F401 - SimServiceConfig re-exported
+from services.sim.node import SimNode
 
 DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
-
-
-class NoEpisode(LookupError):
-    """Asked for a render or a step before any reset: nothing to show yet (callers may retry)."""
-
-
-class EpisodeOver(LookupError):
-    """Asked for a step after the episode's last one: reset first."""
-
-
-@dataclass(frozen=True)
-class SimServiceConfig:
-    rig: str = "robot"
-    cameras: tuple[str, ...] = field(default=("front",), metadata={"help": "cameras rendered and published after each reset and step"})
-    publish_frames: bool = field(default=True, metadata={"help": "publish camera frames after each reset and step"})
-    ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
-    fps: float = field(default=0.0, metadata={"help": "demo rig: camera rate; also render and publish frames within each 0.4 s step "
-                                                      "(the paper's camera: 25). 0: one frame per step"})
-
-    def __post_init__(self) -> None:
-        keys.check_rig(self.rig)
-        if not (self.fps >= 0 and self.fps < 1000):
-            raise ValueError(f"fps {self.fps}: expected 0 (one frame per step) or a camera rate below 1000")
-        if self.fps > 0 and not self.rig.startswith("demo"):
-            raise ValueError(f"fps {self.fps}: frames within steps are for the demo rig; robot rigs publish one per step")
-        if not self.rig.startswith(("robot", "demo")):
-            raise ValueError(f"rig {self.rig!r}: a sim rig is demo or robot (or robot-N for parallel workers)")
-        for c in self.cameras:
-            keys.stream(self.rig, "camera", c, "rgbd")
-
-    @property
-    def scene_rig(self) -> str:
-        """``demo`` for demonstration rigs, ``robot`` for every robot worker (robot, robot-1, ...)."""
-        return "demo" if self.rig.startswith("demo") else "robot"
 
 
 def frame_message(frame: Frame, stamp_ns: int) -> RGBDFrame:
@@ -136,7 +103,7 @@ class SimService:
             self.episodes += 1
             self._t0_ns = now = time.time_ns()
             self.publish(keys.sim_episode(self.config.rig), Episode(header=Header(now, "table", 0), event="reset", task=req.task, seed=req.seed, variation=dict(req.variation),
-                                                                    step_s=DT, fps=self.config.fps))
+                                                                    step_s=self.node.dt, fps=self.config.fps))
             return self._after(state, now)
 
     def step(self, req: StepRequest | Action) -> RobotState:
@@ -145,7 +112,7 @@ class SimService:
         with self._lock:
             self._check_steppable()
             state = self.node.step(req.u)
-            return self._after(state, self._stamp(state.t * DT))  # type: ignore[return-value]
+            return self._after(state, self._stamp(state.t * self.node.dt))  # type: ignore[return-value]
 
     def demo_step(self, _req: Empty) -> HandState:
         if self.config.scene_rig != "demo":
@@ -153,14 +120,14 @@ class SimService:
         with self._lock:
             self._check_steppable()
             state = self.node.demo_step(self.config.fps, self._frames_within_step if self.config.publish_frames else None)
-            return self._after(state, self._stamp(state.t * DT))  # type: ignore[return-value]
+            return self._after(state, self._stamp(state.t * self.node.dt))  # type: ignore[return-value]
 
     def render(self, req: RenderRequest) -> RGBDFrame:
         with self._lock:
             if self.node.scene is None:
                 raise NoEpisode("no episode yet: reset first")
             self._check_camera(req.camera)
-            return frame_message(self.node.render(req.camera), self._stamp(self.node.t * DT))
+            return frame_message(self.node.render(req.camera), self._stamp(self.node.t * self.node.dt))
 
     def status(self, _req: Empty) -> EpisodeStatus:
         with self._lock:

@@ -1,0 +1,71 @@
+"""The one list of services and ``veg`` commands: the CLI's dispatch table and ``veg up``'s
+processes are both read from here, so a new service is added in one place.
+
+A :class:`Service` runs as ``python -m <module>`` under ``veg up`` (``module`` None: planned,
+not built yet) and owns zero or more ``veg`` commands. Tools that are no service (``veg info``,
+``veg up`` itself) are in :data:`TOOLS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Command:
+    target: str  # "module:function", called with the remaining argv
+    help: str
+
+
+@dataclass(frozen=True)
+class Service:
+    name: str
+    module: str | None  # run by `veg up` as `python -m module`; None while planned
+    commands: dict[str, Command] = field(default_factory=dict)
+    help: str = ""
+
+
+SERVICES: tuple[Service, ...] = (
+    Service("sim", "services.sim", {
+        "sim": Command("services.sim.__main__:main", "the simulated workspace service"),
+        "demo": Command("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
+    }),
+    Service("camera", "services.camera", {
+        "camera": Command("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
+    }),
+    Service("recorder", "services.recorder", {
+        "record": Command("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
+        "replay": Command("services.recorder.__main__:replay_main", "republish a recording on its keys"),
+    }),
+    Service("controller", "services.controller", {
+        "controller": Command("services.controller.__main__:main", "the PILQR controller"),
+        "imitate": Command("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
+    }),
+    Service("hands", None, help="hand keypoints of the demonstrator"),
+    Service("objects", None, help="object masks and tracks"),
+    Service("descriptors", None, help="dense visual descriptors"),
+    Service("graph", None, help="the visual entity graph"),
+)
+
+TOOLS: dict[str, Command] = {
+    "up": Command("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
+    "info": Command("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
+    "recover": Command("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
+    "echo": Command("common.cli:echo_main", "print the messages on a key"),
+    "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
+    "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
+}
+
+BUILT: dict[str, str] = {s.name: s.module for s in SERVICES if s.module}  # service -> module
+PLANNED: tuple[str, ...] = tuple(s.name for s in SERVICES if not s.module)
+
+
+def commands() -> dict[str, Command]:
+    """Every ``veg`` command: the tools, then each service's."""
+    out = dict(TOOLS)
+    for s in SERVICES:
+        for name, c in s.commands.items():
+            if name in out:
+                raise ValueError(f"veg command {name!r} named twice")
+            out[name] = c
+    return out
