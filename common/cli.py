@@ -16,6 +16,7 @@ from collections import deque
 from common import record, registry
 from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
+from common.config import parse
 from common.service import parse_service_args, service_parser, setup_logging
 
 # command -> ("module:function", one-line help), from the one registry of services and tools
@@ -58,11 +59,7 @@ def info_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording, with the rest of its series (r.mcap, r.1.mcap, ...).")
     parser.add_argument("file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    args = parser.parse_args(argv)
-    try:
-        inf = record.info(args.file)
-    except FileNotFoundError as e:
-        parser.error(str(e))
+    args, inf = parse(parser, argv, lambda a: record.info(a.file))
     if args.json:
         print(json.dumps({
             "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
@@ -100,13 +97,13 @@ def recover_main(argv: list[str]) -> int:
                                      "with summary and index, keeping everything up to its last complete chunk.")
     parser.add_argument("file", help="the cut-off recording")
     parser.add_argument("out", help="the MCAP file to write (must not exist)")
-    args = parser.parse_args(argv)
-    if not args.out.endswith(".mcap"):
-        parser.error(f"{args.out}: the recovered file's name must end in .mcap")
-    try:
-        got = record.recover(args.file, args.out)
-    except (FileNotFoundError, FileExistsError) as e:
-        parser.error(str(e))
+
+    def recover(a) -> record.Recovered:
+        if not a.out.endswith(".mcap"):
+            raise ValueError(f"{a.out}: the recovered file's name must end in .mcap")
+        return record.recover(a.file, a.out)
+
+    args, got = parse(parser, argv, recover)
     if got.stopped:
         print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
     else:

@@ -28,6 +28,11 @@ class RpcTimeout(BusError):
         super().__init__(text)
 
 
+class Stopped(Exception):
+    """The process was asked to stop (SIGINT/SIGTERM set the runtime's ``stop``) while it waited or
+    worked: unwind and report "interrupted", never a failure."""
+
+
 class RemoteError(BusError):
     """The remote procedure raised; ``kind`` is its exception type."""
 

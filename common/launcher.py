@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 from common import keys
 from common.bus_config import BusConfig
+from common.config import parse
 from common.registry import BUILT, PLANNED
 
 # The processes `veg up` can start, and those planned, from the one registry (common/registry.py).
@@ -226,20 +227,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--restart-window", type=float, default=60.0, metavar="S", help="seconds over which crashes are counted (default 60)")
     parser.add_argument("--restart-delay", type=float, default=1.0, metavar="S", help="delay before the first restart, doubled for each further crash in the window (default 1)")
     BusConfig.add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
+
+    def build(a) -> Launcher:
         extra: dict[str, list[str]] = {}
-        for item in args.args:
+        for item in a.args:
             name, sep, flags = item.partition("=")
             if not sep:
                 raise ValueError(f"--args {item!r}: expected NAME=\"FLAGS\"")
             extra[name] = shlex.split(flags)
-        bus = BusConfig.from_args(args)
-        children = build_children(args.services, extra, bus)
-        launcher = Launcher(children, restart=not args.no_restart, max_restarts=args.max_restarts,
-                            restart_window_s=args.restart_window, restart_delay_s=args.restart_delay)
-    except ValueError as e:
-        parser.error(str(e))
+        return Launcher(build_children(a.services, extra, a.bus_config), restart=not a.no_restart, max_restarts=a.max_restarts,
+                        restart_window_s=a.restart_window, restart_delay_s=a.restart_delay)
+
+    _, launcher = parse(parser, argv, build)
 
     def on_signal(signum: int, _frame: object) -> None:
         launcher._say("up", f"{signal.Signals(signum).name}: stopping all")

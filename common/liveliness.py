@@ -17,6 +17,7 @@ from typing import Any
 import zenoh
 
 from common import keys
+from common.errors import Stopped
 
 
 class ServicesAbsent(RuntimeError):
@@ -70,7 +71,7 @@ class LivelinessMixin:
                    failed: Callable[[], str | None] = lambda: None, what: str = "") -> None:
         """Until every ``(rig, service)`` holds a liveliness token. Raises :class:`ServicesAbsent`
         naming the missing ones after ``timeout``, or at once when ``failed()`` names a failure (a
-        launcher's child that gave up); ``stop`` set (Ctrl-C) raises KeyboardInterrupt."""
+        launcher's child that gave up); ``stop`` set (Ctrl-C) raises :class:`~common.errors.Stopped`."""
         want = set(services)
         up: dict[tuple[str, str], set[str]] = {w: set() for w in want}
         changed = threading.Condition()
@@ -94,7 +95,7 @@ class LivelinessMixin:
                     if why:
                         raise ServicesAbsent(why)
                     if stop is not None and stop.is_set():
-                        raise KeyboardInterrupt
+                        raise Stopped(f"stopped while waiting for {', '.join(f'{s}@{r}' for r, s in missing)}")
                     left = deadline - time.monotonic()
                     if left <= 0:
                         names = ", ".join(f"{s}@{r}" for r, s in missing)

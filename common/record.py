@@ -174,6 +174,18 @@ def json_schema(cls: type) -> dict[str, Any]:
     }
 
 
+def check_sink(path: str | os.PathLike, compression: str = "lz4", chunk_size: int = 4 * 1024 * 1024) -> None:
+    """What :class:`McapSink` needs, checked without opening anything (a config checks it before
+    work starts): a known compression, chunks of at least 1024 bytes, an existing folder."""
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
+    if chunk_size < 1024:
+        raise ValueError(f"chunk_size {chunk_size} is below 1024 bytes")
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise ValueError(f"cannot write {path}: folder {folder} does not exist")
+
+
 class McapSink:
     """Writes bus samples to an MCAP file; registers a schema and channel per new key."""
 
@@ -187,13 +199,8 @@ class McapSink:
         flush_every_s: float = 0.5,
         overwrite: bool = False,
     ):
-        if compression not in COMPRESSIONS:
-            raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
-        if chunk_size < 1024:
-            raise ValueError(f"chunk_size {chunk_size} is below 1024 bytes")
+        check_sink(path, compression, chunk_size)
         self.path = Path(path)
-        if self.path.parent and not self.path.parent.exists():
-            raise ValueError(f"cannot write {self.path}: folder {self.path.parent} does not exist")
         try:
             self._file: BinaryIO = open(self.path, "wb" if overwrite else "xb")
         except FileExistsError:

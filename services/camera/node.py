@@ -5,7 +5,8 @@
   optionally distortion and a 4x4 ``pose`` camera-to-world). Pairs are either
   ``color/NAME`` + ``depth/NAME`` or ``*color*`` + the same name with ``depth``.
 * :class:`RecordingSource`: the RGBDFrame messages of one camera in an MCAP recording.
-* :class:`SimSource`: renders asked of the simulator service (``render`` is injected).
+* :class:`SimSource`: renders asked of the simulator service (``render`` is injected: the wiring
+  calls ``SIM.render``, whose declared errors come back as classes: ``NoEpisode`` means wait).
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ import cv2
 import numpy as np
 
 from common import record
+from common.errors import RpcTimeout
 from common.frames import frame_from_arrays  # noqa: F401 - re-exported: this module's sources build frames with it
 from common.messages import DecodeError, RGBDFrame, decode
+from common.procedures import NoEpisode
 
 log = logging.getLogger("veg.camera")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -180,15 +183,11 @@ class SimSource(FrameSource):
         self.waits = 0
 
     def frames(self) -> Iterator[RGBDFrame]:
-        from common.bus import RemoteError, RpcTimeout
-
         while not self.stop.is_set():
             try:
                 yield self.render(self.camera)
-            except RemoteError as e:
-                if e.kind != "NoEpisode":
-                    raise
-                self._wait(f"the simulator has no episode yet ({e.text})")
+            except NoEpisode as e:
+                self._wait(f"the simulator has no episode yet ({e})")
             except RpcTimeout as e:
                 self._wait(str(e))
 

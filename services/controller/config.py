@@ -8,12 +8,14 @@ stretched over T). The VEG authors' configs had min and max swapped.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 
-from common.tasks import get_task
+from common import keys
+from common.tasks import ActionSpace, get_task
 
 Algorithm = Literal["pilqr", "lqr", "pi2"]
 ALGORITHMS: tuple[str, ...] = ("pilqr", "lqr", "pi2")
@@ -221,8 +223,6 @@ class RunConfig:
     step_timeout_s: float = field(default=60.0, metadata={"help": "seconds to wait for a simulator reply"})
 
     def __post_init__(self) -> None:
-        from common import keys
-
         get_task(self.task)
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm {self.algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
@@ -233,7 +233,8 @@ class RunConfig:
         if not self.rigs:
             raise ValueError("rigs: name at least one simulator rig")
         for rig in self.rigs:
-            keys.check_rig(rig)
+            if keys.rig_kind(rig) != "robot":
+                raise ValueError(f"rigs: {rig!r} is a demonstration rig; the controller learns on robot rigs (robot, robot-N)")
         if len(set(self.rigs)) != len(self.rigs):
             raise ValueError(f"rigs {self.rigs}: each rig once")
         if self.cost not in COSTS:
@@ -242,6 +243,7 @@ class RunConfig:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
         if not self.step_timeout_s > 0:
             raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
+        gripper_schedule(self.gripper_schedule, self.task)
 
     @property
     def out_dir(self) -> str:
@@ -251,3 +253,47 @@ class RunConfig:
         extra = {"rollouts": self.rollouts} if self.rollouts else {}
         return ControllerConfig.for_task(self.task, algorithm=self.algorithm, iterations=self.iterations, seed=self.seed,
                                          max_workers=len(self.rigs), **extra)
+
+
+@dataclass(frozen=True)
+class WorkersConfig:
+    """The simulator workers ``veg imitate`` starts itself (rigs robot-0 ... robot-<n-1>)."""
+
+    workers: int = field(default=2, metadata={"help": "simulator processes to start (rigs robot-0 ...)"})
+    sim_args: str = field(default="", metadata={"help": "extra flags for each simulator, e.g. \"--substeps 48\""})
+    worker_restarts: int = field(default=3, metadata={"help": "crashes of one worker (within 60 s) that are restarted; the run goes on without a worker past them"})
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.workers <= 8:
+            raise ValueError(f"workers {self.workers}: 1 to 8")
+        if self.worker_restarts < 0:
+            raise ValueError(f"worker_restarts {self.worker_restarts}: 0 or more")
+
+    @property
+    def rigs(self) -> tuple[str, ...]:
+        return tuple(f"robot-{i}" for i in range(self.workers))
+
+
+_SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
+
+
+def gripper_schedule(text: str, task: str) -> np.ndarray | None:
+    """``"open*12,closed*18"`` -> a (T, 4) action override (NaN where the policy acts, the gripper
+    command in column 3). None for an empty text. The sequence must cover the episode."""
+    if not text:
+        return None
+    settings = get_task(task)
+    if settings.action_space != ActionSpace.STACK:
+        raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
+    values: list[float] = []
+    for part in text.split(","):
+        m = _SCHEDULE.match(part)
+        if not m:
+            raise ValueError(f"gripper schedule part {part!r}: expected open*N, closed*N or VALUE*N")
+        v = {"open": 1.0, "closed": 0.0}.get(m.group(1))
+        values += [float(m.group(1)) if v is None else v] * int(m.group(2))
+    if len(values) != settings.episode_length:
+        raise ValueError(f"gripper schedule covers {len(values)} steps, task {task} has {settings.episode_length}")
+    override = np.full((settings.episode_length, 4), np.nan)
+    override[:, 3] = values
+    return override

@@ -18,20 +18,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .config import ControllerConfig
+from .errors import EnvLost  # noqa: F401 - re-exported: raised by RolloutEnvs, handled here
 from .cost import Cost, evaluate_samples
 from .optimizer import TrajectoryOptimizer, UpdateInfo
 from .policy import LinearGaussianPolicy, clamp_to_override, init_lqr
 from .samples import Samples
 
 log = logging.getLogger("veg.controller")
-
-
-class EnvLost(RuntimeError):
-    """An env's worker went away (its process died): the rollout it was running is redone elsewhere."""
-
-    def __init__(self, worker: str, why: str = "lost"):
-        super().__init__(f"simulator worker {worker} {why}")
-        self.worker = worker
 
 
 @runtime_checkable

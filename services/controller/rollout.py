@@ -13,7 +13,6 @@ GPS's conditions. Runs differ by their seed (the paper's 6 cm start perturbation
 from __future__ import annotations
 
 import logging
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -23,11 +22,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from common import keys
+from common.errors import Stopped
 from common.messages import ResetRequest, RobotState, StepRequest
-from common.tasks import ActionSpace, get_task
+from common.procedures import SIM
+from common.tasks import get_task
 
-from .node import EnvLost
+from .config import gripper_schedule  # noqa: F401 - re-exported: the schedule is parsed with the run's config
+from .errors import BadState, EnvLost
 
 log = logging.getLogger("veg.controller")
 
@@ -44,10 +45,6 @@ def robot_features(msg: RobotState) -> np.ndarray:
     n = min(7, msg.joint_positions.size)
     joints[:n] = msg.joint_positions[:n]
     return np.concatenate([joints, msg.ee_position, [msg.ee_yaw, msg.ee_tilt, msg.gripper]]).astype(np.float64)
-
-
-class BadState(ValueError):
-    """A simulator answered a state that cannot be used (non-finite values): names the worker."""
 
 
 def check_state(msg: RobotState, source: str) -> RobotState:
@@ -104,15 +101,15 @@ class WorkerPresence:
 
 
 class SimWorker:
-    """One simulator worker's reset/step RPCs. ``call(key, request, reply_cls, timeout)`` is the
-    bus's; each call runs on a helper thread so that the worker's loss (``presence``) ends the wait
+    """One simulator worker's reset/step RPCs (``SIM.reset``, ``SIM.step``). ``call(key, request,
+    reply_cls, timeout)`` is the bus's; each call runs on a helper thread so that the worker's loss (``presence``) ends the wait
     within ``poll_s`` with :class:`EnvLost` instead of after ``timeout``. A call is never resent."""
 
     def __init__(self, call: Callable[..., Any], rig: str, timeout: float, presence: WorkerPresence | None = None, poll_s: float = 0.05,
                  stop: threading.Event | None = None):
         self.call, self.rig, self.timeout, self.presence, self.poll_s = call, rig, timeout, presence, poll_s
-        self.stop = stop or threading.Event()  # set (Ctrl-C): the call in flight is left, KeyboardInterrupt
-        self._reset, self._step = keys.rpc(rig, "sim", "reset"), keys.rpc(rig, "sim", "step")
+        self.stop = stop or threading.Event()  # set (Ctrl-C): the call in flight is left, Stopped
+        self._reset, self._step = SIM.reset.key(rig), SIM.step.key(rig)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{rig}")
 
     @property
@@ -131,7 +128,7 @@ class SimWorker:
                 return check_state(future.result(timeout=self.poll_s), f"simulator {self.rig} ({what})")
             except FutureTimeout:
                 if self.stop.is_set():
-                    raise KeyboardInterrupt from None
+                    raise Stopped(f"stopped during {what} on {self.rig}") from None
                 if self.presence.losses[self.rig] != losses:
                     self._pool.shutdown(wait=False)  # the abandoned call ends with its own timeout
                     self._pool = ThreadPoolExecutor(1, thread_name_prefix=f"rpc-{self.rig}")
@@ -175,31 +172,6 @@ def stand_in_reference(x0: np.ndarray, T: int, offset: tuple[float, float, float
     start = np.asarray(x0, float)[list(EE)]
     frac = (np.arange(1, T + 1) / T)[:, None]
     return start + frac * np.asarray(offset, float)
-
-
-_SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
-
-
-def gripper_schedule(text: str, task: str) -> np.ndarray | None:
-    """``"open*12,closed*18"`` -> a (T, 4) action override (NaN where the policy acts, the gripper
-    command in column 3). None for an empty text. The sequence must cover the episode."""
-    if not text:
-        return None
-    settings = get_task(task)
-    if settings.action_space != ActionSpace.STACK:
-        raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
-    values: list[float] = []
-    for part in text.split(","):
-        m = _SCHEDULE.match(part)
-        if not m:
-            raise ValueError(f"gripper schedule part {part!r}: expected open*N, closed*N or VALUE*N")
-        v = {"open": 1.0, "closed": 0.0}.get(m.group(1))
-        values += [float(m.group(1)) if v is None else v] * int(m.group(2))
-    if len(values) != settings.episode_length:
-        raise ValueError(f"gripper schedule covers {len(values)} steps, task {task} has {settings.episode_length}")
-    override = np.full((settings.episode_length, 4), np.nan)
-    override[:, 3] = values
-    return override
 
 
 def schedule_from_apertures(apertures: np.ndarray, threshold: float) -> np.ndarray:

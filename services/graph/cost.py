@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.tasks import EdgeWeights
-from services.controller.cost import CostDerivs
+from common.costs import CostDerivs
 from services.graph.attention import DemoPlan, active_blocks
 from services.graph.config import GraphConfig
 from services.graph.node import DEMO_HAND, GraphLayout, edge_weights

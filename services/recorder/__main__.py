@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
-from pathlib import Path
 
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.service import ServiceRuntime, parse_service_args, service_parser
+from common.service import ServiceRuntime, parse, service_parser
 from services.recorder.config import RecorderConfig, ReplayConfig
 from services.recorder.node import Player, RecorderNode
 
@@ -17,22 +17,18 @@ def record_main(argv: list[str] | None = None) -> int:
     parser = service_parser("record", "Record veg/<rig>/** to an MCAP file until Ctrl-C.")
     add_dataclass_arguments(parser, RecorderConfig)
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: run until Ctrl-C)")
-    args = parse_service_args(parser, argv)
-    try:
-        config = dataclass_from_args(RecorderConfig, args)
-    except ValueError as e:
-        parser.error(str(e))
-    if args.duration < 0:
-        parser.error(f"--duration {args.duration}: must not be negative")
-    folder = Path(config.out).parent
-    if not folder.is_dir():
-        parser.error(f"--out {config.out}: folder {folder} does not exist")
-    with ServiceRuntime.from_args("recorder", args) as rt:
-        try:
-            node = RecorderNode(config, {"veg.command": {"argv": json.dumps(sys.argv)}})
-        except (ValueError, OSError) as e:
-            rt.log.error("cannot record: %s", e)
-            return 1
+
+    def build(a) -> RecorderNode:
+        if a.duration < 0:
+            raise ValueError(f"--duration {a.duration}: must not be negative")
+        config = dataclass_from_args(RecorderConfig, a)  # a missing folder fails here, named
+        return RecorderNode(config, {"veg.command": {"argv": json.dumps(sys.argv)}})  # an unwritable file too (OSError)
+
+    args, node = parse(parser, argv, build)
+    config = node.config
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(node.close)  # the file is finished even if the bus cannot open (closing twice is a no-op)
+        rt = cleanup.enter_context(ServiceRuntime.from_args("recorder", args))
         node.on_error = lambda _e: rt.stop.set()
         rt.log.info("recording to %s", node.path)
         subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue) for p in node.patterns()]
@@ -66,13 +62,8 @@ def replay_main(argv: list[str] | None = None) -> int:
     parser = service_parser("replay", "Republish a recording on its original keys, or with --rig R on rig R (veg/robot/... -> veg/R/...).")
     parser.add_argument("file", help="MCAP file to replay")
     add_dataclass_arguments(parser, ReplayConfig, skip=("file", "rig"))
-    args = parse_service_args(parser, sys.argv[1:] if argv is None else argv)
-    explicit_rig = any(a == "--rig" or a.startswith("--rig=") for a in (sys.argv[1:] if argv is None else argv))
-    try:
-        config = dataclass_from_args(ReplayConfig, args, rig=args.rig if explicit_rig else None)
-        player = Player(config)
-    except ValueError as e:
-        parser.error(str(e))
+    args, player = parse(parser, argv, lambda a: Player(dataclass_from_args(ReplayConfig, a, rig=a.rig if a.rig_given else None)))
+    config = player.config
     with ServiceRuntime.from_args("replay", args) as rt:
         rt.ready()
         pubs = {}

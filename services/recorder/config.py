@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import keys
+from common import record
 from common.record import COMPRESSIONS
 
 
@@ -27,10 +28,7 @@ class RecorderConfig:
             raise ValueError("rigs: name at least one rig to record")
         for rig in self.rigs:
             keys.check_rig(rig)
-        if self.compression not in COMPRESSIONS:
-            raise ValueError(f"compression {self.compression!r}: expected one of {', '.join(COMPRESSIONS)}")
-        if self.chunk_size < 1024:
-            raise ValueError(f"chunk_size {self.chunk_size}: at least 1024 bytes")
+        record.check_sink(self.out, self.compression, self.chunk_size)  # the sink's own checks, before work
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")
         if not self.queue_mb > 0:

@@ -16,19 +16,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
-import threading
 import time
 from pathlib import Path
 
 from common import keys
 from common.bus import Bus, BusConfig, BusError
-from common.launcher import Launcher, build_children
-from common.messages import Empty, EpisodeStatus, HandState, ResetRequest
+from common.config import parse
+from common.launcher import build_children, launched
+from common.liveliness import ServicesAbsent
+from common.messages import Empty, EpisodeStatus, ResetRequest
+from common.preview import contact_sheet, read_frames
+from common.procedures import SIM
 from common.service import setup_logging
-from common.tasks import TASKS
-from services.sim.config import SceneConfig, parse_overrides
-from services.sim.preview import contact_sheet, read_frames
+from common.tasks import TASKS, get_task
+from services.sim.config import SceneConfig, SimServiceConfig, parse_overrides
 
 RIG = "demo"
 
@@ -54,45 +57,34 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import shlex
-
     parser = build_parser()
-    args = parser.parse_args(argv)
-    setup_logging(None)
-    try:
-        variation = dict(args.variation or {})
-        variation.update(parse_overrides(args.set))
-        SceneConfig.from_dict(variation)  # a bad variation fails here, before any process starts
-        out = Path(args.out)
+
+    def check(a) -> tuple[dict, Path, list[str]]:  # everything rejected before any process starts
+        variation = dict(a.variation or {})
+        variation.update(parse_overrides(a.set))
+        SceneConfig.from_dict(variation)
+        out = Path(a.out)
         if out.suffix != ".mcap":
             raise ValueError(f"--out {out}: the recording's name must end in .mcap")
-        if not out.parent.exists():
-            out.parent.mkdir(parents=True)
-        if not 0 <= args.fps < 1000:
-            raise ValueError(f"--fps {args.fps:g}: expected 0 (one frame per step) or a camera rate below 1000")
-        cameras = [c.strip() for c in args.cameras.split(",") if c.strip()]
-        for c in cameras:
-            keys.camera_rgbd(RIG, c)
-        bus_config = BusConfig.from_args(args)
-    except (ValueError, json.JSONDecodeError) as e:
-        parser.error(str(e))
-    meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "fps": args.fps, "step_s": 0.4, "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cameras = [c.strip() for c in a.cameras.split(",") if c.strip()]
+        SimServiceConfig(rig=RIG, cameras=tuple(cameras), fps=a.fps)  # the simulator's own checks (fps, camera names)
+        return variation, out, cameras
+
+    args, (variation, out, cameras) = parse(parser, argv, check)
+    setup_logging(None)
+    meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "fps": args.fps, "step_s": get_task(args.task).dt,
+                       "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
                        "ground_truth_use": "evaluation only: never an input to perception"})
     sim_flags = ["--cameras", *cameras, "--fps", str(args.fps)] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
-    children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, bus_config)
-    launcher = Launcher(children, max_restarts=0, out=sys.stderr)
-    thread = threading.Thread(target=launcher.run, daemon=True)
-    thread.start()
-    try:
-        with Bus(bus_config) as bus:
-            status = drive(bus, args.task, args.seed, variation, args.timeout, launcher)
-    except (BusError, RuntimeError) as e:
-        print(f"veg demo: {e}", file=sys.stderr)
-        launcher.stop.set()
-        thread.join(timeout=30)
-        return 1
-    launcher.stop.set()
-    thread.join(timeout=60)
+    children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, args.bus_config)
+    with launched(children, join_s=60, max_restarts=0, out=sys.stderr) as launcher:
+        try:
+            with Bus(args.bus_config) as bus:
+                status = drive(bus, args.task, args.seed, variation, args.timeout, launcher.failure)
+        except (BusError, ServicesAbsent) as e:
+            print(f"veg demo: {e}", file=sys.stderr)
+            return 1
     frames, skipped = read_frames(out, keys.camera_rgbd(RIG, cameras[0]))
     print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check'}; "
           f"{len(frames)} frames of camera {cameras[0]!r} in {out}" + (f" ({skipped} undecodable skipped)" if skipped else ""))
@@ -101,22 +93,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if status.success else 3
 
 
-def drive(bus: Bus, task: str, seed: int, variation: dict, timeout: float, launcher: Launcher) -> EpisodeStatus:
-    deadline = time.monotonic() + timeout
+SUBSCRIPTION_SETTLE_S = 0.5  # the recorder is up (its token); its subscription still has to reach the simulator's session
+
+
+def drive(bus: Bus, task: str, seed: int, variation: dict, timeout: float, failed=lambda: None) -> EpisodeStatus:
+    bus.wait_alive([(RIG, "sim"), (RIG, "recorder")], timeout, failed=failed)
+    time.sleep(SUBSCRIPTION_SETTLE_S)  # no signal for "the simulator knows the recorder's subscriber" (see the README)
+    bus.call_procedure(RIG, SIM.reset, ResetRequest(task=task, seed=seed, variation=variation), timeout=timeout)
     while True:
-        live = {(t.rig, t.service) for t in bus.alive(timeout=0.5)}
-        if {(RIG, "sim"), (RIG, "recorder")} <= live:
-            break
-        if launcher.failed or time.monotonic() > deadline:
-            raise RuntimeError(launcher.failed or f"the simulator and recorder did not come up within {timeout:g} s")
-        time.sleep(0.1)
-    time.sleep(0.5)  # let the recorder's subscription reach the simulator
-    bus.call(keys.rpc(RIG, "sim", "reset"), ResetRequest(task=task, seed=seed, variation=variation), HandState, timeout=timeout)
-    while True:
-        status = bus.call(keys.rpc(RIG, "sim", "status"), Empty(), EpisodeStatus, timeout=timeout)
+        status = bus.call_procedure(RIG, SIM.status, Empty(), timeout=timeout)
         if status.done:
             return status
-        bus.call(keys.rpc(RIG, "sim", "demo_step"), Empty(), HandState, timeout=timeout)
+        bus.call_procedure(RIG, SIM.demo_step, Empty(), timeout=timeout)
 
 
 if __name__ == "__main__":

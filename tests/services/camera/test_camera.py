@@ -67,6 +67,7 @@ def test_sim_source_waits_for_an_episode_and_stops_on_request():
     import threading
 
     from common.bus import RemoteError
+    from common.procedures import SIM
     from services.camera.node import SimSource
 
     calls = []
@@ -75,7 +76,7 @@ def test_sim_source_waits_for_an_episode_and_stops_on_request():
     def render(camera):
         calls.append(camera)
         if len(calls) < 3:
-            raise RemoteError("veg/robot/@rpc/sim/render", "NoEpisode", "no episode yet: reset first")
+            raise SIM.render.remote(RemoteError("veg/robot/@rpc/sim/render", "NoEpisode", "no episode yet: reset first"))
         if len(calls) == 5:
             stop.set()
         return f"frame-{len(calls)}"
@@ -84,9 +85,9 @@ def test_sim_source_waits_for_an_episode_and_stops_on_request():
     assert got == ["frame-3", "frame-4", "frame-5"]
 
     def refuse(camera):
-        raise RemoteError("veg/robot/@rpc/sim/render", "ValueError", "unknown camera 'top'")
+        raise SIM.render.remote(RemoteError("veg/robot/@rpc/sim/render", "ValueError", "unknown camera 'top'"))
 
-    with pytest.raises(RemoteError, match="unknown camera"):
+    with pytest.raises(ValueError, match="unknown camera"):
         next(SimSource(refuse, "top").frames())
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from common import keys, record
 from common.messages import RGBDFrame, ResetRequest, RobotState, StepRequest, encode
-from services.sim.preview import first_episode_frames, read_frames
+from common.preview import first_episode_frames, read_frames
 from tests.conftest import wait_for
 from tests.helpers.publish_frames import frame
 

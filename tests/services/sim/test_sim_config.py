@@ -8,7 +8,7 @@ import pytest
 from services.sim import tasks as tk
 from services.sim.config import SceneConfig, SimConfig, parse_overrides
 from services.sim.node import SimNode
-from services.sim.preview import contact_sheet
+from common.preview import contact_sheet
 
 
 def test_from_dict_nested_and_overrides() -> None:

@@ -1,0 +1,74 @@
+"""Preview helpers: the frames of a recording and contact sheets of them (first, middle, last), for
+eyeballing scenes; used by ``veg demo`` and the controller's final rollouts."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+
+log = logging.getLogger("veg.preview")
+
+
+def read_frames(recording: str | Path, key: str, episode_key: str | None = None, episodes: int = 0) -> tuple[list[np.ndarray], int]:
+    """The RGB images (H,W,3 uint8) of the RGBDFrames on ``key`` in a recording, and how many
+    records there could not be decoded (counted, logged once, skipped). With ``episode_key`` and
+    ``episodes``: only the frames after the first record on ``episode_key`` and before its
+    ``episodes``-th next one (reset ... end: the first episode)."""
+    from common import record
+    from common.messages import DecodeError, RGBDFrame, decode
+
+    frames: list[np.ndarray] = []
+    skipped, seen, first_error = 0, 0, ""
+    topics = [key] + ([episode_key] if episode_key else [])
+    for rec in record.read(recording, topics=topics):
+        if episode_key and rec.key == episode_key:
+            seen += 1
+            if episodes and seen > episodes:
+                break
+            continue
+        if episode_key and not seen:
+            continue
+        try:
+            frame = decode(rec.payload, RGBDFrame, key=rec.key).color.data
+            if frame.ndim != 3 or frame.shape[2] != 3:
+                raise DecodeError(f"colour image of shape {frame.shape}, expected (H, W, 3)", key=rec.key, schema=RGBDFrame.SCHEMA)
+        except DecodeError as e:
+            skipped += 1
+            first_error = first_error or str(e)
+            continue
+        frames.append(frame)
+    if skipped:
+        log.warning("%s: skipped %d undecodable record(s) on %s (first: %s)", recording, skipped, key, first_error)
+    return frames, skipped
+
+
+def first_episode_frames(recording: str | Path, key: str, episode_key: str) -> list[np.ndarray]:
+    """The decodable frames on ``key`` of the first episode (reset to end) in a recording."""
+    return read_frames(recording, key, episode_key, episodes=2)[0]
+
+
+def contact_sheet(frames: list[np.ndarray], path: str | Path, labels: bool = True) -> Path:
+    """Write the first, middle and last of ``frames`` (H,W,3 uint8 RGB) side by side as a PNG."""
+    import cv2  # here: importing OpenCV sets LD_LIBRARY_PATH, and a common module changes no process state at import
+
+    if not frames:
+        raise ValueError("contact_sheet needs at least one frame")
+    idx = sorted({0, len(frames) // 2, len(frames) - 1})
+    tiles = []
+    for i in idx:
+        f = np.asarray(frames[i])
+        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
+            raise ValueError(f"frame {i} must be (H, W, 3) uint8, got {f.shape} {f.dtype}")
+        tile = np.ascontiguousarray(f[..., ::-1])  # RGB -> BGR for OpenCV
+        if labels:
+            cv2.putText(tile, f"t={i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    sheet = np.concatenate(tiles, axis=1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), sheet):
+        raise OSError(f"could not write {path}")
+    return path
