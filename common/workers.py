@@ -34,6 +34,14 @@ class LogThrottle:
         return True
 
 
+def next_item(cond: threading.Condition, queue: collections.deque, closed: Callable[[], bool]) -> Any:
+    """With ``cond`` held: the oldest item of ``queue``, waiting for one; None once ``closed()`` and
+    the queue is empty (what was queued before closing is still handed over). Items are never None."""
+    while not queue and not closed():
+        cond.wait()
+    return queue.popleft() if queue else None
+
+
 class Worker:
     """One thread handing queued items to ``handle`` in order. :meth:`offer` never blocks: when
     ``capacity`` items wait, it replaces the oldest (``overwrite``) or refuses the new one."""
@@ -66,11 +74,9 @@ class Worker:
     def _run(self) -> None:
         while True:
             with self._cond:
-                while not self._queue and not self._closed:
-                    self._cond.wait()
-                if not self._queue:
-                    return
-                item = self._queue.popleft()
+                item = next_item(self._cond, self._queue, lambda: self._closed)
+            if item is None:
+                return
             self._handle(item)
 
     def close(self) -> None:

@@ -14,10 +14,11 @@ from pathlib import Path
 import zenoh  # only for key-expression matching of the topic filter, no session
 
 from common import keys, record
-from common.bus import RawSample
+from common.samples import RawSample
 from common.config import to_metadata
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.record import UNDECODABLE, GapCounter, McapSink, channels, next_in_series, read_series, series
+from common.workers import next_item
 from services.recorder.config import RecorderConfig, ReplayConfig
 
 log = logging.getLogger("veg.recorder")
@@ -103,11 +104,9 @@ class RecorderNode:
     def _run(self) -> None:
         while True:
             with self._cond:
-                while not self._queue and not self._closed:
-                    self._cond.wait()
-                if not self._queue:
+                sample = next_item(self._cond, self._queue, lambda: self._closed)
+                if sample is None:
                     return
-                sample = self._queue.popleft()
                 self._queued_bytes -= len(sample.payload)
             try:
                 self._write(sample)
