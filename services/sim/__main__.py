@@ -69,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
                 # streams (episode events, states, ground truth) keep a history for late joiners.
                 history = 0 if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
                 pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=False, history=history)
+                if service_config.wait_subscribers_s and not pubs[key].wait_matched(service_config.wait_subscribers_s):
+                    rt.log.warning("no subscriber on %s after %g s: publishing anyway", key, service_config.wait_subscribers_s)
             pubs[key].publish(msg)
 
         svc = SimService(node, service_config, publish)

@@ -280,9 +280,13 @@ class SimServiceConfig:
     ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
     fps: float = field(default=0.0, metadata={"help": "demo rig: camera rate; also render and publish frames within each 0.4 s step "
                                                       "(the paper's camera: 25). 0: one frame per step"})
+    wait_subscribers_s: float = field(default=0.0, metadata={"help": "before the first message on each key, wait up to this long for a "
+                                                                      "subscriber to match (veg demo record: its recorder). 0: publish at once"})
 
     def __post_init__(self) -> None:
         kind = keys.rig_kind(self.rig)
+        if not 0 <= self.wait_subscribers_s <= 600:
+            raise ValueError(f"wait_subscribers_s {self.wait_subscribers_s}: 0 to 600 s")
         if not (self.fps >= 0 and self.fps < 1000):
             raise ValueError(f"fps {self.fps}: expected 0 (one frame per step) or a camera rate below 1000")
         if self.fps > 0 and kind != "demo":

@@ -18,7 +18,6 @@ import argparse
 import json
 import shlex
 import sys
-import time
 from pathlib import Path
 
 from common import keys
@@ -76,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "fps": args.fps, "step_s": get_task(args.task).dt,
                        "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
                        "ground_truth_use": "evaluation only: never an input to perception"})
-    sim_flags = ["--cameras", *cameras, "--fps", str(args.fps)] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
+    # The simulator waits for the recorder's subscription before its first message on each key.
+    sim_flags = ["--cameras", *cameras, "--fps", str(args.fps), "--wait-subscribers-s", str(min(args.timeout, 600.0))] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
     children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, args.bus_config)
     with launched(children, join_s=60, max_restarts=0, out=sys.stderr) as launcher:
         try:
@@ -93,12 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if status.success else 3
 
 
-SUBSCRIPTION_SETTLE_S = 0.5  # the recorder is up (its token); its subscription still has to reach the simulator's session
-
-
 def drive(bus: Bus, task: str, seed: int, variation: dict, timeout: float, failed=lambda: None) -> EpisodeStatus:
     bus.wait_alive([(RIG, "sim"), (RIG, "recorder")], timeout, failed=failed)
-    time.sleep(SUBSCRIPTION_SETTLE_S)  # no signal for "the simulator knows the recorder's subscriber" (see the README)
     bus.call_procedure(RIG, SIM.reset, ResetRequest(task=task, seed=seed, variation=variation), timeout=timeout)
     while True:
         status = bus.call_procedure(RIG, SIM.status, Empty(), timeout=timeout)
