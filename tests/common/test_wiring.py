@@ -106,3 +106,18 @@ def test_parse_serves_any_parser():
     parser.add_argument("--n", type=int, default=1)
     args, n = parse(parser, ["--n", "3"], lambda a: a.n * 2)
     assert n == 6 and not hasattr(args, "rig")
+
+
+def test_rig_kinds_live_in_one_rule():
+    from common import keys
+    from services.sim.config import SimServiceConfig
+
+    assert [keys.rig_kind(r) for r in ("demo", "robot", "robot-3", "demo-1")] == ["demo", "robot", "robot", "demo"]
+    for bad in ("robots", "lab", "robot_1"):
+        with pytest.raises(ValueError, match="a simulator rig is demo or robot"):
+            keys.rig_kind(bad)
+    with pytest.raises(ValueError, match="a simulator rig is demo or robot"):
+        SimServiceConfig(rig="lab")
+    with pytest.raises(ValueError, match="wait_subscribers_s -1"):
+        SimServiceConfig(rig="demo", wait_subscribers_s=-1)
+    assert SimServiceConfig(rig="robot-2").scene_rig == "robot"
