@@ -317,13 +317,22 @@ class Bus(RpcMixin, LivelinessMixin):
         self._owned.append(pub)
         return pub
 
-    def wait_peers(self, timeout: float) -> bool:
-        """Until the session is connected to at least one peer or router; False if ``timeout`` passed first."""
+    def wait_peers(self, timeout: float, settle: float = 2 * SETTLE_S) -> bool:
+        """Until the session has found its peers: at least one, then no new one for ``settle`` s (in
+        peer mode they are found one by one, by gossip). False if none came within ``timeout``."""
         deadline = time.monotonic() + timeout
-        while not self._peer_ids():
+        seen = self._peer_ids()
+        while not seen:
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
+            seen = self._peer_ids()
+        still_since = time.monotonic()
+        while time.monotonic() - still_since < settle and time.monotonic() < deadline:
+            time.sleep(0.01)
+            now = self._peer_ids()
+            if now != seen:
+                seen, still_since = now, time.monotonic()
         return True
 
     def _peer_ids(self) -> set[str]:

@@ -224,7 +224,7 @@ def list_main(argv: list[str]) -> int:
     args = parse_service_args(parser, argv)
     setup_logging(args.log_level or "WARNING")
     with Bus(args.bus_config) as bus:
-        bus.wait_peers(0.3)  # until the session has found a peer (at most 0.3 s: none may be up)
+        bus.wait_peers(1.0, settle=0.3)  # until its peers are found: none new for 0.3 s (none up at all: 1 s)
         tokens = bus.alive(args.rig if args.rig_given else None, timeout=args.timeout)
     if args.json:
         print(json.dumps([t.__dict__ for t in tokens]))

@@ -67,7 +67,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--out {out}: the recording's name must end in .mcap")
         out.parent.mkdir(parents=True, exist_ok=True)
         cameras = [c.strip() for c in a.cameras.split(",") if c.strip()]
-        SimServiceConfig(rig=RIG, cameras=tuple(cameras), fps=a.fps)  # the simulator's own checks (fps, camera names)
+        try:
+            SimServiceConfig(rig=RIG, cameras=tuple(cameras), fps=a.fps)  # the simulator's own checks (fps, camera names)
+        except ValueError as e:
+            raise ValueError(f"{e} (from --fps {a.fps:g} --cameras {a.cameras})") from None
         return variation, out, cameras
 
     args, (variation, out, cameras) = parse(parser, argv, check)
