@@ -13,30 +13,14 @@ import threading
 import time
 from collections import deque
 
-from common import record
+from common import record, registry
 from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
+from common.config import parse
 from common.service import parse_service_args, service_parser, setup_logging
 
-# command -> ("module:function", one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "up": ("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
-    "record": ("services.recorder.__main__:record_main", "record veg/<rig>/** to MCAP"),
-    "replay": ("services.recorder.__main__:replay_main", "republish a recording on its keys"),
-    "info": ("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
-    "recover": ("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
-    "echo": ("common.cli:echo_main", "print the messages on a key"),
-    "hz": ("common.cli:hz_main", "measure the rate of messages on a key"),
-    "list": ("common.cli:list_main", "live services (from liveliness tokens)"),
-    "sim": ("services.sim.__main__:main", "the simulated workspace service"),
-    "camera": ("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
-    "controller": ("services.controller.__main__:main", "the PILQR controller"),
-    "objects": ("services.objects.__main__:main", "detect the trained objects in camera frames (veg train objects makes the model)"),
-    "hands": ("services.hands.__main__:main", "hand keypoints, aperture and grasp state from RGB-D frames"),
-    "demo": ("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
-    "imitate": ("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
-    "train": ("common.training:cli_main", "train a service's network (veg train objects ...)"),
-}
+# command -> ("module:function", one-line help), from the one registry of services and tools
+COMMANDS: dict[str, tuple[str, str]] = {name: (c.target, c.help) for name, c in registry.commands().items()}
 
 
 def _usage() -> str:
@@ -75,11 +59,7 @@ def info_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording, with the rest of its series (r.mcap, r.1.mcap, ...).")
     parser.add_argument("file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    args = parser.parse_args(argv)
-    try:
-        inf = record.info(args.file)
-    except FileNotFoundError as e:
-        parser.error(str(e))
+    args, inf = parse(parser, argv, lambda a: record.info(a.file))
     if args.json:
         print(json.dumps({
             "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
@@ -117,13 +97,13 @@ def recover_main(argv: list[str]) -> int:
                                      "with summary and index, keeping everything up to its last complete chunk.")
     parser.add_argument("file", help="the cut-off recording")
     parser.add_argument("out", help="the MCAP file to write (must not exist)")
-    args = parser.parse_args(argv)
-    if not args.out.endswith(".mcap"):
-        parser.error(f"{args.out}: the recovered file's name must end in .mcap")
-    try:
-        got = record.recover(args.file, args.out)
-    except (FileNotFoundError, FileExistsError) as e:
-        parser.error(str(e))
+
+    def recover(a) -> record.Recovered:
+        if not a.out.endswith(".mcap"):
+            raise ValueError(f"{a.out}: the recovered file's name must end in .mcap")
+        return record.recover(a.file, a.out)
+
+    args, got = parse(parser, argv, recover)
     if got.stopped:
         print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
     else:
@@ -244,9 +224,8 @@ def list_main(argv: list[str]) -> int:
     args = parse_service_args(parser, argv)
     setup_logging(args.log_level or "WARNING")
     with Bus(args.bus_config) as bus:
-        time.sleep(0.3)  # let the session find its peers
-        only_rig = args.rig if any(a == "--rig" or a.startswith("--rig=") for a in argv) else None
-        tokens = bus.alive(only_rig, timeout=args.timeout)
+        bus.wait_peers(1.0, settle=0.3)  # until its peers are found: none new for 0.3 s (none up at all: 1 s)
+        tokens = bus.alive(args.rig if args.rig_given else None, timeout=args.timeout)
     if args.json:
         print(json.dumps([t.__dict__ for t in tokens]))
     elif not tokens:

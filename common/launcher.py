@@ -15,6 +15,7 @@ starts afresh, with the first delay again.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import signal
@@ -23,24 +24,19 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from common import keys
-from common.bus import BusConfig
+from common.bus_config import BusConfig
+from common.config import parse
+from common.registry import BUILT, PLANNED, REPLICATED
 
-# Services that exist as processes today; the perception services join as they are built.
-SERVICES = {
-    "sim": "services.sim",
-    "camera": "services.camera",
-    "recorder": "services.recorder",
-    "controller": "services.controller",
-    "objects": "services.objects",
-    "hands": "services.hands",
-}
-PLANNED = ("descriptors", "graph")
+# The processes `veg up` can start, and those planned, from the one registry (common/registry.py).
+SERVICES = BUILT
 # Services that may be named more than once (replicas sharing one stream): the copies are
 # labelled NAME.0, NAME.1 ... and get VEG_REPLICA / VEG_REPLICAS in their environment.
-REPLICABLE = ("objects",)
+REPLICABLE = REPLICATED
 USAGE_ERROR = 2
 
 
@@ -158,6 +154,10 @@ class Launcher:
                                 f"({len(c.crashes)}/{self.max_restarts} within {self.restart_window_s:g} s, {c.restarts} in all)")
                 c.proc, c.next_start = None, now + delay
 
+    def failure(self) -> str | None:
+        """What gave up (children that rejected their flags or crashed too often), None while all run."""
+        return self.failed or "; ".join(self.gave_up.values()) or None
+
     def _give_up(self, c: Child, why: str) -> None:
         c.finished = True
         self.gave_up[c.name] = why
@@ -185,6 +185,20 @@ class Launcher:
         for c in running:
             if c.reader is not None:
                 c.reader.join(timeout=1.0)
+
+
+@contextlib.contextmanager
+def launched(children: list[Child], *, join_s: float = 30.0, **kw) -> Iterator[Launcher]:
+    """Run ``Launcher(children, **kw)`` on a thread for the ``with`` block; on leaving it, stop every
+    child and wait (up to ``join_s``) until they are down. ``launcher.failure()`` says what gave up."""
+    launcher = Launcher(children, **kw)
+    thread = threading.Thread(target=launcher.run, name="launcher", daemon=True)
+    thread.start()
+    try:
+        yield launcher
+    finally:
+        launcher.stop.set()
+        thread.join(timeout=join_s)
 
 
 def build_children(specs: list[str], extra: dict[str, list[str]], bus: BusConfig) -> list[Child]:
@@ -222,20 +236,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--restart-window", type=float, default=60.0, metavar="S", help="seconds over which crashes are counted (default 60)")
     parser.add_argument("--restart-delay", type=float, default=1.0, metavar="S", help="delay before the first restart, doubled for each further crash in the window (default 1)")
     BusConfig.add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
+
+    def build(a) -> Launcher:
         extra: dict[str, list[str]] = {}
-        for item in args.args:
+        for item in a.args:
             name, sep, flags = item.partition("=")
             if not sep:
                 raise ValueError(f"--args {item!r}: expected NAME=\"FLAGS\"")
             extra[name] = shlex.split(flags)
-        bus = BusConfig.from_args(args)
-        children = build_children(args.services, extra, bus)
-        launcher = Launcher(children, restart=not args.no_restart, max_restarts=args.max_restarts,
-                            restart_window_s=args.restart_window, restart_delay_s=args.restart_delay)
-    except ValueError as e:
-        parser.error(str(e))
+        return Launcher(build_children(a.services, extra, a.bus_config), restart=not a.no_restart, max_restarts=a.max_restarts,
+                        restart_window_s=a.restart_window, restart_delay_s=a.restart_delay)
+
+    _, launcher = parse(parser, argv, build)
 
     def on_signal(signum: int, _frame: object) -> None:
         launcher._say("up", f"{signal.Signals(signum).name}: stopping all")

@@ -5,7 +5,8 @@
   optionally distortion and a 4x4 ``pose`` camera-to-world). Pairs are either
   ``color/NAME`` + ``depth/NAME`` or ``*color*`` + the same name with ``depth``.
 * :class:`RecordingSource`: the RGBDFrame messages of one camera in an MCAP recording.
-* :class:`SimSource`: renders asked of the simulator service (``render`` is injected).
+* :class:`SimSource`: renders asked of the simulator service (``render`` is injected: the wiring
+  calls ``SIM.render``, whose declared errors come back as classes: ``NoEpisode`` means wait).
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ import cv2
 import numpy as np
 
 from common import record
-from common.messages import CameraCalibration, DecodeError, Header, RawImage, RGBDFrame, decode
+from common.errors import RpcTimeout
+from common.frames import frame_from_arrays  # noqa: F401 - re-exported: this module's sources build frames with it
+from common.messages import DecodeError, RGBDFrame, decode
+from common.procedures import NoEpisode
 
 log = logging.getLogger("veg.camera")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -39,21 +43,6 @@ class FrameSource(ABC):
     @abstractmethod
     def frames(self) -> Iterator[RGBDFrame]:
         """Frames in order; may be endless."""
-
-
-def frame_from_arrays(color: np.ndarray, depth_m_or_raw: np.ndarray, K: np.ndarray, *, depth_scale: float, camera: str,
-                      pose: np.ndarray | None = None, stamp_ns: int | None = None, D: np.ndarray | None = None) -> RGBDFrame:
-    """An RGBDFrame from an RGB uint8 image and depth: uint16 raw units (with ``depth_scale`` m/unit) or float metres."""
-    h, w = color.shape[:2]
-    if depth_m_or_raw.dtype != np.uint16:
-        raw = np.clip(np.nan_to_num(depth_m_or_raw, nan=0.0, posinf=0.0) / depth_scale, 0, 65535).round().astype(np.uint16)
-    else:
-        raw = depth_m_or_raw
-    calib = CameraCalibration.pinhole(K, w, h, pose)
-    if D is not None:
-        calib.D = np.asarray(D, np.float64)
-    return RGBDFrame(header=Header(stamp_ns or time.time_ns(), camera, 0), color=RawImage.of(np.ascontiguousarray(color), "rgb8"),
-                     depth=RawImage.of(np.ascontiguousarray(raw), "16UC1"), depth_scale=depth_scale, calibration=calib)
 
 
 @dataclass
@@ -194,15 +183,11 @@ class SimSource(FrameSource):
         self.waits = 0
 
     def frames(self) -> Iterator[RGBDFrame]:
-        from common.bus import RemoteError, RpcTimeout
-
         while not self.stop.is_set():
             try:
                 yield self.render(self.camera)
-            except RemoteError as e:
-                if e.kind != "NoEpisode":
-                    raise
-                self._wait(f"the simulator has no episode yet ({e.text})")
+            except NoEpisode as e:
+                self._wait(f"the simulator has no episode yet ({e})")
             except RpcTimeout as e:
                 self._wait(str(e))
 
