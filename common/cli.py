@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
     "imitate": ("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
     "train": ("common.training:cli_main", "train a service's network (veg train objects ...)"),
+    "collect": ("services.descriptors.collect:main", "collect training data (veg collect views: wrist-camera views of the workspace)"),
 }
 
 

@@ -33,7 +33,7 @@ from typing import Any
 FORMAT = "veg-model"
 FORMAT_VERSION = 1
 DEVICES = ("cpu", "cuda", "auto")
-TRAINABLE = ("objects",)  # services with a ``train`` module (``veg train <service>``)
+TRAINABLE = ("objects", "descriptors")  # services with a ``train`` module (``veg train <service>``)
 
 
 class ModelFileError(ValueError):

@@ -131,6 +131,9 @@ class SceneConfig:
     table_color: tuple[float, float, float, float] = (0.62, 0.6, 0.58, 1.0)
     background_color: tuple[float, float, float, float] = (0.3, 0.32, 0.36, 1.0)
     demo_table_color: tuple[float, float, float, float] | None = None  # None: table_color
+    # Printed surface texture on the task's blocks (grain, a glyph per face) and cans (label,
+    # seam); False: the plain single-coloured primitives (an ablation for point descriptors).
+    textures: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.perturbation_diameter <= 0.2:

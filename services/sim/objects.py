@@ -88,26 +88,53 @@ def prism_mesh(n: int, radius: float, height: float) -> tuple[np.ndarray, np.nda
     return np.asarray(verts), np.asarray(idx, dtype=np.int32), np.asarray(normals)
 
 
-def make_octagon(bc, pos, yaw: float = 0.0, color: Color = YELLOW, mass: float = 0.12) -> int:
-    """The yellow octagon block (convex-mesh collision, flat-shaded mesh visual)."""
+def _textured_prism(bc, kind: str, n: int, geo: Geometry, color: Color) -> int:
+    """A visual prism mesh whose faces carry ``kind``'s printed atlas (see ``textures``)."""
+    from services.sim import textures
+
+    v, i, nrm, uv = textures.prism_mesh_uv(n, geo.radius, geo.height)
+    v[:, 2] -= geo.height / 2
+    return bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(), normals=nrm.tolist(),
+                                uvs=uv.tolist(), rgbaColor=(1.0, 1.0, 1.0, 1.0))
+
+
+def _texture(bc, body: int, kind: str, color: Color) -> None:
+    from services.sim import textures
+
+    bc.changeVisualShape(body, -1, textureUniqueId=textures.texture_id(bc, kind, color), rgbaColor=(1.0, 1.0, 1.0, 1.0))
+
+
+def make_octagon(bc, pos, yaw: float = 0.0, color: Color = YELLOW, mass: float = 0.12, textured: bool = False) -> int:
+    """The yellow octagon block (convex-mesh collision, flat-shaded mesh visual; ``textured``:
+    grain and a different printed glyph on every face)."""
     v, i, nrm = prism_mesh(8, OCTAGON.radius, OCTAGON.height)
     v[:, 2] -= OCTAGON.height / 2
     col = bc.createCollisionShape(p.GEOM_MESH, vertices=v.tolist())
-    vis = bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(),
-                               normals=nrm.tolist(), rgbaColor=color)
+    if textured:
+        vis = _textured_prism(bc, "octagon", 8, OCTAGON, color)
+    else:
+        vis = bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(),
+                                   normals=nrm.tolist(), rgbaColor=color)
     body = bc.createMultiBody(mass, col, vis, basePosition=_lift(pos, OCTAGON.height),
                               baseOrientation=_yaw_q(yaw))
+    if textured:
+        _texture(bc, body, "octagon", color)
     _friction(bc, body, 0.5)
     return body
 
 
-def make_square(bc, pos, yaw: float = 0.0, color: Color = ORANGE, mass: float = 0.07) -> int:
-    """The smaller, flatter orange square block."""
+def make_square(bc, pos, yaw: float = 0.0, color: Color = ORANGE, mass: float = 0.07, textured: bool = False) -> int:
+    """The smaller, flatter orange square block (``textured``: as the octagon)."""
     he = [SQUARE.half_width, SQUARE.half_width, SQUARE.height / 2]
     col = bc.createCollisionShape(p.GEOM_BOX, halfExtents=he)
-    vis = bc.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=color)
+    if textured:  # a 4-gonal prism of circumradius SQUARE.radius is this box, flats facing +-x, +-y
+        vis = _textured_prism(bc, "square", 4, SQUARE, color)
+    else:
+        vis = bc.createVisualShape(p.GEOM_BOX, halfExtents=he, rgbaColor=color)
     body = bc.createMultiBody(mass, col, vis, basePosition=_lift(pos, SQUARE.height),
                               baseOrientation=_yaw_q(yaw))
+    if textured:
+        _texture(bc, body, "square", color)
     _friction(bc, body, 0.5)
     return body
 
@@ -123,18 +150,21 @@ def _polygon_walls(n: int, r_in: float, wall: float, height: float, z0: float):
     return he, pos, orn
 
 
-def _compound(bc, he, pos, orn, color: Color, mass: float, base_pos, yaw: float, height: float) -> int:
-    """Boxes (frames relative to the bottom centre) as one body centred at mid-height."""
+def _compound(bc, he, pos, orn, color: Color, mass: float, base_pos, yaw: float, height: float,
+              visual: int | None = None) -> int:
+    """Boxes (frames relative to the bottom centre) as one body centred at mid-height;
+    ``visual``: a visual shape (centred at mid-height) drawn instead of the boxes."""
     n = len(he)
     pos = [[x, y, z - height / 2] for x, y, z in pos]
     col = bc.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=he,
                                        collisionFramePositions=pos, collisionFrameOrientations=orn)
     # No rgbaColors here: pybullet 3.2.7 crashes when it is given for more than 16 shapes.
-    vis = bc.createVisualShapeArray([p.GEOM_BOX] * n, halfExtents=he,
-                                    visualFramePositions=pos, visualFrameOrientations=orn)
+    vis = visual if visual is not None else bc.createVisualShapeArray(
+        [p.GEOM_BOX] * n, halfExtents=he, visualFramePositions=pos, visualFrameOrientations=orn)
     body = bc.createMultiBody(mass, col, vis, basePosition=_lift(base_pos, height),
                               baseOrientation=_yaw_q(yaw))
-    bc.changeVisualShape(body, -1, rgbaColor=color)
+    if visual is None:
+        bc.changeVisualShape(body, -1, rgbaColor=color)
     return body
 
 
@@ -148,8 +178,12 @@ def make_ring(bc, pos, yaw: float = 0.0, color: Color = PURPLE, mass: float = 0.
 
 
 def make_container(bc, pos, geometry: Geometry, color: Color, mass: float, sides: int = 12,
-                   handle: bool = False, yaw: float = 0.0) -> int:
-    """An open-top cup: a bottom plate and ``sides`` wall boxes (optionally a handle)."""
+                   handle: bool = False, yaw: float = 0.0, label: str | None = None) -> int:
+    """An open-top cup: a bottom plate and ``sides`` wall boxes (optionally a handle).
+
+    ``label`` (a can kind): drawn as a smooth cylinder mesh wearing that can's printed label
+    with its seam (``textures``); the collision shape stays the boxes.
+    """
     r_in = geometry.radius - WALL
     bottom = 0.006
     he, ps, orn = _polygon_walls(sides, r_in, WALL, geometry.height - bottom, bottom)
@@ -163,16 +197,27 @@ def make_container(bc, pos, geometry: Geometry, color: Color, mass: float, sides
         he += [[0.012, 0.006, 0.005], [0.012, 0.006, 0.005], [0.005, 0.006, 0.025]]
         ps += [[hx - 0.006, 0, 0.065], [hx - 0.006, 0, 0.025], [hx + 0.006, 0, 0.045]]
         orn += [[0, 0, 0, 1]] * 3
-    body = _compound(bc, he, ps, orn, color, mass, pos, yaw, geometry.height)
+    visual = None
+    if label is not None:
+        from services.sim import textures
+
+        v, i, nrm, uv = textures.can_mesh_uv(geometry.radius, geometry.height, WALL, bottom)
+        v[:, 2] -= geometry.height / 2
+        visual = bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(), normals=nrm.tolist(),
+                                      uvs=uv.tolist(), rgbaColor=(1.0, 1.0, 1.0, 1.0))
+    body = _compound(bc, he, ps, orn, color, mass, pos, yaw, geometry.height, visual)
+    if label is not None:
+        _texture(bc, body, label, color)
     _friction(bc, body, 0.6)
     return body
 
 
-def make_can(bc, pos, kind: str = "can") -> int:
+def make_can(bc, pos, kind: str = "can", textured: bool = False) -> int:
+    """The red can or the green tall can (``textured``: a printed label with a seam)."""
     if kind == "can":
-        return make_container(bc, pos, CAN, CAN_RED, 0.08, sides=12)
+        return make_container(bc, pos, CAN, CAN_RED, 0.08, sides=12, label="can" if textured else None)
     if kind == "tall_can":
-        return make_container(bc, pos, TALL_CAN, TALL_CAN_GREEN, 0.08, sides=8)
+        return make_container(bc, pos, TALL_CAN, TALL_CAN_GREEN, 0.08, sides=8, label="tall_can" if textured else None)
     raise ValueError(f"unknown can {kind!r}; known: can, tall_can")
 
 

@@ -101,13 +101,13 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
         if role == "block":
             name = "yellow_octagon" if cfg.block == "octagon" else "orange_square"
             make = obj.make_octagon if cfg.block == "octagon" else obj.make_square
-            names[name] = make(bc, pos, yaws[role])
+            names[name] = make(bc, pos, yaws[role], textured=cfg.textures)
         elif role == "ring":
             name = "purple_ring"
             names[name] = obj.make_ring(bc, pos, yaws[role])
         elif role == "can":
             name = cfg.can
-            names[name] = obj.make_can(bc, pos, cfg.can)
+            names[name] = obj.make_can(bc, pos, cfg.can, textured=cfg.textures)
             geo = obj.CAN_GEOMETRY[cfg.can]
             spheres = obj.make_spheres(bc, obj.sphere_stack(cfg.n_spheres, xy, geo.radius - obj.WALL, 0.006))
             for k, s in enumerate(spheres):

@@ -1,0 +1,187 @@
+"""Dense descriptors: how well they match, how fast they run, how long they train.
+
+    PYTHONPATH=. python bench/descriptors.py            # textured and plain objects, 300 s of training each
+    PYTHONPATH=. python bench/descriptors.py --quick    # within 30 s (tiny training: figures near chance)
+
+Per surface condition (textured objects, then the plain primitives, ``SceneConfig.textures``):
+
+1. ``veg collect views`` of the robot's workspace, one scene per task (push-straight:
+   octagon + ring; pour: can + mug), ``--views`` wrist frames each, to MCAP;
+2. ``veg train descriptors`` on them for ``--seconds`` (the default U-Net, D = 3);
+3. held-out wrist views of the same scenes on other random trajectories (other seeds):
+   **within** an instance, pairs of held-out views, every task object;
+4. **across instances**: the octagon's points found on the square, the can's on the tall can
+   (neither seen in training), same scene seed (same placement), other viewpoints;
+5. **demonstration <-> robot**: the demonstrator's workspace (another seed: other object
+   poses, the hand in view, its front camera) against the robot's front camera, per object;
+6. inference ms per 320x240 frame (median of 10) and training seconds.
+
+Ground-truth correspondences come from simulator poses and segmentation (evaluation only;
+``services.descriptors.evaluate``). Every PCK is printed beside its chance level, a random
+pixel in the right object's mask. The machine is shared: training seconds buy fewer steps
+under load, so the fixed-time figures here are pessimistic. Last line: JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
+from services.descriptors.config import TrainConfig  # noqa: E402
+from services.descriptors.evaluate import EvalFrame, Scores, instance_scale, score_pair  # noqa: E402
+from services.descriptors.net import describe  # noqa: E402
+from services.descriptors.train import fit, load_scenes  # noqa: E402
+
+TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
+CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
+
+
+def held_out_views(node, task: str, variation: dict, n: int, seed: int, objs: tuple[str, ...]) -> list[EvalFrame]:
+    from services.descriptors.collect import aim_point
+
+    cfg = CollectConfig(task=task)
+    rng = np.random.default_rng(seed)
+    node.reset(task, 0, variation, rig="robot")
+    out = []
+    while len(out) < n:
+        aim = aim_point(task) + np.r_[rng.uniform(-0.08, 0.08, 2), 0.0]
+        move_wrist_camera(node, camera_pose(viewpoint(rng, cfg), aim))
+        f = EvalFrame.render(node, "wrist")
+        if all((f.segmentation == f.bodies[o]).sum() >= 30 for o in objs):
+            out.append(f)
+    return out
+
+
+def run_condition(textures: bool, args, work: Path) -> dict:
+    from services.sim.node import SimNode
+
+    variation = {"textures": textures}
+    tag = "textured" if textures else "plain"
+    t0 = time.perf_counter()
+    files = []
+    for k, task in enumerate(TASKS):
+        path = work / f"views-{tag}-{task}.mcap"
+        collect(CollectConfig(task=task, views=args.views, seed=k * 100), variation, path)
+        files.append(path)
+    scenes = [s for f in files for s in load_scenes(f)[0]]
+    collect_s = time.perf_counter() - t0
+    cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads)
+    model, stats = fit(scenes, cfg, progress=not args.quiet)
+    first, last = stats.first_last()
+    print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
+          f"{stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}", flush=True)
+
+    rng = np.random.default_rng(args.seed + 7)
+    within, cross, demo = Scores(), Scores(), Scores()
+    per: dict[str, Scores] = {}
+    with SimNode() as node:
+        for task, objs in TASKS.items():
+            views = held_out_views(node, task, variation, args.held_out, 1000 + args.seed, objs)
+            for f in views:
+                f.desc = describe(model, f.rgb)
+            for i in range(len(views)):
+                j = (i + 1 + int(rng.integers(len(views) - 1))) % len(views)
+                for o in objs:
+                    s = score_pair(views[i], views[j], o, o, rng, args.points)
+                    within.add(s)
+                    per.setdefault(o, Scores()).add(s)
+            sub, oa, ob = CROSS[task]
+            others = held_out_views(node, task, {**variation, **sub}, args.held_out, 2000 + args.seed, (ob,))
+            for f in others:
+                f.desc = describe(model, f.rgb)
+            for i in range(len(views)):
+                j = (i + 1) % len(others)
+                s = score_pair(views[i], others[j], oa, ob, rng, args.points, scale=instance_scale(oa, ob))
+                cross.add(s)
+                per.setdefault(f"{oa}->{ob}", Scores()).add(s)
+            node.reset(task, 0, variation, rig="robot")
+            robot = EvalFrame.render(node, "front")
+            robot.desc = describe(model, robot.rgb)
+            for seed in range(1, 1 + args.demo_scenes):
+                node.reset(task, seed, variation, rig="demo")
+                dem = EvalFrame.render(node, "front")
+                dem.desc = describe(model, dem.rgb)
+                for o in objs:
+                    s = score_pair(dem, robot, o, o, rng, args.points)
+                    demo.add(s)
+                    per.setdefault(f"demo:{o}", Scores()).add(s)
+        img = robot.rgb
+    # inference time per 320x240 frame
+    times = []
+    for _ in range(args.infer_reps + 1):
+        t = time.perf_counter()
+        describe(model, img)
+        times.append((time.perf_counter() - t) * 1e3)
+    infer_ms = float(np.median(times[1:]))
+
+    w, c, d = within.summary(), cross.summary(), demo.summary()
+    print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
+          f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}), PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f})")
+    for name, s in per.items():
+        x = s.summary()
+        print(f"[{tag}]   {name:>30}: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f})  "
+              f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
+    print(f"[{tag}] across instances ({c['n']} points): PCK@5 {c['pck5']:.3f} (chance {c['pck5_chance']:.3f}), "
+          f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
+    print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
+          f"(chance {d['pck5_chance']:.3f}), PCK@10 {d['pck10']:.3f} (chance {d['pck10_chance']:.3f})")
+    print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame; training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
+    r = lambda v: round(float(v), 4)  # noqa: E731
+    return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
+            "pck10_chance": r(w["pck10_chance"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
+            "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
+            "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "train_s": round(stats.seconds, 1),
+            "train_steps": stats.steps, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="within 30 s: few views, seconds of training")
+    ap.add_argument("--seconds", type=float, default=300.0, help="training seconds per condition")
+    ap.add_argument("--steps", type=int, default=1500, help="most training steps per condition")
+    ap.add_argument("--views", type=int, default=60, help="training views per task scene")
+    ap.add_argument("--held-out", type=int, default=12, help="held-out views per task scene")
+    ap.add_argument("--points", type=int, default=60, help="query points per object and pair")
+    ap.add_argument("--demo-scenes", type=int, default=3, help="demonstration scenes (seeds 1..N) per task")
+    ap.add_argument("--infer-reps", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    ap.add_argument("--plain", choices=("both", "textured", "plain"), default="both", help="which surface conditions")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.seconds, args.views, args.held_out, args.points, args.demo_scenes, args.infer_reps = 2.0, 8, 2, 20, 1, 2
+        args.quiet = True
+    t0 = time.perf_counter()
+    os.environ.setdefault("VEG_TEXTURE_DIR", str(Path(tempfile.gettempdir()) / f"veg-textures-{os.getuid()}"))
+    out: dict = {}
+    with tempfile.TemporaryDirectory(prefix="veg-bench-desc-") as tmp:
+        for textures in ((True, False) if args.plain == "both" else (args.plain == "textured",)):
+            res = run_condition(textures, args, Path(tmp))
+            if textures:
+                out.update(res)
+            else:
+                out["plain"] = res
+    if "pck10" not in out and "plain" in out:  # plain only: its figures are the headline
+        out.update(out.pop("plain"))
+    out["quick"] = bool(args.quick)
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
+    print(f"targets: pck10 >= 0.85, pck5 >= 0.7, pck10_demo_robot >= 0.6, infer_ms <= 40, train_s <= 300; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

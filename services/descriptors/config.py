@@ -1,0 +1,75 @@
+"""Settings of the descriptors service and of its trainer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from common import keys
+from common.training import DEVICES
+
+
+@dataclass(frozen=True)
+class DescriptorsConfig:
+    """The service: ``veg descriptors --model M.pt [--camera front]``."""
+
+    model: str = field(default="", metadata={"help": "model file written by `veg train descriptors`"})
+    camera: str = field(default="front", metadata={"help": "reads veg/<rig>/camera/<camera>/rgbd, writes veg/<rig>/descriptors/<camera>/image"})
+    device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
+    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+
+    def __post_init__(self) -> None:
+        if not self.model:
+            raise ValueError("--model is required (a file written by `veg train descriptors`)")
+        keys.stream("robot", "descriptors", self.camera, "image")  # checks the camera name
+        if self.device not in DEVICES:
+            raise ValueError(f"device {self.device!r}: expected one of {', '.join(DEVICES)}")
+        if not 0 <= self.threads <= 64:
+            raise ValueError(f"threads {self.threads}: must be in [0, 64]")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """``veg train descriptors``: the views, the network, the loss, the budget."""
+
+    views: str = field(default="", metadata={"help": "views file written by `veg collect views`"})
+    out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
+    dim: int = field(default=3, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4)"})
+    trunk: str = field(default="unet", metadata={"help": "unet (CPU default) or resnet34 (the paper's shape, not pretrained)"})
+    base: int = field(default=16, metadata={"help": "unet: channels of the first level"})
+    levels: int = field(default=4, metadata={"help": "unet: resolutions"})
+    steps: int = field(default=1500, metadata={"help": "most steps (one image pair each; the cosine schedule spans them)"})
+    seconds: float = field(default=300.0, metadata={"help": "stop after this much training time (0: steps only)"})
+    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate (cosine schedule over `steps`)"})
+    matches: int = field(default=64, metadata={"help": "matches per pair"})
+    nonmatches_per_match: int = field(default=150, metadata={"help": "non-matches per match (half on objects, half background)"})
+    margin: float = field(default=0.5, metadata={"help": "non-match hinge margin M"})
+    crop: int = field(default=160, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})
+    background_p: float = field(default=0.5, metadata={"help": "probability of replacing an image's background by random texture"})
+    flip_p: float = field(default=0.5, metadata={"help": "probability of turning an image by 180 degrees (both axes flipped)"})
+    holdout: int = field(default=0, metadata={"help": "leave each scene's last N frames out of training"})
+    seed: int = field(default=0, metadata={"help": "random seed"})
+    device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
+    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise ValueError(f"steps {self.steps}: must be at least 1")
+        if self.seconds < 0:
+            raise ValueError(f"seconds {self.seconds}: must not be negative")
+        if not self.lr > 0:
+            raise ValueError(f"lr {self.lr}: must be positive")
+        if self.matches < 1 or self.nonmatches_per_match < 2:
+            raise ValueError("matches must be >= 1 and nonmatches_per_match >= 2")
+        if not self.margin > 0:
+            raise ValueError(f"margin {self.margin}: must be positive")
+        if self.crop and not 32 <= self.crop <= 640:
+            raise ValueError(f"crop {self.crop}: 0 or in [32, 640]")
+        for name in ("background_p", "flip_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} {getattr(self, name)}: must be in [0, 1]")
+        if self.holdout < 0:
+            raise ValueError(f"holdout {self.holdout}: must not be negative")
+        if self.device not in DEVICES:
+            raise ValueError(f"device {self.device!r}: expected one of {', '.join(DEVICES)}")
+        if not 0 <= self.threads <= 64:
+            raise ValueError(f"threads {self.threads}: must be in [0, 64]")

@@ -1,0 +1,135 @@
+"""How well descriptors match: within a scene, across instances, demonstration <-> robot.
+
+**Evaluation only**: the true correspondence of a query pixel comes from simulator ground
+truth (object poses and segmentation), which training never sees. For a query pixel ``p`` on
+object ``o`` in frame A:
+
+* lift ``p`` with A's depth to the table frame, then into ``o``'s body frame (its pose in A's
+  scene), optionally rescaled to another instance (octagon -> square: x, y by the ratio of the
+  half widths, z by the heights; can -> tall can: radii and heights), out of the body frame
+  with ``o'``'s pose in B's scene, and project into frame B;
+* it counts only if B sees that point: inside the image, B's segmentation there is ``o'`` and
+  B's depth agrees within ``depth_tolerance``.
+
+The prediction is the pixel of ``o'``'s mask in B whose descriptor is nearest
+(``services.graph.points.match_points``, what the graph does). Scores: pixel error, PCK@k
+(error <= k px), and the **chance level**: the same PCK for a uniformly random pixel of
+``o'``'s mask (objects span 15-60 px, so chance is far from 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from services.descriptors.correspondence import back_project, transform
+from services.graph.points import match_points
+
+
+@dataclass
+class EvalFrame:
+    """A rendered frame with what evaluation needs."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T: np.ndarray
+    segmentation: np.ndarray  # (H, W) body ids
+    bodies: dict[str, int]  # object name -> body id
+    poses: dict[str, np.ndarray]  # object name -> (7,) xyz + quaternion xyzw
+    desc: np.ndarray | None = None  # (H, W, D)
+
+    @classmethod
+    def render(cls, node, camera: str) -> "EvalFrame":
+        f = node.render(camera, segmentation=True)
+        return cls(f.rgb, f.depth, f.K, f.T_table_camera, f.segmentation, dict(node.scene.names), node.object_poses())
+
+
+def pose_matrix(pose7: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(pose7[3:7]).as_matrix()
+    T[:3, 3] = pose7[:3]
+    return T
+
+
+@dataclass
+class Scores:
+    errors: list[float] = field(default_factory=list)
+    chance5: list[float] = field(default_factory=list)
+    chance10: list[float] = field(default_factory=list)
+
+    def add(self, other: "Scores") -> None:
+        self.errors += other.errors
+        self.chance5 += other.chance5
+        self.chance10 += other.chance10
+
+    @property
+    def n(self) -> int:
+        return len(self.errors)
+
+    def summary(self) -> dict[str, float]:
+        e = np.asarray(self.errors, float)
+        if not len(e):
+            return {"n": 0, "median_px": float("nan"), "pck5": float("nan"), "pck10": float("nan"),
+                    "pck5_chance": float("nan"), "pck10_chance": float("nan")}
+        return {"n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
+                "pck5_chance": float(np.mean(self.chance5)), "pck10_chance": float(np.mean(self.chance10))}
+
+
+def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_b: str, scale: np.ndarray | None = None,
+                depth_tolerance: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Where A's ``pixels`` (on ``obj_a``) fall in B on ``obj_b``: (N, 2) float (row, col) and visible (N,)."""
+    P = transform(a.T, back_project(a.depth, a.K, pixels))
+    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), P)
+    if scale is not None:
+        local = local * scale
+    Q = transform(np.linalg.inv(b.T) @ pose_matrix(b.poses[obj_b]), local)
+    z = Q[:, 2]
+    uvw = Q @ b.K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    rc = uv[:, ::-1]
+    h, w = b.depth.shape
+    ri, ci = np.rint(rc[:, 0]), np.rint(rc[:, 1])
+    ok = (z > 0) & np.isfinite(ri) & (ri >= 0) & (ri < h) & (ci >= 0) & (ci < w)
+    ri, ci = np.where(ok, ri, 0).astype(int), np.where(ok, ci, 0).astype(int)
+    ok &= b.segmentation[ri, ci] == b.bodies[obj_b]
+    ok &= np.abs(b.depth[ri, ci] - z) <= depth_tolerance
+    return rc, ok
+
+
+def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.random.Generator, n: int = 100,
+               scale: np.ndarray | None = None) -> Scores:
+    """Best-match errors of up to ``n`` query pixels of ``obj_a`` in A against ``obj_b`` in B."""
+    out = Scores()
+    mask_a = a.segmentation == a.bodies[obj_a]
+    mask_b = b.segmentation == b.bodies[obj_b]
+    if mask_a.sum() < 5 or mask_b.sum() < 5:
+        return out
+    cand = np.argwhere(mask_a & (a.depth > 0))
+    pix = cand[rng.choice(len(cand), size=min(len(cand), 4 * n), replace=False)]
+    truth, ok = true_pixels(a, pix, obj_a, b, obj_b, scale)
+    pix, truth = pix[ok][:n], truth[ok][:n]
+    if not len(pix):
+        return out
+    found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
+    err = np.linalg.norm(found - truth, axis=1)
+    inside = np.argwhere(mask_b)
+    d = np.linalg.norm(inside[None, :, :] - truth[:, None, :], axis=2)  # (n, mask pixels)
+    out.errors = err.tolist()
+    out.chance5 = np.mean(d <= 5, axis=1).tolist()
+    out.chance10 = np.mean(d <= 10, axis=1).tolist()
+    return out
+
+
+def instance_scale(a: str, b: str) -> np.ndarray:
+    """Body-frame scale from instance ``a`` to ``b`` (octagon/square, can/tall_can); ones if the same."""
+    from services.sim import objects as obj
+
+    geo = {"yellow_octagon": obj.OCTAGON, "orange_square": obj.SQUARE, "can": obj.CAN, "tall_can": obj.TALL_CAN,
+           "purple_ring": obj.RING, "mug": obj.MUG}
+    ga, gb = geo[a], geo[b]
+    s = gb.half_width / ga.half_width
+    return np.array([s, s, gb.height / ga.height])

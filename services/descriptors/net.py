@@ -1,0 +1,156 @@
+"""Fully convolutional dense descriptor networks: an RGB image in, (D, H, W) descriptors out.
+
+Two trunks (``NetConfig.trunk``):
+
+* ``unet`` (the CPU default, chosen by measurement, see the README): ``levels`` resolutions of
+  two 3x3 conv + ReLU, ``base`` channels doubling per level, bilinear upsampling with skip
+  connections, a 1x1 head to D channels at the input resolution. 4 levels x 16 channels:
+  0.49 M parameters.
+* ``resnet34``: the paper's trunk shape, a ResNet-34 (basic blocks 3-4-6-3, 64-512 channels,
+  stride 32) written here, since torchvision is not installed, so **randomly initialised**, not
+  ImageNet-pretrained; its features are upsampled and fused FCN-style (stride 32 -> 16 -> 8 ->
+  full resolution). ``resnet_layers`` and ``resnet_width`` make lighter variants.
+
+The input is normalised inside the network (``x/255`` minus ImageNet's mean over its std), so
+callers pass uint8-range RGB as float.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+TRUNKS = ("unet", "resnet34")
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    dim: int = 3  # descriptor dimension D (Dense Object Nets: 3, the paper's appendix: 4)
+    trunk: str = "unet"
+    base: int = 16  # unet: channels of the first level
+    levels: int = 4  # unet: resolutions (3 poolings for 4)
+    resnet_layers: tuple[int, ...] = (3, 4, 6, 3)
+    resnet_width: int = 64
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.dim <= 64:
+            raise ValueError(f"dim {self.dim}: descriptor dimension must be in [1, 64]")
+        if self.trunk not in TRUNKS:
+            raise ValueError(f"trunk {self.trunk!r}: expected one of {', '.join(TRUNKS)}")
+        if not 2 <= self.levels <= 6:
+            raise ValueError(f"levels {self.levels}: must be in [2, 6]")
+        if not 4 <= self.base <= 128:
+            raise ValueError(f"base {self.base}: must be in [4, 128]")
+        if len(self.resnet_layers) != 4 or any(int(n) < 1 for n in self.resnet_layers):
+            raise ValueError(f"resnet_layers {self.resnet_layers}: four stage depths of at least 1")
+        if not 8 <= self.resnet_width <= 128:
+            raise ValueError(f"resnet_width {self.resnet_width}: must be in [8, 128]")
+        object.__setattr__(self, "resnet_layers", tuple(int(n) for n in self.resnet_layers))
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True),
+                         nn.Conv2d(cout, cout, 3, padding=1), nn.ReLU(inplace=True))
+
+
+class UNet(nn.Module):
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        ch = [cfg.base * 2 ** k for k in range(cfg.levels)]
+        self.down = nn.ModuleList([_block(3 if k == 0 else ch[k - 1], ch[k]) for k in range(cfg.levels)])
+        self.up = nn.ModuleList([_block(ch[k + 1] + ch[k], ch[k]) for k in reversed(range(cfg.levels - 1))])
+        self.head = nn.Conv2d(ch[0], cfg.dim, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        for k, blk in enumerate(self.down):
+            if k:
+                x = F.max_pool2d(x, 2, ceil_mode=True)
+            x = blk(x)
+            skips.append(x)
+        for blk, skip in zip(self.up, reversed(skips[:-1])):
+            x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            x = blk(torch.cat([x, skip], 1))
+        return self.head(x)
+
+
+class _Basic(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int) -> None:
+        super().__init__()
+        self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.b1 = nn.BatchNorm2d(cout)
+        self.c2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.b2 = nn.BatchNorm2d(cout)
+        self.short = None if stride == 1 and cin == cout else nn.Sequential(
+            nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.b2(self.c2(F.relu(self.b1(self.c1(x)))))
+        return F.relu(y + (x if self.short is None else self.short(x)))
+
+
+class ResNetFCN(nn.Module):
+    """ResNet basic-block trunk (stride 32) with FCN-8s-style fusion, upsampled to the input."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        w = cfg.resnet_width
+        self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True),
+                                  nn.MaxPool2d(3, 2, 1))
+        stages, cin = [], w
+        for k, n in enumerate(cfg.resnet_layers):
+            cout = w * 2 ** k
+            stages.append(nn.Sequential(*[_Basic(cin if i == 0 else cout, cout, (1 if k == 0 else 2) if i == 0 else 1)
+                                          for i in range(n)]))
+            cin = cout
+        self.stages = nn.ModuleList(stages)
+        self.score = nn.ModuleList([nn.Conv2d(w * 2 ** k, cfg.dim, 1) for k in (1, 2, 3)])  # strides 8, 16, 32
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        size = x.shape[-2:]
+        x = self.stem(x)
+        feats = []
+        for s in self.stages:
+            x = s(x)
+            feats.append(x)
+        y = self.score[2](feats[3])
+        for k in (1, 0):
+            f = self.score[k](feats[k + 1])
+            y = F.interpolate(y, size=f.shape[-2:], mode="bilinear", align_corners=False) + f
+        return F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+
+
+class DescriptorNet(nn.Module):
+    """(B, 3, H, W) RGB in [0, 255] -> (B, D, H, W) descriptors."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.trunk = UNet(cfg) if cfg.trunk == "unet" else ResNetFCN(cfg)
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1) * 255.0, persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1) * 255.0, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.trunk((x - self.mean) / self.std)
+
+    def parameters_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def image_tensor(rgb, device: str = "cpu") -> torch.Tensor:
+    """(H, W, 3) uint8 numpy -> (1, 3, H, W) float tensor."""
+    t = torch.from_numpy(rgb).to(device)
+    return t.permute(2, 0, 1).unsqueeze(0).float()
+
+
+@torch.inference_mode()
+def describe(model: DescriptorNet, rgb, device: str = "cpu"):
+    """(H, W, 3) uint8 -> (H, W, D) float32 numpy descriptors."""
+    model.eval()
+    d = model(image_tensor(rgb, device))[0]
+    return d.permute(1, 2, 0).float().cpu().numpy()

@@ -1,0 +1,231 @@
+"""``veg train descriptors``: dense descriptors from multi-view self-supervision.
+
+    veg collect views --task push-straight --scenes 2 --views 60 --out out/views.mcap
+    veg train descriptors --views out/views.mcap --out out/descriptors.pt --seconds 300
+
+Each step takes one pair of frames of one scene (two wrist views), samples matches on the
+objects from depth and poses (``correspondence``) and ``nonmatches_per_match`` non-matches per
+match, and minimises the pixelwise contrastive loss (``loss``) with Adam (``common.training``).
+Augmentation, independently per image: the background (every pixel off the object mask)
+replaced by random texture with ``background_p`` (Dense Object Nets' background
+randomisation, so that descriptors rest on the objects), a 180-degree turn with ``flip_p``
+(both axes flipped: a camera roll; a mirror flip would teach the net that mirrored print
+matches), small brightness/contrast changes. Training runs on ``crop`` x ``crop`` windows
+around the matched objects (the net is fully convolutional; objects are 15-60 px, so whole
+frames spend most of the time on table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common import training
+from common.config import add_dataclass_arguments, dataclass_from_args
+from services.descriptors.collect import read_views
+from services.descriptors.config import TrainConfig
+from services.descriptors.correspondence import MaskConfig, Pairs, View, sample_pairs
+from services.descriptors.loss import contrastive
+from services.descriptors.net import DescriptorNet, NetConfig
+
+log = logging.getLogger("veg.descriptors.train")
+
+
+def load_scenes(path: str | Path, holdout: int = 0, mask: MaskConfig = MaskConfig()) -> tuple[list[list[View]], list[list[View]], dict]:
+    """(training views per scene, held-out views per scene, what the file says about its scenes)."""
+    scenes = read_views(path)
+    train, held = [], []
+    for s in scenes:
+        views = [View.of(f, mask) for f in s.frames]
+        views = [v for v in views if v.mask.sum() >= 20]  # a view that missed the objects teaches nothing
+        cut = max(len(views) - holdout, 2) if holdout else len(views)
+        train.append(views[:cut])
+        held.append(views[cut:])
+    info = {"scenes": [{"task": s.task, "seed": s.seed, "variation": s.variation, "frames": len(s.frames)} for s in scenes]}
+    return train, held, info
+
+
+# --------------------------------------------------------------------------- augmentation
+
+
+def random_background(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """(H, W, 3) uint8 random texture: noise, stripes or blotches of random colours."""
+    import cv2
+
+    h, w = shape
+    kind = int(rng.integers(3))
+    c0, c1 = rng.integers(0, 256, 3), rng.integers(0, 256, 3)
+    if kind == 0:
+        img = rng.integers(0, 256, (max(h // 8, 1), max(w // 8, 1), 3)).astype(np.uint8)
+        return cv2.resize(img, (w, h), interpolation=cv2.INTER_LINEAR)
+    if kind == 1:
+        yy, xx = np.mgrid[0:h, 0:w]
+        a = rng.uniform(0, np.pi)
+        t = (np.sin((xx * np.cos(a) + yy * np.sin(a)) * rng.uniform(0.05, 0.5)) > 0)[..., None]
+        return np.where(t, c0, c1).astype(np.uint8)
+    img = np.tile(c0.astype(np.uint8), (h, w, 1))
+    for _ in range(int(rng.integers(3, 12))):
+        cv2.circle(img, (int(rng.integers(w)), int(rng.integers(h))), int(rng.integers(5, 40)),
+                   tuple(int(v) for v in rng.integers(0, 256, 3)), -1)
+    return img
+
+
+def augment(rgb: np.ndarray, mask: np.ndarray, rng: np.random.Generator, background_p: float) -> np.ndarray:
+    out = rgb
+    if rng.uniform() < background_p:
+        out = np.where(mask[..., None], rgb, random_background(mask.shape, rng))
+    gain, bias = rng.uniform(0.8, 1.2), rng.uniform(-20, 20)
+    return np.clip(out.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
+
+
+def _window(centre: np.ndarray, size: int, shape: tuple[int, int], rng: np.random.Generator) -> tuple[int, int, int, int]:
+    """(r0, c0, r1, c1) of a ``size`` window near ``centre``, inside the image."""
+    h, w = shape
+    sh, sw = min(size, h), min(size, w)
+    r = int(np.clip(centre[0] - sh // 2 + rng.integers(-sh // 4, sh // 4 + 1), 0, h - sh))
+    c = int(np.clip(centre[1] - sw // 2 + rng.integers(-sw // 4, sw // 4 + 1), 0, w - sw))
+    return r, c, r + sh, c + sw
+
+
+def _inside(px: np.ndarray, win) -> np.ndarray:
+    r0, c0, r1, c1 = win
+    return (px[:, 0] >= r0) & (px[:, 0] < r1) & (px[:, 1] >= c0) & (px[:, 1] < c1)
+
+
+@dataclass
+class Batch:
+    images: torch.Tensor  # (2, 3, h, w) float
+    match_a: torch.Tensor
+    match_b: torch.Tensor
+    nonmatch_a: torch.Tensor
+    nonmatch_b_object: torch.Tensor
+    nonmatch_b_background: torch.Tensor
+
+
+def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.Generator, device: str = "cpu") -> Batch | None:
+    """Crop, augment and flip one pair; pixel arrays follow. ``None`` if no match survives the crop."""
+    h, w = a.depth.shape
+    if cfg.crop:
+        k = int(rng.integers(len(pairs.match_a)))
+        wa, wb = _window(pairs.match_a[k], cfg.crop, (h, w), rng), _window(pairs.match_b[k], cfg.crop, (h, w), rng)
+    else:
+        wa = wb = (0, 0, h, w)
+    keep = _inside(pairs.match_a, wa) & _inside(pairs.match_b, wb)
+    n_obj = len(pairs.nonmatch_b_object)
+    na_o, na_b = pairs.nonmatch_a[:n_obj], pairs.nonmatch_a[n_obj:]
+    ko = _inside(na_o, wa) & _inside(pairs.nonmatch_b_object, wb)
+    kb = _inside(na_b, wa) & _inside(pairs.nonmatch_b_background, wb)
+    if not keep.any():
+        return None
+    imgs, shifted = [], {}
+    groups = {"match_a": (pairs.match_a[keep], "a"), "match_b": (pairs.match_b[keep], "b"),
+              "nonmatch_a": (np.concatenate([na_o[ko], na_b[kb]]), "a"),
+              "nonmatch_b_object": (pairs.nonmatch_b_object[ko], "b"), "nonmatch_b_background": (pairs.nonmatch_b_background[kb], "b")}
+    flips = {}
+    for side, view, win in (("a", a, wa), ("b", b, wb)):
+        r0, c0, r1, c1 = win
+        rgb = augment(view.rgb[r0:r1, c0:c1], view.mask[r0:r1, c0:c1], rng, cfg.background_p)
+        flips[side] = rng.uniform() < cfg.flip_p
+        if flips[side]:
+            rgb = rgb[::-1, ::-1]
+        imgs.append(np.ascontiguousarray(rgb))
+    for name, (px, side) in groups.items():
+        r0, c0, r1, c1 = wa if side == "a" else wb
+        q = px - np.array([r0, c0])
+        if flips[side]:
+            q = np.array([r1 - r0 - 1, c1 - c0 - 1]) - q
+        shifted[name] = torch.from_numpy(q.astype(np.int64)).to(device)
+    images = torch.from_numpy(np.stack(imgs)).to(device).permute(0, 3, 1, 2).float()
+    return Batch(images, **shifted)
+
+
+class PairSampler:
+    """``batches(step)`` for ``common.training.train``: a random pair of one scene each step."""
+
+    def __init__(self, scenes: list[list[View]], cfg: TrainConfig, device: str = "cpu"):
+        self.scenes = [s for s in scenes if len(s) >= 2]
+        if not self.scenes:
+            raise ValueError("no scene has two views with objects in sight: collect more views")
+        self.cfg, self.device = cfg, device
+        self.rng = np.random.default_rng(cfg.seed)
+        self.misses = 0
+
+    def __call__(self, _step: int) -> Batch:
+        for _ in range(200):
+            views = self.scenes[int(self.rng.integers(len(self.scenes)))]
+            i, j = self.rng.choice(len(views), 2, replace=False)
+            pairs = sample_pairs(views[i], views[j], self.rng, self.cfg.matches, self.cfg.nonmatches_per_match)
+            batch = make_batch(views[i], views[j], pairs, self.cfg, self.rng, self.device) if pairs else None
+            if batch is not None:
+                return batch
+            self.misses += 1
+        raise RuntimeError("200 pairs in a row without a match: the views do not overlap")
+
+
+def loss_fn(margin: float):
+    def fn(model, batch: Batch):
+        d = model(batch.images)
+        loss, _ = contrastive(d[0], d[1], batch.match_a, batch.match_b, batch.nonmatch_a, batch.nonmatch_b_object,
+                              batch.nonmatch_b_background, margin)
+        return loss
+    return fn
+
+
+def net_config(cfg: TrainConfig) -> NetConfig:
+    return NetConfig(dim=cfg.dim, trunk=cfg.trunk, base=cfg.base, levels=cfg.levels)
+
+
+def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tuple[DescriptorNet, training.TrainStats]:
+    device = training.choose_device(cfg.device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    model = DescriptorNet(net_config(cfg))
+    stats = training.train(model, loss_fn(cfg.margin), PairSampler(scenes, cfg, device), cfg.steps, lr=cfg.lr, device=device,
+                           progress=progress, desc="descriptors", max_seconds=cfg.seconds)
+    return model, stats
+
+
+def train_and_save(cfg: TrainConfig, progress: bool = True) -> tuple[Path, training.TrainStats, DescriptorNet]:
+    scenes, _held, info = load_scenes(cfg.views, cfg.holdout)
+    model, stats = fit(scenes, cfg, progress)
+    meta = {"views": str(cfg.views), "train": {k: v for k, v in cfg.__dict__.items()}, **info}
+    path = training.save_model(cfg.out, model, model.cfg, stats, meta)
+    return path, stats, model
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="veg train descriptors", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n", 2)[2])
+    add_dataclass_arguments(parser, TrainConfig)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level="INFO", format="%(levelname).1s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        cfg = dataclass_from_args(TrainConfig, args)
+        if not cfg.views:
+            raise ValueError("--views is required (a file written by `veg collect views`)")
+        if not Path(cfg.views).is_file():
+            raise ValueError(f"--views {cfg.views}: no such file")
+        net_config(cfg)
+        training.choose_device(cfg.device)
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        path, stats, model = train_and_save(cfg)
+    except (ValueError, RuntimeError) as e:
+        print(f"veg train descriptors: {e}", file=sys.stderr)
+        return 1
+    first, last = stats.first_last()
+    print(f"{path}: {model.parameters_count() / 1e6:.2f} M parameters, D={model.cfg.dim}; {stats.steps} steps in "
+          f"{stats.seconds:.1f} s on {stats.device}, loss {first:.3f} -> {last:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
