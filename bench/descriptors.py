@@ -77,7 +77,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     scenes = [s for f in files for s in load_scenes(f)[0]]
     collect_s = time.perf_counter() - t0
     cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads)
-    model, stats = fit(scenes, cfg, progress=not args.quiet)
+    model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
     first, last = stats.first_last()
     print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
           f"{stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}", flush=True)
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=60, help="query points per object and pair")
     ap.add_argument("--demo-scenes", type=int, default=3, help="demonstration scenes (seeds 1..N) per task")
     ap.add_argument("--infer-reps", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default, one per core)")
     ap.add_argument("--plain", choices=("both", "textured", "plain"), default="both", help="which surface conditions")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quiet", action="store_true", help="no progress bar")

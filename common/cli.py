@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("services.sim.__main__:main", "the simulated workspace service"),
     "camera": ("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
     "controller": ("services.controller.__main__:main", "the PILQR controller"),
+    "descriptors": ("services.descriptors.__main__:main", "dense descriptor images of camera frames (veg train descriptors makes the model)"),
     "demo": ("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
     "imitate": ("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
     "train": ("common.training:cli_main", "train a service's network (veg train objects ...)"),

@@ -113,3 +113,8 @@ def sim_ground_truth(rig: str) -> str:
 
 def sim_episode(rig: str) -> str:
     return stream(rig, "sim", "episode")
+
+
+def descriptors_image(rig: str, camera: str) -> str:
+    """Dense descriptor images of one camera (``DescriptorImage``), one per frame the service took."""
+    return stream(rig, "descriptors", camera, "image")

@@ -34,8 +34,9 @@ SERVICES = {
     "camera": "services.camera",
     "recorder": "services.recorder",
     "controller": "services.controller",
+    "descriptors": "services.descriptors",
 }
-PLANNED = ("hands", "objects", "descriptors", "graph")
+PLANNED = ("hands", "objects", "graph")
 USAGE_ERROR = 2
 
 

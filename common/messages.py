@@ -716,3 +716,26 @@ class IterationReport(Message):
     iteration: int = 0
     mean_cost: float = 0.0
     step_mult: float = 0.0
+
+
+# --------------------------------------------------------------------------- perception
+
+
+@message("veg.DescriptorImage")
+class DescriptorImage(Message):
+    """Dense per-pixel descriptors of one camera frame (services/descriptors).
+
+    The header is the source frame's (stamp, frame_id, seq), so a consumer pairs it with that
+    frame's depth; ``calibration`` is the frame's (K, pose) for lifting matched pixels.
+    ``data`` is (H, W, D) at the frame's resolution; ``model`` names the model file (the first 12
+    hex digits of its sha256).
+    """
+
+    data: np.ndarray = array(("float16", "float32"), (None, None, None), default_factory=lambda: np.zeros((0, 0, 3), np.float16))
+    calibration: CameraCalibration = field(default_factory=CameraCalibration)
+    model: str = ""
+
+    def validate(self) -> None:
+        h, w = self.data.shape[:2]
+        if self.calibration.width and (self.calibration.width, self.calibration.height) != (w, h):
+            raise ValueError(f"data is {w}x{h} but the calibration says {self.calibration.width}x{self.calibration.height}")

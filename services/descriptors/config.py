@@ -15,7 +15,7 @@ class DescriptorsConfig:
     model: str = field(default="", metadata={"help": "model file written by `veg train descriptors`"})
     camera: str = field(default="front", metadata={"help": "reads veg/<rig>/camera/<camera>/rgbd, writes veg/<rig>/descriptors/<camera>/image"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
-    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    threads: int = field(default=1, metadata={"help": "torch CPU threads (0: torch's default, one per core); 1 measured fastest on the shared 2-core box"})
 
     def __post_init__(self) -> None:
         if not self.model:
@@ -49,7 +49,7 @@ class TrainConfig:
     holdout: int = field(default=0, metadata={"help": "leave each scene's last N frames out of training"})
     seed: int = field(default=0, metadata={"help": "random seed"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
-    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    threads: int = field(default=1, metadata={"help": "torch CPU threads (0: torch's default, one per core); 1 measured fastest on the shared 2-core box"})
 
     def __post_init__(self) -> None:
         if self.steps < 1:

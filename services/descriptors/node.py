@@ -1,0 +1,72 @@
+"""The descriptors service's logic, free of Zenoh: a camera frame in, its descriptor image out.
+
+``DescriptorsNode.from_file(model)`` loads a model file written by ``veg train descriptors``
+(``common.training``: a clear :class:`~common.training.ModelFileError` for a missing, damaged
+or foreign file); :meth:`DescriptorsNode.process` runs the network on the frame's colour image
+and returns a ``DescriptorImage`` (float16, (H, W, D)) with **the frame's own header** (stamp,
+frame_id, seq) and calibration, so that consumers pair it with the frame's depth.
+
+:func:`best_matches` is the matching the graph does (``services.graph.points.match_points``):
+for pixels of one image, the nearest descriptors in another, optionally inside a mask.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import training
+from common.messages import DescriptorImage, Header, RGBDFrame
+from services.descriptors.net import DescriptorNet, describe
+from services.graph.points import match_points
+
+
+@dataclass
+class NodeStats:
+    frames: int = 0
+    infer_ms: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        ms = self.infer_ms[-100:]
+        return {"frames": self.frames, "infer_ms_median": round(float(np.median(ms)), 1) if ms else 0.0}
+
+
+class DescriptorsNode:
+    def __init__(self, model: DescriptorNet, device: str = "cpu", model_id: str = ""):
+        self.model, self.device, self.model_id = model.eval(), device, model_id
+        self.stats = NodeStats()
+
+    @classmethod
+    def from_file(cls, path: str, device: str = "cpu") -> "DescriptorsNode":
+        loaded = training.load_model(path, expect=DescriptorNet, device=device)
+        import hashlib
+
+        return cls(loaded.model, device, hashlib.sha256(loaded.path.read_bytes()).hexdigest()[:12])
+
+    @property
+    def dim(self) -> int:
+        return self.model.cfg.dim
+
+    def describe(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 -> (H, W, D) float32."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"colour image must be (H, W, 3) uint8, got {rgb.dtype}{rgb.shape}")
+        return describe(self.model, rgb, self.device)
+
+    def process(self, frame: RGBDFrame) -> DescriptorImage:
+        t = time.perf_counter()
+        d = self.describe(frame.color.data)
+        self.stats.infer_ms.append((time.perf_counter() - t) * 1e3)
+        self.stats.frames += 1
+        h = frame.header
+        return DescriptorImage(header=Header(h.stamp_ns, h.frame_id, h.seq), data=d.astype(np.float16),
+                               calibration=frame.calibration, model=self.model_id)
+
+
+def best_matches(desc_a: np.ndarray, pixels: np.ndarray, desc_b: np.ndarray, mask_b: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2) pixels (row, col) of B whose descriptors are nearest to A's at ``pixels`` (inside ``mask_b``)."""
+    mask_b = np.ones(desc_b.shape[:2], bool) if mask_b is None else mask_b
+    found, _, _ = match_points(desc_a, pixels, desc_b, mask_b)
+    return found

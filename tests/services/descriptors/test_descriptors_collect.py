@@ -1,0 +1,29 @@
+"""``veg collect views``: wrist frames with their poses in MCAP, read back by scene."""
+
+import numpy as np
+
+from common import keys, record
+from services.descriptors.collect import CollectConfig, collect, read_views
+from services.descriptors.correspondence import View
+
+
+def test_views_are_recorded_with_poses_and_read_back(tmp_path):
+    out = tmp_path / "views.mcap"
+    got = collect(CollectConfig(task="push-straight", views=4, views_per_trajectory=2, seed=3), {"textures": False}, out)
+    assert got["frames"] == 4 and got["ik_miss_median_m"] < 0.02  # the arm reaches the asked viewpoints
+    chans = dict(record.channels(out))
+    assert chans[keys.camera_rgbd("robot", "wrist")] == "veg.RGBDFrame"
+    assert keys.sim_ground_truth("robot") in chans and keys.sim_episode("robot") in chans
+    (scene,) = read_views(out)
+    assert (scene.task, scene.seed, scene.variation) == ("push-straight", 3, {"textures": False})
+    assert [f.header.seq for f in scene.frames] == [0, 1, 2, 3]
+    eyes = np.array([f.calibration.pose[:3, 3] for f in scene.frames])
+    assert np.min(np.linalg.norm(eyes[1:] - eyes[:-1], axis=1)) > 0.01  # the camera moved between frames
+    assert all(View.of(f).mask.sum() > 20 for f in scene.frames)  # and looked at the objects
+
+
+def test_bad_arguments_fail_before_work(tmp_path, procs):
+    r = procs.run_veg("collect", "views", "--out", str(tmp_path / "no" / "v.mcap"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    r = procs.run_veg("collect", "views", "--out", str(tmp_path / "v.mcap"), "--set", "textures=maybe")
+    assert r.returncode == 2 and "textures" in r.stderr

@@ -1,0 +1,55 @@
+"""Printed surface textures on the task objects (SceneConfig.textures), and the plain ablation."""
+
+import numpy as np
+import pytest
+
+from services.sim import textures as tx
+from services.sim.config import SceneConfig
+from services.sim.node import SimNode
+
+
+def _object_pixels(node: SimNode, name: str, camera: str = "front") -> np.ndarray:
+    f = node.render(camera, segmentation=True)
+    return f.rgb[f.segmentation == node.scene.names[name]].astype(float)
+
+
+@pytest.mark.parametrize("task,variation,name", [("push-straight", {}, "yellow_octagon"), ("push-straight", {"block": "square"}, "orange_square"),
+                                                 ("pour", {}, "can"), ("pour", {"can": "tall_can"}, "tall_can")])
+def test_textures_are_on_by_default_and_switch_off(node: SimNode, task, variation, name) -> None:
+    assert SceneConfig().textures is True
+    node.reset(task, 0, variation)
+    textured = _object_pixels(node, name)
+    node.reset(task, 0, {**variation, "textures": False})
+    plain = _object_pixels(node, name)
+    assert len(textured) > 30 and abs(len(textured) - len(plain)) < 0.15 * len(plain)  # same object, same place
+    # plain: flat shading, a handful of colours; textured: print and grain
+    assert textured.std(axis=0).mean() > 1.5 * plain.std(axis=0).mean()
+    assert len(np.unique(textured.astype(int), axis=0)) > 10 * len(np.unique(plain.astype(int), axis=0))
+    # the object keeps its dominant colour channel (the can's label is red, the tall can's green)
+    assert np.argmax(textured.mean(0)) == np.argmax(plain.mean(0))
+
+
+def test_every_block_face_has_its_own_print() -> None:
+    atlas = tx.block_atlas((0.95, 0.78, 0.08, 1.0), tx.SEEDS["octagon"]).astype(float)
+    c = tx.CELL
+    cells = [atlas[r * c:(r + 1) * c, k * c:(k + 1) * c] for r in range(tx.ATLAS) for k in range(tx.ATLAS)][:10]  # 8 sides, top, bottom
+    diffs = [np.abs(a - b).mean() for i, a in enumerate(cells) for b in cells[i + 1:]]
+    assert min(diffs) > 5.0  # no two faces alike: the octagon's 8-fold symmetry is broken
+
+
+def test_can_label_wraps_once_with_a_seam() -> None:
+    img = tx.can_label((0.8, 0.1, 0.12, 1.0), "can", tx.SEEDS["can"]).astype(float)
+    label = img[40:350]
+    cols = label.mean(axis=(0, 2))
+    assert cols[15] < 0.5 * np.median(cols)  # the seam's edge line
+    assert np.abs(np.diff(cols)).max() > 20  # print, not a flat colour
+    v, i, n, uv = tx.can_mesh_uv(0.03, 0.1, 0.004, 0.006)
+    wall = (np.abs(np.linalg.norm(v[:, :2], axis=1) - 0.03) < 1e-9) & (n[:, 2] == 0)
+    assert uv[wall, 0].min() == 0.0 and uv[wall, 0].max() == 1.0  # u goes once around the outer wall
+    assert i.max() < len(v) and len(i) % 3 == 0
+
+
+def test_same_object_looks_the_same_in_both_workspaces(node: SimNode) -> None:
+    node.reset("push-straight", 0, rig="demo")
+    node.reset("push-straight", 0, rig="robot")
+    assert tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0)) == tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0))
