@@ -39,12 +39,18 @@ sys.path.insert(0, str(ROOT))
 
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import TrainConfig  # noqa: E402
-from services.descriptors.evaluate import EvalFrame, Scores, instance_scale, score_pair  # noqa: E402
+from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair  # noqa: E402
 from services.descriptors.net import describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 def held_out_views(node, task: str, variation: dict, n: int, seed: int, objs: tuple[str, ...]) -> list[EvalFrame]:
@@ -82,8 +88,13 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
           f"{stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}", flush=True)
 
+    if args.save_model:
+        from common import training
+
+        training.save_model(Path(args.save_model.replace("{tag}", tag)), model, model.cfg, stats, {"bench": tag})
     rng = np.random.default_rng(args.seed + 7)
     within, cross, demo = Scores(), Scores(), Scores()
+    pictures = []
     per: dict[str, Scores] = {}
     with SimNode() as node:
         for task, objs in TASKS.items():
@@ -116,7 +127,19 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                     s = score_pair(dem, robot, o, o, rng, args.points)
                     demo.add(s)
                     per.setdefault(f"demo:{o}", Scores()).add(s)
+                if seed == 1 and args.png:
+                    pictures.append(draw_matches(dem, robot, list(objs), np.random.default_rng(0), scale=2))
         img = robot.rgb
+        from services.sim.camera import Frame
+        from services.sim.service import frame_message
+
+        robot_msgs = [frame_message(Frame("front", robot.rgb, robot.depth, robot.K, robot.T), 0)]
+    if args.png and pictures:
+        import cv2
+
+        png = Path(args.png.replace("{tag}", tag))
+        cv2.imwrite(str(png), cv2.cvtColor(np.concatenate(pictures, axis=0), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        print(f"[{tag}] wrote {png}")
     # inference time per 320x240 frame
     times = []
     for _ in range(args.infer_reps + 1):
@@ -124,6 +147,17 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         describe(model, img)
         times.append((time.perf_counter() - t) * 1e3)
     infer_ms = float(np.median(times[1:]))
+    from services.descriptors.node import DescriptorsNode
+
+    cropper = DescriptorsNode(model, crop_margin=16)
+    box = cropper.crop_box(robot_msgs[0])
+    times = []
+    for _ in range(args.infer_reps + 1):
+        t = time.perf_counter()
+        cropper.process(robot_msgs[0])
+        times.append((time.perf_counter() - t) * 1e3)
+    infer_ms_crop = float(np.median(times[1:]))
+    crop_frac = 1.0 if box is None else (box[2] - box[0]) * (box[3] - box[1]) / img.shape[0] / img.shape[1]
 
     w, c, d = within.summary(), cross.summary(), demo.summary()
     print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
@@ -136,12 +170,15 @@ def run_condition(textures: bool, args, work: Path) -> dict:
           f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
     print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
           f"(chance {d['pck5_chance']:.3f}), PCK@10 {d['pck10']:.3f} (chance {d['pck10_chance']:.3f})")
-    print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame; training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
+    print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame ({torch_threads()} torch thread(s)); cropped to the objects "
+          f"(crop_margin 16, {crop_frac:.0%} of the robot's front frame, mask included) {infer_ms_crop:.1f} ms; "
+          f"training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
     r = lambda v: round(float(v), 4)  # noqa: E731
     return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
             "pck10_chance": r(w["pck10_chance"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
             "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
-            "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "train_s": round(stats.seconds, 1),
+            "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
+            "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
             "train_steps": stats.steps, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()}}
 
 
@@ -159,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plain", choices=("both", "textured", "plain"), default="both", help="which surface conditions")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
+    ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")
     args = ap.parse_args(argv)
     if args.quick:
         args.seconds, args.views, args.held_out, args.points, args.demo_scenes, args.infer_reps = 2.0, 8, 2, 20, 1, 2

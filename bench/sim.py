@@ -5,7 +5,9 @@
 Prints its figures, then exactly one JSON line with ``step_hz`` (physics sub-steps per
 second, robot push-straight scene), ``render_hz`` (front camera frames per second) and
 ``episode_s`` (the MAX over tasks of one full robot episode with a front render after
-reset and after every step); ``episode_s_mean`` and per-task times are included too.
+reset and after every step); ``episode_s_mean`` and per-task times are included too, and
+``render_ms_textured`` / ``render_ms_plain`` (the objects' printed textures on and off,
+measured in interleaved rounds). Episodes run with the default scene: textured.
 """
 
 from __future__ import annotations
@@ -40,11 +42,26 @@ def bench_render(node: SimNode, seconds: float, camera: str = "front") -> float:
     return n / (time.perf_counter() - t0)
 
 
-def bench_episode(node: SimNode, task: str, seed: int = 0) -> float:
+def bench_textures(node: SimNode, rounds: int) -> dict[str, float]:
+    """Median front-render ms of the pour and push scenes with textured and with plain objects,
+    in interleaved rounds (SceneConfig.textures; the machine is shared and noisy)."""
+    ms: dict[str, list[float]] = {"textured": [], "plain": []}
+    for r in range(rounds):
+        for name, on in (("textured", True), ("plain", False))[:: 1 if r % 2 == 0 else -1]:
+            for task in ("pour", "push-straight"):
+                node.reset(task, 0, {"textures": on})
+                t = time.perf_counter()
+                for _ in range(3):
+                    node.render("front")
+                ms[name].append((time.perf_counter() - t) / 3 * 1e3)
+    return {k: float(np.median(v)) for k, v in ms.items()}
+
+
+def bench_episode(node: SimNode, task: str, seed: int = 0, variation: dict | None = None) -> float:
     """One robot episode of ``task`` with small random actions, rendering every step."""
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    node.reset(task, seed)
+    node.reset(task, seed, variation)
     node.render("front")
     s = TASKS[task]
     for _ in range(s.episode_length):
@@ -73,6 +90,9 @@ def main() -> None:
         render_hz = bench_render(node, span)
         print(f"render: {render_hz:.1f} frames/s at {args.width}x{args.height} ({args.renderer}), "
               f"{1000 / render_hz:.0f} ms/frame")
+        tex = bench_textures(node, 2 if args.quick else 6)
+        print(f"textures: front render {tex['textured']:.1f} ms textured, {tex['plain']:.1f} ms plain "
+              f"(ratio {tex['textured'] / tex['plain']:.2f}, interleaved)")
         episodes = {}
         for task in TASKS:
             reps = 1 if args.quick else 2
@@ -87,6 +107,7 @@ def main() -> None:
                       "episode_s_mean": round(float(np.mean(list(episodes.values()))), 3),
                       "episode_s_by_task": {k: round(v, 3) for k, v in episodes.items()},
                       "width": args.width, "height": args.height, "substeps": args.substeps,
+                      "render_ms_textured": round(tex["textured"], 2), "render_ms_plain": round(tex["plain"], 2),
                       "renderer": args.renderer, "quick": args.quick}))
 
 

@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(config.threads)
-        node = DescriptorsNode.from_file(config.model, choose_device(config.device))
+        node = DescriptorsNode.from_file(config.model, choose_device(config.device), config.crop_margin)
     except (ValueError, ModelFileError) as e:
         parser.error(str(e))
     with ServiceRuntime.from_args("descriptors", args) as rt:

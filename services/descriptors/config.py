@@ -16,8 +16,12 @@ class DescriptorsConfig:
     camera: str = field(default="front", metadata={"help": "reads veg/<rig>/camera/<camera>/rgbd, writes veg/<rig>/descriptors/<camera>/image"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
     threads: int = field(default=1, metadata={"help": "torch CPU threads (0: torch's default, one per core); 1 measured fastest on the shared 2-core box"})
+    crop_margin: int = field(default=-1, metadata={"help": "run the net only on the box around what stands on the table (its mask from depth and the "
+                                                            "frame's pose) plus this margin in px, NaN elsewhere; -1: the whole frame"})
 
     def __post_init__(self) -> None:
+        if not -1 <= self.crop_margin <= 200:
+            raise ValueError(f"crop_margin {self.crop_margin}: -1 (whole frame) or in [0, 200] px")
         if not self.model:
             raise ValueError("--model is required (a file written by `veg train descriptors`)")
         keys.stream("robot", "descriptors", self.camera, "image")  # checks the camera name

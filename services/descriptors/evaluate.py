@@ -133,3 +133,34 @@ def instance_scale(a: str, b: str) -> np.ndarray:
     ga, gb = geo[a], geo[b]
     s = gb.half_width / ga.half_width
     return np.array([s, s, gb.height / ga.height])
+
+
+def draw_matches(a: EvalFrame, b: EvalFrame, objs: list[str], rng: np.random.Generator, n: int = 12, scale: int = 2) -> np.ndarray:
+    """A (H, 2W, 3) RGB picture: A left, B right (``scale`` x), a line from each query pixel of
+    ``objs`` in A to its best match in B: green within 10 px of the truth, red beyond (the truth
+    is a small circle); a point B does not see has no truth and is drawn grey."""
+    import cv2
+
+    left = cv2.resize(a.rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    right = cv2.resize(b.rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    canvas = np.concatenate([left, right], axis=1).copy()
+    off = left.shape[1]
+    for o in objs:
+        mask_a, mask_b = a.segmentation == a.bodies[o], b.segmentation == b.bodies[o]
+        cand = np.argwhere(mask_a & (a.depth > 0))
+        if len(cand) == 0 or mask_b.sum() == 0:
+            continue
+        pix = cand[rng.choice(len(cand), size=min(len(cand), 4 * n), replace=False)]
+        truth, ok = true_pixels(a, pix, o, b, o)
+        pix, truth = pix[ok][:n], truth[ok][:n]
+        found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
+        for p, q, t in zip(pix, found, truth):
+            good = np.linalg.norm(q - t) <= 10
+            color = (40, 220, 40) if good else (230, 30, 30)
+            pa = (int(p[1] * scale + scale // 2), int(p[0] * scale + scale // 2))
+            pb = (int(q[1] * scale + scale // 2) + off, int(q[0] * scale + scale // 2))
+            cv2.line(canvas, pa, pb, color, 1, cv2.LINE_AA)
+            cv2.circle(canvas, pa, 3, color, -1)
+            cv2.circle(canvas, pb, 3, color, -1)
+            cv2.circle(canvas, (int(t[1] * scale) + off, int(t[0] * scale)), 5, (255, 255, 255), 1)
+    return canvas

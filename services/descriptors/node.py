@@ -34,16 +34,35 @@ class NodeStats:
 
 
 class DescriptorsNode:
-    def __init__(self, model: DescriptorNet, device: str = "cpu", model_id: str = ""):
-        self.model, self.device, self.model_id = model.eval(), device, model_id
+    """``crop_margin`` >= 0: the net runs only on the box around what stands on the table (the
+    table-plane mask of ``correspondence.object_mask`` from the frame's depth and pose) grown by
+    that many pixels; descriptors elsewhere are NaN. A frame where nothing stands on the table
+    (or everything does: an uncalibrated pose) is described whole."""
+
+    def __init__(self, model: DescriptorNet, device: str = "cpu", model_id: str = "", crop_margin: int = -1):
+        self.model, self.device, self.model_id, self.crop_margin = model.eval(), device, model_id, crop_margin
         self.stats = NodeStats()
 
     @classmethod
-    def from_file(cls, path: str, device: str = "cpu") -> "DescriptorsNode":
+    def from_file(cls, path: str, device: str = "cpu", crop_margin: int = -1) -> "DescriptorsNode":
         loaded = training.load_model(path, expect=DescriptorNet, device=device)
         import hashlib
 
-        return cls(loaded.model, device, hashlib.sha256(loaded.path.read_bytes()).hexdigest()[:12])
+        return cls(loaded.model, device, hashlib.sha256(loaded.path.read_bytes()).hexdigest()[:12], crop_margin)
+
+    def crop_box(self, frame: RGBDFrame) -> tuple[int, int, int, int] | None:
+        """(r0, c0, r1, c1) to describe, or None for the whole frame."""
+        if self.crop_margin < 0:
+            return None
+        from services.descriptors.correspondence import MaskConfig, object_mask  # nearer than 0.2 m: a wrist view's own gripper
+
+        mask = object_mask(frame.depth_m(), frame.calibration.K, frame.calibration.pose, MaskConfig())
+        if not mask.any() or mask.mean() > 0.6:
+            return None
+        rows, cols = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+        h, w = mask.shape
+        m = self.crop_margin
+        return max(rows[0] - m, 0), max(cols[0] - m, 0), min(rows[-1] + 1 + m, h), min(cols[-1] + 1 + m, w)
 
     @property
     def dim(self) -> int:
@@ -57,7 +76,13 @@ class DescriptorsNode:
 
     def process(self, frame: RGBDFrame) -> DescriptorImage:
         t = time.perf_counter()
-        d = self.describe(frame.color.data)
+        box = self.crop_box(frame)
+        if box is None:
+            d = self.describe(frame.color.data)
+        else:
+            r0, c0, r1, c1 = box
+            d = np.full((*frame.color.data.shape[:2], self.dim), np.nan, np.float32)
+            d[r0:r1, c0:c1] = self.describe(np.ascontiguousarray(frame.color.data[r0:r1, c0:c1]))
         self.stats.infer_ms.append((time.perf_counter() - t) * 1e3)
         self.stats.frames += 1
         h = frame.header

@@ -96,3 +96,25 @@ def test_net_config_and_trunks():
 def test_sampler_needs_two_views():
     with pytest.raises(ValueError, match="two views"):
         PairSampler([[]], TrainConfig())
+
+
+def test_cropped_inference_describes_the_objects_and_leaves_the_rest_nan(scene_views):
+    from services.descriptors.node import DescriptorsNode
+    from services.sim.service import frame_message
+
+    views, frames, *_ = scene_views
+    torch.manual_seed(0)
+    model = DescriptorNet(NetConfig(dim=3, base=4, levels=2))
+    msg = frame_message(frames[0], 1)
+    whole = DescriptorsNode(model).process(msg).data
+    node = DescriptorsNode(model, crop_margin=16)
+    r0, c0, r1, c1 = node.crop_box(msg)
+    cropped = node.process(msg).data
+    assert (r1 - r0) * (c1 - c0) < 0.6 * whole.shape[0] * whole.shape[1]  # less to compute
+    assert np.isnan(cropped[:r0]).all() and np.isnan(cropped[:, c1:]).all()
+    obj = views[0].mask
+    assert not np.isnan(cropped[obj]).any()  # every object pixel has a descriptor
+    # inside, away from the crop's border (the net's receptive field), the same as the whole frame's
+    inner = np.zeros_like(obj)
+    inner[r0 + 8:r1 - 8, c0 + 8:c1 - 8] = True
+    assert np.allclose(cropped[inner & obj], whole[inner & obj], atol=2e-2)
