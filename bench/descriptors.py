@@ -82,7 +82,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         files.append(path)
     scenes = [s for f in files for s in load_scenes(f)[0]]
     collect_s = time.perf_counter() - t0
-    cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads)
+    cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads,
+                      **{k: getattr(args, k) for k in ("matches", "flip_p", "background_p", "crop", "dim") if getattr(args, k) is not None})
     model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
     first, last = stats.first_last()
     print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
@@ -195,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default, one per core)")
     ap.add_argument("--plain", choices=("both", "textured", "plain"), default="both", help="which surface conditions")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--matches", type=int, default=None, help="matches per training pair (default: TrainConfig's)")
+    ap.add_argument("--flip-p", type=float, default=None)
+    ap.add_argument("--background-p", type=float, default=None)
+    ap.add_argument("--crop", type=int, default=None)
+    ap.add_argument("--dim", type=int, default=None, help="descriptor dimension")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
     ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")

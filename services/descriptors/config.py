@@ -35,7 +35,7 @@ class DescriptorsConfig:
 class TrainConfig:
     """``veg train descriptors``: the views, the network, the loss, the budget."""
 
-    views: str = field(default="", metadata={"help": "views file written by `veg collect views`"})
+    views: str = field(default="", metadata={"help": "views files written by `veg collect views` (comma-separated)"})
     out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
     dim: int = field(default=3, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4)"})
     trunk: str = field(default="unet", metadata={"help": "unet (CPU default) or resnet34 (the paper's shape, not pretrained)"})
@@ -44,7 +44,7 @@ class TrainConfig:
     steps: int = field(default=1500, metadata={"help": "most steps (one image pair each; the cosine schedule spans them)"})
     seconds: float = field(default=300.0, metadata={"help": "stop after this much training time (0: steps only)"})
     lr: float = field(default=1e-3, metadata={"help": "Adam learning rate (cosine schedule over `steps`)"})
-    matches: int = field(default=64, metadata={"help": "matches per pair"})
+    matches: int = field(default=1000, metadata={"help": "matches per pair (Dense Object Nets samples thousands; 1000 beat 64 here)"})
     nonmatches_per_match: int = field(default=150, metadata={"help": "non-matches per match (half on objects, half background)"})
     margin: float = field(default=0.5, metadata={"help": "non-match hinge margin M"})
     crop: int = field(default=160, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})

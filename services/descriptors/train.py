@@ -192,8 +192,23 @@ def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tu
     return model, stats
 
 
+def view_files(views: str) -> list[Path]:
+    """The comma-separated views files of ``--views``; a missing one is named."""
+    files = [Path(v.strip()) for v in views.split(",") if v.strip()]
+    if not files:
+        raise ValueError("--views is required (files written by `veg collect views`, comma-separated)")
+    for f in files:
+        if not f.is_file():
+            raise ValueError(f"--views {f}: no such file")
+    return files
+
+
 def train_and_save(cfg: TrainConfig, progress: bool = True) -> tuple[Path, training.TrainStats, DescriptorNet]:
-    scenes, _held, info = load_scenes(cfg.views, cfg.holdout)
+    scenes, info = [], {"scenes": []}
+    for f in view_files(cfg.views):
+        got, _held, inf = load_scenes(f, cfg.holdout)
+        scenes += got
+        info["scenes"] += inf["scenes"]
     model, stats = fit(scenes, cfg, progress)
     meta = {"views": str(cfg.views), "train": {k: v for k, v in cfg.__dict__.items()}, **info}
     path = training.save_model(cfg.out, model, model.cfg, stats, meta)
@@ -208,10 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level="INFO", format="%(levelname).1s %(name)s: %(message)s", stream=sys.stderr)
     try:
         cfg = dataclass_from_args(TrainConfig, args)
-        if not cfg.views:
-            raise ValueError("--views is required (a file written by `veg collect views`)")
-        if not Path(cfg.views).is_file():
-            raise ValueError(f"--views {cfg.views}: no such file")
+        view_files(cfg.views)
         net_config(cfg)
         training.choose_device(cfg.device)
     except ValueError as e:

@@ -27,3 +27,20 @@ def test_bad_arguments_fail_before_work(tmp_path, procs):
     assert r.returncode == 2 and "does not exist" in r.stderr
     r = procs.run_veg("collect", "views", "--out", str(tmp_path / "v.mcap"), "--set", "textures=maybe")
     assert r.returncode == 2 and "textures" in r.stderr
+
+
+def test_train_cli_names_a_missing_views_file_and_trains_from_two(tmp_path, procs):
+    r = procs.run_veg("train", "descriptors", "--views", str(tmp_path / "nope.mcap"))
+    assert r.returncode == 2 and "nope.mcap" in r.stderr
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    collect(CollectConfig(task="push-straight", views=3, views_per_trajectory=3), {}, a)
+    collect(CollectConfig(task="pour", views=3, views_per_trajectory=3), {}, b)
+    r = procs.run_veg("train", "descriptors", "--views", f"{a},{b}", "--out", str(tmp_path / "d.pt"), "--steps", "3",
+                      "--base", "4", "--levels", "2", "--crop", "48", "--matches", "16", timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "3 steps" in r.stdout and (tmp_path / "d.pt").is_file()
+    from common.training import load_model
+    from services.descriptors.net import DescriptorNet
+
+    m = load_model(tmp_path / "d.pt", expect=DescriptorNet)
+    assert [s["task"] for s in m.meta["scenes"]] == ["push-straight", "pour"]
