@@ -60,7 +60,7 @@ services:
   descriptors:
     <<: [*veg, *gpu]
     profiles: [perception]
-    command: ["descriptors", "--rig", "robot"]
+    command: ["descriptors", "--rig", "robot", "--model", "/recordings/descriptors.pt", "--device", "auto"]
 
   hands:
     <<: [*veg, *gpu]

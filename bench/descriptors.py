@@ -96,6 +96,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     rng = np.random.default_rng(args.seed + 7)
     within, cross, demo = Scores(), Scores(), Scores()
     pictures = []
+    by_angle: dict[str, Scores] = {}
     per: dict[str, Scores] = {}
     with SimNode() as node:
         for task, objs in TASKS.items():
@@ -104,10 +105,14 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                 f.desc = describe(model, f.rgb)
             for i in range(len(views)):
                 j = (i + 1 + int(rng.integers(len(views) - 1))) % len(views)
+                za, zb = views[i].T[:3, 2], views[j].T[:3, 2]
+                angle = float(np.degrees(np.arccos(np.clip(za @ zb, -1, 1))))
+                band = "<30" if angle < 30 else "30-60" if angle < 60 else ">=60"
                 for o in objs:
                     s = score_pair(views[i], views[j], o, o, rng, args.points)
                     within.add(s)
                     per.setdefault(o, Scores()).add(s)
+                    by_angle.setdefault(band, Scores()).add(s)
             sub, oa, ob = CROSS[task]
             others = held_out_views(node, task, {**variation, **sub}, args.held_out, 2000 + args.seed, (ob,))
             for f in others:
@@ -167,6 +172,11 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         x = s.summary()
         print(f"[{tag}]   {name:>30}: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f})  "
               f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
+    for band in ("<30", "30-60", ">=60"):
+        if band in by_angle:
+            x = by_angle[band].summary()
+            print(f"[{tag}]   within, views {band:>5} deg apart: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} "
+                  f"({x['pck5_chance']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
     print(f"[{tag}] across instances ({c['n']} points): PCK@5 {c['pck5']:.3f} (chance {c['pck5_chance']:.3f}), "
           f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
     print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
@@ -180,7 +190,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
             "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
-            "train_steps": stats.steps, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()}}
+            "train_steps": stats.steps, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
+            "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()}}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,3 +133,17 @@ def test_damaged_large_payloads_always_raise_decode_error():
             raised += 1
     # Flips inside numbers (the stamp, the calibration's floats) can stay valid; most cannot.
     assert raised > len(damaged) // 2
+
+
+def test_descriptor_image_roundtrip_float16_and_strict():
+    from common import keys
+
+    d = np.random.default_rng(0).standard_normal((6, 8, 3)).astype(np.float16)
+    msg = m.DescriptorImage(header=m.Header(5, "front", 42), data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 8, 6), model="abc")
+    back = m.decode(m.encode(msg), m.DescriptorImage)
+    assert back.header.seq == 42 and back.data.dtype == np.float16 and np.array_equal(back.data, d) and back.model == "abc"
+    with pytest.raises(m.DecodeError, match="data"):
+        m.decode(m.encode(m.DescriptorImage(data=d.astype(np.float64))), m.DescriptorImage)
+    with pytest.raises(m.DecodeError, match="calibration says"):
+        m.decode(m.encode(m.DescriptorImage(data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 9, 6))), m.DescriptorImage)
+    assert keys.descriptors_image("robot", "front") == "veg/robot/descriptors/front/image"
