@@ -14,7 +14,7 @@ import time
 from collections import deque
 
 from common import record
-from common.bus import Bus, RawSample
+from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.service import parse_service_args, service_parser, setup_logging
 
@@ -60,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         result = getattr(importlib.import_module(module), func)(rest)
     except KeyboardInterrupt:
         return 130
+    except BusOpenError as e:  # no router, bad Zenoh config: a setup error, named, status 2
+        print(f"veg {name}: error: {e}", file=sys.stderr)
+        return 2
     return int(result or 0)
 
 
@@ -171,6 +174,8 @@ def echo_main(argv: list[str]) -> int:
     seen = [0]
 
     def on(sample: RawSample) -> None:
+        if args.count and seen[0] >= args.count:  # more may arrive while the bus closes: -n means n
+            return
         print(_summary(sample, args.full), flush=True)
         seen[0] += 1
         if args.count and seen[0] >= args.count:
@@ -201,7 +206,7 @@ def hz_main(argv: list[str]) -> int:
 
     start = time.monotonic()
     with Bus(args.bus_config) as bus:
-        bus.subscribe(args.key, None, on, mode="reliable")
+        bus.subscribe(args.key, None, on, mode="reliable", history=False)  # a burst of cached samples is no rate
         try:
             while not args.duration or time.monotonic() - start < args.duration:
                 time.sleep(1.0)

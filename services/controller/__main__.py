@@ -82,7 +82,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
     cost = StandInEndEffectorCost(EE, reference)
     rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: STAND-IN (end effector along %s m; tests the loop only)",
                 config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), list(config.standin_offset))
-    report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True)
+    report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     recorder: dict = {}
 
     def on_iteration(i: int, _samples, info) -> None:
@@ -95,7 +95,8 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
             node = RecorderNode(RecorderConfig(out=str(out / "final_rollouts.mcap"), rigs=config.rigs, overwrite=True),
                                 {"veg.imitate": to_metadata(config)})
             recorder["node"] = node
-            recorder["subs"] = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=4096) for p in node.patterns()]
+            recorder["subs"] = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=4096, history=False)  # from now on only
+                                for p in node.patterns()]
             time.sleep(0.5)  # let the subscriptions reach the workers
 
     t0 = time.monotonic()

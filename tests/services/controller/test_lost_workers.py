@@ -10,7 +10,7 @@ from common.messages import RobotState
 from services.controller.node import EnvLost, collect_rollouts, initial_policy
 from services.controller.rollout import BadState, SimWorker, WorkerPresence
 from services.controller.toy import PointMassEnv
-from services.controller import ControllerConfig
+from services.controller.config import ControllerConfig
 
 
 class Slow(PointMassEnv):
