@@ -48,7 +48,10 @@ SERVICES: tuple[Service, ...] = (
     Service("hands", "services.hands", {
         "hands": Command("services.hands.__main__:main", "hand keypoints, aperture and grasp state from RGB-D frames"),
     }),
-    Service("descriptors", None, help="dense visual descriptors"),
+    Service("descriptors", "services.descriptors", {
+        "descriptors": Command("services.descriptors.__main__:main", "dense descriptor images of camera frames (veg train descriptors makes the model)"),
+        "collect": Command("services.descriptors.collect:main", "collect training data (veg collect views: wrist-camera views of the workspace)"),
+    }),
     Service("graph", None, help="the visual entity graph"),
 )
 
@@ -59,7 +62,7 @@ TOOLS: dict[str, Command] = {
     "echo": Command("common.cli:echo_main", "print the messages on a key"),
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
-    "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands ...)"),
+    "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands|descriptors ...)"),
 }
 
 BUILT: dict[str, str] = {s.name: s.module for s in SERVICES if s.module}  # service -> module
