@@ -75,6 +75,32 @@ def procs(bus_port: int) -> Iterator[Procs]:
     p.close()
 
 
+class Veg:
+    """``veg`` run in this process (``common.cli.main(argv)``): for flags and help, where the test
+    is about what a command says and its exit status, not about processes (a subprocess costs a
+    second of imports each). ``SystemExit`` (argparse's status 2, ``--help``'s 0) is caught and
+    returned as the status; any other exception propagates, as a traceback would."""
+
+    def __init__(self, capsys: pytest.CaptureFixture[str]):
+        self.capsys = capsys
+
+    def __call__(self, *argv: str) -> subprocess.CompletedProcess:
+        from common import cli
+
+        self.capsys.readouterr()
+        try:
+            code = cli.main(list(argv))
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        out, err = self.capsys.readouterr()
+        return subprocess.CompletedProcess(["veg", *argv], code, out, err)
+
+
+@pytest.fixture
+def veg(capsys: pytest.CaptureFixture[str], bus_port: int) -> Veg:
+    return Veg(capsys)
+
+
 def wait_for(cond: Callable[[], bool], timeout: float = 10.0, every: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -28,14 +28,16 @@ def _run(up: launcher.Launcher) -> threading.Thread:
 def test_crashes_spread_over_time_are_restarted_forever(tmp_path):
     # Seen: after the sixth crash over any span of time, `veg up` stopped everything.
     out = io.StringIO()
-    up = launcher.Launcher([_crashy(tmp_path, runs=8, alive_s=0.4)], max_restarts=2, out=out, restart_window_s=0.3, restart_delay_s=0.01)
+    # Each run stays up twice the window: no two crashes fall within one window.
+    up = launcher.Launcher([_crashy(tmp_path, runs=8, alive_s=0.2)], max_restarts=2, out=out, restart_window_s=0.1, restart_delay_s=0.01)
     t = _run(up)
     assert wait_for(lambda: "crashy | run 9" in out.getvalue(), timeout=40), out.getvalue()
     up.stop.set()
     t.join(timeout=30)
     text = out.getvalue()
     assert text.count("crashed (status 3)") == 8 and up.failed is None
-    assert "restart in 0.01 s (1/2 within 0.3 s, 8 in all)" in text  # the delay starts afresh each time
+    assert "restart in 0.01 s (1/2 within 0.1 s, 8 in all)" in text  # the delay starts afresh each time
+    assert "(2/2 within" not in text  # never two crashes in one window
 
 
 def test_a_burst_of_crashes_within_the_window_gives_up(tmp_path):
@@ -61,13 +63,15 @@ def test_without_stop_all_the_others_go_on(tmp_path):
     t.join(timeout=30)
 
 
-def test_bad_restart_settings_fail_before_work(procs):
+def test_bad_restart_settings_fail_before_work(veg):
     with pytest.raises(ValueError, match="restart window"):
         launcher.Launcher([], restart_window_s=0)
-    r = procs.run_veg("up", "recorder", "--restart-window", "0")
+    r = veg("up", "recorder", "--restart-window", "0")
     assert r.returncode == 2 and "restart window" in r.stderr
+    r = veg("up", "recorder", "--restart-delay", "-1")
+    assert r.returncode == 2 and "delay -1 s (>= 0" in r.stderr
 
 
-def test_up_help_is_plain_text(procs):
-    r = procs.run_veg("up", "--help")
+def test_up_help_is_plain_text(veg):
+    r = veg("up", "--help")
     assert r.returncode == 0 and "``" not in r.stdout and "--restart-window" in r.stdout

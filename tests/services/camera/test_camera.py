@@ -40,15 +40,15 @@ def test_camera_service_publishes_the_real_folder(bus, procs):
     assert [f.header.seq for f in got] == [0, 1, 2]
 
 
-def test_bad_folders_are_named(tmp_path, procs):
+def test_bad_folders_are_named(tmp_path, veg):
     with pytest.raises(SourceError, match="intrinsics.json"):
         FolderSource(tmp_path, "front")
     (tmp_path / "intrinsics.json").write_text(json.dumps({"width": 640, "height": 480, "fx": 1, "fy": 1, "cx": 0}))
     with pytest.raises(SourceError, match="missing cy"):
         FolderSource(tmp_path, "front")
-    r = procs.run_veg("camera", "--source", "folder", "--folder", str(tmp_path))
+    r = veg("camera", "--source", "folder", "--folder", str(tmp_path))
     assert r.returncode == 2 and "missing cy" in r.stderr
-    r = procs.run_veg("camera", "--source", "folder")
+    r = veg("camera", "--source", "folder")
     assert r.returncode == 2 and "needs --folder" in r.stderr
 
 

@@ -26,14 +26,17 @@ def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     assert "STAND-IN" in r.stderr
 
 
-def test_bad_imitate_flags_fail_before_work(procs, tmp_path):
+def test_bad_imitate_flags_fail_before_work(procs, veg):
+    # One real process for the exit status the shell sees; the rest in this process (same main, same argv).
     r = procs.run_veg("imitate", "--task", "juggle")
+    assert r.returncode == 2 and "unknown task 'juggle'" in r.stderr and "Traceback" not in r.stderr
+    r = veg("imitate", "--task", "juggle")
     assert r.returncode == 2 and "unknown task 'juggle'" in r.stderr
-    r = procs.run_veg("imitate", "--task", "push-straight", "--gripper-schedule", "open*30")
+    r = veg("imitate", "--task", "push-straight", "--gripper-schedule", "open*30")
     assert r.returncode == 2 and "no gripper action" in r.stderr
-    r = procs.run_veg("imitate", "--task", "push-straight", "--workers", "0")
+    r = veg("imitate", "--task", "push-straight", "--workers", "0")
     assert r.returncode == 2 and "--workers" in r.stderr
-    r = procs.run_veg("imitate", "--task", "push-straight", "--worker-restarts", "-1")
+    r = veg("imitate", "--task", "push-straight", "--worker-restarts", "-1")
     assert r.returncode == 2 and "--worker-restarts" in r.stderr
-    r = procs.run_veg("controller", "--task", "push-straight", "--rigs", "Robot")
+    r = veg("controller", "--task", "push-straight", "--rigs", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr

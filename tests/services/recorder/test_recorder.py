@@ -97,14 +97,14 @@ def test_sigkilled_recording_still_reads(procs, tmp_path):
     assert r.returncode == 2 and "exists" in r.stderr
 
 
-def test_bad_flags_fail_before_work(procs, tmp_path):
-    r = procs.run_veg("record", "--out", str(tmp_path / "x.txt"))
+def test_bad_flags_fail_before_work(procs, veg, tmp_path):
+    r = veg("record", "--out", str(tmp_path / "x.txt"))
     assert r.returncode == 2 and "must end in .mcap" in r.stderr
-    r = procs.run_veg("record", "--out", str(tmp_path / "a.mcap"), "--compression", "brotli")
+    r = veg("record", "--out", str(tmp_path / "a.mcap"), "--compression", "brotli")
     assert r.returncode == 2 and "brotli" in r.stderr
-    r = procs.run_veg("replay", str(tmp_path / "missing.mcap"))
+    r = veg("replay", str(tmp_path / "missing.mcap"))
     assert r.returncode == 2 and "no such recording" in r.stderr
-    r = procs.run_veg("record", "--out", str(tmp_path / "nofolder" / "a.mcap"))
+    r = procs.run_veg("record", "--out", str(tmp_path / "nofolder" / "a.mcap"))  # a real process: its exit status
     assert r.returncode != 0 and "does not exist" in (r.stderr + r.stdout)
     assert not (tmp_path / "a.mcap").exists()
 

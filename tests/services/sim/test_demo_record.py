@@ -23,8 +23,8 @@ def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, t
     assert sheet.shape == (240, 3 * 320, 3)
 
 
-def test_bad_variation_fails_before_any_process(procs, tmp_path):
-    r = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), "--set", "clutter=99")
+def test_bad_variation_fails_before_any_process(veg, tmp_path):
+    r = veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), "--set", "clutter=99")
     assert r.returncode == 2 and "clutter" in r.stderr
     assert not (tmp_path / "d.mcap").exists()
 
@@ -43,6 +43,6 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
 
 
-def test_bad_fps_fails_before_any_process(procs, tmp_path):
-    r = procs.run_veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
+def test_bad_fps_fails_before_any_process(veg, tmp_path):
+    r = veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
     assert r.returncode == 2 and "--fps" in r.stderr

@@ -78,10 +78,10 @@ def test_reset_and_step_over_zenoh_between_processes(bus, procs):
     assert "dropped a malformed message" in out and "veg.Action" in out
 
 
-def test_bad_sim_flags_fail_before_work(procs):
-    r = procs.run_veg("sim", "--width", "333")
+def test_bad_sim_flags_fail_before_work(veg):
+    r = veg("sim", "--width", "333")
     assert r.returncode == 2 and "width x height" in r.stderr
-    r = procs.run_veg("sim", "--cameras", "Front")
+    r = veg("sim", "--cameras", "Front")
     assert r.returncode == 2 and "camera" in r.stderr
 
 
