@@ -3,9 +3,10 @@
 import json
 import signal
 import sys
-import time
 
 from common import keys
+from common.messages import RGBDFrame
+from common.cli import COMMANDS
 from tests.conftest import wait_for
 
 
@@ -15,35 +16,49 @@ def live(procs):
     return [(t["service"], t["instance"]) for t in json.loads(r.stdout)]
 
 
-def test_killed_service_disappears_from_list(procs, tmp_path):
+def test_killed_service_disappears_from_list(procs, bus, tmp_path):
+    # Waits on the tokens from this process (a `veg list` process costs a second), then `veg list` says the same.
+    def here():
+        return [(t.service, t.instance) for t in bus.alive()]
+
     rec = procs.veg("record", "--out", str(tmp_path / "a.mcap"), "--instance", "rec-1")
-    assert wait_for(lambda: ("recorder", "rec-1") in live(procs), timeout=30)
+    assert wait_for(lambda: ("recorder", "rec-1") in here(), timeout=30)
+    assert ("recorder", "rec-1") in live(procs)
     rec.kill()
     rec.wait(timeout=10)
-    assert wait_for(lambda: ("recorder", "rec-1") not in live(procs), timeout=30)
+    assert wait_for(lambda: ("recorder", "rec-1") not in here(), timeout=30)
+    assert ("recorder", "rec-1") not in live(procs)
 
 
-def test_help_and_unknown_command(procs):
+def test_help_and_unknown_command(procs, veg):
+    # One real process: the installed entry point prints the help and exits 0.
     r = procs.run_veg("--help")
     assert r.returncode == 0 and "record" in r.stdout and "replay" in r.stdout
-    r = procs.run_veg("fly")
+    # Every command's own help, in this process (the same main, the same argv).
+    r = veg("--help")
+    assert r.returncode == 0 and all(f"  {cmd} " in r.stdout for cmd in COMMANDS)
+    r = veg("fly")
     assert r.returncode == 2 and "unknown command 'fly'" in r.stderr
-    for cmd in ("record", "replay", "info", "echo", "hz", "list", "up", "sim", "camera", "controller", "imitate"):
-        r = procs.run_veg(cmd, "--help")
-        assert r.returncode == 0 and "usage: veg" in r.stdout, cmd
+    for cmd in COMMANDS:
+        argv = ("demo", "record", "--help") if cmd == "demo" else (cmd, "--help")
+        r = veg(*argv)
+        assert r.returncode == 0 and r.stdout.startswith("usage: veg ") and not r.stderr, cmd
 
 
-def test_bad_bus_flags_fail_before_work(procs):
-    r = procs.run_veg("list", "--connect", "127.0.0.1:7447")
-    assert r.returncode == 2 and "bad endpoint" in r.stderr
+def test_bad_bus_flags_fail_before_work(procs, veg):
     r = procs.run_veg("list", "--rig", "Robot")
+    assert r.returncode == 2 and "bad rig" in r.stderr and "Traceback" not in r.stderr
+    r = veg("list", "--connect", "127.0.0.1:7447")
+    assert r.returncode == 2 and "bad endpoint" in r.stderr
+    r = veg("list", "--rig", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr
 
 
 def test_info_and_echo(procs, bus, tmp_path):
     key = keys.camera_rgbd("robot", "front")
     echo = procs.veg("echo", key, "-n", "3")
-    time.sleep(1.0)
+    # Echo is the only subscriber yet: a publisher here matches once echo's subscription is declared.
+    assert bus.publisher(key, RGBDFrame).wait_matched(30), echo.poll()
     rec = procs.veg("record", "--out", str(tmp_path / "a.mcap"))
     # The publisher waits for a subscriber, and echo is one: wait until the recorder is up too.
     assert wait_for(lambda: any(t.service == "recorder" for t in bus.alive()), timeout=30)
@@ -72,7 +87,7 @@ def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
     import io
 
     out = io.StringIO()
-    up = launcher.Launcher(children, max_restarts=5, out=out)
+    up = launcher.Launcher(children, max_restarts=5, out=out, restart_delay_s=0.01)  # the policy's delays: test_launcher.py
     import threading
 
     t = threading.Thread(target=up.run)
@@ -87,10 +102,10 @@ def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
     assert all(c.proc.poll() is not None for c in children)
 
 
-def test_up_rejects_unknown_and_planned_services(procs):
-    r = procs.run_veg("up", "teleporter")
+def test_up_rejects_unknown_and_planned_services(veg):
+    r = veg("up", "teleporter")
     assert r.returncode == 2 and "unknown service 'teleporter'" in r.stderr
-    r = procs.run_veg("up", "graph")
+    r = veg("up", "graph")
     assert r.returncode == 2 and "not built yet" in r.stderr
 
 
@@ -99,8 +114,8 @@ def test_up_stops_all_when_a_service_rejects_its_flags(procs):
     assert r.returncode == 1 and "rejected its flags" in r.stdout
 
 
-def test_demo_help(procs):
-    r = procs.run_veg("demo", "record", "--help")
+def test_demo_help(veg):
+    r = veg("demo", "record", "--help")
     assert r.returncode == 0 and "--preview" in r.stdout and "--task" in r.stdout
 
 
