@@ -1,7 +1,6 @@
 """The bus between real processes on loopback."""
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -77,8 +76,7 @@ def test_rpc_reply_error_and_timeout(bus_port):
                 raise ValueError("unknown task 'nope'")
             return m.RobotState(t=req.seed)
 
-        server.serve(keys.rpc("robot", "sim", "reset"), m.ResetRequest, reset)
-        time.sleep(0.3)
+        server.serve(keys.rpc("robot", "sim", "reset"), m.ResetRequest, reset)  # call() waits until the client sees it
         assert client.call(keys.rpc("robot", "sim", "reset"), m.ResetRequest(seed=5), m.RobotState).t == 5
         with pytest.raises(RemoteError) as e:
             client.call(keys.rpc("robot", "sim", "reset"), m.ResetRequest(task="nope"), m.RobotState)
@@ -119,11 +117,17 @@ def test_actions_after_the_episode_end_log_one_line_not_a_traceback_each(bus, pr
         bus.call(keys.rpc("robot", "sim", "step"), m.StepRequest(u=np.zeros(4)), m.RobotState, timeout=30)
     actions = bus.publisher(keys.sim_action("robot"), m.Action, reliable=True)
     assert actions.wait_matched(10)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: [lines.append(line) for line in sim.stdout], daemon=True)
+    reader.start()
     for _ in range(21):
         actions.publish(m.Action(u=np.zeros(4)))
-    time.sleep(1.0)
+    # The first refusal is logged while the sim runs; stopping it then hands it what it has queued.
+    assert wait_for(lambda: any("EpisodeOver" in line for line in lines), timeout=30), "".join(lines)
     sim.terminate()
-    out = sim.communicate(timeout=30)[0]
+    assert sim.wait(timeout=30) == 0
+    reader.join(timeout=10)
+    out = "".join(lines)
     failures = [line for line in out.splitlines() if "EpisodeOver" in line]
     assert "Traceback" not in out and 1 <= len(failures) <= 2, out
 

@@ -1,4 +1,7 @@
-"""A separate process that publishes N RGB-D frames (numbered in their pixels) on a key."""
+"""A separate process that publishes N RGB-D frames (numbered in their pixels) on a key.
+
+    python -m tests.helpers.publish_frames KEY N [GARBAGE_AT [mixed]]
+"""
 
 from __future__ import annotations
 
@@ -26,9 +29,9 @@ def main() -> None:
     with Bus(BusConfig.from_env()) as bus:
         pub = bus.publisher(key, RGBDFrame, reliable=True)
         state = bus.publisher(keys.sim_robot_state("robot"), RobotState, reliable=True)
-        if not pub.wait_matched(20.0):
+        # Matched (and the set of peers settled: wait_matched) is when a subscriber gets every frame.
+        if not pub.wait_matched(20.0) or (mixed and not state.wait_matched(20.0)):
             sys.exit("no subscriber")
-        time.sleep(0.2)
         for i in range(n):
             if i == garbage_at:
                 bus.session.put(key, b"\x93not a veg message", encoding=RGBDFrame.encoding())
@@ -36,7 +39,8 @@ def main() -> None:
             if mixed:
                 state.publish(RobotState(header=Header.now("table"), t=i))
             time.sleep(0.005)
-        time.sleep(0.5)
+    # No wait at the end: closing the session hands Zenoh's queued reliable frames to the link
+    # before it closes (the transport drains its pipeline), so the subscribers have them all.
     print("published", n, flush=True)
 
 
