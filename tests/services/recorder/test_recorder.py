@@ -133,7 +133,7 @@ def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, tmp_p
     # restarts it: r.mcap held 89 of 360 messages afterwards. Now r.mcap stays as it was and
     # the restart writes r.1.mcap; info and replay take both.
     out = tmp_path / "r.mcap"
-    up = procs.veg("up", "recorder", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
+    up = procs.veg("up", "recorder", "--restart-delay", "0.05", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
     log = drain(up)
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "50", "600")
     assert wait_for(lambda: out.exists() and sum(1 for _ in record.read(out)) >= 40, timeout=60), log
