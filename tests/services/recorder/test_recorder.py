@@ -97,14 +97,14 @@ def test_sigkilled_recording_still_reads(procs, tmp_path):
     assert r.returncode == 2 and "exists" in r.stderr
 
 
-def test_bad_flags_fail_before_work(procs, tmp_path):
-    r = procs.run_veg("record", "--out", str(tmp_path / "x.txt"))
+def test_bad_flags_fail_before_work(procs, veg, tmp_path):
+    r = veg("record", "--out", str(tmp_path / "x.txt"))
     assert r.returncode == 2 and "must end in .mcap" in r.stderr
-    r = procs.run_veg("record", "--out", str(tmp_path / "a.mcap"), "--compression", "brotli")
+    r = veg("record", "--out", str(tmp_path / "a.mcap"), "--compression", "brotli")
     assert r.returncode == 2 and "brotli" in r.stderr
-    r = procs.run_veg("replay", str(tmp_path / "missing.mcap"))
+    r = veg("replay", str(tmp_path / "missing.mcap"))
     assert r.returncode == 2 and "no such recording" in r.stderr
-    r = procs.run_veg("record", "--out", str(tmp_path / "nofolder" / "a.mcap"))
+    r = procs.run_veg("record", "--out", str(tmp_path / "nofolder" / "a.mcap"))  # a real process: its exit status
     assert r.returncode != 0 and "does not exist" in (r.stderr + r.stdout)
     assert not (tmp_path / "a.mcap").exists()
 
@@ -133,7 +133,7 @@ def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, tmp_p
     # restarts it: r.mcap held 89 of 360 messages afterwards. Now r.mcap stays as it was and
     # the restart writes r.1.mcap; info and replay take both.
     out = tmp_path / "r.mcap"
-    up = procs.veg("up", "recorder", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
+    up = procs.veg("up", "recorder", "--restart-delay", "0.05", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
     log = drain(up)
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "50", "600")
     assert wait_for(lambda: out.exists() and sum(1 for _ in record.read(out)) >= 40, timeout=60), log
