@@ -102,6 +102,7 @@ class ControllerConfig:
     seed: int = 0
     max_workers: int = 8  # threads stepping envs in parallel
     blas_threads: int = 1  # BLAS threads during an update (small matrices: 1 is fastest)
+    keep_best: bool = True  # imitate() returns the best policy seen (lowest mean rollout cost), not the last
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:

@@ -233,13 +233,31 @@ class ControllerNode:
         return samples, info
 
 
+class BestPolicy:
+    """The best policy seen so far by a score (lower is better), so that a later update that
+    makes things worse cannot lose it. ``offer(i, policy, score)`` keeps ``policy`` (the one
+    after ``i`` updates) when its score is finite and strictly below the best so far."""
+
+    def __init__(self) -> None:
+        self.policy: LinearGaussianPolicy | None = None
+        self.score = float("inf")
+        self.iteration = -1
+
+    def offer(self, iteration: int, policy: LinearGaussianPolicy, score: float) -> bool:
+        if np.isfinite(score) and score < self.score:
+            self.policy, self.score, self.iteration = policy, float(score), int(iteration)
+            return True
+        return False
+
+
 @dataclass
 class ImitationResult:
-    policy: LinearGaussianPolicy
-    costs: np.ndarray  # (n_iterations + 1,) mean total rollout cost; [i] = after i updates
-    X: np.ndarray  # final rollouts (N, T, dX), from the final policy
+    policy: LinearGaussianPolicy  # the returned policy: the best one seen (keep_best) or the last
+    costs: np.ndarray  # (n_iterations + 1,) mean total rollout cost; [i] = of the policy after i updates
+    X: np.ndarray  # final rollouts (N, T, dX), from the returned policy
     U: np.ndarray  # (N, T, dU)
     info: list[UpdateInfo] = field(default_factory=list)
+    best_iteration: int = -1  # updates behind the returned policy (-1: keep_best off)
 
 
 def imitate(
@@ -251,17 +269,27 @@ def imitate(
     action_override: np.ndarray | None = None,
     policy: LinearGaussianPolicy | None = None,
     callback: Callable[[int, Samples, UpdateInfo], None] | None = None,
+    keep_best: bool | None = None,
 ) -> ImitationResult:
     """Run ``n_iterations`` (default ``config.iterations``) updates, then one last batch of
     rollouts with the final policy. ``callback(i, samples, info)`` runs after each update.
+
+    ``keep_best`` (default ``config.keep_best``): the policy returned is the one whose rollouts
+    had the lowest mean cost (each iteration's rollouts score the policy that drew them, the
+    last batch the final policy); when that is not the final policy, the last batch of rollouts
+    is drawn again from the kept one, so ``X``/``U``/``costs[-1]`` describe the returned policy.
     """
     n_iterations = config.iterations if n_iterations is None else n_iterations
+    keep_best = config.keep_best if keep_best is None else keep_best
     node = ControllerNode(config, envs, cost, policy, action_override)
+    best = BestPolicy()
     costs: list[float] = []
     infos: list[UpdateInfo] = []
     bar = tqdm(range(n_iterations), desc=f"{config.algorithm} {config.task}".strip(), disable=not progress)
     for i in bar:
+        drawn = node.policy
         samples, info = node.step()
+        best.offer(i, drawn, info.mean_cost)
         costs.append(info.mean_cost)
         infos.append(info)
         bar.set_postfix(cost=f"{info.mean_cost:.4g}", mult=f"{info.step_mult:.2g}")
@@ -269,6 +297,16 @@ def imitate(
             callback(i, samples, info)
     final = node.collect()
     final.costs, _ = evaluate_samples(cost, final.X, final.U)
-    costs.append(float(final.total_costs().mean()))
+    final_cost = float(final.total_costs().mean())
+    best.offer(n_iterations, node.policy, final_cost)
+    if keep_best and best.policy is not None and best.policy is not node.policy:
+        log.info("keeping the policy after %d updates (mean cost %.4g; the last one's %.4g)",
+                 best.iteration, best.score, final_cost)
+        node.policy = best.policy
+        final = node.collect()
+        final.costs, _ = evaluate_samples(cost, final.X, final.U)
+        final_cost = float(final.total_costs().mean())
+    costs.append(final_cost)
     bar.close()
-    return ImitationResult(node.policy, np.asarray(costs), final.X, final.U, infos)
+    return ImitationResult(node.policy, np.asarray(costs), final.X, final.U, infos,
+                           best.iteration if keep_best else -1)

@@ -25,6 +25,7 @@ RENDERERS = ("tiny", "egl")
 RIGS = ("robot", "demo")
 BLOCKS = ("octagon", "square")  # "square" is the paper's smaller, flatter orange block
 CANS = ("can", "tall_can")  # "tall_can": the novel container for pouring
+ROBOT_GRIPPERS = ("task", "open", "closed")
 RESOLUTIONS = ((320, 240), (640, 480))
 
 
@@ -133,6 +134,10 @@ class SceneConfig:
     table_color: tuple[float, float, float, float] = (0.62, 0.6, 0.58, 1.0)
     background_color: tuple[float, float, float, float] = (0.3, 0.32, 0.36, 1.0)
     demo_table_color: tuple[float, float, float, float] | None = None  # None: table_color
+    # Robot gripper at reset: "task" (the task's layout: open for pushing), "open" or "closed".
+    # Push tasks have no gripper action, so this is their gripper for the whole episode: the
+    # behavioural cloning of the demonstrator's pinch (fingers closed) for the graph cost.
+    robot_gripper: str = "task"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.perturbation_diameter <= 0.2:
@@ -145,6 +150,8 @@ class SceneConfig:
             raise ValueError(f"block must be one of {BLOCKS}, got {self.block!r}")
         if self.can not in CANS:
             raise ValueError(f"can must be one of {CANS}, got {self.can!r}")
+        if self.robot_gripper not in ROBOT_GRIPPERS:
+            raise ValueError(f"robot_gripper must be one of {ROBOT_GRIPPERS}, got {self.robot_gripper!r}")
         if not 1 <= self.n_spheres <= 30:
             raise ValueError(f"n_spheres must be in [1, 30], got {self.n_spheres}")
         for name in ("table_color", "background_color"):

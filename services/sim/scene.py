@@ -134,7 +134,7 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
 
     scene = Scene(task, rig, names, roles, start, ee, yaws, spheres, distractors)
     if rig == "robot":
-        _add_robot(bc, scene, layout, block_geo)
+        _add_robot(bc, scene, layout, block_geo, cfg)
     else:
         from services.sim.demos import hand_script  # local import: demos depends on scene
 
@@ -145,10 +145,15 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
     return scene
 
 
-def _add_robot(bc, scene: Scene, layout: tk.Layout, block_geo: obj.Geometry) -> None:
+def _add_robot(bc, scene: Scene, layout: tk.Layout, block_geo: obj.Geometry, scene_cfg: SceneConfig) -> None:
     robot = PandaArm(bc)
     quat = orientation(layout.ee_mode, layout.ee_angle)
     finger = FINGER_MAX if layout.gripper_open else 0.0
+    if scene_cfg.robot_gripper != "task":
+        if layout.held is not None:
+            raise ValueError(f"robot_gripper={scene_cfg.robot_gripper!r}: task {scene.task} starts with the "
+                             f"{layout.held} in the gripper (use 'task')")
+        finger = FINGER_MAX if scene_cfg.robot_gripper == "open" else 0.0
     if layout.held == "block":
         finger = block_geo.half_width + 0.0005
     elif layout.held == "can":

@@ -1,0 +1,92 @@
+"""Imitation from the graph cost with GROUND-TRUTH perception (a NAMED ORACLE), in one process.
+
+Per scene seed: one simulated hand demonstration (demo scene ``--demo-seed``), its graph
+sequence from the simulator's ground truth, then PILQR on the robot in the simulator with
+state = robot features + graph state and cost = the graph cost (services/graph/oracle_imitation.py).
+Judged by the simulator's success check on one noise-free execution of the kept policy's mean;
+the share of the final noisy rollouts that succeed beside it.
+
+Prints per seed: iterations to the first success of the mean execution, the kept iteration,
+final block error, noisy successes, wall time and seconds per stage; ends with one JSON line.
+``--quick``: one seed, 1 iteration of 2 rollouts (a smoke run, ~30 s; it is not expected to
+succeed). Timings are of a loaded, shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from services.graph.config import GraphConfig
+from services.graph.oracle_imitation import PERCEPTION, PUSH_MOTION_THRESHOLD, OracleRun, run
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: expected comma-separated integers, e.g. 0,1,2") from None
+    if not seeds or any(s < 0 for s in seeds):
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: at least one non-negative integer")
+    return seeds
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="push-straight")
+    ap.add_argument("--seed", type=_seeds, default=[0, 1, 2], help="robot scene seeds, comma-separated")
+    ap.add_argument("--demo-seed", type=int, default=7)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--rollouts", type=int, default=0, help="0: the task's (8)")
+    ap.add_argument("--no-hand", action="store_true", help="ablation: hand edges weigh 0")
+    ap.add_argument("--gripper", default="clone", choices=("clone", "open", "closed", "task"))
+    ap.add_argument("--no-keep-best", action="store_true", help="ablation: judge the last policy")
+    ap.add_argument("--no-wrist-edge", action="store_true")
+    ap.add_argument("--stop-on-success", action="store_true", help="stop a seed at its first success")
+    ap.add_argument("--out", default="", help="folder for per-seed outputs (summary.json, cost.png)")
+    ap.add_argument("--quick", action="store_true", help="1 seed, 1 iteration of 2 rollouts (~30 s)")
+    args = ap.parse_args(argv)
+    try:
+        cfgs = []
+        seeds = args.seed[:1] if args.quick else args.seed
+        for seed in seeds:
+            cfgs.append(OracleRun(
+                task=args.task, seed=seed, demo_seed=args.demo_seed,
+                iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
+                hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
+                stop_on_success=args.stop_on_success, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
+    except ValueError as e:
+        ap.error(str(e))
+    t0 = time.perf_counter()
+    rows = []
+    for cfg in cfgs:
+        print(f"{cfg.task} seed {cfg.seed} (demo seed {cfg.demo_seed}), perception={PERCEPTION} (named oracle), "
+              f"hand edges {'on' if cfg.hand else 'off'}, gripper {cfg.gripper}, keep best {cfg.keep_best}")
+        out = f"{args.out}/seed{cfg.seed}" if args.out else None
+        s = run(cfg, out)
+        rows.append(s)
+        err = s["block_error_m"]
+        print(f"  => success={s['success']}  first success at iteration {s['first_success_iteration']}  kept "
+              f"iteration {s['kept_iteration']}  block error {100 * err:.1f} cm  noisy successes "
+              f"{s['noisy_success_share']:.2f}  final cost {s['final_cost']:.3f}  gripper {s['gripper']}  "
+              f"wall {s['wall_s']:.0f} s  stages {s['stage_s']}")
+    result = {
+        "task": args.task, "perception": PERCEPTION, "quick": args.quick,
+        "hand_edges": not args.no_hand, "keep_best": not args.no_keep_best,
+        "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
+        "successes": sum(r["success"] for r in rows),
+        "first_success_iteration": [r["first_success_iteration"] for r in rows],
+        "kept_iteration": [r["kept_iteration"] for r in rows],
+        "block_error_cm": [round(100 * r["block_error_m"], 2) for r in rows],
+        "noisy_success_share": [r["noisy_success_share"] for r in rows],
+        "final_cost": [round(r["final_cost"], 4) for r in rows],
+        "wall_s": [round(r["wall_s"], 1) for r in rows], "total_s": round(time.perf_counter() - t0, 1),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

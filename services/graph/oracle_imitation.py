@@ -1,0 +1,286 @@
+"""Imitation with GROUND-TRUTH PERCEPTION, a NAMED ORACLE, in one process (no bus).
+
+The graph cost and the controller learning together before any detector exists:
+
+1. a simulated demonstration (the hand, demo rig of ``services.sim``) is recorded in-process,
+   its ground truth (object centres, hand keypoints; ``SimNode.ground_truth``) turned into the
+   demonstration graph sequence (``attention.plan``: anchors, resampled to the episode);
+2. the robot's gripper for a task without a gripper action (pushing) is cloned from the
+   demonstrator's pinch, as the paper does for grasping: closed when the thumb-index aperture
+   stays below ``GRIP_THRESHOLD`` while the anchor moves (the demonstrator pushes with pinched
+   fingers), else open;
+3. PILQR (``services.controller``) on :class:`OracleGraphEnv`: a simulator episode whose state
+   is the robot features followed by the graph state (``state.full_state``) computed from the
+   robot episode's ground truth at every step, and whose cost is :class:`cost.GraphCost`;
+4. judged by the simulator's own success check on one noise-free execution of the policy's mean
+   (the share of the final noisy rollouts that succeed beside it).
+
+The controller never sees the success check: the policy kept (``BestPolicy``) is the one whose
+noise-free mean execution cost least under the graph cost. Outputs like the controller's:
+``summary.json`` and ``cost.png``. Perception is ``"groundtruth"`` everywhere it is named.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.tasks import ActionSpace, EdgeWeights, get_task
+from services.controller.config import ControllerConfig
+from services.controller.cost import evaluate_samples
+from services.controller.node import BestPolicy, ControllerNode, rollout
+from services.controller.rollout import ROBOT_DIM, robot_features
+from services.graph import groundtruth as gt
+from services.graph.attention import DemoPlan, plan
+from services.graph.config import GraphConfig
+from services.graph.cost import GraphCost
+from services.graph.node import GraphLayout
+from services.graph.state import full_state, robot_frame
+
+PERCEPTION = gt.PERCEPTION  # "groundtruth"
+PUSH_MOTION_THRESHOLD = 0.01  # m/s, see OracleRun.graph
+GRIP_THRESHOLD = 0.04  # m: thumb-index tip distance below which the demonstrator pinches
+ROLES = {"push-straight": ("block", "ring"), "push-direction-change": ("block", "ring"),
+         "push-straight-grasped": ("block", "ring")}
+
+
+class Timer:
+    """Seconds per named stage, summed."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = defaultdict(float)
+
+    def add(self, stage: str, t0: float) -> float:
+        t = time.perf_counter()
+        self.s[stage] += t - t0
+        return t
+
+
+@dataclass(frozen=True)
+class OracleDemo:
+    """The demonstration as the graph sees it: ground-truth tracks resampled to the episode."""
+
+    task: str
+    seed: int
+    plan: DemoPlan
+    layout: GraphLayout
+    apertures: np.ndarray  # (T,) thumb-index tip distance per step (m)
+    gripper: str  # the robot's gripper cloned from the demonstration: "open" or "closed"
+
+
+def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float = GRIP_THRESHOLD) -> str:
+    """'closed' when the demonstrator's fingers are pinched (aperture below ``threshold``) on
+    every step its anchor moves, else 'open' (behavioural cloning of the gripper, paper 3.3)."""
+    moving = np.asarray(anchors, bool).any(axis=1)
+    a = np.asarray(apertures, float)[moving] if moving.any() else np.asarray(apertures, float)
+    return "closed" if np.all(a < threshold) else "open"
+
+
+def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig()) -> OracleDemo:
+    """Run the simulated demonstration of ``task`` (scene ``seed``) on ``node`` and build its graph
+    sequence from ground truth. The episode's state x_t (before action t) meets demo frame t."""
+    from services.sim.node import run_demonstration
+
+    if task not in ROLES:
+        raise ValueError(f"oracle imitation: task {task!r} not supported; supported: {', '.join(ROLES)}")
+    T = get_task(task).episode_length
+    frames = [node.ground_truth() for _ in run_demonstration(node, task, seed)]
+    names, tracks, hand, stamps = gt.demo_tracks(frames[:T], ROLES[task], get_task(task).dt)
+    p = plan(names, tracks, hand, stamps, T, config)
+    layout = GraphLayout(names, p.anchor_order(), config.wrist_edge, ROBOT_DIM)
+    apertures = np.array([f["aperture"] for f in frames[:T]], float)
+    gripper = clone_gripper(apertures, p.anchors)
+    if get_task(task).action_space is ActionSpace.STACK:
+        gripper = "task"  # a gripper action exists: the policy (or its schedule) drives it
+    return OracleDemo(task, seed, p, layout, apertures, gripper)
+
+
+class OracleGraphEnv:
+    """A ``RolloutEnv`` over an in-process ``SimNode``: every reset restores scene ``scene_seed``;
+    the state is robot features + the graph state from the episode's ground truth (named oracle).
+
+    After each step :attr:`applied` holds the action the simulator applied (its limits).
+    """
+
+    def __init__(self, node, demo: OracleDemo, scene_seed: int, variation: dict | None = None,
+                 timer: Timer | None = None) -> None:
+        self.node, self.demo, self.scene_seed = node, demo, int(scene_seed)
+        self.variation = dict(variation or {})
+        if demo.gripper != "task":
+            self.variation.setdefault("robot_gripper", demo.gripper)
+        self.timer = timer or Timer()
+        self.applied: np.ndarray | None = None
+
+    def _state(self, s) -> np.ndarray:
+        t0 = time.perf_counter()
+        lay = self.demo.layout
+        x = full_state(robot_features(s), robot_frame(gt.objects(self.node.ground_truth()), s), lay)
+        # No point nodes in this oracle (the push tasks' point edges weigh 0: no edge): phi reads 0
+        # so that the dynamics fit sees finite states; any other missing node is an error.
+        for b in lay.point_blocks():
+            x[lay.slices[b]] = 0.0
+        if not np.all(np.isfinite(x)):
+            raise RuntimeError(f"oracle graph state has missing nodes at t={s.t}: "
+                               f"{[d for d, v in zip(lay.describe(), x[lay.start:]) if not np.isfinite(v)]}")
+        self.timer.add("graph_state", t0)
+        return x
+
+    def reset(self, seed: int) -> np.ndarray:  # noqa: ARG002 - the rollout seed only drives exploration noise
+        t0 = time.perf_counter()
+        s = self.node.reset(self.demo.task, self.scene_seed, self.variation)
+        self.timer.add("sim", t0)
+        self.applied = None
+        return self._state(s)
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        s = self.node.step(np.asarray(u, float))
+        self.timer.add("sim", t0)
+        self.applied = np.asarray(s.applied, float).copy()
+        return self._state(s)
+
+    def outcome(self) -> dict[str, Any]:
+        """The simulator's success check after an episode, and the block's distance to its goal."""
+        node = self.node
+        g = node.ground_truth()
+        out: dict[str, Any] = {"success": bool(node.success())}
+        if g.get("goal") is not None:
+            b = np.asarray(g["objects"][g["roles"]["block"]][:2], float)
+            out["block_error_m"] = float(np.linalg.norm(b - np.asarray(g["goal"], float)[:2]))
+        return out
+
+
+@dataclass(frozen=True)
+class OracleRun:
+    """Settings of one oracle imitation run."""
+
+    task: str = "push-straight"
+    seed: int = 0  # robot scene seed (start perturbation) and exploration noise
+    demo_seed: int = 7  # scene seed of the demonstration
+    iterations: int = 10
+    rollouts: int = 0  # 0: the task's
+    hand: bool = True  # hand edges (False: weight 0, an ablation)
+    gripper: str = "clone"  # "clone" (from the demonstrator's pinch), "open", "closed", "task"
+    keep_best: bool = True
+    stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
+    # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
+    # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
+    graph: GraphConfig = field(default_factory=lambda: GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD))
+
+    def __post_init__(self) -> None:
+        if self.task not in ROLES:
+            raise ValueError(f"task {self.task!r}: oracle imitation supports {', '.join(ROLES)}")
+        if self.gripper not in ("clone", "open", "closed", "task"):
+            raise ValueError(f"gripper {self.gripper!r}: expected clone, open, closed or task")
+        if self.iterations < 1 or self.seed < 0 or self.demo_seed < 0:
+            raise ValueError("iterations >= 1, seeds >= 0")
+
+
+def _mean_execution(env: OracleGraphEnv, node: ControllerNode, cost: GraphCost) -> tuple[float, dict]:
+    pol = node.policy
+    X, U, _ = rollout(env, pol, 0, np.zeros((pol.T, pol.dU)), node.override)
+    c = cost.eval(X, U)
+    return float(np.sum(c.l)), env.outcome()
+
+
+def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = False, log=print) -> dict[str, Any]:
+    """One oracle imitation run; returns the summary (also written to ``out_dir``)."""
+    from services.sim.node import SimNode
+
+    t_start = time.perf_counter()
+    timer = Timer()
+    task = get_task(cfg.task)
+    weights = task.edge_weights if cfg.hand else replace(task.edge_weights, hand=0.0)
+    if weights.point > 0:
+        raise ValueError(f"task {cfg.task}: point edges weigh {weights.point}, and this oracle has no point nodes")
+    with SimNode() as sim:
+        t0 = time.perf_counter()
+        demo = record_demo(sim, cfg.task, cfg.demo_seed, cfg.graph)
+        if cfg.gripper != "clone":
+            demo = replace(demo, gripper=cfg.gripper)
+        timer.add("demo", t0)
+        cost = GraphCost(demo.layout, demo.plan, weights, cfg.graph)
+        env = OracleGraphEnv(sim, demo, cfg.seed, timer=timer)
+        extra = {"rollouts": cfg.rollouts} if cfg.rollouts else {}
+        ccfg = ControllerConfig.for_task(cfg.task, iterations=cfg.iterations, seed=cfg.seed, max_workers=1,
+                                         keep_best=cfg.keep_best, **extra)
+        node = ControllerNode(ccfg, [env], cost)
+        best = BestPolicy()
+        history: list[dict[str, Any]] = []
+        first_success = None
+
+        def evaluate(i: int) -> dict:
+            t0 = time.perf_counter()
+            c, o = _mean_execution(env, node, cost)
+            timer.add("evaluate", t0)
+            best.offer(i, node.policy, c)
+            return {"iteration": i, "mean_execution_cost": c, **o}
+
+        row = evaluate(0)
+        history.append(row)
+        for i in range(1, cfg.iterations + 1):
+            t0 = time.perf_counter()
+            samples = node.collect()
+            t0 = timer.add("rollouts", t0)
+            node.policy, info = node.optimizer.update(node.policy, samples, cost)
+            timer.add("update", t0)
+            history[-1]["rollout_cost"] = info.mean_cost
+            row = evaluate(i)
+            history.append(row)
+            if log:
+                log(f"  iter {i:2d}: rollouts' cost {info.mean_cost:8.3f}  mean execution cost "
+                    f"{row['mean_execution_cost']:8.3f}  success={row['success']}  block error "
+                    f"{100 * row.get('block_error_m', np.nan):5.1f} cm")
+            if row["success"] and first_success is None:
+                first_success = i
+            if cfg.stop_on_success and row["success"]:
+                break
+        if cfg.keep_best and best.policy is not None:
+            node.policy = best.policy
+        kept = best.iteration if cfg.keep_best else history[-1]["iteration"]
+        t0 = time.perf_counter()
+        final_cost, final = _mean_execution(env, node, cost)
+        pol, N = node.policy, node.config.rollouts
+        noise = node.rng.standard_normal((N, pol.T, pol.dU))
+        X, U, noisy = [], [], []
+        for n in range(N):  # the final noisy rollouts, each judged by the simulator's check
+            x, u, _ = rollout(env, pol, 0, noise[n], node.override)
+            X.append(x), U.append(u), noisy.append(env.outcome()["success"])
+        noisy_costs, _ = evaluate_samples(cost, np.stack(X), np.stack(U))
+        timer.add("final", t0)
+    summary = {
+        "task": cfg.task, "perception": PERCEPTION, "seed": cfg.seed, "demo_seed": cfg.demo_seed,
+        "success": bool(final["success"]), "block_error_m": final.get("block_error_m"),
+        "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
+        "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
+        "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
+        "hand_edges": cfg.hand, "gripper": demo.gripper, "keep_best": cfg.keep_best,
+        "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
+        "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
+    }
+    if out_dir is not None:
+        write_outputs(summary, out_dir)
+    return summary
+
+
+def write_outputs(summary: dict[str, Any], out_dir: str | Path) -> Path:
+    """``summary.json`` and ``cost.png`` (mean-execution and rollout cost per iteration)."""
+    from services.controller.plot import plot_cost_curve
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    h = summary["history"]
+    curves = {"mean execution": np.array([r["mean_execution_cost"] for r in h])}
+    rc = [r.get("rollout_cost", np.nan) for r in h]
+    if np.isfinite(rc).any():
+        curves["noisy rollouts (mean)"] = np.array(rc, float)
+    plot_cost_curve(curves, out / "cost.png",
+                    f"{summary['task']} seed {summary['seed']}: graph cost, perception=groundtruth (oracle)")
+    return out
