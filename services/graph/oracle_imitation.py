@@ -8,7 +8,11 @@ The graph cost and the controller learning together before any detector exists:
 2. the robot's gripper for a task without a gripper action (pushing) is cloned from the
    demonstrator's pinch, as the paper does for grasping: closed when the thumb-index aperture
    stays below ``GRIP_THRESHOLD`` while the anchor moves (the demonstrator pushes with pinched
-   fingers), else open;
+   fingers), else open; and its start yaw puts the finger axis along the thumb -> index axis
+   (closed fingers side by side across the push, as thumb and index are: their front faces
+   then sit ~1 cm ahead of the grasp target, where the pinch has its tips; at the task's
+   default yaw the closed fingers lie along the push and their front face is ~2.7 cm ahead,
+   which the graph cost cannot see, the closed tips coinciding);
 3. PILQR (``services.controller``) on :class:`OracleGraphEnv`: a simulator episode whose state
    is the robot features followed by the graph state (``state.full_state``) computed from the
    robot episode's ground truth at every step, and whose cost is :class:`cost.GraphCost`;
@@ -72,6 +76,7 @@ class OracleDemo:
     layout: GraphLayout
     apertures: np.ndarray  # (T,) thumb-index tip distance per step (m)
     gripper: str  # the robot's gripper cloned from the demonstration: "open" or "closed"
+    yaw: float | None = None  # the robot's start yaw cloned from the demonstrator's pinch axis (None: task's)
 
 
 def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float = GRIP_THRESHOLD) -> str:
@@ -80,6 +85,17 @@ def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float =
     moving = np.asarray(anchors, bool).any(axis=1)
     a = np.asarray(apertures, float)[moving] if moving.any() else np.asarray(apertures, float)
     return "closed" if np.all(a < threshold) else "open"
+
+
+def clone_yaw(hand: np.ndarray, anchors: np.ndarray) -> float:
+    """Start yaw of a downward Panda hand whose finger axis (the hand's y axis, (sin, -cos) of the
+    yaw) lies along the demonstrator's thumb -> index axis while its anchor moves, in [-pi/2, pi/2)
+    (the parallel gripper is symmetric)."""
+    moving = np.asarray(anchors, bool).any(axis=1)
+    d = (hand[:, 1] - hand[:, 0])[moving if moving.any() else slice(None), :2]
+    d = d * np.sign(d @ d[0])[:, None]  # one sense for all steps
+    v = d.mean(axis=0)
+    return float((np.arctan2(v[1], v[0]) + np.pi) % np.pi - np.pi / 2)
 
 
 def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig()) -> OracleDemo:
@@ -98,7 +114,7 @@ def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig())
     gripper = clone_gripper(apertures, p.anchors)
     if get_task(task).action_space is ActionSpace.STACK:
         gripper = "task"  # a gripper action exists: the policy (or its schedule) drives it
-    return OracleDemo(task, seed, p, layout, apertures, gripper)
+    return OracleDemo(task, seed, p, layout, apertures, gripper, clone_yaw(p.hand, p.anchors))
 
 
 class OracleGraphEnv:
@@ -114,6 +130,8 @@ class OracleGraphEnv:
         self.variation = dict(variation or {})
         if demo.gripper != "task":
             self.variation.setdefault("robot_gripper", demo.gripper)
+        if demo.yaw is not None:
+            self.variation.setdefault("robot_yaw", demo.yaw)
         self.timer = timer or Timer()
         self.applied: np.ndarray | None = None
 
@@ -154,6 +172,73 @@ class OracleGraphEnv:
             b = np.asarray(g["objects"][g["roles"]["block"]][:2], float)
             out["block_error_m"] = float(np.linalg.norm(b - np.asarray(g["goal"], float)[:2]))
         return out
+
+
+PUSH_VARIANTS = ("correct", "short", "sideways")
+SHORT_STOP = 12  # "short": the scripted push stops after this many steps (block partway)
+SIDEWAYS = 0.06  # "sideways": the block's path ends this far (m) to the side of the goal
+
+
+def _rot2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation about z taking the xy direction ``a`` onto ``b`` (3x3)."""
+    c = float(np.arctan2(b[1], b[0]) - np.arctan2(a[1], a[0]))
+    return np.array([[np.cos(c), -np.sin(c), 0.0], [np.sin(c), np.cos(c), 0.0], [0.0, 0.0, 1.0]])
+
+
+def scripted_push(env: OracleGraphEnv, variant: str = "correct") -> tuple[np.ndarray, np.ndarray, dict]:
+    """A ground-truth closed-loop robot push ON THE DEMONSTRATION'S TIMING, for evaluating the
+    cost only (it reads the simulator's block pose and the demonstration's ground truth).
+
+    At each step the block should have covered the demonstration block's share of its path; the
+    grasp target goes where the demonstrator's thumb-index midpoint sits relative to its block
+    (rotated onto the robot's push line) around where the robot's block should be, corrected
+    sideways by the actual block's offset from its path. Variants: ``correct``; ``short`` (stops after ``SHORT_STOP`` steps);
+    ``sideways`` (the path ends ``SIDEWAYS`` to the side of the goal). Returns X, U (as a
+    rollout) and the simulator's outcome. (``services.sim.demos.robot_push_action`` pushes in
+    9 steps where the demonstrator takes 24: the graph cost, which imitates timing too, ranks a
+    push stopped partway below it.)"""
+    if variant not in PUSH_VARIANTS:
+        raise ValueError(f"push variant {variant!r}: expected one of {', '.join(PUSH_VARIANTS)}")
+    st = get_task(env.demo.task)
+    p = env.demo.plan
+    T = st.episode_length
+    j = p.names.index(env.demo.layout.anchors[0])
+    db = p.objects[:, j]  # demo block per step
+    dmid = 0.5 * (p.hand[:, 0] + p.hand[:, 1])
+    dpath = db[-1, :2] - db[0, :2]
+    frac = np.clip((db[:, :2] - db[0, :2]) @ dpath / max(float(dpath @ dpath), 1e-12), 0.0, 1.0)
+    x = env.reset(0)
+    g = env.node.ground_truth()
+    name = g["roles"]["block"]
+    o = np.asarray(g["objects"][name][:3], float)
+    goal = np.asarray(g["goal"], float)[:2]
+    path = goal - o[:2]
+    if variant == "sideways":
+        path = path + SIDEWAYS * np.array([-path[1], path[0]]) / np.linalg.norm(path)
+    R = _rot2(dpath, path)
+    u_dir = np.append(path / np.linalg.norm(path), 0.0)
+    X, U = [], []
+    for t in range(T):
+        g = env.node.ground_truth()
+        b = np.asarray(g["objects"][name][:3], float)
+        ee = np.asarray(g["ee"][:3], float)
+        k = min(t + 1, T - 1)
+        want_block = o.copy()
+        want_block[:2] += frac[k] * path
+        ahead = float((want_block - b) @ u_dir)
+        lateral = (want_block - b) - ahead * u_dir  # steer the block back onto its path
+        target = want_block + R @ (dmid[k] - db[k]) + lateral
+        target[2] = o[2] + (dmid[k] - db[k])[2]
+        a = np.zeros(4)
+        if not (variant == "short" and t >= SHORT_STOP):
+            a[:3] = np.clip(target - ee, -st.max_translation, st.max_translation)
+            # the hand's x axis along the push: closed fingers side by side across it, as the pinch
+            yaw = float(np.arctan2(u_dir[1], u_dir[0]))
+            a[3] = np.clip((yaw - env.node.robot_state().ee_yaw + np.pi) % (2 * np.pi) - np.pi,
+                           -st.max_rotation, st.max_rotation)
+        X.append(x), U.append(a)
+        x = env.step(a)
+    return np.array(X), np.array(U), env.outcome()
 
 
 @dataclass(frozen=True)
@@ -202,8 +287,8 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
     with SimNode() as sim:
         t0 = time.perf_counter()
         demo = record_demo(sim, cfg.task, cfg.demo_seed, cfg.graph)
-        if cfg.gripper != "clone":
-            demo = replace(demo, gripper=cfg.gripper)
+        if cfg.gripper != "clone":  # an ablation: the gripper named, the task's start yaw
+            demo = replace(demo, gripper=cfg.gripper, yaw=None)
         timer.add("demo", t0)
         cost = GraphCost(demo.layout, demo.plan, weights, cfg.graph)
         env = OracleGraphEnv(sim, demo, cfg.seed, timer=timer)
@@ -260,7 +345,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "hand_edges": cfg.hand, "gripper": demo.gripper, "keep_best": cfg.keep_best,
+        "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }

@@ -138,6 +138,8 @@ class SceneConfig:
     # Push tasks have no gripper action, so this is their gripper for the whole episode: the
     # behavioural cloning of the demonstrator's pinch (fingers closed) for the graph cost.
     robot_gripper: str = "task"
+    # Robot end effector's start yaw (rad) for tasks whose hand points down; None: the task's.
+    robot_yaw: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.perturbation_diameter <= 0.2:
@@ -150,6 +152,8 @@ class SceneConfig:
             raise ValueError(f"block must be one of {BLOCKS}, got {self.block!r}")
         if self.can not in CANS:
             raise ValueError(f"can must be one of {CANS}, got {self.can!r}")
+        if self.robot_yaw is not None and not (math.isfinite(self.robot_yaw) and abs(self.robot_yaw) <= math.pi):
+            raise ValueError(f"robot_yaw must be None or an angle in [-pi, pi], got {self.robot_yaw}")
         if self.robot_gripper not in ROBOT_GRIPPERS:
             raise ValueError(f"robot_gripper must be one of {ROBOT_GRIPPERS}, got {self.robot_gripper!r}")
         if not 1 <= self.n_spheres <= 30:

@@ -217,11 +217,13 @@ def _pour_script(scene, cfg: SceneConfig, n: int) -> list[Waypoint]:
 
 # --- robot reference policy ------------------------------------------------------------------
 ROBOT_FINGER_REACH = 0.065  # grasp target to the leading finger's outer face (open gripper)
+ROBOT_CLOSED_REACH = 0.012  # grasp target to the closed fingers' outer face (robot_gripper="closed")
 
 
 def robot_push_action(ee: np.ndarray, ee_yaw: float, block: np.ndarray, goal: np.ndarray,
-                      half_width: float, max_t: float, max_r: float) -> np.ndarray:
-    """Closed-loop scripted push (uses ground truth): one finger leads along the push line.
+                      half_width: float, max_t: float, max_r: float, reach: float = ROBOT_FINGER_REACH) -> np.ndarray:
+    """Closed-loop scripted push (uses ground truth): one finger leads along the push line
+    (``reach``: grasp target to the pushing face; :data:`ROBOT_CLOSED_REACH` for closed fingers).
 
     Aims a point slightly ahead of the contact point on the block-goal line, so small
     lateral errors are corrected as it goes; stops within 3 mm of the goal.
@@ -232,7 +234,7 @@ def robot_push_action(ee: np.ndarray, ee_yaw: float, block: np.ndarray, goal: np
     if dist < 0.003:
         return a
     u = d / dist
-    contact = block[:2] - u * (half_width + ROBOT_FINGER_REACH)
+    contact = block[:2] - u * (half_width + reach)
     rel = ee[:2] - contact
     along = float(rel @ u)
     lateral = rel - along * u

@@ -132,7 +132,7 @@ class SimNode:
         if rig == "robot":
             self._layout = tk.LAYOUTS[task]
             self._target = self.scene.ee_start.copy()
-            self._angle = self._layout.ee_angle
+            self._angle = self.scene.ee_angle
             self._finger = self.scene.robot.finger_target
             self._physics(self._target, self._angle, self._target, self._angle, SETTLE_SUBSTEPS)
             return self.robot_state()

@@ -36,6 +36,7 @@ class Scene:
     robot: PandaArm | None = None
     hand: HandDemonstrator | None = None
     held_cid: int | None = None  # robot pour: can fixed to the hand
+    ee_angle: float = 0.0  # robot end effector's start yaw ("down") or tilt ("side")
 
     def body(self, role: str) -> int:
         return self.names[self.roles[role]]
@@ -147,7 +148,12 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
 
 def _add_robot(bc, scene: Scene, layout: tk.Layout, block_geo: obj.Geometry, scene_cfg: SceneConfig) -> None:
     robot = PandaArm(bc)
-    quat = orientation(layout.ee_mode, layout.ee_angle)
+    scene.ee_angle = layout.ee_angle
+    if scene_cfg.robot_yaw is not None:
+        if layout.ee_mode != "down":
+            raise ValueError(f"robot_yaw: task {scene.task}'s hand is not pointing down (use None)")
+        scene.ee_angle = float(scene_cfg.robot_yaw)
+    quat = orientation(layout.ee_mode, scene.ee_angle)
     finger = FINGER_MAX if layout.gripper_open else 0.0
     if scene_cfg.robot_gripper != "task":
         if layout.held is not None:

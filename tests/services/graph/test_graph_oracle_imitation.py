@@ -1,0 +1,65 @@
+"""The graph cost and the controller together with ground-truth perception (the named oracle),
+in one process: a successful push costs least, the harness runs end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from common.tasks import get_task
+from services.graph import oracle_imitation as oi
+from services.graph.config import GraphConfig
+from services.graph.cost import GraphCost
+from services.sim.node import SimNode
+
+GRAPH = GraphConfig(motion_threshold=oi.PUSH_MOTION_THRESHOLD)
+
+
+@pytest.fixture(scope="module")
+def pushes():
+    """One push demonstration (demo seed 7); scripted robot pushes on scene seeds 0 and 1."""
+    with SimNode() as node:
+        demo = oi.record_demo(node, "push-straight", 7, GRAPH)
+        cost = GraphCost(demo.layout, demo.plan, get_task("push-straight").edge_weights, GRAPH)
+        out = {}
+        for seed in (0, 1):
+            env = oi.OracleGraphEnv(node, demo, seed)
+            for v in oi.PUSH_VARIANTS:
+                X, U, o = oi.scripted_push(env, v)
+                out[seed, v] = (float(cost.eval(X, U).l.sum()), o)
+    return demo, out
+
+
+def test_the_robot_gripper_is_cloned_closed_from_the_pinching_demonstrator(pushes):
+    demo, _ = pushes
+    assert demo.gripper == "closed" and demo.apertures.max() < oi.GRIP_THRESHOLD
+    assert abs(demo.yaw) < 0.3  # finger axis across the push (+x), as thumb -> index
+    assert demo.layout.anchors == ("yellow_octagon",)
+    assert oi.clone_gripper(np.full(5, 0.08), np.ones((5, 1), bool)) == "open"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
+    _, out = pushes
+    ok, short, side = (out[seed, v] for v in oi.PUSH_VARIANTS)
+    assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
+    assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
+
+
+def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
+    s = oi.run(oi.OracleRun(seed=0, iterations=1, rollouts=2), tmp_path, log=None)
+    assert s["perception"] == "groundtruth" and s["task"] == "push-straight" and s["iterations"] == 1
+    assert isinstance(s["success"], bool) and np.isfinite(s["final_cost"]) and s["gripper"] == "closed"
+    assert {"demo", "rollouts", "update", "evaluate", "final", "sim", "graph_state"} <= set(s["stage_s"])
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    for k in ("task", "success", "iterations", "final_cost", "wall_s", "perception", "stage_s", "noisy_success_share"):
+        assert k in saved
+    assert (tmp_path / "cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(saved["history"]) == 2 and saved["kept_iteration"] in (0, 1)
+
+
+def test_oracle_run_rejects_bad_settings():
+    with pytest.raises(ValueError, match="stack"):
+        oi.OracleRun(task="stack")
+    with pytest.raises(ValueError, match="gripper"):
+        oi.OracleRun(gripper="half")
