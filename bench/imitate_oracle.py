@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gripper", default="clone", choices=("clone", "open", "closed", "task"))
     ap.add_argument("--no-keep-best", action="store_true", help="ablation: judge the last policy")
     ap.add_argument("--no-wrist-edge", action="store_true")
+    ap.add_argument("--final-weight", type=float, default=1.0, help="the last step's cost x this (1: Eq. 1 as is)")
     ap.add_argument("--stop-on-success", action="store_true", help="stop a seed at its first success")
     ap.add_argument("--out", default="", help="folder for per-seed outputs (summary.json, cost.png)")
     ap.add_argument("--quick", action="store_true", help="1 seed, 1 iteration of 2 rollouts (~30 s)")
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
                 task=args.task, seed=seed, demo_seed=args.demo_seed,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
+                stop_on_success=args.stop_on_success, final_weight=args.final_weight, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
     except ValueError as e:
         ap.error(str(e))
     t0 = time.perf_counter()
@@ -74,12 +75,13 @@ def main(argv: list[str] | None = None) -> int:
               f"wall {s['wall_s']:.0f} s  stages {s['stage_s']}")
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick,
-        "hand_edges": not args.no_hand, "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],
         "kept_iteration": [r["kept_iteration"] for r in rows],
         "block_error_cm": [round(100 * r["block_error_m"], 2) for r in rows],
+        "block_offset_cm": [[round(100 * v, 2) for v in r["block_offset_m"]] for r in rows],
         "noisy_success_share": [r["noisy_success_share"] for r in rows],
         "final_cost": [round(r["final_cost"], 4) for r in rows],
         "wall_s": [round(r["wall_s"], 1) for r in rows], "total_s": round(time.perf_counter() - t0, 1),

@@ -128,6 +128,23 @@ class StateTargetCost:
         return out
 
 
+class FinalWeightedCost:
+    """``cost`` with its last step (cost and derivatives) multiplied by ``final_weight``: GPS's
+    final-step emphasis (``wp_final_multiplier``), so that where the episode ends counts more
+    than any one step on the way. Keeps any extra fields of the wrapped cost's result."""
+
+    def __init__(self, cost: Cost, final_weight: float) -> None:
+        if not (np.isfinite(final_weight) and final_weight > 0):
+            raise ValueError(f"final_weight {final_weight}: must be a positive number")
+        self.cost, self.final_weight = cost, float(final_weight)
+
+    def eval(self, X: np.ndarray, U: np.ndarray) -> CostDerivs:
+        c = self.cost.eval(X, U)
+        for name in ("l", "lx", "lu", "lxx", "luu", "lux"):
+            getattr(c, name)[-1] *= self.final_weight
+        return c
+
+
 class StandInEndEffectorCost:
     """FOR TESTING THE ROLLOUT LOOP ONLY, until the graph service exists.
 

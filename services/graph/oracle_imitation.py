@@ -37,7 +37,7 @@ import numpy as np
 
 from common.tasks import ActionSpace, EdgeWeights, get_task
 from services.controller.config import ControllerConfig
-from services.controller.cost import evaluate_samples
+from services.controller.cost import FinalWeightedCost, evaluate_samples
 from services.controller.node import BestPolicy, ControllerNode, rollout
 from services.controller.rollout import ROBOT_DIM, robot_features
 from services.graph import groundtruth as gt
@@ -170,7 +170,12 @@ class OracleGraphEnv:
         out: dict[str, Any] = {"success": bool(node.success())}
         if g.get("goal") is not None:
             b = np.asarray(g["objects"][g["roles"]["block"]][:2], float)
-            out["block_error_m"] = float(np.linalg.norm(b - np.asarray(g["goal"], float)[:2]))
+            goal = np.asarray(g["goal"], float)[:2]
+            out["block_error_m"] = float(np.linalg.norm(b - goal))
+            u = goal - node.scene.start_xy["block"]
+            u = u / np.linalg.norm(u)
+            d = b - goal  # beyond the goal along the push (+), to its left (+)
+            out["block_offset_m"] = [round(float(d @ u), 4), round(float(u[0] * d[1] - u[1] * d[0]), 4)]
         return out
 
 
@@ -253,6 +258,7 @@ class OracleRun:
     hand: bool = True  # hand edges (False: weight 0, an ablation)
     gripper: str = "clone"  # "clone" (from the demonstrator's pinch), "open", "closed", "task"
     keep_best: bool = True
+    final_weight: float = 1.0  # the last step's cost x this (GPS's final-step emphasis; 1: Eq. 1 as is)
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
     # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
@@ -291,6 +297,8 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
             demo = replace(demo, gripper=cfg.gripper, yaw=None)
         timer.add("demo", t0)
         cost = GraphCost(demo.layout, demo.plan, weights, cfg.graph)
+        if cfg.final_weight != 1.0:
+            cost = FinalWeightedCost(cost, cfg.final_weight)
         env = OracleGraphEnv(sim, demo, cfg.seed, timer=timer)
         extra = {"rollouts": cfg.rollouts} if cfg.rollouts else {}
         ccfg = ControllerConfig.for_task(cfg.task, iterations=cfg.iterations, seed=cfg.seed, max_workers=1,
@@ -345,12 +353,13 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
+        "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }
     if out_dir is not None:
         write_outputs(summary, out_dir)
+        node.policy.save(Path(out_dir) / "policy.npz")
     return summary
 
 

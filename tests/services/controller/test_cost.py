@@ -105,3 +105,18 @@ def test_bad_groups_are_rejected():
         CostGroup((0,), np.zeros(1), alpha=0.0)
     with pytest.raises(ValueError, match="at least one group"):
         StateTargetCost({})
+
+
+def test_final_weighted_cost_scales_only_the_last_step():
+    from services.controller.cost import FinalWeightedCost, StateTargetCost, CostGroup
+
+    rng = np.random.default_rng(0)
+    base = StateTargetCost({"a": CostGroup((0, 1), rng.standard_normal((5, 2)))}, action_weight=0.1)
+    X, U = rng.standard_normal((5, 3)), rng.standard_normal((5, 2))
+    plain, heavy = base.eval(X, U), FinalWeightedCost(base, 10.0).eval(X, U)
+    for name in ("l", "lx", "lu", "lxx", "luu", "lux"):
+        a, b = getattr(plain, name), getattr(heavy, name)
+        np.testing.assert_allclose(b[:-1], a[:-1])
+        np.testing.assert_allclose(b[-1], 10.0 * a[-1])
+    with pytest.raises(ValueError, match="final_weight"):
+        FinalWeightedCost(base, 0.0)
