@@ -44,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gripper", default="clone", choices=("clone", "open", "closed", "task"))
     ap.add_argument("--no-keep-best", action="store_true", help="ablation: judge the last policy")
     ap.add_argument("--no-wrist-edge", action="store_true")
+    ap.add_argument("--select", default="objects", choices=("objects", "cost"),
+                    help="policy kept: nearest the demo's final object arrangement, or lowest cost")
     ap.add_argument("--final-weight", type=float, default=1.0, help="the last step's cost x this (1: Eq. 1 as is)")
     ap.add_argument("--stop-on-success", action="store_true", help="stop a seed at its first success")
     ap.add_argument("--out", default="", help="folder for per-seed outputs (summary.json, cost.png)")
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                 task=args.task, seed=seed, demo_seed=args.demo_seed,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, final_weight=args.final_weight, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
+                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
     except ValueError as e:
         ap.error(str(e))
     t0 = time.perf_counter()
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
               f"wall {s['wall_s']:.0f} s  stages {s['stage_s']}")
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick,
-        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],

@@ -259,6 +259,9 @@ class OracleRun:
     gripper: str = "clone"  # "clone" (from the demonstrator's pinch), "open", "closed", "task"
     keep_best: bool = True
     final_weight: float = 1.0  # the last step's cost x this (GPS's final-step emphasis; 1: Eq. 1 as is)
+    # Which policy to keep: "objects" - the mean execution ending nearest the demonstration's final
+    # arrangement of objects (final_object_error; ties: the lower cost); "cost" - the lowest cost.
+    select: str = "objects"
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
     # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
@@ -269,15 +272,35 @@ class OracleRun:
             raise ValueError(f"task {self.task!r}: oracle imitation supports {', '.join(ROLES)}")
         if self.gripper not in ("clone", "open", "closed", "task"):
             raise ValueError(f"gripper {self.gripper!r}: expected clone, open, closed or task")
+        if self.select not in SELECT:
+            raise ValueError(f"select {self.select!r}: expected one of {', '.join(SELECT)}")
         if self.iterations < 1 or self.seed < 0 or self.demo_seed < 0:
             raise ValueError("iterations >= 1, seeds >= 0")
 
 
-def _mean_execution(env: OracleGraphEnv, node: ControllerNode, cost: GraphCost) -> tuple[float, dict]:
+def final_object_error(demo: OracleDemo, x_end: np.ndarray) -> float:
+    """How far the robot's final arrangement of objects is from the demonstration's (graph terms,
+    no success check): the sum over object edges of the last step's anchor of
+    ``|(x_I,o - x_I,a) - (x_D,o - x_D,a)|`` (m), from the state after the episode's last action."""
+    lay, p = demo.layout, demo.plan
+    a = lay.anchors[int(np.flatnonzero(p.anchors[-1])[0])] if p.anchors[-1].any() else lay.anchors[-1]
+    pos = {n: p.objects[-1, j] for j, n in enumerate(p.names)}
+    err = 0.0
+    for b in lay.vector_blocks():
+        if b.kind == "object" and b.anchor == a:
+            err += float(np.linalg.norm(x_end[lay.slices[b]] - (pos[b.node] - pos[a])))
+    return err
+
+
+SELECT = ("objects", "cost")
+
+
+def _mean_execution(env: OracleGraphEnv, node: ControllerNode, cost) -> tuple[float, dict]:
     pol = node.policy
     X, U, _ = rollout(env, pol, 0, np.zeros((pol.T, pol.dU)), node.override)
     c = cost.eval(X, U)
-    return float(np.sum(c.l)), env.outcome()
+    end = env._state(env.node.robot_state())
+    return float(np.sum(c.l)), {**env.outcome(), "final_object_error_m": final_object_error(env.demo, end)}
 
 
 def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = False, log=print) -> dict[str, Any]:
@@ -312,7 +335,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
             t0 = time.perf_counter()
             c, o = _mean_execution(env, node, cost)
             timer.add("evaluate", t0)
-            best.offer(i, node.policy, c)
+            best.offer(i, node.policy, c if cfg.select == "cost" else o["final_object_error_m"] + 1e-6 * c)
             return {"iteration": i, "mean_execution_cost": c, **o}
 
         row = evaluate(0)
@@ -329,7 +352,8 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
             if log:
                 log(f"  iter {i:2d}: rollouts' cost {info.mean_cost:8.3f}  mean execution cost "
                     f"{row['mean_execution_cost']:8.3f}  success={row['success']}  block error "
-                    f"{100 * row.get('block_error_m', np.nan):5.1f} cm")
+                    f"{100 * row.get('block_error_m', np.nan):5.1f} cm  final objects vs demo "
+                    f"{100 * row['final_object_error_m']:5.1f} cm")
             if row["success"] and first_success is None:
                 first_success = i
             if cfg.stop_on_success and row["success"]:
@@ -350,10 +374,11 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
     summary = {
         "task": cfg.task, "perception": PERCEPTION, "seed": cfg.seed, "demo_seed": cfg.demo_seed,
         "success": bool(final["success"]), "block_error_m": final.get("block_error_m"),
+        "block_offset_m": final.get("block_offset_m"), "final_object_error_m": final["final_object_error_m"],
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
+        "select": cfg.select, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }
