@@ -98,7 +98,8 @@ def clone_yaw(hand: np.ndarray, anchors: np.ndarray) -> float:
     return float((np.arctan2(v[1], v[0]) + np.pi) % np.pi - np.pi / 2)
 
 
-def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig()) -> OracleDemo:
+def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig(),
+                variation: dict | None = None) -> OracleDemo:
     """Run the simulated demonstration of ``task`` (scene ``seed``) on ``node`` and build its graph
     sequence from ground truth. The episode's state x_t (before action t) meets demo frame t."""
     from services.sim.node import run_demonstration
@@ -106,7 +107,7 @@ def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig())
     if task not in ROLES:
         raise ValueError(f"oracle imitation: task {task!r} not supported; supported: {', '.join(ROLES)}")
     T = get_task(task).episode_length
-    frames = [node.ground_truth() for _ in run_demonstration(node, task, seed)]
+    frames = [node.ground_truth() for _ in run_demonstration(node, task, seed, variation)]
     names, tracks, hand, stamps = gt.demo_tracks(frames[:T], ROLES[task], get_task(task).dt)
     p = plan(names, tracks, hand, stamps, T, config)
     layout = GraphLayout(names, p.anchor_order(), config.wrist_edge, ROBOT_DIM)
@@ -253,6 +254,7 @@ class OracleRun:
     task: str = "push-straight"
     seed: int = 0  # robot scene seed (start perturbation) and exploration noise
     demo_seed: int = 7  # scene seed of the demonstration
+    demo_nominal: bool = False  # the demonstration in the task's nominal scene (no start perturbation)
     iterations: int = 10
     rollouts: int = 0  # 0: the task's
     hand: bool = True  # hand edges (False: weight 0, an ablation)
@@ -315,7 +317,8 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         raise ValueError(f"task {cfg.task}: point edges weigh {weights.point}, and this oracle has no point nodes")
     with SimNode() as sim:
         t0 = time.perf_counter()
-        demo = record_demo(sim, cfg.task, cfg.demo_seed, cfg.graph)
+        demo = record_demo(sim, cfg.task, cfg.demo_seed, cfg.graph,
+                           {"perturbation_diameter": 0.0} if cfg.demo_nominal else None)
         if cfg.gripper != "clone":  # an ablation: the gripper named, the task's start yaw
             demo = replace(demo, gripper=cfg.gripper, yaw=None)
         timer.add("demo", t0)
@@ -372,7 +375,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         noisy_costs, _ = evaluate_samples(cost, np.stack(X), np.stack(U))
         timer.add("final", t0)
     summary = {
-        "task": cfg.task, "perception": PERCEPTION, "seed": cfg.seed, "demo_seed": cfg.demo_seed,
+        "task": cfg.task, "perception": PERCEPTION, "seed": cfg.seed, "demo_seed": cfg.demo_seed, "demo_nominal": cfg.demo_nominal,
         "success": bool(final["success"]), "block_error_m": final.get("block_error_m"),
         "block_offset_m": final.get("block_offset_m"), "final_object_error_m": final["final_object_error_m"],
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,

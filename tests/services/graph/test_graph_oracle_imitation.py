@@ -63,3 +63,18 @@ def test_oracle_run_rejects_bad_settings():
         oi.OracleRun(task="stack")
     with pytest.raises(ValueError, match="gripper"):
         oi.OracleRun(gripper="half")
+    with pytest.raises(ValueError, match="select"):
+        oi.OracleRun(select="success")
+
+
+def test_final_object_error_measures_the_final_arrangement_against_the_demonstration(pushes):
+    demo, _ = pushes
+    lay, p = demo.layout, demo.plan
+    x = np.zeros(lay.start + lay.dim)
+    (ring_block,) = [b for b in lay.vector_blocks() if b.kind == "object"]
+    x[lay.slices[ring_block]] = p.objects[-1, 1] - p.objects[-1, 0]  # ring - block as the demo ends
+    assert oi.final_object_error(demo, x) == pytest.approx(0.0, abs=1e-12)
+    x[lay.slices[ring_block]] += [0.0, 0.01, 0.0]
+    assert oi.final_object_error(demo, x) == pytest.approx(0.01)
+    x[lay.start + 3:] = 5.0  # hand blocks take no part
+    assert oi.final_object_error(demo, x) == pytest.approx(0.01)
