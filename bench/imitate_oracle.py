@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="push-straight")
     ap.add_argument("--seed", type=_seeds, default=[0, 1, 2], help="robot scene seeds, comma-separated")
     ap.add_argument("--demo-seed", type=int, default=7)
+    ap.add_argument("--demo-same-scene", action="store_true",
+                    help="diagnostic: each seed's demonstration in the robot's own scene (demo seed = seed)")
     ap.add_argument("--demo-nominal", action="store_true",
                     help="the demonstration in the nominal scene (no start perturbation; --demo-seed then moot)")
     ap.add_argument("--iterations", type=int, default=10)
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = args.seed[:1] if args.quick else args.seed
         for seed in seeds:
             cfgs.append(OracleRun(
-                task=args.task, seed=seed, demo_seed=args.demo_seed, demo_nominal=args.demo_nominal,
+                task=args.task, seed=seed, demo_seed=seed if args.demo_same_scene else args.demo_seed, demo_nominal=args.demo_nominal,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
                 stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
@@ -67,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows = []
     for cfg in cfgs:
-        print(f"{cfg.task} seed {cfg.seed} (demo seed {cfg.demo_seed}), perception={PERCEPTION} (named oracle), "
+        demo = "nominal scene" if cfg.demo_nominal else f"demo seed {cfg.demo_seed}"
+        print(f"{cfg.task} seed {cfg.seed} ({demo}), perception={PERCEPTION} (named oracle), "
               f"hand edges {'on' if cfg.hand else 'off'}, gripper {cfg.gripper}, keep best {cfg.keep_best}")
         out = f"{args.out}/seed{cfg.seed}" if args.out else None
         s = run(cfg, out)
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
               f"wall {s['wall_s']:.0f} s  stages {s['stage_s']}")
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick, "demo_seed": args.demo_seed,
-        "demo_nominal": args.demo_nominal,
+        "demo_nominal": args.demo_nominal, "demo_same_scene": args.demo_same_scene,
         "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
