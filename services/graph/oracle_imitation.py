@@ -264,6 +264,7 @@ class OracleRun:
     # Which policy to keep: "objects" - the mean execution ending nearest the demonstration's final
     # arrangement of objects (final_object_error; ties: the lower cost); "cost" - the lowest cost.
     select: str = "objects"
+    align: bool = False  # turn the demonstration onto the robot scene's start arrangement (align_demo)
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
     # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
@@ -294,6 +295,27 @@ def final_object_error(demo: OracleDemo, x_end: np.ndarray) -> float:
     return err
 
 
+def align_demo(demo: OracleDemo, robot_gt: dict) -> tuple[OracleDemo, float]:
+    """The demonstration turned about z (around its first object's start) so that its start
+    arrangement's direction (first -> second object) is the robot scene's at reset: the
+    demonstration registered to the scene by its object graph at t = 0 (perception terms, no
+    goal). Returns the turned demonstration and the angle (rad)."""
+    p = demo.plan
+    d0 = p.objects[0, 1, :2] - p.objects[0, 0, :2]
+    r = [np.asarray(robot_gt["objects"][n][:2], float) for n in p.names[:2]]
+    r0 = r[1] - r[0]
+    ang = float(np.arctan2(r0[1], r0[0]) - np.arctan2(d0[1], d0[0]))
+    R = _rot2(d0, r0)
+    c = p.objects[0, 0].copy()
+
+    def turn(x: np.ndarray) -> np.ndarray:
+        return (x - c) @ R.T + c
+
+    plan = replace(p, objects=turn(p.objects), hand=turn(p.hand))
+    yaw = None if demo.yaw is None else float((demo.yaw + ang + np.pi / 2) % np.pi - np.pi / 2)
+    return replace(demo, plan=plan, yaw=yaw), ang
+
+
 SELECT = ("objects", "cost")
 
 
@@ -322,6 +344,10 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         if cfg.gripper != "clone":  # an ablation: the gripper named, the task's start yaw
             demo = replace(demo, gripper=cfg.gripper, yaw=None)
         timer.add("demo", t0)
+        turned = 0.0
+        if cfg.align:
+            sim.reset(cfg.task, cfg.seed)
+            demo, turned = align_demo(demo, sim.ground_truth())
         cost = GraphCost(demo.layout, demo.plan, weights, cfg.graph)
         if cfg.final_weight != 1.0:
             cost = FinalWeightedCost(cost, cfg.final_weight)
@@ -381,7 +407,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "select": cfg.select, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
+        "select": cfg.select, "align": cfg.align, "aligned_by_rad": turned, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }

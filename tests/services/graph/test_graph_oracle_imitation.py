@@ -78,3 +78,22 @@ def test_final_object_error_measures_the_final_arrangement_against_the_demonstra
     assert oi.final_object_error(demo, x) == pytest.approx(0.01)
     x[lay.start + 3:] = 5.0  # hand blocks take no part
     assert oi.final_object_error(demo, x) == pytest.approx(0.01)
+
+
+def test_align_demo_turns_the_demonstration_onto_the_robot_scene(pushes):
+    demo, _ = pushes
+    p = demo.plan
+    b0, r0 = p.objects[0, 0], p.objects[0, 1]
+    a = np.radians(12.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    robot = {"objects": {p.names[0]: np.r_[b0 + [0.01, 0.02, 0], 0, 0, 0, 1],
+                         p.names[1]: np.r_[b0 + [0.01, 0.02, 0] + R @ (r0 - b0), 0, 0, 0, 1]}}
+    turned, ang = oi.align_demo(demo, robot)
+    assert ang == pytest.approx(a)
+    q = turned.plan
+    np.testing.assert_allclose(q.objects[0, 1] - q.objects[0, 0], R @ (r0 - b0), atol=1e-12)
+    # distances within the demonstration (hand to block, over time) are unchanged
+    np.testing.assert_allclose(np.linalg.norm(q.hand - q.objects[:, :1], axis=2),
+                               np.linalg.norm(p.hand - p.objects[:, :1], axis=2), atol=1e-12)
+    np.testing.assert_array_equal(q.anchors, p.anchors)
+    assert turned.yaw == pytest.approx(demo.yaw + a)
