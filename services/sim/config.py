@@ -26,6 +26,7 @@ RENDERERS = ("tiny", "egl")
 RIGS = keys.RIGS  # the scenes a rig may be built as (common.keys.rig_kind)
 BLOCKS = ("octagon", "square")  # "square" is the paper's smaller, flatter orange block
 CANS = ("can", "tall_can")  # "tall_can": the novel container for pouring
+ROBOT_GRIPPERS = ("task", "open", "closed")
 RESOLUTIONS = ((320, 240), (640, 480))
 
 
@@ -137,6 +138,12 @@ class SceneConfig:
     # Printed surface texture on the task's blocks (grain, a glyph per face) and cans (label,
     # seam); False: the plain single-coloured primitives (an ablation for point descriptors).
     textures: bool = True
+    # Robot gripper at reset: "task" (the task's layout: open for pushing), "open" or "closed".
+    # Push tasks have no gripper action, so this is their gripper for the whole episode: the
+    # behavioural cloning of the demonstrator's pinch (fingers closed) for the graph cost.
+    robot_gripper: str = "task"
+    # Robot end effector's start yaw (rad) for tasks whose hand points down; None: the task's.
+    robot_yaw: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.perturbation_diameter <= 0.2:
@@ -149,6 +156,10 @@ class SceneConfig:
             raise ValueError(f"block must be one of {BLOCKS}, got {self.block!r}")
         if self.can not in CANS:
             raise ValueError(f"can must be one of {CANS}, got {self.can!r}")
+        if self.robot_yaw is not None and not (math.isfinite(self.robot_yaw) and abs(self.robot_yaw) <= math.pi):
+            raise ValueError(f"robot_yaw must be None or an angle in [-pi, pi], got {self.robot_yaw}")
+        if self.robot_gripper not in ROBOT_GRIPPERS:
+            raise ValueError(f"robot_gripper must be one of {ROBOT_GRIPPERS}, got {self.robot_gripper!r}")
         if not 1 <= self.n_spheres <= 30:
             raise ValueError(f"n_spheres must be in [1, 30], got {self.n_spheres}")
         for name in ("table_color", "background_color"):
