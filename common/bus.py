@@ -85,10 +85,13 @@ class Publisher(Generic[M]):
         self._encoding = zenoh.Encoding(cls.encoding()) if cls else None
         self.seq = 0
 
-    def publish(self, msg: M) -> None:
+    def publish(self, msg: M, *, keep_header: bool = False) -> None:
+        """Publish ``msg`` numbered with this publisher's own count, or with ``keep_header`` as it is
+        (a result that carries its source frame's header: stamp, seq, frame_id)."""
         if self.cls is not None and not isinstance(msg, self.cls):
             raise TypeError(f"publisher on {self.key} takes {self.cls.__name__}, got {type(msg).__name__}")
-        msg.header.seq = self.seq
+        if not keep_header:
+            msg.header.seq = self.seq
         self.seq += 1
         self._pub.put(encode(msg), encoding=self._encoding or zenoh.Encoding(msg.encoding()))
 

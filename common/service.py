@@ -33,6 +33,7 @@ from typing import Any
 from common.bus import Bus, BusConfig, BusOpenError, Served
 from common.config import parse  # noqa: F401 - re-exported: a service's __main__ takes it from here
 from common.liveliness import watch_alive  # noqa: F401 - re-exported (services used it from here)
+from common.perception import Perception
 from common.procedures import Procedures
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname).1s %(name)s: %(message)s"
@@ -136,6 +137,18 @@ class ServiceRuntime:
         """Serve every procedure of the table with the method of the same name on ``service``
         (declared request and reply types, once-only where the table says so)."""
         return [self.bus.serve_procedure(self.rig, p, getattr(service, p.name)) for p in procedures]
+
+    def perceive(self, pipeline: Perception, source_key: str, out_key: str, stats_every: float = 10.0) -> None:
+        """Run a frame -> message pipeline until stopped: its frames from ``source_key`` (raw, every
+        one handed over, so the replica filter sees them all), its messages on ``out_key`` with the
+        source frame's header, one worker thread, ``rt.ready()``, the stats logged now and then."""
+        pub = self.bus.publisher(out_key, pipeline.output)
+        self.bus.subscribe(source_key, None, pipeline.offer, mode="reliable", capacity=64, history=False)
+        worker = threading.Thread(target=pipeline.run, args=(lambda m: pub.publish(m, keep_header=True), self.stop),
+                                  name=self.service, daemon=True)
+        worker.start()
+        self.wait(stats_every=stats_every, stats=pipeline.stats)
+        worker.join(timeout=2.0)
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.log.info("%s: stopping", signal.Signals(signum).name)

@@ -6,9 +6,8 @@ the frame's K and camera pose, plus the object's surface-to-centre depth offset 
 An object the detector misses (or whose mask has no valid depth) is published at its last
 known location with ``stale`` True (no mask), as the paper does; one never seen is absent.
 
-Replicas: several processes may share one camera stream; replica ``i`` of ``n`` takes the
-frames whose header ``seq % n == i`` (:meth:`ObjectsNode.mine`), so each frame is processed
-once, with no coordination, and a replica that dies loses only its share.
+Replicas (several processes sharing one camera stream, each frame processed once) are the
+perception pipeline's (``common/perception.py``), not the node's.
 
 :func:`object_nodes` turns a detections message into the graph's ``ObjectNode`` s.
 """
@@ -31,14 +30,13 @@ from services.objects.geometry import centroid
 @dataclass
 class NodeStats:
     frames: int = 0  # frames processed
-    skipped: int = 0  # frames of other replicas
     detections: int = 0
     stale: int = 0
     infer_ms: list[float] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         ms = self.infer_ms[-200:]
-        return {"frames": self.frames, "skipped": self.skipped, "detections": self.detections, "stale": self.stale,
+        return {"frames": self.frames, "detections": self.detections, "stale": self.stale,
                 "infer_ms_median": round(float(np.median(ms)), 1) if ms else None}
 
 
@@ -53,11 +51,9 @@ def load_detector(path: str | Path, device: str = "cpu", min_area: int = 30) -> 
 
 class ObjectsNode:
     def __init__(self, detector: Detector, meta: dict | None = None, *, model: str = "", camera: str = "front",
-                 replica: int = 0, replicas: int = 1, cfg: DetectConfig = DetectConfig()):
-        if not 0 <= replica < replicas:
-            raise ValueError(f"replica {replica} of {replicas}: expected 0 <= replica < replicas")
+                 cfg: DetectConfig = DetectConfig()):
         self.detector, self.meta, self.model, self.camera = detector, dict(meta or {}), model, camera
-        self.replica, self.replicas, self.cfg = replica, replicas, cfg
+        self.cfg = cfg
         self.offsets: dict[str, float] = dict(self.meta.get("depth_offset_m") or {})
         self.last: dict[str, ObjectDetection] = {}
         self.stats = NodeStats()
@@ -70,10 +66,6 @@ class ObjectsNode:
     @property
     def names(self) -> list[str]:
         return list(self.detector.names)
-
-    def mine(self, seq: int) -> bool:
-        """Whether this replica takes the frame numbered ``seq``."""
-        return seq % self.replicas == self.replica
 
     def process(self, frame: RGBDFrame) -> ObjectDetections:
         """Detections of ``frame`` with its header (stamp, seq, frame_id)."""

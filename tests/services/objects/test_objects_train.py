@@ -67,9 +67,7 @@ def test_a_missed_object_keeps_its_last_location_flagged_stale(scenes):
     # a fresh node never saw b: absent, not stale at the origin
     fresh = ObjectsNode(det, {})
     assert [o.name for o in fresh.process(frame).objects] == ["a"]
-    # replicas: 3 replicas take every frame exactly once
-    nodes = [ObjectsNode(det, {}, replica=i, replicas=3) for i in range(3)]
-    assert all(sum(n.mine(seq) for n in nodes) == 1 for seq in range(30))
+    # replicas are the perception pipeline's: tests/common/test_perception.py::test_replicas_take_every_frame_exactly_once
 
 
 def test_a_damaged_model_file_gives_a_clear_error(tiny_model, tmp_path):
