@@ -133,3 +133,8 @@ def objects_detections(rig: str, camera: str) -> str:
 def hands_keypoints(rig: str, camera: str) -> str:
     """The demonstrator's hand keypoints seen by ``camera`` (services/hands: ``HandKeypoints``)."""
     return stream(rig, "hands", camera, "keypoints")
+
+
+def descriptors_image(rig: str, camera: str) -> str:
+    """Dense descriptor images of one camera (``DescriptorImage``), one per frame the service took."""
+    return stream(rig, "descriptors", camera, "image")
