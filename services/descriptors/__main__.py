@@ -6,36 +6,26 @@ import sys
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.messages import DescriptorImage, RGBDFrame, encode
-from common.service import ServiceRuntime, parse_service_args, service_parser
-from common.training import ModelFileError, choose_device
+from common.service import ServiceRuntime, parse, service_parser
+from common.training import choose_device, set_threads
 from services.descriptors.config import DescriptorsConfig
 from services.descriptors.node import DescriptorsNode
+from services.descriptors.service import DescriptorsService
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("descriptors", "Descriptor images of veg/<rig>/camera/<camera>/rgbd on veg/<rig>/descriptors/<camera>/image.")
     add_dataclass_arguments(parser, DescriptorsConfig)
-    args = parse_service_args(parser, argv)
-    try:
-        config = dataclass_from_args(DescriptorsConfig, args)
-        if config.threads:
-            import torch
 
-            torch.set_num_threads(config.threads)
-        node = DescriptorsNode.from_file(config.model, choose_device(config.device), config.crop_margin)
-    except (ValueError, ModelFileError) as e:
-        parser.error(str(e))
+    def build(a) -> tuple[DescriptorsConfig, DescriptorsService]:  # a bad flag or model file: exit 2
+        config = dataclass_from_args(DescriptorsConfig, a)
+        set_threads(config.threads)
+        return config, DescriptorsService(DescriptorsNode.from_file(config.model, choose_device(config.device), config.crop_margin))
+
+    args, (config, svc) = parse(parser, argv, build)
     with ServiceRuntime.from_args("descriptors", args) as rt:
-        pub = rt.bus.publisher(keys.descriptors_image(args.rig, config.camera), DescriptorImage)
-
-        def on_frame(frame: RGBDFrame) -> None:  # on the bus's worker thread; latest only
-            pub.put_raw(encode(node.process(frame)), DescriptorImage.encoding())  # keeps the frame's header (seq too)
-
-        sub = rt.bus.subscribe(keys.camera_rgbd(args.rig, config.camera), RGBDFrame, on_frame, mode="latest")
-        rt.ready()
-        rt.log.info("descriptors (D=%d, model %s) of camera %s", node.dim, node.model_id, config.camera)
-        rt.wait(stats_every=10.0, stats=lambda: {**node.stats.as_dict(), **sub.stats.as_dict()})
+        rt.log.info("descriptors (D=%d, model %s) of camera %s", svc.node.dim, svc.node.model_id, config.camera)
+        rt.perceive(svc, keys.camera_rgbd(rt.rig, config.camera), keys.descriptors_image(rt.rig, config.camera))
     return 0
 
 

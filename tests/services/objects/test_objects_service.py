@@ -85,8 +85,8 @@ def test_help_of_the_objects_commands(procs):
     for argv in (("objects", "--help"), ("train", "objects", "--help"), ("train", "--help")):
         r = procs.run_veg(*argv)
         assert r.returncode == 0 and "usage: veg" in r.stdout, argv
-    r = procs.run_veg("train", "hands")
-    assert r.returncode == 2 and "unknown service 'hands'" in r.stderr
+    r = procs.run_veg("train", "graph")  # a service without a trainer (hands has one since issue 9)
+    assert r.returncode == 2 and "unknown service 'graph'" in r.stderr
 
 
 def test_training_takes_a_live_frame_off_the_bus(procs):
