@@ -53,6 +53,17 @@ def test_latest_mode_keeps_only_the_newest(bus):
     assert seen == [0, 9] and sub.stats.overwritten == 8
 
 
+def test_publish_numbers_messages_unless_asked_to_keep_their_header(bus):
+    got = []
+    bus.subscribe("veg/robot/x/state", m.RobotState, got.append, mode="reliable")
+    pub = bus.publisher("veg/robot/x/state", m.RobotState, reliable=True)
+    pub.wait_matched(5)
+    pub.publish(m.RobotState(header=m.Header(5, "front", 41), t=0))  # numbered by the publisher: seq 0
+    pub.publish(m.RobotState(header=m.Header(6, "front", 41), t=1), keep_header=True)  # a result of source frame 41
+    assert wait_for(lambda: len(got) == 2)
+    assert [(g.header.seq, g.header.stamp_ns, g.header.frame_id) for g in got] == [(0, 5, "front"), (41, 6, "front")]
+
+
 def test_handler_errors_do_not_stop_the_subscription(bus):
     got = []
 
