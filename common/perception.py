@@ -63,11 +63,14 @@ class PerceptionStats:
 
 
 class Perception:
-    """Frames in, one :attr:`output` message per processed frame out; subclasses define :meth:`process`."""
+    """Frames in, one :attr:`output` message per processed frame out. A subclass names its
+    :attr:`output` and either defines :meth:`process` or is given a ``node`` whose ``process(frame)``
+    it calls (and whose ``stats.as_dict()``, if it has one, is logged with the pipeline's)."""
 
     output: type[Message] = Message
 
-    def __init__(self, *, replica: int = 0, replicas: int = 1, log: logging.Logger | None = None):
+    def __init__(self, node: Any = None, *, replica: int = 0, replicas: int = 1, log: logging.Logger | None = None):
+        self.node = node
         if replicas < 1 or not 0 <= replica < replicas:
             raise ValueError(f"replica {replica} of {replicas}: expected 0 <= replica < replicas")
         self.replica, self.replicas = replica, replicas
@@ -79,12 +82,16 @@ class Perception:
         self._waiting: RawSample | None = None
 
     def process(self, frame: RGBDFrame) -> Message:
-        """One frame -> its message (the frame's header is put on it when published)."""
-        raise NotImplementedError
+        """One frame -> its message (the frame's header is put on it when published); raising
+        drops the frame (counted)."""
+        if self.node is None:
+            raise NotImplementedError(f"{type(self).__name__}: no node to process frames and no process() of its own")
+        return self.node.process(frame)
 
     def extra_stats(self) -> dict[str, Any]:
-        """The service's own figures, logged with the pipeline's."""
-        return {}
+        """The service's own figures, logged with the pipeline's: the node's ``stats.as_dict()``."""
+        stats = getattr(self.node, "stats", None)
+        return stats.as_dict() if hasattr(stats, "as_dict") else {}
 
     def stats(self) -> dict[str, Any]:
         return {**self.counts.as_dict(), **self.extra_stats()}

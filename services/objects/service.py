@@ -13,8 +13,8 @@ class ObjectsService(Perception):
     output = ObjectDetections
 
     def __init__(self, node: ObjectsNode, snapshot: str = "", **kw) -> None:
-        super().__init__(**kw)
-        self.node, self.snapshot = node, snapshot
+        super().__init__(node, **kw)
+        self.snapshot = snapshot
         self.snapshot_written = ""
 
     def process(self, frame: RGBDFrame) -> ObjectDetections:
@@ -23,6 +23,3 @@ class ObjectsService(Perception):
             self.snapshot_written = str(save_overlay(self.snapshot, frame, out))
             self.log.info("wrote %s (%d objects)", self.snapshot_written, len(out.objects))
         return out
-
-    def extra_stats(self) -> dict:
-        return self.node.stats.as_dict()

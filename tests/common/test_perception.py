@@ -119,3 +119,26 @@ def test_replica_from_flags_else_environment():
         replica_of(-1, None, {"VEG_REPLICA": "one"})
     with pytest.raises(ValueError, match="replica 3 of 2"):
         Echo(replica=3, replicas=2)
+
+
+def test_a_node_processes_the_frames_and_its_stats_join_the_pipelines():
+    class Stats:
+        def as_dict(self):
+            return {"frames": 1}
+
+    class Node:
+        stats = Stats()
+
+        def process(self, f):
+            return HandKeypoints(header=Header(0, "x", 0), camera=f.header.frame_id)
+
+    class Service(Perception):
+        output = HandKeypoints
+
+    p, out = Service(Node()), []
+    p.offer(sample(3))
+    p.step(out.append)
+    assert out[0].header.seq == 3 and out[0].camera == "front"
+    assert p.stats() == {**p.counts.as_dict(), "frames": 1} and p.stats()["published"] == 1
+    with pytest.raises(NotImplementedError, match="no node"):
+        Service().process(frame(0))
