@@ -157,6 +157,7 @@ class Perception:
             self.step(publish, timeout=0.2)
 
     def _malformed(self, key: str, why: str) -> None:
-        self.counts.malformed += 1
+        with self._cond:  # counted from the bus thread (no header) and from the worker (cannot decode)
+            self.counts.malformed += 1
         self._throttle("malformed", logging.WARNING, "%s: dropped a malformed frame: %s (%d malformed so far)",
                        key, why, self.counts.malformed)

@@ -12,6 +12,9 @@ A service's ``__main__.py`` is wiring only (the template: README "Layout")::
             rt.wait()
         return 0
 
+A frame -> message service (objects, hands, descriptors) runs its :class:`~common.perception.Perception`
+instead of serving a table: ``rt.perceive(svc, keys.camera_rgbd(rt.rig, cam), out_key)``.
+
 SIGINT and SIGTERM set :attr:`ServiceRuntime.stop`; leaving the ``with`` block closes
 every subscription, queryable, token and the session, so nothing is left hanging.
 """
