@@ -96,3 +96,24 @@ def test_training_takes_a_live_frame_off_the_bus(procs):
     frame = live_frame("robot", "front", timeout=30)
     assert (frame.color.width, frame.color.height) == (64, 48)
     pub.kill()
+
+
+def test_the_service_draws_the_first_processed_frame_once_and_keeps_its_header(tmp_path):
+    from common.messages import Header
+    from services.objects.service import ObjectsService
+    from tests.common.test_perception import sample
+
+    class Node:  # no objects found: only the service layer is under test here
+        def process(self, frame):
+            return ObjectDetections(header=Header(0, "x", 0), camera="front", model="m", objects=[], infer_ms=1.0)
+
+    snap = tmp_path / "snap" / "first.png"
+    svc, out = ObjectsService(Node(), str(snap)), []
+    svc.offer(sample(3))
+    svc.step(out.append)
+    assert snap.is_file() and svc.snapshot_written == str(snap)
+    snap.unlink()
+    svc.offer(sample(4))
+    svc.step(out.append)
+    assert not snap.exists()  # the first frame only
+    assert [m.header.seq for m in out] == [3, 4] and out[0].header.frame_id == "front"
