@@ -64,6 +64,9 @@ class SimClient(Protocol):
     def step(self, u: np.ndarray) -> RobotState: ...
 
 
+FIRST_SIGHT_S = 2.0  # how long a call waits for the first sight of a worker's token
+
+
 class WorkerPresence:
     """Which simulator workers are up, fed from their liveliness tokens (``update``, from any
     thread). A worker is up while at least one of its instances holds a token; every time its
@@ -99,6 +102,18 @@ class WorkerPresence:
         with self._lock:
             return bool(self._instances.get(rig))
 
+    def wait_up(self, rig: str, timeout: float) -> bool:
+        """Whether ``rig`` is up, waiting up to ``timeout`` s for its token if it was never seen:
+        the watch's history may arrive after the liveliness query that found the worker."""
+        deadline = time.monotonic() + timeout
+        while not self.up(rig):
+            with self._lock:
+                seen_before = any(r == rig for _, r, _, _ in self.events)
+            if seen_before or time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
 
 class SimWorker:
     """One simulator worker's reset/step RPCs (``SIM.reset``, ``SIM.step``). ``call(key, request,
@@ -120,7 +135,7 @@ class SimWorker:
         if self.presence is None:
             return check_state(self.call(key, request, RobotState, timeout=self.timeout), f"simulator {self.rig} ({what})")
         losses = self.presence.losses[self.rig]
-        if not self.presence.up(self.rig):
+        if not self.presence.wait_up(self.rig, FIRST_SIGHT_S):
             raise EnvLost(self.rig, "is not up")
         future = self._pool.submit(self.call, key, request, RobotState, timeout=self.timeout)
         while True:

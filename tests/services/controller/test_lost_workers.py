@@ -108,3 +108,20 @@ def test_non_finite_states_are_named_where_they_enter():
 
     with pytest.raises(BadState, match=r"simulator robot-3 \(reset\) answered a non-finite state .*ee_position"):
         SimWorker(nan_call, "robot-3", timeout=1.0).reset("push-straight", 0, {})
+
+
+def test_a_worker_not_seen_yet_is_waited_for_but_a_lost_one_is_not():
+    """The presence watch may see a worker's token after the liveliness query that found it: the
+    first call waits for that first sight; a worker that was up and went is lost at once."""
+    import threading
+    import time
+
+    from services.controller.rollout import WorkerPresence
+
+    p = WorkerPresence(["robot-0"])
+    threading.Timer(0.2, p.update, args=("robot-0", "a", True)).start()
+    t0 = time.monotonic()
+    assert p.wait_up("robot-0", 2.0) and time.monotonic() - t0 < 1.5
+    p.update("robot-0", "a", False)
+    t0 = time.monotonic()
+    assert not p.wait_up("robot-0", 2.0) and time.monotonic() - t0 < 0.5
