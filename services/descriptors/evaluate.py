@@ -12,7 +12,7 @@ object ``o`` in frame A:
   B's depth agrees within ``depth_tolerance``.
 
 The prediction is the pixel of ``o'``'s mask in B whose descriptor is nearest
-(``services.graph.points.match_points``, what the graph does). Scores: pixel error, PCK@k
+(``common.matching.match_points``, what the graph does). Scores: pixel error, PCK@k
 (error <= k px), and the **chance level**: the same PCK for a uniformly random pixel of
 ``o'``'s mask (objects span 15-60 px, so chance is far from 0).
 """
@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.descriptors.correspondence import back_project, transform
-from services.graph.points import match_points
+from common.matching import match_points
 
 
 @dataclass

@@ -6,7 +6,7 @@ or foreign file); :meth:`DescriptorsNode.process` runs the network on the frame'
 and returns a ``DescriptorImage`` (float16, (H, W, D)) with **the frame's own header** (stamp,
 frame_id, seq) and calibration, so that consumers pair it with the frame's depth.
 
-:func:`best_matches` is the matching the graph does (``services.graph.points.match_points``):
+:func:`best_matches` is the matching the graph does (``common.matching.match_points``):
 for pixels of one image, the nearest descriptors in another, optionally inside a mask.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from common import training
 from common.messages import DescriptorImage, Header, RGBDFrame
 from services.descriptors.net import DescriptorNet, describe
-from services.graph.points import match_points
+from common.matching import match_points
 
 
 @dataclass
