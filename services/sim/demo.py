@@ -52,10 +52,16 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--sim-args", default="", help="extra flags for the simulator, e.g. \"--width 640 --height 480\"")
     rec.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the services")
     BusConfig.add_arguments(rec)
+    sub.add_parser("parse", add_help=False, help="parse a recorded demonstration into its demonstration graph (veg demo parse --help)")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["parse"]:  # the graph's command (services/graph/parse.py), under `veg demo`
+        from services.graph.parse import main as parse_main
+
+        return parse_main(argv[1:])
     parser = build_parser()
 
     def check(a) -> tuple[dict, Path, list[str]]:  # everything rejected before any process starts

@@ -1,0 +1,183 @@
+"""The parsed demonstration graph (``veg demo parse``'s output): its data, file format and loader.
+
+A :class:`DemoGraph` holds, per demonstration frame t (one per simulator step of the recording,
+stamps in seconds from the episode's reset):
+
+* ``objects`` (T, n, 3): object centroids in the table frame as perception gave them (NaN:
+  never seen yet), ``stale`` (T, n): the objects service's last-known-location flag;
+* ``tracks`` (T, n, 3): the same tracks Savitzky-Golay smoothed (the graph's window and order),
+  gaps bridged inside the seen span only; what the cost compares and attention reads;
+* ``hand`` (T, 3, 3): the demonstrator's hand nodes in ``node.DEMO_HAND`` order (thumb tip,
+  index tip, wrist), smoothed the same way, NaN where missing;
+* ``speeds``, ``moving``, ``anchors`` (T, n): motion saliency (``attention``) on ``tracks``;
+* ``aperture`` (T,) and ``gripper`` (T,) bool, True = closed, with ``events`` [(t, "grasp" |
+  "release")]: the hands service's grasp state, for the behavioural cloning of the gripper;
+* ``views`` (learned perception only): per frame the descriptor image (T, H, W, D) float16, the
+  depth (T, H, W) metres, the objects' masks (T, n, H, W), intrinsics K (T, 3, 3) and camera
+  pose (T, 4, 4), for the point nodes sampled on the anchor's mask at robot time;
+* ``meta``: ``format`` ("veg.demo_graph"), ``version``, ``perception`` ("groundtruth", a named
+  oracle, or "learned"), ``source`` (the recording), ``task``, ``seed``, ``rig``, ``camera``,
+  ``step_s``, ``graph_config`` (the GraphConfig the smoothing and attention used), and for
+  learned perception the services' ``models``.
+
+File: a NumPy ``.npz`` (``np.savez_compressed``; every array by the field's name, ``meta`` a
+JSON string), read back without pickle. A file of another format or a newer version is refused
+by name. ``load(path).plan(T)`` is what the graph and the controller use: the demonstration
+resampled to an episode of T steps (``attention.plan``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from services.graph.attention import DemoPlan, anchors, moving, plan, savgol_frames, speeds
+from services.graph.config import GraphConfig
+from services.graph.node import DEMO_HAND
+
+FORMAT = "veg.demo_graph"
+VERSION = 1
+PERCEPTIONS = ("groundtruth", "learned")
+VIEW = "view_"  # prefix of the optional per-frame images (learned perception): descriptors, depth, masks, K, pose
+ARRAYS = ("stamps", "objects", "stale", "tracks", "hand", "speeds", "moving", "anchors", "aperture", "gripper")
+
+
+def smooth(track: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
+    """(T, ..., 3) positions Savitzky-Golay smoothed over time per node (the graph's window and
+    order, ends held: ``mode="nearest"``). Gaps inside a node's seen span are bridged linearly
+    for the filter and stay bridged; before its first and after its last sighting it stays NaN."""
+    x = np.array(track, float)
+    T = x.shape[0]
+    if T < 2:
+        return x
+    window = savgol_frames(config, float(np.median(np.diff(stamps))), T)
+    flat = x.reshape(T, -1, 3)
+    t = np.arange(T)
+    for j in range(flat.shape[1]):
+        ok = np.all(np.isfinite(flat[:, j]), axis=1)
+        if ok.sum() < 2:
+            continue
+        lo, hi = np.flatnonzero(ok)[[0, -1]]
+        seg = np.stack([np.interp(t[lo:hi + 1], t[ok], flat[ok, j, k]) for k in range(3)], axis=1)
+        w = min(window, len(seg) if len(seg) % 2 else len(seg) - 1)
+        if w > config.savgol_order:
+            seg = savgol_filter(seg, w, config.savgol_order, axis=0, mode="nearest")
+        flat[lo:hi + 1, j] = seg
+    return flat.reshape(x.shape)
+
+
+@dataclass(frozen=True)
+class DemoGraph:
+    names: tuple[str, ...]
+    stamps: np.ndarray
+    objects: np.ndarray
+    stale: np.ndarray
+    tracks: np.ndarray
+    hand: np.ndarray
+    speeds: np.ndarray
+    moving: np.ndarray
+    anchors: np.ndarray
+    aperture: np.ndarray
+    gripper: np.ndarray
+    events: tuple[tuple[int, str], ...] = ()
+    meta: dict[str, Any] = field(default_factory=dict)
+    views: dict[str, np.ndarray] = field(default_factory=dict)  # learned perception: per-frame images for point nodes
+
+    def __post_init__(self) -> None:
+        T, n = len(self.stamps), len(self.names)
+        want = {"objects": (T, n, 3), "stale": (T, n), "tracks": (T, n, 3), "hand": (T, len(DEMO_HAND), 3),
+                "speeds": (T, n), "moving": (T, n), "anchors": (T, n), "aperture": (T,), "gripper": (T,)}
+        for name, shape in want.items():
+            got = np.shape(getattr(self, name))
+            if got != shape:
+                raise ValueError(f"demo graph: {name} has shape {got}, expected {shape} ({T} frames, {n} objects)")
+        if T < 2 or not np.all(np.diff(self.stamps) > 0):
+            raise ValueError(f"demo graph: stamps must be at least 2 strictly increasing seconds, got {T}")
+        if self.meta.get("perception") not in PERCEPTIONS:
+            raise ValueError(f"demo graph: perception {self.meta.get('perception')!r}: expected one of {', '.join(PERCEPTIONS)}")
+
+    @property
+    def config(self) -> GraphConfig:
+        """The GraphConfig the smoothing and attention of this file used."""
+        return GraphConfig(**self.meta.get("graph_config", {}))
+
+    def anchor_names(self) -> list[list[str]]:
+        """Per frame the names of its anchors."""
+        return [[n for n, a in zip(self.names, row) if a] for row in self.anchors]
+
+    def gripper_states(self) -> list[str]:
+        return ["closed" if g else "open" for g in self.gripper]
+
+    def gripper_schedule(self, task: str | None = None) -> tuple[str, np.ndarray]:
+        """The controller's gripper schedule text and override (``hands.grasp.demo_gripper_schedule``)."""
+        from services.hands.grasp import demo_gripper_schedule
+
+        return demo_gripper_schedule(self.gripper_states(), task or self.meta["task"])
+
+    def plan(self, T: int, config: GraphConfig | None = None) -> DemoPlan:
+        """The demonstration resampled to an episode of ``T`` steps, attention on the smoothed tracks."""
+        return plan(self.names, self.tracks, self.hand, self.stamps, T, config or self.config)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"{path}: a demonstration graph file's name ends in .npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {**self.meta, "format": FORMAT, "version": VERSION, "names": list(self.names),
+                "events": [[int(t), e] for t, e in self.events]}
+        arrays = {k: np.asarray(getattr(self, k)) for k in ARRAYS}
+        arrays.update({VIEW + k: np.asarray(v) for k, v in self.views.items()})
+        np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+        return path
+
+
+def build(names, stamps, objects, stale, hand, aperture, gripper, events, meta: dict[str, Any],
+          config: GraphConfig = GraphConfig(), views: dict[str, np.ndarray] | None = None) -> DemoGraph:
+    """A :class:`DemoGraph` from raw per-frame perception: smooths the tracks and hand, runs
+    attention (ValueError when no object moves: no anchor, no graph)."""
+    stamps = np.asarray(stamps, float)
+    tracks = smooth(objects, stamps, config)
+    hand_s = smooth(hand, stamps, config)
+    a = anchors(tracks, stamps, config, tuple(names))
+    from common.config import to_dict
+
+    return DemoGraph(tuple(names), stamps, np.asarray(objects, float), np.asarray(stale, bool), tracks, hand_s,
+                     speeds(tracks, stamps, config), moving(tracks, stamps, config), a,
+                     np.asarray(aperture, float), np.asarray(gripper, bool), tuple((int(t), str(e)) for t, e in events),
+                     {**meta, "graph_config": to_dict(config)}, dict(views or {}))
+
+
+def load(path: str | os.PathLike) -> DemoGraph:
+    """Read a file written by :meth:`DemoGraph.save`; ValueError naming what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such demonstration graph file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a demonstration graph file (.npz): {e}") from None
+    if "meta" not in data:
+        raise ValueError(f"{path}: no 'meta' entry: not a {FORMAT} file")
+    meta = json.loads(str(data.pop("meta")))
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if not isinstance(meta.get("version"), int) or meta["version"] > VERSION:
+        raise ValueError(f"{path}: {FORMAT} version {meta.get('version')!r}; this code reads up to version {VERSION}")
+    missing = [k for k in ARRAYS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing arrays {missing}")
+    names = tuple(meta.pop("names"))
+    events = tuple((int(t), str(e)) for t, e in meta.pop("events", []))
+    kw = {k: data[k] for k in ARRAYS}
+    for k in ("stale", "moving", "anchors", "gripper"):
+        kw[k] = kw[k].astype(bool)
+    assert {f.name for f in fields(DemoGraph)} >= set(kw)
+    views = {k[len(VIEW):]: v for k, v in data.items() if k.startswith(VIEW)}
+    return DemoGraph(names, events=events, meta=meta, views=views, **kw)
