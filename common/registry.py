@@ -63,6 +63,8 @@ TOOLS: dict[str, Command] = {
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
     "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands|descriptors ...)"),
+    "cost-curves": Command("services.graph.pictures:cost_curves_main", "PNG: per-step graph cost of robot executions against a demonstration (Figure 3)"),
+    "overlay": Command("services.graph.pictures:overlay_main", "PNG contact sheet: graph nodes and attended edges on demonstration and robot frames"),
 }
 
 BUILT: dict[str, str] = {s.name: s.module for s in SERVICES if s.module}  # service -> module

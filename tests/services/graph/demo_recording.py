@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from common.codec import encode
 from common.messages import Empty, ResetRequest
 from common.record import McapSink
@@ -30,3 +32,9 @@ def record_demo(path: Path, task: str = "stack", seed: int = 1, frames: bool = T
         while not node.done:
             svc.demo_step(Empty())
     return path
+
+
+@pytest.fixture(scope="session")
+def stack_recording(tmp_path_factory) -> Path:
+    """One stacking demonstration by the simulated hand (seed 1: grasps at frame 6, releases at 25), recorded once."""
+    return record_demo(tmp_path_factory.mktemp("demo") / "stack.mcap", "stack", 1)

@@ -1,0 +1,330 @@
+"""Pictures of the graph: ``veg cost-curves`` (the paper's Figure 3) and ``veg overlay``.
+
+    veg demo parse stack.mcap --out stack.npz --perception groundtruth
+    veg cost-curves --demo-graph stack.npz --out cost_curves.png
+    veg overlay stack.mcap --demo-graph stack.npz --out overlay.png
+
+``veg cost-curves``: Eq. 1 per step (exact norm, ``node.step_cost``) of several robot executions
+against one demonstration, one curve each. The executions are the stacking task's scripted
+ground-truth executions (``groundtruth.scripted_stack``, the ones ``bench/graph.py`` scores):
+``correct``, ``wrong`` (the ring instead of the block), ``halfway`` (stops mid-carry),
+``cluttered`` (correct among 3 distractors), ``held``; each labelled with the simulator's success
+check. Robot-side nodes come from the simulator's ground truth (a **named oracle**) and the
+gripper nodes by forward kinematics. Steps where the demonstrator's hand is closed are shaded.
+
+``veg overlay``: a PNG contact sheet, one row per chosen step: the demonstration's frame with its
+graph's nodes and attended edges drawn (projected with the frame's calibration), beside the
+robot's frame at the same step of one scripted execution with the robot graph's nodes and the
+same edges. Nodes: the anchor red, other objects green, the hand / gripper nodes blue; edges
+yellow. OpenCV draws, matplotlib plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.graph import groundtruth as gt
+from services.graph.attention import DemoPlan, active_blocks
+from services.graph.demo_graph import DemoGraph, load
+from services.graph.node import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
+
+TASK = "stack"  # the scripted executions are the stacking task's
+CURVE_VARIANTS = ("correct", "wrong", "halfway", "cluttered")
+
+
+@dataclass
+class Execution:
+    variant: str
+    seed: int
+    success: bool
+    frames: list[GraphFrame]  # robot graph per state (reset + every step)
+    images: list[np.ndarray] | None = None  # (H, W, 3) RGB per state, when rendered
+    calibration: list[tuple[np.ndarray, np.ndarray]] | None = None  # (K, T_table_camera) per image
+    per_step: np.ndarray | None = None
+
+
+class _Rendering:
+    """A SimNode seen through ``scripted_stack``: renders ``camera`` after the reset and each step."""
+
+    def __init__(self, node, camera: str) -> None:
+        self._node, self._camera = node, camera
+        self.images: list[np.ndarray] = []
+        self.calibration: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def __getattr__(self, name):
+        return getattr(self._node, name)
+
+    def _grab(self) -> None:
+        f = self._node.render(self._camera)
+        self.images.append(f.rgb)
+        self.calibration.append((f.K, f.T_table_camera))
+
+    def reset(self, *a, **kw):
+        s = self._node.reset(*a, **kw)
+        self._grab()
+        return s
+
+    def step(self, *a, **kw):
+        s = self._node.step(*a, **kw)
+        self._grab()
+        return s
+
+
+def check_demo(g: DemoGraph) -> None:
+    if g.meta.get("task") != TASK:
+        raise ValueError(f"demonstration of {g.meta.get('task')!r}: the scripted executions are of {TASK!r} "
+                         "(record one with veg demo record --task stack)")
+
+
+def layout_of(p: DemoPlan, g: DemoGraph) -> GraphLayout:
+    return GraphLayout(p.names, p.anchor_order(), g.config.wrist_edge)
+
+
+def executions(g: DemoGraph, variants, seed: int, camera: str | None = None) -> tuple[DemoPlan, GraphLayout, list[Execution]]:
+    """Run the scripted executions (robot scene ``seed``) and cost each step against ``g``."""
+    from common.tasks import get_task
+    from services.sim.node import SimNode
+
+    check_demo(g)
+    weights, cfg = get_task(TASK).edge_weights, g.config
+    out = []
+    with SimNode() as node:
+        for v in variants:
+            n = _Rendering(node, camera) if camera else node
+            frames, ok = gt.scripted_stack(n, seed, v)
+            out.append(Execution(v, seed, ok, frames, n.images if camera else None, n.calibration if camera else None))
+    p = g.plan(len(out[0].frames), cfg)
+    lay = layout_of(p, g)
+    for e in out:
+        c = [step_cost(gt.demo_frame(p, t), e.frames[t], lay, active_blocks(lay, p.anchors[t]), weights, cfg)
+             for t in range(len(e.frames))]
+        e.per_step = np.array([x.value for x in c])  # NaN: an invalid step, drawn as a gap
+    return p, lay, out
+
+
+# --------------------------------------------------------------------------- cost curves
+
+
+def cost_curves(g: DemoGraph, runs: list[Execution], path: str | Path, size: tuple[int, int] = (900, 500),
+                closed: np.ndarray | None = None) -> Path:
+    """Write the per-step cost of ``runs`` as a PNG of ``size`` (width, height) pixels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w, h = size
+    fig, ax = plt.subplots(figsize=(w / 100, h / 100), dpi=100)
+    try:
+        if closed is not None:
+            for t in np.flatnonzero(closed):
+                ax.axvspan(t - 0.5, t + 0.5, color="0.92", lw=0)
+        for r in runs:
+            ax.plot(np.arange(len(r.per_step)), r.per_step, marker="o", ms=3,
+                    label=f"{r.variant} (seed {r.seed}, {'succeeds' if r.success else 'fails'}), mean {np.nanmean(r.per_step):.3f}")
+        ax.set_xlabel("step")
+        ax.set_ylabel("cost (Eq. 1)")
+        src = Path(str(g.meta.get("source", "?"))).name
+        ax.set_title(f"{g.meta.get('task')} demonstration ({src}, perception={g.meta.get('perception')}) vs robot executions"
+                     + ("; grey: hand closed" if closed is not None else ""), fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+    finally:
+        plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- overlay
+
+
+def project(P: np.ndarray, K: np.ndarray, T_table_camera: np.ndarray) -> np.ndarray | None:
+    """Pixel (u, v) of table-frame point ``P`` (camera: x right, y down, z forward); None behind it."""
+    T = np.asarray(T_table_camera, float)
+    c = T[:3, :3].T @ (np.asarray(P, float) - T[:3, 3])
+    if not np.all(np.isfinite(c)) or c[2] <= 1e-6:
+        return None
+    return np.array([K[0, 0] * c[0] / c[2] + K[0, 2], K[1, 1] * c[1] / c[2] + K[1, 2]])
+
+
+COLOURS = {"anchor": (40, 40, 230), "object": (40, 180, 40), "hand": (230, 120, 30), "edge": (0, 220, 255)}  # BGR
+
+
+def draw_graph(rgb: np.ndarray, K: np.ndarray, pose: np.ndarray, nodes: dict[str, np.ndarray], kinds: dict[str, str],
+               edges: list[tuple[str, str]], label: str) -> np.ndarray:
+    """A BGR copy of ``rgb`` with ``edges`` (node name pairs) and ``nodes`` (name -> table-frame xyz) drawn."""
+    import cv2  # here: importing OpenCV changes process state (see common.preview)
+
+    img = np.ascontiguousarray(np.asarray(rgb, np.uint8)[..., ::-1])
+    px = {n: project(x, K, pose) for n, x in nodes.items()}
+    px = {n: tuple(int(round(c)) for c in p) for n, p in px.items() if p is not None and np.all(np.abs(p) < 1e5)}
+    for a, b in edges:
+        if a in px and b in px:
+            cv2.line(img, px[a], px[b], COLOURS["edge"], 1, cv2.LINE_AA)
+    for n, p in px.items():
+        cv2.circle(img, p, 5 if kinds[n] != "hand" else 3, COLOURS[kinds[n]], -1, cv2.LINE_AA)
+    cv2.rectangle(img, (0, 0), (img.shape[1] - 1, 20), (30, 30, 30), -1)  # a dark band: the label reads on any scene
+    cv2.putText(img, label, (5, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def attended_edges(lay: GraphLayout, anchor_row: np.ndarray, hand: tuple[str, ...]) -> list[tuple[str, str]]:
+    """(anchor, node) pairs of the attended vector blocks at one step; ``hand`` names the side's hand nodes."""
+    act = active_blocks(lay, anchor_row)
+    out = []
+    for on, b in zip(act, lay.blocks):
+        if on and b.kind != "point":
+            out.append((b.anchor, hand[ROBOT_HAND.index(b.node)] if b.kind == "hand" else b.node))
+    return out
+
+
+def demo_images(path: str | Path, camera: str) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """The first episode's step-aligned frames of ``camera`` in a demonstration recording: RGB,
+    (K, pose), stamps in seconds from the reset."""
+    from services.graph.parse import open_recording, step_frames
+
+    rec = open_recording(path)
+    if camera not in rec.camera_keys:
+        raise ValueError(f"--camera {camera!r}: {path} has camera(s) {', '.join(rec.camera_keys) or 'none'}")
+    fr = step_frames(rec, camera)
+    return ([f.color.data for f in fr], [(f.calibration.K, f.calibration.pose) for f in fr],
+            np.array([(f.header.stamp_ns - rec.reset_ns) / 1e9 for f in fr]))
+
+
+def overlay(g: DemoGraph, demo: tuple, run: Execution, p: DemoPlan, lay: GraphLayout, steps: list[int],
+            path: str | Path) -> Path:
+    """Write the contact sheet: one row per step of ``steps``, demonstration | robot."""
+    import cv2
+
+    imgs, cal, stamps = demo
+    span = p.objects.shape[0]
+    q = g.stamps[0] + np.arange(span) / max(span - 1, 1) * (g.stamps[-1] - g.stamps[0])
+    rows = []
+    for k in steps:
+        i = int(np.argmin(np.abs(stamps - q[k])))  # the demonstration frame nearest plan step k
+        j = int(np.argmin(np.abs(g.stamps - stamps[i])))  # ... and its row in the graph file
+        row = p.anchors[k]
+        dn = {n: g.tracks[j, m] for m, n in enumerate(g.names)} | {n: g.hand[j, m] for m, n in enumerate(DEMO_HAND)}
+        kinds = {n: ("anchor" if row[m] else "object") for m, n in enumerate(g.names)} | {n: "hand" for n in DEMO_HAND + ROBOT_HAND}
+        demo_hand = ("thumb_tip", "index_tip", "wrist")
+        left = draw_graph(imgs[i], *cal[i], {n: x for n, x in dn.items() if np.all(np.isfinite(x))}, kinds,
+                          attended_edges(lay, row, demo_hand), f"demo t={stamps[i]:.1f}s  anchor {', '.join(n for n, a in zip(p.names, row) if a)}")
+        rf = run.frames[k]
+        rn = {n: o.centroid for n, o in rf.objects.items()} | dict(rf.hand)
+        kinds |= {n: "object" for n in rf.objects if n not in kinds}
+        cost = run.per_step[k] if run.per_step is not None else np.nan
+        right = draw_graph(run.images[k], *run.calibration[k], rn, kinds, attended_edges(lay, row, ROBOT_HAND),
+                           f"robot {run.variant} step {k}  cost {cost:.3f}")
+        if right.shape != left.shape:
+            right = cv2.resize(right, (left.shape[1], left.shape[0]))
+        rows.append(np.concatenate([left, right], axis=1))
+    sheet = np.concatenate(rows, axis=0)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), sheet):
+        raise OSError(f"could not write {path}")
+    return path
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT pixels, e.g. 900x500") from None
+    if not (100 <= w <= 4000 and 100 <= h <= 4000):
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 100..4000 pixels")
+    return w, h
+
+
+def _variants(text: str) -> tuple[str, ...]:
+    v = tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [x for x in v if x not in gt.STACK_VARIANTS]
+    if not v or bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: variants are {', '.join(gt.STACK_VARIANTS)} (comma-separated)")
+    return v
+
+
+def _png(path: str) -> Path:
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise ValueError(f"--out {p}: the picture's name must end in .png")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def cost_curves_main(argv: list[str] | None = None) -> int:
+    from common.config import parse
+
+    ap = argparse.ArgumentParser(prog="veg cost-curves", description="Per-step graph cost of several scripted robot executions "
+                                 "against one demonstration, as a PNG (the paper's Figure 3).")
+    ap.add_argument("--demo-graph", required=True, help="the demonstration graph (veg demo parse) of a stacking demonstration")
+    ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--seed", type=int, default=1, help="robot scene seed of the executions")
+    ap.add_argument("--variants", type=_variants, default=CURVE_VARIANTS, help=f"executions, of {', '.join(gt.STACK_VARIANTS)} "
+                    f"(default {','.join(CURVE_VARIANTS)})")
+    ap.add_argument("--size", type=_size, default=(900, 500), help="WIDTHxHEIGHT pixels (default 900x500)")
+
+    def check(a):
+        out = _png(a.out)
+        g = load(a.demo_graph)
+        check_demo(g)
+        return out, g
+
+    args, (out, g) = parse(ap, argv, check)
+    _, _, runs = executions(g, args.variants, args.seed)
+    cost_curves(g, runs, out, args.size, g.gripper)
+    for r in runs:
+        print(f"  {r.variant:9s} seed {r.seed} success={str(r.success):5s} mean cost {np.nanmean(r.per_step):.4f} final {r.per_step[-1]:.4f}")
+    print(f"{out}: {len(runs)} executions, {args.size[0]}x{args.size[1]} px")
+    return 0
+
+
+def overlay_main(argv: list[str] | None = None) -> int:
+    from common.config import parse
+
+    ap = argparse.ArgumentParser(prog="veg overlay", description="Nodes and attended edges of the demonstration graph on its "
+                                 "frames, beside a scripted robot execution's, as a PNG contact sheet.")
+    ap.add_argument("recording", help="the demonstration's MCAP recording (its frames)")
+    ap.add_argument("--demo-graph", required=True, help="its demonstration graph (veg demo parse)")
+    ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--camera", default="front", help="camera of both sides")
+    ap.add_argument("--variant", default="correct", choices=gt.STACK_VARIANTS, help="the robot execution")
+    ap.add_argument("--seed", type=int, default=1, help="robot scene seed")
+    ap.add_argument("--steps", default="", help="steps shown, comma-separated (default: 4 spread over the episode)")
+
+    def check(a):
+        out = _png(a.out)
+        g = load(a.demo_graph)
+        check_demo(g)
+        demo = demo_images(a.recording, a.camera)
+        if len(demo[0]) < 2:
+            raise ValueError(f"{a.recording}: {len(demo[0])} frame(s) of camera {a.camera!r}")
+        from common.tasks import get_task
+
+        n = get_task(TASK).episode_length + 1  # states: the reset and every step
+        steps = sorted({0, n // 3, (2 * n) // 3, n - 1})
+        if a.steps:
+            try:
+                steps = [int(x) for x in a.steps.split(",")]
+            except ValueError:
+                raise ValueError(f"--steps {a.steps!r}: expected integers, comma-separated") from None
+            bad = [k for k in steps if not 0 <= k < n]
+            if bad:
+                raise ValueError(f"--steps {bad}: an execution of {TASK} has states 0..{n - 1}")
+        return out, g, demo, steps
+
+    args, (out, g, demo, steps) = parse(ap, argv, check)
+    p, lay, runs = executions(g, [args.variant], args.seed, camera=args.camera)
+    overlay(g, demo, runs[0], p, lay, steps, out)
+    print(f"{out}: steps {', '.join(map(str, steps))} of {args.variant} (seed {args.seed}, success={runs[0].success}) beside the demonstration")
+    return 0
