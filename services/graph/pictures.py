@@ -42,29 +42,35 @@ class Execution:
     seed: int
     success: bool
     frames: list[GraphFrame]  # robot graph per state (reset + every step)
-    images: list[np.ndarray] | None = None  # (H, W, 3) RGB per state, when rendered
+    images: list[np.ndarray | None] | None = None  # (H, W, 3) RGB per state where rendered (None elsewhere)
     calibration: list[tuple[np.ndarray, np.ndarray]] | None = None  # (K, T_table_camera) per image
     per_step: np.ndarray | None = None
 
 
 class _Rendering:
-    """A SimNode seen through ``scripted_stack``: renders ``camera`` after the reset and each step."""
+    """A SimNode seen through ``scripted_stack``: renders ``camera`` at the states in ``at``
+    (0: the reset, k: after step k); the other states get no image (None)."""
 
-    def __init__(self, node, camera: str) -> None:
-        self._node, self._camera = node, camera
-        self.images: list[np.ndarray] = []
-        self.calibration: list[tuple[np.ndarray, np.ndarray]] = []
+    def __init__(self, node, camera: str, at: set[int]) -> None:
+        self._node, self._camera, self._at = node, camera, set(at)
+        self.images: list[np.ndarray | None] = []
+        self.calibration: list[tuple[np.ndarray, np.ndarray] | None] = []
 
     def __getattr__(self, name):
         return getattr(self._node, name)
 
     def _grab(self) -> None:
-        f = self._node.render(self._camera)
-        self.images.append(f.rgb)
-        self.calibration.append((f.K, f.T_table_camera))
+        if len(self.images) in self._at:
+            f = self._node.render(self._camera)
+            self.images.append(f.rgb)
+            self.calibration.append((f.K, f.T_table_camera))
+        else:
+            self.images.append(None)
+            self.calibration.append(None)
 
     def reset(self, *a, **kw):
         s = self._node.reset(*a, **kw)
+        self.images, self.calibration = [], []
         self._grab()
         return s
 
@@ -84,8 +90,10 @@ def layout_of(p: DemoPlan, g: DemoGraph) -> GraphLayout:
     return GraphLayout(p.names, p.anchor_order(), g.config.wrist_edge)
 
 
-def executions(g: DemoGraph, variants, seed: int, camera: str | None = None) -> tuple[DemoPlan, GraphLayout, list[Execution]]:
-    """Run the scripted executions (robot scene ``seed``) and cost each step against ``g``."""
+def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, render: set[int] = frozenset()
+               ) -> tuple[DemoPlan, GraphLayout, list[Execution]]:
+    """Run the scripted executions (robot scene ``seed``) and cost each step against ``g``; with
+    ``camera``, the robot's frames of the states in ``render`` too."""
     from common.tasks import get_task
     from services.sim.node import SimNode
 
@@ -94,7 +102,7 @@ def executions(g: DemoGraph, variants, seed: int, camera: str | None = None) -> 
     out = []
     with SimNode() as node:
         for v in variants:
-            n = _Rendering(node, camera) if camera else node
+            n = _Rendering(node, camera, render) if camera else node
             frames, ok = gt.scripted_stack(n, seed, v)
             out.append(Execution(v, seed, ok, frames, n.images if camera else None, n.calibration if camera else None))
     p = g.plan(len(out[0].frames), cfg)
@@ -324,7 +332,7 @@ def overlay_main(argv: list[str] | None = None) -> int:
         return out, g, demo, steps
 
     args, (out, g, demo, steps) = parse(ap, argv, check)
-    p, lay, runs = executions(g, [args.variant], args.seed, camera=args.camera)
+    p, lay, runs = executions(g, [args.variant], args.seed, camera=args.camera, render=set(steps))
     overlay(g, demo, runs[0], p, lay, steps, out)
     print(f"{out}: steps {', '.join(map(str, steps))} of {args.variant} (seed {args.seed}, success={runs[0].success}) beside the demonstration")
     return 0

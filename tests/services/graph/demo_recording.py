@@ -36,5 +36,10 @@ def record_demo(path: Path, task: str = "stack", seed: int = 1, frames: bool = T
 
 @pytest.fixture(scope="session")
 def stack_recording(tmp_path_factory) -> Path:
-    """One stacking demonstration by the simulated hand (seed 1: grasps at frame 6, releases at 25), recorded once."""
-    return record_demo(tmp_path_factory.mktemp("demo") / "stack.mcap", "stack", 1)
+    """One stacking demonstration by the simulated hand (seed 1: grasps at frame 6, releases at 25),
+    recorded once per test session: the modules that import this fixture share the file."""
+    path = tmp_path_factory.getbasetemp() / "graph-demo" / "stack.mcap"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        record_demo(path.with_suffix(".part.mcap"), "stack", 1).rename(path)
+    return path

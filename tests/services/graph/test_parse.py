@@ -1,0 +1,75 @@
+"""``veg demo parse``: a recorded demonstration -> its demonstration graph (anchors, gripper sequence)."""
+
+import json
+
+import numpy as np
+
+from common import keys, record
+from common.messages import GroundTruth, decode
+from common.record import McapSink
+from services.graph import demo_graph as dg
+from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
+
+
+def _truth(path):
+    gts = [decode(r.payload, GroundTruth) for r in record.read(path, topics=[keys.sim_ground_truth("demo")])]
+    moved = {n: np.linalg.norm(gts[-1].object_poses[i, :3] - gts[0].object_poses[i, :3]) for i, n in enumerate(gts[0].object_names)}
+    return gts, moved
+
+
+def test_groundtruth_parse_anchors_the_moving_object_and_clones_the_grasp_steps(veg, stack_recording, tmp_path):
+    out = tmp_path / "g.npz"
+    r = veg("demo", "parse", str(stack_recording), "--out", str(out), "--perception", "groundtruth")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["perception"] == "groundtruth"
+    g = dg.load(out)
+    gts, moved = _truth(stack_recording)
+    mover = max(moved, key=moved.get)  # the block the hand carried onto the ring
+    assert moved[mover] > 0.05 and mover == "yellow_octagon"
+    assert len(g.stamps) == len(gts) == 31
+    assert all(row == [mover] for row in g.anchor_names())  # the ring never moves: never an anchor
+    assert g.meta["perception"] == "groundtruth" and g.meta["task"] == "stack" and g.meta["source"] == str(stack_recording)
+    # the hand closes at frame 6 (aperture 9 -> 7 cm) and opens at 25, as the simulated hand's script does
+    assert g.events == ((6, "grasp"), (25, "release"))
+    assert np.flatnonzero(g.gripper).tolist() == list(range(6, 25))
+    held = [t for t, m in enumerate(gts) if m.grasped]
+    assert held and g.gripper[held].all()  # every frame where the sim says the block is held is a closed one
+    # nodes: the ground truth's own positions (window 3 at 0.4 s per frame: the filter is the identity)
+    np.testing.assert_allclose(g.tracks[:, g.names.index(mover)], [m.object_poses[m.object_names.index(mover), :3] for m in gts], atol=1e-9)
+    assert np.isfinite(g.hand).all()
+
+
+def test_a_recording_without_ground_truth_is_refused_before_any_work(veg, stack_recording, tmp_path):
+    bare = tmp_path / "bare.mcap"
+    with McapSink(bare) as sink:  # the same recording with its ground-truth channel left out
+        for rec in record.read(stack_recording):
+            if rec.key != keys.sim_ground_truth("demo"):
+                sink.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns)
+    r = veg("demo", "parse", str(bare), "--out", str(tmp_path / "g.npz"), "--perception", "groundtruth")
+    assert r.returncode == 2 and "no ground truth" in r.stderr
+    assert not (tmp_path / "g.npz").exists()
+
+
+def test_bad_arguments_exit_2_naming_the_problem(veg, stack_recording, tmp_path):
+    out = str(tmp_path / "g.npz")
+    cases = [
+        (["demo", "parse", str(tmp_path / "absent.mcap"), "--out", out, "--perception", "groundtruth"], "no such recording"),
+        (["demo", "parse", str(stack_recording), "--out", str(tmp_path / "g.json"), "--perception", "groundtruth"], ".npz"),
+        (["demo", "parse", str(stack_recording), "--out", out, "--perception", "magic"], "--perception"),
+        (["demo", "parse", str(stack_recording), "--out", out, "--motion-threshold", "-1", "--perception", "groundtruth"], "motion_threshold"),
+        (["demo", "parse", str(stack_recording), "--out", out], "--objects-model"),  # learned perception needs its models
+        (["demo", "parse", str(stack_recording), "--out", out, "--camera", "top", "--objects-model", "x.pt"], "--camera 'top'"),
+        (["demo", "parse", str(stack_recording), "--out", out, "--objects-model", str(tmp_path / "none.pt"),
+          "--descriptors-model", str(tmp_path / "none.pt")], "no such model file"),
+    ]
+    for argv, words in cases:
+        r = veg(*argv)
+        assert r.returncode == 2 and words in r.stderr, (argv, r.returncode, r.stderr)
+    assert not (tmp_path / "g.npz").exists()
+
+
+def test_a_demonstration_where_nothing_moves_enough_is_an_error_not_an_empty_graph(veg, stack_recording, tmp_path):
+    r = veg("demo", "parse", str(stack_recording), "--out", str(tmp_path / "g.npz"), "--perception", "groundtruth",
+            "--motion-threshold", "5")
+    assert r.returncode == 1 and "no anchor" in r.stderr
+    assert not (tmp_path / "g.npz").exists()

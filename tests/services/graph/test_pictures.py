@@ -1,0 +1,72 @@
+"""``veg cost-curves`` and ``veg overlay``: PNGs of the expected size, with what they claim drawn."""
+
+import re
+
+import cv2
+import numpy as np
+import pytest
+
+from services.graph import demo_graph as dg
+from services.graph.pictures import COLOURS, project
+from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
+
+
+@pytest.fixture(scope="module")
+def stack_graph(stack_recording, tmp_path_factory):
+    from services.graph.parse import open_recording, parse_groundtruth
+
+    return parse_groundtruth(open_recording(stack_recording)).save(tmp_path_factory.mktemp("g") / "stack.npz")
+
+
+def test_cost_curves_writes_a_png_of_the_asked_size_and_the_wrong_object_costs_more(veg, stack_graph, tmp_path):
+    out = tmp_path / "curves.png"
+    r = veg("cost-curves", "--demo-graph", str(stack_graph), "--out", str(out), "--variants", "correct,wrong", "--size", "640x360")
+    assert r.returncode == 0, r.stderr
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape == (360, 640, 3) and img.std() > 10
+    mean = {m[0]: float(m[1]) for m in re.findall(r"(\w+)\s+seed 1 success=\w+\s+mean cost ([\d.]+)", r.stdout)}
+    assert set(mean) == {"correct", "wrong"} and mean["wrong"] > mean["correct"] + 0.1, r.stdout
+
+
+def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, stack_recording, stack_graph, tmp_path):
+    out = tmp_path / "overlay.png"
+    r = veg("overlay", str(stack_recording), "--demo-graph", str(stack_graph), "--out", str(out), "--steps", "0,15")
+    assert r.returncode == 0, r.stderr
+    sheet = cv2.imread(str(out))
+    assert sheet.shape == (2 * 240, 2 * 320, 3)  # one row per step, demonstration | robot
+    for half in (sheet[:, :320], sheet[:, 320:]):
+        for colour in ("edge", "anchor", "object", "hand"):
+            hit = np.all(np.abs(half.astype(int) - COLOURS[colour]) <= 2, axis=2)
+            assert hit.sum() > 5, colour
+
+
+def test_projection_is_the_inverse_of_lifting():
+    from services.graph.points import lift
+
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = [[0, -1, 0], [-1, 0, 0], [0, 0, -1]]
+    T[:3, 3] = [0.1, 0.0, 0.6]
+    P, ok = lift(np.array([[50, 200]]), np.full((240, 320), 0.5), K, T)
+    np.testing.assert_allclose(project(P[0], K, T), [200, 50], atol=1e-9)  # (u, v) = (col, row)
+    assert project(T[:3, 3] + T[:3, :3] @ [0, 0, -1.0], K, T) is None  # behind the camera
+
+
+def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph, tmp_path):
+    g = dg.load(stack_graph)
+    push = dg.DemoGraph(**{**g.__dict__, "meta": {**g.meta, "task": "push-straight"}}).save(tmp_path / "push.npz")
+    png = str(tmp_path / "x.png")
+    cases = [
+        (["cost-curves", "--demo-graph", str(stack_graph), "--out", str(tmp_path / "x.jpg")], ".png"),
+        (["cost-curves", "--demo-graph", str(stack_graph), "--out", png, "--size", "10x10"], "--size"),
+        (["cost-curves", "--demo-graph", str(stack_graph), "--out", png, "--variants", "correct,upside-down"], "--variants"),
+        (["cost-curves", "--demo-graph", str(tmp_path / "none.npz"), "--out", png], "no such"),
+        (["cost-curves", "--demo-graph", str(push), "--out", png], "'push-straight'"),
+        (["overlay", str(stack_recording), "--demo-graph", str(stack_graph), "--out", png, "--steps", "0,99"], "--steps [99]"),
+        (["overlay", str(stack_recording), "--demo-graph", str(stack_graph), "--out", png, "--camera", "top"], "--camera 'top'"),
+        (["overlay", str(tmp_path / "none.mcap"), "--demo-graph", str(stack_graph), "--out", png], "no such recording"),
+    ]
+    for argv, words in cases:
+        r = veg(*argv)
+        assert r.returncode == 2 and words in r.stderr, (argv, r.returncode, r.stderr)
+    assert not (tmp_path / "x.png").exists()
