@@ -39,7 +39,7 @@ from scipy.signal import savgol_filter
 
 from services.graph.attention import DemoPlan, anchors, moving, plan, savgol_frames, speeds
 from services.graph.config import GraphConfig
-from services.graph.node import DEMO_HAND
+from services.graph.node import DEMO_HAND, GraphLayout
 
 FORMAT = "veg.demo_graph"
 VERSION = 1
@@ -123,6 +123,11 @@ class DemoGraph:
     def plan(self, T: int, config: GraphConfig | None = None) -> DemoPlan:
         """The demonstration resampled to an episode of ``T`` steps, attention on the smoothed tracks."""
         return plan(self.names, self.tracks, self.hand, self.stamps, T, config or self.config)
+
+    def layout(self, p: DemoPlan, start: int = 0) -> GraphLayout:
+        """The state layout of this demonstration's plan ``p``: its objects, anchors in order of
+        first appearance, the file's ``wrist_edge``; the graph part starting at ``start``."""
+        return GraphLayout(p.names, p.anchor_order(), self.config.wrist_edge, start)
 
     def save(self, path: str | os.PathLike) -> Path:
         path = Path(path)

@@ -86,10 +86,6 @@ def check_demo(g: DemoGraph) -> None:
                          "(record one with veg demo record --task stack)")
 
 
-def layout_of(p: DemoPlan, g: DemoGraph) -> GraphLayout:
-    return GraphLayout(p.names, p.anchor_order(), g.config.wrist_edge)
-
-
 def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, render: set[int] = frozenset()
                ) -> tuple[DemoPlan, GraphLayout, list[Execution]]:
     """Run the scripted executions (robot scene ``seed``) and cost each step against ``g``; with
@@ -106,7 +102,7 @@ def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, ren
             frames, ok = gt.scripted_stack(n, seed, v)
             out.append(Execution(v, seed, ok, frames, n.images if camera else None, n.calibration if camera else None))
     p = g.plan(len(out[0].frames), cfg)
-    lay = layout_of(p, g)
+    lay = g.layout(p)
     for e in out:
         c = [step_cost(gt.demo_frame(p, t), e.frames[t], lay, active_blocks(lay, p.anchors[t]), weights, cfg)
              for t in range(len(e.frames))]

@@ -48,6 +48,8 @@ def test_anchors_follow_the_moving_object_and_plan_is_attention_on_the_smoothed_
     ref = plan(g.names, g.tracks, g.hand, g.stamps, 10, g.config)
     np.testing.assert_array_equal(p.anchors, ref.anchors)
     np.testing.assert_allclose(p.objects, ref.objects)
+    lay = g.layout(p, start=13)
+    assert lay.anchors == ("a",) and lay.start == 13 and lay.wrist_edge
 
 
 def test_smoothing_bridges_gaps_inside_a_track_but_never_invents_one_before_its_first_sighting():
