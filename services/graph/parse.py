@@ -216,8 +216,12 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
             bus.subscribe(key, cls, col.on(s), mode="reliable", history=False)
         pub = bus.publisher(keys.camera_rgbd(rig, camera), RGBDFrame, reliable=True, block=True)
         bus.wait_alive([(rig, s) for s in SERVICES], start_timeout, failed=launcher.failure, what="perception for veg demo parse")
-        pub.wait_matched(start_timeout)
+        if not pub.wait_matched(start_timeout):
+            raise RuntimeError(f"no perception service subscribed to {pub.key} within {start_timeout:.0f} s")
+        answered: set[str] = set()
         for i, f in enumerate(frames):
+            if launcher.failure():
+                raise RuntimeError(f"a perception service gave up: {launcher.failure()}")
             pub.publish(f, keep_header=True)
             got = col.wait(f.header.stamp_ns, timeout)
             if len(got) < len(SERVICES):  # once more: a service may have been busy starting up
@@ -228,6 +232,9 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
                 log.warning("frame %d (stamp %d): no %s result within %.0f s: its nodes left out", i, f.header.stamp_ns,
                             "/".join(missing), timeout)
             results.append(got)
+            answered |= set(got)
+            if i == 2 and answered != set(SERVICES):  # not one result in three frames: wiring, not a slow detector
+                raise RuntimeError(f"no result from {', '.join(sorted(set(SERVICES) - answered))} for the first 3 frames")
     log.info("%d frames through perception in %.1f s", len(frames), time.monotonic() - t0)
     hc = HandsConfig()
     names = tuple(sorted({o.name for r in results if "objects" in r for o in r["objects"].objects}))
@@ -302,6 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from common.bus import BusError
+    from common.liveliness import ServicesAbsent
     from common.service import setup_logging
 
     parser = build_parser()
@@ -339,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
             g = parse_groundtruth(rec, cfg)
         else:
             g = parse_learned(rec, args.camera, models, args.bus_config, args.rig, args.timeout, args.start_timeout, cfg)
-    except ValueError as e:  # e.g. no object moves: attention has no anchor
+    except (ValueError, RuntimeError, BusError, ServicesAbsent) as e:  # e.g. no object moves: attention has no anchor; a service that never answers
         print(f"veg demo parse: {e}", file=sys.stderr)
         return 1
     g.save(args.out)
