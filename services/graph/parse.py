@@ -198,7 +198,6 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
     processes on the bus), frame by frame; the demonstration graph of their results."""
     from common.bus import Bus
     from common.launcher import build_children, launched
-    from services.hands.config import HandsConfig
 
     frames = step_frames(rec, camera)
     if len(frames) < 2:
@@ -236,6 +235,14 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
             if i == 2 and answered != set(SERVICES):  # not one result in three frames: wiring, not a slow detector
                 raise RuntimeError(f"no result from {', '.join(sorted(set(SERVICES) - answered))} for the first 3 frames")
     log.info("%d frames through perception in %.1f s", len(frames), time.monotonic() - t0)
+    return assemble(rec, camera, models, frames, results, config)
+
+
+def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[RGBDFrame], results: list[dict[str, Any]],
+             config: GraphConfig = GraphConfig()) -> DemoGraph:
+    """The demonstration graph of the services' results, one dict (service -> message) per frame."""
+    from services.hands.config import HandsConfig
+
     hc = HandsConfig()
     names = tuple(sorted({o.name for r in results if "objects" in r for o in r["objects"].objects}))
     T, n = len(frames), len(names)

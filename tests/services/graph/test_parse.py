@@ -73,3 +73,38 @@ def test_a_demonstration_where_nothing_moves_enough_is_an_error_not_an_empty_gra
             "--motion-threshold", "5")
     assert r.returncode == 1 and "no anchor" in r.stderr
     assert not (tmp_path / "g.npz").exists()
+
+
+def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(stack_recording):
+    """The learned path after the bus: each frame's ObjectDetections, HandKeypoints and DescriptorImage
+    (here filled from the recording's ground truth, the frames' own calibration) -> the graph."""
+    from common.messages import DescriptorImage, HandKeypoints, ObjectDetection, ObjectDetections
+    from services.graph.parse import assemble, open_recording, step_frames
+
+    rec = open_recording(stack_recording)
+    frames = step_frames(rec, "front")
+    gts, moved = _truth(stack_recording)
+    assert [f.header.stamp_ns for f in frames] == [m.header.stamp_ns for m in gts]
+    results = []
+    for t, (f, m) in enumerate(zip(frames, gts)):
+        h, w = f.color.height, f.color.width
+        mask = np.zeros((h, w), np.uint8)
+        mask[10:20, 10:20] = 1
+        dets = ObjectDetections(camera="front", objects=[ObjectDetection(name=n, score=0.9, centroid=p[:3], mask=mask)
+                                                         for n, p in zip(m.object_names, m.object_poses)])
+        kp = dict(zip(m.keypoint_names, m.keypoints))
+        hands = HandKeypoints(camera="front", detected=True, keypoint_names=["wrist", "thumb_tip", "index_tip"],
+                              xyz=np.array([kp["wrist"], kp["thumb_tip"], kp["index_tip"]]), aperture=m.aperture,
+                              grasp="closed" if 7 <= t < 26 else "open")  # the service's own (here: a step late)
+        desc = DescriptorImage(data=np.full((h, w, 3), t, np.float16), calibration=f.calibration)
+        results.append({"objects": dets, "hands": hands, "descriptors": desc})
+    del results[10]["objects"]  # the detector's result of frame 10 never came
+    g = assemble(rec, "front", {"objects": "o.pt"}, frames, results)
+    j = g.names.index("yellow_octagon")
+    assert all(row == ["yellow_octagon"] for row in g.anchor_names())
+    assert g.events == ((7, "grasp"), (26, "release"))  # the hands service's sequence, as it said it
+    assert g.meta["perception"] == "learned" and g.meta["missing_frames"] == [10]
+    assert np.isnan(g.objects[10]).all() and np.isfinite(g.tracks[10, j]).all()  # left out, bridged only in the smoothed track
+    assert g.views["descriptors"].shape == (31, 240, 320, 3) and g.views["descriptors"][5, 0, 0, 0] == 5
+    assert g.views["masks"].shape == (31, 2, 240, 320) and g.views["masks"][3, j, 15, 15] and not g.views["masks"][10].any()
+    assert g.views["K"].shape == (31, 3, 3) and g.views["depth"].shape == (31, 240, 320)
