@@ -22,6 +22,7 @@ yellow. OpenCV draws, matplotlib plots.
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,6 +98,11 @@ def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, ren
     weights, cfg = get_task(TASK).edge_weights, g.config
     out = []
     with SimNode() as node:
+        node.reset(TASK, seed)
+        seen = set(node.object_poses())
+        if not set(g.names) & seen:  # e.g. a learned detector's own names (obj0, ...) against the simulator's
+            raise ValueError(f"the demonstration's objects ({', '.join(g.names)}) are none of the robot scene's "
+                             f"({', '.join(sorted(seen))}): no node corresponds")
         for v in variants:
             n = _Rendering(node, camera, render) if camera else node
             frames, ok = gt.scripted_stack(n, seed, v)
@@ -285,7 +291,11 @@ def cost_curves_main(argv: list[str] | None = None) -> int:
         return out, g
 
     args, (out, g) = parse(ap, argv, check)
-    _, _, runs = executions(g, args.variants, args.seed)
+    try:
+        _, _, runs = executions(g, args.variants, args.seed)
+    except ValueError as e:
+        print(f"veg cost-curves: {e}", file=sys.stderr)
+        return 1
     cost_curves(g, runs, out, args.size, g.gripper)
     for r in runs:
         print(f"  {r.variant:9s} seed {r.seed} success={str(r.success):5s} mean cost {np.nanmean(r.per_step):.4f} final {r.per_step[-1]:.4f}")
@@ -328,7 +338,11 @@ def overlay_main(argv: list[str] | None = None) -> int:
         return out, g, demo, steps
 
     args, (out, g, demo, steps) = parse(ap, argv, check)
-    p, lay, runs = executions(g, [args.variant], args.seed, camera=args.camera, render=set(steps))
+    try:
+        p, lay, runs = executions(g, [args.variant], args.seed, camera=args.camera, render=set(steps))
+    except ValueError as e:
+        print(f"veg overlay: {e}", file=sys.stderr)
+        return 1
     overlay(g, demo, runs[0], p, lay, steps, out)
     print(f"{out}: steps {', '.join(map(str, steps))} of {args.variant} (seed {args.seed}, success={runs[0].success}) beside the demonstration")
     return 0

@@ -70,3 +70,11 @@ def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph,
         r = veg(*argv)
         assert r.returncode == 2 and words in r.stderr, (argv, r.returncode, r.stderr)
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_demonstration_whose_objects_the_robot_scene_lacks_is_named_not_drawn_as_nan(veg, stack_graph, tmp_path):
+    g = dg.load(stack_graph)
+    other = dg.DemoGraph(**{**g.__dict__, "names": ("obj0", "obj1")}).save(tmp_path / "other.npz")  # a detector's own names
+    r = veg("cost-curves", "--demo-graph", str(other), "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 1 and "no node corresponds" in r.stderr and "obj0" in r.stderr
+    assert not (tmp_path / "x.png").exists()
