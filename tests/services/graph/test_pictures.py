@@ -18,14 +18,17 @@ def stack_graph(stack_recording, tmp_path_factory):
     return parse_groundtruth(open_recording(stack_recording)).save(tmp_path_factory.mktemp("g") / "stack.npz")
 
 
-def test_cost_curves_writes_a_png_of_the_asked_size_and_the_wrong_object_costs_more(veg, stack_graph, tmp_path):
+def test_cost_curves_writes_a_png_of_the_asked_size_with_the_curve_drawn(veg, stack_graph, tmp_path):
+    # one execution keeps it quick; correct < halfway < wrong is test_graph_groundtruth's
     out = tmp_path / "curves.png"
-    r = veg("cost-curves", "--demo-graph", str(stack_graph), "--out", str(out), "--variants", "correct,wrong", "--size", "640x360")
+    r = veg("cost-curves", "--demo-graph", str(stack_graph), "--out", str(out), "--variants", "wrong", "--size", "640x360")
     assert r.returncode == 0, r.stderr
     img = cv2.imread(str(out))
-    assert img is not None and img.shape == (360, 640, 3) and img.std() > 10
-    mean = {m[0]: float(m[1]) for m in re.findall(r"(\w+)\s+seed 1 success=\w+\s+mean cost ([\d.]+)", r.stdout)}
-    assert set(mean) == {"correct", "wrong"} and mean["wrong"] > mean["correct"] + 0.1, r.stdout
+    assert img is not None and img.shape == (360, 640, 3)
+    mean = re.findall(r"wrong\s+seed 1 success=False\s+mean cost ([\d.]+)", r.stdout)
+    assert mean and 0.3 < float(mean[0]) < 2, r.stdout  # every step valid (NaN would print nan), well above a correct run's ~0.24
+    curve = np.all(np.abs(img.astype(int) - (180, 119, 31)) <= 12, axis=2)  # matplotlib's first colour (#1f77b4), BGR
+    assert curve.sum() > 500
 
 
 def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, stack_recording, stack_graph, tmp_path):
