@@ -45,7 +45,8 @@ import zenoh.ext as zext
 from common.bus_config import DEFAULT_PORT, MODES, BusConfig  # noqa: F401 - re-exported
 from common.errors import BusError, BusOpenError, RemoteError, RpcTimeout, service_of  # noqa: F401 - re-exported
 from common.liveliness import LivelinessMixin, ServicesAbsent, watch_alive  # noqa: F401 - re-exported
-from common.messages import DecodeError, M, decode, encode
+from common.codec import encode_reused
+from common.messages import DecodeError, M, decode
 from common.rpc import ONCE_MEMORY, RpcMixin, Served  # noqa: F401 - re-exported
 from common.samples import RawSample  # noqa: F401 - re-exported
 from common.workers import LogThrottle, Worker
@@ -93,7 +94,8 @@ class Publisher(Generic[M]):
         if not keep_header:
             msg.header.seq = self.seq
         self.seq += 1
-        self._pub.put(encode(msg), encoding=self._encoding or zenoh.Encoding(msg.encoding()))
+        # put copies the payload before it returns, so the codec's reused buffer can go straight in.
+        self._pub.put(encode_reused(msg), encoding=self._encoding or zenoh.Encoding(msg.encoding()))
 
     def put_raw(self, payload: bytes, encoding: str) -> None:
         """Publish an already encoded payload as it is (replay)."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Callable, ClassVar, TypeVar
@@ -289,21 +290,50 @@ def _plan(cls: type, skip: str = "") -> _Plan:
     return plan
 
 
-def encode(msg: Message) -> bytes:
-    """The msgpack payload of ``msg``: the same bytes as ``msgpack.packb`` of the message map.
-
-    Arrays are copied once, straight into the result.
-    """
+def _wire_map(msg: Message) -> dict:
     plan = _plan(type(msg), "header")
     fields = {n: getattr(msg, n) for n in plan.names}
     for n in plan.floats:
         v = fields[n]
         if v is not None and type(v) is not float:
             fields[n] = float(v)
+    return {"schema": msg.SCHEMA, "version": msg.VERSION, "header": msg.header, "fields": fields}
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack payload of ``msg``: the same bytes as ``msgpack.packb`` of the message map.
+
+    Arrays are copied once, straight into the result.
+    """
+    wire = _wire_map(msg)
     try:
-        return _ENCODER.encode({"schema": msg.SCHEMA, "version": msg.VERSION, "header": msg.header, "fields": fields})
+        return _ENCODER.encode(wire)
     except TypeError as e:
         raise TypeError(f"{type(msg).__name__}: {e}") from None
+
+
+# msgspec's encode() starts from a small buffer and grows it while it writes (each growth may
+# copy what was written so far: for a 1.5 MB frame that is a second copy of most of its pixels,
+# on fresh memory), then shrinks it. A buffer kept per thread is written in place instead.
+_LOCAL = threading.local()
+KEEP_BUFFER_BYTES = 64 << 20  # a thread's buffer that grew past this (one huge message) is not kept
+
+
+def encode_reused(msg: Message) -> bytearray:
+    """The same bytes as :func:`encode`, written into this thread's reused buffer.
+
+    The result is only valid until this thread's next call: hand it to something that copies it
+    at once (a Zenoh ``put`` copies its payload before it returns), never keep it.
+    """
+    wire = _wire_map(msg)
+    buf = getattr(_LOCAL, "buf", None)
+    if buf is None or buf.__alloc__() > KEEP_BUFFER_BYTES:
+        buf = _LOCAL.buf = bytearray()
+    try:
+        _ENCODER.encode_into(wire, buf)
+    except TypeError as e:
+        raise TypeError(f"{type(msg).__name__}: {e}") from None
+    return buf
 
 
 _AT = re.compile(r"^(.*?)(?: - at `\$(.*)`)?$", re.S)

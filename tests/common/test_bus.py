@@ -8,6 +8,7 @@ import pytest
 from common import keys, messages as m
 from common.bus import Bus, BusConfig, RemoteError, RpcTimeout
 from tests.conftest import wait_for
+from tests.helpers.publish_frames import frame
 
 KEY = keys.camera_rgbd("robot", "front")
 
@@ -151,3 +152,28 @@ def test_client_mode_without_a_router_is_a_named_error_with_status_2(procs):
         r = procs.run_veg(*argv)
         assert r.returncode == 2, (argv, r.stderr)
         assert "Traceback" not in r.stderr and f"no Zenoh router answers at {nobody}" in r.stderr, r.stderr
+
+
+def test_published_payloads_are_whole_although_the_encode_buffer_is_reused(bus):
+    """A publisher encodes into a buffer it reuses for the next message: each put must have taken
+    its own copy. Large and small frames back to back, from two threads on one publisher."""
+    got = []
+    bus.subscribe(KEY, m.RGBDFrame, got.append, mode="reliable")
+    pub = bus.publisher(KEY, m.RGBDFrame, reliable=True)
+    assert pub.wait_matched(5)
+    sizes = {i: (640, 480) if i % 3 == 0 else (16, 12) for i in range(24)}
+
+    def send(ids):
+        for i in ids:
+            pub.publish(frame(i, *sizes[i]))
+
+    threads = [threading.Thread(target=send, args=(range(k, 24, 2),)) for k in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert wait_for(lambda: len(got) == 24)
+    for f in got:
+        i = int(f.depth.data[0, 0])
+        assert f.depth.data.shape == sizes[i][::-1] and (f.depth.data == i).all() and (f.color.data == i).all()
+    assert sorted(int(f.depth.data[0, 0]) for f in got) == list(range(24))
