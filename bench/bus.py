@@ -9,8 +9,11 @@ Latency is one-way (same clock), send stamp to the subscriber handing over the m
 
     python bench/bus.py [--quick]
 
-Last line: JSON with veg_fps, raw_fps, ratio (veg/raw at full rate), p99_ms (veg at 30 Hz),
-lost (veg at 30 Hz). Targets: ratio >= 0.8, lost = 0, p99_ms < 10.
+Last line: JSON with veg_fps, raw_fps, ratio (veg/raw at full rate, the median of the rounds'), p99_ms (veg at 30 Hz),
+lost (veg at 30 Hz). Targets: ratio >= 0.8, lost = 0, p99_ms < 10. Also the CPU time per frame at
+full rate of both processes together (publisher + subscriber, all their threads), veg_cpu_us and
+raw_cpu_us, and cpu_ratio (raw/veg, the median of the rounds'): on a loaded machine frame rates
+swing with what else runs, CPU time per frame much less.
 """
 
 from __future__ import annotations
@@ -58,11 +61,13 @@ def run_subscriber(kind: str, port: int) -> None:
     done = threading.Event()
     mb = [0]
 
+    cpu = [0.0, 0.0]
+
     def note(send_ns: int, seq: int, nbytes: int) -> None:
         now = time.time_ns()
         if not seqs:
-            first_last[0] = time.monotonic()
-        first_last[1] = time.monotonic()
+            first_last[0], cpu[0] = time.monotonic(), time.process_time()
+        first_last[1], cpu[1] = time.monotonic(), time.process_time()
         lat.append((now - send_ns) / 1e6)
         seqs.append(seq)
         mb[0] += nbytes
@@ -84,7 +89,8 @@ def run_subscriber(kind: str, port: int) -> None:
     span = max(first_last[1] - first_last[0], 1e-9)
     a = np.array(lat) if lat else np.array([np.nan])
     print(json.dumps({"received": len(seqs), "fps": (len(seqs) - 1) / span if len(seqs) > 1 else 0.0, "mb_s": mb[0] / span / 1e6,
-                      "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_seq": max(seqs) if seqs else -1}), flush=True)
+                      "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "max_seq": max(seqs) if seqs else -1,
+                      "sub_cpu_us": (cpu[1] - cpu[0]) / (len(seqs) - 1) * 1e6 if len(seqs) > 1 else float("nan")}), flush=True)
 
 
 # --------------------------------------------------------------------------- publisher side
@@ -114,7 +120,7 @@ def run_case(kind: str, n: int, rate: float | None, port: int) -> dict:
                 time.sleep(0.01)
         end.wait_matched(20)
         time.sleep(0.3)
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), time.process_time()
         for i in range(n):
             if rate:
                 due = t0 + i / rate
@@ -125,12 +131,13 @@ def run_case(kind: str, n: int, rate: float | None, port: int) -> dict:
                 pub.publish(frame)
             else:
                 zpub.put(struct.pack("<qq", time.time_ns(), i) + pixels)
-        send_s = time.monotonic() - t0
+        send_s, pub_cpu_s = time.monotonic() - t0, time.process_time() - cpu0
         time.sleep(0.5)
         end.publish(RobotState())
         out, _ = child.communicate(timeout=60)
     res = json.loads(out.strip().splitlines()[-1])
-    res.update(kind=kind, sent=n, rate="full" if rate is None else f"{rate:g} Hz", lost=n - res["received"], send_fps=n / send_s)
+    res.update(kind=kind, sent=n, rate="full" if rate is None else f"{rate:g} Hz", lost=n - res["received"], send_fps=n / send_s,
+               pub_cpu_us=pub_cpu_s / n * 1e6)
     return res
 
 
@@ -159,16 +166,21 @@ def main() -> None:
         for kind in ("raw", "veg") if r % 2 == 0 else ("veg", "raw"):
             full[kind].append(run_case(kind, n_full, None, free_port()))
     at30 = {kind: run_case(kind, n_30, 30.0, free_port()) for kind in ("raw", "veg")}
-    print(f"{'case':<6} {'rate':>8} {'sent':>6} {'recv':>6} {'lost':>5} {'fps':>8} {'MB/s':>8} {'p50 ms':>8} {'p99 ms':>8}")
+    print(f"{'case':<6} {'rate':>8} {'sent':>6} {'recv':>6} {'lost':>5} {'fps':>8} {'MB/s':>8} {'p50 ms':>8} {'p99 ms':>8} {'pub us/f':>9} {'sub us/f':>9}")
     for r in [x for pair in zip(full["raw"], full["veg"]) for x in pair] + [at30["raw"], at30["veg"]]:
-        print(f"{r['kind']:<6} {r['rate']:>8} {r['sent']:>6} {r['received']:>6} {r['lost']:>5} {r['fps']:>8.0f} {r['mb_s']:>8.0f} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f}")
+        print(f"{r['kind']:<6} {r['rate']:>8} {r['sent']:>6} {r['received']:>6} {r['lost']:>5} {r['fps']:>8.0f} {r['mb_s']:>8.0f} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['pub_cpu_us']:>9.0f} {r['sub_cpu_us']:>9.0f}")
     veg_fps = float(np.median([r["fps"] for r in full["veg"]]))
     raw_fps = float(np.median([r["fps"] for r in full["raw"]]))
     ratios = [v["fps"] / w["fps"] for v, w in zip(full["veg"], full["raw"])]
+    cpu = {kind: [r["pub_cpu_us"] + r["sub_cpu_us"] for r in full[kind]] for kind in full}
+    cpu_ratios = [w / v for v, w in zip(cpu["veg"], cpu["raw"])]
     print(f"median full-rate fps: veg {veg_fps:.0f}, raw {raw_fps:.0f}; per-round ratios {', '.join(f'{x:.2f}' for x in ratios)}")
+    print(f"CPU per frame, publisher + subscriber: veg {np.median(cpu['veg']):.0f} us, raw {np.median(cpu['raw']):.0f} us; "
+          f"per-round raw/veg {', '.join(f'{x:.2f}' for x in cpu_ratios)}")
     print(json.dumps({"veg_fps": round(veg_fps, 1), "raw_fps": round(raw_fps, 1), "ratio": round(float(np.median(ratios)), 3),
                       "p99_ms": round(at30["veg"]["p99_ms"], 3), "lost": at30["veg"]["lost"], "raw_p99_ms": round(at30["raw"]["p99_ms"], 3),
-                      "bytes": W * H * 3 + W * H * 2, "quick": args.quick}))
+                      "veg_cpu_us": round(float(np.median(cpu["veg"])), 1), "raw_cpu_us": round(float(np.median(cpu["raw"])), 1),
+                      "cpu_ratio": round(float(np.median(cpu_ratios)), 3), "bytes": W * H * 3 + W * H * 2, "quick": args.quick}))
 
 if __name__ == "__main__":
     main()

@@ -1,6 +1,7 @@
 """The message codec alone: encode and decode of a 640x480 RGB-D frame and of a small message.
 
-Each case is timed side by side with plain msgpack on the same wire map (``msgpack.packb`` of
+``reused`` is :func:`common.codec.encode_reused`, what a publisher does (the same bytes, into
+the thread's reused buffer). Each case is timed side by side with plain msgpack on the same wire map (``msgpack.packb`` of
 the map, ``msgpack.unpackb`` of the payload, which neither checks types nor wraps arrays), so
 the ratio codec/msgpack is comparable across runs on a noisy machine.
 
@@ -25,7 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from common.codec import encode_reused  # noqa: E402
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame, RobotState, decode, encode  # noqa: E402
+from common.service import tune_malloc  # noqa: E402
 
 W, H = 640, 480
 
@@ -53,6 +56,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small counts, done within 30 s")
     args = parser.parse_args()
+    tune_malloc()  # as a service process does at start-up
     n_frame, n_small, rounds = (100, 5000, 3) if args.quick else (500, 30000, 5)
     result: dict[str, Any] = {}
     print(f"{'case':<6} {'op':<7} {'codec us':>9} {'msgpack us':>11} {'ratio':>7}")
@@ -63,6 +67,7 @@ def main() -> None:
         assert msgpack.packb(wire, use_bin_type=True) == payload  # the same bytes as msgpack's
         for op, ours, plain in (
             ("encode", lambda: encode(msg), lambda: msgpack.packb(wire, use_bin_type=True)),
+            ("reused", lambda: encode_reused(msg), lambda: msgpack.packb(wire, use_bin_type=True)),
             ("decode", lambda: decode(payload, cls), lambda: msgpack.unpackb(payload)),
         ):
             a, b = math.inf, math.inf
