@@ -10,12 +10,16 @@
    ``err_cm``: the larger of the two; ``grasp_step_err``: mean |step difference| of the grasp
    and release events against those the same hysteresis finds on the true aperture (a missed or
    extra event costs the episode length); ``infer_ms``: median detector time per frame.
-2. Real hands (``.venv-mediapipe``, ``make mediapipe-env``): ``real_detect_rate`` over the 9
-   photos in ../shared/data/real/hands, ``real_px_err``: median pixel error of the 21 landmarks
-   on the onehand10k samples (human ground truth), ``video_detect_rate`` over the video's frames
-   (video mode). Without the environment these are null and the reason is printed.
+2. Real hands (``.venv-mediapipe``, ``make mediapipe-env``): ``real_detect_rate`` over the
+   photos in ../shared/data/real/hands (8 there: its README says 9, but the ninth was removed
+   with the non-commercial samples), MediaPipe on each image as it is (static image mode, full
+   model, confidence 0.5); ``real_detect_rate_retry``: the same, where a photo with no hand as
+   it is gets the worker's retry views (zoomed out, mirrored, turned; lite model too, confidence
+   0.3: ``services/hands/mediapipe_worker.py``); ``real_px_err``: median pixel error of the 21
+   landmarks on the onehand10k samples (human ground truth); ``video_detect_rate`` over the
+   video's frames (video mode). Without the environment these are null and the reason is printed.
 
-``--quick``: two tasks, one seed, photos only (about 30 s). Last line: one JSON object.
+``--quick``: two tasks, one seed, photos only, no retry views (about 30 s). Last line: one JSON object.
 """
 
 from __future__ import annotations
@@ -107,7 +111,7 @@ def validate_thresholds(model: str) -> None:
                   f"demos off by more than 1: {sum(e > 1 for e in errs)} of {len(errs)}")
 
 
-def bench_real(video: bool) -> dict:
+def bench_real(video: bool, retry: bool) -> dict:
     import cv2
 
     from services.hands.mediapipe_backend import MediaPipeHands, environment
@@ -115,17 +119,21 @@ def bench_real(video: bool) -> dict:
     ok, why = environment()
     if not ok:
         print(f"real hands: skipped: {why}")
-        return {"real_detect_rate": None, "real_px_err": None, "video_detect_rate": None}
+        return {"real_detect_rate": None, "real_detect_rate_retry": None, "real_px_err": None, "video_detect_rate": None}
     gt_file = REAL / "mmpose_testdata" / "onehand10k" / "test_onehand10k.json"
     gt = json.loads(gt_file.read_text())
     names = {im["id"]: im["file_name"] for im in gt["images"]}
     truth = {names[a["image_id"]]: np.asarray(a["keypoints"], float).reshape(21, 3) for a in gt["annotations"]}
-    found, px = 0, []
+    found, found_retry, px = 0, 0, []
     out: dict = {}
-    with MediaPipeHands() as mp:
+    with MediaPipeHands(timeout=120.0) as mp:  # the retry views of a 12-megapixel photo take tens of seconds
         for path in PHOTOS:
             rgb = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
-            hands = mp.detect(rgb, static=True)
+            hands = mp.detect(rgb, static=True, retry=retry)
+            found_retry += bool(hands)
+            if hands and hands[0].view != "as is":
+                print(f"  {path.name:<44} {'retry':<8} found only in the view {hands[0].view!r} (score {hands[0].score:.2f})")
+                continue
             found += bool(hands)
             note = ""
             if hands and path.parent.name == "onehand10k" and path.name in truth:
@@ -137,6 +145,7 @@ def bench_real(video: bool) -> dict:
                 note = f"median {np.median(best):.1f} px over {lab.sum()} labelled landmarks"
             print(f"  {path.name:<44} {'hand' if hands else 'NO HAND':<8} {note}")
         out["real_detect_rate"] = found / len(PHOTOS)
+        out["real_detect_rate_retry"] = found_retry / len(PHOTOS) if retry else None
         out["real_px_err"] = float(np.median(px)) if px else None
         out["video_detect_rate"] = None
         if video:
@@ -154,7 +163,7 @@ def bench_real(video: bool) -> dict:
                 n += 1
             out["video_detect_rate"] = hits / max(n, 1)
             print(f"  video: a hand in {hits} of {n} frames; missed frames {missed[:20]}{' ...' if len(missed) > 20 else ''}")
-    print(f"real photos: {found} of {len(PHOTOS)} with a hand")
+    print(f"real photos: {found} of {len(PHOTOS)} with a hand as they are, {found_retry} with the retry views")
     return out
 
 
@@ -186,9 +195,9 @@ def main(argv: list[str] | None = None) -> int:
               f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "
               f"(p90 {res['infer_ms_p90']:.1f}; 1 torch thread, shared loaded CPU)")
     if not a.no_real:
-        res.update(bench_real(video=not a.quick))
+        res.update(bench_real(video=not a.quick, retry=not a.quick))
     res["seconds"] = round(time.perf_counter() - t0, 1)
-    keys = ("err_cm", "grasp_step_err", "infer_ms", "real_detect_rate", "real_px_err", "video_detect_rate",
+    keys = ("err_cm", "grasp_step_err", "infer_ms", "real_detect_rate", "real_detect_rate_retry", "real_px_err", "video_detect_rate",
             "wrist_cm", "mid_cm", "infer_ms_p90", "demos", "seconds")
     print(json.dumps({k: res.get(k) for k in keys}))
     return 0

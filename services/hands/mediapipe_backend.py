@@ -51,6 +51,7 @@ class RealHand:
     uv: np.ndarray  # (21, 2)
     score: float
     handedness: str
+    view: str = "as is"  # the worker's view that found it ("as is", or a retry view: mediapipe_worker.RETRY_VIEWS)
 
     def keypoint(self, name: str) -> np.ndarray:
         return self.uv[LANDMARKS[name]]
@@ -89,19 +90,21 @@ class MediaPipeHands:
                 raise BackendError(f"MediaPipe worker exited (status {self._proc.poll()})")
             self._unpacker.feed(chunk)
 
-    def detect(self, rgb: np.ndarray, static: bool = True) -> list[RealHand]:
-        """Hands in one RGB image (H, W, 3) uint8, best score first."""
+    def detect(self, rgb: np.ndarray, static: bool = True, retry: bool = False) -> list[RealHand]:
+        """Hands in one RGB image (H, W, 3) uint8, best score first. ``retry`` (static only): when
+        the image as it is shows none, the worker tries its zoomed-out, mirrored and turned views."""
         rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise ValueError(f"rgb must be (H, W, 3) uint8, got shape {rgb.shape}")
         h, w = rgb.shape[:2]
         self._proc.stdin.write(msgpack.packb({"op": "detect", "width": w, "height": h, "rgb": rgb.tobytes(),
-                                              "static": static}, use_bin_type=True))
+                                              "static": static, "retry": retry}, use_bin_type=True))
         self._proc.stdin.flush()
         rep = self._read(self.timeout)
         if not rep.get("ok"):
             raise BackendError(f"MediaPipe worker: {rep.get('error')}")
-        hands = [RealHand(np.asarray(hd["uv"], float), float(hd["score"]), str(hd["handedness"])) for hd in rep["hands"]]
+        hands = [RealHand(np.asarray(hd["uv"], float), float(hd["score"]), str(hd["handedness"]), str(hd.get("view", "as is")))
+                 for hd in rep["hands"]]
         return sorted(hands, key=lambda x: -x.score)
 
     def close(self) -> None:
