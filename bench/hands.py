@@ -8,8 +8,8 @@
    grasp events. Against the simulator's ground truth (evaluation only):
    ``wrist_cm`` / ``mid_cm``: median 3D error of the wrist and of the thumb-index midpoint;
    ``err_cm``: the larger of the two; ``grasp_step_err``: mean |step difference| of the grasp
-   and release events against those the same hysteresis finds on the true aperture (a missed or
-   extra event costs the episode length); ``infer_ms``: median detector time per frame.
+   and release events against those the hysteresis finds on the true aperture with no dwell (a
+   missed or extra event costs the episode length); ``infer_ms``: median detector time per frame.
 2. Real hands (``.venv-mediapipe``, ``make mediapipe-env``): ``real_detect_rate`` over the
    photos in ../shared/data/real/hands (8 there: its README says 9, but the ninth was removed
    with the non-commercial samples), MediaPipe on each image as it is (static image mode, full
@@ -74,7 +74,7 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
             ew = np.linalg.norm(demo.point("wrist") - truth[:, 0], axis=1)
             m_est = (demo.point("thumb_tip") + demo.point("index_tip")) / 2
             em = np.linalg.norm(m_est - (truth[:, 1] + truth[:, 2]) / 2, axis=1)
-            _, ev_true = grasp_events(ap_true, config.close_below, config.open_above)
+            _, ev_true = grasp_events(ap_true, config.close_below, config.open_above)  # the true events: no dwell
             se = event_step_error(demo.events, ev_true, get_task(task).episode_length)
             wrist += ew.tolist()
             mid += em.tolist()
@@ -93,22 +93,23 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
 
 
 def validate_thresholds(model: str) -> None:
-    """How the grasp thresholds were picked: a small grid on validation demos (seeds 2000-2001 of
-    every task - neither training seeds nor the bench's), scored like the bench."""
+    """How the grasp thresholds and dwell were picked: a small grid on validation demos (seeds
+    2000-2005 of every task - neither training seeds nor the bench's), scored like the bench."""
     from services.hands.node import SimBackend, parse_demonstration
 
     backend = SimBackend(model, threads=1)
     series = []
     for task in TASKS:
-        for seed in (2000, 2001):
+        for seed in range(2000, 2006):
             frames, _, ap_true, _ = held_out_demo(task, seed)
             series.append((task, ap_true, parse_demonstration(backend, frames, HandsConfig()).apertures))
-    for close in (0.075, 0.077, 0.079, 0.081):
-        for gap in (0.003, 0.005, 0.007):
-            errs = [event_step_error(grasp_events(est, close, close + gap)[1], grasp_events(tr, close, close + gap)[1],
-                                     get_task(t).episode_length) for t, tr, est in series]
-            print(f"close_below {close:.3f} open_above {close + gap:.3f}: mean step error {np.mean(errs):.2f}, "
-                  f"demos off by more than 1: {sum(e > 1 for e in errs)} of {len(errs)}")
+    for dwell in (1, 2, 3, 4):
+        for close in (0.075, 0.077, 0.079, 0.081):
+            for gap in (0.003, 0.005, 0.007):
+                errs = [event_step_error(grasp_events(est, close, close + gap, dwell)[1], grasp_events(tr, close, close + gap)[1],
+                                         get_task(t).episode_length) for t, tr, est in series]
+                print(f"dwell {dwell} close_below {close:.3f} open_above {close + gap:.3f}: mean step error {np.mean(errs):.2f}, "
+                      f"demos off by more than 1: {sum(e > 1 for e in errs)} of {len(errs)}")
 
 
 def bench_real(video: bool, retry: bool) -> dict:
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=str(ROOT / "models" / "hands.pt"))
     ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
-    ap.add_argument("--validate", action="store_true", help="only the grasp-threshold grid on validation demos (seeds 2000-2001)")
+    ap.add_argument("--validate", action="store_true", help="only the grasp threshold/dwell grid on validation demos (seeds 2000-2005)")
     a = ap.parse_args(argv)
     if a.validate:
         if not Path(a.model).is_file():

@@ -17,6 +17,7 @@ class HandsConfig:
     min_confidence: float = field(default=0.1, metadata={"help": "a keypoint below this confidence is not measured (stale); the sim network peaks at ~1 seen, ~0.5 hidden"})
     close_below: float = field(default=0.079, metadata={"help": "grasp: thumb-index distance (m) below which the hand closes"})
     open_above: float = field(default=0.084, metadata={"help": "release: thumb-index distance (m) above which it opens"})
+    grasp_dwell: int = field(default=3, metadata={"help": "grasp/release: measurements in a row past a threshold that change the state (live: the event comes dwell-1 frames after its onset)"})
     depth_window: int = field(default=5, metadata={"help": "depth read-out window (pixels, odd)"})
     depth_band: float = field(default=0.015, metadata={"help": "depth read-out: nearest-cluster band (m)"})
     smooth_alpha: float = field(default=0.6, metadata={"help": "live causal smoothing factor (1: none)"})
@@ -30,6 +31,8 @@ class HandsConfig:
             raise ValueError(f"min_confidence {self.min_confidence}: must be in [0, 1]")
         if not 0 < self.close_below < self.open_above:
             raise ValueError(f"need 0 < close_below ({self.close_below}) < open_above ({self.open_above})")
+        if self.grasp_dwell < 1:
+            raise ValueError(f"grasp_dwell {self.grasp_dwell}: must be at least 1")
         if self.depth_window < 1 or self.depth_window % 2 == 0:
             raise ValueError(f"depth_window {self.depth_window}: must be a positive odd number")
         if not self.depth_band > 0:

@@ -1,9 +1,16 @@
 """Grasp and release from the thumb-index distance, with hysteresis; the demo's gripper schedule.
 
-The hand is *closed* once the aperture falls below ``close_below`` and *open* again once it
-rises above ``open_above`` (``close_below`` < ``open_above``): an aperture wobbling inside the
-band changes nothing. A change of state is an event: ``grasp`` (open -> closed) or ``release``.
-The first measurement sets the initial state (closed if below the band's middle), no event.
+The hand is *closed* once the aperture stays below ``close_below`` for ``dwell`` consecutive
+measurements and *open* again once it stays above ``open_above`` (``close_below`` <
+``open_above``) as long: an aperture wobbling inside the band, or out of it for fewer than
+``dwell`` measurements (the detector misreading a hand that hides its own thumb), changes
+nothing. A change of state is an event: ``grasp`` (open -> closed) or ``release``; its *onset*
+is the first measurement of the run that made it (offline, :func:`grasp_events` dates the event
+there; live, the event is known ``dwell - 1`` measurements after its onset).
+The start state, no event: with ``dwell`` 1, the first measurement's side of the band's middle;
+otherwise *closed* only when the first ``dwell`` measurements are all below ``close_below``, else
+*open* (a demonstrator's hand, like the gripper, starts open unless it clearly holds something).
+An unknown aperture (None/NaN) changes no state and no run.
 
 For the controller (the paper's behavioural cloning of the gripper): the demonstration's
 per-step states become a ``--gripper-schedule`` text (``open*5,closed*17,open*8``) and the
@@ -23,37 +30,63 @@ OPEN, CLOSED = "open", "closed"
 class Hysteresis:
     close_below: float = 0.079
     open_above: float = 0.084
+    dwell: int = 1
     state: str | None = None
+    onset: int | None = None  # update index (0-based, unknown apertures counted) where the last event's run began
 
     def __post_init__(self) -> None:
         if not 0 < self.close_below < self.open_above:
             raise ValueError(f"grasp thresholds: need 0 < close_below ({self.close_below}) < open_above ({self.open_above})")
+        if self.dwell < 1:
+            raise ValueError(f"grasp dwell {self.dwell}: need at least 1 measurement")
+        self._t = -1
+        self._seen = 0  # known apertures so far
+        self._below: list[int] = []  # update indices of the current run below close_below
+        self._above: list[int] = []
 
     def update(self, aperture: float | None) -> str | None:
         """Feed one aperture (None/NaN: unknown, state kept); returns 'grasp', 'release' or None."""
+        self._t += 1
         if aperture is None or not np.isfinite(aperture):
             return None
+        self._seen += 1
+        self._below = self._below + [self._t] if aperture < self.close_below else []
+        self._above = self._above + [self._t] if aperture > self.open_above else []
         if self.state is None:
-            self.state = CLOSED if aperture < (self.close_below + self.open_above) / 2 else OPEN
+            if self.dwell == 1:
+                self.state = CLOSED if aperture < (self.close_below + self.open_above) / 2 else OPEN
+            elif self._seen == self.dwell:
+                self.state = CLOSED if len(self._below) == self.dwell else OPEN
             return None
-        if self.state == OPEN and aperture < self.close_below:
-            self.state = CLOSED
+        if self.state == OPEN and len(self._below) >= self.dwell:
+            self.state, self.onset = CLOSED, self._below[0]
             return "grasp"
-        if self.state == CLOSED and aperture > self.open_above:
-            self.state = OPEN
+        if self.state == CLOSED and len(self._above) >= self.dwell:
+            self.state, self.onset = OPEN, self._above[0]
             return "release"
         return None
 
 
-def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.084) -> tuple[list[str], list[tuple[int, str]]]:
-    """Per-step states and the (step, event) list of a sequence of apertures."""
-    h = Hysteresis(close_below, open_above)
+def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.084,
+                 dwell: int = 1) -> tuple[list[str], list[tuple[int, str]]]:
+    """Per-step states and the (step, event) list of a sequence of apertures, each event dated at
+    its onset (the first step of the run that made it) and the states changed from there."""
+    h = Hysteresis(close_below, open_above, dwell)
     states, events = [], []
     for t, a in enumerate(np.asarray(apertures, float)):
+        before = h.state
         ev = h.update(a)
-        if ev:
-            events.append((t, ev))
         states.append(h.state or OPEN)
+        if before is None and h.state is not None:  # the start state holds from the start
+            states = [h.state] * len(states)
+        if ev:
+            events.append((h.onset, ev))
+            states[h.onset:] = [h.state] * (t + 1 - h.onset)
+    if h.state is None and states:  # fewer known apertures than ``dwell``: the start rule on what there is
+        known = np.asarray(apertures, float)
+        known = known[np.isfinite(known)]
+        start = CLOSED if known.size and (known < close_below).all() else OPEN
+        states = [start] * len(states)
     return states, events
 
 

@@ -145,7 +145,7 @@ class HandsNode:
         self.backend = backend or make_backend(config)
         self.names = tuple(self.backend.names)
         self.live = LiveHand(self.names, config.smooth_alpha)
-        self.grasp = Hysteresis(config.close_below, config.open_above)
+        self.grasp = Hysteresis(config.close_below, config.open_above, config.grasp_dwell)
 
     def process(self, frame: RGBDFrame) -> HandKeypoints:
         """One frame -> its message (the frame's header); ValueError for a frame it cannot read."""
@@ -192,8 +192,12 @@ def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = N
     """``frames``: iterable of (rgb, depth, K, T) per step -> :class:`DemoHands`.
 
     Apertures: the detector's own reading where it has one (the sim network's aperture head),
-    else the distance of the smoothed tips; a 3-step median over time (it keeps the steps of a
-    grasp sharp, which Savitzky-Golay would soften), gaps interpolated.
+    else the distance of the smoothed tips - only in frames where both tips were measured: a
+    frame where a tip is hidden has no aperture (the smoothed or last-known tips there are a
+    guess, and the cup or the block hiding them read as a wide-open hand), so gaps are
+    interpolated between measured apertures (held at the ends); then a 3-step median over time
+    (it keeps the steps of a grasp sharp, which Savitzky-Golay would soften). The grasp states
+    and events: :func:`services.hands.grasp.grasp_events` with ``config.grasp_dwell``.
     """
     from scipy.ndimage import median_filter
 
@@ -204,10 +208,11 @@ def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = N
     xyz = smooth_track(raw, ok, window, order)
     names = tuple(backend.names)
     ap = np.array([m.aperture for m in ms])
-    ap = np.where(np.isfinite(ap), ap, [aperture_of(names, x) for x in xyz])
+    tips = ok[:, names.index("thumb_tip")] & ok[:, names.index("index_tip")]
+    ap = np.where(np.isfinite(ap), ap, [aperture_of(names, x) if t else np.nan for x, t in zip(xyz, tips)])
     good = np.flatnonzero(np.isfinite(ap))
     if good.size:
         ap = median_filter(np.interp(np.arange(len(ap)), good, ap[good]), size=3, mode="nearest")
     apertures = ap
-    states, events = grasp_events(apertures, config.close_below, config.open_above)
+    states, events = grasp_events(apertures, config.close_below, config.open_above, config.grasp_dwell)
     return DemoHands(names, xyz, raw, ok, apertures, states, events, [m.infer_ms for m in ms])

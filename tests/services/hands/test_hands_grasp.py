@@ -46,3 +46,45 @@ def test_demo_schedule_feeds_the_controller():
     with pytest.raises(ValueError, match="no gripper action"):
         demo_gripper_schedule(states, "push-straight")
     assert schedule_text(["closed", "closed", "open"]) == "closed*2,open*1"
+
+
+# The aperture series the sim network gave on two held-out stacking demos (bench/hands.py, task
+# stack, seeds 0 and 1; 3-step median applied). True: open 9.0 cm, grasp at step 6 (7.0 cm),
+# release at step 25.
+STACK_SEED0 = [0.0793, 0.0807, 0.0836, 0.084, 0.0866, 0.084, 0.0743, 0.0743, 0.0743, 0.0742, 0.0742, 0.0696, 0.0691,
+               0.0691, 0.0687, 0.069, 0.0687, 0.069, 0.0667, 0.0619, 0.0565, 0.0565, 0.059, 0.059, 0.059, 0.0868,
+               0.0868, 0.0876, 0.0871, 0.0871, 0.0848]
+STACK_SEED1 = [0.0782, 0.0782, 0.0805, 0.0807, 0.0805, 0.0781, 0.063, 0.0629, 0.0629, 0.063, 0.063, 0.0685, 0.0703,
+               0.0703, 0.0643, 0.0643, 0.069, 0.069, 0.0628, 0.0628, 0.0677, 0.0677, 0.0667, 0.0667, 0.0668, 0.0858,
+               0.0864, 0.0864, 0.0864, 0.0865, 0.0874]
+TRUTH = [(6, "grasp"), (25, "release")]
+
+
+def test_a_one_frame_misreading_does_not_release():
+    # the first frame reads 7.93 cm (hand open, thumb hidden): one threshold crossing per frame
+    # starts the hand closed and "releases" it at step 4
+    assert grasp_events(STACK_SEED0, 0.079, 0.084, dwell=1)[1] == [(4, "release"), (6, "grasp"), (25, "release")]
+    states, events = grasp_events(STACK_SEED0, 0.079, 0.084, dwell=3)
+    assert events == TRUTH
+    assert states[:6] == ["open"] * 6 and states[6:25] == ["closed"] * 19 and states[25:] == ["open"] * 6
+    assert event_step_error(events, TRUTH, 30) == 0.0
+
+
+def test_the_hand_starts_open_unless_it_clearly_holds_something():
+    # an open hand misread at 7.8 cm in its first frames: the middle-of-band start rule starts it
+    # closed and the grasp is lost
+    assert grasp_events(STACK_SEED1, 0.079, 0.084, dwell=1)[1] == [(25, "release")]
+    assert grasp_events(STACK_SEED1, 0.079, 0.084, dwell=3)[1] == [(5, "grasp"), (25, "release")]
+    # a hand that holds the block from the first frame starts closed, without an event
+    states, events = grasp_events([0.058] * 19 + [0.09] * 12, 0.079, 0.084, dwell=3)
+    assert events == [(19, "release")] and states[0] == "closed"
+
+
+def test_dwell_events_are_dated_at_their_onset_and_live_known_later():
+    ap = [0.09] * 4 + [0.06, 0.06, float("nan"), 0.06, 0.09, 0.06] + [0.09] * 3
+    h = Hysteresis(0.079, 0.084, dwell=3)
+    live = [(t, e) for t, e in enumerate(h.update(a) for a in ap) if e]
+    assert live == [(7, "grasp"), (12, "release")]  # the unknown frame (6) neither counts nor breaks the run
+    assert grasp_events(ap, 0.079, 0.084, dwell=3)[1] == [(4, "grasp"), (10, "release")]
+    with pytest.raises(ValueError, match="dwell"):
+        Hysteresis(0.05, 0.06, dwell=0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
 from services.hands.config import HandsConfig
@@ -41,12 +42,15 @@ class Oracle:
         return uv, conf, np.zeros(3), float("nan")
 
 
-APERTURES = [0.09] * 5 + [0.08, 0.06, 0.06, 0.06, 0.06, 0.079, 0.06, 0.06] + [0.085, 0.09, 0.09]
+APERTURES = [0.09] * 5 + [0.08, 0.06, 0.06, 0.06, 0.06, 0.079, 0.06, 0.06] + [0.085, 0.09, 0.09, 0.09, 0.09]
 
 
-def test_live_node_events_and_last_known_location():
+@pytest.mark.parametrize("dwell, expected", [(1, [(6, "grasp"), (13, "release")]),
+                                             # the default: known once 3 measurements agree (t = 8 is hidden: unknown)
+                                             (3, [(9, "grasp"), (15, "release")])])
+def test_live_node_events_and_last_known_location(dwell, expected):
     be = Oracle()
-    node = HandsNode(HandsConfig(smooth_alpha=1.0), be)
+    node = HandsNode(HandsConfig(smooth_alpha=1.0, grasp_dwell=dwell), be)
     events, stale_seen = [], []
     for t, a in enumerate(APERTURES):
         pts = hand_at(t, a)
@@ -67,7 +71,7 @@ def test_live_node_events_and_last_known_location():
             assert abs(msg.aperture - a) < 4e-3
         if msg.event:
             events.append((t, msg.event))
-    assert events == [(6, "grasp"), (13, "release")]
+    assert events == expected
 
 
 def test_parse_demonstration_smooths_and_finds_the_events():
@@ -90,3 +94,34 @@ def test_parse_demonstration_smooths_and_finds_the_events():
     assert abs(demo.events[0][0] - 6) <= 1 and abs(demo.events[1][0] - 13) <= 1
     truth = np.stack([hand_at(t, a) for t, a in enumerate(APERTURES)])
     assert np.median(np.linalg.norm(demo.point("wrist") - truth[:, 0], axis=1)) < 0.004
+
+
+def test_a_hidden_tip_gives_no_aperture_in_a_recorded_demonstration():
+    """Replays pour seed 2's failure: the can hides the tips for most of the demo while the hand
+    holds it (true aperture 7.2 cm all along). The detector's aperture head reads ~7 cm wherever
+    it finds the tips; its lifted tips are further apart (the hidden thumb's depth is a guess).
+    The tips' smoothed positions through the gap are no aperture: a release read from them
+    (the old rule) is spurious."""
+    n = 21
+    seen = np.zeros(n, bool)
+    seen[[0, 1, 2, 3, 12, 15, 20]] = True  # where the tips were found (as in the bench's pour seed 2)
+    head = np.array([0.071, 0.069, 0.068, 0.073] + [np.nan] * 8 + [0.070, np.nan, np.nan, 0.071] + [np.nan] * 4 + [0.070])
+    frames, replies = [], []
+    for t in range(n):
+        pts = hand_at(t, 0.072)
+        uv, _ = project(K, T, pts)
+        uv[1, 0] -= 25.0 + 2.0 * t  # the thumb as the detector places it: wide of the true one, drifting
+        frames.append((*scene(pts), K, T))
+        replies.append((uv, np.ones(3) if seen[t] else np.array([1.0, 0.0, 0.0]), np.zeros(3), head[t]))
+
+    class Replay(Oracle):
+        def detect(self, rgb, depth):
+            return replies.pop(0)
+
+    demo = parse_demonstration(Replay(), frames, HandsConfig())
+    assert demo.events == [] and set(demo.states) == {"closed"}
+    assert np.nanmax(demo.apertures) < 0.074
+    assert not demo.ok[~seen, 1].any()  # the gap's tips were not measured ...
+    # ... and the distance of the smoothed tips there is wide open: what the old rule read as a release
+    wide = [np.linalg.norm(x[1] - x[2]) for x in demo.xyz[~seen]]
+    assert max(wide) > 0.084
