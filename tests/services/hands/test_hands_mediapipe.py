@@ -56,12 +56,15 @@ def test_the_service_node_lifts_a_real_hand_with_the_mediapipe_backend():
                       calibration=CameraCalibration.pinhole(K, w, h))
     node = HandsNode(HandsConfig(backend="mediapipe"), MediaPipeBackend(static=True))
     try:
-        msg = node.process(frame)
+        msgs = [node.process(frame) for _ in range(node.config.grasp_dwell)]
     finally:
         node.close()
+    msg = msgs[0]
     assert msg.detected and msg.backend == "mediapipe" and msg.header.seq == 7
     assert np.allclose(msg.xyz[:, 2], 0.8, atol=1e-6)  # identity pose: camera frame = table frame
-    assert np.isfinite(msg.aperture) and msg.grasp in ("open", "closed")
+    # the grasp state is unknown until grasp_dwell apertures are in, then known
+    assert np.isfinite(msg.aperture) and msg.grasp == ""
+    assert msgs[-1].grasp in ("open", "closed")
 
 
 def test_retry_views_map_back_to_the_image():
