@@ -164,7 +164,8 @@ def bench_real(video: bool, retry: bool) -> dict:
                 n += 1
             out["video_detect_rate"] = hits / max(n, 1)
             print(f"  video: a hand in {hits} of {n} frames; missed frames {missed[:20]}{' ...' if len(missed) > 20 else ''}")
-    print(f"real photos: {found} of {len(PHOTOS)} with a hand as they are, {found_retry} with the retry views")
+    print(f"real photos: {found} of {len(PHOTOS)} with a hand as they are, "
+          + (f"{found_retry} with the retry views" if retry else "retry views not tried (--quick)"))
     return out
 
 
