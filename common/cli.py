@@ -224,7 +224,9 @@ def list_main(argv: list[str]) -> int:
     args = parse_service_args(parser, argv)
     setup_logging(args.log_level or "WARNING")
     with Bus(args.bus_config) as bus:
-        bus.wait_peers(1.0, settle=0.3)  # until its peers are found: none new for 0.3 s (none up at all: 1 s)
+        # Until its peers are found: none new for 1 s (none up at all: 3 s). Peers are found one by
+        # one by gossip, and on a loaded host the gaps exceed 0.3 s (a too-short settle listed 2 of 3).
+        bus.wait_peers(3.0, settle=1.0)
         tokens = bus.alive(args.rig if args.rig_given else None, timeout=args.timeout)
     if args.json:
         print(json.dumps([t.__dict__ for t in tokens]))
