@@ -86,13 +86,15 @@ class TrainStats:
 
 def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], Any], steps: int, *,
           lr: float = 1e-3, weight_decay: float = 0.0, device: str = "cpu", progress: bool = True,
-          desc: str = "train", max_seconds: float = 0.0) -> TrainStats:
+          desc: str = "train", max_seconds: float = 0.0, schedule_by_time: bool = False) -> TrainStats:
     """Train ``model`` for ``steps`` steps of Adam (cosine learning rate) and return its stats.
 
     ``batches(step)`` gives one batch (anything ``loss_fn`` takes, already on ``device`` or
     moved there by ``loss_fn``); ``loss_fn(model, batch)`` returns a scalar tensor. A
     non-finite loss stops the run with an error naming the step. ``max_seconds`` > 0 stops
     early once that much wall time has passed (the stats say how many steps ran).
+    ``schedule_by_time`` (with ``max_seconds``): the cosine runs over whichever of ``steps`` and
+    ``max_seconds`` comes first (a loaded machine buys fewer steps; the rate still decays to its end).
     """
     import torch
     from tqdm import tqdm
@@ -101,7 +103,15 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
         raise ValueError(f"steps {steps}: must be at least 1")
     model.to(device).train()
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)))
+    t0 = time.perf_counter()
+
+    def progress_at(s: int) -> float:
+        done = min(s, steps) / steps
+        if schedule_by_time and max_seconds:
+            done = max(done, min((time.perf_counter() - t0) / max_seconds, 1.0))
+        return done
+
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress_at(s))))
     stats = TrainStats(device=device)
     t0 = time.perf_counter()
     bar = tqdm(range(steps), desc=desc, disable=not progress, file=sys.stderr, dynamic_ncols=True, mininterval=0.5)

@@ -37,17 +37,22 @@ class TrainConfig:
 
     views: str = field(default="", metadata={"help": "views files written by `veg collect views` (comma-separated)"})
     out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
-    dim: int = field(default=3, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4)"})
+    dim: int = field(default=8, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4; 8 measured better here, see the README)"})
     trunk: str = field(default="unet", metadata={"help": "unet (CPU default) or resnet34 (the paper's shape, not pretrained)"})
-    base: int = field(default=16, metadata={"help": "unet: channels of the first level"})
-    levels: int = field(default=4, metadata={"help": "unet: resolutions"})
-    steps: int = field(default=1500, metadata={"help": "most steps (one image pair each; the cosine schedule spans them)"})
+    base: int = field(default=8, metadata={"help": "unet: channels of the first level"})
+    levels: int = field(default=5, metadata={"help": "unet: resolutions"})
+    stride: int = field(default=2, metadata={"help": "unet: its finest level at 1/stride of the input (1, 2, 4), a full-resolution fine head"})
+    norm: bool = field(default=False, metadata={"help": "unet: batch norm after each 3x3 conv"})
+    pairs: int = field(default=4, metadata={"help": "image pairs per step (one forward pass)"})
+    steps: int = field(default=3000, metadata={"help": "most steps (`pairs` image pairs each; the cosine schedule spans them or `seconds`, whichever ends first)"})
     seconds: float = field(default=300.0, metadata={"help": "stop after this much training time (0: steps only)"})
     lr: float = field(default=1e-3, metadata={"help": "Adam learning rate (cosine schedule over `steps`)"})
-    matches: int = field(default=1000, metadata={"help": "matches per pair (Dense Object Nets samples thousands; 1000 beat 64 here)"})
+    matches: int = field(default=500, metadata={"help": "matches per pair (Dense Object Nets samples thousands; 1000 beat 64 here with per-match non-matches)"})
     nonmatches_per_match: int = field(default=150, metadata={"help": "non-matches per match (half on objects, half background)"})
+    nonmatches: int = field(default=1000, metadata={"help": "shared non-matches per pair: B pixels of the crop, half on objects, half background, "
+                                                         "each contrasted with every match (> 8 px from its true match); 0: nonmatches_per_match per match"})
     margin: float = field(default=0.5, metadata={"help": "non-match hinge margin M"})
-    crop: int = field(default=160, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})
+    crop: int = field(default=96, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})
     background_p: float = field(default=0.5, metadata={"help": "probability of replacing an image's background by random texture"})
     flip_p: float = field(default=0.5, metadata={"help": "probability of turning an image by 180 degrees (both axes flipped)"})
     holdout: int = field(default=0, metadata={"help": "leave each scene's last N frames out of training"})
@@ -58,12 +63,16 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.steps < 1:
             raise ValueError(f"steps {self.steps}: must be at least 1")
+        if not 1 <= self.pairs <= 64:
+            raise ValueError(f"pairs {self.pairs}: must be in [1, 64]")
         if self.seconds < 0:
             raise ValueError(f"seconds {self.seconds}: must not be negative")
         if not self.lr > 0:
             raise ValueError(f"lr {self.lr}: must be positive")
         if self.matches < 1 or self.nonmatches_per_match < 2:
             raise ValueError("matches must be >= 1 and nonmatches_per_match >= 2")
+        if not 0 <= self.nonmatches <= 100000:
+            raise ValueError(f"nonmatches {self.nonmatches}: must be in [0, 100000]")
         if not self.margin > 0:
             raise ValueError(f"margin {self.margin}: must be positive")
         if self.crop and not 32 <= self.crop <= 640:

@@ -121,7 +121,7 @@ def sample_pairs(a: View, b: View, rng: np.random.Generator, n_matches: int = 64
                  min_nonmatch_px: float = 8.0) -> Pairs | None:
     """Matches on A's object pixels seen in B; per match ``nonmatches_per_match`` non-matches in B,
     half on B's objects (farther than ``min_nonmatch_px`` from the true match), half on the
-    background. ``None`` when the views share no object pixel."""
+    background (none with ``nonmatches_per_match`` 0: matches only). ``None`` when the views share no object pixel."""
     cand = np.argwhere(a.mask)
     if len(cand) == 0:
         return None
@@ -131,6 +131,9 @@ def sample_pairs(a: View, b: View, rng: np.random.Generator, n_matches: int = 64
     ma, mb = pick[ok][:n_matches], pb[ok][:n_matches]
     if len(ma) == 0:
         return None
+    if nonmatches_per_match == 0:  # matches only (shared non-matches are drawn later, in the training crop)
+        none = np.zeros((0, 2), int)
+        return Pairs(ma, mb, none, none, none)
     obj_b, bg_b = np.argwhere(b.mask), np.argwhere(~b.mask)
     k_obj = nonmatches_per_match // 2
     k_bg = nonmatches_per_match - k_obj

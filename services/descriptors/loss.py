@@ -9,6 +9,14 @@ For descriptor images ``d_a``, ``d_b`` (D, H, W) and pixel pairs:
   objects and once for those on the background.
 
 ``loss = match + nonmatch_object + nonmatch_background``; the parts are returned for logging.
+
+:func:`contrastive_shared` is the same loss with **shared non-matches**: one set of B pixels
+(half on B's objects, half on its background) serves as non-matches of every match, each pair
+of (match, B pixel) counting unless the pixel lies within ``min_px`` of that match's true
+location. The (matches x non-matches) descriptor distances are one matrix product, so a pair
+contributes e.g. 500 x 1,000 non-match terms (over 3x DON's 150 per match) for the price of
+gathering 2,000 pixels; gathering 150 scattered pixels per match (and the scatter of their
+gradients) is what made :func:`contrastive` slow on a CPU.
 """
 
 from __future__ import annotations
@@ -40,3 +48,23 @@ def contrastive(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, nonmatch
     total = match + obj + bg
     return total, {"match": float(match.detach()), "nonmatch_object": float(obj.detach()),
                    "nonmatch_background": float(bg.detach())}
+
+
+def contrastive_shared(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, nonmatch_b_object, nonmatch_b_background,
+                       margin: float = 0.5, min_px: float = 8.0) -> tuple[torch.Tensor, dict[str, float]]:
+    """The loss of one image pair with shared non-matches (pixel arrays (N, 2) long of B)."""
+    ma, mb = _gather(d_a, match_a), _gather(d_b, match_b)
+    match = ((ma - mb) ** 2).sum(1).mean()
+    parts = {}
+    for name, neg in (("nonmatch_object", nonmatch_b_object), ("nonmatch_background", nonmatch_b_background)):
+        if not len(neg):
+            parts[name] = d_a.sum() * 0
+            continue
+        nb = _gather(d_b, neg)
+        d2 = (ma * ma).sum(1, keepdim=True) + (nb * nb).sum(1)[None, :] - 2.0 * ma @ nb.T
+        dist = torch.sqrt(torch.clamp(d2, min=1e-8))
+        far = torch.cdist(match_b.to(d2.dtype), neg.to(d2.dtype)) >= min_px  # (matches, non-matches)
+        h = torch.clamp(margin - dist, min=0.0) ** 2 * far
+        parts[name] = h.sum() / (h > 0).sum().clamp(min=1)
+    total = match + parts["nonmatch_object"] + parts["nonmatch_background"]
+    return total, {"match": float(match.detach()), **{k: float(v.detach()) for k, v in parts.items()}}

@@ -5,7 +5,11 @@ Two trunks (``NetConfig.trunk``):
 * ``unet`` (the CPU default, chosen by measurement, see the README): ``levels`` resolutions of
   two 3x3 conv + ReLU, ``base`` channels doubling per level, bilinear upsampling with skip
   connections, a 1x1 head to D channels at the input resolution. 4 levels x 16 channels:
-  0.49 M parameters.
+  0.49 M parameters. ``stride`` 2 or 4 runs the U-Net at 1/stride of the input resolution
+  (a strided 3x3 conv stem) and brings it back to the input resolution with a **fine head**:
+  the trunk's features upsampled bilinearly, concatenated with a cheap full-resolution 3x3
+  conv of the image (``base // 2`` channels), two 1x1 convs to D. Most of a U-Net's work is
+  at its finest level, so stride 2 costs about a quarter (and doubles the receptive field).
 * ``resnet34``: the paper's trunk shape, a ResNet-34 (basic blocks 3-4-6-3, 64-512 channels,
   stride 32) written here, since torchvision is not installed, so **randomly initialised**, not
   ImageNet-pretrained; its features are upsampled and fused FCN-style (stride 32 -> 16 -> 8 ->
@@ -36,6 +40,8 @@ class NetConfig:
     levels: int = 4  # unet: resolutions (3 poolings for 4)
     resnet_layers: tuple[int, ...] = (3, 4, 6, 3)
     resnet_width: int = 64
+    norm: bool = False  # unet: batch norm after each 3x3 conv (folded into the conv at inference)
+    stride: int = 1  # unet: resolution of its finest level, 1/stride of the input (1, 2 or 4)
 
     def __post_init__(self) -> None:
         if not 1 <= self.dim <= 64:
@@ -48,25 +54,40 @@ class NetConfig:
             raise ValueError(f"base {self.base}: must be in [4, 128]")
         if len(self.resnet_layers) != 4 or any(int(n) < 1 for n in self.resnet_layers):
             raise ValueError(f"resnet_layers {self.resnet_layers}: four stage depths of at least 1")
+        if self.stride not in (1, 2, 4):
+            raise ValueError(f"stride {self.stride}: must be 1, 2 or 4")
         if not 8 <= self.resnet_width <= 128:
             raise ValueError(f"resnet_width {self.resnet_width}: must be in [8, 128]")
         object.__setattr__(self, "resnet_layers", tuple(int(n) for n in self.resnet_layers))
 
 
-def _block(cin: int, cout: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True),
-                         nn.Conv2d(cout, cout, 3, padding=1), nn.ReLU(inplace=True))
+def _block(cin: int, cout: int, norm: bool = False) -> nn.Sequential:
+    if not norm:
+        return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True),
+                             nn.Conv2d(cout, cout, 3, padding=1), nn.ReLU(inplace=True))
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+                         nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
 class UNet(nn.Module):
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
         ch = [cfg.base * 2 ** k for k in range(cfg.levels)]
-        self.down = nn.ModuleList([_block(3 if k == 0 else ch[k - 1], ch[k]) for k in range(cfg.levels)])
-        self.up = nn.ModuleList([_block(ch[k + 1] + ch[k], ch[k]) for k in reversed(range(cfg.levels - 1))])
+        self.stride = cfg.stride
+        if cfg.stride > 1:  # strided stem, the U-Net at 1/stride, a full-resolution fine head
+            fine = max(cfg.base // 2, 4)
+            self.stem = nn.Sequential(nn.Conv2d(3, ch[0], 3, cfg.stride, 1), nn.ReLU(inplace=True))
+            self.fine = nn.Sequential(nn.Conv2d(3, fine, 3, padding=1), nn.ReLU(inplace=True))
+            self.fuse = nn.Sequential(nn.Conv2d(ch[0] + fine, ch[0], 1), nn.ReLU(inplace=True))
+        first = ch[0] if cfg.stride > 1 else 3
+        self.down = nn.ModuleList([_block(first if k == 0 else ch[k - 1], ch[k], cfg.norm) for k in range(cfg.levels)])
+        self.up = nn.ModuleList([_block(ch[k + 1] + ch[k], ch[k], cfg.norm) for k in reversed(range(cfg.levels - 1))])
         self.head = nn.Conv2d(ch[0], cfg.dim, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        image = x
+        if self.stride > 1:
+            x = self.stem(x)
         skips = []
         for k, blk in enumerate(self.down):
             if k:
@@ -76,6 +97,9 @@ class UNet(nn.Module):
         for blk, skip in zip(self.up, reversed(skips[:-1])):
             x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             x = blk(torch.cat([x, skip], 1))
+        if self.stride > 1:
+            x = F.interpolate(x, size=image.shape[-2:], mode="bilinear", align_corners=False)
+            x = self.fuse(torch.cat([x, self.fine(image)], 1))
         return self.head(x)
 
 

@@ -31,7 +31,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from services.descriptors.collect import read_views
 from services.descriptors.config import TrainConfig
 from services.descriptors.correspondence import MaskConfig, Pairs, View, sample_pairs
-from services.descriptors.loss import contrastive
+from services.descriptors.loss import contrastive, contrastive_shared
 from services.descriptors.net import DescriptorNet, NetConfig
 
 log = logging.getLogger("veg.descriptors.train")
@@ -106,6 +106,7 @@ class Batch:
     nonmatch_a: torch.Tensor
     nonmatch_b_object: torch.Tensor
     nonmatch_b_background: torch.Tensor
+    shared: bool = False  # non-matches shared by all matches (``loss.contrastive_shared``; nonmatch_a empty)
 
 
 def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.Generator, device: str = "cpu") -> Batch | None:
@@ -117,16 +118,26 @@ def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.
     else:
         wa = wb = (0, 0, h, w)
     keep = _inside(pairs.match_a, wa) & _inside(pairs.match_b, wb)
-    n_obj = len(pairs.nonmatch_b_object)
-    na_o, na_b = pairs.nonmatch_a[:n_obj], pairs.nonmatch_a[n_obj:]
-    ko = _inside(na_o, wa) & _inside(pairs.nonmatch_b_object, wb)
-    kb = _inside(na_b, wa) & _inside(pairs.nonmatch_b_background, wb)
     if not keep.any():
         return None
+    shared = cfg.nonmatches > 0
+    if shared:  # B pixels of the crop, half on its objects, half background, for all matches
+        r0, c0, r1, c1 = wb
+        groups = {"match_a": (pairs.match_a[keep], "a"), "match_b": (pairs.match_b[keep], "b"),
+                  "nonmatch_a": (np.zeros((0, 2), int), "a")}
+        for name, sel in (("nonmatch_b_object", b.mask[r0:r1, c0:c1]), ("nonmatch_b_background", ~b.mask[r0:r1, c0:c1])):
+            px = np.argwhere(sel)
+            n = min(len(px), cfg.nonmatches // 2)
+            groups[name] = (px[rng.choice(len(px), n, replace=False)] + [r0, c0] if n else np.zeros((0, 2), int), "b")
+    else:
+        n_obj = len(pairs.nonmatch_b_object)
+        na_o, na_b = pairs.nonmatch_a[:n_obj], pairs.nonmatch_a[n_obj:]
+        ko = _inside(na_o, wa) & _inside(pairs.nonmatch_b_object, wb)
+        kb = _inside(na_b, wa) & _inside(pairs.nonmatch_b_background, wb)
+        groups = {"match_a": (pairs.match_a[keep], "a"), "match_b": (pairs.match_b[keep], "b"),
+                  "nonmatch_a": (np.concatenate([na_o[ko], na_b[kb]]), "a"),
+                  "nonmatch_b_object": (pairs.nonmatch_b_object[ko], "b"), "nonmatch_b_background": (pairs.nonmatch_b_background[kb], "b")}
     imgs, shifted = [], {}
-    groups = {"match_a": (pairs.match_a[keep], "a"), "match_b": (pairs.match_b[keep], "b"),
-              "nonmatch_a": (np.concatenate([na_o[ko], na_b[kb]]), "a"),
-              "nonmatch_b_object": (pairs.nonmatch_b_object[ko], "b"), "nonmatch_b_background": (pairs.nonmatch_b_background[kb], "b")}
     flips = {}
     for side, view, win in (("a", a, wa), ("b", b, wb)):
         r0, c0, r1, c1 = win
@@ -142,7 +153,7 @@ def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.
             q = np.array([r1 - r0 - 1, c1 - c0 - 1]) - q
         shifted[name] = torch.from_numpy(q.astype(np.int64)).to(device)
     images = torch.from_numpy(np.stack(imgs)).to(device).permute(0, 3, 1, 2).float()
-    return Batch(images, **shifted)
+    return Batch(images, **shifted, shared=shared)
 
 
 class PairSampler:
@@ -156,11 +167,16 @@ class PairSampler:
         self.rng = np.random.default_rng(cfg.seed)
         self.misses = 0
 
-    def __call__(self, _step: int) -> Batch:
+    def __call__(self, _step: int) -> list[Batch]:
+        """``cfg.pairs`` pairs (same crop size: the images go through the net as one batch)."""
+        return [self.pair() for _ in range(self.cfg.pairs)]
+
+    def pair(self) -> Batch:
         for _ in range(200):
             views = self.scenes[int(self.rng.integers(len(self.scenes)))]
             i, j = self.rng.choice(len(views), 2, replace=False)
-            pairs = sample_pairs(views[i], views[j], self.rng, self.cfg.matches, self.cfg.nonmatches_per_match)
+            per_match = 0 if self.cfg.nonmatches else self.cfg.nonmatches_per_match
+            pairs = sample_pairs(views[i], views[j], self.rng, self.cfg.matches, per_match)
             batch = make_batch(views[i], views[j], pairs, self.cfg, self.rng, self.device) if pairs else None
             if batch is not None:
                 return batch
@@ -169,16 +185,25 @@ class PairSampler:
 
 
 def loss_fn(margin: float):
-    def fn(model, batch: Batch):
-        d = model(batch.images)
-        loss, _ = contrastive(d[0], d[1], batch.match_a, batch.match_b, batch.nonmatch_a, batch.nonmatch_b_object,
-                              batch.nonmatch_b_background, margin)
-        return loss
+    """The mean over the step's pairs of each pair's contrastive loss (one forward pass for all)."""
+    def fn(model, batches: "list[Batch] | Batch"):
+        batches = [batches] if isinstance(batches, Batch) else batches
+        d = model(torch.cat([b.images for b in batches]))
+        total = 0
+        for k, b in enumerate(batches):
+            if b.shared:
+                loss, _ = contrastive_shared(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, b.nonmatch_b_object,
+                                             b.nonmatch_b_background, margin)
+            else:
+                loss, _ = contrastive(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, b.nonmatch_a, b.nonmatch_b_object,
+                                      b.nonmatch_b_background, margin)
+            total = total + loss
+        return total / len(batches)
     return fn
 
 
 def net_config(cfg: TrainConfig) -> NetConfig:
-    return NetConfig(dim=cfg.dim, trunk=cfg.trunk, base=cfg.base, levels=cfg.levels)
+    return NetConfig(dim=cfg.dim, trunk=cfg.trunk, base=cfg.base, levels=cfg.levels, stride=cfg.stride, norm=cfg.norm)
 
 
 def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tuple[DescriptorNet, training.TrainStats]:
@@ -188,7 +213,8 @@ def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tu
     torch.manual_seed(cfg.seed)
     model = DescriptorNet(net_config(cfg))
     stats = training.train(model, loss_fn(cfg.margin), PairSampler(scenes, cfg, device), cfg.steps, lr=cfg.lr, device=device,
-                           progress=progress, desc="descriptors", max_seconds=cfg.seconds)
+                           progress=progress, desc="descriptors", max_seconds=cfg.seconds,
+                           schedule_by_time=True)
     return model, stats
 
 
