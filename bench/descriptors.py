@@ -7,14 +7,16 @@ Per surface condition (textured objects, then the plain primitives, ``SceneConfi
 
 1. ``veg collect views`` of the robot's workspace, one scene per task (push-straight:
    octagon + ring; pour: can + mug), ``--views`` wrist frames each, to MCAP;
-2. ``veg train descriptors`` on them for ``--seconds`` (the default U-Net, D = 3);
+2. ``veg train descriptors`` on them for ``--seconds`` (``TrainConfig``'s defaults);
 3. held-out wrist views of the same scenes on other random trajectories (other seeds):
    **within** an instance, pairs of held-out views, every task object;
 4. **across instances**: the octagon's points found on the square, the can's on the tall can
    (neither seen in training), same scene seed (same placement), other viewpoints;
 5. **demonstration <-> robot**: the demonstrator's workspace (another seed: other object
    poses, the hand in view, its front camera) against the robot's front camera, per object;
-6. inference ms per 320x240 frame (median of 10) and training seconds.
+6. inference ms per 320x240 frame (median of 10; wall and the process's CPU time), beside the
+   former default net (16x4 U-Net at full resolution) timed in the same loop, and training
+   seconds.
 
 Ground-truth correspondences come from simulator poses and segmentation (evaluation only;
 ``services.descriptors.evaluate``). Every PCK is printed beside its chance level, a random
@@ -40,10 +42,11 @@ sys.path.insert(0, str(ROOT))
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import TrainConfig  # noqa: E402
 from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair  # noqa: E402
-from services.descriptors.net import describe  # noqa: E402
+from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
+TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr")
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
 
 
@@ -76,14 +79,15 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     tag = "textured" if textures else "plain"
     t0 = time.perf_counter()
     files = []
-    for k, task in enumerate(TASKS):
+    for task in TASKS:
         path = work / f"views-{tag}-{task}.mcap"
-        collect(CollectConfig(task=task, views=args.views, seed=k * 100), variation, path)
+        # scene seed 0: the scene the held-out views below look at (their trajectories use other seeds)
+        collect(CollectConfig(task=task, views=args.views, seed=0), variation, path)
         files.append(path)
     scenes = [s for f in files for s in load_scenes(f)[0]]
     collect_s = time.perf_counter() - t0
     cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads,
-                      **{k: getattr(args, k) for k in ("matches", "flip_p", "background_p", "crop", "dim") if getattr(args, k) is not None})
+                      **{k: getattr(args, k) for k in TRAIN_FLAGS if getattr(args, k) is not None})
     model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
     first, last = stats.first_last()
     print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
@@ -146,13 +150,20 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         png = Path(args.png.replace("{tag}", tag))
         cv2.imwrite(str(png), cv2.cvtColor(np.concatenate(pictures, axis=0), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         print(f"[{tag}] wrote {png}")
-    # inference time per 320x240 frame
-    times = []
-    for _ in range(args.infer_reps + 1):
-        t = time.perf_counter()
-        describe(model, img)
-        times.append((time.perf_counter() - t) * 1e3)
-    infer_ms = float(np.median(times[1:]))
+    # inference time per 320x240 frame, wall and CPU (the process's own CPU time: less sensitive to the
+    # other loads of a shared machine), interleaved with the former default net (16x4 U-Net at full
+    # resolution, D 3; its weights do not change its time) so that the ratio is side by side
+    reference = DescriptorNet(NetConfig()).eval()
+    times, cpu, ref_times, ref_cpu = [], [], [], []
+    for k in range(args.infer_reps + 1):
+        for m, wall_list, cpu_list in ((model, times, cpu), (reference, ref_times, ref_cpu)):
+            t, c = time.perf_counter(), time.process_time()
+            describe(m, img)
+            if k:
+                wall_list.append((time.perf_counter() - t) * 1e3)
+                cpu_list.append((time.process_time() - c) * 1e3)
+    infer_ms, infer_cpu_ms = float(np.median(times)), float(np.median(cpu))
+    ref_ms, ref_cpu_ms = float(np.median(ref_times)), float(np.median(ref_cpu))
     from services.descriptors.node import DescriptorsNode
 
     cropper = DescriptorsNode(model, crop_margin=16)
@@ -181,16 +192,20 @@ def run_condition(textures: bool, args, work: Path) -> dict:
           f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
     print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
           f"(chance {d['pck5_chance']:.3f}), PCK@10 {d['pck10']:.3f} (chance {d['pck10_chance']:.3f})")
-    print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame ({torch_threads()} torch thread(s)); cropped to the objects "
+    print(f"[{tag}] net {model.cfg}: {model.parameters_count() / 1e6:.2f} M parameters")
+    print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame, {infer_cpu_ms:.1f} ms of CPU ({torch_threads()} torch thread(s)); "
+          f"the former default (16x4 U-Net at full resolution) beside it: {ref_ms:.1f} ms, {ref_cpu_ms:.1f} ms of CPU "
+          f"(ratio {ref_ms / infer_ms:.2f}); cropped to the objects "
           f"(crop_margin 16, {crop_frac:.0%} of the robot's front frame, mask included) {infer_ms_crop:.1f} ms; "
           f"training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
     r = lambda v: round(float(v), 4)  # noqa: E731
     return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
             "pck10_chance": r(w["pck10_chance"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
             "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
-            "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
+            "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_cpu_ms": round(infer_cpu_ms, 1),
+            "infer_ms_former_default": round(ref_ms, 1), "infer_cpu_ms_former_default": round(ref_cpu_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
-            "train_steps": stats.steps, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
+            "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
             "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()}}
 
 
@@ -198,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="within 30 s: few views, seconds of training")
     ap.add_argument("--seconds", type=float, default=300.0, help="training seconds per condition")
-    ap.add_argument("--steps", type=int, default=1500, help="most training steps per condition")
+    ap.add_argument("--steps", type=int, default=TrainConfig.steps, help="most training steps per condition")
     ap.add_argument("--views", type=int, default=60, help="training views per task scene")
     ap.add_argument("--held-out", type=int, default=12, help="held-out views per task scene")
     ap.add_argument("--points", type=int, default=60, help="query points per object and pair")
@@ -212,6 +227,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--background-p", type=float, default=None)
     ap.add_argument("--crop", type=int, default=None)
     ap.add_argument("--dim", type=int, default=None, help="descriptor dimension")
+    ap.add_argument("--nonmatches", type=int, default=None, help="shared non-matches per pair (0: per-match ones)")
+    ap.add_argument("--base", type=int, default=None)
+    ap.add_argument("--levels", type=int, default=None)
+    ap.add_argument("--stride", type=int, default=None)
+    ap.add_argument("--pairs", type=int, default=None, help="image pairs per step")
+    ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
     ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")
@@ -220,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seconds, args.views, args.held_out, args.points, args.demo_scenes, args.infer_reps = 2.0, 8, 2, 20, 1, 2
         args.quiet = True
     t0 = time.perf_counter()
+    load_start = os.getloadavg()[0]
     os.environ.setdefault("VEG_TEXTURE_DIR", str(Path(tempfile.gettempdir()) / f"veg-textures-{os.getuid()}"))
     out: dict = {}
     with tempfile.TemporaryDirectory(prefix="veg-bench-desc-") as tmp:
@@ -233,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         out.update(out.pop("plain"))
     out["quick"] = bool(args.quick)
     out["wall_s"] = round(time.perf_counter() - t0, 1)
+    out["load_avg"] = [round(load_start, 1), round(os.getloadavg()[0], 1)]  # 1-min load average at start and end
     print(f"targets: pck10 >= 0.85, pck5 >= 0.7, pck10_demo_robot >= 0.6, infer_ms <= 40, train_s <= 300; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(json.dumps(out))
