@@ -92,7 +92,8 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
     ``batches(step)`` gives one batch (anything ``loss_fn`` takes, already on ``device`` or
     moved there by ``loss_fn``); ``loss_fn(model, batch)`` returns a scalar tensor. A
     non-finite loss stops the run with an error naming the step. ``max_seconds`` > 0 stops
-    early once that much wall time has passed (the stats say how many steps ran).
+    early, before a step (at the mean pace so far) would pass that much wall time (the stats say
+    how many steps ran).
     ``schedule_by_time`` (with ``max_seconds``): the cosine runs over whichever of ``steps`` and
     ``max_seconds`` comes first (a loaded machine buys fewer steps; the rate still decays to its end).
     """
@@ -128,7 +129,8 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
         stats.steps = step + 1
         if step % 10 == 0:
             bar.set_postfix(loss=f"{value:.4f}")
-        if max_seconds and time.perf_counter() - t0 > max_seconds:
+        elapsed = time.perf_counter() - t0
+        if max_seconds and elapsed + elapsed / stats.steps > max_seconds:  # the next step (at the mean pace) would pass it
             break
     bar.close()
     stats.seconds = time.perf_counter() - t0
