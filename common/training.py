@@ -92,7 +92,7 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
     ``batches(step)`` gives one batch (anything ``loss_fn`` takes, already on ``device`` or
     moved there by ``loss_fn``); ``loss_fn(model, batch)`` returns a scalar tensor. A
     non-finite loss stops the run with an error naming the step. ``max_seconds`` > 0 stops
-    early, before a step (at the mean pace so far) would pass that much wall time (the stats say
+    early, before a step (at the mean or the last step's pace, the slower) would pass that much wall time (the stats say
     how many steps ran).
     ``schedule_by_time`` (with ``max_seconds``): the cosine runs over whichever of ``steps`` and
     ``max_seconds`` comes first (a loaded machine buys fewer steps; the rate still decays to its end).
@@ -116,6 +116,7 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
     stats = TrainStats(device=device)
     t0 = time.perf_counter()
     bar = tqdm(range(steps), desc=desc, disable=not progress, file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    last = t0
     for step in bar:
         loss = loss_fn(model, batches(step))
         value = float(loss.detach())
@@ -129,8 +130,9 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
         stats.steps = step + 1
         if step % 10 == 0:
             bar.set_postfix(loss=f"{value:.4f}")
-        elapsed = time.perf_counter() - t0
-        if max_seconds and elapsed + elapsed / stats.steps > max_seconds:  # the next step (at the mean pace) would pass it
+        now = time.perf_counter()
+        pace, last = max((now - t0) / stats.steps, now - last), now  # the slower of the mean and the last step
+        if max_seconds and now - t0 + pace > max_seconds:  # the next step would pass the budget
             break
     bar.close()
     stats.seconds = time.perf_counter() - t0
