@@ -92,3 +92,21 @@ def test_a_tiny_run_with_shared_nonmatches_and_two_pairs_per_step_lowers_the_los
     model, stats = fit([views[:2]], cfg, progress=False)
     first, last = stats.first_last(10)
     assert stats.steps == 30 and last < 0.8 * first, (first, last)
+
+
+def test_a_time_budget_stops_before_the_next_step_would_pass_it():
+    """Steps of 0.2 s in a 0.7 s budget: three steps (0.6 s); the former check (stop once past the
+    budget) ran a fourth and ended at 0.8 s, over ``--seconds``."""
+    import time
+
+    from common import training
+
+    net = torch.nn.Linear(2, 1)
+
+    def batches(_step):
+        time.sleep(0.2)
+        return torch.ones(4, 2)
+
+    stats = training.train(net, lambda m, x: (m(x) ** 2).mean(), batches, 1000, progress=False, max_seconds=0.7,
+                           schedule_by_time=True)
+    assert 2 <= stats.steps <= 3 and stats.seconds <= 0.7, (stats.steps, stats.seconds)
