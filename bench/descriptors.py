@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import TrainConfig  # noqa: E402
-from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair  # noqa: E402
+from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, training_fit  # noqa: E402
 from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
@@ -176,6 +176,12 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     infer_ms_crop = float(np.median(times[1:]))
     crop_frac = 1.0 if box is None else (box[2] - box[0]) * (box[3] - box[1]) / img.shape[0] / img.shape[1]
 
+    # the fit on its own training views, by distance along a collected trajectory (underfitting shows here)
+    fit_gaps = (1, 3, 9)
+    fit = {g: Scores() for g in fit_gaps}
+    for scene in scenes:
+        for g, sc in training_fit(model, scene, fit_gaps, rng, pairs=2 if args.quick else 6, n=args.points).items():
+            fit[g].add(sc)
     w, c, d = within.summary(), cross.summary(), demo.summary()
     print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
           f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}), PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f})")
@@ -188,6 +194,10 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             x = by_angle[band].summary()
             print(f"[{tag}]   within, views {band:>5} deg apart: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} "
                   f"({x['pck5_chance']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
+    for g, sc in fit.items():
+        x = sc.summary()
+        print(f"[{tag}]   training views {g} frame(s) apart on a trajectory (depth-and-pose truth): n {x['n']:4d}  "
+              f"median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f}  PCK@10 {x['pck10']:.3f}")
     print(f"[{tag}] across instances ({c['n']} points): PCK@5 {c['pck5']:.3f} (chance {c['pck5_chance']:.3f}), "
           f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
     print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
@@ -206,7 +216,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "infer_ms_former_default": round(ref_ms, 1), "infer_cpu_ms_former_default": round(ref_cpu_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
             "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
-            "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()}}
+            "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()},
+            "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fit.items()}}
 
 
 def main(argv: list[str] | None = None) -> int:

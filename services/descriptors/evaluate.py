@@ -75,7 +75,8 @@ class Scores:
             return {"n": 0, "median_px": float("nan"), "pck5": float("nan"), "pck10": float("nan"),
                     "pck5_chance": float("nan"), "pck10_chance": float("nan")}
         return {"n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
-                "pck5_chance": float(np.mean(self.chance5)), "pck10_chance": float(np.mean(self.chance10))}
+                "pck5_chance": float(np.mean(self.chance5)) if self.chance5 else float("nan"),
+                "pck10_chance": float(np.mean(self.chance10)) if self.chance10 else float("nan")}
 
 
 def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_b: str, scale: np.ndarray | None = None,
@@ -164,3 +165,33 @@ def draw_matches(a: EvalFrame, b: EvalFrame, objs: list[str], rng: np.random.Gen
             cv2.circle(canvas, pb, 3, color, -1)
             cv2.circle(canvas, (int(t[1] * scale) + off, int(t[0] * scale)), 5, (255, 255, 255), 1)
     return canvas
+
+
+def training_fit(model, views: list, gaps: tuple[int, ...], rng: np.random.Generator, pairs: int = 8, n: int = 100) -> dict[int, Scores]:
+    """How well the model matches its own **training** views ``gap`` frames apart along a collected
+    trajectory (1: a few degrees): underfitting shows here, without held-out views. The truth is
+    the depth-and-pose correspondence the trainer uses (agrees with simulator ground truth within
+    ~1.6 px); the search runs over the true match's connected blob of B's table-plane mask (its
+    object). No chance level: the blob is not the segmentation's object."""
+    from scipy import ndimage
+
+    from services.descriptors.correspondence import sample_pairs
+    from services.descriptors.net import describe
+
+    out: dict[int, Scores] = {}
+    cache: dict[int, np.ndarray] = {}
+    desc = lambda k: cache.setdefault(k, describe(model, views[k].rgb))  # noqa: E731
+    for gap in gaps:
+        s = out.setdefault(gap, Scores())
+        starts = [i for i in range(len(views) - gap)]
+        for i in rng.choice(starts, size=min(pairs, len(starts)), replace=False):
+            j = int(i) + gap
+            p = sample_pairs(views[int(i)], views[j], rng, n, 0)
+            if p is None:
+                continue
+            lab, _ = ndimage.label(views[j].mask)
+            da, db = desc(int(i)), desc(j)
+            for a, b in zip(p.match_a, p.match_b):
+                found, _, _ = match_points(da, a[None], db, lab == lab[b[0], b[1]])
+                s.errors.append(float(np.linalg.norm(found[0] - b)))
+    return out

@@ -110,3 +110,28 @@ def test_a_time_budget_stops_before_the_next_step_would_pass_it():
     stats = training.train(net, lambda m, x: (m(x) ** 2).mean(), batches, 1000, progress=False, max_seconds=0.7,
                            schedule_by_time=True)
     assert 2 <= stats.steps <= 3 and stats.seconds <= 0.7, (stats.steps, stats.seconds)
+
+
+def test_training_fit_scores_a_descriptor_by_its_own_training_views(scene_views):
+    """A view against itself (the truth is each pixel itself): a descriptor that knows the pixel
+    (colour and image position) scores 1, a constant one only what a fixed pixel of the blob hits."""
+    from services.descriptors.evaluate import training_fit
+
+    views, *_ = scene_views
+
+    class Position(torch.nn.Module):
+        def forward(self, x):
+            h, w = x.shape[-2:]
+            rows, cols = torch.meshgrid(torch.arange(h, dtype=x.dtype), torch.arange(w, dtype=x.dtype), indexing="ij")
+            return torch.cat([x / 255.0, torch.stack([rows, cols])[None].expand(len(x), -1, -1, -1)], 1)
+
+    class Constant(torch.nn.Module):
+        def forward(self, x):
+            return torch.zeros_like(x)
+
+    same = [views[0], views[0]]
+    got = {name: training_fit(m, same, (1,), np.random.default_rng(0), pairs=1, n=80)[1].summary()
+           for name, m in (("position", Position()), ("constant", Constant()))}
+    assert got["position"]["n"] == got["constant"]["n"] >= 40
+    assert got["position"]["pck5"] == 1.0 and got["position"]["median_px"] == 0.0
+    assert got["constant"]["pck10"] < 0.5, got
