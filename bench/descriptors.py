@@ -178,10 +178,10 @@ def run_condition(textures: bool, args, work: Path) -> dict:
 
     # the fit on its own training views, by distance along a collected trajectory (underfitting shows here)
     fit_gaps = (1, 3, 9)
-    fit = {g: Scores() for g in fit_gaps}
+    fitted = {g: Scores() for g in fit_gaps}
     for scene in scenes:
         for g, sc in training_fit(model, scene, fit_gaps, rng, pairs=2 if args.quick else 6, n=args.points).items():
-            fit[g].add(sc)
+            fitted[g].add(sc)
     w, c, d = within.summary(), cross.summary(), demo.summary()
     print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
           f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}), PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f})")
@@ -194,7 +194,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             x = by_angle[band].summary()
             print(f"[{tag}]   within, views {band:>5} deg apart: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} "
                   f"({x['pck5_chance']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
-    for g, sc in fit.items():
+    for g, sc in fitted.items():
         x = sc.summary()
         print(f"[{tag}]   training views {g} frame(s) apart on a trajectory (depth-and-pose truth): n {x['n']:4d}  "
               f"median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f}  PCK@10 {x['pck10']:.3f}")
@@ -217,7 +217,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
             "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
             "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()},
-            "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fit.items()}}
+            "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fitted.items()}}
 
 
 def main(argv: list[str] | None = None) -> int:
