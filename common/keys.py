@@ -138,3 +138,20 @@ def hands_keypoints(rig: str, camera: str) -> str:
 def descriptors_image(rig: str, camera: str) -> str:
     """Dense descriptor images of one camera (``DescriptorImage``), one per frame the service took."""
     return stream(rig, "descriptors", camera, "image")
+
+
+def graph_state(rig: str) -> str:
+    """The graph service's state per step of ``rig``'s episodes (``GraphState``)."""
+    return stream(rig, "graph", "state")
+
+
+def groundtruth_objects(rig: str, camera: str) -> str:
+    """NAMED ORACLE perception (``--perception groundtruth``): object nodes from the simulator's ground
+    truth as ``ObjectDetections`` with the camera frame's header, where learned perception puts
+    ``objects_detections``. Evaluation and named ablations only."""
+    return stream(rig, "sim", "groundtruth", "objects", camera, "detections")
+
+
+def groundtruth_hands(rig: str, camera: str) -> str:
+    """NAMED ORACLE perception: the simulated hand's keypoints as ``HandKeypoints`` with the frame's header."""
+    return stream(rig, "sim", "groundtruth", "hands", camera, "keypoints")

@@ -343,3 +343,30 @@ class DescriptorImage(Message):
         h, w = self.data.shape[:2]
         if self.calibration.width and (self.calibration.width, self.calibration.height) != (w, h):
             raise ValueError(f"data is {w}x{h} but the calibration says {self.calibration.width}x{self.calibration.height}")
+
+
+@message("veg.GraphState")
+class GraphState(Message):
+    """The graph service's output for one step of a robot episode (services/graph).
+
+    The header is the source camera frame's (stamp, seq, frame_id) when perception arrived, else
+    the robot state's stamp. ``episode`` is the stamp (ns) of the episode's reset, ``step`` the
+    robot state's ``t``: the controller matches a step's state by both. ``state`` is the
+    controller's state vector (robot features, then the graph's anchor-relative offsets and
+    point features: services/graph/README.md), NaN where a node is missing; ``cost_terms`` Eq. 1
+    per layout block at this step (NaN: not counted), ``cost`` their sum (NaN when invalid or
+    past the demonstration). ``valid`` False when a stream never arrived within the timeout or a
+    node the state needs is missing; ``missing`` names them. ``wait_ms``: from the step's robot
+    state to its last stream; ``graph_ms``: the graph's own computation.
+    """
+
+    episode: int = 0
+    step: int = 0
+    perception: str = ""
+    state: np.ndarray = array("float64", (None,))
+    cost_terms: np.ndarray = array("float64", (None,))
+    cost: float = float("nan")
+    valid: bool = False
+    missing: list[str] = field(default_factory=list)
+    wait_ms: float = 0.0
+    graph_ms: float = 0.0

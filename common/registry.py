@@ -52,7 +52,9 @@ SERVICES: tuple[Service, ...] = (
         "descriptors": Command("services.descriptors.__main__:main", "dense descriptor images of camera frames (veg train descriptors makes the model)"),
         "collect": Command("services.descriptors.collect:main", "collect training data (veg collect views: wrist-camera views of the workspace)"),
     }),
-    Service("graph", None, help="the visual entity graph"),
+    Service("graph", "services.graph", {
+        "graph": Command("services.graph.__main__:main", "the visual entity graph: a robot rig's state and perception per step -> GraphState"),
+    }, help="the visual entity graph"),
 )
 
 TOOLS: dict[str, Command] = {

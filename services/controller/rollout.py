@@ -32,19 +32,8 @@ from .errors import BadState, EnvLost
 
 log = logging.getLogger("veg.controller")
 
-# Layout of the robot-state vector (the graph's features will be appended after it).
-JOINTS = tuple(range(0, 7))
-EE = (7, 8, 9)
-YAW, TILT, GRIPPER = 10, 11, 12
-ROBOT_DIM = 13
-
-
-def robot_features(msg: RobotState) -> np.ndarray:
-    """The state vector of a RobotState: joints (7), ee xyz (3), yaw, tilt, gripper opening."""
-    joints = np.zeros(7)
-    n = min(7, msg.joint_positions.size)
-    joints[:n] = msg.joint_positions[:n]
-    return np.concatenate([joints, msg.ee_position, [msg.ee_yaw, msg.ee_tilt, msg.gripper]]).astype(np.float64)
+# Layout of the robot-state vector (the graph service appends the graph's features after it).
+from common.robot_features import EE, GRIPPER, JOINTS, ROBOT_DIM, TILT, YAW, robot_features  # noqa: E402,F401 - re-exported
 
 
 def check_state(msg: RobotState, source: str) -> RobotState:

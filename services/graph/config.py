@@ -53,3 +53,32 @@ class GraphConfig:
             raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
         if self.tip_pairing not in TIP_PAIRINGS:
             raise ValueError(f"tip_pairing {self.tip_pairing!r}: expected one of {', '.join(TIP_PAIRINGS)}")
+
+
+PERCEPTIONS = ("learned", "groundtruth")
+
+
+@dataclass(frozen=True)
+class GraphServiceConfig:
+    """The graph service (``veg graph``): where its inputs come from and how long a step waits for them."""
+
+    demo: str = field(default="", metadata={
+        "help": "demonstration graph file (.npz; veg imitate --perception groundtruth writes <out>/demo_graph.npz)"})
+    perception: str = field(default="learned", metadata={
+        "help": "where the object nodes come from: 'learned' (veg/<rig>/objects/<camera>/detections, the objects service) or "
+                "'groundtruth' (a NAMED ORACLE: veg/<rig>/sim/groundtruth/objects/<camera>/detections, veg sim --perception groundtruth)",
+        "choices": PERCEPTIONS})
+    camera: str = field(default="front", metadata={"help": "camera whose frames' perception results are joined"})
+    timeout_s: float = field(default=2.0, metadata={
+        "help": "how long a step's robot state waits for its perception results; then the step is published invalid, "
+                "naming the missing stream"})
+
+    def __post_init__(self) -> None:
+        if not self.demo:
+            raise ValueError("demo: name the demonstration graph file (--demo F.npz)")
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
+        if not (math.isfinite(self.timeout_s) and 0 < self.timeout_s <= 600):
+            raise ValueError(f"timeout_s {self.timeout_s}: must be in (0, 600] s")
+        if not self.camera or not self.camera.replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"camera {self.camera!r}: expected a camera name such as front or wrist")

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.messages import Action, Episode, ResetRequest, RGBDFrame
+from common.messages import Action, Episode, HandKeypoints, ObjectDetections, ResetRequest, RGBDFrame
 from common.procedures import SIM
 from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS, get_task
@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
                 pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=False, history=history)
                 if service_config.wait_subscribers_s and not pubs[key].wait_matched(service_config.wait_subscribers_s):
                     rt.log.warning("no subscriber on %s after %g s: publishing anyway", key, service_config.wait_subscribers_s)
-            pubs[key].publish(msg)
+            # frames are numbered by the service, and the ground-truth node messages carry their frame's header
+            pubs[key].publish(msg, keep_header=isinstance(msg, (RGBDFrame, ObjectDetections, HandKeypoints)))
 
         svc = SimService(node, service_config, publish)
         served = rt.serve(SIM, svc)  # state-changing procedures run at most once per request id

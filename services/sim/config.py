@@ -294,6 +294,11 @@ class SimServiceConfig:
     ground_truth: bool = field(default=True, metadata={"help": "publish simulator ground truth on veg/<rig>/sim/groundtruth/scene"})
     fps: float = field(default=0.0, metadata={"help": "demo rig: camera rate; also render and publish frames within each 0.4 s step "
                                                       "(the paper's camera: 25). 0: one frame per step"})
+    perception: str = field(default="none", metadata={
+        "help": "'groundtruth' (a NAMED ORACLE, for evaluation and ablations only): also publish the graph's node messages "
+                "(ObjectDetections; HandKeypoints on the demo rig) from simulator ground truth on veg/<rig>/sim/groundtruth/"
+                "{objects,hands}/<camera>/..., each with its camera frame's header. 'none': no such streams",
+        "choices": ("none", "groundtruth")})
     wait_subscribers_s: float = field(default=0.0, metadata={"help": "before the first message on each key, wait up to this long for a "
                                                                       "subscriber to match (veg demo record: its recorder). 0: publish at once"})
 
@@ -307,6 +312,10 @@ class SimServiceConfig:
             raise ValueError(f"fps {self.fps}: frames within steps are for the demo rig; robot rigs publish one per step")
         for c in self.cameras:
             keys.camera_rgbd(self.rig, c)
+        if self.perception not in ("none", "groundtruth"):
+            raise ValueError(f"perception {self.perception!r}: expected 'none' or 'groundtruth' (the named oracle)")
+        if self.perception == "groundtruth" and not self.publish_frames:
+            raise ValueError("perception groundtruth: its node messages carry the camera frames' headers, so publish_frames must be on")
 
     @property
     def scene_rig(self) -> str:

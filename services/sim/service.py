@@ -10,10 +10,15 @@ before it replies, so a caller holding the reply knows the frames are out:
 * ``veg/<rig>/camera/<camera>/rgbd``: RGBDFrame with calibration, one per published camera;
 * ``veg/<rig>/sim/groundtruth/scene``: GroundTruth (object poses, hand keypoints) - for
   evaluation and named oracle ablations only, never for perception;
+* with ``perception="groundtruth"`` (a NAMED ORACLE): the graph's node messages from ground truth,
+  each with its camera frame's header (stamp, seq, frame_id), published right after the frame:
+  ``veg/<rig>/sim/groundtruth/objects/<camera>/detections`` (ObjectDetections, every object) and,
+  on the demo rig, ``veg/<rig>/sim/groundtruth/hands/<camera>/keypoints`` (HandKeypoints);
 * ``veg/<rig>/sim/episode``: Episode events (reset, end with success); the reset names
   ``step_s`` and ``fps``.
 
-Stamps are simulated time: the reset's wall-clock time plus the episode's simulated time,
+Frames are numbered (``header.seq``) here, per camera, and published with that header, so the
+ground-truth node messages can carry the same one. Stamps are simulated time: the reset's wall-clock time plus the episode's simulated time,
 so the frames after step k are stamped ``reset + k * 0.4 s`` (step-aligned) and, with
 ``fps`` > 0 (demo rig), the frames rendered inside a step carry the sub-step's own time.
 """
@@ -33,9 +38,12 @@ from common.messages import (
     Episode,
     EpisodeStatus,
     GroundTruth,
+    HandKeypoints,
     HandState,
     Header,
     Message,
+    ObjectDetection,
+    ObjectDetections,
     RenderRequest,
     ResetRequest,
     RGBDFrame,
@@ -82,6 +90,31 @@ def ground_truth_message(gt: dict, stamp_ns: int) -> GroundTruth:
                        aperture=float(gt.get("aperture", 0.0)), grasped=bool(held), grasping=held)
 
 
+def groundtruth_objects_message(gt: dict, frame: RGBDFrame, camera: str) -> ObjectDetections:
+    """NAMED ORACLE: every simulated object as an object node (centroid = its base position, score 1,
+    never stale, no mask), with ``frame``'s header."""
+    objs = [ObjectDetection(name=n, score=1.0, centroid=np.asarray(gt["objects"][n][:3], np.float64), box=np.zeros(4))
+            for n in sorted(gt["objects"])]
+    return ObjectDetections(header=Header(frame.header.stamp_ns, frame.header.frame_id, frame.header.seq), camera=camera,
+                            model="groundtruth", objects=objs)
+
+
+def groundtruth_hands_message(gt: dict, frame: RGBDFrame, camera: str) -> HandKeypoints:
+    """NAMED ORACLE: the simulated hand's keypoints (table frame; ``uv`` projected into ``frame``), with its header."""
+    hand = dict(gt.get("hand") or {})
+    names = list(hand)
+    xyz = np.array([hand[n] for n in names], np.float64).reshape(-1, 3)
+    cal = frame.calibration
+    T = np.linalg.inv(cal.pose)  # table -> camera
+    pc = xyz @ T[:3, :3].T + T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (pc @ cal.K.T)[:, :2] / pc[:, 2:3]
+    return HandKeypoints(header=Header(frame.header.stamp_ns, frame.header.frame_id, frame.header.seq), camera=camera,
+                         backend="groundtruth", detected=bool(names), keypoint_names=names, uv=uv.reshape(-1, 2),
+                         confidence=np.ones(len(names)), xyz=xyz, stale=np.zeros(len(names), np.uint8),
+                         aperture=float(gt.get("aperture", float("nan"))), grasp="closed" if gt.get("grasping") else "open")
+
+
 class SimService:
     """Procedures over one SimNode; ``publish(key, message)`` sends a stream message."""
 
@@ -90,6 +123,7 @@ class SimService:
         self._lock = threading.Lock()  # procedures and the action stream share one world
         self.episodes = 0
         self._t0_ns = 0  # wall time of the episode's reset: stamps are t0 + simulated time
+        self._frame_seq: dict[str, int] = {}  # per camera: the next frame's header.seq
 
     def _stamp(self, sim_s: float) -> int:
         return self._t0_ns + round(sim_s * 1e9)
@@ -156,7 +190,20 @@ class SimService:
     def _frames_within_step(self, sim_s: float) -> None:
         """Called by the node at camera times inside a step (``fps``): frames only."""
         for camera in self.config.cameras:
-            self.publish(keys.camera_rgbd(self.config.rig, camera), frame_message(self.node.render(camera), self._stamp(sim_s)))
+            self._publish_frame(camera, self._stamp(sim_s))
+
+    def _publish_frame(self, camera: str, stamp_ns: int) -> None:
+        """One numbered frame of ``camera``; with ground-truth perception its node messages after it."""
+        rig = self.config.rig
+        frame = frame_message(self.node.render(camera), stamp_ns)
+        frame.header.seq = self._frame_seq.get(camera, 0)
+        self._frame_seq[camera] = frame.header.seq + 1
+        self.publish(keys.camera_rgbd(rig, camera), frame)
+        if self.config.perception == "groundtruth":
+            gt = self.node.ground_truth()
+            self.publish(keys.groundtruth_objects(rig, camera), groundtruth_objects_message(gt, frame, camera))
+            if self.config.scene_rig == "demo":
+                self.publish(keys.groundtruth_hands(rig, camera), groundtruth_hands_message(gt, frame, camera))
 
     def _after(self, state, stamp_ns: int) -> Message:
         rig = self.config.rig
@@ -166,7 +213,7 @@ class SimService:
         if self.config.publish_frames:
             for camera in self.config.cameras:
                 self._check_camera(camera)
-                self.publish(keys.camera_rgbd(rig, camera), frame_message(self.node.render(camera), stamp_ns))
+                self._publish_frame(camera, stamp_ns)
         if self.config.ground_truth:
             self.publish(keys.sim_ground_truth(rig), ground_truth_message(self.node.ground_truth(), stamp_ns))
         if self.node.done:

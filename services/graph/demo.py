@@ -1,0 +1,138 @@
+"""The demonstration as the graph service and the controller both read it: one file.
+
+A ``DemoGraph`` holds what both ends of the per-step chain need of the demonstration: its graph
+sequence resampled to the episode (``attention.DemoPlan``: objects, hand, anchors per step), the
+state layout (``node.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses,
+the gripper and start yaw cloned from the demonstrator, and which perception made it. The graph
+service (``veg graph --demo F``) computes each step's state and cost terms with it; the controller
+builds its ``GraphCost`` from the same file, so both agree on the layout by construction.
+
+Files are ``.npz``: the arrays, and one JSON entry ``meta`` for the rest.
+
+``record_groundtruth`` makes one from the simulated hand's demonstration with ground-truth
+perception (a NAMED ORACLE), by the oracle harness's own public functions
+(``oracle_imitation.record_demo``, ``align_demo``, ``OracleRun``'s settings), so a change of
+the harness's design reaches ``veg imitate --perception groundtruth`` unchanged. Learned
+perception needs ``veg demo parse`` (not built yet).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from common.tasks import EdgeWeights, get_task
+from services.graph.attention import DemoPlan
+from services.graph.config import GraphConfig
+from services.graph.node import GraphLayout
+
+FORMAT = "veg.demo_graph/1"
+
+
+@dataclass(frozen=True)
+class DemoGraph:
+    task: str
+    perception: str  # "groundtruth" (named oracle) or the learned services'
+    seed: int
+    plan: DemoPlan
+    layout: GraphLayout
+    weights: EdgeWeights
+    config: GraphConfig
+    gripper: str = "task"  # the robot's gripper cloned from the demonstration: "open", "closed" or "task"
+    yaw: float | None = None  # the robot's start yaw cloned from the demonstrator's pinch (None: the task's)
+    apertures: np.ndarray | None = None  # (T,) thumb-index distance per step (m)
+
+    @property
+    def T(self) -> int:
+        return int(self.plan.objects.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """Length of the controller's state: robot features + graph part."""
+        return self.layout.start + self.layout.dim
+
+    def cost(self, action_weight: float = 1e-3):
+        """The controller's cost: ``GraphCost`` on this demonstration."""
+        from services.graph.cost import GraphCost
+
+        return GraphCost(self.layout, self.plan, self.weights, self.config, action_weight)
+
+    def robot_variation(self, variation: dict | None = None) -> dict:
+        """The scene variation of the robot's resets: the cloned gripper and start yaw (as the
+        oracle harness's env sets them), over ``variation``."""
+        from services.graph.oracle_imitation import OracleGraphEnv, OracleDemo
+
+        od = OracleDemo(self.task, self.seed, self.plan, self.layout,
+                        np.zeros(self.T) if self.apertures is None else self.apertures, self.gripper, self.yaw)
+        return OracleGraphEnv(None, od, 0, variation).variation  # its __init__ only builds the variation
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"format": FORMAT, "task": self.task, "perception": self.perception, "seed": self.seed,
+                "names": list(self.plan.names), "layout": {"objects": list(self.layout.objects), "anchors": list(self.layout.anchors),
+                                                           "wrist_edge": self.layout.wrist_edge, "start": self.layout.start},
+                "weights": asdict(self.weights), "config": asdict(self.config), "gripper": self.gripper, "yaw": self.yaw}
+        with open(path, "wb") as f:
+            np.savez(f, objects=self.plan.objects, hand=self.plan.hand, anchors=self.plan.anchors,
+                     apertures=np.zeros(0) if self.apertures is None else self.apertures, meta=np.array(json.dumps(meta)))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "DemoGraph":
+        """ValueError naming the file and the problem (OSError when it cannot be read)."""
+        path = Path(path)
+        if not path.is_file():
+            raise OSError(f"demonstration graph {path}: no such file (veg imitate --perception groundtruth writes one)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                arrays = {k: z[k] for k in ("objects", "hand", "anchors", "apertures")}
+        except (KeyError, ValueError, json.JSONDecodeError) as e:
+            raise ValueError(f"demonstration graph {path}: not a {FORMAT} file ({e})") from None
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"demonstration graph {path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        try:
+            get_task(meta["task"])
+            plan = DemoPlan(tuple(meta["names"]), arrays["objects"], arrays["hand"], arrays["anchors"].astype(bool))
+            lay = meta["layout"]
+            layout = GraphLayout(tuple(lay["objects"]), tuple(lay["anchors"]), bool(lay["wrist_edge"]), int(lay["start"]))
+            out = cls(meta["task"], meta["perception"], int(meta["seed"]), plan, layout, EdgeWeights(**meta["weights"]),
+                      GraphConfig(**meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None)
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"demonstration graph {path}: missing or malformed entry {e}") from None
+        T = out.T
+        if plan.hand.shape != (T, 3, 3) or plan.anchors.shape != plan.objects.shape[:2] or plan.objects.shape[1:] != (len(plan.names), 3):
+            raise ValueError(f"demonstration graph {path}: arrays of inconsistent shapes")
+        if T != get_task(out.task).episode_length:
+            raise ValueError(f"demonstration graph {path}: {T} steps, task {out.task} has {get_task(out.task).episode_length}")
+        return out
+
+
+def record_groundtruth(task: str, scene_seed: int, log=None) -> DemoGraph:
+    """NAMED ORACLE: the simulated hand's demonstration of ``task`` through ground-truth perception, by
+    the oracle harness's functions and settings (``OracleRun``: demo seed, graph config, hand edges,
+    alignment onto the robot scene ``scene_seed``'s start arrangement when it aligns). In-process
+    (its own PyBullet world), as the harness does."""
+    from services.graph import oracle_imitation as oi
+    from services.sim.node import SimNode
+
+    run = oi.OracleRun(task=task, seed=scene_seed)
+    weights = get_task(task).edge_weights if run.hand else replace(get_task(task).edge_weights, hand=0.0)
+    if weights.point > 0:
+        raise ValueError(f"task {task}: point edges weigh {weights.point}; ground-truth perception has no point nodes")
+    with SimNode() as sim:
+        demo = oi.record_demo(sim, task, run.demo_seed, run.graph,
+                              {"perturbation_diameter": 0.0} if run.demo_nominal else None)
+        if run.gripper != "clone":
+            demo = replace(demo, gripper=run.gripper, yaw=None)
+        if run.align:
+            sim.reset(task, scene_seed)
+            demo, turned = oi.align_demo(demo, sim.ground_truth())
+            if log:
+                log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (align)")
+    return DemoGraph(task, oi.PERCEPTION, run.demo_seed, demo.plan, demo.layout, weights, run.graph, demo.gripper, demo.yaw,
+                     demo.apertures)

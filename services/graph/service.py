@@ -1,0 +1,132 @@
+"""The graph service's streams, free of Zenoh: a robot rig's state and perception streams in, one
+``GraphState`` per step out (``veg/<rig>/graph/state``).
+
+Per step (``join.StepJoiner``): the robot state (``veg/<rig>/sim/robot/state``) and the object
+nodes of the step's camera frame, joined by the frame's header; then
+
+* gripper nodes by forward kinematics of the robot state (``state.robot_frame``);
+* the controller's state (``state.full_state``): robot features + the graph's anchor-relative
+  offsets in the demonstration's layout; point features read 0 where the task's point edges
+  weigh 0 (no edge), as in the oracle harness;
+* Eq. 1's terms at this step against the demonstration (``node.step_cost``, smoothed by the
+  demonstration's ``GraphConfig.alpha``), for logs and pictures; the controller computes its
+  cost from the state itself (``GraphCost``);
+* published with the SOURCE frame's header, ``episode``/``step`` for the controller's match,
+  ``valid`` False and ``missing`` naming the stream or node when something never came.
+
+A step whose perception never arrives is published invalid after ``timeout_s`` and logged in
+one line naming the missing stream's key (rate-limited per stream).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from common import keys
+from common.messages import GraphState, Header, Message, ObjectDetections, RobotState
+from common.robot_features import robot_features
+from common.workers import LogThrottle
+from services.graph.attention import active_blocks
+from services.graph.config import GraphServiceConfig
+from services.graph.demo import DemoGraph
+from services.graph.groundtruth import demo_frame
+from services.graph.join import Step, StepJoiner
+from services.graph.node import ObjectNode, step_cost
+from services.graph.state import full_state, robot_frame
+
+ROBOT = "robot"
+
+
+def stream_keys(rig: str, config: GraphServiceConfig) -> dict[str, str]:
+    """The perception streams the graph joins, by name: the key each is read from."""
+    objects = keys.groundtruth_objects if config.perception == "groundtruth" else keys.objects_detections
+    return {"objects": objects(rig, config.camera)}
+
+
+def object_nodes(msg: ObjectDetections) -> dict[str, ObjectNode]:
+    return {o.name: ObjectNode(o.name, o.centroid, float(o.score), bool(o.stale)) for o in msg.objects}
+
+
+class GraphService:
+    """Joins a rig's streams per step and publishes each step's ``GraphState`` through ``publish(msg)``."""
+
+    def __init__(self, demo: DemoGraph, config: GraphServiceConfig, rig: str, publish: Callable[[Message], None],
+                 log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        if keys.rig_kind(rig) != "robot":
+            raise ValueError(f"rig {rig!r}: the graph service runs on robot rigs (the demonstration's graph is the --demo file)")
+        if demo.weights.point > 0:
+            raise ValueError(f"task {demo.task}: point edges weigh {demo.weights.point}; point nodes need the demonstration's "
+                             "descriptor images (veg demo parse, not built yet)")
+        self.demo, self.config, self.rig, self.publish = demo, config, rig, publish
+        self.keys = stream_keys(rig, config)
+        self.joiner = StepJoiner(tuple(self.keys), config.timeout_s)
+        self.log = log or logging.getLogger("veg.graph")
+        self._throttle = LogThrottle(self.log)
+        self._lock = threading.Lock()
+        self.clock = clock
+        self.published = self.invalid = 0
+        self._active = np.stack([active_blocks(demo.layout, row) for row in demo.plan.anchors])
+
+    # ------------------------------------------------------------- inputs (any thread)
+
+    def on_robot(self, msg: RobotState) -> None:
+        with self._lock:
+            self.joiner.add_robot(msg, self.clock())
+        self.tick()
+
+    def on_stream(self, name: str) -> Callable[[Message], None]:
+        def handler(msg: Message) -> None:
+            with self._lock:
+                self.joiner.add(name, msg, self.clock())
+            self.tick()
+        return handler
+
+    def tick(self) -> None:
+        """Hand out the steps that are ready (complete, or timed out); call now and then too."""
+        with self._lock:
+            ready = self.joiner.pop(self.clock())
+            for s in ready:  # published under the lock: steps go out in order
+                self.publish(self.state(s))
+
+    def stats(self) -> dict:
+        return {"published": self.published, "invalid": self.invalid, **self.joiner.stats.as_dict()}
+
+    # ------------------------------------------------------------- one step
+
+    def state(self, s: Step) -> GraphState:
+        t0 = time.perf_counter()
+        d, lay = self.demo, self.demo.layout
+        robot: RobotState = s.robot
+        missing = list(s.missing)
+        for name in missing:
+            self._throttle(f"missing {name}", logging.WARNING,
+                           "step %d of episode %s: no %s message on %s within %.1f s of the robot state: step marked invalid",
+                           robot.t, s.episode, name, self.keys[name], self.config.timeout_s)
+        objs = object_nodes(s.streams["objects"]) if "objects" in s.streams else {}
+        frame = robot_frame(objs, robot)
+        phi = {b.anchor: 0.0 for b in lay.point_blocks()}  # point edges weigh 0 (checked at start): no point nodes
+        x = full_state(robot_features(robot), frame, lay, phi)
+        if "objects" in s.streams:
+            gone = [o for o in lay.objects if o not in objs]
+            if gone:
+                missing += [f"object {o}" for o in gone]
+                self._throttle("missing nodes", logging.WARNING, "step %d of episode %s: object node(s) %s not detected: step marked invalid",
+                               robot.t, s.episode, ", ".join(gone))
+        valid = not missing and bool(np.all(np.isfinite(x)))
+        terms, cost = np.zeros(0), float("nan")
+        if "objects" in s.streams and 0 <= robot.t < d.T:
+            sc = step_cost(demo_frame(d.plan, robot.t), frame, lay, self._active[robot.t], d.weights, d.config,
+                           alpha=d.config.alpha, phi=phi)
+            terms, cost = sc.terms, sc.value
+        src = next(iter(s.streams.values())).header if s.streams else robot.header
+        out = GraphState(header=Header(src.stamp_ns, src.frame_id, src.seq), episode=int(s.episode or 0), step=int(robot.t),
+                         perception=self.config.perception, state=x, cost_terms=np.asarray(terms, np.float64), cost=float(cost),
+                         valid=valid, missing=missing, wait_ms=s.wait_ms, graph_ms=1000.0 * (time.perf_counter() - t0))
+        self.published += 1
+        self.invalid += not valid
+        return out
