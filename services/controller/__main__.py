@@ -1,8 +1,13 @@
 """``veg controller`` and ``veg imitate``: PILQR over the bus (wiring of services/controller/app.py).
 
-``veg controller --task T --rigs robot-0,robot-1`` learns against simulator workers that are
-already running. ``veg imitate --task T --workers 2`` starts the workers itself, as separate
-processes, then does the same, and stops them at the end. The run and its outputs: app.py.
+``veg controller --task T --rigs robot-0,robot-1 --demo D.npz`` learns against simulator workers
+and graph services that are already running. ``veg imitate --task T --workers 2`` starts them
+itself, as separate processes (per worker: ``sim@robot-i``, ``graph@robot-i`` and, with learned
+perception, ``objects@robot-i``), then does the same, and stops them at the end. With
+``--perception groundtruth`` (a NAMED ORACLE) the simulators publish the object nodes from ground
+truth and, without ``--demo``, the demonstration graph is recorded first from the simulated hand's
+ground truth (``<out>/demo_graph.npz``). ``--cost stand-in`` runs the loop on the stand-in cost
+(tests of the loop only: no graph, no perception). The run and its outputs: app.py.
 """
 
 from __future__ import annotations
@@ -10,17 +15,37 @@ from __future__ import annotations
 import os
 import shlex
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
 from services.controller.config import RunConfig, WorkersConfig
 
 
+def _check_demo(config: RunConfig) -> None:
+    """A given demonstration graph file must load, and be of the run's task (exit 2 otherwise)."""
+    if config.cost == "graph" and config.demo:
+        from services.graph.demo import DemoGraph
+
+        demo = DemoGraph.load(config.demo)
+        if demo.task != config.task:
+            raise ValueError(f"demo {config.demo}: a demonstration of {demo.task}, the run's task is {config.task}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = service_parser("controller", "Learn a task by PILQR against running simulator workers.")
+    parser = service_parser("controller", "Learn a task by PILQR against running simulator workers (and their graph services).")
     add_dataclass_arguments(parser, RunConfig)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args, config = parse(parser, argv, lambda a: dataclass_from_args(RunConfig, a))
+
+    def build(a) -> RunConfig:
+        config = dataclass_from_args(RunConfig, a)
+        if config.cost == "graph" and not config.demo:
+            raise ValueError("cost graph: name the demonstration graph file the graph services read (--demo F.npz)")
+        _check_demo(config)
+        return config
+
+    args, config = parse(parser, argv, build)
     from services.controller.app import run_and_report  # scipy, matplotlib: only once the flags are good
 
     with ServiceRuntime.from_args("controller", args) as rt:
@@ -28,22 +53,54 @@ def main(argv: list[str] | None = None) -> int:
         return run_and_report(rt, config, not args.no_progress)
 
 
+def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], dict[str, list[str]]]:
+    """The processes ``veg imitate`` starts, and their flags."""
+    specs, extra = [], {}
+    sim = shlex.split(workers.sim_args)
+    for rig in config.rigs:
+        specs.append(f"sim@{rig}")
+        extra[f"sim@{rig}"] = sim + (["--perception", "groundtruth"] if config.cost == "graph" and config.perception == "groundtruth" else [])
+        if config.cost != "graph":
+            continue
+        if config.perception == "learned":
+            specs.append(f"objects@{rig}")
+            extra[f"objects@{rig}"] = ["--model", config.objects_model, "--camera", config.camera]
+        specs.append(f"graph@{rig}")
+        extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
+    return specs, extra
+
+
 def imitate_main(argv: list[str] | None = None) -> int:
-    parser = service_parser("imitate", "Start simulator workers and learn a task by PILQR over the bus.")
+    parser = service_parser("imitate", "Start simulator workers (and their graph services) and learn a task by PILQR over the bus.")
     add_dataclass_arguments(parser, RunConfig, skip=("rigs",))
     add_dataclass_arguments(parser, WorkersConfig)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def configs(a) -> tuple[RunConfig, WorkersConfig]:
         workers = dataclass_from_args(WorkersConfig, a)
-        return dataclass_from_args(RunConfig, a, rigs=workers.rigs), workers
+        config = dataclass_from_args(RunConfig, a, rigs=workers.rigs)
+        if config.cost == "graph" and config.perception == "learned" and not config.objects_model:
+            raise ValueError("learned perception: name the objects service's model (--objects-model M.pt, veg train objects); "
+                             "or --perception groundtruth (a named oracle)")
+        if config.objects_model and not Path(config.objects_model).is_file():
+            raise OSError(f"objects_model {config.objects_model}: no such file")
+        _check_demo(config)
+        return config, workers
 
     args, (config, workers) = parse(parser, argv, configs)
     from common.launcher import build_children, launched
     from services.controller.app import run_and_report
 
-    extra = shlex.split(workers.sim_args)
-    children = build_children([f"sim@{rig}" for rig in config.rigs], {f"sim@{rig}": extra for rig in config.rigs}, args.bus_config)
+    if config.cost == "graph" and not config.demo:  # groundtruth (checked above): record the demonstration's graph
+        from services.graph.demo import record_groundtruth
+
+        path = Path(config.out_dir) / "demo_graph.npz"
+        print(f"veg imitate: recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}",
+              file=sys.stderr)
+        record_groundtruth(config.task, config.seed, log=lambda m: print(f"veg imitate: {m}", file=sys.stderr)).save(path)
+        config = replace(config, demo=str(path))
+    specs, extra = worker_specs(config, workers)
+    children = build_children(specs, extra, args.bus_config)
     for c in children:
         c.env = {**c.env, "VEG_LOG": os.environ.get("VEG_LOG", "WARNING")}
     with ServiceRuntime.from_args("controller", args) as rt:

@@ -202,7 +202,8 @@ class ControllerConfig:
         return cls(**base)
 
 
-COSTS = ("stand-in",)  # "graph" joins when the graph service exists
+COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
+PERCEPTIONS = ("learned", "groundtruth")  # groundtruth: a NAMED ORACLE, only when asked
 
 
 @dataclass(frozen=True)
@@ -216,7 +217,21 @@ class RunConfig:
     seed: int = field(default=0, metadata={"help": "scene seed of the run (start perturbation) and of the exploration noise"})
     variation: dict = field(default_factory=dict, metadata={"help": "scene variation for every reset, as JSON"})
     rigs: tuple[str, ...] = field(default=("robot",), metadata={"help": "simulator workers' rigs (veg controller)"})
-    cost: str = field(default="stand-in", metadata={"help": "cost: only the stand-in exists until the graph service does", "choices": COSTS})
+    cost: str = field(default="graph", metadata={
+        "help": "'graph': the graph cost (Eq. 1, services/graph) on the state the graph service publishes per step; "
+                "'stand-in': a cost from the robot's own state, for tests of the loop only (says nothing about imitation)",
+        "choices": COSTS})
+    perception: str = field(default="learned", metadata={
+        "help": "graph cost: where the graph's object nodes come from: 'learned' (the objects service) or 'groundtruth' "
+                "(a NAMED ORACLE: the simulator's ground truth, veg sim --perception groundtruth)", "choices": PERCEPTIONS})
+    demo: str = field(default="", metadata={
+        "help": "graph cost: the demonstration graph file (.npz) the graph services also read; veg imitate --perception "
+                "groundtruth records one when empty (<out>/demo_graph.npz); learned perception needs one (veg demo parse: not built yet)"})
+    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects)"})
+    camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
+    graph_timeout_s: float = field(default=5.0, metadata={
+        "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
+                "and its rollout is redone"})
     standin_offset: tuple[float, float, float] = field(default=(0.10, 0.0, 0.0), metadata={"help": "stand-in cost: end-effector path from its start (m)"})
     gripper_schedule: str = field(default="", metadata={"help": "stack tasks: gripper per step, e.g. open*12,closed*18"})
     out: str = field(default="", metadata={"help": "output folder (default out/imitate-<task>)"})
@@ -240,6 +255,16 @@ class RunConfig:
             raise ValueError(f"rigs {self.rigs}: each rig once")
         if self.cost not in COSTS:
             raise ValueError(f"cost {self.cost!r}: expected one of {', '.join(COSTS)}")
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
+        if not (np.isfinite(self.graph_timeout_s) and self.graph_timeout_s > 0):
+            raise ValueError(f"graph_timeout_s {self.graph_timeout_s}: must be positive")
+        if self.cost == "graph" and self.perception == "learned" and not self.demo:
+            raise ValueError("cost graph with learned perception needs the demonstration's graph: --demo F.npz (veg demo parse, "
+                             "not built yet); or --perception groundtruth (a named oracle), or --cost stand-in (tests the loop only)")
+        if self.demo and not self.demo.endswith(".npz"):
+            raise ValueError(f"demo {self.demo!r}: expected a demonstration graph file F.npz")
+        keys.camera_rgbd("robot", self.camera)
         if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
         if not self.step_timeout_s > 0:

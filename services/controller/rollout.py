@@ -1,9 +1,10 @@
 """The controller's side of the rollout loop, free of Zenoh: the simulator as a RolloutEnv.
 
-Until the graph service exists the state is the robot's own (joint angles, end-effector
-position, yaw, tilt, gripper), and learning is driven by :func:`stand_in_reference`, a
-plainly named stand-in cost target computed from the robot's state, for testing the loop
-only: it says nothing about imitation quality.
+:class:`GraphEnv` (the default, the graph cost): the state of each step is the graph service's
+``GraphState`` (robot features + the graph part), awaited after each reset and step by
+(episode, step). :class:`SimEnv` (the stand-in cost, for tests of the loop only): the robot's
+own state, with :func:`stand_in_reference`, a plainly named stand-in target that says nothing
+about imitation quality.
 
 Within one imitation run every rollout starts from the same scene (one reset seed): the
 time-varying linear-Gaussian policy is fitted to one initial-state distribution, as in
@@ -183,3 +184,136 @@ def schedule_from_apertures(apertures: np.ndarray, threshold: float) -> np.ndarr
     thresholding, for the hands service to feed."""
     return (np.asarray(apertures, float) > threshold).astype(float)
 
+
+
+# --------------------------------------------------------------------------- the graph's state per step
+
+
+class InvalidStep(EnvLost):
+    """A step whose graph state never came, or came invalid (a perception stream or a node missing):
+    the rollout is redone (as for a lost worker), never learned from with a made-up state."""
+
+    def __init__(self, worker: str, why: str):
+        super().__init__(worker, why)
+
+
+class StageTimes:
+    """Seconds per named stage (summed) and milliseconds per step per stage (kept), from any thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.seconds: dict[str, float] = {}
+        self.per_step: dict[str, list[float]] = {}
+
+    def add(self, stage: str, seconds: float) -> None:
+        with self._lock:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+
+    def step(self, **ms: float) -> None:
+        with self._lock:
+            for k, v in ms.items():
+                self.per_step.setdefault(k, []).append(float(v))
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """Per stage: median, 90th percentile and mean ms per step, and the number of steps."""
+        with self._lock:
+            return {k: {"median": round(float(np.median(v)), 2), "p90": round(float(np.percentile(v, 90)), 2),
+                        "mean": round(float(np.mean(v)), 2), "n": len(v)} for k, v in self.per_step.items() if v}
+
+
+class GraphStates:
+    """The graph states of one rig as they arrive (``on_state``, a bus thread), found by (episode, step)."""
+
+    def __init__(self, keep: int = 256) -> None:
+        self._cond = threading.Condition()
+        self._got: dict[tuple[int, int], Any] = {}
+        self._keep = keep
+
+    def on_state(self, msg) -> None:
+        with self._cond:
+            self._got[(int(msg.episode), int(msg.step))] = msg
+            while len(self._got) > self._keep:
+                self._got.pop(next(iter(self._got)))
+            self._cond.notify_all()
+
+    def wait(self, episode: int, step: int, timeout: float, stop: threading.Event | None = None):
+        """The state of (``episode``, ``step``), waiting up to ``timeout`` s; None if it did not come."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while (episode, step) not in self._got:
+                left = deadline - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    return None
+                self._cond.wait(min(left, 0.05))
+            return self._got.pop((episode, step))
+
+
+class GraphEnv:
+    """A RolloutEnv over one simulator worker whose state is the graph service's: after each reset
+    and step the simulator's reply names (episode, step) - the reset's stamp and ``t`` - and the
+    step's ``GraphState`` from ``veg/<rig>/graph/state`` is awaited, so the state of step t is in
+    hand before action t. No state within ``timeout_s``, or an invalid one (a perception stream or
+    a node missing): one log line naming what is missing, and :class:`InvalidStep`.
+
+    ``status()`` (the sim's ``status`` procedure) is asked after an episode's last step; its success
+    check goes into :attr:`outcomes` (for judging, never for learning)."""
+
+    def __init__(self, client: SimClient, states: GraphStates, rig: str, task: str, scene_seed: int, variation: dict | None,
+                 dim: int, timeout_s: float, times: StageTimes | None = None, status: Callable[[], Any] | None = None,
+                 stop: threading.Event | None = None, state_key: str = "") -> None:
+        settings = get_task(task)
+        self.client, self.states, self.rig, self.task, self.scene_seed = client, states, rig, task, scene_seed
+        self.variation, self.dim, self.timeout_s = dict(variation or {}), dim, timeout_s
+        self.T = settings.episode_length
+        self.times = times or StageTimes()
+        self.status, self.stop, self.state_key = status, stop, state_key or f"veg/{rig}/graph/state"
+        self.episode = 0
+        self.applied: np.ndarray | None = None
+        self.last_state: np.ndarray | None = None  # after the episode's last action
+        self.outcomes: list[bool] = []
+
+    @property
+    def available(self) -> bool:
+        return getattr(self.client, "available", True)
+
+    def _graph(self, msg: RobotState, t0: float) -> np.ndarray:
+        t1 = time.perf_counter()
+        gs = self.states.wait(self.episode, msg.t, self.timeout_s, self.stop)
+        t2 = time.perf_counter()
+        self.times.add("sim", t1 - t0)
+        self.times.add("graph_wait", t2 - t1)
+        if gs is None:
+            if self.stop is not None and self.stop.is_set():
+                raise Stopped(f"stopped waiting for the graph state of {self.rig}")
+            why = f"step {msg.t}: no graph state on {self.state_key} within {self.timeout_s:g} s (is veg graph --rig {self.rig} running?)"
+            log.warning("simulator worker %s %s: step invalid, its rollout is redone", self.rig, why)
+            raise InvalidStep(self.rig, why)
+        if not gs.valid:
+            why = f"step {msg.t}: graph state invalid, missing: {', '.join(gs.missing) or 'a node (non-finite state)'}"
+            log.warning("simulator worker %s %s: its rollout is redone", self.rig, why)
+            raise InvalidStep(self.rig, why)
+        x = np.asarray(gs.state, np.float64)
+        if x.shape != (self.dim,):
+            raise BadState(f"graph state of {self.rig} has {x.size} entries, the demonstration's layout {self.dim}: "
+                           "the graph service reads another demonstration file")
+        self.times.step(chain_ms=1000 * (t2 - t0), sim_ms=1000 * (t1 - t0), graph_wait_ms=1000 * (t2 - t1),
+                        perception_wait_ms=gs.wait_ms, graph_ms=gs.graph_ms)
+        return x.copy()
+
+    def reset(self, seed: int) -> np.ndarray:  # noqa: ARG002 - the rollout seed only drives exploration noise
+        self.applied = self.last_state = None
+        t0 = time.perf_counter()
+        msg = self.client.reset(self.task, self.scene_seed, self.variation)
+        self.episode = int(msg.header.stamp_ns)
+        return self._graph(msg, t0)
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        msg = self.client.step(np.asarray(u, np.float64))
+        self.applied = np.asarray(msg.applied, np.float64).copy()
+        x = self._graph(msg, t0)
+        if msg.t >= self.T:
+            self.last_state = x
+            if self.status is not None:
+                self.outcomes.append(bool(self.status().success))
+        return x
