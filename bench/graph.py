@@ -21,8 +21,17 @@
    one cannot reach 1); ``clutter_delta`` = mean(cluttered) - mean(correct),
    ``wrong_delta`` = mean(wrong) - mean(correct). ``--perception none`` skips this part.
 
+3. ``chain_ms``, the per-step chain over REAL PROCESSES (``--perception groundtruth``): a simulator
+   (``veg sim --perception groundtruth``: robot rig, push-straight, one 320x240 front frame per
+   step) and a graph service (``veg graph``) as separate processes, the controller's ``GraphEnv``
+   in this one; per step: the step request -> the simulator's physics, render and publishing ->
+   its reply (``sim_ms``), the graph state awaited after the reply (``graph_wait_ms``); inside the
+   graph, the robot state -> the frame's object nodes (``perception_wait_ms``, which includes the
+   simulator's render) and the graph's own computation (``graph_ms``). ``chain_ms`` is request ->
+   state in hand, median over ``--chain-steps`` steps (small random actions).
+
 Ends with one JSON line: step_ms, step_ms_max, auroc, auroc_steps, clutter_delta, wrong_delta,
-chain_ms (null: the per-step chain over real processes is not built yet), perception.
+chain_ms and chain_stage_ms (per stage medians), perception.
 """
 
 from __future__ import annotations
@@ -146,6 +155,61 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
     return out
 
 
+def chain(n_steps: int) -> dict:
+    """The per-step chain over real processes (sim + graph), ground-truth perception (named oracle)."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from common import keys
+    from common.bus import Bus, BusConfig
+    from common.messages import GraphState
+    from services.controller.rollout import GraphEnv, GraphStates, SimWorker, StageTimes
+    from services.graph.demo import record_groundtruth
+
+    t0 = time.perf_counter()
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    tmp = Path(tempfile.mkdtemp(prefix="veg-bench-graph-"))
+    demo = record_groundtruth("push-straight", 0)
+    path = demo.save(tmp / "demo_graph.npz")
+    env = {**os.environ, "VEG_BUS_PORT": str(port), "VEG_BUS_MODE": "peer", "VEG_LOG": "WARNING",
+           "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    cmds = [["sim", "--rig", "robot", "--perception", "groundtruth"],
+            ["graph", "--rig", "robot", "--demo", str(path), "--perception", "groundtruth"]]
+    children = [subprocess.Popen([sys.executable, "-m", "common.cli", *c], env=env, stdout=subprocess.DEVNULL) for c in cmds]
+    try:
+        with Bus(BusConfig(port=port)) as bus:
+            states = GraphStates()
+            bus.subscribe(keys.graph_state("robot"), GraphState, states.on_state, mode="reliable", history=False)
+            bus.wait_alive([("robot", "sim"), ("robot", "graph")], 120)
+            times = StageTimes()
+            ge = GraphEnv(SimWorker(bus.call, "robot", 60.0), states, "robot", "push-straight", 0, demo.robot_variation(), demo.dim,
+                          10.0, times, state_key=keys.graph_state("robot"))
+            rng = np.random.default_rng(0)
+            done = 0
+            while done < n_steps:
+                ge.reset(0)
+                for _ in range(min(demo.T - 1, n_steps - done)):
+                    ge.step(np.r_[rng.uniform(-0.01, 0.01, 3), 0.0])
+                    done += 1
+    finally:
+        for c in children:
+            c.terminate()
+        for c in children:
+            c.wait(timeout=30)
+    ms = times.summary()
+    # the resets' own chain is in the figures as well; the steps are most of them
+    print(f"per-step chain over real processes (sim + graph, perception=groundtruth, named oracle; {ms['chain_ms']['n']} "
+          f"states incl. resets, {time.perf_counter() - t0:.1f} s with start-up): "
+          + ", ".join(f"{k} {v['median']:.1f} (p90 {v['p90']:.1f})" for k, v in ms.items()) + " ms")
+    return {"chain_ms": ms["chain_ms"]["median"], "chain_stage_ms": {k.removesuffix("_ms"): v["median"] for k, v in ms.items() if k != "chain_ms"}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats (< 30 s)")
@@ -154,6 +218,7 @@ def main() -> None:
                     help="perception for the simulated executions: groundtruth (named oracle) or none (skip)")
     ap.add_argument("--seeds", type=int, default=None, help="robot scene seeds for the executions (default 4, --quick 2)")
     ap.add_argument("--no-wrist-edge", action="store_true", help="leave out the wrist <-> gripper centre edge")
+    ap.add_argument("--chain-steps", type=int, default=None, help="steps of the per-step chain over real processes (default 60, --quick 10; 0: skip)")
     args = ap.parse_args()
     reps = args.repeats or (5 if args.quick else 20)
     n_seeds = args.seeds or (2 if args.quick else 4)
@@ -161,6 +226,9 @@ def main() -> None:
         ap.error("--repeats must be at least 1")
     if n_seeds < 1:
         ap.error("--seeds must be at least 1")
+    chain_steps = args.chain_steps if args.chain_steps is not None else (10 if args.quick else 60)
+    if chain_steps < 0:
+        ap.error("--chain-steps must not be negative")
     rng = np.random.default_rng(0)
     cfg = GraphConfig(wrist_edge=not args.no_wrist_edge)
     demo = synthetic_demo(rng)
@@ -176,12 +244,15 @@ def main() -> None:
         if fig["auroc"] is not None:
             print(f"AUROC {fig['auroc']:.3f} (per execution), {fig['auroc_steps']:.3f} (steps pooled); "
                   f"clutter - correct {fig['clutter_delta']:+.4f}, wrong - correct {fig['wrong_delta']:+.4f}")
+    ch = {"chain_ms": None, "chain_stage_ms": None}
+    if args.perception == "groundtruth" and chain_steps:
+        ch = chain(chain_steps)
     rnd = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()}
     print(json.dumps({
         "step_ms": round(float(np.median(step_ms)), 3),
         "step_ms_max": round(float(step_ms.max()), 3),
         **rnd,
-        "chain_ms": None,
+        **ch,
         "perception": None if args.perception == "none" else args.perception,
         "wrist_edge": cfg.wrist_edge,
         "repeats": reps,

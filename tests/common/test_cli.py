@@ -102,11 +102,9 @@ def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
     assert all(c.proc.poll() is not None for c in children)
 
 
-def test_up_rejects_unknown_and_planned_services(veg):
+def test_up_rejects_unknown_services(veg):
     r = veg("up", "teleporter")
     assert r.returncode == 2 and "unknown service 'teleporter'" in r.stderr
-    r = veg("up", "graph")
-    assert r.returncode == 2 and "not built yet" in r.stderr
 
 
 def test_up_stops_all_when_a_service_rejects_its_flags(procs):

@@ -51,7 +51,8 @@ def test_one_registry_for_the_cli_and_the_launcher():
     from common.launcher import PLANNED, SERVICES
 
     assert SERVICES == {s.name: s.module for s in registry.SERVICES if s.module}
-    assert set(PLANNED) == {"graph"}
+    assert set(PLANNED) == set()  # every service is built
+    assert SERVICES["graph"] == "services.graph"
     assert set(COMMANDS) == set(registry.TOOLS) | {c for s in registry.SERVICES for c in s.commands}
     assert COMMANDS["record"][0] == "services.recorder.__main__:record_main"
 

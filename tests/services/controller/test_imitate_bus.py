@@ -1,4 +1,4 @@
-"""PILQR over the bus: simulator workers as separate processes, the stand-in cost, the outputs."""
+"""PILQR over the bus: simulator workers as separate processes, the stand-in cost (a test of the loop), the outputs."""
 
 import json
 
@@ -8,7 +8,7 @@ from common.messages import RobotState, decode
 
 def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     out = tmp_path / "run"
-    r = procs.run_veg("imitate", "--task", "push-straight", "--iterations", "2", "--rollouts", "4", "--workers", "2",
+    r = procs.run_veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "2", "--rollouts", "4", "--workers", "2",
                       "--sim-args", "--substeps 48", "--out", str(out), "--no-progress", timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
@@ -40,3 +40,29 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "--worker-restarts" in r.stderr
     r = veg("controller", "--task", "push-straight", "--rigs", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr
+    # the graph cost is the default; its learned perception needs what does not exist yet, named
+    r = veg("imitate", "--task", "push-straight")
+    assert r.returncode == 2 and "--demo F.npz" in r.stderr and "--perception groundtruth" in r.stderr
+    r = veg("imitate", "--task", "push-straight", "--demo", "d.npz")
+    assert r.returncode == 2 and "--objects-model" in r.stderr
+    r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--demo", "missing.npz")
+    assert r.returncode == 2 and "missing.npz: no such file" in r.stderr
+    r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--graph-timeout-s", "0")
+    assert r.returncode == 2 and "graph_timeout_s" in r.stderr
+    r = veg("controller", "--task", "push-straight", "--perception", "groundtruth")
+    assert r.returncode == 2 and "--demo F.npz" in r.stderr
+
+
+def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
+    from services.controller.__main__ import worker_specs
+    from services.controller.config import RunConfig, WorkersConfig
+
+    w = WorkersConfig(workers=2)
+    specs, extra = worker_specs(RunConfig(perception="groundtruth", demo="d.npz", rigs=w.rigs), w)
+    assert specs == ["sim@robot-0", "graph@robot-0", "sim@robot-1", "graph@robot-1"]
+    assert extra["sim@robot-1"] == ["--perception", "groundtruth"]
+    assert extra["graph@robot-0"] == ["--demo", "d.npz", "--perception", "groundtruth", "--camera", "front"]
+    specs, extra = worker_specs(RunConfig(demo="d.npz", objects_model="m.pt", rigs=w.rigs), w)  # learned: the default
+    assert "objects@robot-0" in specs and extra["sim@robot-0"] == [] and extra["graph@robot-0"][3] == "learned"
+    specs, _ = worker_specs(RunConfig(cost="stand-in", rigs=w.rigs), w)
+    assert specs == ["sim@robot-0", "sim@robot-1"]

@@ -25,7 +25,7 @@ def _lines(proc) -> list[str]:
 
 def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs, bus, tmp_path):
     out = tmp_path / "run"
-    p = procs.veg("imitate", "--task", "push-straight", "--iterations", "3", "--rollouts", "4", "--workers", "2",
+    p = procs.veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "3", "--rollouts", "4", "--workers", "2",
                   "--sim-args", "--substeps 48", "--out", str(out), "--no-progress")
     lines = _lines(p)
     stop = threading.Event()

@@ -154,3 +154,43 @@ def test_demo_rig_renders_within_steps_at_camera_rate(node):
         SimServiceConfig(rig="robot", fps=25.0)
     with pytest.raises(ValueError, match="fps"):
         SimServiceConfig(rig="demo", fps=-1.0)
+
+
+def test_groundtruth_perception_publishes_node_messages_with_the_frames_header(node):
+    """--perception groundtruth (named oracle): each frame is followed by its object nodes (and, on the
+    demo rig, the hand's) carrying the frame's own header; frames are numbered per camera."""
+    from common.messages import HandKeypoints, ObjectDetections
+
+    sent = []
+    svc = SimService(node, SimServiceConfig(rig="robot-1", perception="groundtruth"), lambda k, m: sent.append((k, m)))
+    svc.reset(ResetRequest(task="push-straight", seed=0))
+    svc.step(StepRequest(u=np.array([0.01, 0.0, 0.0, 0.0])))
+    frames = [m for k, m in sent if k == keys.camera_rgbd("robot-1", "front")]
+    dets = [m for k, m in sent if k == keys.groundtruth_objects("robot-1", "front")]
+    assert [f.header.seq for f in frames] == [0, 1] and len(dets) == 2
+    for f, d in zip(frames, dets):
+        assert isinstance(d, ObjectDetections) and d.model == "groundtruth"
+        assert (d.header.stamp_ns, d.header.seq, d.header.frame_id) == (f.header.stamp_ns, f.header.seq, f.header.frame_id)
+    gt = node.ground_truth()
+    assert {o.name for o in dets[-1].objects} == set(gt["objects"])
+    o = dets[-1].objects[0]
+    assert np.allclose(o.centroid, gt["objects"][o.name][:3]) and not o.stale
+    assert not any(k == keys.groundtruth_hands("robot-1", "front") for k, _ in sent)  # no hand on a robot rig
+
+    sent.clear()
+    demo = SimService(node, SimServiceConfig(rig="demo", perception="groundtruth"), lambda k, m: sent.append((k, m)))
+    demo.reset(ResetRequest(task="push-straight", seed=0))
+    hands = [m for k, m in sent if k == keys.groundtruth_hands("demo", "front")]
+    assert len(hands) == 1 and isinstance(hands[0], HandKeypoints) and hands[0].backend == "groundtruth"
+    assert hands[0].point("thumb_tip") is not None and np.allclose(hands[0].point("wrist"), node.ground_truth()["hand"]["wrist"])
+    # without the flag, no oracle streams at all
+    sent.clear()
+    SimService(node, SimServiceConfig(rig="robot"), lambda k, m: sent.append((k, m))).reset(ResetRequest(task="push-straight", seed=0))
+    assert not any("/groundtruth/objects/" in k for k, _ in sent)
+
+
+def test_groundtruth_perception_config_is_checked():
+    with pytest.raises(ValueError, match="perception 'oracle'"):
+        SimServiceConfig(perception="oracle")
+    with pytest.raises(ValueError, match="publish_frames must be on"):
+        SimServiceConfig(perception="groundtruth", publish_frames=False)
