@@ -51,9 +51,10 @@ def test_readme_examples_work_as_written(procs, tmp_path):
     demo = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "out" / "demo-push-straight.mcap"), timeout=180)
     assert demo.returncode == 0, demo.stderr[-2000:]
 
-    # imitate: runs (workers up, the loop started); Ctrl-C still leaves a summary with the reason.
+    # imitate: runs (demonstration graph recorded, simulators and graph services up, the loop started);
+    # Ctrl-C still leaves a summary with the reason.
     p, lines = _start(procs, tmp_path, cmds["imitate"])
-    assert wait_for(lambda: any("STAND-IN" in x for x in lines), timeout=120), "".join(lines)
+    assert wait_for(lambda: any("cost: GRAPH" in x and "NAMED ORACLE" in x for x in lines), timeout=180), "".join(lines)
     assert _stop(p) == 130, "".join(lines)[-3000:]
     summary = json.loads((tmp_path / "out" / "imitate-push-straight" / "summary.json").read_text())
     assert summary["status"] == "stopped" and summary["reason"] == "interrupted"
