@@ -91,14 +91,20 @@ def imitate_main(argv: list[str] | None = None) -> int:
     from common.launcher import build_children, launched
     from services.controller.app import run_and_report
 
+    stages: dict[str, float] = {}
     if config.cost == "graph" and not config.demo:  # groundtruth (checked above): record the demonstration's graph
+        import time
+
         from services.graph.demo import record_groundtruth
+
+        t0 = time.perf_counter()
 
         path = Path(config.out_dir) / "demo_graph.npz"
         print(f"veg imitate: recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}",
               file=sys.stderr)
         record_groundtruth(config.task, config.seed, log=lambda m: print(f"veg imitate: {m}", file=sys.stderr)).save(path)
         config = replace(config, demo=str(path))
+        stages["demo"] = time.perf_counter() - t0
     specs, extra = worker_specs(config, workers)
     children = build_children(specs, extra, args.bus_config)
     for c in children:
@@ -106,7 +112,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
     with ServiceRuntime.from_args("controller", args) as rt:
         rt.ready()
         with launched(children, max_restarts=workers.worker_restarts, restart_delay_s=0.5, stop_all_on_failure=False, out=sys.stderr) as launcher:
-            return run_and_report(rt, config, not args.no_progress, launcher.failure)
+            return run_and_report(rt, config, not args.no_progress, launcher.failure, stages)
 
 
 if __name__ == "__main__":

@@ -78,16 +78,19 @@ class FinalRecording:
                 self._sink.close()
 
 
-def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None) -> dict:
-    """One imitation run; returns the summary it also writes to ``<out>/summary.json``."""
+def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed: Callable[[], str | None] = lambda: None,
+        stages: dict[str, float] | None = None) -> dict:
+    """One imitation run; returns the summary it also writes to ``<out>/summary.json``. ``stages``:
+    seconds spent before the run (``veg imitate``'s demonstration recording), counted in ``wall_s``."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     presence = WorkerPresence(config.rigs)
     watch = rt.bus.watch_alive(lambda tok, alive: tok.service == "sim" and presence.update(tok.rig, tok.instance, alive))
     costs: list[float] = []
     try:
-        learn = _learn_graph if config.cost == "graph" else _learn
-        return learn(rt, config, out, presence, costs, progress, failed)
+        if config.cost == "graph":
+            return _learn_graph(rt, config, out, presence, costs, progress, failed, stages or {})
+        return _learn(rt, config, out, presence, costs, progress, failed)
     except BaseException as e:
         reason = "interrupted" if isinstance(e, (KeyboardInterrupt, Stopped)) else f"{type(e).__name__}: {e}"
         (out / "summary.json").write_text(json.dumps({
@@ -150,15 +153,17 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
 
 
 def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
-                 failed: Callable[[], str | None]) -> dict:
+                 failed: Callable[[], str | None], stages: dict[str, float]) -> dict:
     """PILQR on the graph cost over the bus; the loop of the oracle harness (``oracle_imitation.run``)."""
     from services.controller.cost import FinalWeightedCost, evaluate_samples
     from services.controller.node import BestPolicy, ControllerNode, rollout
     from services.graph import oracle_imitation as oi
     from services.graph.demo import DemoGraph
 
-    t_start = time.perf_counter()
+    t_start = time.perf_counter() - sum(stages.values())
     times = StageTimes()
+    for k, v in stages.items():
+        times.add(k, v)
     demo = DemoGraph.load(config.demo)
     if demo.task != config.task:
         raise ValueError(f"demonstration graph {config.demo} is of task {demo.task}, the run's is {config.task}")
@@ -299,10 +304,11 @@ def rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:
     return contact_sheet(frames, png) if frames else None
 
 
-def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None) -> int:
+def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None,
+                   stages: dict[str, float] | None = None) -> int:
     """:func:`run`, its summary printed as one JSON line; the exit status: 0 done, 1 failed, 130 interrupted."""
     try:
-        summary = run(rt, config, progress=progress, failed=failed)
+        summary = run(rt, config, progress=progress, failed=failed, stages=stages)
     except (KeyboardInterrupt, Stopped):
         rt.log.info("interrupted")
         return 130

@@ -259,9 +259,6 @@ class RunConfig:
             raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
         if not (np.isfinite(self.graph_timeout_s) and self.graph_timeout_s > 0):
             raise ValueError(f"graph_timeout_s {self.graph_timeout_s}: must be positive")
-        if self.cost == "graph" and self.perception == "learned" and not self.demo:
-            raise ValueError("cost graph with learned perception needs the demonstration's graph: --demo F.npz (veg demo parse, "
-                             "not built yet); or --perception groundtruth (a named oracle), or --cost stand-in (tests the loop only)")
         if self.demo and not self.demo.endswith(".npz"):
             raise ValueError(f"demo {self.demo!r}: expected a demonstration graph file F.npz")
         keys.camera_rgbd("robot", self.camera)
@@ -270,6 +267,9 @@ class RunConfig:
         if not self.step_timeout_s > 0:
             raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
         gripper_schedule(self.gripper_schedule, self.task)
+        if self.cost == "graph" and self.perception == "learned" and not self.demo:
+            raise ValueError("cost graph with learned perception needs the demonstration's graph: --demo F.npz (veg demo parse, "
+                             "not built yet); or --perception groundtruth (a named oracle), or --cost stand-in (tests the loop only)")
 
     @property
     def out_dir(self) -> str:

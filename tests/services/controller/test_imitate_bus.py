@@ -66,3 +66,20 @@ def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     assert "objects@robot-0" in specs and extra["sim@robot-0"] == [] and extra["graph@robot-0"][3] == "learned"
     specs, _ = worker_specs(RunConfig(cost="stand-in", rigs=w.rigs), w)
     assert specs == ["sim@robot-0", "sim@robot-1"]
+
+
+def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_path):
+    """The default cost over real processes (sim + graph per worker), a named oracle's perception:
+    the summary says what the issue asks, and the final rollouts' recording names the perception."""
+    out = tmp_path / "run"
+    r = procs.run_veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--iterations", "1", "--rollouts", "2",
+                      "--workers", "1", "--sim-args", "--substeps 48", "--out", str(out), "--no-progress", timeout=400)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["cost"] == "graph" and s["perception"] == "groundtruth" and s["task"] == "push-straight" and s["iterations"] == 1
+    assert isinstance(s["success"], bool) and s["final_cost"] > 0 and s["wall_s"] > s["stage_s"]["demo"] > 0
+    assert {"demo", "sim", "graph_wait", "rollouts", "update", "evaluate", "final"} <= set(s["stage_s"])
+    assert s["step_ms"]["chain_ms"]["n"] >= 6 * 31 and s["step_ms"]["graph_ms"]["median"] < s["step_ms"]["chain_ms"]["median"]
+    assert (out / "demo_graph.npz").exists() and "cost: GRAPH" in r.stderr and "NAMED ORACLE" in r.stderr
+    meta = record.info(out / "final_rollouts.mcap").metadata
+    assert meta["veg.perception"] == {"perception": "groundtruth", "oracle": "true"} and meta["veg.imitate"]["perception"] == "groundtruth"
