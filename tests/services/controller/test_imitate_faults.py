@@ -79,7 +79,7 @@ def test_controller_names_a_simulator_answering_nan_states(procs, bus, tmp_path)
     bus.serve(keys.rpc("robot-7", "sim", "step"), StepRequest, state)
     bus.declare_alive("robot-7", "sim", "fake-1")
     out = tmp_path / "nan"
-    r = procs.run_veg("controller", "--task", "push-straight", "--rigs", "robot-7", "--iterations", "1", "--rollouts", "2",
+    r = procs.run_veg("controller", "--task", "push-straight", "--cost", "stand-in", "--rigs", "robot-7", "--iterations", "1", "--rollouts", "2",
                       "--out", str(out), "--no-progress", timeout=120)
     assert r.returncode == 1, r.stderr[-3000:]
     assert "simulator robot-7 (reset) answered a non-finite state" in r.stderr and "ee_position" in r.stderr
