@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from common import keys
-from common.messages import GraphState, GroundTruth
+from common.messages import GraphState, GroundTruth, RGBDFrame
 from common.robot_features import ROBOT_DIM, robot_features
 from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
+from tests.conftest import wait_for
 
 
 class Recording:
@@ -56,6 +57,10 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
     blind = procs.veg("graph", "--rig", "robot-1", "--demo", demo_file, "--perception", "learned", "--timeout-s", "0.5")
     truth: dict[int, GroundTruth] = {}
     bus.subscribe(keys.sim_ground_truth("robot"), GroundTruth, lambda m: truth.__setitem__(m.header.stamp_ns, m), mode="reliable")
+    frames: dict[int, RGBDFrame] = {}
+    graphs: dict[int, GraphState] = {}
+    bus.subscribe(keys.camera_rgbd("robot", "front"), RGBDFrame, lambda m: frames.__setitem__(m.header.stamp_ns, m), mode="reliable")
+    bus.subscribe(keys.graph_state("robot"), GraphState, lambda m: graphs.__setitem__(m.step, m), mode="reliable")
     bus.wait_alive([(r, s) for r in ("robot", "robot-1") for s in ("sim", "graph")], 90)
 
     env, client = _env(bus, "robot", demo, timeout_s=10.0)
@@ -73,6 +78,10 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
         s = demo.layout.slices[next(b for b in demo.layout.blocks if b.kind == "object" and b.anchor == anchor)]
         assert np.allclose(x[s], pos[other] - pos[anchor])
     assert env.times.summary()["chain_ms"]["n"] == 4
+    assert wait_for(lambda: len(graphs) == 4 and all(g.header.stamp_ns in frames for g in graphs.values()))
+    for g in graphs.values():  # published with the source frame's header
+        f = frames[g.header.stamp_ns].header
+        assert (g.header.seq, g.header.frame_id) == (f.seq, f.frame_id) and g.perception == "groundtruth"
 
     blind_env, _ = _env(bus, "robot-1", demo, timeout_s=10.0)
     with pytest.raises(InvalidStep, match="step 0: graph state invalid, missing: objects"):
