@@ -1,6 +1,7 @@
 """The per-step chain over real processes: sim step -> frame -> perception -> graph -> controller.
 
-A simulator with ground-truth perception (named oracle) and a graph service on rig ``robot``; a
+A simulator with ground-truth perception (named oracle) and a graph service on rig ``robot``, whose
+states are those of the in-process oracle harness (``oracle_imitation.OracleGraphEnv``); a
 simulator without perception and a graph service waiting for the objects service that never runs
 on rig ``robot-1``. The controller's GraphEnv, in this process, gets the state of the right step
 (the robot part is the reply's, the graph part the ground truth's at that very stamp), and a step
@@ -39,6 +40,17 @@ def demo_file(tmp_path_factory):
     return str(record_groundtruth("push-straight", 0).save(tmp_path_factory.mktemp("demo") / "demo_graph.npz"))
 
 
+def _oracle_states(demo, actions):
+    from services.graph import oracle_imitation as oi
+    from services.sim.config import SimConfig
+    from services.sim.node import SimNode
+
+    od = oi.OracleDemo(demo.task, demo.seed, demo.plan, demo.layout, demo.apertures, demo.gripper, demo.yaw)
+    with SimNode(SimConfig(substeps=48)) as node:
+        env = oi.OracleGraphEnv(node, od, 0)
+        return [env.reset(0)] + [env.step(u) for u in actions]
+
+
 def _env(bus, rig, demo, timeout_s):
     states = GraphStates()
     bus.subscribe(keys.graph_state(rig), GraphState, states.on_state, mode="reliable", history=False)
@@ -66,8 +78,11 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
     env, client = _env(bus, "robot", demo, timeout_s=10.0)
     block, ring = demo.layout.objects
     rng = np.random.default_rng(0)
+    actions = [np.r_[rng.uniform(-0.02, 0.02, 3), 0.0] for _ in range(3)]
+    oracle = _oracle_states(demo, actions)  # the in-process oracle harness, same scene and actions
     for t in range(4):
-        x = env.reset(0) if t == 0 else env.step(np.r_[rng.uniform(-0.02, 0.02, 3), 0.0])
+        x = env.reset(0) if t == 0 else env.step(actions[t - 1])
+        assert np.allclose(x, oracle[t], atol=1e-9)  # the bus chain's state is the harness's
         reply = client.last
         assert reply.t == t and env.episode == (reply.header.stamp_ns if t == 0 else env.episode)
         assert x.shape == (demo.dim,) and np.allclose(x[:ROBOT_DIM], robot_features(reply))  # this step's robot, not another's
