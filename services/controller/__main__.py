@@ -85,6 +85,12 @@ def imitate_main(argv: list[str] | None = None) -> int:
         if config.objects_model and not Path(config.objects_model).is_file():
             raise OSError(f"objects_model {config.objects_model}: no such file")
         _check_demo(config)
+        if config.cost == "graph" and config.perception == "groundtruth" and not config.demo:
+            from services.graph.oracle_imitation import ROLES  # the tasks whose demonstration it can record
+
+            if config.task not in ROLES:
+                raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
+                                 "only; name one with --demo F.npz")
         return config, workers
 
     args, (config, workers) = parse(parser, argv, configs)

@@ -184,7 +184,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
 
         envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
                              config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
-                             stop=rt.stop, state_key=keys.graph_state(rig)))
+                             stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
     cost = demo.cost()
     final_weight = settings.final_weight if settings else 1.0
     if final_weight != 1.0:

@@ -260,13 +260,14 @@ class GraphEnv:
 
     def __init__(self, client: SimClient, states: GraphStates, rig: str, task: str, scene_seed: int, variation: dict | None,
                  dim: int, timeout_s: float, times: StageTimes | None = None, status: Callable[[], Any] | None = None,
-                 stop: threading.Event | None = None, state_key: str = "") -> None:
+                 stop: threading.Event | None = None, state_key: str = "", perception: str = "") -> None:
         settings = get_task(task)
         self.client, self.states, self.rig, self.task, self.scene_seed = client, states, rig, task, scene_seed
         self.variation, self.dim, self.timeout_s = dict(variation or {}), dim, timeout_s
         self.T = settings.episode_length
         self.times = times or StageTimes()
         self.status, self.stop, self.state_key = status, stop, state_key or f"veg/{rig}/graph/state"
+        self.perception = perception  # when given: the graph service must say it reads this perception
         self.episode = 0
         self.applied: np.ndarray | None = None
         self.last_state: np.ndarray | None = None  # after the episode's last action
@@ -292,6 +293,9 @@ class GraphEnv:
             why = f"step {msg.t}: graph state invalid, missing: {', '.join(gs.missing) or 'a node (non-finite state)'}"
             log.warning("simulator worker %s %s: its rollout is redone", self.rig, why)
             raise InvalidStep(self.rig, why)
+        if self.perception and gs.perception != self.perception:
+            raise BadState(f"the graph service of {self.rig} reads {gs.perception or '?'} perception, the run is of {self.perception} "
+                           f"perception: start it with --perception {self.perception}")
         x = np.asarray(gs.state, np.float64)
         if x.shape != (self.dim,):
             raise BadState(f"graph state of {self.rig} has {x.size} entries, the demonstration's layout {self.dim}: "

@@ -65,9 +65,16 @@ class DemoGraph:
         oracle harness's env sets them), over ``variation``."""
         from services.graph.oracle_imitation import OracleGraphEnv, OracleDemo
 
-        od = OracleDemo(self.task, self.seed, self.plan, self.layout,
-                        np.zeros(self.T) if self.apertures is None else self.apertures, self.gripper, self.yaw)
-        return OracleGraphEnv(None, od, 0, variation).variation  # its __init__ only builds the variation
+        od = OracleDemo(task=self.task, seed=self.seed, plan=self.plan, layout=self.layout,
+                        apertures=np.zeros(self.T) if self.apertures is None else self.apertures, gripper=self.gripper, yaw=self.yaw)
+        return OracleGraphEnv(None, od, 0, variation).variation  # its __init__ only builds the variation (node unused)
+
+    def oracle_demo(self):
+        """This demonstration as the oracle harness's ``OracleDemo``."""
+        from services.graph.oracle_imitation import OracleDemo
+
+        return OracleDemo(task=self.task, seed=self.seed, plan=self.plan, layout=self.layout,
+                          apertures=np.zeros(self.T) if self.apertures is None else self.apertures, gripper=self.gripper, yaw=self.yaw)
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)

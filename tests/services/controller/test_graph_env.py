@@ -66,3 +66,16 @@ def test_a_missing_or_invalid_graph_state_is_an_invalid_step_named(caplog):
     wrong = GraphEnv(FakeSim(lambda r, e: states.on_state(_state(e, r.t, 0.0))), states, "robot-3", "push-straight", 0, {}, 5, 0.5)
     with pytest.raises(ValueError, match="has 3 entries, the demonstration's layout 5"):
         wrong.reset(0)
+
+
+def test_a_graph_service_reading_other_perception_is_refused():
+    states = GraphStates()
+
+    def graph(r, e):
+        g = _state(e, r.t, 0.0)
+        g.perception = "learned"
+        states.on_state(g)
+
+    env = GraphEnv(FakeSim(graph), states, "robot", "push-straight", 0, {}, 3, 0.5, perception="groundtruth")
+    with pytest.raises(ValueError, match="reads learned perception, the run is of groundtruth perception"):
+        env.reset(0)

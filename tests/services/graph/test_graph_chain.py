@@ -45,7 +45,7 @@ def _oracle_states(demo, actions):
     from services.sim.config import SimConfig
     from services.sim.node import SimNode
 
-    od = oi.OracleDemo(demo.task, demo.seed, demo.plan, demo.layout, demo.apertures, demo.gripper, demo.yaw)
+    od = demo.oracle_demo()
     with SimNode(SimConfig(substeps=48)) as node:
         env = oi.OracleGraphEnv(node, od, 0)
         return [env.reset(0)] + [env.step(u) for u in actions]
