@@ -86,6 +86,7 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
         reply = client.last
         assert reply.t == t and env.episode == (reply.header.stamp_ns if t == 0 else env.episode)
         assert x.shape == (demo.dim,) and np.allclose(x[:ROBOT_DIM], robot_features(reply))  # this step's robot, not another's
+        assert wait_for(lambda: reply.header.stamp_ns in truth)  # our own subscription may deliver it a little later
         gt = truth[reply.header.stamp_ns]  # the ground truth published with that step
         pos = {n: gt.object_poses[gt.object_names.index(n), :3] for n in (block, ring)}
         anchor = demo.layout.anchors[0]
