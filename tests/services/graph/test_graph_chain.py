@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from common import keys
-from common.messages import GraphState, GroundTruth, RGBDFrame
+from common.messages import GraphState, GroundTruth, ObjectDetections
 from common.robot_features import ROBOT_DIM, robot_features
 from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
 from tests.conftest import wait_for
@@ -69,9 +69,12 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
     blind = procs.veg("graph", "--rig", "robot-1", "--demo", demo_file, "--perception", "learned", "--timeout-s", "0.5")
     truth: dict[int, GroundTruth] = {}
     bus.subscribe(keys.sim_ground_truth("robot"), GroundTruth, lambda m: truth.__setitem__(m.header.stamp_ns, m), mode="reliable")
-    frames: dict[int, RGBDFrame] = {}
+    # the frames' headers, as the sim's ground-truth perception copied them (tests/services/sim: == the frame's); the
+    # frames themselves go best effort under load (dropped for a congested subscriber), their node messages keep a history
+    frames: dict[int, ObjectDetections] = {}
     graphs: dict[int, GraphState] = {}
-    bus.subscribe(keys.camera_rgbd("robot", "front"), RGBDFrame, lambda m: frames.__setitem__(m.header.stamp_ns, m), mode="reliable")
+    bus.subscribe(keys.groundtruth_objects("robot", "front"), ObjectDetections, lambda m: frames.__setitem__(m.header.stamp_ns, m),
+                  mode="reliable")
     bus.subscribe(keys.graph_state("robot"), GraphState, lambda m: graphs.__setitem__(m.step, m), mode="reliable")
     bus.wait_alive([(r, s) for r in ("robot", "robot-1") for s in ("sim", "graph")], 90)
 
@@ -86,7 +89,7 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
         reply = client.last
         assert reply.t == t and env.episode == (reply.header.stamp_ns if t == 0 else env.episode)
         assert x.shape == (demo.dim,) and np.allclose(x[:ROBOT_DIM], robot_features(reply))  # this step's robot, not another's
-        assert wait_for(lambda: reply.header.stamp_ns in truth)  # our own subscription may deliver it a little later
+        assert wait_for(lambda: reply.header.stamp_ns in truth, timeout=30)  # our own subscription may deliver it a little later
         gt = truth[reply.header.stamp_ns]  # the ground truth published with that step
         pos = {n: gt.object_poses[gt.object_names.index(n), :3] for n in (block, ring)}
         anchor = demo.layout.anchors[0]
@@ -94,10 +97,11 @@ def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_
         s = demo.layout.slices[next(b for b in demo.layout.blocks if b.kind == "object" and b.anchor == anchor)]
         assert np.allclose(x[s], pos[other] - pos[anchor])
     assert env.times.summary()["chain_ms"]["n"] == 4
-    assert wait_for(lambda: len(graphs) == 4 and all(g.header.stamp_ns in frames for g in graphs.values()))
+    assert wait_for(lambda: len(graphs) == 4 and all(g.header.stamp_ns in frames for g in graphs.values()), timeout=30), \
+        (sorted(graphs), len(frames))
     for g in graphs.values():  # published with the source frame's header
         f = frames[g.header.stamp_ns].header
-        assert (g.header.seq, g.header.frame_id) == (f.seq, f.frame_id) and g.perception == "groundtruth"
+        assert (g.header.seq, g.header.frame_id) == (f.seq, f.frame_id) and f.frame_id != "table" and g.perception == "groundtruth"
 
     blind_env, _ = _env(bus, "robot-1", demo, timeout_s=10.0)
     with pytest.raises(InvalidStep, match="step 0: graph state invalid, missing: objects"):
