@@ -176,7 +176,7 @@ def chain(n_steps: int) -> dict:
         port = sk.getsockname()[1]
     tmp = Path(tempfile.mkdtemp(prefix="veg-bench-graph-"))
     demo = record_groundtruth("push-straight", 0)
-    path = demo.save(tmp / "demo_graph.npz")
+    path = demo.save(tmp / "imitation_demo.npz")
     env = {**os.environ, "VEG_BUS_PORT": str(port), "VEG_BUS_MODE": "peer", "VEG_LOG": "WARNING",
            "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     cmds = [["sim", "--rig", "robot", "--perception", "groundtruth"],

@@ -6,7 +6,7 @@ itself, as separate processes (per worker: ``sim@robot-i``, ``graph@robot-i`` an
 perception, ``objects@robot-i``), then does the same, and stops them at the end. With
 ``--perception groundtruth`` (a NAMED ORACLE) the simulators publish the object nodes from ground
 truth and, without ``--demo``, the demonstration graph is recorded first from the simulated hand's
-ground truth (``<out>/demo_graph.npz``). ``--cost stand-in`` runs the loop on the stand-in cost
+ground truth (``<out>/imitation_demo.npz``). ``--cost stand-in`` runs the loop on the stand-in cost
 (tests of the loop only: no graph, no perception). The run and its outputs: app.py.
 """
 
@@ -26,9 +26,9 @@ from services.controller.config import RunConfig, WorkersConfig
 def _check_demo(config: RunConfig) -> None:
     """A given demonstration graph file must load, and be of the run's task (exit 2 otherwise)."""
     if config.cost == "graph" and config.demo:
-        from services.graph.demo import DemoGraph
+        from services.graph.demo import ImitationDemo
 
-        demo = DemoGraph.load(config.demo)
+        demo = ImitationDemo.load(config.demo)
         if demo.task != config.task:
             raise ValueError(f"demo {config.demo}: a demonstration of {demo.task}, the run's task is {config.task}")
 
@@ -105,7 +105,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
 
         t0 = time.perf_counter()
 
-        path = Path(config.out_dir) / "demo_graph.npz"
+        path = Path(config.out_dir) / "imitation_demo.npz"
         print(f"veg imitate: recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}",
               file=sys.stderr)
         record_groundtruth(config.task, config.seed, log=lambda m: print(f"veg imitate: {m}", file=sys.stderr)).save(path)

@@ -158,13 +158,13 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     from services.controller.cost import FinalWeightedCost, evaluate_samples
     from services.controller.node import BestPolicy, ControllerNode, rollout
     from services.graph import oracle_imitation as oi
-    from services.graph.demo import DemoGraph
+    from services.graph.demo import ImitationDemo
 
     t_start = time.perf_counter() - sum(stages.values())
     times = StageTimes()
     for k, v in stages.items():
         times.add(k, v)
-    demo = DemoGraph.load(config.demo)
+    demo = ImitationDemo.load(config.demo)
     if demo.task != config.task:
         raise ValueError(f"demonstration graph {config.demo} is of task {demo.task}, the run's is {config.task}")
     settings = oi.OracleRun(task=config.task, seed=config.seed) if config.task in oi.ROLES else None

@@ -11,7 +11,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from common.messages import GraphState, ObjectDetections, RobotState
 from common.service import ServiceRuntime, parse, service_parser
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import DemoGraph
+from services.graph.demo import ImitationDemo
 from services.graph.service import GraphService
 
 
@@ -19,9 +19,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = service_parser("graph", "Join veg/<rig>/sim/robot/state with the rig's perception streams; publish veg/<rig>/graph/state per step.")
     add_dataclass_arguments(parser, GraphServiceConfig)
 
-    def build(a) -> tuple[GraphServiceConfig, DemoGraph]:  # a bad flag or demonstration file: exit 2
+    def build(a) -> tuple[GraphServiceConfig, ImitationDemo]:  # a bad flag or demonstration file: exit 2
         config = dataclass_from_args(GraphServiceConfig, a)
-        demo = DemoGraph.load(config.demo)
+        demo = ImitationDemo.load(config.demo)
         GraphService(demo, config, a.rig, lambda m: None)  # the rig and the task's edges are checked here too
         return config, demo
 

@@ -63,7 +63,7 @@ class GraphServiceConfig:
     """The graph service (``veg graph``): where its inputs come from and how long a step waits for them."""
 
     demo: str = field(default="", metadata={
-        "help": "demonstration graph file (.npz; veg imitate --perception groundtruth writes <out>/demo_graph.npz)"})
+        "help": "demonstration graph file (.npz; veg imitate --perception groundtruth writes <out>/imitation_demo.npz)"})
     perception: str = field(default="learned", metadata={
         "help": "where the object nodes come from: 'learned' (veg/<rig>/objects/<camera>/detections, the objects service) or "
                 "'groundtruth' (a NAMED ORACLE: veg/<rig>/sim/groundtruth/objects/<camera>/detections, veg sim --perception groundtruth)",

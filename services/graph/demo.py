@@ -1,6 +1,6 @@
-"""The demonstration as the graph service and the controller both read it: one file.
+"""The imitation's demonstration as the graph service and the controller both read it: one file.
 
-A ``DemoGraph`` holds what both ends of the per-step chain need of the demonstration: its graph
+A ``ImitationDemo`` holds what both ends of the per-step chain need of the demonstration: its graph
 sequence resampled to the episode (``attention.DemoPlan``: objects, hand, anchors per step), the
 state layout (``node.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses,
 the gripper and start yaw cloned from the demonstrator, and which perception made it. The graph
@@ -12,8 +12,9 @@ Files are ``.npz``: the arrays, and one JSON entry ``meta`` for the rest.
 ``record_groundtruth`` makes one from the simulated hand's demonstration with ground-truth
 perception (a NAMED ORACLE), by the oracle harness's own public functions
 (``oracle_imitation.record_demo``, ``align_demo``, ``OracleRun``'s settings), so a change of
-the harness's design reaches ``veg imitate --perception groundtruth`` unchanged. Learned
-perception needs ``veg demo parse`` (not built yet).
+the harness's design reaches ``veg imitate --perception groundtruth`` unchanged. ``load`` also
+reads ``veg demo parse``'s files (``demo_graph.py``: the demonstration through the learned
+services, or its ground truth), resampled to the episode here (``from_parsed``).
 """
 
 from __future__ import annotations
@@ -24,16 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-from common.tasks import EdgeWeights, get_task
+from common.robot_features import ROBOT_DIM
+from common.tasks import ActionSpace, EdgeWeights, get_task
 from services.graph.attention import DemoPlan
 from services.graph.config import GraphConfig
 from services.graph.node import GraphLayout
 
-FORMAT = "veg.demo_graph/1"
+FORMAT = "veg.imitation_demo/1"
+PARSED = "veg.demo_graph"  # veg demo parse's files (services/graph/demo_graph.py), read by ImitationDemo.load too
 
 
 @dataclass(frozen=True)
-class DemoGraph:
+class ImitationDemo:
     task: str
     perception: str  # "groundtruth" (named oracle) or the learned services'
     seed: int
@@ -89,7 +92,7 @@ class DemoGraph:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "DemoGraph":
+    def load(cls, path: str | Path) -> "ImitationDemo":
         """ValueError naming the file and the problem (OSError when it cannot be read)."""
         path = Path(path)
         if not path.is_file():
@@ -97,6 +100,8 @@ class DemoGraph:
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
+                if meta.get("format") == PARSED:  # veg demo parse's file: resampled here
+                    return cls.from_parsed(path)
                 arrays = {k: z[k] for k in ("objects", "hand", "anchors", "apertures")}
         except (KeyError, ValueError, json.JSONDecodeError) as e:
             raise ValueError(f"demonstration graph {path}: not a {FORMAT} file ({e})") from None
@@ -119,7 +124,31 @@ class DemoGraph:
         return out
 
 
-def record_groundtruth(task: str, scene_seed: int, log=None) -> DemoGraph:
+    @classmethod
+    def from_parsed(cls, path: str | Path) -> "ImitationDemo":
+        """A ``veg demo parse`` file (``demo_graph.DemoGraph``) as the imitation's demonstration: resampled to
+        the task's episode (``DemoGraph.plan``), its layout after the robot features, the task's edge weights, the
+        gripper and start yaw cloned from the demonstrator's pinch by the oracle harness's functions
+        (``clone_gripper``, ``clone_yaw``); its perception is the file's."""
+        from services.graph import demo_graph
+        from services.graph import oracle_imitation as oi
+
+        dg = demo_graph.load(path)
+        task = dg.meta.get("task", "")
+        settings = get_task(task)
+        T = settings.episode_length
+        config = dg.config
+        p = dg.plan(T, config)
+        layout = dg.layout(p, ROBOT_DIM)
+        q = dg.stamps[0] + np.arange(T) / max(T - 1, 1) * (dg.stamps[-1] - dg.stamps[0])
+        apertures = np.interp(q, dg.stamps, np.nan_to_num(dg.aperture, nan=np.inf))
+        gripper = "task" if settings.action_space is ActionSpace.STACK else oi.clone_gripper(apertures, p.anchors)
+        yaw = oi.clone_yaw(p.hand, p.anchors)
+        return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,
+                   yaw if np.isfinite(yaw) else None, apertures)
+
+
+def record_groundtruth(task: str, scene_seed: int, log=None) -> ImitationDemo:
     """NAMED ORACLE: the simulated hand's demonstration of ``task`` through ground-truth perception, by
     the oracle harness's functions and settings (``OracleRun``: demo seed, graph config, hand edges,
     alignment onto the robot scene ``scene_seed``'s start arrangement when it aligns). In-process
@@ -141,5 +170,5 @@ def record_groundtruth(task: str, scene_seed: int, log=None) -> DemoGraph:
             demo, turned = oi.align_demo(demo, sim.ground_truth())
             if log:
                 log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (align)")
-    return DemoGraph(task, oi.PERCEPTION, run.demo_seed, demo.plan, demo.layout, weights, run.graph, demo.gripper, demo.yaw,
+    return ImitationDemo(task, oi.PERCEPTION, run.demo_seed, demo.plan, demo.layout, weights, run.graph, demo.gripper, demo.yaw,
                      demo.apertures)

@@ -33,7 +33,7 @@ from common.robot_features import robot_features
 from common.workers import LogThrottle
 from services.graph.attention import active_blocks
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import DemoGraph
+from services.graph.demo import ImitationDemo
 from services.graph.groundtruth import demo_frame
 from services.graph.join import Step, StepJoiner
 from services.graph.node import ObjectNode, step_cost
@@ -55,13 +55,13 @@ def object_nodes(msg: ObjectDetections) -> dict[str, ObjectNode]:
 class GraphService:
     """Joins a rig's streams per step and publishes each step's ``GraphState`` through ``publish(msg)``."""
 
-    def __init__(self, demo: DemoGraph, config: GraphServiceConfig, rig: str, publish: Callable[[Message], None],
+    def __init__(self, demo: ImitationDemo, config: GraphServiceConfig, rig: str, publish: Callable[[Message], None],
                  log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         if keys.rig_kind(rig) != "robot":
             raise ValueError(f"rig {rig!r}: the graph service runs on robot rigs (the demonstration's graph is the --demo file)")
         if demo.weights.point > 0:
             raise ValueError(f"task {demo.task}: point edges weigh {demo.weights.point}; point nodes need the demonstration's "
-                             "descriptor images (veg demo parse, not built yet)")
+                             "descriptor images at robot time (not wired into the graph service yet)")
         self.demo, self.config, self.rig, self.publish = demo, config, rig, publish
         self.keys = stream_keys(rig, config)
         self.joiner = StepJoiner(tuple(self.keys), config.timeout_s)

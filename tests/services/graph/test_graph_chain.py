@@ -37,7 +37,7 @@ class Recording:
 def demo_file(tmp_path_factory):
     from services.graph.demo import record_groundtruth
 
-    return str(record_groundtruth("push-straight", 0).save(tmp_path_factory.mktemp("demo") / "demo_graph.npz"))
+    return str(record_groundtruth("push-straight", 0).save(tmp_path_factory.mktemp("demo") / "imitation_demo.npz"))
 
 
 def _oracle_states(demo, actions):
@@ -60,9 +60,9 @@ def _env(bus, rig, demo, timeout_s):
 
 
 def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_invalid(bus, procs, demo_file):
-    from services.graph.demo import DemoGraph
+    from services.graph.demo import ImitationDemo
 
-    demo = DemoGraph.load(demo_file)
+    demo = ImitationDemo.load(demo_file)
     procs.veg("sim", "--rig", "robot", "--perception", "groundtruth", "--substeps", "48")
     procs.veg("graph", "--rig", "robot", "--demo", demo_file, "--perception", "groundtruth")
     procs.veg("sim", "--rig", "robot-1", "--substeps", "48")

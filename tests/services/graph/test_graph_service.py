@@ -11,7 +11,7 @@ from common.messages import GraphState, Header, ObjectDetection, ObjectDetection
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import get_task
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import DemoGraph
+from services.graph.demo import ImitationDemo
 from services.graph.join import StepJoiner
 from services.graph.node import GraphLayout, ObjectNode
 from services.graph.service import GraphService
@@ -27,9 +27,9 @@ class Clock:
         return self.t
 
 
-def demo_graph() -> DemoGraph:
+def demo_graph() -> ImitationDemo:
     p = push_plan(T=30)
-    return DemoGraph("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
+    return ImitationDemo("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
                      get_task("push-straight").edge_weights, __import__("services.graph.config", fromlist=["GraphConfig"]).GraphConfig(),
                      "closed", 0.1, np.full(30, 0.02))
 
@@ -120,15 +120,15 @@ def test_joiner_keeps_order_checks_the_frame_and_drops_orphans():
 
 def test_demo_graph_file_round_trips_and_bad_files_are_named(tmp_path):
     d = demo_graph()
-    back = DemoGraph.load(d.save(tmp_path / "d.npz"))
+    back = ImitationDemo.load(d.save(tmp_path / "d.npz"))
     assert back.layout == d.layout and back.weights == d.weights and back.config == d.config and back.yaw == d.yaw
     assert np.array_equal(back.plan.objects, d.plan.objects) and np.array_equal(back.plan.anchors, d.plan.anchors)
     assert back.robot_variation({"clutter": 1}) == {"clutter": 1, "robot_gripper": "closed", "robot_yaw": 0.1}
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="bad.npz: not a veg.demo_graph/1 file"):
-        DemoGraph.load(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="bad.npz: not a veg.imitation_demo/1 file"):
+        ImitationDemo.load(tmp_path / "bad.npz")
     with pytest.raises(OSError, match="no such file"):
-        DemoGraph.load(tmp_path / "none.npz")
+        ImitationDemo.load(tmp_path / "none.npz")
 
 
 def test_service_refuses_what_it_cannot_build():
@@ -149,3 +149,23 @@ def test_bad_graph_flags_exit_2(veg, tmp_path):
                        (["--demo", str(path), "--rig", "demo"], "robot rigs")):
         r = veg("graph", *argv)
         assert r.returncode == 2 and said in r.stderr, (argv, r.stderr)
+
+
+def test_a_parsed_demonstration_file_is_read_as_the_imitation_demo(tmp_path):
+    """veg demo parse's file (demo_graph.py) is accepted by --demo: resampled to the episode, its layout
+    after the robot features, gripper and yaw cloned from the pinch, its perception kept."""
+    from services.graph import demo_graph
+    from services.graph.config import GraphConfig
+    from tests.services.graph.graph_scenes import STAMPS, push_demo
+
+    tracks, hand = push_demo()
+    n = len(STAMPS)
+    dg = demo_graph.build(NAMES, STAMPS, tracks, np.zeros((n, 2), bool), hand, np.full(n, 0.02), np.ones(n, bool), [],
+                          {"perception": "learned", "task": "push-straight", "seed": 3}, GraphConfig())
+    d = ImitationDemo.load(dg.save(tmp_path / "parsed.npz"))
+    assert d.perception == "learned" and d.seed == 3 and d.T == 30 and d.layout.start == ROBOT_DIM
+    p = dg.plan(30)
+    assert np.array_equal(d.plan.objects, p.objects) and d.layout == dg.layout(p, ROBOT_DIM)
+    assert d.gripper == "closed" and d.yaw is not None and d.weights == get_task("push-straight").edge_weights
+    svc = GraphService(d, GraphServiceConfig(demo="parsed.npz"), "robot", lambda m: None)  # the service takes it
+    assert set(svc.keys) == {"objects"}
