@@ -63,6 +63,7 @@ def test_readme_examples_work_as_written(procs, tmp_path):
     try:
         assert wait_for(lambda: any("camera | " in x and "veg.camera: up" in x for x in up_lines), timeout=60), "".join(up_lines)
         assert wait_for(lambda: "veg.recorder: up" in "".join(up_lines), timeout=30)
+        assert wait_for(lambda: "veg.sim: up" in "".join(up_lines), timeout=60), "".join(up_lines)  # it starts its episode first
         r = procs.run_veg(*cmds["list"], timeout=30)
         assert all(s in r.stdout for s in ("sim", "camera", "recorder")), r.stdout
         echo, echo_lines = _start(procs, tmp_path, cmds["echo"])
