@@ -25,7 +25,7 @@ def _lines(proc) -> list[str]:
 
 def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs, bus, tmp_path):
     out = tmp_path / "run"
-    p = procs.veg("imitate", "--task", "push-straight", "--iterations", "3", "--rollouts", "4", "--workers", "2",
+    p = procs.veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "3", "--rollouts", "4", "--workers", "2",
                   "--sim-args", "--substeps 48", "--out", str(out), "--no-progress")
     lines = _lines(p)
     stop = threading.Event()
@@ -79,7 +79,7 @@ def test_controller_names_a_simulator_answering_nan_states(procs, bus, tmp_path)
     bus.serve(keys.rpc("robot-7", "sim", "step"), StepRequest, state)
     bus.declare_alive("robot-7", "sim", "fake-1")
     out = tmp_path / "nan"
-    r = procs.run_veg("controller", "--task", "push-straight", "--rigs", "robot-7", "--iterations", "1", "--rollouts", "2",
+    r = procs.run_veg("controller", "--task", "push-straight", "--cost", "stand-in", "--rigs", "robot-7", "--iterations", "1", "--rollouts", "2",
                       "--out", str(out), "--no-progress", timeout=120)
     assert r.returncode == 1, r.stderr[-3000:]
     assert "simulator robot-7 (reset) answered a non-finite state" in r.stderr and "ee_position" in r.stderr
