@@ -1,6 +1,7 @@
 # veg across hosts: a zenohd router and one container per service, each a Zenoh client of it.
-#   docker compose up router sim camera recorder controller
-#   docker compose --profile perception up      # the GPU perception services, as they are built
+#   docker compose --profile perception up      # router, sim, camera, recorder, graph, controller + perception
+# The controller and the graph read /recordings/demo_graph.npz (`veg demo parse demo.mcap --out ...`);
+# the objects service reads /recordings/objects.pt (`veg train objects`). Put both in the volume first.
 # The router's image is pinned to the eclipse-zenoh Python package's version (1.10.2):
 # version skew between router and clients breaks links.
 
@@ -39,9 +40,17 @@ services:
     <<: *veg
     command: ["camera", "--rig", "robot", "--source", "sim"]
 
+  graph:
+    <<: *veg
+    command: ["graph", "--rig", "robot", "--demo", "/recordings/demo_graph.npz"]
+    volumes:
+      - recordings:/recordings
+
   controller:
     <<: *veg
-    command: ["controller", "--rig", "robot"]
+    command: ["controller", "--rig", "robot", "--demo", "/recordings/demo_graph.npz"]
+    volumes:
+      - recordings:/recordings
 
   recorder:
     <<: *veg
@@ -55,12 +64,16 @@ services:
   objects:
     <<: [*veg, *gpu]
     profiles: [perception]
-    command: ["objects", "--rig", "robot"]
+    command: ["objects", "--rig", "robot", "--model", "/recordings/objects.pt", "--device", "auto"]
+    volumes:
+      - recordings:/recordings
 
   descriptors:
     <<: [*veg, *gpu]
     profiles: [perception]
     command: ["descriptors", "--rig", "robot", "--model", "/recordings/descriptors.pt", "--device", "auto"]
+    volumes:
+      - recordings:/recordings
 
   hands:
     <<: [*veg, *gpu]

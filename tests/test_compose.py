@@ -33,7 +33,21 @@ def test_gpu_reservations_for_perception_and_a_volume_for_the_recorder():
     for name in ("objects", "descriptors", "hands"):
         devices = SERVICES[name]["deploy"]["resources"]["reservations"]["devices"]
         assert devices[0]["capabilities"] == ["gpu"], name
-    for name in ("sim", "camera", "controller", "recorder"):
+    for name in ("sim", "camera", "graph", "controller", "recorder"):
         assert "deploy" not in SERVICES[name], name
     assert any(v.endswith(":/recordings") for v in SERVICES["recorder"]["volumes"])
     assert "recordings" in COMPOSE["volumes"]
+
+
+def test_graph_and_controller_read_one_demonstration_and_the_detector_a_model():
+    # `veg controller` on the graph cost with learned perception exits 2 without --demo; the
+    # objects service without --model has nothing to run.
+    def flag(name: str, f: str) -> str:
+        cmd = SERVICES[name]["command"]
+        assert f in cmd, f"{name}: no {f}"
+        return cmd[cmd.index(f) + 1]
+    assert flag("controller", "--demo") == flag("graph", "--demo")
+    assert flag("controller", "--demo").endswith(".npz")
+    assert flag("objects", "--model").startswith("/recordings/")
+    for name in ("graph", "controller", "objects"):
+        assert any(v.endswith(":/recordings") for v in SERVICES[name]["volumes"]), name
