@@ -38,8 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="push-straight")
     ap.add_argument("--seed", type=_seeds, default=[0, 1, 2], help="robot scene seeds, comma-separated")
     ap.add_argument("--demo-seed", type=int, default=7)
-    ap.add_argument("--align", action="store_true",
-                    help="turn the demonstration onto the robot scene's start arrangement (block -> ring)")
+    ap.add_argument("--no-align", dest="align", action="store_false",
+                    help="ablation: the demonstration's offsets in the table frame as recorded (not registered "
+                         "to the robot scene's start arrangement)")
+    ap.add_argument("--yaw", default="clone", choices=("clone", "learn"),
+                    help="yaw actions cloned from the demonstrator's pinch axis (default) or learned")
+    ap.add_argument("--init-var-scale", type=float, default=1.0, help="initial exploration variance x this")
     ap.add_argument("--demo-same-scene", action="store_true",
                     help="diagnostic: each seed's demonstration in the robot's own scene (demo seed = seed)")
     ap.add_argument("--demo-nominal", action="store_true",
@@ -65,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                 task=args.task, seed=seed, demo_seed=seed if args.demo_same_scene else args.demo_seed, demo_nominal=args.demo_nominal,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
+                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=not args.no_wrist_edge)))
     except ValueError as e:
         ap.error(str(e))
     t0 = time.perf_counter()
@@ -85,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick, "demo_seed": args.demo_seed,
         "demo_nominal": args.demo_nominal, "demo_same_scene": args.demo_same_scene,
-        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "wrist_edge": not args.no_wrist_edge, "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],

@@ -16,6 +16,7 @@ location), never in the positions the cost compares.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,35 +42,43 @@ def savgol_frames(config: GraphConfig, dt: float, T: int) -> int:
     return min(w, T if T % 2 else T - 1)
 
 
-def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
-    """(T_D, n) speed (m/s) of each smoothed track; 0 for an object never seen."""
+def _smoothed(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, velocities), each (T_D, n, 3), of the Savitzky-Golay-smoothed tracks; NaN for
+    an object never seen."""
     tracks, stamps = np.asarray(tracks, float), np.asarray(stamps, float)
     if tracks.ndim != 3 or tracks.shape[2] != 3:
         raise ValueError(f"tracks must be (T, n_objects, 3), got shape {tracks.shape}")
     T = tracks.shape[0]
     if stamps.shape != (T,) or (T > 1 and not np.all(np.diff(stamps) > 0)):
         raise ValueError(f"stamps must be ({T},) strictly increasing seconds")
+    pos, vel = np.full(tracks.shape, np.nan), np.full(tracks.shape, np.nan)
     if T < 2:
-        return np.zeros(tracks.shape[:2])
+        vel[:] = 0.0
+        return tracks.copy(), vel
     dt = float(np.median(np.diff(stamps)))
     window = savgol_frames(config, dt, T)
-    out = np.zeros(tracks.shape[:2])
     for j in range(tracks.shape[1]):
         x = _fill(tracks[:, j])
         if not np.all(np.isfinite(x)):
             continue
         if window > config.savgol_order:
-            v = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0, mode="nearest")
+            pos[:, j] = savgol_filter(x, window, config.savgol_order, axis=0, mode="nearest")
+            vel[:, j] = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0, mode="nearest")
         else:
-            v = np.gradient(x, dt, axis=0)
-        out[:, j] = np.linalg.norm(v, axis=1)
-    return out
+            pos[:, j], vel[:, j] = x, np.gradient(x, dt, axis=0)
+    return pos, vel
 
 
-def _drop_short_runs(moving: np.ndarray, n: int) -> np.ndarray:
+def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
+    """(T_D, n) speed (m/s) of each smoothed track; 0 for an object never seen."""
+    _, v = _smoothed(tracks, stamps, config)
+    return np.nan_to_num(np.linalg.norm(v, axis=2), nan=0.0)
+
+
+def _drop_short_runs(moving: np.ndarray, n: int, pos: np.ndarray | None = None, distance: float = 0.0) -> np.ndarray:
+    """Runs of True shorter than ``n`` frames, or over which ``pos`` (T, n_obj, 3) travels less
+    than ``distance`` end to end, set False."""
     out = moving.copy()
-    if n <= 1:
-        return out
     for j in range(moving.shape[1]):
         col, t = moving[:, j], 0
         while t < len(col):
@@ -77,7 +86,10 @@ def _drop_short_runs(moving: np.ndarray, n: int) -> np.ndarray:
                 e = t
                 while e < len(col) and col[e]:
                     e += 1
-                if e - t < n:
+                short = e - t < n
+                if not short and pos is not None and distance > 0:
+                    short = bool(np.linalg.norm(pos[e - 1, j] - pos[t, j]) < distance)
+                if short:
                     out[t:e, j] = False
                 t = e
             else:
@@ -86,8 +98,11 @@ def _drop_short_runs(moving: np.ndarray, n: int) -> np.ndarray:
 
 
 def moving(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
-    """(T_D, n) bool: object j in motion at frame t."""
-    return _drop_short_runs(speeds(tracks, stamps, config) > config.motion_threshold, config.min_motion_frames)
+    """(T_D, n) bool: object j in motion at frame t (smoothed speed above the threshold, in a run
+    of at least ``min_motion_frames`` frames that travels at least ``min_motion_distance``)."""
+    pos, v = _smoothed(tracks, stamps, config)
+    sp = np.nan_to_num(np.linalg.norm(v, axis=2), nan=0.0)
+    return _drop_short_runs(sp > config.motion_threshold, config.min_motion_frames, pos, config.min_motion_distance)
 
 
 def anchors(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig(),
@@ -176,3 +191,58 @@ def plan(names: tuple[str, ...], tracks: np.ndarray, hand: np.ndarray, stamps: n
 
     nearest = np.where(f < 0.5, lo, hi)
     return DemoPlan(tuple(names), interp(tracks), interp(hand), a[nearest])
+
+
+def layout_rotation(demo_start: Mapping[str, np.ndarray], robot_start: Mapping[str, np.ndarray],
+                    pivot: str) -> float:
+    """The turn about the vertical (rad) that best lays the demonstration's start arrangement of
+    objects onto the robot scene's: the 2D least-squares rotation (Kabsch about z) between the
+    offsets ``x_o - x_pivot`` of the objects present on both sides at the start. It is what makes
+    the graph's anchor-relative offsets rotation-aware: the demonstration's offsets are expressed
+    in the frame of its own object layout, mapped onto the robot scene's layout (perception at
+    t = 0 only: no goal, no success check). 0 when fewer than two objects are shared."""
+    if pivot not in demo_start or pivot not in robot_start:
+        raise ValueError(f"layout rotation: pivot {pivot!r} missing (demo has {sorted(demo_start)}, "
+                         f"robot has {sorted(robot_start)})")
+    pd, pr = np.asarray(demo_start[pivot], float)[:2], np.asarray(robot_start[pivot], float)[:2]
+    dot = cross = 0.0
+    for n in demo_start:
+        if n == pivot or n not in robot_start:
+            continue
+        a = np.asarray(demo_start[n], float)[:2] - pd
+        b = np.asarray(robot_start[n], float)[:2] - pr
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            continue
+        dot += float(a @ b)
+        cross += float(a[0] * b[1] - a[1] * b[0])
+    return float(np.arctan2(cross, dot)) if (dot or cross) else 0.0
+
+
+def rotation_z(angle: float) -> np.ndarray:
+    """(3, 3) rotation about the vertical by ``angle`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def register_plan(plan: DemoPlan, robot_start: Mapping[str, np.ndarray]) -> tuple[DemoPlan, float]:
+    """The demonstration plan turned about z (around its first anchor's start position) onto the
+    robot scene's start arrangement (:func:`layout_rotation`), so that its anchor-relative
+    offsets - the graph cost's targets - are expressed in the robot scene's layout frame.
+    ``robot_start`` maps object names to the robot side's positions at reset (from perception).
+    Returns the turned plan and the angle (rad). Offsets keep their lengths; anchors are unchanged."""
+    order = plan.anchor_order()
+    pivot = order[0] if order else plan.names[0]
+    start = {}
+    for k, n in enumerate(plan.names):  # each object's first finite position in the demonstration
+        ok = np.flatnonzero(np.all(np.isfinite(plan.objects[:, k]), axis=1))
+        if ok.size:
+            start[n] = plan.objects[ok[0], k]
+    if pivot not in start:
+        raise ValueError(f"register plan: the demonstration never sees its anchor {pivot!r}")
+    ang = layout_rotation(start, robot_start, pivot)
+    R, c = rotation_z(ang), start[pivot].copy()
+
+    def turn(x: np.ndarray) -> np.ndarray:
+        return (x - c) @ R.T + c
+
+    return DemoPlan(plan.names, turn(plan.objects), turn(plan.hand), plan.anchors.copy()), ang

@@ -18,10 +18,14 @@ class GraphConfig:
         "help": "Savitzky-Golay window (s) smoothing the object tracks before their speed is "
                 "thresholded; in frames the nearest odd number above savgol_order, at most the track"})
     savgol_order: int = field(default=2, metadata={"help": "Savitzky-Golay polynomial order"})
-    motion_threshold: float = field(default=0.02, metadata={
-        "help": "speed of a smoothed object track (m/s) above which the object is in motion (an anchor)"})
+    motion_threshold: float = field(default=0.01, metadata={
+        "help": "speed of a smoothed object track (m/s) above which the object is in motion (an anchor); "
+                "half the simulated demonstrator's 2 cm/s push"})
     min_motion_frames: int = field(default=2, metadata={
         "help": "a run of moving frames shorter than this is detector jitter, not motion"})
+    min_motion_distance: float = field(default=0.01, metadata={
+        "help": "a run of moving frames over which the smoothed track travels less than this (m, end "
+                "to end) is detector jitter, not motion (so the speed threshold can sit low)"})
     alpha: float = field(default=1e-4, metadata={
         "help": "smoothing of the cost norm sqrt(alpha + |d|^2) (m^2); 1e-4 rounds the kink within ~1 cm"})
     n_points: int = field(default=20, metadata={
@@ -43,6 +47,8 @@ class GraphConfig:
             raise ValueError(f"savgol_order {self.savgol_order}: must be in [0, 5]")
         if not (math.isfinite(self.motion_threshold) and self.motion_threshold > 0):
             raise ValueError(f"motion_threshold {self.motion_threshold}: must be a positive speed (m/s)")
+        if not (math.isfinite(self.min_motion_distance) and self.min_motion_distance >= 0):
+            raise ValueError(f"min_motion_distance {self.min_motion_distance}: must be a distance >= 0 (m)")
         if self.min_motion_frames < 1:
             raise ValueError(f"min_motion_frames {self.min_motion_frames}: must be at least 1")
         if not (math.isfinite(self.alpha) and self.alpha > 0):

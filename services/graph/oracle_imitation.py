@@ -41,7 +41,7 @@ from services.controller.cost import FinalWeightedCost, evaluate_samples
 from services.controller.node import BestPolicy, ControllerNode, rollout
 from services.controller.rollout import ROBOT_DIM, robot_features
 from services.graph import groundtruth as gt
-from services.graph.attention import DemoPlan, plan
+from services.graph.attention import DemoPlan, plan, register_plan
 from services.graph.config import GraphConfig
 from services.graph.cost import GraphCost
 from services.graph.node import GraphLayout
@@ -77,6 +77,7 @@ class OracleDemo:
     apertures: np.ndarray  # (T,) thumb-index tip distance per step (m)
     gripper: str  # the robot's gripper cloned from the demonstration: "open" or "closed"
     yaw: float | None = None  # the robot's start yaw cloned from the demonstrator's pinch axis (None: task's)
+    yaw_steps: np.ndarray | None = None  # (T,) the pinch axis's turn per step (rad), cloned as yaw actions
 
 
 def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float = GRIP_THRESHOLD) -> str:
@@ -98,6 +99,18 @@ def clone_yaw(hand: np.ndarray, anchors: np.ndarray) -> float:
     return float((np.arctan2(v[1], v[0]) + np.pi) % np.pi - np.pi / 2)
 
 
+def clone_yaw_steps(hand: np.ndarray) -> np.ndarray:
+    """(T,) the demonstrator's thumb -> index axis turn about z from step t to t + 1 (rad, the
+    last 0), each wrapped into [-pi/2, pi/2) (the parallel gripper is symmetric): the yaw actions
+    cloned from the demonstration. The graph cannot see a closed gripper's yaw (its fingertips
+    coincide), so a learned yaw would be noise the cost never corrects; like the gripper, it is
+    behaviourally cloned (paper 3.3 clones the gripper; the yaw is a named extension)."""
+    d = np.asarray(hand, float)[:, 1, :2] - np.asarray(hand, float)[:, 0, :2]
+    a = np.arctan2(d[:, 1], d[:, 0])
+    steps = (np.diff(a) + np.pi / 2) % np.pi - np.pi / 2
+    return np.append(np.where(np.isfinite(steps), steps, 0.0), 0.0)
+
+
 def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig(),
                 variation: dict | None = None) -> OracleDemo:
     """Run the simulated demonstration of ``task`` (scene ``seed``) on ``node`` and build its graph
@@ -115,7 +128,7 @@ def record_demo(node, task: str, seed: int, config: GraphConfig = GraphConfig(),
     gripper = clone_gripper(apertures, p.anchors)
     if get_task(task).action_space is ActionSpace.STACK:
         gripper = "task"  # a gripper action exists: the policy (or its schedule) drives it
-    return OracleDemo(task, seed, p, layout, apertures, gripper, clone_yaw(p.hand, p.anchors))
+    return OracleDemo(task, seed, p, layout, apertures, gripper, clone_yaw(p.hand, p.anchors), clone_yaw_steps(p.hand))
 
 
 class OracleGraphEnv:
@@ -264,7 +277,9 @@ class OracleRun:
     # Which policy to keep: "objects" - the mean execution ending nearest the demonstration's final
     # arrangement of objects (final_object_error; ties: the lower cost); "cost" - the lowest cost.
     select: str = "objects"
-    align: bool = False  # turn the demonstration onto the robot scene's start arrangement (align_demo)
+    align: bool = True  # register the demonstration to the robot scene's start arrangement (align_demo)
+    yaw: str = "clone"  # "clone": yaw actions from the demonstrator's pinch axis (clone_yaw_steps); "learn"
+    init_var_scale: float = 1.0  # the task's initial exploration variance x this
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
     # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
@@ -277,6 +292,10 @@ class OracleRun:
             raise ValueError(f"gripper {self.gripper!r}: expected clone, open, closed or task")
         if self.select not in SELECT:
             raise ValueError(f"select {self.select!r}: expected one of {', '.join(SELECT)}")
+        if self.yaw not in ("clone", "learn"):
+            raise ValueError(f"yaw {self.yaw!r}: expected clone or learn")
+        if not (np.isfinite(self.init_var_scale) and self.init_var_scale > 0):
+            raise ValueError(f"init_var_scale {self.init_var_scale}: must be positive")
         if self.iterations < 1 or self.seed < 0 or self.demo_seed < 0:
             raise ValueError("iterations >= 1, seeds >= 0")
 
@@ -296,22 +315,12 @@ def final_object_error(demo: OracleDemo, x_end: np.ndarray) -> float:
 
 
 def align_demo(demo: OracleDemo, robot_gt: dict) -> tuple[OracleDemo, float]:
-    """The demonstration turned about z (around its first object's start) so that its start
-    arrangement's direction (first -> second object) is the robot scene's at reset: the
-    demonstration registered to the scene by its object graph at t = 0 (perception terms, no
-    goal). Returns the turned demonstration and the angle (rad)."""
-    p = demo.plan
-    d0 = p.objects[0, 1, :2] - p.objects[0, 0, :2]
-    r = [np.asarray(robot_gt["objects"][n][:2], float) for n in p.names[:2]]
-    r0 = r[1] - r[0]
-    ang = float(np.arctan2(r0[1], r0[0]) - np.arctan2(d0[1], d0[0]))
-    R = _rot2(d0, r0)
-    c = p.objects[0, 0].copy()
-
-    def turn(x: np.ndarray) -> np.ndarray:
-        return (x - c) @ R.T + c
-
-    plan = replace(p, objects=turn(p.objects), hand=turn(p.hand))
+    """The demonstration registered to the robot scene (``attention.register_plan``): turned about
+    z around its anchor's start so that its start arrangement of objects lies on the robot
+    scene's at reset (perception terms, no goal). The cloned start yaw turns with it. Returns
+    the turned demonstration and the angle (rad)."""
+    robot = {n: np.asarray(robot_gt["objects"][n][:3], float) for n in demo.plan.names if n in robot_gt["objects"]}
+    plan, ang = register_plan(demo.plan, robot)
     yaw = None if demo.yaw is None else float((demo.yaw + ang + np.pi / 2) % np.pi - np.pi / 2)
     return replace(demo, plan=plan, yaw=yaw), ang
 
@@ -353,9 +362,14 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
             cost = FinalWeightedCost(cost, cfg.final_weight)
         env = OracleGraphEnv(sim, demo, cfg.seed, timer=timer)
         extra = {"rollouts": cfg.rollouts} if cfg.rollouts else {}
+        var = tuple(cfg.init_var_scale * v for v in task.exploration_var())
         ccfg = ControllerConfig.for_task(cfg.task, iterations=cfg.iterations, seed=cfg.seed, max_workers=1,
-                                         keep_best=cfg.keep_best, **extra)
-        node = ControllerNode(ccfg, [env], cost)
+                                         keep_best=cfg.keep_best, init_var=var, **extra)
+        override = None
+        if cfg.yaw == "clone" and task.action_space is ActionSpace.PUSH and demo.yaw_steps is not None:
+            override = np.full((task.episode_length, task.action_dim), np.nan)
+            override[:, 3] = np.clip(demo.yaw_steps, -task.max_rotation, task.max_rotation)
+        node = ControllerNode(ccfg, [env], cost, action_override=override)
         best = BestPolicy()
         history: list[dict[str, Any]] = []
         first_success = None
@@ -407,7 +421,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "select": cfg.select, "align": cfg.align, "aligned_by_rad": turned, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
+        "select": cfg.select, "align": cfg.align, "aligned_by_rad": turned, "yaw": cfg.yaw, "init_var_scale": cfg.init_var_scale, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }

@@ -41,6 +41,29 @@ def test_detector_jitter_is_not_motion():
         anchors(still, STAMPS, names=NAMES)
 
 
+def test_jitter_runs_that_go_nowhere_are_not_motion_at_the_default_threshold():
+    """The default threshold (1 cm/s) sits below the simulated demonstrator's 2 cm/s push; 2 mm
+    detector jitter at 10 Hz smooths to speeds around it, so runs over which the smoothed track
+    travels less than min_motion_distance are jitter. Without that rule the same jitter counts."""
+    cfg, no_rule = GraphConfig(), GraphConfig(min_motion_distance=0.0)
+    assert cfg.motion_threshold == 0.01 and cfg.min_motion_distance == 0.01
+    hits = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        still = np.tile([0.1, 0.0, 0.02], (40, 2, 1)) + 0.002 * rng.standard_normal((40, 2, 3))
+        assert not moving(still, STAMPS, cfg).any()
+        hits += moving(still, STAMPS, no_rule).any()
+    assert hits >= 5  # the distance rule is what rejects them
+    # a slow push (2 cm/s for 3 s, 6 cm) with the same jitter is motion throughout its middle
+    T = 60
+    stamps = np.arange(T) * 0.1
+    tracks = np.tile([[-0.1, 0.0, 0.02], [0.15, 0.0, 0.01]], (T, 1, 1))
+    tracks[:, 0, 0] += 0.06 * np.clip((np.arange(T) - 15) / 30, 0, 1)
+    tracks += 0.002 * np.random.default_rng(3).standard_normal(tracks.shape)
+    m = moving(tracks, stamps, cfg)
+    assert m[20:41, 0].all() and not m[:, 1].any()
+
+
 def test_missing_detections_are_bridged_for_the_speed_only():
     tracks, hand = push_demo()
     gappy = tracks.copy()

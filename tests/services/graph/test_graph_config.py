@@ -11,7 +11,7 @@ def test_every_field_has_help():
 
 
 @pytest.mark.parametrize("field,value", [
-    ("savgol_window_s", 0.0), ("savgol_order", 7), ("motion_threshold", 0.0), ("min_motion_frames", 0),
+    ("savgol_window_s", 0.0), ("savgol_order", 7), ("motion_threshold", 0.0), ("min_motion_frames", 0), ("min_motion_distance", -0.01),
     ("alpha", 0.0), ("n_points", 0), ("match_max_distance", 0.0), ("tip_pairing", "sideways"),
 ])
 def test_bad_settings_name_the_field(field, value):

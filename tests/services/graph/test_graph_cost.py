@@ -184,3 +184,57 @@ def test_a_zero_weight_edge_type_does_not_make_a_step_valid():
     U = np.zeros((30, 4))
     assert not GraphCost(lay, p, W).eval(X, U).valid[3]  # ... and push-straight does not weigh points
     assert GraphCost(lay, p, EdgeWeights(point=1.0)).eval(X, U).valid[3]
+
+
+def _turned(frame: GraphFrame, R: np.ndarray, pivot: np.ndarray, shift=(0.0, 0.0, 0.0)) -> GraphFrame:
+    def f(x):
+        return (np.asarray(x) - pivot) @ R.T + pivot + np.asarray(shift)
+    return GraphFrame("robot", {n: ObjectNode(n, f(o.centroid)) for n, o in frame.objects.items()},
+                      {k: f(v) for k, v in frame.hand.items()})
+
+
+@pytest.mark.parametrize("angle", [0.4, -1.2, 3.0])
+def test_registered_cost_is_invariant_to_turning_the_robot_scene(angle):
+    """Rotation awareness: a robot scene turned (and moved) as a whole about the vertical, with
+    the demonstration registered to its start arrangement, costs what the unturned one does -
+    zero when it reproduces the demonstration, the same when it does not."""
+    from services.graph.attention import register_plan, rotation_z
+
+    p, lay = push_plan(), layout()
+    R, pivot = rotation_z(angle), p.objects[0, 0]
+    frames = [robot_like(p, t, shift=(0.0, 0.0, 0.0)) for t in range(30)]
+    bad = [GraphFrame("robot", {**r.objects, "ring": ObjectNode("ring", r.objects["ring"].centroid + [0.0, 0.03 * (t >= 20), 0.0])},
+                      {**r.hand, "centre": r.hand["centre"] + [0.02, 0.0, 0.0]}) for t, r in enumerate(frames)]
+    cost_plain = GraphCost(lay, p, W)
+    for rob in (frames, bad):
+        turned = [_turned(r, R, pivot, (0.1, -0.05, 0.0)) for r in rob]
+        q, ang = register_plan(p, {n: o.centroid for n, o in turned[0].objects.items()})
+        assert ang == pytest.approx((angle + np.pi) % (2 * np.pi) - np.pi)
+        X0 = np.array([graph_state(r, lay) for r in rob])
+        X1 = np.array([graph_state(r, lay) for r in turned])
+        U = np.zeros((30, 4))
+        c0, c1 = cost_plain.eval(X0, U).l, GraphCost(lay, q, W).eval(X1, U).l
+        np.testing.assert_allclose(c1, c0, atol=1e-12)
+        # unregistered, the turned scene costs more than the unturned one (table-frame offsets)
+        assert cost_plain.eval(X1, U).l.sum() > c0.sum() + 0.1
+    np.testing.assert_allclose(cost_plain.eval(np.array([graph_state(r, lay) for r in frames]), U).l,
+                               np.sqrt(GraphConfig().alpha) * 4, atol=1e-9)  # identical: 4 edges at the smoothing floor
+
+
+def test_register_plan_ignores_clutter_and_keeps_lengths_and_anchors():
+    from services.graph.attention import layout_rotation, register_plan
+
+    p = push_plan()
+    start = {"block": p.objects[0, 0] + [0.02, 0.0, 0.0], "ring": p.objects[0, 1] + [0.0, 0.05, 0.0]}
+    q, ang = register_plan(p, start)
+    q2, ang2 = register_plan(p, {**start, "mug": np.array([0.3, 0.3, 0.0])})
+    assert ang2 == ang and np.array_equal(q2.objects, q.objects)  # an object the demo never names: no part
+    d = np.linalg.norm(q.hand - q.objects[:, :1], axis=2)
+    np.testing.assert_allclose(d, np.linalg.norm(p.hand - p.objects[:, :1], axis=2), atol=1e-12)
+    np.testing.assert_array_equal(q.anchors, p.anchors)
+    u = (q.objects[0, 1] - q.objects[0, 0])[:2]
+    v = (start["ring"] - start["block"])[:2]
+    assert u[0] * v[1] - u[1] * v[0] == pytest.approx(0.0, abs=1e-12) and u @ v > 0  # same direction
+    assert layout_rotation({"block": np.zeros(3)}, {"block": np.ones(3)}, "block") == 0.0  # nothing to turn by
+    with pytest.raises(ValueError, match="pivot"):
+        layout_rotation({"ring": np.zeros(3)}, {"ring": np.zeros(3)}, "block")

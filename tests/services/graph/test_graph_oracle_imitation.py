@@ -56,6 +56,11 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
         assert k in saved
     assert (tmp_path / "cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(saved["history"]) == 2 and saved["kept_iteration"] in (0, 1)
+    assert saved["align"] and saved["yaw"] == "clone"
+    from services.controller.policy import LinearGaussianPolicy
+
+    pol = LinearGaussianPolicy.load(tmp_path / "policy.npz")  # the yaw acts as cloned, not learned
+    assert np.abs(pol.K[:, 3]).max() == 0.0 and np.abs(pol.k[:, 3]).max() < 0.02 and pol.cov[:, 3, 3].max() <= 1e-6
 
 
 def test_oracle_run_rejects_bad_settings():
@@ -97,3 +102,22 @@ def test_align_demo_turns_the_demonstration_onto_the_robot_scene(pushes):
                                np.linalg.norm(p.hand - p.objects[:, :1], axis=2), atol=1e-12)
     np.testing.assert_array_equal(q.anchors, p.anchors)
     assert turned.yaw == pytest.approx(demo.yaw + a)
+
+
+def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
+    demo, _ = pushes
+    T = 30
+    a = np.linspace(0.0, 0.6, T)  # the thumb -> index axis turns 0.6 rad over the episode
+    hand = np.zeros((T, 3, 3))
+    hand[:, 1, 0], hand[:, 1, 1] = np.cos(a), np.sin(a)
+    steps = oi.clone_yaw_steps(hand)
+    assert steps.shape == (T,) and steps[-1] == 0.0
+    np.testing.assert_allclose(steps[:-1], np.diff(a), atol=1e-12)
+    hand[15:, 1] *= -1  # thumb and index swap sides: the same axis for a parallel gripper
+    np.testing.assert_allclose(oi.clone_yaw_steps(hand)[:-1], np.diff(a), atol=1e-12)
+    # the simulated push-straight demonstrator does not turn its hand
+    assert np.abs(demo.yaw_steps).max() < 0.02 and demo.yaw_steps.shape == (T,)
+    with pytest.raises(ValueError, match="yaw"):
+        oi.OracleRun(yaw="spin")
+    with pytest.raises(ValueError, match="init_var_scale"):
+        oi.OracleRun(init_var_scale=0.0)
