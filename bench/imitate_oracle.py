@@ -20,7 +20,7 @@ import sys
 import time
 
 from services.graph.config import GraphConfig
-from services.graph.oracle_imitation import PERCEPTION, PUSH_MOTION_THRESHOLD, OracleRun, run
+from services.graph.oracle_imitation import EXPLORATION_SCALE, PERCEPTION, PUSH_MOTION_THRESHOLD, OracleRun, run
 
 
 def _seeds(text: str) -> list[int]:
@@ -43,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
                          "to the robot scene's start arrangement)")
     ap.add_argument("--yaw", default="clone", choices=("clone", "learn"),
                     help="yaw actions cloned from the demonstrator's pinch axis (default) or learned")
-    ap.add_argument("--init-var-scale", type=float, default=1.0, help="initial exploration variance x this")
+    ap.add_argument("--init-var-scale", type=float, default=EXPLORATION_SCALE,
+                    help="the task's initial exploration variance x this (default 4/9: std = limit / 3)")
     ap.add_argument("--demo-same-scene", action="store_true",
                     help="diagnostic: each seed's demonstration in the robot's own scene (demo seed = seed)")
     ap.add_argument("--demo-nominal", action="store_true",

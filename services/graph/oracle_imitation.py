@@ -49,6 +49,7 @@ from services.graph.state import full_state, robot_frame
 
 PERCEPTION = gt.PERCEPTION  # "groundtruth"
 PUSH_MOTION_THRESHOLD = 0.01  # m/s, see OracleRun.graph
+EXPLORATION_SCALE = 4.0 / 9.0  # see OracleRun.init_var_scale
 GRIP_THRESHOLD = 0.04  # m: thumb-index tip distance below which the demonstrator pinches
 ROLES = {"push-straight": ("block", "ring"), "push-direction-change": ("block", "ring"),
          "push-straight-grasped": ("block", "ring")}
@@ -279,7 +280,10 @@ class OracleRun:
     select: str = "objects"
     align: bool = True  # register the demonstration to the robot scene's start arrangement (align_demo)
     yaw: str = "clone"  # "clone": yaw actions from the demonstrator's pinch axis (clone_yaw_steps); "learn"
-    init_var_scale: float = 1.0  # the task's initial exploration variance x this
+    # The task's initial exploration variance x this. common.tasks caps each variance at
+    # (limit / 2)^2 (1.5 cm std per step, ~5 % of first-iteration actions clamped); 4/9 makes it
+    # (limit / 3)^2 (1 cm, ~0.3 % clamped), so the dynamics are fitted where the actions are applied.
+    init_var_scale: float = EXPLORATION_SCALE
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
     # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).

@@ -121,3 +121,12 @@ def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
         oi.OracleRun(yaw="spin")
     with pytest.raises(ValueError, match="init_var_scale"):
         oi.OracleRun(init_var_scale=0.0)
+
+
+def test_exploration_stays_inside_the_action_clamp():
+    """The harness explores with std limit / 3 per translation axis (~0.3 % of first-iteration
+    actions clamped), below common.tasks' limit / 2 cap."""
+    t = get_task("push-straight")
+    var = np.array(t.exploration_var()) * oi.OracleRun().init_var_scale
+    assert np.sqrt(var[:3]).max() == pytest.approx(t.max_translation / 3)
+    assert np.sqrt(var[3]) <= t.max_rotation / 3 + 1e-12
