@@ -285,9 +285,12 @@ class OracleRun:
     # (limit / 3)^2 (1 cm, ~0.3 % clamped), so the dynamics are fitted where the actions are applied.
     init_var_scale: float = EXPLORATION_SCALE
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
-    # The hand pushes the block at ~2 cm/s (demo seed 7: 2.0 cm/s, right at GraphConfig's default
-    # motion_threshold of 0.02 m/s, so no anchor): 1 cm/s here (ground truth has no jitter).
-    graph: GraphConfig = field(default_factory=lambda: GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD))
+    # The hand pushes the block at ~2 cm/s: motion_threshold 1 cm/s (GraphConfig's default now).
+    # No wrist edge: the simulated demonstrator's wrist keypoint sits ~6 cm across the push and
+    # ~8 cm above the pinch (palm geometry), a place no gripper node has; its edge pulled the
+    # gripper sideways and up while pushing (README, "Measured").
+    graph: GraphConfig = field(default_factory=lambda: GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD,
+                                                                   wrist_edge=False))
 
     def __post_init__(self) -> None:
         if self.task not in ROLES:

@@ -2,6 +2,7 @@
 in one process: a successful push costs least, the harness runs end to end."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,11 +23,19 @@ def pushes():
         demo = oi.record_demo(node, "push-straight", 7, GRAPH)
         cost = GraphCost(demo.layout, demo.plan, get_task("push-straight").edge_weights, GRAPH)
         out = {}
+        harness = oi.OracleRun().graph  # the harness's graph: registered demonstration, no wrist edge
         for seed in (0, 1):
             env = oi.OracleGraphEnv(node, demo, seed)
             for v in oi.PUSH_VARIANTS:
                 X, U, o = oi.scripted_push(env, v)
                 out[seed, v] = (float(cost.eval(X, U).l.sum()), o)
+            node.reset("push-straight", seed)
+            reg, _ = oi.align_demo(replace(demo, layout=replace(demo.layout, wrist_edge=False)), node.ground_truth())
+            rcost = GraphCost(reg.layout, reg.plan, get_task("push-straight").edge_weights, harness)
+            env = oi.OracleGraphEnv(node, reg, seed)
+            for v in oi.PUSH_VARIANTS:
+                X, U, o = oi.scripted_push(env, v)
+                out["registered", seed, v] = (float(rcost.eval(X, U).l.sum()), o)
     return demo, out
 
 
@@ -42,6 +51,10 @@ def test_the_robot_gripper_is_cloned_closed_from_the_pinching_demonstrator(pushe
 def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
     _, out = pushes
     ok, short, side = (out[seed, v] for v in oi.PUSH_VARIANTS)
+    assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
+    assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
+    # the same with the harness's graph: registered to the robot scene, no wrist edge
+    ok, short, side = (out["registered", seed, v] for v in oi.PUSH_VARIANTS)
     assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
     assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
 
