@@ -56,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-keep-best", action="store_true", help="ablation: judge the last policy")
     ap.add_argument("--wrist-edge", action="store_true",
                     help="ablation: add the demonstrator's wrist <-> gripper centre edge (off by default here)")
+    ap.add_argument("--centre-match", default="", choices=("", "wrist", "pinch"),
+                    help="with a centre edge: the gripper centre <-> the wrist or <-> the pinch (thumb-index "
+                         "midpoint); naming it turns the centre edge on")
     ap.add_argument("--no-wrist-edge", action="store_true", help=argparse.SUPPRESS)  # the default; kept for old commands
     ap.add_argument("--select", default="objects", choices=("objects", "cost"),
                     help="policy kept: nearest the demo's final object arrangement, or lowest cost")
@@ -72,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                 task=args.task, seed=seed, demo_seed=seed if args.demo_same_scene else args.demo_seed, demo_nominal=args.demo_nominal,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=args.wrist_edge and not args.no_wrist_edge)))
+                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge),
+                                  centre_match=args.centre_match or "wrist")))
     except ValueError as e:
         ap.error(str(e))
     t0 = time.perf_counter()
@@ -92,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick, "demo_seed": args.demo_seed,
         "demo_nominal": args.demo_nominal, "demo_same_scene": args.demo_same_scene,
-        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "wrist_edge": args.wrist_edge and not args.no_wrist_edge, "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "wrist_edge": bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge), "centre_match": args.centre_match or "wrist", "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
+CENTRE_MATCHES = ("wrist", "pinch")
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,12 @@ class GraphConfig:
     wrist_edge: bool = field(default=True, metadata={
         "help": "include the demonstrator's wrist <-> gripper centre edge (the human wrist sits ~9 cm "
                 "above the pinch, the gripper centre between the pads)"})
+    centre_match: str = field(default="wrist", metadata={
+        "help": "the demonstration node the gripper centre (the point between the pads) is compared with: "
+                "'wrist' (the issue's correspondence) or 'pinch', the midpoint of the thumb and index tips "
+                "(like for like; with a closed gripper, whose tips coincide, it is what pins the gripper "
+                "across the pinch: the two tip edges alone are flat along the thumb-index segment)",
+        "choices": CENTRE_MATCHES})
     tip_pairing: str = field(default="nearest", metadata={
         "help": "thumb/index tips <-> gripper fingertips: 'thumb-left', 'thumb-right', or 'nearest' "
                 "(per step, the pairing with the smaller cost: the parallel gripper is symmetric)",
@@ -57,5 +64,7 @@ class GraphConfig:
             raise ValueError(f"n_points {self.n_points}: must be at least 1")
         if not self.match_max_distance > 0:
             raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
+        if self.centre_match not in CENTRE_MATCHES:
+            raise ValueError(f"centre_match {self.centre_match!r}: expected one of {', '.join(CENTRE_MATCHES)}")
         if self.tip_pairing not in TIP_PAIRINGS:
             raise ValueError(f"tip_pairing {self.tip_pairing!r}: expected one of {', '.join(TIP_PAIRINGS)}")

@@ -29,7 +29,7 @@ from common.tasks import EdgeWeights
 from common.costs import CostDerivs
 from services.graph.attention import DemoPlan, active_blocks
 from services.graph.config import GraphConfig
-from services.graph.node import DEMO_HAND, GraphLayout, edge_weights
+from services.graph.node import DEMO_HAND, PINCH, GraphLayout, edge_weights
 
 
 @dataclass
@@ -37,13 +37,15 @@ class GraphCostDerivs(CostDerivs):
     valid: np.ndarray  # (T,) bool: the step had at least one usable attended edge
 
 
-def demo_targets(plan: DemoPlan, layout: GraphLayout, pairing: str) -> np.ndarray:
-    """(T, n_vector_blocks, 3) demonstration offsets per step under a fixed tip ``pairing``."""
-    robot_to_demo = {"centre": "wrist", "left_tip": "thumb_tip" if pairing == "thumb-left" else "index_tip",
+def demo_targets(plan: DemoPlan, layout: GraphLayout, pairing: str, centre: str = "wrist") -> np.ndarray:
+    """(T, n_vector_blocks, 3) demonstration offsets per step under a fixed tip ``pairing``; the
+    gripper centre's counterpart is ``centre`` ('wrist' or 'pinch': the thumb-index midpoint)."""
+    robot_to_demo = {"centre": centre, "left_tip": "thumb_tip" if pairing == "thumb-left" else "index_tip",
                      "right_tip": "index_tip" if pairing == "thumb-left" else "thumb_tip"}
     pos = {n: plan.objects[:, j] for j, n in enumerate(plan.names)}
     for k, n in enumerate(DEMO_HAND):
         pos[n] = plan.hand[:, k]
+    pos[PINCH] = 0.5 * (pos["thumb_tip"] + pos["index_tip"])
     out = []
     for b in layout.vector_blocks():
         node = robot_to_demo[b.node] if b.kind == "hand" else b.node
@@ -64,7 +66,7 @@ class GraphCost:
         self.w = edge_weights(layout, weights)
         self.action_weight = action_weight
         pairings = ["thumb-left", "thumb-right"] if config.tip_pairing == "nearest" else [config.tip_pairing]
-        self._targets = [demo_targets(plan, layout, p) for p in pairings]
+        self._targets = [demo_targets(plan, layout, p, config.centre_match) for p in pairings]
         vec = [b for b in layout.blocks if b.kind != "point"]
         self._vec = np.array([np.arange(layout.slices[b].start, layout.slices[b].stop) for b in vec]).reshape(-1, 3)
         self._vec_blocks = np.array([i for i, b in enumerate(layout.blocks) if b.kind != "point"], int)

@@ -36,6 +36,7 @@ from services.graph.config import GraphConfig
 DEMO_HAND = ("thumb_tip", "index_tip", "wrist")
 ROBOT_HAND = ("left_tip", "right_tip", "centre")
 KINDS = ("object", "hand", "point")
+PINCH = "pinch"  # demonstration: the midpoint of thumb and index tips (GraphConfig.centre_match)
 
 
 def _point(v, what: str) -> np.ndarray:
@@ -100,19 +101,24 @@ class GraphFrame:
         object.__setattr__(self, "points", pts)
 
     def position(self, node: str) -> np.ndarray | None:
-        """Centroid of object ``node`` or position of hand node ``node``; None when missing."""
+        """Centroid of object ``node`` or position of hand node ``node``; None when missing. On the
+        demonstration side ``"pinch"`` is the midpoint of the thumb and index tips."""
         if node in self.objects:
             return self.objects[node].centroid
+        if node == PINCH and self.side == "demo" and node not in self.hand:
+            t, i = self.hand.get("thumb_tip"), self.hand.get("index_tip")
+            return None if t is None or i is None else 0.5 * (t + i)
         return self.hand.get(node)
 
 
-def hand_pairs(pairing: str, wrist_edge: bool = True) -> list[tuple[str, str]]:
-    """(demo node, robot node) pairs of the hand for a fixed ``pairing`` ('thumb-left'/'thumb-right')."""
+def hand_pairs(pairing: str, wrist_edge: bool = True, centre: str = "wrist") -> list[tuple[str, str]]:
+    """(demo node, robot node) pairs of the hand for a fixed ``pairing`` ('thumb-left'/'thumb-right');
+    the gripper centre's counterpart is ``centre`` ('wrist' or 'pinch', ``GraphConfig.centre_match``)."""
     tips = {"thumb-left": [("thumb_tip", "left_tip"), ("index_tip", "right_tip")],
             "thumb-right": [("thumb_tip", "right_tip"), ("index_tip", "left_tip")]}
     if pairing not in tips:
         raise ValueError(f"fixed tip pairing {pairing!r}: expected 'thumb-left' or 'thumb-right'")
-    return tips[pairing] + ([("wrist", "centre")] if wrist_edge else [])
+    return tips[pairing] + ([(centre, "centre")] if wrist_edge else [])
 
 
 @dataclass(frozen=True)
@@ -236,8 +242,9 @@ def step_cost(demo: GraphFrame, robot: GraphFrame, layout: GraphLayout, active: 
     w = edge_weights(layout, weights)
     xi = offsets(robot, layout)
     vec = [i for i, b in enumerate(layout.blocks) if b.kind != "point"]
-    pairings = ([hand_pairs(config.tip_pairing, layout.wrist_edge)] if config.tip_pairing != "nearest"
-                else [hand_pairs("thumb-left", layout.wrist_edge), hand_pairs("thumb-right", layout.wrist_edge)])
+    cm = config.centre_match
+    pairings = ([hand_pairs(config.tip_pairing, layout.wrist_edge, cm)] if config.tip_pairing != "nearest"
+                else [hand_pairs("thumb-left", layout.wrist_edge, cm), hand_pairs("thumb-right", layout.wrist_edge, cm)])
     best = None
     for pairs in pairings:
         terms = np.full(len(layout.blocks), np.nan)

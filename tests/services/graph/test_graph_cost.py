@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -111,12 +113,13 @@ def test_state_cost_equals_the_graph_cost_and_plugs_into_the_optimiser():
     assert np.isfinite(cs).all() and approx.Cm.shape == (30, 13 + lay.dim + 4, 13 + lay.dim + 4)
 
 
-@pytest.mark.parametrize("pairing", ["thumb-left", "nearest"])
-def test_gradient_and_hessian_agree_with_finite_differences(pairing):
+@pytest.mark.parametrize("pairing,centre", [("thumb-left", "wrist"), ("nearest", "wrist"), ("nearest", "pinch")])
+def test_gradient_and_hessian_agree_with_finite_differences(pairing, centre):
     p = push_plan()
     lay = layout(start=13)
     w = EdgeWeights(hand=2.0, object=1.0, point=0.5)
-    cost = GraphCost(lay, p, w, GraphConfig(alpha=1e-3, tip_pairing=pairing), action_weight=np.array([1e-2, 2e-2, 3e-2, 4e-2]))
+    cost = GraphCost(lay, p, w, GraphConfig(alpha=1e-3, tip_pairing=pairing, centre_match=centre),
+                     action_weight=np.array([1e-2, 2e-2, 3e-2, 4e-2]))
     X = _rollout_state(p, lay, noise=0.03, seed=5)
     X[:, lay.start + 12] = np.abs(X[:, lay.start + 12]) + 0.01  # phi is a mean distance
     U = np.random.default_rng(6).standard_normal((30, 4))
@@ -238,3 +241,36 @@ def test_register_plan_ignores_clutter_and_keeps_lengths_and_anchors():
     assert layout_rotation({"block": np.zeros(3)}, {"block": np.ones(3)}, "block") == 0.0  # nothing to turn by
     with pytest.raises(ValueError, match="pivot"):
         layout_rotation({"ring": np.zeros(3)}, {"ring": np.zeros(3)}, "block")
+
+
+def test_centre_to_pinch_pins_a_closed_gripper_across_the_pinch():
+    """A closed gripper's tips coincide: against the thumb and index tips alone its place along the
+    thumb-index segment is free (a flat sum of distances); matching its centre to the pinch (the
+    thumb-index midpoint) makes the midpoint the unique minimum. Graph level and state level agree."""
+    p, lay = push_plan(), layout()
+    t = 20
+    thumb, index, _ = p.hand[t]
+    mid = 0.5 * (thumb + index)
+    across = (index - thumb) / np.linalg.norm(index - thumb)
+    objs = robot_like(p, t).objects
+
+    def closed(c):
+        return GraphFrame("robot", objs, {"left_tip": c, "right_tip": c, "centre": c})
+
+    act = active_blocks(lay, p.anchors[t])
+    tips_only = GraphConfig(centre_match="wrist")
+    for cfg, flat in ((tips_only, True), (GraphConfig(centre_match="pinch"), False)):
+        a = step_cost(demo_frame(p, t), closed(mid), lay, act, W, cfg)
+        b = step_cost(demo_frame(p, t), closed(mid + 0.008 * across), lay, act, W, cfg)
+        tip_terms = [i for i, blk in enumerate(lay.blocks) if blk.kind == "hand" and blk.node != "centre"]
+        if flat:  # the tip edges alone cannot tell
+            assert np.nansum(a.terms[tip_terms]) == pytest.approx(np.nansum(b.terms[tip_terms]), abs=1e-12)
+        else:
+            assert b.value == pytest.approx(a.value + W.hand * 0.008, abs=1e-9)
+            X = np.array([graph_state(closed(mid), lay), graph_state(closed(mid + 0.008 * across), lay)])
+            pl = replace(p, objects=p.objects[[t, t]], hand=p.hand[[t, t]], anchors=p.anchors[[t, t]])
+            state = GraphCost(lay, pl, W, GraphConfig(centre_match="pinch", alpha=1e-12), action_weight=0.0)
+            l = state.eval(X, np.zeros((2, 4))).l
+            assert l[1] - l[0] == pytest.approx(W.hand * 0.008, abs=1e-6)
+    with pytest.raises(ValueError, match="centre_match"):
+        GraphConfig(centre_match="elbow")
