@@ -13,6 +13,10 @@ The graph cost and the controller learning together before any detector exists:
    then sit ~1 cm ahead of the grasp target, where the pinch has its tips; at the task's
    default yaw the closed fingers lie along the push and their front face is ~2.7 cm ahead,
    which the graph cost cannot see, the closed tips coinciding);
+   The demonstration is registered to the robot scene's start arrangement of objects
+   (``align_demo`` -> ``attention.register_plan``: rotation-aware offsets), and the yaw
+   actions are cloned from the pinch axis's turn per step (``clone_yaw_steps``, an action
+   override), the closed gripper's yaw being invisible to the graph;
 3. PILQR (``services.controller``) on :class:`OracleGraphEnv`: a simulator episode whose state
    is the robot features followed by the graph state (``state.full_state``) computed from the
    robot episode's ground truth at every step, and whose cost is :class:`cost.GraphCost`;
