@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -111,12 +113,13 @@ def test_state_cost_equals_the_graph_cost_and_plugs_into_the_optimiser():
     assert np.isfinite(cs).all() and approx.Cm.shape == (30, 13 + lay.dim + 4, 13 + lay.dim + 4)
 
 
-@pytest.mark.parametrize("pairing", ["thumb-left", "nearest"])
-def test_gradient_and_hessian_agree_with_finite_differences(pairing):
+@pytest.mark.parametrize("pairing,centre", [("thumb-left", "wrist"), ("nearest", "wrist"), ("nearest", "pinch")])
+def test_gradient_and_hessian_agree_with_finite_differences(pairing, centre):
     p = push_plan()
     lay = layout(start=13)
     w = EdgeWeights(hand=2.0, object=1.0, point=0.5)
-    cost = GraphCost(lay, p, w, GraphConfig(alpha=1e-3, tip_pairing=pairing), action_weight=np.array([1e-2, 2e-2, 3e-2, 4e-2]))
+    cost = GraphCost(lay, p, w, GraphConfig(alpha=1e-3, tip_pairing=pairing, centre_match=centre),
+                     action_weight=np.array([1e-2, 2e-2, 3e-2, 4e-2]))
     X = _rollout_state(p, lay, noise=0.03, seed=5)
     X[:, lay.start + 12] = np.abs(X[:, lay.start + 12]) + 0.01  # phi is a mean distance
     U = np.random.default_rng(6).standard_normal((30, 4))
@@ -184,3 +187,90 @@ def test_a_zero_weight_edge_type_does_not_make_a_step_valid():
     U = np.zeros((30, 4))
     assert not GraphCost(lay, p, W).eval(X, U).valid[3]  # ... and push-straight does not weigh points
     assert GraphCost(lay, p, EdgeWeights(point=1.0)).eval(X, U).valid[3]
+
+
+def _turned(frame: GraphFrame, R: np.ndarray, pivot: np.ndarray, shift=(0.0, 0.0, 0.0)) -> GraphFrame:
+    def f(x):
+        return (np.asarray(x) - pivot) @ R.T + pivot + np.asarray(shift)
+    return GraphFrame("robot", {n: ObjectNode(n, f(o.centroid)) for n, o in frame.objects.items()},
+                      {k: f(v) for k, v in frame.hand.items()})
+
+
+@pytest.mark.parametrize("angle", [0.4, -1.2, 3.0])
+def test_registered_cost_is_invariant_to_turning_the_robot_scene(angle):
+    """Rotation awareness: a robot scene turned (and moved) as a whole about the vertical, with
+    the demonstration registered to its start arrangement, costs what the unturned one does -
+    zero when it reproduces the demonstration, the same when it does not."""
+    from services.graph.attention import register_plan, rotation_z
+
+    p, lay = push_plan(), layout()
+    R, pivot = rotation_z(angle), p.objects[0, 0]
+    frames = [robot_like(p, t, shift=(0.0, 0.0, 0.0)) for t in range(30)]
+    bad = [GraphFrame("robot", {**r.objects, "ring": ObjectNode("ring", r.objects["ring"].centroid + [0.0, 0.03 * (t >= 20), 0.0])},
+                      {**r.hand, "centre": r.hand["centre"] + [0.02, 0.0, 0.0]}) for t, r in enumerate(frames)]
+    cost_plain = GraphCost(lay, p, W)
+    for rob in (frames, bad):
+        turned = [_turned(r, R, pivot, (0.1, -0.05, 0.0)) for r in rob]
+        q, ang = register_plan(p, {n: o.centroid for n, o in turned[0].objects.items()})
+        assert ang == pytest.approx((angle + np.pi) % (2 * np.pi) - np.pi)
+        X0 = np.array([graph_state(r, lay) for r in rob])
+        X1 = np.array([graph_state(r, lay) for r in turned])
+        U = np.zeros((30, 4))
+        c0, c1 = cost_plain.eval(X0, U).l, GraphCost(lay, q, W).eval(X1, U).l
+        np.testing.assert_allclose(c1, c0, atol=1e-12)
+        # unregistered, the turned scene costs more than the unturned one (table-frame offsets)
+        assert cost_plain.eval(X1, U).l.sum() > c0.sum() + 0.1
+    np.testing.assert_allclose(cost_plain.eval(np.array([graph_state(r, lay) for r in frames]), U).l,
+                               np.sqrt(GraphConfig().alpha) * 4, atol=1e-9)  # identical: 4 edges at the smoothing floor
+
+
+def test_register_plan_ignores_clutter_and_keeps_lengths_and_anchors():
+    from services.graph.attention import layout_rotation, register_plan
+
+    p = push_plan()
+    start = {"block": p.objects[0, 0] + [0.02, 0.0, 0.0], "ring": p.objects[0, 1] + [0.0, 0.05, 0.0]}
+    q, ang = register_plan(p, start)
+    q2, ang2 = register_plan(p, {**start, "mug": np.array([0.3, 0.3, 0.0])})
+    assert ang2 == ang and np.array_equal(q2.objects, q.objects)  # an object the demo never names: no part
+    d = np.linalg.norm(q.hand - q.objects[:, :1], axis=2)
+    np.testing.assert_allclose(d, np.linalg.norm(p.hand - p.objects[:, :1], axis=2), atol=1e-12)
+    np.testing.assert_array_equal(q.anchors, p.anchors)
+    u = (q.objects[0, 1] - q.objects[0, 0])[:2]
+    v = (start["ring"] - start["block"])[:2]
+    assert u[0] * v[1] - u[1] * v[0] == pytest.approx(0.0, abs=1e-12) and u @ v > 0  # same direction
+    assert layout_rotation({"block": np.zeros(3)}, {"block": np.ones(3)}, "block") == 0.0  # nothing to turn by
+    with pytest.raises(ValueError, match="pivot"):
+        layout_rotation({"ring": np.zeros(3)}, {"ring": np.zeros(3)}, "block")
+
+
+def test_centre_to_pinch_pins_a_closed_gripper_across_the_pinch():
+    """A closed gripper's tips coincide: against the thumb and index tips alone its place along the
+    thumb-index segment is free (a flat sum of distances); matching its centre to the pinch (the
+    thumb-index midpoint) makes the midpoint the unique minimum. Graph level and state level agree."""
+    p, lay = push_plan(), layout()
+    t = 20
+    thumb, index, _ = p.hand[t]
+    mid = 0.5 * (thumb + index)
+    across = (index - thumb) / np.linalg.norm(index - thumb)
+    objs = robot_like(p, t).objects
+
+    def closed(c):
+        return GraphFrame("robot", objs, {"left_tip": c, "right_tip": c, "centre": c})
+
+    act = active_blocks(lay, p.anchors[t])
+    tips_only = GraphConfig(centre_match="wrist")
+    for cfg, flat in ((tips_only, True), (GraphConfig(centre_match="pinch"), False)):
+        a = step_cost(demo_frame(p, t), closed(mid), lay, act, W, cfg)
+        b = step_cost(demo_frame(p, t), closed(mid + 0.008 * across), lay, act, W, cfg)
+        tip_terms = [i for i, blk in enumerate(lay.blocks) if blk.kind == "hand" and blk.node != "centre"]
+        if flat:  # the tip edges alone cannot tell
+            assert np.nansum(a.terms[tip_terms]) == pytest.approx(np.nansum(b.terms[tip_terms]), abs=1e-12)
+        else:
+            assert b.value == pytest.approx(a.value + W.hand * 0.008, abs=1e-9)
+            X = np.array([graph_state(closed(mid), lay), graph_state(closed(mid + 0.008 * across), lay)])
+            pl = replace(p, objects=p.objects[[t, t]], hand=p.hand[[t, t]], anchors=p.anchors[[t, t]])
+            state = GraphCost(lay, pl, W, GraphConfig(centre_match="pinch", alpha=1e-12), action_weight=0.0)
+            l = state.eval(X, np.zeros((2, 4))).l
+            assert l[1] - l[0] == pytest.approx(W.hand * 0.008, abs=1e-6)
+    with pytest.raises(ValueError, match="centre_match"):
+        GraphConfig(centre_match="elbow")

@@ -2,6 +2,7 @@
 in one process: a successful push costs least, the harness runs end to end."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,11 +23,19 @@ def pushes():
         demo = oi.record_demo(node, "push-straight", 7, GRAPH)
         cost = GraphCost(demo.layout, demo.plan, get_task("push-straight").edge_weights, GRAPH)
         out = {}
+        harness = oi.OracleRun().graph  # the harness's graph: registered demonstration, no wrist edge
         for seed in (0, 1):
             env = oi.OracleGraphEnv(node, demo, seed)
             for v in oi.PUSH_VARIANTS:
                 X, U, o = oi.scripted_push(env, v)
                 out[seed, v] = (float(cost.eval(X, U).l.sum()), o)
+            node.reset("push-straight", seed)
+            reg, _ = oi.align_demo(replace(demo, layout=replace(demo.layout, wrist_edge=False)), node.ground_truth())
+            rcost = GraphCost(reg.layout, reg.plan, get_task("push-straight").edge_weights, harness)
+            env = oi.OracleGraphEnv(node, reg, seed)
+            for v in oi.PUSH_VARIANTS:
+                X, U, o = oi.scripted_push(env, v)
+                out["registered", seed, v] = (float(rcost.eval(X, U).l.sum()), o)
     return demo, out
 
 
@@ -44,6 +53,10 @@ def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
     ok, short, side = (out[seed, v] for v in oi.PUSH_VARIANTS)
     assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
     assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
+    # the same with the harness's graph: registered to the robot scene, no wrist edge
+    ok, short, side = (out["registered", seed, v] for v in oi.PUSH_VARIANTS)
+    assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
+    assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
 
 
 def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
@@ -56,6 +69,11 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
         assert k in saved
     assert (tmp_path / "cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(saved["history"]) == 2 and saved["kept_iteration"] in (0, 1)
+    assert saved["align"] and saved["yaw"] == "clone"
+    from services.controller.policy import LinearGaussianPolicy
+
+    pol = LinearGaussianPolicy.load(tmp_path / "policy.npz")  # the yaw acts as cloned, not learned
+    assert np.abs(pol.K[:, 3]).max() == 0.0 and np.abs(pol.k[:, 3]).max() < 0.02 and pol.cov[:, 3, 3].max() <= 1e-6
 
 
 def test_oracle_run_rejects_bad_settings():
@@ -97,3 +115,31 @@ def test_align_demo_turns_the_demonstration_onto_the_robot_scene(pushes):
                                np.linalg.norm(p.hand - p.objects[:, :1], axis=2), atol=1e-12)
     np.testing.assert_array_equal(q.anchors, p.anchors)
     assert turned.yaw == pytest.approx(demo.yaw + a)
+
+
+def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
+    demo, _ = pushes
+    T = 30
+    a = np.linspace(0.0, 0.6, T)  # the thumb -> index axis turns 0.6 rad over the episode
+    hand = np.zeros((T, 3, 3))
+    hand[:, 1, 0], hand[:, 1, 1] = np.cos(a), np.sin(a)
+    steps = oi.clone_yaw_steps(hand)
+    assert steps.shape == (T,) and steps[-1] == 0.0
+    np.testing.assert_allclose(steps[:-1], np.diff(a), atol=1e-12)
+    hand[15:, 1] *= -1  # thumb and index swap sides: the same axis for a parallel gripper
+    np.testing.assert_allclose(oi.clone_yaw_steps(hand)[:-1], np.diff(a), atol=1e-12)
+    # the simulated push-straight demonstrator does not turn its hand
+    assert np.abs(demo.yaw_steps).max() < 0.02 and demo.yaw_steps.shape == (T,)
+    with pytest.raises(ValueError, match="yaw"):
+        oi.OracleRun(yaw="spin")
+    with pytest.raises(ValueError, match="init_var_scale"):
+        oi.OracleRun(init_var_scale=0.0)
+
+
+def test_exploration_stays_inside_the_action_clamp():
+    """The harness explores with std limit / 3 per translation axis (~0.3 % of first-iteration
+    actions clamped), below common.tasks' limit / 2 cap."""
+    t = get_task("push-straight")
+    var = np.array(t.exploration_var()) * oi.OracleRun().init_var_scale
+    assert np.sqrt(var[:3]).max() == pytest.approx(t.max_translation / 3)
+    assert np.sqrt(var[3]) <= t.max_rotation / 3 + 1e-12
