@@ -21,6 +21,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ from common.errors import BusError, Stopped
 from common.liveliness import ServicesAbsent
 from common.messages import Empty, GraphState, Header, IterationReport
 from common.procedures import SIM
+from common.tasks import ActionSpace, get_task
 from common.samples import RawSample
 from common.service import ServiceRuntime
 from services.controller.config import RunConfig, gripper_schedule
@@ -169,6 +171,13 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         raise ValueError(f"demonstration graph {config.demo} is of task {demo.task}, the run's is {config.task}")
     settings = oi.OracleRun(task=config.task, seed=config.seed) if config.task in oi.ROLES else None
     ccfg = config.controller_config()
+    override = None
+    if settings is not None:  # the harness's exploration and cloned yaw (oracle_imitation.run), so both paths learn alike
+        task = get_task(config.task)
+        ccfg = replace(ccfg, init_var=tuple(settings.init_var_scale * v for v in task.exploration_var()))
+        if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
+            override = np.full((task.episode_length, task.action_dim), np.nan)
+            override[:, 3] = np.clip(oi.clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
     t0 = time.perf_counter()
     rt.bus.wait_alive([(r, s) for r in config.rigs for s in ("sim", "graph")], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a worker failed: {failed()}",
@@ -198,7 +207,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     meta = {"veg.imitate": to_metadata(config), "veg.perception": {"perception": config.perception, "oracle": str(config.perception == "groundtruth").lower()}}
     final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta) if config.record_final else None
     t0 = time.perf_counter()
-    node = ControllerNode(ccfg, envs, cost)
+    node = ControllerNode(ccfg, envs, cost, action_override=override)
     times.add("rollouts", time.perf_counter() - t0)
     best = BestPolicy()
     history: list[dict] = []
@@ -281,7 +290,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         "task": config.task, "success": judged["success"], "iterations": len(history) - 1, "final_cost": judged["mean_execution_cost"],
         "wall_s": round(wall, 1), "perception": config.perception, "cost": "graph", "algorithm": ccfg.algorithm, "seed": config.seed,
         "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed, "gripper": demo.gripper,
-        "start_yaw": demo.yaw, "select": select, "keep_best": keep_best, "kept_iteration": kept,
+        "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if override is not None else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
         "first_success_iteration": first_success, "final_object_error_m": judged["final_object_error_m"],
         "noisy_success_share": float(np.mean(noisy)) if noisy else None, "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
         "stage_s": {k: round(v, 2) for k, v in times.seconds.items()}, "step_ms": times.summary(),

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from common import keys, record
 from common.messages import RobotState, decode
 
@@ -82,6 +84,11 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     assert isinstance(s["success"], bool) and s["final_cost"] > 0 and s["wall_s"] > s["stage_s"]["demo"] > 0
     assert {"demo", "sim", "graph_wait", "rollouts", "update", "evaluate", "final"} <= set(s["stage_s"])
     assert s["step_ms"]["chain_ms"]["n"] >= 6 * 31 and s["step_ms"]["graph_ms"]["median"] < s["step_ms"]["chain_ms"]["median"]
+    # exploration and yaw as the in-process harness (oracle_imitation.run) has them: inside the clamp, yaw cloned
+    from common.tasks import get_task
+    from services.graph.oracle_imitation import OracleRun
+    scale = OracleRun(task="push-straight").init_var_scale
+    assert s["init_var"] == pytest.approx([scale * v for v in get_task("push-straight").exploration_var()]) and s["yaw"] == "clone"
     assert (out / "imitation_demo.npz").exists() and "cost: GRAPH" in r.stderr and "NAMED ORACLE" in r.stderr
     meta = record.info(out / "final_rollouts.mcap").metadata
     assert meta["veg.perception"] == {"perception": "groundtruth", "oracle": "true"} and meta["veg.imitate"]["perception"] == "groundtruth"
