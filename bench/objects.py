@@ -12,8 +12,8 @@ detected ones), ms per 320x240 frame of the detector (median), training seconds,
 R-CNN MobileNetV3's ms measured in the same run where torchvision is installed (else
 ``baseline_ms`` null with the reason). Timings are of a loaded, shared 2-core CPU.
 
-    PYTHONPATH=. python bench/objects.py            # full: 300 steps, 4 episodes
-    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 10 s training of a smaller net, few frames (a smoke test)
+    PYTHONPATH=. python bench/objects.py            # full: the trainer's defaults (200 steps of 16 windows), 4 episodes
+    PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 10 s training, few frames (a smoke test)
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--task", default="stack")
     ap.add_argument("--steps", type=int, default=None)
-    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--model", default=None, help="evaluate this model file instead of training one (trained on --task seed 0)")
     ap.add_argument("--seeds", type=int, nargs="+", default=None, help="evaluation seeds (default 11 12; --quick 11)")
     ap.add_argument("--every", type=int, default=None, help="every n-th frame of each episode (default 3; --quick 10)")
@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     from common.training import set_threads
 
     set_threads(args.threads)
-    steps = args.steps or (45 if args.quick else 300)
+    d = TrainConfig()
+    steps = args.steps or (60 if args.quick else d.steps)
     seeds = args.seeds or ([11] if args.quick else [11, 12])
     every = args.every or (10 if args.quick else 3)
     t_start = time.perf_counter()
@@ -68,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.model)
         train_s = None
     else:
-        path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=4 if args.quick else args.batch, progress=not args.quick, threads=args.threads,
-                                                            width=8 if args.quick else 16, input_scale=0.25 if args.quick else 0.5, lr=6e-3 if args.quick else 3e-3,
-                                                            max_seconds=10.0 if args.quick else 0.0))
+        path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=args.batch or (8 if args.quick else d.batch), progress=not args.quick,
+                                                            threads=args.threads, max_seconds=10.0 if args.quick else 0.0))
         train_s = stats.seconds
         first, last = stats.first_last()
         print(f"trained {stats.steps} steps in {stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}")

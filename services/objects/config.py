@@ -94,10 +94,13 @@ class TrainConfig:
 
     out: str = field(default="out/objects.pt", metadata={"help": "model file to write"})
     names: tuple[str, ...] = field(default=(), metadata={"help": "object names, left to right in the first scene (default obj0, obj1, ...)"})
-    steps: int = field(default=300, metadata={"help": "training steps"})
-    batch: int = field(default=8, metadata={"help": "synthetic images per step"})
-    lr: float = field(default=3e-3, metadata={"help": "learning rate"})
-    width: int = field(default=16, metadata={"help": "U-Net channels of the first level"})
+    steps: int = field(default=200, metadata={"help": "training steps"})
+    batch: int = field(default=16, metadata={"help": "synthetic images (windows of them with --crop) per step"})
+    lr: float = field(default=5e-3, metadata={"help": "learning rate"})
+    crop: int = field(default=128, metadata={"help": "train on CROP x CROP windows of the synthetic frames (around an object 70 %% of the time; 0: whole frames)"})
+    dice: float = field(default=1.0, metadata={"help": "weight of the object classes' soft Dice loss added to the cross-entropy"})
+    object_weight: float = field(default=1.0, metadata={"help": "cross-entropy weight of the object classes against the background's 1"})
+    width: int = field(default=8, metadata={"help": "U-Net channels of the first level"})
     input_scale: float = field(default=0.5, metadata={"help": "the network sees frames at this scale (0.5: 320x240 -> 160x120)"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
     threads: int = field(default=1, metadata={"help": "torch CPU threads (0: one per core; 1 is faster on a shared, loaded CPU)"})
@@ -110,6 +113,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch < 1:
             raise ValueError("steps and batch must be at least 1")
+        if self.crop < 0 or 0 < self.crop < 32:
+            raise ValueError(f"crop {self.crop}: 0 (whole frames) or at least 32 pixels")
+        if not self.object_weight > 0:
+            raise ValueError(f"object_weight {self.object_weight}: must be positive")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector {self.detector!r}: expected one of {', '.join(DETECTORS)}")
         if len(set(self.names)) != len(self.names):

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from common.unet import UNetTrunk, fold_batchnorm
 from services.objects.config import UNetSettings
 
 
@@ -44,48 +45,35 @@ class Detector(ABC):
         """Detections of the model's objects in one RGB uint8 frame (at most one per object)."""
 
 
-def _block(cin: int, cout: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-                         nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
-
-
 class UNet(nn.Module):
-    """Encoder-decoder with skips: ``levels`` poolings, channels ``width * 2**level``.
+    """The per-object segmenter: the frame resized by ``input_scale``, a U-Net trunk
+    (``common.unet.UNetTrunk``: ``levels`` poolings, channels ``width * 2**level``, BatchNorm,
+    1x1 reductions before each upsampling) and a 1x1 head.
 
-    Input (N, 3, H, W) float in [0, 1] at any size (resized by ``input_scale`` inside);
-    output (N, 1 + 2K, H, W) logits at the input's size: channels 0..K the visible classes
-    (0 = background), K+1..2K the amodal masks.
+    Input (N, 3, H, W) float in [0, 1] at any size; output (N, 1 + 2K, h, w) logits at the
+    **network's** resolution (h, w = H, W times ``input_scale``; :meth:`full_size` brings them to
+    the frame's): channels 0..K the visible classes (0 = background), K+1..2K the amodal masks.
+    The loss is taken at the network's resolution (the targets area-averaged down to it),
+    which costs a fraction of a full-size loss.
     """
 
     def __init__(self, s: UNetSettings):
         super().__init__()
         self.settings = s
-        w = [s.width * 2 ** i for i in range(s.levels + 1)]
-        self.enc = nn.ModuleList([_block(3, w[0])] + [_block(w[i], w[i + 1]) for i in range(s.levels)])
-        self.up = nn.ModuleList([nn.Conv2d(w[i + 1], w[i], 1) for i in reversed(range(s.levels))])
-        self.dec = nn.ModuleList([_block(2 * w[i], w[i]) for i in reversed(range(s.levels))])
-        self.head = nn.Conv2d(w[0], 1 + 2 * s.n_objects, 1)
+        self.trunk = UNetTrunk([s.width * 2 ** i for i in range(s.levels + 1)], 3, norm=True, reduce_up=True)
+        self.head = nn.Conv2d(self.trunk.out_channels, 1 + 2 * s.n_objects, 1)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        H, W = x.shape[-2:]
         s = self.settings.input_scale
         if s != 1.0:
             x = F.interpolate(x, scale_factor=s, mode="bilinear", align_corners=False)
-        h = x - self.mean
-        skips = []
-        for i, enc in enumerate(self.enc):
-            if i:
-                h = F.max_pool2d(h, 2, ceil_mode=True)
-            h = enc(h)
-            skips.append(h)
-        for up, dec, skip in zip(self.up, self.dec, reversed(skips[:-1])):
-            h = F.interpolate(up(h), size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            h = dec(torch.cat([h, skip], 1))
-        out = self.head(h)
-        if out.shape[-2:] != (H, W):
-            out = F.interpolate(out, size=(H, W), mode="bilinear", align_corners=False)
-        return out
+        return self.head(self.trunk(x - self.mean))
+
+    @staticmethod
+    def full_size(out: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        """Logits ``out`` (N, C, h, w) bilinearly upsampled to the frame's ``size`` (H, W)."""
+        return out if tuple(out.shape[-2:]) == tuple(size) else F.interpolate(out, size=size, mode="bilinear", align_corners=False)
 
 
 def to_tensor(rgb: np.ndarray | list[np.ndarray], device: str = "cpu") -> torch.Tensor:
@@ -95,12 +83,37 @@ def to_tensor(rgb: np.ndarray | list[np.ndarray], device: str = "cpu") -> torch.
     return torch.from_numpy(np.ascontiguousarray(a)).to(device).permute(0, 3, 1, 2).float().div_(255.0)
 
 
-def unet_loss(model: UNet, batch) -> torch.Tensor:
-    """Cross-entropy of the visible classes + binary cross-entropy of the amodal masks."""
+def unet_loss(model: UNet, batch, object_weight: float = 1.0, dice: float = 0.0) -> torch.Tensor:
+    """Cross-entropy of the visible classes + binary cross-entropy of the amodal masks, at the
+    network's resolution: the full-size targets (``sem`` (N, H, W) class indices, ``amodal``
+    (N, K, H, W) float) are area-averaged to it (soft targets at the boundaries, matching the
+    bilinear downsampling of the image). ``object_weight`` weighs the object classes against the
+    background in the cross-entropy (the objects cover a few % of the pixels: a weight above 1
+    makes them learnt in fewer steps); ``dice`` > 0 adds that weight times the object classes'
+    soft Dice loss."""
     x, sem, amodal = batch
     out = model(x)
     K = model.settings.n_objects
-    return F.cross_entropy(out[:, :K + 1], sem) + 0.5 * F.binary_cross_entropy_with_logits(out[:, K + 1:], amodal)
+    size = out.shape[-2:]
+    if tuple(size) != tuple(sem.shape[-2:]):
+        onehot = F.one_hot(sem, K + 1).permute(0, 3, 1, 2).float()
+        sem = F.interpolate(onehot, size=size, mode="area")
+        amodal = F.interpolate(amodal, size=size, mode="area")
+    else:
+        sem = F.one_hot(sem, K + 1).permute(0, 3, 1, 2).float()
+    weight = None if object_weight == 1.0 else torch.tensor([1.0] + [float(object_weight)] * K, device=out.device)
+    vis = out[:, :K + 1]
+    loss = F.cross_entropy(vis, sem, weight=weight) + 0.5 * F.binary_cross_entropy_with_logits(out[:, K + 1:], amodal)
+    if dice:
+        # soft Dice of each object class over the batch: a small object counts as much as a
+        # large one (the cross-entropy alone learns the block long after the ring)
+        p = vis.softmax(1)[:, 1:]
+        t = sem[:, 1:]
+        inter, total = (p * t).sum((0, 2, 3)), (p + t).sum((0, 2, 3))
+        present = t.sum((0, 2, 3)) > 0
+        if present.any():
+            loss = loss + dice * (1 - 2 * inter[present] / total[present].clamp_min(1e-6)).mean()
+    return loss
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
@@ -111,17 +124,24 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
 
 
 class UNetDetector(Detector):
-    def __init__(self, model: UNet, names: list[str], device: str = "cpu", min_area: int = 30):
+    """Detections of a trained :class:`UNet`: runs an inference copy with BatchNorm folded into
+    the convolutions (``common.unet.fold_batchnorm``), takes the classes' argmax on the logits
+    upsampled to the frame (``max(0).indices``: torch's ``argmax`` over the channel dimension
+    is 20x slower here), and per object the pieces of its class that belong to it."""
+
+    def __init__(self, model: UNet, names: list[str], device: str = "cpu", min_area: int = 30, reach: float = 0.5):
         if len(names) != model.settings.n_objects:
             raise ValueError(f"{len(names)} names for a model of {model.settings.n_objects} objects")
         self.model, self.names, self.device, self.min_area = model.to(device).eval(), list(names), device, min_area
+        self.reach = reach  # pieces within reach * sqrt(the object's area) of it are the object's
+        self.net = fold_batchnorm(self.model)
 
     @torch.inference_mode()
     def detect(self, rgb: np.ndarray) -> list[Detection2D]:
         K = len(self.names)
-        out = self.model(to_tensor(rgb, self.device))[0]
+        out = UNet.full_size(self.net(to_tensor(rgb, self.device)), rgb.shape[:2])[0]
         prob = out[:K + 1].softmax(0)
-        label = prob.argmax(0).cpu().numpy()
+        label = prob.max(0).indices.cpu().numpy()
         prob = prob.cpu().numpy()
         amodal = (out[K + 1:] > 0).cpu().numpy()
         dets = []
@@ -132,11 +152,16 @@ class UNetDetector(Detector):
             core = largest_component(cls)
             if core.sum() < self.min_area:
                 continue
-            # the amodal part that holds the largest piece; every visible piece inside it is the
-            # object's (an occluder in front, a finger, splits the visible mask into pieces)
+            # the amodal part that holds the largest piece, and every piece of the class that
+            # reaches within a finger's width of it: an occluder in front (a finger, the thumb of
+            # a pinch) splits the visible mask into pieces, and the amodal head may not span them
             n, lab = cv2.connectedComponents((amodal[k] | core).astype(np.uint8), connectivity=8)
             am = np.isin(lab, np.unique(lab[core]))
-            m = cls & am
+            r = int(round(self.reach * np.sqrt(am.sum())))
+            near = cv2.dilate(am.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool) if r else am
+            n, lab = cv2.connectedComponents(cls.astype(np.uint8), connectivity=8)
+            m = np.isin(lab, np.setdiff1d(np.unique(lab[near & cls]), [0]))
+            am |= m
             score = float(prob[k + 1][m].mean())
             ys, xs = np.nonzero(am)
             dets.append(Detection2D(k, score, m, np.array([xs.min(), ys.min(), xs.max(), ys.max()], float)))

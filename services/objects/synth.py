@@ -213,5 +213,29 @@ class Generator:
                 boxes[k] = [xs.min(), ys.min(), xs.max(), ys.max()]
         return Sample(np.ascontiguousarray(img), np.ascontiguousarray(sem), np.ascontiguousarray(amodal), boxes)
 
+    def crop(self, sample: Sample, size: int, p_object: float = 0.7) -> Sample:
+        """A ``size`` x ``size`` window of ``sample`` (the whole of it where the image is smaller):
+        with probability ``p_object`` around one of its objects (centre jittered by a quarter
+        window), else anywhere. Training on windows makes a step cheaper and the objects a larger
+        share of the pixels than of a whole frame; the network is fully convolutional, so it
+        runs on whole frames at inference."""
+        rng, H, W = self.rng, self.H, self.W
+        h, w = min(size, H), min(size, W)
+        present = [k for k in range(len(self.names)) if np.isfinite(sample.boxes[k, 0])]
+        if present and rng.uniform() < p_object:
+            x0, y0, x1, y1 = sample.boxes[present[int(rng.integers(len(present)))]]
+            cx, cy = (x0 + x1) / 2 + rng.uniform(-0.25, 0.25) * w, (y0 + y1) / 2 + rng.uniform(-0.25, 0.25) * h
+        else:
+            cx, cy = rng.uniform(0, W), rng.uniform(0, H)
+        x, y = int(np.clip(round(cx - w / 2), 0, W - w)), int(np.clip(round(cy - h / 2), 0, H - h))
+        win = np.s_[y:y + h, x:x + w]
+        amodal = np.ascontiguousarray(sample.amodal[:, y:y + h, x:x + w])
+        boxes = np.full_like(sample.boxes, np.nan)
+        for k in range(len(self.names)):
+            ys, xs = np.nonzero(amodal[k])
+            if xs.size:
+                boxes[k] = [xs.min(), ys.min(), xs.max(), ys.max()]
+        return Sample(np.ascontiguousarray(sample.rgb[win]), np.ascontiguousarray(sample.semantic[win]), amodal, boxes)
+
     def dataset(self, n: int) -> list[Sample]:
         return [self.sample() for _ in range(n)]

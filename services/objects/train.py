@@ -21,6 +21,7 @@ training stats and, per object, the depth offset from its visible surface to its
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import sys
 import time
@@ -91,12 +92,14 @@ def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: S
 
     def batch(_step: int):
         ss = [gen.sample() for _ in range(cfg.batch)]
+        if cfg.crop:
+            ss = [gen.crop(s, cfg.crop) for s in ss]
         x = to_tensor([s.rgb for s in ss], device)
         sem = torch.from_numpy(np.stack([s.semantic for s in ss])).to(device)
         am = torch.from_numpy(np.stack([s.amodal for s in ss])).to(device).float()
         return x, sem, am
 
-    stats = training.train(model, unet_loss, batch, cfg.steps, lr=cfg.lr, device=device, progress=cfg.progress,
+    stats = training.train(model, functools.partial(unet_loss, object_weight=cfg.object_weight, dice=cfg.dice), batch, cfg.steps, lr=cfg.lr, device=device, progress=cfg.progress,
                            desc="objects", max_seconds=cfg.max_seconds)
     return model, settings, stats
 

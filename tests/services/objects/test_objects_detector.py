@@ -30,14 +30,19 @@ def test_an_object_split_by_an_occluder_keeps_both_pieces_and_drops_strays():
     assert not d.mask[2:5, 50:55].any() and not d.mask[:, 20:24].any()
     assert d.box.tolist() == [10, 10, 29, 29]  # amodal: spans the occluded part too
     assert d.score > 0.99
-    # without the amodal head's help only the largest piece is the object
+    # without the amodal head's help the piece beyond the finger (4 px away, within reach:
+    # 0.5 * sqrt(200 px) = 7 px) is still the object's; the stray blob (21 px away) is not
     out[2] = -5.0
     (d,) = UNetDetector(_Logits(out), ["block"], min_area=10).detect(np.zeros((H, W, 3), np.uint8))
+    assert d.mask.sum() == 320 and d.box.tolist() == [10, 10, 29, 29] and not d.mask[2:5, 50:55].any()
+    # the same with no reach (the previous rule): only the largest piece, the pinch's miss
+    (d,) = UNetDetector(_Logits(out), ["block"], min_area=10, reach=0.0).detect(np.zeros((H, W, 3), np.uint8))
     assert d.mask.sum() == 200 and d.box.tolist() == [10, 10, 19, 29]
 
 
-def test_unet_output_has_the_input_size_and_its_channels():
+def test_unet_output_has_the_network_size_its_channels_and_full_size_brings_it_to_the_input():
     m = UNet(UNetSettings(n_objects=3, width=4, levels=3, input_scale=0.5)).eval()
     with torch.no_grad():
         y = m(torch.rand(2, 3, 61, 83))
-    assert y.shape == (2, 7, 61, 83)
+    assert y.shape == (2, 7, 30, 41)
+    assert UNet.full_size(y, (61, 83)).shape == (2, 7, 61, 83)

@@ -17,14 +17,14 @@ def scenes():
 @pytest.fixture(scope="module")
 def tiny_model(scenes, tmp_path_factory):
     out = tmp_path_factory.mktemp("model") / "tiny.pt"
-    path, stats, names = train_and_save(scenes, TrainConfig(out=str(out), steps=25, batch=2, width=4, input_scale=0.25, lr=1e-2, progress=False))
+    path, stats, names = train_and_save(scenes, TrainConfig(out=str(out), steps=40, batch=4, width=4, input_scale=0.25, lr=1e-2, progress=False))
     return path, stats, names
 
 
 def test_a_tiny_training_run_lowers_the_loss_and_saves_a_model_the_node_loads(tiny_model, scenes):
     path, stats, names = tiny_model
     first, last = stats.first_last(5)
-    assert stats.steps == 25 and last < 0.8 * first
+    assert stats.steps == 40 and last < 0.8 * first
     assert names == ["obj0", "obj1"]
     node = ObjectsNode.from_file(path)
     assert node.names == names and set(node.offsets) == set(names) and all(0.0 < v < 0.05 for v in node.offsets.values())
