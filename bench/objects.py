@@ -10,7 +10,8 @@ object centres; it only scores, it never trains. An object counts where at least
 Figures: mean mask IoU, recall (detected with IoU >= 0.5), median 3D centroid error (cm, of the
 detected ones), ms per 320x240 frame of the detector (median), training seconds, and Mask
 R-CNN MobileNetV3's ms measured in the same run where torchvision is installed (else
-``baseline_ms`` null with the reason). Timings are of a loaded, shared 2-core CPU.
+``baseline_ms`` null with the reason). Timings are of a loaded, shared 2-core CPU: the JSON
+line holds the 1-minute load average at the start and end of training and at the end (``load_avg``).
 
     PYTHONPATH=. python bench/objects.py            # full: the trainer's defaults (200 steps of 16 windows), 4 episodes
     PYTHONPATH=. python bench/objects.py --quick    # within 30 s: a 10 s training, few frames (a smoke test)
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -65,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         full, empty, bare, truth = training_pair(node, args.task, 0, rig)
         scenes.append(TrainingScene(full, empty, bare))
         truths.append(truth)
+    load_train = [round(os.getloadavg()[0], 1), None]
     if args.model:
         path = Path(args.model)
         train_s = None
@@ -72,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         path, stats, _ = train_and_save(scenes, TrainConfig(out=args.out, steps=steps, batch=args.batch or (8 if args.quick else d.batch), progress=not args.quick,
                                                             threads=args.threads, max_seconds=10.0 if args.quick else 0.0))
         train_s = stats.seconds
+        load_train[1] = round(os.getloadavg()[0], 1)
         first, last = stats.first_last()
         print(f"trained {stats.steps} steps in {stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}")
     obj = ObjectsNode.from_file(path)
@@ -122,7 +126,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{'%.1f ms' % base if base is not None else 'not measured: ' + why}")
     print(f"total {time.perf_counter() - t_start:.1f} s")
     if base is None:
-        result["baseline_note"] = why
+        result["baseline_note"] = (f"not measured: {why}. The registry's torchvision for torch 2.13 (0.28.0) links libc10_cuda.so of the CUDA "
+                                   "build of torch (about 5.5 GB), so its operators do not load beside the CPU torch here; the issue's "
+                                   "figure (Mask R-CNN MobileNetV3 about 610 ms per 320x240 frame on these CPUs) is the issue's, not this run's")
+    result["load_avg"] = {"train_start": load_train[0], "train_end": load_train[1], "eval_end": round(os.getloadavg()[0], 1)}
     print(json.dumps(result))
     return 0
 

@@ -139,31 +139,45 @@ class UNetDetector(Detector):
     @torch.inference_mode()
     def detect(self, rgb: np.ndarray) -> list[Detection2D]:
         K = len(self.names)
-        out = UNet.full_size(self.net(to_tensor(rgb, self.device)), rgb.shape[:2])[0]
-        prob = out[:K + 1].softmax(0)
+        H, W = rgb.shape[:2]
+        lo = self.net(to_tensor(rgb, self.device))  # (1, 1 + 2K, h, w) at the network's resolution
+        h, w = lo.shape[-2:]
+        full = UNet.full_size(lo, (H, W))[0]
+        prob = full[:K + 1].softmax(0)
         label = prob.max(0).indices.cpu().numpy()
         prob = prob.cpu().numpy()
-        amodal = (out[K + 1:] > 0).cpu().numpy()
+        amodal = (full[K + 1:] > 0).cpu().numpy()
+        lo = lo[0]
+        label_lo = lo[:K + 1].max(0).indices.cpu().numpy()
+        amodal_lo = (lo[K + 1:] > 0).cpu().numpy()
+        px = (H * W) / (h * w)  # full-resolution pixels per network pixel
+        grow = np.ones((3, 3), np.uint8)
         dets = []
         for k in range(K):
-            cls = label == k + 1
-            if cls.sum() < self.min_area:
+            # which pieces are the object's is decided at the network's resolution (a quarter of
+            # the pixels); the mask itself is the full-resolution class inside that region
+            cls = label_lo == k + 1
+            if cls.sum() * px < self.min_area:
                 continue
             core = largest_component(cls)
-            if core.sum() < self.min_area:
+            if core.sum() * px < self.min_area:
                 continue
             # the amodal part that holds the largest piece, and every piece of the class that
             # reaches within a finger's width of it: an occluder in front (a finger, the thumb of
             # a pinch) splits the visible mask into pieces, and the amodal head may not span them
-            n, lab = cv2.connectedComponents((amodal[k] | core).astype(np.uint8), connectivity=8)
+            n, lab = cv2.connectedComponents((amodal_lo[k] | core).astype(np.uint8), connectivity=8)
             am = np.isin(lab, np.unique(lab[core]))
             r = int(round(self.reach * np.sqrt(am.sum())))
             near = cv2.dilate(am.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool) if r else am
             n, lab = cv2.connectedComponents(cls.astype(np.uint8), connectivity=8)
-            m = np.isin(lab, np.setdiff1d(np.unique(lab[near & cls]), [0]))
-            am |= m
+            region = am | np.isin(lab, np.setdiff1d(np.unique(lab[near & cls]), [0]))
+            if (h, w) != (H, W):  # one network pixel of margin: the full-size class edge lies within it
+                region = cv2.resize(cv2.dilate(region.astype(np.uint8), grow), (W, H), interpolation=cv2.INTER_NEAREST).astype(bool)
+            m = (label == k + 1) & region
+            if m.sum() < self.min_area:
+                continue
             score = float(prob[k + 1][m].mean())
-            ys, xs = np.nonzero(am)
+            ys, xs = np.nonzero((amodal[k] & region) | m)
             dets.append(Detection2D(k, score, m, np.array([xs.min(), ys.min(), xs.max(), ys.max()], float)))
         return dets
 
@@ -184,6 +198,10 @@ class MaskRCNNDetector(Detector):
                                "install the CUDA build of torch with torchvision on a GPU host, or use --detector unet") from None
         except AttributeError:
             raise RuntimeError("this torchvision has no Mask R-CNN with a MobileNetV3 backbone; use --detector unet") from None
+        except (RuntimeError, OSError) as e:  # a torchvision built for another torch: its operators do not load
+            raise RuntimeError(f"torchvision is installed but its operators do not load with this torch {torch.__version__} ({str(e).strip().splitlines()[-1][:160]}): "
+                               "the registry's torchvision wheels link the CUDA build of torch (libc10_cuda.so); "
+                               "install the CUDA build of torch with torchvision on a GPU host, or use --detector unet") from None
         self.names, self.device, self.min_score = list(names), device, min_score
         self.model = maskrcnn_mobilenet_v3_large_fpn(weights=None, weights_backbone=None, num_classes=len(names) + 1).to(device).eval()
 

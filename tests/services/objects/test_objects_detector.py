@@ -46,3 +46,31 @@ def test_unet_output_has_the_network_size_its_channels_and_full_size_brings_it_t
         y = m(torch.rand(2, 3, 61, 83))
     assert y.shape == (2, 7, 30, 41)
     assert UNet.full_size(y, (61, 83)).shape == (2, 7, 61, 83)
+
+
+def test_mask_rcnn_without_a_working_torchvision_is_a_clear_error(monkeypatch):
+    import sys
+    import types
+
+    import pytest
+
+    from services.objects.detector import MaskRCNNDetector, baseline_ms
+
+    # torchvision absent
+    monkeypatch.setitem(sys.modules, "torchvision", None)
+    monkeypatch.setitem(sys.modules, "torchvision.models", None)
+    monkeypatch.setitem(sys.modules, "torchvision.models.detection", None)
+    with pytest.raises(RuntimeError, match="needs torchvision, which is not installed"):
+        MaskRCNNDetector(["a"])
+    # torchvision present but built for the CUDA torch: importing its detection models fails on its operators
+    broken = types.ModuleType("torchvision.models.detection")
+
+    def _fail(name):
+        raise RuntimeError("operator torchvision::nms does not exist")
+
+    broken.__getattr__ = _fail
+    monkeypatch.setitem(sys.modules, "torchvision.models.detection", broken)
+    with pytest.raises(RuntimeError, match="operators do not load with this torch .*nms does not exist.*libc10_cuda"):
+        MaskRCNNDetector(["a"])
+    ms, why = baseline_ms(1)
+    assert ms is None and "operators do not load" in why
