@@ -3,7 +3,7 @@
 :class:`UNetTrunk` takes ``(N, in_channels, H, W)`` at any size and gives features
 ``(N, widths[0], H, W)``: one resolution per entry of ``widths`` (so ``len(widths) - 1``
 max-poolings, ``ceil_mode`` so odd sizes work), each a block of two 3x3 convolutions
-(+ BatchNorm with ``norm``) + ReLU; on the way up, bilinear upsampling to the skip's size and a
+(+ BatchNorm with ``norm``) + ReLU (or LeakyReLU, ``leak``); on the way up, bilinear upsampling to the skip's size and a
 block over the concatenation. ``reduce_up`` puts a 1x1 convolution to the skip's width before
 the upsampling (cheaper: the upsampled map has fewer channels; the objects detector uses it);
 without it the block sees the deeper level's channels as they are (the descriptors' shape).
@@ -24,28 +24,29 @@ from torch.nn import functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 
-def conv_block(cin: int, cout: int, norm: bool = True) -> nn.Sequential:
-    """Two 3x3 convolutions, each followed by BatchNorm (``norm``) and ReLU."""
+def conv_block(cin: int, cout: int, norm: bool = True, leak: float = 0.0) -> nn.Sequential:
+    """Two 3x3 convolutions, each followed by BatchNorm (``norm``) and ReLU (LeakyReLU with
+    slope ``leak`` > 0: a unit that is off for some input still passes a gradient there)."""
     layers: list[nn.Module] = []
     for a, b in ((cin, cout), (cout, cout)):
         layers.append(nn.Conv2d(a, b, 3, padding=1, bias=not norm))
         if norm:
             layers.append(nn.BatchNorm2d(b))
-        layers.append(nn.ReLU(inplace=True))
+        layers.append(nn.LeakyReLU(leak, inplace=True) if leak else nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
 
 class UNetTrunk(nn.Module):
-    def __init__(self, widths: Sequence[int], in_channels: int = 3, norm: bool = True, reduce_up: bool = True):
+    def __init__(self, widths: Sequence[int], in_channels: int = 3, norm: bool = True, reduce_up: bool = True, leak: float = 0.0):
         super().__init__()
         w = [int(c) for c in widths]
         if len(w) < 2 or min(w) < 1 or in_channels < 1:
             raise ValueError(f"UNetTrunk widths {tuple(widths)}: at least two levels of at least one channel")
         self.widths = tuple(w)
-        self.enc = nn.ModuleList([conv_block(in_channels, w[0], norm)] + [conv_block(w[i], w[i + 1], norm) for i in range(len(w) - 1)])
+        self.enc = nn.ModuleList([conv_block(in_channels, w[0], norm, leak)] + [conv_block(w[i], w[i + 1], norm, leak) for i in range(len(w) - 1)])
         levels = list(reversed(range(len(w) - 1)))
         self.up = nn.ModuleList([nn.Conv2d(w[i + 1], w[i], 1) if reduce_up else nn.Identity() for i in levels])
-        self.dec = nn.ModuleList([conv_block((2 * w[i]) if reduce_up else (w[i + 1] + w[i]), w[i], norm) for i in levels])
+        self.dec = nn.ModuleList([conv_block((2 * w[i]) if reduce_up else (w[i + 1] + w[i]), w[i], norm, leak) for i in levels])
 
     @property
     def out_channels(self) -> int:

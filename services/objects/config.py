@@ -48,9 +48,10 @@ class UNetSettings:
     width: int = 16  # channels of the first level; doubled per level
     levels: int = 3
     input_scale: float = 0.5  # the network sees the frame at this scale (320x240 -> 160x120)
+    leak: float = 0.0  # LeakyReLU slope (0: ReLU)
 
     def __post_init__(self) -> None:
-        if self.n_objects < 1 or self.width < 4 or not 1 <= self.levels <= 5 or not 0.1 <= self.input_scale <= 1.0:
+        if self.n_objects < 1 or self.width < 4 or not 1 <= self.levels <= 5 or not 0.1 <= self.input_scale <= 1.0 or not 0.0 <= self.leak < 1.0:
             raise ValueError(f"bad UNetSettings {self}")
 
 
@@ -101,7 +102,8 @@ class TrainConfig:
     dice: float = field(default=1.0, metadata={"help": "weight of the object classes' soft Dice loss added to the cross-entropy"})
     object_weight: float = field(default=1.0, metadata={"help": "cross-entropy weight of the object classes against the background's 1"})
     width: int = field(default=8, metadata={"help": "U-Net channels of the first level"})
-    input_scale: float = field(default=0.5, metadata={"help": "the network sees frames at this scale (0.5: 320x240 -> 160x120)"})
+    leak: float = field(default=0.1, metadata={"help": "LeakyReLU slope of the U-Net (0: ReLU)"})
+    input_scale: float = field(default=0.4, metadata={"help": "the network sees frames at this scale (0.4: 320x240 -> 128x96)"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
     threads: int = field(default=1, metadata={"help": "torch CPU threads (0: one per core; 1 is faster on a shared, loaded CPU)"})
     detector: str = field(default="unet", metadata={"help": "unet (CPU default) or maskrcnn (needs torchvision, GPU hosts)", "choices": DETECTORS})

@@ -60,7 +60,7 @@ class UNet(nn.Module):
     def __init__(self, s: UNetSettings):
         super().__init__()
         self.settings = s
-        self.trunk = UNetTrunk([s.width * 2 ** i for i in range(s.levels + 1)], 3, norm=True, reduce_up=True)
+        self.trunk = UNetTrunk([s.width * 2 ** i for i in range(s.levels + 1)], 3, norm=True, reduce_up=True, leak=s.leak)
         self.head = nn.Conv2d(self.trunk.out_channels, 1 + 2 * s.n_objects, 1)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
 

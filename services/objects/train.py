@@ -87,7 +87,7 @@ def fit(sources: list[SceneSource], names: list[str], cfg: TrainConfig, synth: S
     training.set_threads(cfg.threads)
     device = training.choose_device(cfg.device)
     gen = Generator(sources, names, synth, cfg.seed)
-    settings = UNetSettings(n_objects=len(names), width=cfg.width, input_scale=cfg.input_scale)
+    settings = UNetSettings(n_objects=len(names), width=cfg.width, input_scale=cfg.input_scale, leak=cfg.leak)
     model = UNet(settings)
 
     def batch(_step: int):
