@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -55,3 +56,27 @@ def test_generator_refuses_a_name_without_a_crop():
     sources, names = _sources()
     with pytest.raises(ValueError, match="'mug' has no crop"):
         Generator(sources, names + ["mug"])
+
+
+def test_training_windows_cut_the_image_and_its_labels_alike_and_mostly_hold_an_object():
+    sources, names = _sources()
+    gen = Generator(sources, names, seed=3)
+    with_object = 0
+    for _ in range(100):
+        s = gen.sample()
+        w = gen.crop(s, 48)
+        assert w.rgb.shape == (48, 48, 3) and w.semantic.shape == (48, 48) and w.amodal.shape == (3, 48, 48)
+        # the window is a piece of the sample: find where, and every array agrees with it
+        d = cv2.matchTemplate(s.rgb.astype(np.float32), w.rgb.astype(np.float32), cv2.TM_SQDIFF)
+        hits = [(y, x) for y, x in zip(*np.unravel_index(np.argsort(d, axis=None)[:5], d.shape)) if np.array_equal(s.semantic[y:y + 48, x:x + 48], w.semantic)
+                and np.array_equal(s.amodal[:, y:y + 48, x:x + 48], w.amodal)]
+        assert hits
+        for k in range(len(names)):
+            if w.amodal[k].any():
+                ys, xs = np.nonzero(w.amodal[k])
+                assert w.boxes[k].tolist() == [xs.min(), ys.min(), xs.max(), ys.max()]
+            else:
+                assert np.isnan(w.boxes[k]).all()
+        with_object += int((w.semantic > 0).any())
+    assert with_object > 70  # around an object 70 % of the time, and random windows hit some too
+    assert gen.crop(gen.sample(), 500).rgb.shape == (96, 128, 3)  # a window larger than the image: the whole image
