@@ -54,7 +54,7 @@ def test_bad_bus_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "bad rig" in r.stderr
 
 
-def test_info_and_echo(procs, bus, tmp_path):
+def test_info_and_echo(procs, bus, veg, tmp_path):
     key = keys.camera_rgbd("robot", "front")
     echo = procs.veg("echo", key, "-n", "3")
     # Echo is the only subscriber yet: a publisher here matches once echo's subscription is declared.
@@ -68,11 +68,11 @@ def test_info_and_echo(procs, bus, tmp_path):
     assert out.count("veg.RGBDFrame") == 3 and "depth=<width=64 height=48 encoding='16UC1'" in out
     rec.send_signal(signal.SIGINT)
     rec.wait(timeout=30)
-    r = procs.run_veg("info", str(tmp_path / "a.mcap"), "--json")
+    r = veg("info", str(tmp_path / "a.mcap"), "--json")  # in this process: info reads a file
     info = json.loads(r.stdout)
     assert info["messages"] == 12 and info["channels"][0]["schema"] == "veg.RGBDFrame" and info["complete"]
     assert "veg.recorder" in info["metadata"]
-    r = procs.run_veg("info", str(tmp_path / "a.mcap"))
+    r = veg("info", str(tmp_path / "a.mcap"))
     assert "veg/robot/camera/front/rgbd" in r.stdout and "veg.RGBDFrame" in r.stdout
 
 

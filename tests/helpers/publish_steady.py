@@ -3,7 +3,8 @@
 
     python -m tests.helpers.publish_steady KEY HZ SECONDS [WIDTH HEIGHT]
 
-Frame i has seq i and depth pixels equal to i % 65536; prints ``sent N`` at the end.
+Frame i has seq i and depth pixels equal to i % 65536; prints ``publishing`` when the first
+frame goes out and ``sent N`` at the end.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def main() -> None:
         time.sleep(0.3)
         t0 = time.monotonic()
         i = 0
+        print("publishing", flush=True)
         while time.monotonic() - t0 < seconds:
             due = t0 + i / hz
             if (d := due - time.monotonic()) > 0:

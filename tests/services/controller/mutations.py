@@ -96,11 +96,12 @@ def _copy_tree(dst: Path, tests_dir: Path = TESTS) -> None:
     (dst / "pytest.ini").write_text("[pytest]\naddopts = -p no:cacheprovider\n")
 
 
-def run(mutation: Mutation, tests_dir: Path = TESTS, all_tests: bool = False) -> list[str]:
+def run(mutation: Mutation, tests_dir: Path = TESTS, all_tests: bool = False, first_only: bool = False) -> list[str]:
     """Failed test ids with ``mutation`` applied (empty: the mutation survived).
 
     ``tests_dir``: another copy of the controller tests (e.g. an older checkout's) to judge;
-    ``all_tests``: run every test file there, not only the mutation's."""
+    ``all_tests``: run every test file there, not only the mutation's; ``first_only``: stop at
+    the first failing test (pytest ``-x``): enough to know the mutation is caught, not by what all."""
     with tempfile.TemporaryDirectory(prefix=f"mut-{mutation.name}-") as tmp:
         dst = Path(tmp)
         _copy_tree(dst, tests_dir)
@@ -112,7 +113,7 @@ def run(mutation: Mutation, tests_dir: Path = TESTS, all_tests: bool = False) ->
         env = dict(os.environ, PYTHONPATH=str(dst), PYTHONDONTWRITEBYTECODE="1")
         files = ["ctrl_tests"] if all_tests else [f"ctrl_tests/{t}" for t in mutation.tests]
         p = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-rf", "--no-header", "-p", "no:randomly", *files],
+            [sys.executable, "-m", "pytest", "-q", "-rf", "--no-header", "-p", "no:randomly", *(["-x"] if first_only else []), *files],
             cwd=dst, env=env, capture_output=True, text=True, timeout=300,
         )
         failed = [ln.split()[1] for ln in p.stdout.splitlines() if ln.startswith("FAILED ")]

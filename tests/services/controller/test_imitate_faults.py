@@ -35,11 +35,15 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
         while not stop.wait(0.2):
             garbage.put_raw(b"\x93garbage" * 8, RGBDFrame.encoding())
 
+    steps = []  # robot-1's step counter, from its own state stream
+    bus.subscribe(keys.sim_robot_state("robot-1"), RobotState, lambda s: steps.append(s.t), mode="reliable")
     threading.Thread(target=inject, daemon=True).start()
     try:
         assert wait_for(lambda: any("STAND-IN" in x for x in lines), timeout=120), "".join(lines)
         pid = int(next(re.search(r"started sim@robot-1 \(pid (\d+)\)", x).group(1) for x in lines if "started sim@robot-1" in x))
-        time.sleep(1.0)  # inside the first iteration's rollouts
+        # inside the first iteration's rollouts: robot-1 is a few steps into one (was: a 1 s sleep, which
+        # under load could also fall before the rollouts began)
+        assert wait_for(lambda: steps and steps[-1] >= 3, timeout=120), "".join(lines)
         killed = time.time()
         os.kill(pid, signal.SIGKILL)
         assert p.wait(timeout=300) == 0, "".join(lines)[-4000:]

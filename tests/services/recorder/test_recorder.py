@@ -64,7 +64,7 @@ def test_replay_remaps_rig_and_filters_topics(procs, tmp_path):
     assert len(replayed) == 10 and {r.key for r in replayed} == {keys.camera_rgbd("demo", "front")}
 
 
-def test_sigkilled_recording_still_reads(procs, tmp_path):
+def test_sigkilled_recording_still_reads(procs, veg, tmp_path):
     a = tmp_path / "cut.mcap"
     rec = start_recorder(procs, a, "--chunk-size", "65536", "--compression", "none")
     pub = procs.start("-m", "tests.helpers.publish_frames", KEY, "300")
@@ -85,8 +85,10 @@ def test_sigkilled_recording_still_reads(procs, tmp_path):
         except Exception:  # noqa: BLE001 - RecordLengthLimitExceeded, EndOfFile ...
             readable = False
     assert not readable
-    assert "veg recover" in procs.run_veg("info", str(a)).stdout
-    r = procs.run_veg("recover", str(a), str(tmp_path / "fixed.mcap"))
+    # info and recover read and write files: run in this process (the same main and argv); the
+    # refusal below is a real process, for the exit status the shell sees.
+    assert "veg recover" in veg("info", str(a)).stdout
+    r = veg("recover", str(a), str(tmp_path / "fixed.mcap"))
     assert r.returncode == 0 and f"{len(got)} messages" in r.stdout, r.stderr
     with open(tmp_path / "fixed.mcap", "rb") as f:
         reader = make_reader(f)
@@ -128,7 +130,7 @@ def drain(p) -> list[str]:
     return lines
 
 
-def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, tmp_path):
+def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, veg, tmp_path):
     # As seen: veg up ... recorder --args recorder="--out r.mcap", SIGKILL the recorder, veg up
     # restarts it: r.mcap held 89 of 360 messages afterwards. Now r.mcap stays as it was and
     # the restart writes r.1.mcap; info and replay take both.
@@ -151,26 +153,30 @@ def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, tmp_p
     after = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(part)]
     assert len(before) >= 40 and len(after) >= 20 and before[-1] < after[0]
     assert record.series(out) == [out, part]
-    info = json.loads(procs.run_veg("info", str(out), "--json").stdout)
+    info = json.loads(veg("info", str(out), "--json").stdout)  # in this process: it reads files
     assert info["messages"] == len(before) + len(after)
     assert [(p["path"], p["complete"]) for p in info["parts"]] == [(str(out), False), (str(part), True)]
     seqs = before + after
     assert info["gaps"] == seqs[-1] - seqs[0] + 1 - len(seqs) > 0  # at least the restart's downtime
-    text = procs.run_veg("info", str(out)).stdout
+    text = veg("info", str(out)).stdout
     assert "CUT OFF" in text and f"veg recover {out}" in text
     played = []
     Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(p))
     assert len(played) == len(seqs)
 
 
-def test_sigstopped_recorder_reports_the_gap(procs, tmp_path):
+def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     # As seen: SIGSTOP the recorder for 15 s while frames stream: a third of the sequence
     # numbers were missing and the stats said dropped: 0. Now the gaps are counted.
     out = tmp_path / "s.mcap"
     rec = start_recorder(procs, out)
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "6", "160", "120")
     assert wait_for(lambda: out.exists() and out.stat().st_size > 0, timeout=60)
-    time.sleep(2.0)
+    # The pause starts 1 s after the first frame went out (was: 2 s after the file appeared,
+    # which under load could come before the publisher's first frame) and lasts 3 s (300
+    # frames: a 2 s pause, 200 frames, was seen to fit in the buffers and lose nothing).
+    assert pub.stdout.readline().strip() == "publishing"
+    time.sleep(1.0)
     rec.send_signal(signal.SIGSTOP)
     time.sleep(3.0)
     rec.send_signal(signal.SIGCONT)
@@ -186,7 +192,7 @@ def test_sigstopped_recorder_reports_the_gap(procs, tmp_path):
     assert inf.gaps == int(stats["gaps"]) == json.loads(stats["gaps_by_key"])[KEY] == (seqs[-1] - seqs[0] + 1 - len(seqs))
     assert inf.gaps >= missing - seqs[0] - (sent - 1 - seqs[-1])
     assert f"'gaps': {inf.gaps}" in log and "sequence numbers are missing" in log
-    assert f"{inf.gaps} missing" in procs.run_veg("info", str(out)).stdout
+    assert f"{inf.gaps} missing" in veg("info", str(out)).stdout
 
 
 def test_garbage_on_a_recorded_key_goes_on_its_own_channel(procs, tmp_path):

@@ -95,7 +95,15 @@ def test_pour_tilt_rotates_the_can(node: SimNode) -> None:
     assert axis[1] < -0.9  # the can's top now points to -y, where the mug stands
 
 
-def test_rig_and_episode_guards(node: SimNode) -> None:
+def test_rig_and_episode_guards() -> None:
+    # bookkeeping, not physics: a node with 8 sub-steps a step plays the pour episode to its end
+    from services.sim.config import SimConfig
+
+    with SimNode(SimConfig(substeps=8)) as node:
+        _guards(node)
+
+
+def _guards(node: SimNode) -> None:
     node.reset("push-straight", 0, rig="demo")
     with pytest.raises(RuntimeError, match="demo_step"):
         node.step(np.zeros(4))

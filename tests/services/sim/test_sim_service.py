@@ -86,10 +86,12 @@ def test_bad_sim_flags_fail_before_work(veg):
 
 
 def test_steps_outside_an_episode_are_refused_by_name(node):
+    from services.sim.config import SimConfig
     from services.sim.node import SimNode
     from services.sim.service import EpisodeOver, NoEpisode
 
-    fresh = SimNode()
+    # A fresh node (no episode yet); the refusals are bookkeeping, not physics: 8 sub-steps a step.
+    fresh = SimNode(SimConfig(substeps=8))
     try:
         svc = SimService(fresh, SimServiceConfig(publish_frames=False), lambda k, m: None)
         with pytest.raises(NoEpisode, match="reset first"):
