@@ -28,15 +28,16 @@ def _run(up: launcher.Launcher) -> threading.Thread:
 def test_crashes_spread_over_time_are_restarted_forever(tmp_path):
     # Seen: after the sixth crash over any span of time, `veg up` stopped everything.
     out = io.StringIO()
-    # Each run stays up twice the window: no two crashes fall within one window.
-    up = launcher.Launcher([_crashy(tmp_path, runs=8, alive_s=0.2)], max_restarts=2, out=out, restart_window_s=0.1, restart_delay_s=0.01)
+    # Each run stays up twice the window: no two crashes fall within one window. 4 crashes are
+    # more than max_restarts + 1 = 3, where counting every crash (the defect) gives up.
+    up = launcher.Launcher([_crashy(tmp_path, runs=4, alive_s=0.2)], max_restarts=2, out=out, restart_window_s=0.1, restart_delay_s=0.01)
     t = _run(up)
-    assert wait_for(lambda: "crashy | run 9" in out.getvalue(), timeout=40), out.getvalue()
+    assert wait_for(lambda: "crashy | run 5" in out.getvalue(), timeout=40), out.getvalue()
     up.stop.set()
     t.join(timeout=30)
     text = out.getvalue()
-    assert text.count("crashed (status 3)") == 8 and up.failed is None
-    assert "restart in 0.01 s (1/2 within 0.1 s, 8 in all)" in text  # the delay starts afresh each time
+    assert text.count("crashed (status 3)") == 4 and up.failed is None
+    assert "restart in 0.01 s (1/2 within 0.1 s, 4 in all)" in text  # the delay starts afresh each time
     assert "(2/2 within" not in text  # never two crashes in one window
 
 

@@ -119,7 +119,7 @@ def test_pacing_restarts_after_a_wait_instead_of_catching_up():
     class Stalling(FrameSource):
         def frames(self):
             yield "first"
-            time.sleep(1.0)  # the simulator had no episode yet
+            time.sleep(0.5)  # the simulator had no episode yet: 10 frames "owed" at 20 Hz, more than the 8 after it
             for i in range(8):
                 yield i
 

@@ -25,7 +25,8 @@ def _lines(proc) -> list[str]:
 
 def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs, bus, tmp_path):
     out = tmp_path / "run"
-    p = procs.veg("imitate", "--task", "push-straight", "--iterations", "3", "--rollouts", "4", "--workers", "2",
+    # 2 iterations: the kill falls in the first, the run goes on through the second and the final rollouts
+    p = procs.veg("imitate", "--task", "push-straight", "--iterations", "2", "--rollouts", "4", "--workers", "2",
                   "--sim-args", "--substeps 48", "--out", str(out), "--no-progress")
     lines = _lines(p)
     stop = threading.Event()
@@ -51,7 +52,7 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
         stop.set()
     text = "".join(lines)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "done" and summary["iterations"] == 3
+    assert summary["status"] == "done" and summary["iterations"] == 2
     lost = [e for e in summary["worker_events"] if e["event"] == "lost"]
     assert [e["rig"] for e in lost] == ["robot-1"] and lost[0]["time"] - killed < 1.0  # learnt of it within a second
     assert "simulator worker robot-1 lost" in text and "redoing its rollout" in text
