@@ -25,7 +25,8 @@ def _lines(proc) -> list[str]:
 
 def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs, bus, tmp_path):
     out = tmp_path / "run"
-    p = procs.veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "3", "--rollouts", "4", "--workers", "2",
+    # 2 iterations: the kill falls in the first, the run goes on through the second and the final rollouts
+    p = procs.veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "2", "--rollouts", "4", "--workers", "2",
                   "--sim-args", "--substeps 48", "--out", str(out), "--no-progress")
     lines = _lines(p)
     stop = threading.Event()
@@ -35,11 +36,15 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
         while not stop.wait(0.2):
             garbage.put_raw(b"\x93garbage" * 8, RGBDFrame.encoding())
 
+    steps = []  # robot-1's step counter, from its own state stream
+    bus.subscribe(keys.sim_robot_state("robot-1"), RobotState, lambda s: steps.append(s.t), mode="reliable")
     threading.Thread(target=inject, daemon=True).start()
     try:
         assert wait_for(lambda: any("STAND-IN" in x for x in lines), timeout=120), "".join(lines)
         pid = int(next(re.search(r"started sim@robot-1 \(pid (\d+)\)", x).group(1) for x in lines if "started sim@robot-1" in x))
-        time.sleep(1.0)  # inside the first iteration's rollouts
+        # inside the first iteration's rollouts: robot-1 is a few steps into one (was: a 1 s sleep, which
+        # under load could also fall before the rollouts began)
+        assert wait_for(lambda: steps and steps[-1] >= 3, timeout=120), "".join(lines)
         killed = time.time()
         os.kill(pid, signal.SIGKILL)
         assert p.wait(timeout=300) == 0, "".join(lines)[-4000:]
@@ -47,7 +52,7 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
         stop.set()
     text = "".join(lines)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "done" and summary["iterations"] == 3
+    assert summary["status"] == "done" and summary["iterations"] == 2
     lost = [e for e in summary["worker_events"] if e["event"] == "lost"]
     assert [e["rig"] for e in lost] == ["robot-1"] and lost[0]["time"] - killed < 1.0  # learnt of it within a second
     assert "simulator worker robot-1 lost" in text and "redoing its rollout" in text
