@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from common.unet import UNetTrunk
+
 TRUNKS = ("unet", "resnet34")
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
@@ -61,14 +63,6 @@ class NetConfig:
         object.__setattr__(self, "resnet_layers", tuple(int(n) for n in self.resnet_layers))
 
 
-def _block(cin: int, cout: int, norm: bool = False) -> nn.Sequential:
-    if not norm:
-        return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True),
-                             nn.Conv2d(cout, cout, 3, padding=1), nn.ReLU(inplace=True))
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-                         nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
-
-
 class UNet(nn.Module):
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
@@ -79,24 +73,15 @@ class UNet(nn.Module):
             self.stem = nn.Sequential(nn.Conv2d(3, ch[0], 3, cfg.stride, 1), nn.ReLU(inplace=True))
             self.fine = nn.Sequential(nn.Conv2d(3, fine, 3, padding=1), nn.ReLU(inplace=True))
             self.fuse = nn.Sequential(nn.Conv2d(ch[0] + fine, ch[0], 1), nn.ReLU(inplace=True))
-        first = ch[0] if cfg.stride > 1 else 3
-        self.down = nn.ModuleList([_block(first if k == 0 else ch[k - 1], ch[k], cfg.norm) for k in range(cfg.levels)])
-        self.up = nn.ModuleList([_block(ch[k + 1] + ch[k], ch[k], cfg.norm) for k in reversed(range(cfg.levels - 1))])
+        # common.unet's trunk without the 1x1 reductions: each decoder block sees the deeper level's channels as they are
+        self.trunk = UNetTrunk(ch, in_channels=ch[0] if cfg.stride > 1 else 3, norm=cfg.norm, reduce_up=False)
         self.head = nn.Conv2d(ch[0], cfg.dim, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         image = x
         if self.stride > 1:
             x = self.stem(x)
-        skips = []
-        for k, blk in enumerate(self.down):
-            if k:
-                x = F.max_pool2d(x, 2, ceil_mode=True)
-            x = blk(x)
-            skips.append(x)
-        for blk, skip in zip(self.up, reversed(skips[:-1])):
-            x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
-            x = blk(torch.cat([x, skip], 1))
+        x = self.trunk(x)
         if self.stride > 1:
             x = F.interpolate(x, size=image.shape[-2:], mode="bilinear", align_corners=False)
             x = self.fuse(torch.cat([x, self.fine(image)], 1))
