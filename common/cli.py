@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+import signal
 import sys
 import threading
 import time
@@ -143,6 +145,26 @@ def _short(msg: object) -> str:
     return " ".join(parts)
 
 
+def _stop_on_signals(stop: threading.Event) -> None:
+    """Ctrl-C and SIGTERM set ``stop`` instead of raising KeyboardInterrupt at an arbitrary
+    bytecode (inside a ``with lock:`` or a Zenoh call), which could leave the tool hanging."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+def _close_within(bus: Bus, timeout: float = 5.0) -> None:
+    """Close ``bus``; a read-only tool that Ctrl-C stopped must exit, so if closing has not finished
+    within ``timeout`` s it says so and exits at once (seen once in a suite run: `veg hz` still alive
+    30 s after SIGINT, cause not found)."""
+    t = threading.Thread(target=bus.close, name="bus-close", daemon=True)
+    t.start()
+    t.join(timeout)
+    if t.is_alive():
+        print(f"warning: the bus did not close within {timeout:g} s; exiting without waiting", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(0)
+
+
 def echo_main(argv: list[str]) -> int:
     parser = service_parser("echo", "Print the messages on a key (a Zenoh key expression, e.g. veg/robot/**).")
     parser.add_argument("key")
@@ -161,12 +183,13 @@ def echo_main(argv: list[str]) -> int:
         if args.count and seen[0] >= args.count:
             done.set()
 
-    with Bus(args.bus_config) as bus:
+    _stop_on_signals(done)
+    bus = Bus(args.bus_config).open()
+    try:
         bus.subscribe(args.key, None, on, mode="reliable")
-        try:
-            done.wait()
-        except KeyboardInterrupt:
-            pass
+        done.wait()
+    finally:
+        _close_within(bus)
     return 0
 
 
@@ -185,20 +208,21 @@ def hz_main(argv: list[str]) -> int:
             times.append((time.monotonic(), len(sample.payload)))
 
     start = time.monotonic()
-    with Bus(args.bus_config) as bus:
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    bus = Bus(args.bus_config).open()
+    try:
         bus.subscribe(args.key, None, on, mode="reliable", history=False)  # a burst of cached samples is no rate
-        try:
-            while not args.duration or time.monotonic() - start < args.duration:
-                time.sleep(1.0)
-                with lock:
-                    snap = list(times)
-                line = hz_line(args.key, snap, time.monotonic())
-                if line.endswith("stopped"):
-                    with lock:  # a stream that stopped starts a fresh window when it comes back
-                        times.clear()
-                print(line, flush=True)
-        except KeyboardInterrupt:
-            pass
+        while not stop.wait(1.0) and (not args.duration or time.monotonic() - start < args.duration):
+            with lock:
+                snap = list(times)
+            line = hz_line(args.key, snap, time.monotonic())
+            if line.endswith("stopped"):
+                with lock:  # a stream that stopped starts a fresh window when it comes back
+                    times.clear()
+            print(line, flush=True)
+    finally:
+        _close_within(bus)
     return 0
 
 

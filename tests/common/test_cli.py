@@ -2,12 +2,14 @@
 
 import json
 import signal
+import subprocess
 import sys
+import time
 
 from common import keys
 from common.messages import RGBDFrame
 from common.cli import COMMANDS
-from tests.conftest import wait_for
+from tests.conftest import ROOT, wait_for
 
 
 def live(procs):
@@ -127,3 +129,14 @@ def test_hz_says_a_stream_stopped_instead_of_its_last_rate():
     slow = [(10.0 + 2.0 * i, 10) for i in range(4)]  # 0.5 Hz: stopped only after 3 gaps (6 s)
     assert "Hz  " in hz_line("k", slow, 20.0) and hz_line("k", slow, 22.5).endswith("stopped")
     assert hz_line("k", [], 0.0) == "k: no messages"
+
+
+def test_a_tool_exits_although_its_bus_never_closes():
+    # `veg hz` / `veg echo` stopped by Ctrl-C must end: a close that hangs is given up after its timeout
+    code = ("import time\nfrom common.cli import _close_within\n"
+            "class Stuck:\n    def close(self):\n        time.sleep(60)\n"
+            "print('closing', flush=True)\n_close_within(Stuck(), 0.2)\nprint('not reached')\n")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, cwd=ROOT)
+    assert r.returncode == 0 and time.monotonic() - t0 < 20
+    assert r.stdout == "closing\n" and "did not close within 0.2 s" in r.stderr
