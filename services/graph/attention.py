@@ -23,7 +23,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from services.graph.config import GraphConfig
-from services.graph.node import GraphLayout
+from services.graph.node import DEMO_HAND, GraphFrame, GraphLayout, ObjectNode
 
 
 def _fill(track: np.ndarray) -> np.ndarray:
@@ -246,3 +246,10 @@ def register_plan(plan: DemoPlan, robot_start: Mapping[str, np.ndarray]) -> tupl
         return (x - c) @ R.T + c
 
     return DemoPlan(plan.names, turn(plan.objects), turn(plan.hand), plan.anchors.copy()), ang
+
+
+def demo_frame(p: DemoPlan, t: int) -> GraphFrame:
+    """The demonstration graph of plan step ``t`` (nodes missing there left out)."""
+    objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(p.names) if np.all(np.isfinite(p.objects[t, j]))}
+    hand = {n: p.hand[t, k] for k, n in enumerate(DEMO_HAND) if np.all(np.isfinite(p.hand[t, k]))}
+    return GraphFrame("demo", objs, hand)

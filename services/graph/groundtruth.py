@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from services.graph.attention import DemoPlan
 from services.graph.node import DEMO_HAND, GraphFrame, ObjectNode
 from services.graph.state import robot_frame
 
@@ -37,13 +36,6 @@ def demo_tracks(frames: list[Mapping[str, Any]], roles: tuple[str, ...], dt: flo
     tracks = np.array([[f["objects"][n][:3] for n in names] for f in frames], float)
     hand = np.array([[f["hand"][k] for k in DEMO_HAND] for f in frames], float)
     return names, tracks, hand, np.arange(len(frames)) * dt
-
-
-def demo_frame(p: DemoPlan, t: int) -> GraphFrame:
-    """The demonstration graph of plan step ``t`` (nodes missing there left out)."""
-    objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(p.names) if np.all(np.isfinite(p.objects[t, j]))}
-    hand = {n: p.hand[t, k] for k, n in enumerate(DEMO_HAND) if np.all(np.isfinite(p.hand[t, k]))}
-    return GraphFrame("demo", objs, hand)
 
 
 def _stack_schedule(o, r, z: float, lift: float, place: float):

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from services.graph import groundtruth as gt
-from services.graph.attention import DemoPlan, active_blocks
+from services.graph.attention import DemoPlan, active_blocks, demo_frame
 from services.graph.demo_graph import DemoGraph, load
 from services.graph.node import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
 
@@ -110,7 +110,7 @@ def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, ren
     p = g.plan(len(out[0].frames), cfg)
     lay = g.layout(p)
     for e in out:
-        c = [step_cost(gt.demo_frame(p, t), e.frames[t], lay, active_blocks(lay, p.anchors[t]), weights, cfg)
+        c = [step_cost(demo_frame(p, t), e.frames[t], lay, active_blocks(lay, p.anchors[t]), weights, cfg)
              for t in range(len(e.frames))]
         e.per_step = np.array([x.value for x in c])  # NaN: an invalid step, drawn as a gap
     return p, lay, out

@@ -31,10 +31,9 @@ from common import keys
 from common.messages import GraphState, Header, Message, ObjectDetections, RobotState
 from common.robot_features import robot_features
 from common.workers import LogThrottle
-from services.graph.attention import active_blocks
+from services.graph.attention import active_blocks, demo_frame
 from services.graph.config import GraphServiceConfig
 from services.graph.demo import ImitationDemo
-from services.graph.groundtruth import demo_frame
 from services.graph.join import Step, StepJoiner
 from services.graph.node import ObjectNode, step_cost
 from services.graph.state import full_state, robot_frame

@@ -5,7 +5,7 @@ import pytest
 
 from common.tasks import get_task
 from services.graph import groundtruth as gt
-from services.graph.attention import active_blocks, plan
+from services.graph.attention import active_blocks, demo_frame, plan
 from services.graph.config import GraphConfig
 from services.graph.node import GraphFrame, GraphLayout, step_cost
 from services.sim.node import SimNode, run_demonstration
@@ -24,7 +24,7 @@ def stacking():
 def _costs(p, frames):
     lay = GraphLayout(p.names, p.anchor_order())
     w = get_task("stack").edge_weights
-    return np.array([step_cost(gt.demo_frame(p, t), f, lay, active_blocks(lay, p.anchors[t]), w, GraphConfig()).value
+    return np.array([step_cost(demo_frame(p, t), f, lay, active_blocks(lay, p.anchors[t]), w, GraphConfig()).value
                      for t, f in enumerate(frames)])
 
 
