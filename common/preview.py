@@ -66,9 +66,15 @@ def contact_sheet(frames: list[np.ndarray], path: str | Path, labels: bool = Tru
         if labels:
             cv2.putText(tile, f"t={i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
-    sheet = np.concatenate(tiles, axis=1)
+    return write_image(path, np.concatenate(tiles, axis=1))
+
+
+def write_image(path: str | Path, bgr: np.ndarray) -> Path:
+    """Write an OpenCV (BGR) image, its folder made; OSError naming the path if OpenCV cannot."""
+    import cv2
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), sheet):
+    if not cv2.imwrite(str(path), bgr):
         raise OSError(f"could not write {path}")
     return path

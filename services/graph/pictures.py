@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.preview import write_image
 from services.graph import groundtruth as gt
 from services.graph.attention import DemoPlan, active_blocks, demo_frame
 from services.graph.demo_graph import DemoGraph, load
@@ -235,12 +236,7 @@ def overlay(g: DemoGraph, demo: tuple, run: Execution, p: DemoPlan, lay: GraphLa
         if right.shape != left.shape:
             right = cv2.resize(right, (left.shape[1], left.shape[0]))
         rows.append(np.concatenate([left, right], axis=1))
-    sheet = np.concatenate(rows, axis=0)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), sheet):
-        raise OSError(f"could not write {path}")
-    return path
+    return write_image(path, np.concatenate(rows, axis=0))
 
 
 # --------------------------------------------------------------------------- CLI

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from common.messages import ObjectDetections, RGBDFrame
+from common.preview import write_image
 
 COLOURS = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128), (170, 110, 40)]
@@ -32,7 +33,4 @@ def save_overlay(path: str | Path, frame: RGBDFrame, msg: ObjectDetections, widt
     img = overlay(frame, msg)
     if img.shape[1] > width:
         img = cv2.resize(img, (width, round(img.shape[0] * width / img.shape[1])), interpolation=cv2.INTER_AREA)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    return path
+    return write_image(path, cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
