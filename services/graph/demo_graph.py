@@ -115,10 +115,11 @@ class DemoGraph:
         return ["closed" if g else "open" for g in self.gripper]
 
     def gripper_schedule(self, task: str | None = None) -> tuple[str, np.ndarray]:
-        """The controller's gripper schedule text and override (``hands.grasp.demo_gripper_schedule``)."""
+        """The controller's gripper schedule text and override (``hands.grasp.demo_gripper_schedule``:
+        resampled to the episode on the plan's time axis)."""
         from services.hands.grasp import demo_gripper_schedule
 
-        return demo_gripper_schedule(self.gripper_states(), task or self.meta["task"])
+        return demo_gripper_schedule(self.gripper_states(), task or self.meta["task"], self.stamps)
 
     def plan(self, T: int, config: GraphConfig | None = None) -> DemoPlan:
         """The demonstration resampled to an episode of ``T`` steps, attention on the smoothed tracks."""

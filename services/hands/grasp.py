@@ -13,8 +13,10 @@ otherwise *closed* only when the first ``dwell`` measurements are all below ``cl
 An unknown aperture (None/NaN) changes no state and no run.
 
 For the controller (the paper's behavioural cloning of the gripper): the demonstration's
-per-step states become a ``--gripper-schedule`` text (``open*5,closed*17,open*8``) and the
-override array of :func:`services.controller.rollout.gripper_schedule`.
+per-frame states, resampled to the episode on the time axis of the demonstration's plan
+(:func:`episode_states`), become a ``--gripper-schedule`` text (``open*5,closed*17,open*8``) and
+the override array of :func:`services.controller.rollout.gripper_schedule`; the controller uses
+it by default for the tasks with a gripper action (``services.controller.config.resolve_gripper``).
 """
 
 from __future__ import annotations
@@ -90,6 +92,23 @@ def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.08
     return states, events
 
 
+def measured_apertures(apertures, median: int = 3) -> np.ndarray:
+    """A recorded demonstration's apertures for :func:`grasp_events`: a ``median``-step median over
+    the *measured* apertures only (it keeps a grasp's step sharp, which Savitzky-Golay would
+    soften), NaN left where none was measured. A gap is not filled: an interpolated or end-held
+    value is no measurement, and counted as one it made a dwell out of too few (pour seed 1 of
+    the bench: two readings of 7.3-7.4 cm before the can hid the tips, the second held to the
+    end, "grasped" a hand that held the can throughout)."""
+    from scipy.ndimage import median_filter
+
+    a = np.asarray(apertures, float)
+    out = np.full(a.shape, np.nan)
+    good = np.isfinite(a)
+    if good.any():
+        out[good] = median_filter(a[good], size=median, mode="nearest") if median > 1 else a[good]
+    return out
+
+
 def event_step_error(found: list[tuple[int, str]], truth: list[tuple[int, str]], miss: int) -> float:
     """Mean |step difference| of events paired in order; a missing or extra event costs ``miss``."""
     errs = [abs(a[0] - b[0]) if a[1] == b[1] else miss for a, b in zip(found, truth)]
@@ -108,18 +127,46 @@ def schedule_text(states: list[str]) -> str:
     return ",".join(f"{s}*{n}" for s, n in parts)
 
 
-def demo_gripper_schedule(states: list[str], task: str) -> tuple[str, np.ndarray]:
-    """A demonstration's per-frame states (T + 1 frames: t = 0..T) -> the controller's schedule.
+def demo_states(apertures, close_below: float = 0.079, open_above: float = 0.084, dwell: int = 3,
+                median: int = 3) -> tuple[list[str], list[tuple[int, str]]]:
+    """A recorded demonstration's per-frame apertures (NaN: not measured) -> its grasp states and
+    events, offline: :func:`measured_apertures`, then :func:`grasp_events` with ``dwell`` (events
+    dated at their onset, not ``dwell - 1`` frames later as the live service knows them)."""
+    return grasp_events(measured_apertures(apertures, median), close_below, open_above, dwell)
 
-    The action of step k moves the world from frame k to frame k + 1, so its gripper command is
-    the state the demonstration shows at frame k + 1. Returns the schedule text and the
-    (T, 4) override of :func:`services.controller.rollout.gripper_schedule`.
-    """
-    from common.tasks import get_task
+
+def episode_states(states: list[str], stamps, T: int) -> list[str]:
+    """A demonstration's per-frame states (at ``stamps``, s) -> the gripper command of each of an
+    episode's ``T`` actions, on the time axis of the demonstration's plan (``attention.plan``:
+    episode step k sits at demo time q_k = stamps[0] + k / (T - 1) * duration, what the cost
+    compares step k with). Action k moves the world from step k to step k + 1, so it takes the
+    state the demonstration shows at q_{k + 1} (the last action: at the last frame), read from
+    the nearest frame (a tie: the later one, as the plan's anchors)."""
+    stamps = np.asarray(stamps, float)
+    if len(states) != len(stamps):
+        raise ValueError(f"{len(states)} gripper states for {len(stamps)} stamps")
+    if len(stamps) < 2 or not np.all(np.diff(stamps) > 0):
+        raise ValueError(f"a gripper sequence needs at least 2 frames at increasing stamps, got {len(stamps)}")
+    if T < 1:
+        raise ValueError(f"episode length {T}: must be at least 1")
+    q = stamps[0] + np.minimum(np.arange(1, T + 1) / max(T - 1, 1), 1.0) * (stamps[-1] - stamps[0])
+    hi = np.clip(np.searchsorted(stamps, q, side="right"), 1, len(stamps) - 1)
+    lo = hi - 1
+    f = (q - stamps[lo]) / (stamps[hi] - stamps[lo])
+    return [states[i] for i in np.where(f < 0.5, lo, hi)]
+
+
+def demo_gripper_schedule(states: list[str], task: str, stamps=None) -> tuple[str, np.ndarray]:
+    """A demonstration's per-frame states (at ``stamps``; None: evenly spaced frames) -> the
+    controller's schedule for ``task``'s episode (:func:`episode_states`): the schedule text and
+    the (T, 4) override of :func:`services.controller.rollout.gripper_schedule`. ValueError for
+    a task without a gripper action."""
+    from common.tasks import ActionSpace, get_task
     from services.controller.rollout import gripper_schedule
 
-    n = get_task(task).episode_length
-    if len(states) != n + 1:
-        raise ValueError(f"demonstration of {task} has {len(states)} frames, expected {n + 1} (t = 0..{n})")
-    text = schedule_text(list(states[1:]))
+    settings = get_task(task)
+    if settings.action_space != ActionSpace.STACK:
+        raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
+    stamps = np.arange(len(states), dtype=float) if stamps is None else stamps
+    text = schedule_text(episode_states(list(states), stamps, settings.episode_length))
     return text, gripper_schedule(text, task)

@@ -23,7 +23,7 @@ import numpy as np
 
 from common.messages import Header, HandKeypoints, RGBDFrame
 from services.hands.config import HandsConfig
-from services.hands.grasp import Hysteresis, grasp_events
+from services.hands.grasp import Hysteresis, demo_states, measured_apertures
 from services.hands.lift import LiveHand, lift, smooth_track
 
 NAMES = ("wrist", "thumb_tip", "index_tip")
@@ -178,7 +178,7 @@ class DemoHands:
     xyz: np.ndarray  # (T, K, 3) Savitzky-Golay smoothed
     raw: np.ndarray  # (T, K, 3) per-frame lifts (NaN where not measured)
     ok: np.ndarray  # (T, K)
-    apertures: np.ndarray  # (T,) what the grasp states come from (see parse_demonstration)
+    apertures: np.ndarray  # (T,) what the grasp states come from, NaN where not measured (see parse_demonstration)
     states: list[str]
     events: list[tuple[int, str]]
     infer_ms: list[float]
@@ -194,13 +194,12 @@ def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = N
     Apertures: the detector's own reading where it has one (the sim network's aperture head),
     else the distance of the smoothed tips - only in frames where both tips were measured: a
     frame where a tip is hidden has no aperture (the smoothed or last-known tips there are a
-    guess, and the cup or the block hiding them read as a wide-open hand), so gaps are
-    interpolated between measured apertures (held at the ends); then a 3-step median over time
-    (it keeps the steps of a grasp sharp, which Savitzky-Golay would soften). The grasp states
-    and events: :func:`services.hands.grasp.grasp_events` with ``config.grasp_dwell``.
+    guess, and the cup or the block hiding them read as a wide-open hand). A 3-step median over
+    the measured apertures (:func:`services.hands.grasp.measured_apertures`); a frame without
+    one stays NaN, which the hysteresis neither counts nor lets break a run (as live): no gap is
+    filled by interpolation or by holding the last reading. The grasp states and events:
+    :func:`services.hands.grasp.grasp_events` with ``config.grasp_dwell``.
     """
-    from scipy.ndimage import median_filter
-
     config = config or HandsConfig()
     ms = [measure(backend, *f, config) for f in frames]
     raw = np.stack([m.xyz for m in ms])
@@ -210,9 +209,6 @@ def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = N
     ap = np.array([m.aperture for m in ms])
     tips = ok[:, names.index("thumb_tip")] & ok[:, names.index("index_tip")]
     ap = np.where(np.isfinite(ap), ap, [aperture_of(names, x) if t else np.nan for x, t in zip(xyz, tips)])
-    good = np.flatnonzero(np.isfinite(ap))
-    if good.size:
-        ap = median_filter(np.interp(np.arange(len(ap)), good, ap[good]), size=3, mode="nearest")
-    apertures = ap
-    states, events = grasp_events(apertures, config.close_below, config.open_above, config.grasp_dwell)
+    apertures = measured_apertures(ap)
+    states, events = demo_states(ap, config.close_below, config.open_above, config.grasp_dwell)
     return DemoHands(names, xyz, raw, ok, apertures, states, events, [m.infer_ms for m in ms])

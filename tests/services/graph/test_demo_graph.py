@@ -66,7 +66,9 @@ def test_smoothing_bridges_gaps_inside_a_track_but_never_invents_one_before_its_
 def test_gripper_schedule_is_the_hands_services_for_the_controller():
     g = graph(T=31)
     text, override = g.gripper_schedule("stack")
-    assert text.startswith("open*3,closed*12,open*")  # the action of step k takes frame k + 1's state
+    # closed in frames 4..15 of 31; the plan puts episode step k at frame k * 30 / 29, and the
+    # action of step k takes the state at step k + 1's time (frame 4.1 closed .. 15.5 -> 16 open)
+    assert text == "open*3,closed*11,open*16"
     assert override.shape[0] == 30
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.hands.grasp import Hysteresis, demo_gripper_schedule, event_step_error, grasp_events, schedule_text
+from services.hands.grasp import (Hysteresis, demo_gripper_schedule, demo_states, episode_states, event_step_error, grasp_events,
+                                  measured_apertures, schedule_text)
 
 
 def test_hysteresis_ignores_wobble_inside_the_band():
@@ -36,16 +37,33 @@ def test_event_step_error():
 
 
 def test_demo_schedule_feeds_the_controller():
-    states = ["open"] * 7 + ["closed"] * 17 + ["open"] * 7  # 31 frames: t = 0..30
+    states = ["open"] * 7 + ["closed"] * 17 + ["open"] * 7  # 31 frames: t = 0..30, closed in 7..23
     text, override = demo_gripper_schedule(states, "stack")
-    assert text == "open*6,closed*17,open*7"
+    # on the plan's time axis (step k at frame k * 30 / 29), action k takes the state at step k + 1:
+    # action 5 -> frame 6.2 (open), 6 -> 7.2 (closed), 21 -> 22.8 (closed), 22 -> 23.8 -> 24 (open)
+    assert text == "open*6,closed*16,open*8"
     assert override.shape == (30, 4) and np.isnan(override[:, :3]).all()
-    assert override[5, 3] == 1.0 and override[6, 3] == 0.0 and override[23, 3] == 1.0
-    with pytest.raises(ValueError, match="frames"):
-        demo_gripper_schedule(states[:-1], "stack")
+    assert override[5, 3] == 1.0 and override[6, 3] == 0.0 and override[21, 3] == 0.0 and override[22, 3] == 1.0
     with pytest.raises(ValueError, match="no gripper action"):
         demo_gripper_schedule(states, "push-straight")
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        demo_gripper_schedule(["open"], "stack")
     assert schedule_text(["closed", "closed", "open"]) == "closed*2,open*1"
+
+
+def test_a_demonstration_of_any_length_is_resampled_to_the_episode():
+    # 61 frames at 0.2 s (twice the episode's rate) over the same 12 s: action k takes the frame
+    # nearest to step k + 1's time, (k + 1) * 12 / 29 s (the last: 12 s)
+    fine = ["closed" if 12 <= t < 42 else "open" for t in range(61)]
+    want = [fine[min(int(np.floor((k + 1) * 12 / 29 / 0.2 + 0.5)), 60)] for k in range(30)]
+    assert episode_states(fine, np.arange(61) * 0.2, 30) == want
+    assert want.index("closed") == 5 and want.count("closed") == 15
+    assert demo_gripper_schedule(fine, "stack", np.arange(61) * 0.2)[0] == "open*5,closed*15,open*10"
+    # uneven stamps are read by time, not by index
+    st = episode_states(["open", "closed", "closed"], [0.0, 11.0, 12.0], 4)  # episode steps at 0, 4, 8, 12 s
+    assert st == ["open", "closed", "closed", "closed"]  # actions 0..3 take 4, 8, 12, 12 s: frames 0, 1, 2, 2
+    with pytest.raises(ValueError, match="stamps"):
+        episode_states(["open", "closed"], [0.0, 0.4, 0.8], 30)
 
 
 # The aperture series the sim network gave on two held-out stacking demos (bench/hands.py, task
@@ -88,3 +106,28 @@ def test_dwell_events_are_dated_at_their_onset_and_live_known_later():
     assert grasp_events(ap, 0.079, 0.084, dwell=3)[1] == [(4, "grasp"), (10, "release")]
     with pytest.raises(ValueError, match="dwell"):
         Hysteresis(0.05, 0.06, dwell=0)
+
+
+# The aperture head on the bench's pour seed 1 (the can held throughout, true 7.2 cm): read in
+# frames 0-10, then the can hides the tips (no aperture) to the end.
+POUR_SEED1 = [0.0789, 0.0791, 0.0802, 0.0726, 0.0712, 0.0795, 0.0819, 0.0806, 0.0791, 0.0726, 0.0740] + [np.nan] * 10
+
+
+def test_a_gap_is_no_measurement_so_it_makes_no_grasp():
+    # the old rule filled the gap (interpolated, the last reading held to the end) before the
+    # hysteresis: the two last readings below 7.9 cm plus one held value made a dwell of 3 and a
+    # spurious grasp at step 9
+    a = np.asarray(POUR_SEED1)
+    good = np.flatnonzero(np.isfinite(a))
+    filled = np.interp(np.arange(len(a)), good, a[good])
+    from scipy.ndimage import median_filter
+    assert grasp_events(median_filter(filled, size=3, mode="nearest"), 0.079, 0.084, dwell=3)[1] == [(9, "grasp")]
+    m = measured_apertures(a)
+    assert np.isnan(m[11:]).all() and np.isfinite(m[:11]).all()
+    assert m[10] == pytest.approx(0.0740)  # the median over measured neighbours only (9, 10, end held)
+    states, events = demo_states(a, 0.079, 0.084, dwell=3)
+    assert events == []
+    # a real grasp through a gap is still found, dated at its first measured frame
+    ap = [0.09] * 5 + [np.nan] * 3 + [0.065] * 3 + [np.nan] * 4 + [0.065] * 3
+    assert demo_states(ap, 0.079, 0.084, dwell=3)[1] == [(8, "grasp")]
+    assert demo_states([np.nan] * 5, 0.079, 0.084)[1] == [] and np.isnan(measured_apertures([np.nan] * 5)).all()
