@@ -24,13 +24,16 @@ from services.controller.config import RunConfig, WorkersConfig
 
 
 def _check_demo(config: RunConfig) -> None:
-    """A given demonstration graph file must load, and be of the run's task (exit 2 otherwise)."""
+    """A given demonstration graph file must load, be of the run's task and, for a task with a
+    gripper action and no ``--gripper-schedule``, carry the gripper sequence (exit 2 otherwise)."""
     if config.cost == "graph" and config.demo:
+        from services.controller.config import resolve_gripper
         from services.graph.demo import ImitationDemo
 
         demo = ImitationDemo.load(config.demo)
         if demo.task != config.task:
             raise ValueError(f"demo {config.demo}: a demonstration of {demo.task}, the run's task is {config.task}")
+        resolve_gripper(config)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from common.procedures import SIM
 from common.tasks import ActionSpace, get_task
 from common.samples import RawSample
 from common.service import ServiceRuntime
-from services.controller.config import RunConfig, gripper_schedule
+from services.controller.config import RunConfig, resolve_gripper
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.errors import BadState, EnvLost
 from services.controller.node import imitate
@@ -106,7 +106,8 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
 def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
            failed: Callable[[], str | None]) -> dict:
     ccfg = config.controller_config()
-    override = gripper_schedule(config.gripper_schedule, config.task)
+    gripper = resolve_gripper(config)  # the stand-in cost has no demonstration: only --gripper-schedule fixes it
+    override = gripper.override
     rt.bus.wait_alive([(r, "sim") for r in config.rigs], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a simulator worker failed: {failed()}",
                       what=" (start them with `veg sim --rig RIG`)")
@@ -146,6 +147,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
         "task": config.task, "algorithm": ccfg.algorithm, "cost": config.cost, "iterations": ccfg.iterations, "rollouts": ccfg.rollouts,
         "workers": len(envs), "seconds": round(seconds, 1), "initial_cost": float(result.costs[0]), "final_cost": float(result.costs[-1]),
         "final_ee_error_m": float(np.linalg.norm(final_ee - reference[-1], axis=1).mean()),
+        "gripper_schedule": gripper.text or None, "gripper_schedule_source": gripper.source,
         "status": "done", "worker_events": presence.event_dicts(),
         "files": sorted({p.name for p in out.iterdir()} | {"summary.json"}),
     }
@@ -178,6 +180,10 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
             override = np.full((task.episode_length, task.action_dim), np.nan)
             override[:, 3] = np.clip(oi.clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
+    yaw_cloned = override is not None
+    gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
+    if gripper.override is not None:
+        override = gripper.override if override is None else np.where(np.isnan(gripper.override), override, gripper.override)
     t0 = time.perf_counter()
     rt.bus.wait_alive([(r, s) for r in config.rigs for s in ("sim", "graph")], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a worker failed: {failed()}",
@@ -290,7 +296,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         "task": config.task, "success": judged["success"], "iterations": len(history) - 1, "final_cost": judged["mean_execution_cost"],
         "wall_s": round(wall, 1), "perception": config.perception, "cost": "graph", "algorithm": ccfg.algorithm, "seed": config.seed,
         "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed, "gripper": demo.gripper,
-        "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if override is not None else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
+        "gripper_schedule": gripper.text or None, "gripper_schedule_source": gripper.source, "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if yaw_cloned else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
         "first_success_iteration": first_success, "final_object_error_m": judged["final_object_error_m"],
         "noisy_success_share": float(np.mean(noisy)) if noisy else None, "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
         "stage_s": {k: round(v, 2) for k, v in times.seconds.items()}, "step_ms": times.summary(),

@@ -323,3 +323,49 @@ def gripper_schedule(text: str, task: str) -> np.ndarray | None:
     override = np.full((settings.episode_length, 4), np.nan)
     override[:, 3] = values
     return override
+
+
+@dataclass(frozen=True)
+class GripperPlan:
+    """The gripper commands of a run: ``override`` ((T, 4), command in column 3; None: none fixed),
+    ``source`` ("--gripper-schedule", "demonstration" or None: the task has no gripper action, or
+    the stand-in cost without a flag leaves it to the policy) and the schedule ``text``."""
+
+    override: np.ndarray | None
+    source: str | None
+    text: str = ""
+
+
+def resolve_gripper(config: "RunConfig") -> GripperPlan:
+    """Which gripper schedule a run uses. ``--gripper-schedule`` wins when given. Otherwise a task
+    with a gripper action (stack, stack-simple) on the graph cost takes the demonstration's
+    open/close sequence (the paper's behavioural cloning of the gripper): the hands service's
+    per-frame grasp states of the ``veg demo parse`` file (``--demo``), resampled to the episode
+    (``services.hands.grasp.episode_states``). A demonstration file that carries no gripper
+    sequence - an imitation-demo file (it stores none), or a parsed one whose hands service
+    measured no thumb-index aperture in any frame - is a ValueError naming the file and the
+    ``--gripper-schedule`` way out: no silent fallback to an open (or policy-driven) gripper."""
+    if config.gripper_schedule:
+        return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
+    if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
+        return GripperPlan(None, None)
+    import json
+
+    from services.graph import demo_graph
+    from services.hands.grasp import demo_gripper_schedule
+
+    try:
+        with np.load(config.demo, allow_pickle=False) as z:
+            fmt = json.loads(str(z["meta"])).get("format")
+    except (OSError, KeyError, ValueError) as e:
+        raise ValueError(f"demo {config.demo}: cannot read its format ({e})") from None
+    if fmt != demo_graph.FORMAT:
+        raise ValueError(f"demo {config.demo}: task {config.task} takes its gripper schedule from the demonstration, and this "
+                         f"{fmt} file carries no gripper sequence; use a veg demo parse file, or name the schedule: "
+                         "--gripper-schedule open*N,closed*M,...")
+    dg = demo_graph.load(config.demo)
+    if not np.isfinite(dg.aperture).any():
+        raise ValueError(f"demo {config.demo}: no gripper sequence: the hands service measured no thumb-index aperture in any of "
+                         f"its {len(dg.stamps)} frames; name the schedule: --gripper-schedule open*N,closed*M,...")
+    text, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps)
+    return GripperPlan(override, "demonstration", text)

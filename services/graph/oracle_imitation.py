@@ -316,7 +316,7 @@ def final_object_error(demo: OracleDemo, x_end: np.ndarray) -> float:
     no success check): the sum over object edges of the last step's anchor of
     ``|(x_I,o - x_I,a) - (x_D,o - x_D,a)|`` (m), from the state after the episode's last action."""
     lay, p = demo.layout, demo.plan
-    a = lay.anchors[int(np.flatnonzero(p.anchors[-1])[0])] if p.anchors[-1].any() else lay.anchors[-1]
+    a = p.names[int(np.flatnonzero(p.anchors[-1])[0])] if p.anchors[-1].any() else lay.anchors[-1]  # p.anchors is per object of p.names
     pos = {n: p.objects[-1, j] for j, n in enumerate(p.names)}
     err = 0.0
     for b in lay.vector_blocks():

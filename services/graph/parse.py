@@ -250,7 +250,6 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
         raise ValueError(f"{rec.path}: the objects service found no object in {T} frames")
     objects, stale = np.full((T, n, 3), np.nan), np.zeros((T, n), bool)
     hand, ap = np.full((T, len(DEMO_HAND), 3), np.nan), np.full(T, np.nan)
-    grasp: list[str | None] = [None] * T
     h, w = frames[0].color.height, frames[0].color.width
     masks = np.zeros((T, n, h, w), bool)
     desc = None
@@ -265,20 +264,20 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
             k = r["hands"]
             kp = dict(zip(k.keypoint_names, k.xyz))
             hand[t] = [kp.get(x, (np.nan,) * 3) for x in DEMO_HAND]
-            ap[t], grasp[t] = k.aperture, k.grasp or None
+            ap[t] = k.aperture
         if "descriptors" in r:
             d = r["descriptors"].data
             if desc is None:
                 desc = np.zeros((T, *d.shape), np.float16)
             if d.shape == desc.shape[1:]:
                 desc[t] = d
-    # the hands service's grasp state per frame (held through a frame without a result)
-    states, last = [], None
-    for g in grasp:
-        last = g or last
-        states.append(last or "open")
+    # the grasp state per frame from the hands service's apertures (NaN: not measured), offline as
+    # hands.node.parse_demonstration does: events dated at their onset, not grasp_dwell - 1 frames
+    # later as the live service publishes them (a gripper that late closes after the hand lifts)
+    from services.hands.grasp import demo_states
+
+    states, events = demo_states(ap, hc.close_below, hc.open_above, hc.grasp_dwell)
     gripper = np.array([s == "closed" for s in states])
-    events = [(t, "grasp" if gripper[t] else "release") for t in range(1, T) if gripper[t] != gripper[t - 1]]
     views = {"depth": np.stack([f.depth_m() for f in frames]), "masks": masks,
              "K": np.stack([f.calibration.K for f in frames]), "pose": np.stack([f.calibration.pose for f in frames])}
     if desc is not None:

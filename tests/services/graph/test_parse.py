@@ -95,14 +95,17 @@ def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(s
         kp = dict(zip(m.keypoint_names, m.keypoints))
         hands = HandKeypoints(camera="front", detected=True, keypoint_names=["wrist", "thumb_tip", "index_tip"],
                               xyz=np.array([kp["wrist"], kp["thumb_tip"], kp["index_tip"]]), aperture=m.aperture,
-                              grasp="closed" if 7 <= t < 26 else "open")  # the service's own (here: a step late)
+                              grasp="closed" if 8 <= t < 27 else "open")  # the live service's own: dwell - 1 frames late
         desc = DescriptorImage(data=np.full((h, w, 3), t, np.float16), calibration=f.calibration)
         results.append({"objects": dets, "hands": hands, "descriptors": desc})
     del results[10]["objects"]  # the detector's result of frame 10 never came
     g = assemble(rec, "front", {"objects": "o.pt"}, frames, results)
     j = g.names.index("yellow_octagon")
     assert all(row == ["yellow_octagon"] for row in g.anchor_names())
-    assert g.events == ((7, "grasp"), (26, "release"))  # the hands service's sequence, as it said it
+    # the sequence from the service's per-frame apertures, offline: dated at the onsets (the true
+    # grasp at 6, release at 25), not when the live service knew them
+    assert g.events == ((6, "grasp"), (25, "release"))
+    assert not g.gripper[5] and g.gripper[6] and g.gripper[24] and not g.gripper[25]
     assert g.meta["perception"] == "learned" and g.meta["missing_frames"] == [10]
     assert np.isnan(g.objects[10]).all() and np.isfinite(g.tracks[10, j]).all()  # left out, bridged only in the smoothed track
     assert g.views["descriptors"].shape == (31, 240, 320, 3) and g.views["descriptors"][5, 0, 0, 0] == 5
