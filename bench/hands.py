@@ -9,7 +9,9 @@
    ``wrist_cm`` / ``mid_cm``: median 3D error of the wrist and of the thumb-index midpoint;
    ``err_cm``: the larger of the two; ``grasp_step_err``: mean |step difference| of the grasp
    and release events against those the hysteresis finds on the true aperture with no dwell (a
-   missed or extra event costs the episode length); ``infer_ms``: median detector time per frame.
+   missed or extra event costs the episode length); ``grasp_state_acc``: the share of frames whose
+   open/closed state (what the controller's gripper schedule is made of) is the true one, mean
+   over demos; ``infer_ms``: median detector time per frame.
 2. Real hands (``.venv-mediapipe``, ``make mediapipe-env``): ``real_detect_rate`` over the
    photos in ../shared/data/real/hands (8 there: its README says 9, but the ninth was removed
    with the non-commercial samples), MediaPipe on each image as it is (static image mode, full
@@ -66,7 +68,7 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
     from services.hands.node import SimBackend, parse_demonstration
 
     backend = SimBackend(model, threads=1)
-    wrist, mid, step_errs, ms, rows = [], [], [], [], []
+    wrist, mid, step_errs, ms, rows, state_acc = [], [], [], [], [], []
     for task in tasks:
         for seed in seeds:
             frames, truth, ap_true, _ = held_out_demo(task, seed)
@@ -74,20 +76,21 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
             ew = np.linalg.norm(demo.point("wrist") - truth[:, 0], axis=1)
             m_est = (demo.point("thumb_tip") + demo.point("index_tip")) / 2
             em = np.linalg.norm(m_est - (truth[:, 1] + truth[:, 2]) / 2, axis=1)
-            _, ev_true = grasp_events(ap_true, config.close_below, config.open_above)  # the true events: no dwell
+            st_true, ev_true = grasp_events(ap_true, config.close_below, config.open_above)  # the true events: no dwell
             se = event_step_error(demo.events, ev_true, get_task(task).episode_length)
+            state_acc.append(float(np.mean([a == b for a, b in zip(demo.states, st_true)])))
             wrist += ew.tolist()
             mid += em.tolist()
             step_errs.append(se)
             ms += demo.infer_ms
             rows.append((task, seed, np.nanmedian(ew) * 100, np.nanmedian(em) * 100, demo.events, ev_true, se,
-                         float(np.mean(demo.ok))))
-    print(f"{'task':<24}{'seed':>5}{'wrist cm':>10}{'mid cm':>8}{'measured':>10}  events (found | true)")
-    for task, seed, w, m, ev, evt, se, ok in rows:
-        print(f"{task:<24}{seed:>5}{w:>10.2f}{m:>8.2f}{ok:>10.2f}  {ev} | {evt}  step err {se:.2f}")
+                         float(np.mean(demo.ok)), state_acc[-1]))
+    print(f"{'task':<24}{'seed':>5}{'wrist cm':>10}{'mid cm':>8}{'measured':>10}{'states':>8}  events (found | true)")
+    for task, seed, w, m, ev, evt, se, ok, acc in rows:
+        print(f"{task:<24}{seed:>5}{w:>10.2f}{m:>8.2f}{ok:>10.2f}{acc:>8.2f}  {ev} | {evt}  step err {se:.2f}")
     out = {"wrist_cm": float(np.nanmedian(wrist) * 100), "mid_cm": float(np.nanmedian(mid) * 100),
            "grasp_step_err": float(np.mean(step_errs)), "infer_ms": float(np.median(ms)),
-           "infer_ms_p90": float(np.percentile(ms, 90)), "demos": len(rows)}
+           "infer_ms_p90": float(np.percentile(ms, 90)), "demos": len(rows), "grasp_state_acc": float(np.mean(state_acc))}
     out["err_cm"] = max(out["wrist_cm"], out["mid_cm"])
     return out
 
@@ -200,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         res.update(bench_real(video=not a.quick, retry=not a.quick))
     res["seconds"] = round(time.perf_counter() - t0, 1)
     keys = ("err_cm", "grasp_step_err", "infer_ms", "real_detect_rate", "real_detect_rate_retry", "real_px_err", "video_detect_rate",
-            "wrist_cm", "mid_cm", "infer_ms_p90", "demos", "seconds")
+            "wrist_cm", "mid_cm", "infer_ms_p90", "grasp_state_acc", "demos", "seconds")
     print(json.dumps({k: res.get(k) for k in keys}))
     return 0
 

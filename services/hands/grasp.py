@@ -94,18 +94,22 @@ def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.08
 
 def measured_apertures(apertures, median: int = 3) -> np.ndarray:
     """A recorded demonstration's apertures for :func:`grasp_events`: a ``median``-step median over
-    the *measured* apertures only (it keeps a grasp's step sharp, which Savitzky-Golay would
-    soften), NaN left where none was measured. A gap is not filled: an interpolated or end-held
-    value is no measurement, and counted as one it made a dwell out of too few (pour seed 1 of
-    the bench: two readings of 7.3-7.4 cm before the can hid the tips, the second held to the
-    end, "grasped" a hand that held the can throughout)."""
+    the *measured* apertures (it keeps a grasp's step sharp, which Savitzky-Golay would soften),
+    then a gap *between* two measured frames interpolated linearly (the aperture there is
+    bracketed by the readings either side), and nothing before the first or after the last
+    measured frame (NaN: unknown to the hysteresis). An extrapolated value is no measurement:
+    the last reading held to the end of the recording made a dwell out of too few (pour seed 1
+    of the bench: 7.3 and 7.4 cm in the last two frames before the can hid the tips, the 7.4
+    held to the end, "grasped" a hand that held the can throughout)."""
     from scipy.ndimage import median_filter
 
     a = np.asarray(apertures, float)
     out = np.full(a.shape, np.nan)
-    good = np.isfinite(a)
-    if good.any():
+    good = np.flatnonzero(np.isfinite(a))
+    if good.size:
         out[good] = median_filter(a[good], size=median, mode="nearest") if median > 1 else a[good]
+        inside = np.arange(good[0], good[-1] + 1)
+        out[inside] = np.interp(inside, good, out[good])
     return out
 
 

@@ -178,7 +178,7 @@ class DemoHands:
     xyz: np.ndarray  # (T, K, 3) Savitzky-Golay smoothed
     raw: np.ndarray  # (T, K, 3) per-frame lifts (NaN where not measured)
     ok: np.ndarray  # (T, K)
-    apertures: np.ndarray  # (T,) what the grasp states come from, NaN where not measured (see parse_demonstration)
+    apertures: np.ndarray  # (T,) what the grasp states come from, NaN before the first / after the last measured (see parse_demonstration)
     states: list[str]
     events: list[tuple[int, str]]
     infer_ms: list[float]
@@ -195,9 +195,9 @@ def parse_demonstration(backend: Backend, frames, config: HandsConfig | None = N
     else the distance of the smoothed tips - only in frames where both tips were measured: a
     frame where a tip is hidden has no aperture (the smoothed or last-known tips there are a
     guess, and the cup or the block hiding them read as a wide-open hand). A 3-step median over
-    the measured apertures (:func:`services.hands.grasp.measured_apertures`); a frame without
-    one stays NaN, which the hysteresis neither counts nor lets break a run (as live): no gap is
-    filled by interpolation or by holding the last reading. The grasp states and events:
+    the measured apertures, a gap between two of them interpolated, none filled before the
+    first or after the last (:func:`services.hands.grasp.measured_apertures`: NaN there, which
+    the hysteresis neither counts nor lets break a run, as live). The grasp states and events:
     :func:`services.hands.grasp.grasp_events` with ``config.grasp_dwell``.
     """
     config = config or HandsConfig()

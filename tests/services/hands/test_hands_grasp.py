@@ -113,21 +113,22 @@ def test_dwell_events_are_dated_at_their_onset_and_live_known_later():
 POUR_SEED1 = [0.0789, 0.0791, 0.0802, 0.0726, 0.0712, 0.0795, 0.0819, 0.0806, 0.0791, 0.0726, 0.0740] + [np.nan] * 10
 
 
-def test_a_gap_is_no_measurement_so_it_makes_no_grasp():
-    # the old rule filled the gap (interpolated, the last reading held to the end) before the
-    # hysteresis: the two last readings below 7.9 cm plus one held value made a dwell of 3 and a
-    # spurious grasp at step 9
+def test_the_end_of_a_recording_after_its_last_measurement_makes_no_grasp():
+    # the old rule held the last reading to the end before the hysteresis: the two last readings
+    # below 7.9 cm plus one held value made a dwell of 3 and a spurious grasp at step 9
     a = np.asarray(POUR_SEED1)
     good = np.flatnonzero(np.isfinite(a))
-    filled = np.interp(np.arange(len(a)), good, a[good])
+    held = np.interp(np.arange(len(a)), good, a[good])
     from scipy.ndimage import median_filter
-    assert grasp_events(median_filter(filled, size=3, mode="nearest"), 0.079, 0.084, dwell=3)[1] == [(9, "grasp")]
+    assert grasp_events(median_filter(held, size=3, mode="nearest"), 0.079, 0.084, dwell=3)[1] == [(9, "grasp")]
     m = measured_apertures(a)
     assert np.isnan(m[11:]).all() and np.isfinite(m[:11]).all()
     assert m[10] == pytest.approx(0.0740)  # the median over measured neighbours only (9, 10, end held)
     states, events = demo_states(a, 0.079, 0.084, dwell=3)
     assert events == []
-    # a real grasp through a gap is still found, dated at its first measured frame
-    ap = [0.09] * 5 + [np.nan] * 3 + [0.065] * 3 + [np.nan] * 4 + [0.065] * 3
-    assert demo_states(ap, 0.079, 0.084, dwell=3)[1] == [(8, "grasp")]
+    # a gap between two measurements is interpolated (bracketed by them); before the first is not
+    ap = [np.nan] * 2 + [0.09] * 3 + [np.nan] * 3 + [0.065] * 3 + [np.nan] * 4 + [0.065] * 3
+    m = measured_apertures(ap)
+    assert np.isnan(m[:2]).all() and m[6] == pytest.approx(0.0775) and m[12] == pytest.approx(0.065)
+    assert demo_states(ap, 0.079, 0.084, dwell=3)[1] == [(6, "grasp")]
     assert demo_states([np.nan] * 5, 0.079, 0.084)[1] == [] and np.isnan(measured_apertures([np.nan] * 5)).all()
