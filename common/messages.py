@@ -236,6 +236,7 @@ class EpisodeStatus(Message):
     done: bool = False
     success: bool = False
     cameras: list[str] = field(default_factory=list)
+    published: dict = field(default_factory=dict)  # key -> messages the simulator process has published on it
 
 
 @message("veg.IterationReport")

@@ -73,9 +73,14 @@ def read_seq(payload: bytes) -> int | None:
 
 class GapCounter:
     """Missing sequence numbers per key: a jump from seq 4 to seq 9 is 4 missing. A seq that
-    goes back (a restarted publisher numbers from 0 again) starts afresh, missing nothing."""
+    goes back (a restarted publisher numbers from 0 again) starts afresh, missing nothing.
 
-    def __init__(self) -> None:
+    ``from_start``: every key's publisher was started after the counting began (``veg demo
+    record``), so its first seq should be 0: a first seq of 3 is 3 missing. Otherwise the first
+    seq of a key is only a baseline (a recorder that joins running streams misses nothing)."""
+
+    def __init__(self, from_start: bool = False) -> None:
+        self.from_start = from_start
         self.last: dict[str, int] = {}
         self.by_key: dict[str, int] = {}
 
@@ -83,7 +88,7 @@ class GapCounter:
         """Count ``seq`` on ``key``; returns how many were missing just before it."""
         if seq is None:
             return 0
-        last = self.last.get(key)
+        last = self.last.get(key, -1 if self.from_start else None)
         self.last[key] = seq
         missing = seq - last - 1 if last is not None and seq > last + 1 else 0
         if missing:
@@ -473,6 +478,10 @@ def info(path: str | os.PathLike) -> RecordingInfo:
     gaps = GapCounter()
     for part in parts:
         pinfo = PartInfo(str(part))
+        pinfo.complete = not cut_off(part)
+        pinfo.metadata = _metadata(part, pinfo.complete)
+        if part == parts[0] and pinfo.metadata.get("veg.recorder", {}).get("from_start") == "true":
+            gaps.from_start = True  # the recorder was up before the publishers (see GapCounter)
         for rec in read(part):
             c = chans.get(rec.key)
             if c is None:
@@ -484,8 +493,6 @@ def info(path: str | os.PathLike) -> RecordingInfo:
             if rec.schema:
                 c.gaps += gaps.see(rec.key, read_seq(rec.payload))
             pinfo.messages += 1
-        pinfo.complete = not cut_off(part)
-        pinfo.metadata = _metadata(part, pinfo.complete)
         result.parts.append(pinfo)
     result.channels = sorted(chans.values(), key=lambda c: c.key)
     result.metadata = result.parts[0].metadata

@@ -34,6 +34,7 @@ def record_main(argv: list[str] | None = None) -> int:
         subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue) for p in node.patterns()]
 
         def stats() -> dict:
+            node.missed = sum(x.stats.missed for x in subs)
             s = node.stats()
             s["dropped"] += sum(x.stats.dropped for x in subs)
             return s
@@ -50,6 +51,8 @@ def record_main(argv: list[str] | None = None) -> int:
         rt.log.info("wrote %s: %s", node.path, final)
         if final["dropped"]:
             rt.log.warning("%d messages were dropped: the writer could not keep up (raise --queue / --queue-mb or use --compression none)", final["dropped"])
+        if final["missed"]:
+            rt.log.warning("%d messages were seen missing on the bus and could not be recovered from their publishers' history", final["missed"])
         if final["gaps"]:
             rt.log.warning("%d sequence numbers are missing from the recording (per key: %s) (dropped here or lost on the way)",
                            final["gaps"], {k: v for k, v in node.gaps.by_key.items() if v})

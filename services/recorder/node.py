@@ -32,7 +32,9 @@ class RecorderNode:
     a sample larger than ``max_message_mb`` is refused and counted as oversized. The
     writer records each payload under the schema its Zenoh encoding names only if it
     decodes as one; any other payload goes on the channel ``@undecodable/<key>``, counted.
-    Missing header sequence numbers are counted per key (``gaps``). A file that exists is
+    Missing header sequence numbers are counted per key (``gaps``; with ``from_start`` also
+    those before a key's first message); samples the bus saw missing and could not recover
+    are ``missed`` (set by the wiring from its subscriptions). A file that exists is
     never truncated: the recording goes to the next file of its series
     (:func:`common.record.next_in_series`) unless ``overwrite``.
     """
@@ -55,7 +57,8 @@ class RecorderNode:
         self.dropped = 0  # queue full (messages or bytes)
         self.oversized = 0
         self.undecodable: dict[str, int] = {}
-        self.gaps = GapCounter()
+        self.gaps = GapCounter(from_start=config.from_start and self.index == 0)  # a restarted recorder's part starts mid-stream
+        self.missed = 0  # samples the bus saw missing from AdvancedPublishers and could not recover (set by the wiring)
         self.error: BaseException | None = None
         self.on_error: Callable[[BaseException], None] | None = None
         self._warned: dict[str, float] = {}
@@ -155,7 +158,8 @@ class RecorderNode:
     def stats(self) -> dict[str, float]:
         secs = max(time.monotonic() - self.started, 1e-9)
         return {"messages": self._sink.messages, "mb": round(self._sink.bytes / 1e6, 1), "mb_s": round(self._sink.bytes / 1e6 / secs, 1),
-                "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total}
+                "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
+                "missed": self.missed}
 
     def close(self, final: dict | None = None) -> dict:
         """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata

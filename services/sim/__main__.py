@@ -20,6 +20,8 @@ from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS, get_task
 from services.sim.config import SimConfig, SimServiceConfig
 
+FRAME_HISTORY = 8  # frames kept per camera for recovery (8 x 0.4 MB at 320x240, 8 x 1.5 MB at 640x480)
+
 
 @contextlib.contextmanager
 def quiet_fds(*fds: int) -> Iterator[None]:
@@ -65,9 +67,10 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(key: str, msg) -> None:
             if key not in pubs:
-                # Reliable, but never blocking: a frozen subscriber must not hold up a step. Low-rate
-                # streams (episode events, states, ground truth) keep a history for late joiners.
-                history = 0 if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
+                # Reliable, but never blocking: a frozen subscriber must not hold up a step. Every stream
+                # keeps a short history (zenoh.ext AdvancedPublisher): a frame dropped on a congested link
+                # is recovered from it by the recorder's reliable subscription, or counted there as missed.
+                history = FRAME_HISTORY if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
                 pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=False, history=history)
                 if service_config.wait_subscribers_s and not pubs[key].wait_matched(service_config.wait_subscribers_s):
                     rt.log.warning("no subscriber on %s after %g s: publishing anyway", key, service_config.wait_subscribers_s)

@@ -18,10 +18,11 @@ import argparse
 import json
 import shlex
 import sys
+import time
 from pathlib import Path
 
-from common import keys
-from common.bus import Bus, BusConfig, BusError
+from common import keys, record
+from common.bus import RECOVERY_PERIOD_S, Bus, BusConfig, BusError
 from common.config import parse
 from common.launcher import build_children, launched
 from common.liveliness import ServicesAbsent
@@ -33,6 +34,8 @@ from common.tasks import TASKS, get_task
 from services.sim.config import SceneConfig, SimServiceConfig, parse_overrides
 
 RIG = "demo"
+LINGER_S = 1.5 * RECOVERY_PERIOD_S  # after the last step, before the sim and the recorder are stopped
+LOSSES = 4  # exit status: the demonstration succeeded but the recording lacks messages the simulator published
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,20 +89,48 @@ def main(argv: list[str] | None = None) -> int:
                        "ground_truth_use": "evaluation only: never an input to perception"})
     # The simulator waits for the recorder's subscription before its first message on each key.
     sim_flags = ["--cameras", *cameras, "--fps", str(args.fps), "--wait-subscribers-s", str(min(args.timeout, 600.0))] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
-    children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": ["--out", str(out), "--rigs", RIG, "--metadata", meta]}, args.bus_config)
+    recorder_flags = ["--out", str(out), "--rigs", RIG, "--metadata", meta, "--from-start"]  # up before the sim publishes: seq 0 is due first
+    children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": recorder_flags}, args.bus_config)
     with launched(children, join_s=60, max_restarts=0, out=sys.stderr) as launcher:
         try:
             with Bus(args.bus_config) as bus:
                 status = drive(bus, args.task, args.seed, variation, args.timeout, launcher.failure)
+                # The recorder's next recovery query (common.bus.RECOVERY_PERIOD_S) fetches a last frame
+                # dropped on the way from the sim's history while the sim is still up.
+                time.sleep(LINGER_S)
         except (BusError, ServicesAbsent) as e:
             print(f"veg demo: {e}", file=sys.stderr)
             return 1
     frames, skipped = read_frames(out, keys.camera_rgbd(RIG, cameras[0]))
     print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check'}; "
           f"{len(frames)} frames of camera {cameras[0]!r} in {out}" + (f" ({skipped} undecodable skipped)" if skipped else ""))
+    lost = losses(out, status.published)
+    for line in lost:
+        print(f"LOST: {line}")
+    if not lost:
+        print(f"recorded every message the simulator published ({sum(status.published.values())} on {len(status.published)} keys)")
     if args.preview and frames:
         print(f"preview: {contact_sheet(frames, args.preview)}")
-    return 0 if status.success else 3
+    return 3 if not status.success else LOSSES if lost else 0
+
+
+def losses(out: Path, published: dict[str, int]) -> list[str]:
+    """What the recording ``out`` lacks of what the simulator ``published`` (key -> count), one line
+    per key, with the recorder's own counts; [] when it holds all of it. The recorder counts what it
+    dropped and what the bus saw missing; this check also catches what neither saw (a first or last
+    message lost on the way)."""
+    rec = record.info(out)
+    counts = {c.key: c.count for c in rec.channels}
+    stats = rec.parts[-1].metadata.get("veg.recorder.stats", {}) if rec.parts else {}
+    said = ", ".join(f"{k} {stats[k]}" for k in ("dropped", "missed", "gaps") if stats.get(k, "0") != "0")
+    lines = []
+    for key, n in sorted(published.items()):
+        got = counts.get(key, 0)
+        if got != n:
+            lines.append(f"{key}: {got} of {n} published messages in {out}" + (f" (the recorder counted: {said})" if said else ""))
+    if not rec.complete:
+        lines.append(f"{out} was cut off (no summary)")
+    return lines
 
 
 def drive(bus: Bus, task: str, seed: int, variation: dict, timeout: float, failed=lambda: None) -> EpisodeStatus:

@@ -17,6 +17,9 @@ before it replies, so a caller holding the reply knows the frames are out:
 * ``veg/<rig>/sim/episode``: Episode events (reset, end with success); the reset names
   ``step_s`` and ``fps``.
 
+``status`` also says how many messages this process has published on each key
+(``EpisodeStatus.published``): ``veg demo record`` checks its recording against it.
+
 Frames are numbered (``header.seq``) here, per camera, and published with that header, so the
 ground-truth node messages can carry the same one. Stamps are simulated time: the reset's wall-clock time plus the episode's simulated time,
 so the frames after step k are stamped ``reset + k * 0.4 s`` (step-aligned) and, with
@@ -119,11 +122,16 @@ class SimService:
     """Procedures over one SimNode; ``publish(key, message)`` sends a stream message."""
 
     def __init__(self, node: SimNode, config: SimServiceConfig, publish: Callable[[str, Message], None]):
-        self.node, self.config, self.publish = node, config, publish
+        self.node, self.config, self._publish = node, config, publish
+        self.published: dict[str, int] = {}  # per key: messages handed to the bus by this process (EpisodeStatus.published)
         self._lock = threading.Lock()  # procedures and the action stream share one world
         self.episodes = 0
         self._t0_ns = 0  # wall time of the episode's reset: stamps are t0 + simulated time
         self._frame_seq: dict[str, int] = {}  # per camera: the next frame's header.seq
+
+    def publish(self, key: str, msg: Message) -> None:
+        self.published[key] = self.published.get(key, 0) + 1
+        self._publish(key, msg)
 
     def _stamp(self, sim_s: float) -> int:
         return self._t0_ns + round(sim_s * 1e9)
@@ -167,9 +175,10 @@ class SimService:
         with self._lock:
             node = self.node
             if node.scene is None:
-                return EpisodeStatus(header=Header.now("table"), rig=self.config.rig)
+                return EpisodeStatus(header=Header.now("table"), rig=self.config.rig, published=dict(self.published))
             return EpisodeStatus(header=Header.now("table"), task=node.scene.task, rig=self.config.rig, t=node.t,
-                                 episode_length=node.episode_length, done=node.done, success=node.success(), cameras=node.cameras())
+                                 episode_length=node.episode_length, done=node.done, success=node.success(), cameras=node.cameras(),
+                                 published=dict(self.published))
 
     def on_action(self, msg: Action) -> None:
         """The action stream: applied like a step call."""

@@ -195,6 +195,32 @@ def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     assert f"{inf.gaps} missing" in veg("info", str(out)).stdout
 
 
+def test_sigstopped_recorder_recovers_or_counts_every_frame_of_a_publisher_with_history(procs, veg, tmp_path):
+    """Frames published as the sim publishes them (reliable, never blocking, a history of 8): the
+    SIGSTOP drops frames on the congested link. Every frame sent is in the file or counted, by
+    the header's seq from 0 (--from-start), and the bus's miss detection saw the same ones (but
+    for a frame that arrived cut short: Zenoh let through one in ~5 runs, recorded as undecodable)."""
+    out = tmp_path / "h.mcap"
+    rec = start_recorder(procs, out, "--from-start")
+    pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "5", "160", "120", "8")
+    assert pub.stdout.readline().strip() == "publishing"
+    time.sleep(1.0)
+    rec.send_signal(signal.SIGSTOP)
+    time.sleep(3.0)
+    rec.send_signal(signal.SIGCONT)
+    assert pub.wait(timeout=60) == 0
+    sent = int(pub.stdout.read().split()[-1])
+    code, log = stop(rec)
+    assert code == 0, log
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out, [KEY])]
+    stats = record.info(out).metadata["veg.recorder.stats"]
+    missing = sent - len(seqs)
+    assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded)"
+    assert seqs == sorted(set(seqs)), "a frame twice or out of order"
+    assert int(stats["gaps"]) == missing == int(stats["missed"]) + int(stats["undecodable"]), (stats, sent, len(seqs))
+    assert "could not be recovered" in log
+
+
 def test_garbage_on_a_recorded_key_goes_on_its_own_channel(procs, tmp_path):
     out = tmp_path / "g.mcap"
     rec = start_recorder(procs, out)
