@@ -84,6 +84,19 @@ def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
     assert [counter.see("k", s) for s in (5, 6, 0, 1, 3)] == [0, 0, 0, 0, 1]
 
 
+def test_from_start_counts_the_messages_lost_before_a_keys_first_one(tmp_path):
+    """The defect: a recorder up before the sim (veg demo record) whose first frame was lost on the
+    way said nothing: a gap needs a seq before it. With --from-start, seq 0 is due first."""
+    for from_start, gaps in ((True, 2), (False, 0)):  # without it the first seq is only a baseline (joining running streams)
+        out = tmp_path / f"f{from_start}.mcap"
+        stats = run_recorder(out, [2, 3, 4], from_start=from_start).stats()
+        assert stats["gaps"] == gaps
+        inf = record.info(out)
+        assert inf.gaps == gaps and json.loads(inf.metadata["veg.recorder.stats"]["gaps"]) == gaps
+    counter = record.GapCounter(from_start=True)
+    assert [counter.see("k", s) for s in (0, 1, 3)] == [0, 0, 1]
+
+
 def test_oversized_messages_on_an_unknown_key_are_refused_and_counted(tmp_path):
     big = bytes(200_000_000)  # 15 x 200 MB, labelled veg.Action, on a key nobody uses
     node = RecorderNode(RecorderConfig(out=str(tmp_path / "o.mcap")))

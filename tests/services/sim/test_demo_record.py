@@ -5,7 +5,7 @@ import json
 import cv2
 
 from common import keys, record
-from common.messages import RGBDFrame, decode
+from common.messages import RGBDFrame, decode, encode
 
 
 def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, tmp_path):
@@ -41,6 +41,29 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
     rel = [f.header.stamp_ns - reset.header.stamp_ns for f in front]
     assert reset.fps == 25.0 and len(front) == 20 * 10 + 1  # 20 steps of 0.4 s at 25 fps, plus t = 0
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
+    assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout
+    stats = record.info(out).metadata["veg.recorder.stats"]
+    assert (stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0")
+
+
+def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
+    """The defect: 200 of 201 frames recorded and nothing said so (a frame lost first or last has no
+    gap before it). Lose the first frame and the last of 201, as on the way to the recorder."""
+    from common.messages import Header
+    from services.sim.demo import losses
+    from tests.helpers.publish_frames import frame
+
+    key = keys.camera_rgbd("demo", "front")
+    out = tmp_path / "lossy.mcap"
+    with record.McapSink(out, metadata={"veg.recorder": {"from_start": "true"}}) as sink:
+        for seq in range(1, 200):
+            f = frame(seq)
+            f.header = Header(stamp_ns=10**9 + seq, frame_id="front", seq=seq)
+            sink.write(key, encode(f), RGBDFrame.encoding(), 10**9 + seq)
+    lost = losses(out, {key: 201})
+    assert len(lost) == 1 and f"{key}: 199 of 201 published messages" in lost[0], lost
+    assert record.info(out).gaps == 1  # the first, counted from seq 0; the last only the published count shows
+    assert losses(out, {key: 199}) == []
 
 
 def test_bad_fps_fails_before_any_process(veg, tmp_path):

@@ -44,6 +44,16 @@ def test_demo_rig_steps_the_hand(node):
         svc.step(StepRequest())
 
 
+def test_status_says_what_was_published_on_each_key(node):
+    sent = []
+    svc = SimService(node, SimServiceConfig(rig="demo", cameras=("front",)), lambda k, m: sent.append((k, m)))
+    svc.reset(ResetRequest(task="push-straight", seed=0))
+    svc.demo_step(Empty())
+    published = svc.status(Empty()).published
+    assert published == {k: [x for x, _ in sent].count(k) for k, _ in sent}
+    assert published[keys.camera_rgbd("demo", "front")] == 2 and published[keys.sim_episode("demo")] == 1
+
+
 def test_bad_variation_is_named(node):
     svc = SimService(node, SimServiceConfig(), lambda k, m: None)
     with pytest.raises(ValueError, match="clutter"):
