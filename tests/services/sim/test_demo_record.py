@@ -1,11 +1,16 @@
 """``veg demo record``: the simulated hand's demonstration, recorded by separate processes."""
 
 import json
+import os
+import signal
+import time
+from pathlib import Path
 
 import cv2
 
 from common import keys, record
 from common.messages import RGBDFrame, decode, encode
+from tests.conftest import wait_for
 
 
 def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, tmp_path):
@@ -69,3 +74,38 @@ def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
 def test_bad_fps_fails_before_any_process(veg, tmp_path):
     r = veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
     assert r.returncode == 2 and "--fps" in r.stderr
+
+
+def _recorder_pid(out: Path) -> int | None:
+    for d in Path("/proc").iterdir():
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"services.recorder" in argv and str(out).encode() in argv:
+            return int(d.name)
+    return None
+
+
+def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
+    """Perform the loss: SIGSTOP the demo's recorder for 6 s while the sim streams 0.4 MB frames
+    (more than the link's buffers and the frames' history hold). The run says so: LOST, exit 4,
+    and the file's stats count every missing frame."""
+    out = tmp_path / "lossy.mcap"
+    demo = procs.veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out))
+    assert wait_for(lambda: out.exists() and out.stat().st_size > 1_000_000, timeout=120), "no frames recorded"
+    pid = _recorder_pid(out)
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(6.0)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    text = demo.communicate(timeout=300)[0]
+    key = keys.camera_rgbd("demo", "front")
+    got = len(list(record.read(out, [key])))
+    assert demo.returncode == 4, text[-3000:]
+    assert f"LOST: {key}: {got} of 201 published messages" in text and got < 201, text[-3000:]
+    stats = record.info(out).metadata["veg.recorder.stats"]
+    print(f"recorded {got} of 201 frames; recorder stats {stats}")
+    assert json.loads(stats["gaps_by_key"])[key] == 201 - got and int(stats["missed"]) > 0, stats
