@@ -154,13 +154,17 @@ def _stop_on_signals(stop: threading.Event) -> None:
 
 def _close_within(bus: Bus, timeout: float = 5.0) -> None:
     """Close ``bus``; a read-only tool that Ctrl-C stopped must exit, so if closing has not finished
-    within ``timeout`` s it says so and exits at once (seen once in a suite run: `veg hz` still alive
-    30 s after SIGINT, cause not found)."""
+    within ``timeout`` s it says so, with every thread's stack (where the close is stuck), and exits
+    at once (seen in suite runs before Ctrl-C set an event: `veg hz` still alive 30 s after SIGINT;
+    not reproduced since, see the root README's "The bus")."""
+    import faulthandler
+
     t = threading.Thread(target=bus.close, name="bus-close", daemon=True)
     t.start()
     t.join(timeout)
     if t.is_alive():
-        print(f"warning: the bus did not close within {timeout:g} s; exiting without waiting", file=sys.stderr, flush=True)
+        print(f"warning: the bus did not close within {timeout:g} s; exiting without waiting. Stacks:", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
         sys.stdout.flush()
         os._exit(0)
 

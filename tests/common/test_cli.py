@@ -140,3 +140,4 @@ def test_a_tool_exits_although_its_bus_never_closes():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, cwd=ROOT)
     assert r.returncode == 0 and time.monotonic() - t0 < 20
     assert r.stdout == "closing\n" and "did not close within 0.2 s" in r.stderr
+    assert 'in close' in r.stderr, r.stderr  # the stuck close's stack, to find where it hangs
