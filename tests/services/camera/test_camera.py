@@ -127,4 +127,8 @@ def test_pacing_restarts_after_a_wait_instead_of_catching_up():
     n = run(Stalling(), lambda f: stamps.append(time.monotonic()), threading.Event(), rate_hz=20.0)
     assert n == 9
     gaps = np.diff(stamps[1:])  # after the wait
-    assert gaps.min() > 0.04, gaps  # 20 Hz (50 ms), no burst of the 20 frames "owed" for the second waited
+    # 20 Hz (50 ms), no burst of the 10 frames "owed" for the half second waited (the defect: all 8
+    # at once). A frame late by less than a period keeps the schedule (the next gap is shorter by as
+    # much: seen 65 ms then 35 ms under load), so the check is the rate, not the shortest gap.
+    assert np.median(gaps) > 0.045 and stamps[-1] - stamps[1] > 7 * 0.05 - 0.01, gaps
+    assert not any(a < 0.04 and b < 0.04 for a, b in zip(gaps, gaps[1:])), gaps  # never two short gaps in a row
