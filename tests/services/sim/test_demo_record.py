@@ -3,7 +3,6 @@
 import json
 import os
 import signal
-import time
 from pathlib import Path
 
 import cv2
@@ -88,21 +87,28 @@ def _recorder_pid(out: Path) -> int | None:
 
 
 def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
-    """Perform the loss: SIGSTOP the demo's recorder for 6 s while the sim streams 0.4 MB frames
-    (more than the link's buffers and the frames' history hold). The run says so: LOST, exit 4,
-    and the file's stats count every missing frame."""
+    """Perform the loss: SIGSTOP the demo's recorder while the sim streams 0.4 MB frames, until 130
+    more of the 201 went out (watched by a subscriber of this test, so however slowly a loaded
+    machine renders): more than the link's buffers (loopback TCP grows to ~36 MB: 40 frames in a
+    pause were seen all delivered) and the frames' history of 8 hold. The run says so: LOST,
+    exit 4, and the file's stats count every missing frame."""
+    from common.bus import Bus, BusConfig
+
     out = tmp_path / "lossy.mcap"
-    demo = procs.veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out))
-    assert wait_for(lambda: out.exists() and out.stat().st_size > 1_000_000, timeout=120), "no frames recorded"
-    pid = _recorder_pid(out)
-    assert pid is not None
-    os.kill(pid, signal.SIGSTOP)
-    try:
-        time.sleep(6.0)
-    finally:
-        os.kill(pid, signal.SIGCONT)
-    text = demo.communicate(timeout=300)[0]
     key = keys.camera_rgbd("demo", "front")
+    with Bus(BusConfig(port=procs.port)) as bus:
+        watch = bus.subscribe(key, None, lambda _s: None, mode="latest", history=False)
+        demo = procs.veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out))
+        assert wait_for(lambda: watch.stats.received >= 3, timeout=120), "no frames published"
+        pid = _recorder_pid(out)
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            before = watch.stats.received  # (this test's own link may drop some: then more went out)
+            wait_for(lambda: watch.stats.received >= before + 130, timeout=60)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        text = demo.communicate(timeout=300)[0]
     got = len(list(record.read(out, [key])))
     assert demo.returncode == 4, text[-3000:]
     assert f"LOST: {key}: {got} of 201 published messages" in text and got < 201, text[-3000:]
