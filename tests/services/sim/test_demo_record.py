@@ -1,11 +1,15 @@
 """``veg demo record``: the simulated hand's demonstration, recorded by separate processes."""
 
 import json
+import os
+import signal
+from pathlib import Path
 
 import cv2
 
 from common import keys, record
-from common.messages import RGBDFrame, decode
+from common.messages import RGBDFrame, decode, encode
+from tests.conftest import wait_for
 
 
 def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, tmp_path):
@@ -41,8 +45,73 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
     rel = [f.header.stamp_ns - reset.header.stamp_ns for f in front]
     assert reset.fps == 25.0 and len(front) == 20 * 10 + 1  # 20 steps of 0.4 s at 25 fps, plus t = 0
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
+    assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout
+    stats = record.info(out).metadata["veg.recorder.stats"]
+    assert (stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0")
+
+
+def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
+    """The defect: 200 of 201 frames recorded and nothing said so (a frame lost first or last has no
+    gap before it). Lose the first frame and the last of 201, as on the way to the recorder."""
+    from common.messages import Header
+    from services.sim.demo import losses
+    from tests.helpers.publish_frames import frame
+
+    key = keys.camera_rgbd("demo", "front")
+    out = tmp_path / "lossy.mcap"
+    with record.McapSink(out, metadata={"veg.recorder": {"from_start": "true"}}) as sink:
+        for seq in range(1, 200):
+            f = frame(seq)
+            f.header = Header(stamp_ns=10**9 + seq, frame_id="front", seq=seq)
+            sink.write(key, encode(f), RGBDFrame.encoding(), 10**9 + seq)
+    lost = losses(out, {key: 201})
+    assert len(lost) == 1 and f"{key}: 199 of 201 published messages" in lost[0], lost
+    assert record.info(out).gaps == 1  # the first, counted from seq 0; the last only the published count shows
+    assert losses(out, {key: 199}) == []
 
 
 def test_bad_fps_fails_before_any_process(veg, tmp_path):
     r = veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
     assert r.returncode == 2 and "--fps" in r.stderr
+
+
+def _recorder_pid(out: Path) -> int | None:
+    for d in Path("/proc").iterdir():
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"services.recorder" in argv and str(out).encode() in argv:
+            return int(d.name)
+    return None
+
+
+def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
+    """Perform the loss: SIGSTOP the demo's recorder while the sim streams 0.4 MB frames, until 130
+    more of the 201 went out (watched by a subscriber of this test, so however slowly a loaded
+    machine renders): more than the link's buffers (loopback TCP grows to ~36 MB: 40 frames in a
+    pause were seen all delivered) and the frames' history of 8 hold. The run says so: LOST,
+    exit 4, and the file's stats count every missing frame."""
+    from common.bus import Bus, BusConfig
+
+    out = tmp_path / "lossy.mcap"
+    key = keys.camera_rgbd("demo", "front")
+    with Bus(BusConfig(port=procs.port)) as bus:
+        watch = bus.subscribe(key, None, lambda _s: None, mode="latest", history=False)
+        demo = procs.veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out))
+        assert wait_for(lambda: watch.stats.received >= 3, timeout=120), "no frames published"
+        pid = _recorder_pid(out)
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            before = watch.stats.received  # (this test's own link may drop some: then more went out)
+            wait_for(lambda: watch.stats.received >= before + 130, timeout=60)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        text = demo.communicate(timeout=300)[0]
+    got = len(list(record.read(out, [key])))
+    assert demo.returncode == 4, text[-3000:]
+    assert f"LOST: {key}: {got} of 201 published messages" in text and got < 201, text[-3000:]
+    stats = record.info(out).metadata["veg.recorder.stats"]
+    print(f"recorded {got} of 201 frames; recorder stats {stats}")
+    assert json.loads(stats["gaps_by_key"])[key] == 201 - got and int(stats["missed"]) > 0, stats
