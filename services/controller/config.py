@@ -22,6 +22,7 @@ ALGORITHMS: tuple[str, ...] = ("pilqr", "lqr", "pi2")
 KL_MODES: tuple[str, ...] = ("per_step", "total")
 STEP_RULES: tuple[str, ...] = ("auto", "res_percent", "improvement", "const")
 PI2_COSTS: tuple[str, ...] = ("residual", "full", "none")
+DYNAMICS_ACTIONS: tuple[str, ...] = ("commanded", "applied")
 
 
 def _positive(obj: Any, prefix: str, *names: str, strict: bool = True) -> None:
@@ -87,6 +88,11 @@ class ControllerConfig:
     step_rule: str = "auto"
     # PILQR's PI2 on: "residual" (PILQR), "full" cost (ablation), "none" (LQR policy as is).
     pi2_cost: str = "residual"
+    # Actions the dynamics are fitted on: "commanded" (the policy's own u, which LQR plans with:
+    # the env's limits are part of the dynamics, a saturated axis fitted with ~0 gain) or
+    # "applied" (after the env's limits; an ablation: LQR then plans commands with a model of
+    # applied actions, e.g. moving below the workspace floor it cannot reach; README, "Measured").
+    dynamics_actions: str = "commanded"
     # LQR-only step rule: per-iteration factor on the multiplier, clipped to [min_mult, max_mult].
     min_mult: float = 0.1
     max_mult: float = 5.0
@@ -135,7 +141,8 @@ class ControllerConfig:
                 f"min_step_mult ({lo[t]:g}) > max_step_mult ({hi[t]:g}) at step {t}; "
                 "they look swapped (GPS: min 0.01 -> 0.5, max 10 -> 5)"
             )
-        for n, allowed in (("kl_mode", KL_MODES), ("step_rule", STEP_RULES), ("pi2_cost", PI2_COSTS)):
+        for n, allowed in (("kl_mode", KL_MODES), ("step_rule", STEP_RULES), ("pi2_cost", PI2_COSTS),
+                           ("dynamics_actions", DYNAMICS_ACTIONS)):
             if getattr(self, n) not in allowed:
                 raise ValueError(f"{n} must be one of {allowed}, got {getattr(self, n)!r}")
         if self.min_mult > self.max_mult:

@@ -71,10 +71,14 @@ class TrajectoryOptimizer:
 
     # -- pieces -----------------------------------------------------------------
     def _fit(self, samples: Samples) -> LinearDynamics:
-        """Dynamics fitted on the actions the env applied (after its limits), not the commands."""
+        """Dynamics of the policy's own actions (``config.dynamics_actions="commanded"``): LQR,
+        the KL bound and PI2 all act on the command u, so the model must map u to the next
+        state, the env's limits included (an axis held at a limit gets ~0 gain, as it has).
+        A model fitted on the applied actions but planned with on commands (the ablation
+        "applied") predicts motion that a clamp prevents, e.g. below the workspace floor."""
         cfg = self.config
         use_prior = cfg.prior.strength > 0
-        U = samples.U if samples.applied is None else samples.applied
+        U = samples.applied if cfg.dynamics_actions == "applied" and samples.applied is not None else samples.U
         if use_prior:
             self.prior.update(samples.X, U)
         return fit_dynamics(

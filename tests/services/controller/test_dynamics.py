@@ -99,9 +99,11 @@ def test_fit_rejects_bad_input(system):
         fit_dynamics(X[0], U[0], None)
 
 
-def test_optimizer_fits_dynamics_on_the_applied_actions(system):
-    """The env applies half of every command (a clamp): the fit must see the applied action, so
-    its B is the system's, not half of it."""
+def test_optimizer_fits_dynamics_on_the_commands_the_lqr_plans_with(system):
+    """LQR plans the policy's command u with the fitted model, so the fit maps the command to
+    the next state, the env's limits included. The env applies half of every command: the
+    model's B is half the system's (the ablation ``dynamics_actions="applied"`` fits the
+    system's B and then over-predicts every planned command by 2x)."""
     from services.controller.config import ControllerConfig, PriorConfig
     from services.controller.optimizer import TrajectoryOptimizer
     from services.controller.samples import Samples
@@ -111,9 +113,43 @@ def test_optimizer_fits_dynamics_on_the_applied_actions(system):
     X, applied = _rollouts(A, B, c, N=40, T=6, noise=0.001, rng=rng)
     commanded = 2.0 * applied
     cfg = ControllerConfig(episode_length=6, rollouts=40, init_var=(1.0,) * dU, prior=PriorConfig(strength=0.0))
-    opt = TrajectoryOptimizer(cfg)
-    dyn = opt._fit(Samples(X, commanded, np.zeros_like(commanded), applied=applied))
+    dyn = TrajectoryOptimizer(cfg)._fit(Samples(X, commanded, np.zeros_like(commanded), applied=applied))
     for t in range(5):
-        np.testing.assert_allclose(dyn.Fm[t, :, dX:], B, atol=0.02)
-    on_command = opt._fit(Samples(X, commanded, np.zeros_like(commanded)))  # no applied: the command
-    np.testing.assert_allclose(on_command.Fm[0, :, dX:], B / 2, atol=0.02)
+        np.testing.assert_allclose(dyn.Fm[t, :, dX:], B / 2, atol=0.02)
+    ablation = TrajectoryOptimizer(cfg.with_(dynamics_actions="applied"))._fit(
+        Samples(X, commanded, np.zeros_like(commanded), applied=applied))
+    np.testing.assert_allclose(ablation.Fm[0, :, dX:], B, atol=0.02)
+    with pytest.raises(ValueError, match="dynamics_actions"):
+        ControllerConfig(dynamics_actions="executed")
+
+
+def test_the_model_predicts_where_the_policys_own_commands_lead_under_a_clamp():
+    """The defect behind push-straight seed 2's plateau: the policy's mean commands beyond the
+    env's limit (there: 1-4 cm below the workspace floor at every pushing step), the env applies
+    the limit. Fitted on the applied action the model is right about applied actions but LQR
+    plans commands with it: for the policy's mean command it predicts the full, unclamped
+    motion (here 1 cm too far per step). Fitted on the command, its prediction for the mean
+    command is where the env actually goes."""
+    from services.controller.config import ControllerConfig, PriorConfig
+    from services.controller.optimizer import TrajectoryOptimizer
+    from services.controller.samples import Samples
+
+    rng = np.random.default_rng(1)
+    N, T, limit = 40, 5, 0.03
+    x = np.zeros((N, T, 1))
+    x[:, 0, 0] = 0.002 * rng.standard_normal(N)
+    u = 0.04 + 0.01 * rng.standard_normal((N, T, 1))  # mean 4 cm: clamped in ~84 % of steps
+    a = np.minimum(u, limit)
+    for t in range(T - 1):
+        x[:, t + 1] = x[:, t] + a[:, t]
+    cfg = ControllerConfig(episode_length=T, rollouts=N, init_var=(1e-4,), prior=PriorConfig(strength=0.0))
+    samples = Samples(x, u, np.zeros_like(u), applied=a)
+
+    def mean_prediction_error(actions: str) -> float:
+        dyn = TrajectoryOptimizer(cfg.with_(dynamics_actions=actions))._fit(samples)
+        xu = np.concatenate([x[:, :-1].mean(axis=0), np.full((T - 1, 1), 0.04)], axis=1)  # the mean command
+        pred = np.einsum("tij,tj->ti", dyn.Fm[:-1], xu) + dyn.fv[:-1]
+        return float(np.abs(pred - x[:, 1:].mean(axis=0)).max())
+
+    assert mean_prediction_error("commanded") < 0.002
+    assert mean_prediction_error("applied") > 0.008  # the old fit: the clamped excess, ~1 cm per step
