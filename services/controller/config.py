@@ -91,7 +91,7 @@ class ControllerConfig:
     # Actions the dynamics are fitted on: "commanded" (the policy's own u, which LQR plans with:
     # the env's limits are part of the dynamics, a saturated axis fitted with ~0 gain) or
     # "applied" (after the env's limits; an ablation: LQR then plans commands with a model of
-    # applied actions, e.g. moving below the workspace floor it cannot reach; README, "Measured").
+    # applied actions, e.g. moving below the workspace floor it cannot reach; services/graph/README.md).
     dynamics_actions: str = "commanded"
     # LQR-only step rule: per-iteration factor on the multiplier, clipped to [min_mult, max_mult].
     min_mult: float = 0.1

@@ -74,7 +74,7 @@ class TrajectoryOptimizer:
         """Dynamics of the policy's own actions (``config.dynamics_actions="commanded"``): LQR,
         the KL bound and PI2 all act on the command u, so the model must map u to the next
         state, the env's limits included (an axis held at a limit gets ~0 gain, as it has).
-        A model fitted on the applied actions but planned with on commands (the ablation
+        A model fitted on the applied actions but used to plan commands (the ablation
         "applied") predicts motion that a clamp prevents, e.g. below the workspace floor."""
         cfg = self.config
         use_prior = cfg.prior.strength > 0
