@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="yaw actions cloned from the demonstrator's pinch axis (default) or learned")
     ap.add_argument("--init-var-scale", type=float, default=EXPLORATION_SCALE,
                     help="the task's initial exploration variance x this (default 4/9: std = limit / 3)")
+    ap.add_argument("--dynamics-actions", default="commanded", choices=("commanded", "applied"),
+                    help="actions PILQR's dynamics are fitted on: the policy's commands (default) or, an ablation, "
+                         "the simulator's applied actions")
     ap.add_argument("--demo-same-scene", action="store_true",
                     help="diagnostic: each seed's demonstration in the robot's own scene (demo seed = seed)")
     ap.add_argument("--demo-nominal", action="store_true",
@@ -75,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                 task=args.task, seed=seed, demo_seed=seed if args.demo_same_scene else args.demo_seed, demo_nominal=args.demo_nominal,
                 iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
                 hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge),
+                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, dynamics_actions=args.dynamics_actions, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge),
                                   centre_match=args.centre_match or "wrist")))
     except ValueError as e:
         ap.error(str(e))
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick, "demo_seed": args.demo_seed,
         "demo_nominal": args.demo_nominal, "demo_same_scene": args.demo_same_scene,
-        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "wrist_edge": bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge), "centre_match": args.centre_match or "wrist", "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "dynamics_actions": args.dynamics_actions, "wrist_edge": bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge), "centre_match": args.centre_match or "wrist", "keep_best": not args.no_keep_best,
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],

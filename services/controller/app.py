@@ -174,7 +174,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     override = None
     if settings is not None:  # the harness's exploration and cloned yaw (oracle_imitation.run), so both paths learn alike
         task = get_task(config.task)
-        ccfg = replace(ccfg, init_var=tuple(settings.init_var_scale * v for v in task.exploration_var()))
+        ccfg = replace(ccfg, init_var=tuple(settings.init_var_scale * v for v in task.exploration_var()),
+                       dynamics_actions=settings.dynamics_actions)
         if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
             override = np.full((task.episode_length, task.action_dim), np.nan)
             override[:, 3] = np.clip(oi.clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from common.tasks import ActionSpace, EdgeWeights, get_task
-from services.controller.config import ControllerConfig
+from services.controller.config import DYNAMICS_ACTIONS, ControllerConfig
 from services.controller.cost import FinalWeightedCost, evaluate_samples
 from services.controller.node import BestPolicy, ControllerNode, rollout
 from services.controller.rollout import ROBOT_DIM, robot_features
@@ -288,6 +288,9 @@ class OracleRun:
     # (limit / 2)^2 (1.5 cm std per step, ~5 % of first-iteration actions clamped); 4/9 makes it
     # (limit / 3)^2 (1 cm, ~0.3 % clamped), so the dynamics are fitted where the actions are applied.
     init_var_scale: float = EXPLORATION_SCALE
+    # The actions PILQR's dynamics are fitted on (ControllerConfig.dynamics_actions): the policy's
+    # commands; "applied" (after the simulator's limits) is the ablation that plateaued seed 2.
+    dynamics_actions: str = "commanded"
     stop_on_success: bool = False  # stop once the mean execution succeeds (saves CPU; judged the same)
     # The hand pushes the block at ~2 cm/s: motion_threshold 1 cm/s (GraphConfig's default now).
     # No wrist edge: the simulated demonstrator's wrist keypoint sits ~6 cm across the push and
@@ -305,6 +308,8 @@ class OracleRun:
             raise ValueError(f"select {self.select!r}: expected one of {', '.join(SELECT)}")
         if self.yaw not in ("clone", "learn"):
             raise ValueError(f"yaw {self.yaw!r}: expected clone or learn")
+        if self.dynamics_actions not in DYNAMICS_ACTIONS:
+            raise ValueError(f"dynamics_actions {self.dynamics_actions!r}: expected one of {', '.join(DYNAMICS_ACTIONS)}")
         if not (np.isfinite(self.init_var_scale) and self.init_var_scale > 0):
             raise ValueError(f"init_var_scale {self.init_var_scale}: must be positive")
         if self.iterations < 1 or self.seed < 0 or self.demo_seed < 0:
@@ -375,7 +380,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         extra = {"rollouts": cfg.rollouts} if cfg.rollouts else {}
         var = tuple(cfg.init_var_scale * v for v in task.exploration_var())
         ccfg = ControllerConfig.for_task(cfg.task, iterations=cfg.iterations, seed=cfg.seed, max_workers=1,
-                                         keep_best=cfg.keep_best, init_var=var, **extra)
+                                         keep_best=cfg.keep_best, init_var=var, dynamics_actions=cfg.dynamics_actions, **extra)
         override = None
         if cfg.yaw == "clone" and task.action_space is ActionSpace.PUSH and demo.yaw_steps is not None:
             override = np.full((task.episode_length, task.action_dim), np.nan)
@@ -432,7 +437,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
         "iterations": len(history) - 1, "first_success_iteration": first_success, "kept_iteration": kept,
         "final_cost": final_cost, "noisy_success_share": float(np.mean(noisy)),
         "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "select": cfg.select, "align": cfg.align, "aligned_by_rad": turned, "yaw": cfg.yaw, "init_var_scale": cfg.init_var_scale, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
+        "select": cfg.select, "align": cfg.align, "aligned_by_rad": turned, "yaw": cfg.yaw, "init_var_scale": cfg.init_var_scale, "dynamics_actions": cfg.dynamics_actions, "final_weight": cfg.final_weight, "hand_edges": cfg.hand, "gripper": demo.gripper, "start_yaw": demo.yaw, "keep_best": cfg.keep_best,
         "wall_s": time.perf_counter() - t_start, "stage_s": {k: round(v, 3) for k, v in timer.s.items()},
         "history": history, "graph": asdict(cfg.graph), "layout": demo.layout.describe(),
     }
