@@ -54,6 +54,7 @@ from services.graph.points import matched_points
 from services.graph.state import full_state, point_features, robot_frame
 
 T = 30
+QUICK_TRAIN_STEPS = 100  # --quick's objects model (batch 8): both push-straight objects found (40 steps miss one)
 NAMES = ("block", "ring", "cup")
 H, W, D = 240, 320, 4
 
@@ -114,7 +115,7 @@ def stack_demo(node, seed: int):
 def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
     from sklearn.metrics import roc_auc_score
 
-    from services.graph.attention import active_blocks
+    from services.graph.attention import active_blocks, demo_frame
     from services.graph.node import step_cost
     from services.sim.node import SimNode
 
@@ -124,7 +125,7 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
         names, tracks, hand, stamps = stack_demo(node, 0)
         p = plan(names, tracks, hand, stamps, len(stamps), cfg)
         lay = GraphLayout(names, p.anchor_order(), cfg.wrist_edge)
-        demo = [gt.demo_frame(p, t) for t in range(len(stamps))]
+        demo = [demo_frame(p, t) for t in range(len(stamps))]
         active = [active_blocks(lay, row) for row in p.anchors]
         runs = []
         for seed in seeds:
@@ -155,8 +156,60 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
     return out
 
 
-def chain(n_steps: int) -> dict:
-    """The per-step chain over real processes (sim + graph), ground-truth perception (named oracle)."""
+class ChainProbe:
+    """When each piece of a step reached this process (wall-clock ns, by the step's stamp): the robot
+    state, the camera frame, the object nodes and the graph state, subscribed raw (no decoding of
+    the frame). Stages per step, from the request: ``physics`` (request -> robot state: the
+    simulator's physics and publishing), ``render`` (robot state -> frame: render, encoding,
+    transport), ``perception`` (frame -> object nodes: the objects service's decoding, inference
+    (``infer_ms``, its own figure) and publishing; for the oracle the ground-truth message), ``graph``
+    (object nodes -> graph state: the join and the graph's computation, ``graph_ms``),
+    ``receipt`` (graph state -> state in hand in the controller's GraphEnv, after the sim's reply)."""
+
+    def __init__(self, bus, rig: str, objects_key: str):
+        from common import keys
+
+        self.at: dict[str, dict[int, int]] = {k: {} for k in ("robot", "frame", "objects", "graph")}
+        self.infer: dict[int, float] = {}
+        streams = {"robot": keys.sim_robot_state(rig), "frame": keys.camera_rgbd(rig, "front"), "objects": objects_key,
+                   "graph": keys.graph_state(rig)}
+        for name, key in streams.items():
+            bus.subscribe(key, None, lambda smp, name=name: self._on(name, smp), mode="reliable", history=False, capacity=256)
+
+    def _on(self, name: str, smp) -> None:
+        from common.messages import ObjectDetections, decode
+        from common.record import read_stamp_ns
+
+        stamp = read_stamp_ns(smp.payload)
+        self.at[name].setdefault(stamp, smp.recv_ns)
+        if name == "objects":
+            self.infer[stamp] = decode(smp.payload, ObjectDetections).infer_ms
+
+
+class TimedClient:
+    """A SimClient noting, per step, when the request went and the reply came, and its stamp."""
+
+    def __init__(self, worker):
+        self.worker, self.calls = worker, []
+
+    def _timed(self, fn, *a):
+        t0 = time.time_ns()
+        msg = fn(*a)
+        self.calls.append((t0, time.time_ns(), msg.header.stamp_ns))
+        return msg
+
+    def reset(self, *a):
+        return self._timed(self.worker.reset, *a)
+
+    def step(self, u):
+        return self._timed(self.worker.step, u)
+
+
+def chain(n_steps: int, objects_model: str = "") -> dict:
+    """The per-step chain over real processes, side by side: the oracle (rig ``robot``: sim with
+    ``--perception groundtruth`` + graph) and, with ``objects_model``, learned perception (rig
+    ``robot-1``: sim with ``--perception none`` + ``veg objects`` + graph); episodes alternate between
+    the two, so both see the same load. Returns per perception chain_ms and stage medians."""
     import os
     import socket
     import subprocess
@@ -167,47 +220,119 @@ def chain(n_steps: int) -> dict:
     from common import keys
     from common.bus import Bus, BusConfig
     from common.messages import GraphState
-    from services.controller.rollout import GraphEnv, GraphStates, SimWorker, StageTimes
+    from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
     from services.graph.demo import record_groundtruth
+    from services.graph.register import perceived_start, register
 
     t0 = time.perf_counter()
     with socket.socket() as sk:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
     tmp = Path(tempfile.mkdtemp(prefix="veg-bench-graph-"))
-    demo = record_groundtruth("push-straight", 0)
-    path = demo.save(tmp / "imitation_demo.npz")
+    demo_gt = record_groundtruth("push-straight", 0)  # registered by ground truth (named oracle)
+    runs = {"groundtruth": ("robot", demo_gt, demo_gt.save(tmp / "demo_groundtruth.npz"))}
+    if objects_model:
+        raw = record_groundtruth("push-straight", 0, align=False)  # the demonstration side: ground truth (named oracle)
+        start = perceived_start(objects_model, "push-straight", 0, raw.robot_variation())
+        demo_l, _ = register(raw, start, "learned")  # registered from the objects model's view of the robot scene
+        runs["learned"] = ("robot-1", demo_l, demo_l.save(tmp / "demo_learned.npz"))
     env = {**os.environ, "VEG_BUS_PORT": str(port), "VEG_BUS_MODE": "peer", "VEG_LOG": "WARNING",
            "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    cmds = [["sim", "--rig", "robot", "--perception", "groundtruth"],
-            ["graph", "--rig", "robot", "--demo", str(path), "--perception", "groundtruth"]]
+    cmds = []
+    for perception, (rig, _, path) in runs.items():
+        sim_p = "groundtruth" if perception == "groundtruth" else "none"
+        cmds.append(["sim", "--rig", rig, "--perception", sim_p])
+        if perception == "learned":
+            cmds.append(["objects", "--rig", rig, "--model", objects_model])
+        cmds.append(["graph", "--rig", rig, "--demo", str(path), "--perception", perception])
     children = [subprocess.Popen([sys.executable, "-m", "common.cli", *c], env=env, stdout=subprocess.DEVNULL) for c in cmds]
+    out: dict = {}
     try:
         with Bus(BusConfig(port=port)) as bus:
-            states = GraphStates()
-            bus.subscribe(keys.graph_state("robot"), GraphState, states.on_state, mode="reliable", history=False)
-            bus.wait_alive([("robot", "sim"), ("robot", "graph")], 120)
-            times = StageTimes()
-            ge = GraphEnv(SimWorker(bus.call, "robot", 60.0), states, "robot", "push-straight", 0, demo.robot_variation(), demo.dim,
-                          10.0, times, state_key=keys.graph_state("robot"))
+            setups = {}
+            for perception, (rig, demo, _) in runs.items():
+                states = GraphStates()
+                bus.subscribe(keys.graph_state(rig), GraphState, states.on_state, mode="reliable", history=False)
+                okey = keys.groundtruth_objects(rig, "front") if perception == "groundtruth" else keys.objects_detections(rig, "front")
+                probe = ChainProbe(bus, rig, okey)
+                client = TimedClient(SimWorker(bus.call, rig, 60.0))
+                ge = GraphEnv(client, states, rig, "push-straight", 0, demo.robot_variation(), demo.dim, 10.0, StageTimes(),
+                              state_key=keys.graph_state(rig), perception=perception)
+                setups[perception] = (ge, client, probe)
+            bus.wait_alive([(rig, s) for rig, *_ in runs.values() for s in ("sim", "graph")]
+                           + ([(runs["learned"][0], "objects")] if "learned" in runs else []), 120)
+            load = {"start": round(os.getloadavg()[0], 2)}
             rng = np.random.default_rng(0)
-            done = 0
+            done, invalid = 0, dict.fromkeys(runs, 0)
+            per_ep = demo_gt.T - 1
             while done < n_steps:
-                ge.reset(0)
-                for _ in range(min(demo.T - 1, n_steps - done)):
-                    ge.step(np.r_[rng.uniform(-0.01, 0.01, 3), 0.0])
-                    done += 1
+                k = min(per_ep, n_steps - done)
+                actions = [np.r_[rng.uniform(-0.01, 0.01, 3), 0.0] for _ in range(k)]
+                for name, (ge, client, _) in setups.items():  # the same actions on both, one episode each in turn
+                    try:
+                        ge.reset(0)
+                        for u in actions:
+                            ge.step(u)
+                    except InvalidStep as e:
+                        invalid[name] += 1
+                        print(f"  {name}: {e}")
+                done += k
+            load["end"] = round(os.getloadavg()[0], 2)
+            time.sleep(0.3)  # the probes' last samples
+            for name, (ge, client, probe) in setups.items():
+                ms = ge.times.summary()
+                st = {"physics": [], "render": [], "perception": [], "graph": [], "receipt": []}
+                states_in_hand = ge.times.per_step["chain_ms"]
+                for (t_req, t_rep, stamp), chain_ms in zip(client.calls, states_in_hand):
+                    a = probe.at
+                    if not all(stamp in a[k] for k in a):
+                        continue
+                    st["physics"].append(a["robot"][stamp] - t_req)
+                    st["render"].append(a["frame"][stamp] - a["robot"][stamp])
+                    st["perception"].append(a["objects"][stamp] - a["frame"][stamp])
+                    st["graph"].append(a["graph"][stamp] - a["objects"][stamp])
+                    st["receipt"].append(t_req + 1e6 * chain_ms - max(a["graph"][stamp], t_rep))
+                stage = {k: round(float(np.median(v)) / 1e6, 2) for k, v in st.items() if v}
+                stage.update({k.removesuffix("_ms"): v["median"] for k, v in ms.items() if k != "chain_ms"})
+                out[name] = {"chain_ms": ms["chain_ms"]["median"], "chain_p90_ms": ms["chain_ms"]["p90"], "n": ms["chain_ms"]["n"],
+                             "stage_ms": stage, "invalid_episodes": invalid[name]}
+            out["load_avg"] = load
     finally:
         for c in children:
             c.terminate()
         for c in children:
             c.wait(timeout=30)
-    ms = times.summary()
-    # the resets' own chain is in the figures as well; the steps are most of them
-    print(f"per-step chain over real processes (sim + graph, perception=groundtruth, named oracle; {ms['chain_ms']['n']} "
-          f"states incl. resets, {time.perf_counter() - t0:.1f} s with start-up): "
-          + ", ".join(f"{k} {v['median']:.1f} (p90 {v['p90']:.1f})" for k, v in ms.items()) + " ms")
-    return {"chain_ms": ms["chain_ms"]["median"], "chain_stage_ms": {k.removesuffix("_ms"): v["median"] for k, v in ms.items() if k != "chain_ms"}}
+    print(f"per-step chain over real processes, side by side (episodes alternating; {time.perf_counter() - t0:.1f} s with start-up, "
+          f"1-min load average {out['load_avg']['start']} -> {out['load_avg']['end']}):")
+    for name in runs:
+        r = out[name]
+        what = ("sim --perception groundtruth + graph (NAMED ORACLE)" if name == "groundtruth" else
+                "sim --perception none + objects (learned U-Net) + graph; demonstration: ground truth (named oracle), "
+                "registered from the objects model's view")
+        print(f"  {name:11s} ({what}): chain_ms median {r['chain_ms']:.1f} (p90 {r['chain_p90_ms']:.1f}) over {r['n']} states, "
+              f"{r['invalid_episodes']} invalid episodes")
+        print("      stages (median ms): " + ", ".join(f"{k} {v:.1f}" for k, v in r["stage_ms"].items()))
+    if "learned" in out:
+        out["ratio"] = round(out["learned"]["chain_ms"] / out["groundtruth"]["chain_ms"], 3)
+        print(f"  learned / oracle chain_ms: {out['ratio']:.2f}")
+    return out
+
+
+def train_objects(quick: bool):
+    """The push-straight objects model, trained for this run (the trainer's recipe; --quick: fewer steps)."""
+    import tempfile
+    from pathlib import Path
+
+    from services.objects.config import TrainConfig
+    from services.objects.train import sim_scenes, train_and_save
+
+    t0 = time.perf_counter()
+    cfg = TrainConfig(out=str(Path(tempfile.mkdtemp(prefix="veg-bench-objects-")) / "push-straight.pt"),
+                      names=("purple_ring", "yellow_octagon"), progress=False, **({"steps": QUICK_TRAIN_STEPS, "batch": 8} if quick else {}))
+    path, stats, _ = train_and_save(sim_scenes("push-straight"), cfg)
+    print(f"objects model for the learned chain: {stats.steps} steps in {stats.seconds:.1f} s ({time.perf_counter() - t0:.1f} s with the "
+          f"scenes), {path}")
+    return path
 
 
 def main() -> None:
@@ -219,6 +344,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=None, help="robot scene seeds for the executions (default 4, --quick 2)")
     ap.add_argument("--no-wrist-edge", action="store_true", help="leave out the wrist <-> gripper centre edge")
     ap.add_argument("--chain-steps", type=int, default=None, help="steps of the per-step chain over real processes (default 60, --quick 10; 0: skip)")
+    ap.add_argument("--objects-model", default=None, help="the learned chain's objects model (veg train objects --sim push-straight --names "
+                    "purple_ring yellow_octagon); default: trained for this run (~30-60 s; --quick: a short training); '': oracle chain only")
     args = ap.parse_args()
     reps = args.repeats or (5 if args.quick else 20)
     n_seeds = args.seeds or (2 if args.quick else 4)
@@ -244,9 +371,16 @@ def main() -> None:
         if fig["auroc"] is not None:
             print(f"AUROC {fig['auroc']:.3f} (per execution), {fig['auroc_steps']:.3f} (steps pooled); "
                   f"clutter - correct {fig['clutter_delta']:+.4f}, wrong - correct {fig['wrong_delta']:+.4f}")
-    ch = {"chain_ms": None, "chain_stage_ms": None}
+    ch: dict = {"chain_ms": None, "chain_perception": None, "chain_stage_ms": None}
     if args.perception == "groundtruth" and chain_steps:
-        ch = chain(chain_steps)
+        model = args.objects_model
+        if model is None:  # train the push-straight objects model for this run (veg train objects --sim push-straight)
+            model = str(train_objects(args.quick))
+        r = chain(chain_steps, model or "")
+        main_p = "learned" if "learned" in r else "groundtruth"  # the target is the learned chain's
+        ch = {"chain_ms": r[main_p]["chain_ms"], "chain_perception": main_p, "chain_ms_oracle": r["groundtruth"]["chain_ms"],
+              "chain_ratio": r.get("ratio"), "chain_stage_ms": {k: r[k]["stage_ms"] for k in ("learned", "groundtruth") if k in r},
+              "chain_load_avg": r["load_avg"]}
     rnd = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in fig.items()}
     print(json.dumps({
         "step_ms": round(float(np.median(step_ms)), 3),

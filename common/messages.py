@@ -357,7 +357,9 @@ class GraphState(Message):
     per layout block at this step (NaN: not counted), ``cost`` their sum (NaN when invalid or
     past the demonstration). ``valid`` False when a stream never arrived within the timeout or a
     node the state needs is missing; ``missing`` names them. ``wait_ms``: from the step's robot
-    state to its last stream; ``graph_ms``: the graph's own computation.
+    state to its last stream; ``graph_ms``: the graph's own computation; ``infer_ms``: the
+    perception services' own processing of the step's frame, as they report it (the objects
+    service's ``ObjectDetections.infer_ms``; 0 for the ground-truth oracle).
     """
 
     episode: int = 0
@@ -370,3 +372,4 @@ class GraphState(Message):
     missing: list[str] = field(default_factory=list)
     wait_ms: float = 0.0
     graph_ms: float = 0.0
+    infer_ms: float = 0.0

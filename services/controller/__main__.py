@@ -18,6 +18,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
 from services.controller.config import RunConfig, WorkersConfig
@@ -70,6 +72,47 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
     return specs, extra
 
 
+def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
+    """The demonstration graph of the run, registered onto its robot scene, in ``<out>/imitation_demo.npz``.
+
+    Ground-truth perception (a NAMED ORACLE) without ``--demo``: the simulated hand's demonstration
+    recorded and registered from ground truth (``record_groundtruth``). Learned perception: the
+    ``--demo`` file (``veg demo parse``'s or an imitation demo) or, without one, the simulated hand's
+    demonstration recorded from ground truth (named oracle, the demonstration side only, said so),
+    then registered onto the robot scene from what the objects model sees in the run's reset frame
+    (``register.perceived_start``), never from the simulator's poses."""
+    import time
+
+    from services.graph.demo import ImitationDemo, record_groundtruth
+
+    def say(m: str) -> None:
+        print(f"veg imitate: {m}", file=sys.stderr)
+
+    t0 = time.perf_counter()
+    path = Path(config.out_dir) / "imitation_demo.npz"
+    if config.perception == "groundtruth":
+        if config.demo:
+            return config, {}
+        say(f"recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}")
+        record_groundtruth(config.task, config.seed, log=say).save(path)
+        return replace(config, demo=str(path)), {"demo": time.perf_counter() - t0}
+    from services.graph.register import perceived_start, register
+
+    if config.demo:
+        demo = ImitationDemo.load(config.demo)
+    else:
+        say(f"recording the demonstration of {config.task} with ground-truth perception (a NAMED ORACLE, the demonstration side "
+            "only; the robot side's perception is learned)")
+        demo = record_groundtruth(config.task, config.seed, align=False)
+    t1 = time.perf_counter()
+    start = perceived_start(config.objects_model, config.task, config.seed, demo.robot_variation(config.variation), config.camera)
+    demo, turned = register(demo, start, "learned")
+    say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
+        f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")
+    demo.save(path)
+    return replace(config, demo=str(path)), {"demo": t1 - t0, "register": time.perf_counter() - t1}
+
+
 def imitate_main(argv: list[str] | None = None) -> int:
     parser = service_parser("imitate", "Start simulator workers (and their graph services) and learn a task by PILQR over the bus.")
     add_dataclass_arguments(parser, RunConfig, skip=("rigs",))
@@ -80,12 +123,13 @@ def imitate_main(argv: list[str] | None = None) -> int:
         workers = dataclass_from_args(WorkersConfig, a)
         config = dataclass_from_args(RunConfig, a, rigs=workers.rigs)
         if config.cost == "graph" and config.perception == "learned" and not config.objects_model:
-            raise ValueError("learned perception: name the objects service's model (--objects-model M.pt, veg train objects); "
-                             "or --perception groundtruth (a named oracle)")
+            raise ValueError("learned perception: name the objects service's model (--objects-model M.pt, veg train objects) and the "
+                             "demonstration's graph (--demo F.npz, veg demo parse; without it the simulated hand's demonstration is "
+                             "recorded from ground truth, a named oracle); or --perception groundtruth (a named oracle throughout)")
         if config.objects_model and not Path(config.objects_model).is_file():
             raise OSError(f"objects_model {config.objects_model}: no such file")
         _check_demo(config)
-        if config.cost == "graph" and config.perception == "groundtruth" and not config.demo:
+        if config.cost == "graph" and not config.demo:
             from services.graph.oracle_imitation import ROLES  # the tasks whose demonstration it can record
 
             if config.task not in ROLES:
@@ -98,19 +142,12 @@ def imitate_main(argv: list[str] | None = None) -> int:
     from services.controller.app import run_and_report
 
     stages: dict[str, float] = {}
-    if config.cost == "graph" and not config.demo:  # groundtruth (checked above): record the demonstration's graph
-        import time
-
-        from services.graph.demo import record_groundtruth
-
-        t0 = time.perf_counter()
-
-        path = Path(config.out_dir) / "imitation_demo.npz"
-        print(f"veg imitate: recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}",
-              file=sys.stderr)
-        record_groundtruth(config.task, config.seed, log=lambda m: print(f"veg imitate: {m}", file=sys.stderr)).save(path)
-        config = replace(config, demo=str(path))
-        stages["demo"] = time.perf_counter() - t0
+    if config.cost == "graph":
+        try:
+            config, stages = prepare_demo(config)
+        except ValueError as e:  # e.g. the objects model does not see the demonstration's objects in the robot scene
+            print(f"veg imitate: {e}", file=sys.stderr)
+            return 1
     specs, extra = worker_specs(config, workers)
     children = build_children(specs, extra, args.bus_config)
     for c in children:

@@ -289,7 +289,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     summary = {
         "task": config.task, "success": judged["success"], "iterations": len(history) - 1, "final_cost": judged["mean_execution_cost"],
         "wall_s": round(wall, 1), "perception": config.perception, "cost": "graph", "algorithm": ccfg.algorithm, "seed": config.seed,
-        "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed, "gripper": demo.gripper,
+        "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed,
+        "demo_perception": demo.perception, "registration": demo.registration, "gripper": demo.gripper,
         "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if override is not None else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
         "first_success_iteration": first_success, "final_object_error_m": judged["final_object_error_m"],
         "noisy_success_share": float(np.mean(noisy)) if noisy else None, "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),

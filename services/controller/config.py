@@ -226,7 +226,9 @@ class RunConfig:
                 "(a NAMED ORACLE: the simulator's ground truth, veg sim --perception groundtruth)", "choices": PERCEPTIONS})
     demo: str = field(default="", metadata={
         "help": "graph cost: the demonstration graph file (.npz) the graph services also read; veg imitate --perception "
-                "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote)"})
+                "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote), "
+                "or empty: veg imitate records the simulated hand's demonstration from ground truth (a NAMED ORACLE for the demonstration "
+                "side only); either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
     objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects)"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
@@ -267,9 +269,6 @@ class RunConfig:
         if not self.step_timeout_s > 0:
             raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
         gripper_schedule(self.gripper_schedule, self.task)
-        if self.cost == "graph" and self.perception == "learned" and not self.demo:
-            raise ValueError("cost graph with learned perception needs the demonstration's graph: --demo F.npz (veg demo parse F.mcap "
-                             "--out F.npz); or --perception groundtruth (a named oracle), or --cost stand-in (tests the loop only)")
 
     @property
     def out_dir(self) -> str:

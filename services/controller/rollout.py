@@ -301,7 +301,7 @@ class GraphEnv:
             raise BadState(f"graph state of {self.rig} has {x.size} entries, the demonstration's layout {self.dim}: "
                            "the graph service reads another demonstration file")
         self.times.step(chain_ms=1000 * (t2 - t0), sim_ms=1000 * (t1 - t0), graph_wait_ms=1000 * (t2 - t1),
-                        perception_wait_ms=gs.wait_ms, graph_ms=gs.graph_ms)
+                        perception_wait_ms=gs.wait_ms, infer_ms=gs.infer_ms, graph_ms=gs.graph_ms)
         return x.copy()
 
     def reset(self, seed: int) -> np.ndarray:  # noqa: ARG002 - the rollout seed only drives exploration noise

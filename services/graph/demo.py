@@ -47,6 +47,7 @@ class ImitationDemo:
     gripper: str = "task"  # the robot's gripper cloned from the demonstration: "open", "closed" or "task"
     yaw: float | None = None  # the robot's start yaw cloned from the demonstrator's pinch (None: the task's)
     apertures: np.ndarray | None = None  # (T,) thumb-index distance per step (m)
+    registration: dict | None = None  # how the plan was turned onto the robot scene (register.py): by, turn_deg, robot_start; None: not
 
     @property
     def T(self) -> int:
@@ -85,7 +86,8 @@ class ImitationDemo:
         meta = {"format": FORMAT, "task": self.task, "perception": self.perception, "seed": self.seed,
                 "names": list(self.plan.names), "layout": {"objects": list(self.layout.objects), "anchors": list(self.layout.anchors),
                                                            "wrist_edge": self.layout.wrist_edge, "start": self.layout.start},
-                "weights": asdict(self.weights), "config": asdict(self.config), "gripper": self.gripper, "yaw": self.yaw}
+                "weights": asdict(self.weights), "config": asdict(self.config), "gripper": self.gripper, "yaw": self.yaw,
+                "registration": self.registration}
         with open(path, "wb") as f:
             np.savez(f, objects=self.plan.objects, hand=self.plan.hand, anchors=self.plan.anchors,
                      apertures=np.zeros(0) if self.apertures is None else self.apertures, meta=np.array(json.dumps(meta)))
@@ -113,7 +115,8 @@ class ImitationDemo:
             lay = meta["layout"]
             layout = GraphLayout(tuple(lay["objects"]), tuple(lay["anchors"]), bool(lay["wrist_edge"]), int(lay["start"]))
             out = cls(meta["task"], meta["perception"], int(meta["seed"]), plan, layout, EdgeWeights(**meta["weights"]),
-                      GraphConfig(**meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None)
+                      GraphConfig(**meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None,
+                      meta.get("registration"))
         except (KeyError, TypeError) as e:
             raise ValueError(f"demonstration graph {path}: missing or malformed entry {e}") from None
         T = out.T
@@ -148,11 +151,12 @@ class ImitationDemo:
                    yaw if np.isfinite(yaw) else None, apertures)
 
 
-def record_groundtruth(task: str, scene_seed: int, log=None) -> ImitationDemo:
+def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True) -> ImitationDemo:
     """NAMED ORACLE: the simulated hand's demonstration of ``task`` through ground-truth perception, by
     the oracle harness's functions and settings (``OracleRun``: demo seed, graph config, hand edges,
-    alignment onto the robot scene ``scene_seed``'s start arrangement when it aligns). In-process
-    (its own PyBullet world), as the harness does."""
+    alignment onto the robot scene ``scene_seed``'s start arrangement from ITS GROUND TRUTH when it
+    aligns; ``align=False`` leaves the plan unregistered, for ``register.register`` from perceived
+    positions). In-process (its own PyBullet world), as the harness does."""
     from services.graph import oracle_imitation as oi
     from services.sim.node import SimNode
 
@@ -165,10 +169,12 @@ def record_groundtruth(task: str, scene_seed: int, log=None) -> ImitationDemo:
                               {"perturbation_diameter": 0.0} if run.demo_nominal else None)
         if run.gripper != "clone":
             demo = replace(demo, gripper=run.gripper, yaw=None)
-        if run.align:
+        registration = None
+        if run.align and align:
             sim.reset(task, scene_seed)
             demo, turned = oi.align_demo(demo, sim.ground_truth())
+            registration = {"by": oi.PERCEPTION, "turn_deg": round(float(np.degrees(turned)), 3)}
             if log:
-                log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (align)")
+                log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (align, ground truth: named oracle)")
     return ImitationDemo(task, oi.PERCEPTION, run.demo_seed, demo.plan, demo.layout, weights, run.graph, demo.gripper, demo.yaw,
-                     demo.apertures)
+                         demo.apertures, registration)

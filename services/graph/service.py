@@ -125,7 +125,8 @@ class GraphService:
         src = next(iter(s.streams.values())).header if s.streams else robot.header
         out = GraphState(header=Header(src.stamp_ns, src.frame_id, src.seq), episode=int(s.episode or 0), step=int(robot.t),
                          perception=self.config.perception, state=x, cost_terms=np.asarray(terms, np.float64), cost=float(cost),
-                         valid=valid, missing=missing, wait_ms=s.wait_ms, graph_ms=1000.0 * (time.perf_counter() - t0))
+                         valid=valid, missing=missing, wait_ms=s.wait_ms, graph_ms=1000.0 * (time.perf_counter() - t0),
+                         infer_ms=float(sum(getattr(m, "infer_ms", 0.0) for m in s.streams.values())))
         self.published += 1
         self.invalid += not valid
         return out
