@@ -179,9 +179,11 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
             override = np.full((task.episode_length, task.action_dim), np.nan)
             override[:, 3] = np.clip(oi.clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
     t0 = time.perf_counter()
-    rt.bus.wait_alive([(r, s) for r in config.rigs for s in ("sim", "graph")], WORKERS_TIMEOUT_S, stop=rt.stop,
+    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
+    rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a worker failed: {failed()}",
-                      what=" (start them with `veg sim --rig RIG --perception groundtruth` and `veg graph --rig RIG --demo F`)")
+                      what=" (start them with `veg sim --rig RIG [--perception groundtruth]`, `veg graph --rig RIG --demo F` and, for learned "
+                           "perception, `veg objects --rig RIG --model M`)")
     times.add("start", time.perf_counter() - t0)
     envs = []
     for rig in config.rigs:
