@@ -69,6 +69,8 @@ class GraphService:
         self._lock = threading.Lock()
         self.clock = clock
         self.published = self.invalid = 0
+        self._seen_episode: int | None = None
+        self._seen: set[str] = set()  # objects detected fresh (not stale) in that episode
         self._active = np.stack([active_blocks(demo.layout, row) for row in demo.plan.anchors])
 
     # ------------------------------------------------------------- inputs (any thread)
@@ -97,6 +99,15 @@ class GraphService:
 
     # ------------------------------------------------------------- one step
 
+    def _this_episodes(self, objs: dict[str, ObjectNode], episode: int | None) -> dict[str, ObjectNode]:
+        """The object nodes, less stale ones never seen fresh in this episode: a detector keeps an object's
+        last known location through a miss (the paper's stale node), but it does not know where episodes
+        begin, so at a reset it would hand over where the object was in the previous episode."""
+        if episode != self._seen_episode:
+            self._seen_episode, self._seen = episode, set()
+        self._seen |= {n for n, o in objs.items() if not o.stale}
+        return {n: o for n, o in objs.items() if not o.stale or n in self._seen}
+
     def state(self, s: Step) -> GraphState:
         t0 = time.perf_counter()
         d, lay = self.demo, self.demo.layout
@@ -106,7 +117,7 @@ class GraphService:
             self._throttle(f"missing {name}", logging.WARNING,
                            "step %d of episode %s: no %s message on %s within %.1f s of the robot state: step marked invalid",
                            robot.t, s.episode, name, self.keys[name], self.config.timeout_s)
-        objs = object_nodes(s.streams["objects"]) if "objects" in s.streams else {}
+        objs = self._this_episodes(object_nodes(s.streams["objects"]), s.episode) if "objects" in s.streams else {}
         frame = robot_frame(objs, robot)
         phi = {b.anchor: 0.0 for b in lay.point_blocks()}  # point edges weigh 0 (checked at start): no point nodes
         x = full_state(robot_features(robot), frame, lay, phi)

@@ -101,6 +101,26 @@ def test_an_undetected_object_marks_the_step_invalid_naming_it():
     assert len(sent) == 1 and not sent[0].valid and sent[0].missing == ["object ring"]
 
 
+def test_a_stale_object_from_the_previous_episode_is_not_this_episodes_node():
+    """The detector keeps a missed object's last known location (stale), across resets too: at a reset
+    that location is the previous episode's, so the step is invalid; within an episode a stale node counts."""
+    svc, sent, _ = service()
+
+    def frame(stamp, seq, t, stale=()):
+        d = detections(stamp, seq)
+        for o in d.objects:
+            o.stale = o.name in stale
+        svc.on_robot(robot(t, stamp))
+        svc.on_stream("objects")(d)
+        return sent[-1]
+
+    assert frame(1_000, 0, 0).valid
+    assert frame(2_000, 1, 1, stale=("ring",)).valid  # missed in this episode: its last location, flagged, counts
+    g = frame(3_000, 2, 0, stale=("ring",))  # a new episode whose frames never saw the ring
+    assert not g.valid and g.missing == ["object ring"] and g.episode == 3_000
+    assert frame(4_000, 3, 1).valid and frame(5_000, 4, 2, stale=("ring",)).valid  # seen fresh in this episode at t=1
+
+
 def test_joiner_keeps_order_checks_the_frame_and_drops_orphans():
     j = StepJoiner(("objects", "descriptors"), timeout_s=1.0)
     j.add_robot(robot(0, 10), 0.0)

@@ -1,0 +1,44 @@
+"""Registration of the demonstration onto the robot scene from perceived start positions (register.py)."""
+
+import numpy as np
+import pytest
+
+from services.graph.attention import rotation_z
+from services.graph.demo import ImitationDemo
+from tests.services.graph.test_graph_service import demo_graph
+
+
+def _start(demo: ImitationDemo, angle: float, shift=(0.05, -0.02, 0.0)) -> dict[str, np.ndarray]:
+    """The demonstration's start arrangement turned by ``angle`` about its anchor and moved: a robot scene's."""
+    p = demo.plan
+    a = p.objects[0, p.names.index(demo.layout.anchors[0])]
+    return {n: (p.objects[0, j] - a) @ rotation_z(angle).T + a + np.asarray(shift) for j, n in enumerate(p.names)}
+
+
+def test_the_demonstration_turns_onto_the_perceived_start_with_its_yaw_and_says_by_what(tmp_path):
+    from services.graph.register import register
+
+    demo = demo_graph()
+    reg, ang = register(demo, _start(demo, np.radians(20)), "learned")
+    assert np.isclose(np.degrees(ang), 20) and reg.registration["by"] == "learned" and np.isclose(reg.registration["turn_deg"], 20)
+    assert np.isclose(reg.yaw, demo.yaw + np.radians(20))
+    a = demo.layout.anchors[0]
+    j, k = reg.plan.names.index(a), 1 - reg.plan.names.index(a)
+    want = (demo.plan.objects[-1, k] - demo.plan.objects[-1, j]) @ rotation_z(np.radians(20)).T  # offsets turned, lengths kept
+    assert np.allclose(reg.plan.objects[-1, k] - reg.plan.objects[-1, j], want)
+    back = ImitationDemo.load(reg.save(tmp_path / "d.npz"))
+    assert back.registration == reg.registration and np.allclose(back.plan.objects, reg.plan.objects)
+    # an unregistered demonstration says so
+    assert ImitationDemo.load(demo.save(tmp_path / "raw.npz")).registration is None
+
+
+def test_registration_needs_two_of_the_demonstrations_objects_seen():
+    from services.graph.register import register
+
+    demo = demo_graph()
+    start = _start(demo, 0.3)
+    start.pop(demo.plan.names[1])
+    with pytest.raises(ValueError, match="needs at least two of the demonstration's objects"):
+        register(demo, start, "learned")
+    with pytest.raises(ValueError, match="needs at least two"):
+        register(demo, {**start, demo.plan.names[1]: np.full(3, np.nan)}, "learned")
