@@ -158,32 +158,29 @@ def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
 
 class ChainProbe:
     """When each piece of a step reached this process (wall-clock ns, by the step's stamp): the robot
-    state, the camera frame, the object nodes and the graph state, subscribed raw (no decoding of
-    the frame). Stages per step, from the request: ``physics`` (request -> robot state: the
-    simulator's physics and publishing), ``render`` (robot state -> frame: render, encoding,
-    transport), ``perception`` (frame -> object nodes: the objects service's decoding, inference
-    (``infer_ms``, its own figure) and publishing; for the oracle the ground-truth message), ``graph``
-    (object nodes -> graph state: the join and the graph's computation, ``graph_ms``),
-    ``receipt`` (graph state -> state in hand in the controller's GraphEnv, after the sim's reply)."""
+    state, the simulator's ground-truth scene message (published right after the step's camera frame:
+    the frame itself is not subscribed here, as a 380 kB frame per step to one more subscriber costs
+    the chain ~10 ms, measured), the object nodes and the graph state. Stages per step, from the
+    request: ``physics`` (request -> robot state: the simulator's physics and publishing), ``render``
+    (robot state -> scene message: render, encoding and publishing of the frame), ``perception``
+    (-> object nodes: the objects service's decoding, inference (``infer``, its own figure) and
+    publishing; for the oracle the ground-truth detections, published with the frame), ``graph``
+    (object nodes -> graph state: the join and the graph's computation, ``graph_ms``), ``receipt``
+    (graph state -> state in hand in the controller's GraphEnv, after the simulator's reply)."""
 
     def __init__(self, bus, rig: str, objects_key: str):
         from common import keys
 
         self.at: dict[str, dict[int, int]] = {k: {} for k in ("robot", "frame", "objects", "graph")}
-        self.infer: dict[int, float] = {}
-        streams = {"robot": keys.sim_robot_state(rig), "frame": keys.camera_rgbd(rig, "front"), "objects": objects_key,
+        streams = {"robot": keys.sim_robot_state(rig), "frame": keys.sim_ground_truth(rig), "objects": objects_key,
                    "graph": keys.graph_state(rig)}
         for name, key in streams.items():
             bus.subscribe(key, None, lambda smp, name=name: self._on(name, smp), mode="reliable", history=False, capacity=256)
 
     def _on(self, name: str, smp) -> None:
-        from common.messages import ObjectDetections, decode
         from common.record import read_stamp_ns
 
-        stamp = read_stamp_ns(smp.payload)
-        self.at[name].setdefault(stamp, smp.recv_ns)
-        if name == "objects":
-            self.infer[stamp] = decode(smp.payload, ObjectDetections).infer_ms
+        self.at[name].setdefault(read_stamp_ns(smp.payload), smp.recv_ns)
 
 
 class TimedClient:
@@ -288,8 +285,9 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
                     if not all(stamp in a[k] for k in a):
                         continue
                     st["physics"].append(a["robot"][stamp] - t_req)
-                    st["render"].append(a["frame"][stamp] - a["robot"][stamp])
-                    st["perception"].append(a["objects"][stamp] - a["frame"][stamp])
+                    framed = min(a["frame"][stamp], a["objects"][stamp])  # the oracle's detections go out before the scene message
+                    st["render"].append(framed - a["robot"][stamp])
+                    st["perception"].append(a["objects"][stamp] - framed)
                     st["graph"].append(a["graph"][stamp] - a["objects"][stamp])
                     st["receipt"].append(t_req + 1e6 * chain_ms - max(a["graph"][stamp], t_rep))
                 stage = {k: round(float(np.median(v)) / 1e6, 2) for k, v in st.items() if v}

@@ -49,14 +49,24 @@ WORKERS_TIMEOUT_S = 120.0  # how long a run waits for its simulators to come up
 class FinalRecording:
     """Records the workers' streams (``veg/<rig>/**``) during the final rollouts to an MCAP file.
 
-    Subscribed when the run starts (so the subscriptions have reached every worker long before
-    the final rollouts: no sleep needed), recording only between :meth:`start` and :meth:`close`."""
+    Subscribed at :meth:`arm` (at once unless ``arm_now`` is False), recording only between
+    :meth:`start` and :meth:`close`. The graph run arms it one episode before the final rollouts
+    (the judged mean execution runs in between, so the subscriptions have reached every worker: no
+    sleep needed): subscribed all run long it takes every camera frame of every step to this process
+    too, which cost the learned chain ~10 ms a step (98 vs 86 ms median, measured side by side)."""
 
-    def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]]):
-        self.path, self._metadata = path, metadata
+    def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]], arm_now: bool = True):
+        self.path, self._metadata, self._rt, self._rigs = path, metadata, rt, rigs
         self._sink: record.McapSink | None = None
         self._lock = threading.Lock()
-        self._subs = [rt.bus.subscribe(keys.rig_streams(r), None, self._on_sample, mode="reliable", capacity=4096, history=False) for r in rigs]
+        self._subs: list = []
+        if arm_now:
+            self.arm()
+
+    def arm(self) -> None:
+        if not self._subs:
+            self._subs = [self._rt.bus.subscribe(keys.rig_streams(r), None, self._on_sample, mode="reliable", capacity=4096, history=False)
+                          for r in self._rigs]
 
     def start(self) -> None:
         with self._lock:
@@ -207,7 +217,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 ", a NAMED ORACLE" if config.perception == "groundtruth" else "", demo.dim)
     report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     meta = {"veg.imitate": to_metadata(config), "veg.perception": {"perception": config.perception, "oracle": str(config.perception == "groundtruth").lower()}}
-    final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta) if config.record_final else None
+    final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta, arm_now=False) if config.record_final else None
     t0 = time.perf_counter()
     node = ControllerNode(ccfg, envs, cost, action_override=override)
     times.add("rollouts", time.perf_counter() - t0)
@@ -263,6 +273,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         node.policy = best.policy
     kept = best.iteration if keep_best else history[-1]["iteration"]
     t0 = time.perf_counter()
+    if final is not None:
+        final.arm()  # one episode before the final rollouts (see FinalRecording)
     judged = mean_execution(kept, offer=False)
     for e in envs:
         e.outcomes.clear()
