@@ -21,17 +21,22 @@
    one cannot reach 1); ``clutter_delta`` = mean(cluttered) - mean(correct),
    ``wrong_delta`` = mean(wrong) - mean(correct). ``--perception none`` skips this part.
 
-3. ``chain_ms``, the per-step chain over REAL PROCESSES (``--perception groundtruth``): a simulator
-   (``veg sim --perception groundtruth``: robot rig, push-straight, one 320x240 front frame per
-   step) and a graph service (``veg graph``) as separate processes, the controller's ``GraphEnv``
-   in this one; per step: the step request -> the simulator's physics, render and publishing ->
-   its reply (``sim_ms``), the graph state awaited after the reply (``graph_wait_ms``); inside the
-   graph, the robot state -> the frame's object nodes (``perception_wait_ms``, which includes the
-   simulator's render) and the graph's own computation (``graph_ms``). ``chain_ms`` is request ->
-   state in hand, median over ``--chain-steps`` steps (small random actions).
+3. ``chain_ms``, the per-step chain over REAL PROCESSES, side by side: the oracle (rig ``robot``:
+   ``veg sim --perception groundtruth`` + ``veg graph --perception groundtruth``, a NAMED ORACLE) and
+   learned perception (rig ``robot-1``: ``veg sim`` with ``--perception none``, frames only, +
+   ``veg objects`` with a push-straight U-Net (``--objects-model``, else trained for the run) + ``veg
+   graph --perception learned``; its demonstration is the simulated hand's ground truth (named
+   oracle, the demonstration side only), registered onto the robot scene from the objects model's
+   view of the reset frame). The controller's ``GraphEnv`` in this process; episodes alternate
+   between the two with the same actions, so both see the same load. Per step (``ChainProbe``):
+   ``physics``, ``render``, ``perception`` (of it ``infer``, the objects service's own figure),
+   ``graph`` (of it ``graph_ms``), ``receipt``; ``sim`` is request -> the simulator's reply,
+   ``chain_ms`` request -> state in hand, medians over ``--chain-steps`` steps per perception. The
+   1-minute load average at the start and end and the ratio learned / oracle are printed beside them.
 
 Ends with one JSON line: step_ms, step_ms_max, auroc, auroc_steps, clutter_delta, wrong_delta,
-chain_ms and chain_stage_ms (per stage medians), perception.
+chain_ms (the learned chain's; the oracle's where ``--objects-model ''``), chain_perception, chain_ms_oracle,
+chain_ratio, chain_stage_ms (per perception, per stage medians), chain_load_avg, perception.
 """
 
 from __future__ import annotations

@@ -90,5 +90,9 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     scale = OracleRun(task="push-straight").init_var_scale
     assert s["init_var"] == pytest.approx([scale * v for v in get_task("push-straight").exploration_var()]) and s["yaw"] == "clone"
     assert (out / "imitation_demo.npz").exists() and "cost: GRAPH" in r.stderr and "NAMED ORACLE" in r.stderr
-    meta = record.info(out / "final_rollouts.mcap").metadata
+    info = record.info(out / "final_rollouts.mcap")
+    meta = info.metadata
     assert meta["veg.perception"] == {"perception": "groundtruth", "oracle": "true"} and meta["veg.imitate"]["perception"] == "groundtruth"
+    # subscribed one episode before the final rollouts only (not all run long): still every state of the 2 final rollouts
+    counts = {c.key: c.count for c in info.channels}
+    assert counts.get("veg/robot-0/graph/state", 0) >= 2 * 31 and counts.get("veg/robot-0/sim/robot/state", 0) >= 2 * 31, counts
