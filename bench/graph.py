@@ -27,8 +27,8 @@
    ``veg objects`` with a push-straight U-Net (``--objects-model``, else trained for the run) + ``veg
    graph --perception learned``; its demonstration is the simulated hand's ground truth (named
    oracle, the demonstration side only), registered onto the robot scene from the objects model's
-   view of the reset frame). The controller's ``GraphEnv`` in this process; episodes alternate
-   between the two with the same actions, so both see the same load. Per step (``ChainProbe``):
+   view of the reset frame). The controller's ``GraphEnv`` in this process; steps alternate
+   between the two step by step with the same actions, so both see the same load. Per step (``ChainProbe``):
    ``physics``, ``render``, ``perception`` (of it ``infer``, the objects service's own figure),
    ``graph`` (of it ``graph_ms``), ``receipt``; ``sim`` is request -> the simulator's reply,
    ``chain_ms`` request -> state in hand, medians over ``--chain-steps`` steps per perception. The
@@ -210,8 +210,8 @@ class TimedClient:
 def chain(n_steps: int, objects_model: str = "") -> dict:
     """The per-step chain over real processes, side by side: the oracle (rig ``robot``: sim with
     ``--perception groundtruth`` + graph) and, with ``objects_model``, learned perception (rig
-    ``robot-1``: sim with ``--perception none`` + ``veg objects`` + graph); episodes alternate between
-    the two, so both see the same load. Returns per perception chain_ms and stage medians."""
+    ``robot-1``: sim with ``--perception none`` + ``veg objects`` + graph); steps alternate between
+    the two (the same actions), so both see the same load. Returns per perception chain_ms and stage medians."""
     import os
     import socket
     import subprocess
@@ -270,14 +270,15 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
             while done < n_steps:
                 k = min(per_ep, n_steps - done)
                 actions = [np.r_[rng.uniform(-0.01, 0.01, 3), 0.0] for _ in range(k)]
-                for name, (ge, client, _) in setups.items():  # the same actions on both, one episode each in turn
-                    try:
-                        ge.reset(0)
-                        for u in actions:
-                            ge.step(u)
-                    except InvalidStep as e:
-                        invalid[name] += 1
-                        print(f"  {name}: {e}")
+                live = dict(setups)  # step by step in turn, the same actions on both: both see the same load
+                for i in range(k + 1):
+                    for name, (ge, client, _) in list(live.items()):
+                        try:
+                            ge.reset(0) if i == 0 else ge.step(actions[i - 1])
+                        except InvalidStep as e:  # that episode is over for this perception; the other goes on
+                            invalid[name] += 1
+                            live.pop(name)
+                            print(f"  {name}: {e}")
                 done += k
             load["end"] = round(os.getloadavg()[0], 2)
             time.sleep(0.3)  # the probes' last samples
@@ -305,7 +306,7 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
             c.terminate()
         for c in children:
             c.wait(timeout=30)
-    print(f"per-step chain over real processes, side by side (episodes alternating; {time.perf_counter() - t0:.1f} s with start-up, "
+    print(f"per-step chain over real processes, side by side (steps alternating; {time.perf_counter() - t0:.1f} s with start-up, "
           f"1-min load average {out['load_avg']['start']} -> {out['load_avg']['end']}):")
     for name in runs:
         r = out[name]
