@@ -42,3 +42,25 @@ def test_registration_needs_two_of_the_demonstrations_objects_seen():
         register(demo, start, "learned")
     with pytest.raises(ValueError, match="needs at least two"):
         register(demo, {**start, demo.plan.names[1]: np.full(3, np.nan)}, "learned")
+
+
+def _untrained(tmp_path, names):
+    from common.training import save_model
+    from services.objects.config import UNetSettings
+    from services.objects.detector import UNet
+
+    st = UNetSettings(n_objects=2, width=4, levels=2)
+    return str(save_model(tmp_path / "m.pt", UNet(st), st, meta={"names": list(names), "depth_offset_m": {}}))
+
+
+def test_imitate_with_learned_perception_stops_when_the_model_cannot_register_the_demonstration(procs, tmp_path):
+    """Registration uses what the objects model sees, never the simulator's poses: a model of other
+    objects is refused by name, and one that sees nothing stops the run before any worker starts."""
+    from services.graph.register import perceived_start
+
+    with pytest.raises(ValueError, match=r"names \['a', 'b'\] are not objects of task push-straight"):
+        perceived_start(_untrained(tmp_path, ["a", "b"]), "push-straight", 0)
+    blind = _untrained(tmp_path, ["purple_ring", "yellow_octagon"])  # untrained: finds nothing
+    r = procs.run_veg("imitate", "--task", "push-straight", "--objects-model", blind, "--out", str(tmp_path / "y"), timeout=120)
+    assert r.returncode == 1 and "needs at least two of the demonstration's objects" in r.stderr, r.stderr[-2000:]
+    assert "NAMED ORACLE, the demonstration side only" in r.stderr and "started sim@" not in r.stderr
