@@ -206,6 +206,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
                              config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
                              stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
+    _chain_ready(envs, rt.log)
     cost = demo.cost()
     final_weight = settings.final_weight if settings else 1.0
     if final_weight != 1.0:
@@ -318,6 +319,21 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 summary["success"], kept, first_success, summary["final_cost"], wall,
                 ", ".join(f"{k} {v['median']:.1f}" for k, v in ms.items()), out)
     return summary
+
+
+def _chain_ready(envs: list[GraphEnv], log, tries: int = 3) -> None:
+    """One reset per rig until its graph state comes: the processes are up (liveliness), but a
+    subscription may still be reaching its publisher, and a fresh perception process's first
+    frame is slow; a rig whose chain gives no valid state in ``tries`` resets raises InvalidStep."""
+    for env in envs:
+        for attempt in range(tries):
+            try:
+                env.reset(0)
+                break
+            except InvalidStep as e:
+                if attempt == tries - 1:
+                    raise
+                log.warning("%s: the chain of %s is not through yet, reset again (%d of %d)", e, env.rig, attempt + 2, tries)
 
 
 def rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:

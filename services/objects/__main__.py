@@ -28,7 +28,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args, (config, svc) = parse(parser, argv, build)
     with ServiceRuntime.from_args("objects", args) as rt:
-        rt.log.info("objects %s from %s; replica %d of %d", ", ".join(svc.node.names), config.model, svc.replica, svc.replicas)
+        warm = svc.node.warm_up()  # before the liveliness token: the first frame of a chain step is then served in time
+        rt.log.info("objects %s from %s; replica %d of %d; warm-up %.2f s", ", ".join(svc.node.names), config.model, svc.replica,
+                    svc.replicas, warm)
         rt.perceive(svc, keys.camera_rgbd(rt.rig, config.camera), keys.objects_detections(rt.rig, config.camera))
     return 0
 

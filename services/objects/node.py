@@ -63,6 +63,15 @@ class ObjectsNode:
         det, meta = load_detector(path, device)
         return cls(det, meta, model=Path(path).name, **kw)
 
+    def warm_up(self) -> float:
+        """One detection on a blank frame of the training size (the first call of a fresh process is
+        slow: torch's lazy set-up took seconds under load, past the graph's per-step timeout); the
+        node's state and stats are untouched. Returns its seconds."""
+        w, h = (self.meta.get("image_size") or [320, 240])[:2]
+        t0 = time.perf_counter()
+        self.detector.detect(np.zeros((int(h), int(w), 3), np.uint8))
+        return time.perf_counter() - t0
+
     @property
     def names(self) -> list[str]:
         return list(self.detector.names)

@@ -79,3 +79,24 @@ def test_a_graph_service_reading_other_perception_is_refused():
     env = GraphEnv(FakeSim(graph), states, "robot", "push-straight", 0, {}, 3, 0.5, perception="groundtruth")
     with pytest.raises(ValueError, match="reads learned perception, the run is of groundtruth perception"):
         env.reset(0)
+
+
+def test_the_run_starts_once_each_rigs_chain_gives_a_state():
+    """A run's first reset may find a chain not through yet (a subscription still reaching its
+    publisher, a fresh detector's slow first frame: seen as a run dying at its first step): it is
+    reset again, up to 3 times, then the step's InvalidStep stands."""
+    from services.controller.app import _chain_ready
+
+    states, served = GraphStates(), []
+
+    def graph(reply, episode):  # the first two resets' states never come
+        served.append(episode)
+        if len(served) > 2:
+            states.on_state(_state(episode, reply.t, 1.0))
+
+    env = GraphEnv(FakeSim(graph), states, "robot", "push-straight", 0, {}, 3, 0.1, StageTimes())
+    _chain_ready([env], logging.getLogger("test"))
+    assert len(served) == 3
+    dead = GraphEnv(FakeSim(lambda r, e: None), GraphStates(), "robot-1", "push-straight", 0, {}, 3, 0.1, StageTimes())
+    with pytest.raises(InvalidStep, match="no graph state"):
+        _chain_ready([dead], logging.getLogger("test"))

@@ -117,3 +117,10 @@ def test_the_service_draws_the_first_processed_frame_once_and_keeps_its_header(t
     svc.step(out.append)
     assert not snap.exists()  # the first frame only
     assert [m.header.seq for m in out] == [3, 4] and out[0].header.frame_id == "front"
+
+
+def test_the_warm_up_detection_leaves_the_nodes_state_alone(model):
+    from services.objects.node import ObjectsNode
+
+    node = ObjectsNode.from_file(model)
+    assert node.warm_up() > 0 and node.stats.frames == 0 and node.last == {} and node.stats.infer_ms == []
