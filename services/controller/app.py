@@ -49,14 +49,24 @@ WORKERS_TIMEOUT_S = 120.0  # how long a run waits for its simulators to come up
 class FinalRecording:
     """Records the workers' streams (``veg/<rig>/**``) during the final rollouts to an MCAP file.
 
-    Subscribed when the run starts (so the subscriptions have reached every worker long before
-    the final rollouts: no sleep needed), recording only between :meth:`start` and :meth:`close`."""
+    Subscribed at :meth:`arm` (at once unless ``arm_now`` is False), recording only between
+    :meth:`start` and :meth:`close`. The graph run arms it one episode before the final rollouts
+    (the judged mean execution runs in between, so the subscriptions have reached every worker: no
+    sleep needed): subscribed all run long it takes every camera frame of every step to this process
+    too, which cost the learned chain ~10 ms a step (98 vs 86 ms median, measured side by side)."""
 
-    def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]]):
-        self.path, self._metadata = path, metadata
+    def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]], arm_now: bool = True):
+        self.path, self._metadata, self._rt, self._rigs = path, metadata, rt, rigs
         self._sink: record.McapSink | None = None
         self._lock = threading.Lock()
-        self._subs = [rt.bus.subscribe(keys.rig_streams(r), None, self._on_sample, mode="reliable", capacity=4096, history=False) for r in rigs]
+        self._subs: list = []
+        if arm_now:
+            self.arm()
+
+    def arm(self) -> None:
+        if not self._subs:
+            self._subs = [self._rt.bus.subscribe(keys.rig_streams(r), None, self._on_sample, mode="reliable", capacity=4096, history=False)
+                          for r in self._rigs]
 
     def start(self) -> None:
         with self._lock:
@@ -186,9 +196,11 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     if gripper.override is not None:
         override = gripper.override if override is None else np.where(np.isnan(gripper.override), override, gripper.override)
     t0 = time.perf_counter()
-    rt.bus.wait_alive([(r, s) for r in config.rigs for s in ("sim", "graph")], WORKERS_TIMEOUT_S, stop=rt.stop,
+    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
+    rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a worker failed: {failed()}",
-                      what=" (start them with `veg sim --rig RIG --perception groundtruth` and `veg graph --rig RIG --demo F`)")
+                      what=" (start them with `veg sim --rig RIG [--perception groundtruth]`, `veg graph --rig RIG --demo F` and, for learned "
+                           "perception, `veg objects --rig RIG --model M`)")
     times.add("start", time.perf_counter() - t0)
     envs = []
     for rig in config.rigs:
@@ -201,6 +213,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
                              config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
                              stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
+    _chain_ready(envs, rt.log)
     cost = demo.cost()
     final_weight = settings.final_weight if settings else 1.0
     if final_weight != 1.0:
@@ -212,7 +225,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 ", a NAMED ORACLE" if config.perception == "groundtruth" else "", demo.dim)
     report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     meta = {"veg.imitate": to_metadata(config), "veg.perception": {"perception": config.perception, "oracle": str(config.perception == "groundtruth").lower()}}
-    final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta) if config.record_final else None
+    final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta, arm_now=False) if config.record_final else None
     t0 = time.perf_counter()
     node = ControllerNode(ccfg, envs, cost, action_override=override)
     times.add("rollouts", time.perf_counter() - t0)
@@ -268,6 +281,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         node.policy = best.policy
     kept = best.iteration if keep_best else history[-1]["iteration"]
     t0 = time.perf_counter()
+    if final is not None:
+        final.arm()  # one episode before the final rollouts (see FinalRecording)
     judged = mean_execution(kept, offer=False)
     for e in envs:
         e.outcomes.clear()
@@ -296,7 +311,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     summary = {
         "task": config.task, "success": judged["success"], "iterations": len(history) - 1, "final_cost": judged["mean_execution_cost"],
         "wall_s": round(wall, 1), "perception": config.perception, "cost": "graph", "algorithm": ccfg.algorithm, "seed": config.seed,
-        "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed, "gripper": demo.gripper,
+        "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed,
+        "demo_perception": demo.perception, "registration": demo.registration, "gripper": demo.gripper,
         "gripper_schedule": gripper.text or None, "gripper_schedule_source": gripper.source, "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if yaw_cloned else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
         "first_success_iteration": first_success, "final_object_error_m": judged["final_object_error_m"],
         "noisy_success_share": float(np.mean(noisy)) if noisy else None, "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
@@ -310,6 +326,21 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 summary["success"], kept, first_success, summary["final_cost"], wall,
                 ", ".join(f"{k} {v['median']:.1f}" for k, v in ms.items()), out)
     return summary
+
+
+def _chain_ready(envs: list[GraphEnv], log, tries: int = 3) -> None:
+    """One reset per rig until its graph state comes: the processes are up (liveliness), but a
+    subscription may still be reaching its publisher, and a fresh perception process's first
+    frame is slow; a rig whose chain gives no valid state in ``tries`` resets raises InvalidStep."""
+    for env in envs:
+        for attempt in range(tries):
+            try:
+                env.reset(0)
+                break
+            except InvalidStep as e:
+                if attempt == tries - 1:
+                    raise
+                log.warning("%s: the chain of %s is not through yet, reset again (%d of %d)", e, env.rig, attempt + 2, tries)
 
 
 def rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:
