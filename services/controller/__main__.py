@@ -22,7 +22,7 @@ import numpy as np
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
-from services.controller.config import RunConfig, WorkersConfig
+from services.controller.config import RunConfig, WorkersConfig, rigs_in_use
 
 
 def _check_demo(config: RunConfig) -> None:
@@ -144,18 +144,22 @@ def imitate_main(argv: list[str] | None = None) -> int:
     from common.launcher import build_children, launched
     from services.controller.app import run_and_report
 
-    stages: dict[str, float] = {}
-    if config.cost == "graph":
-        try:
-            config, stages = prepare_demo(config)
-        except ValueError as e:  # e.g. the objects model does not see the demonstration's objects in the robot scene
-            print(f"veg imitate: {e}", file=sys.stderr)
-            return 1
-    specs, extra = worker_specs(config, workers)
-    children = build_children(specs, extra, args.bus_config)
-    for c in children:
-        c.env = {**c.env, "VEG_LOG": os.environ.get("VEG_LOG", "WARNING")}
     with ServiceRuntime.from_args("controller", args) as rt:
+        busy = rigs_in_use(rt.bus.alive(), config.rigs)  # before any work: a second run would drive the first's simulators
+        if busy:
+            print(f"veg imitate: {busy}", file=sys.stderr)
+            return 2
+        stages: dict[str, float] = {}
+        if config.cost == "graph":
+            try:
+                config, stages = prepare_demo(config)
+            except ValueError as e:  # e.g. the objects model does not see the demonstration's objects in the robot scene
+                print(f"veg imitate: {e}", file=sys.stderr)
+                return 1
+        specs, extra = worker_specs(config, workers)
+        children = build_children(specs, extra, args.bus_config)
+        for c in children:
+            c.env = {**c.env, "VEG_LOG": os.environ.get("VEG_LOG", "WARNING")}
         rt.ready()
         with launched(children, max_restarts=workers.worker_restarts, restart_delay_s=0.5, stop_all_on_failure=False, out=sys.stderr) as launcher:
             return run_and_report(rt, config, not args.no_progress, launcher.failure, stages)

@@ -306,6 +306,18 @@ class WorkersConfig:
         return tuple(f"robot-{i}" for i in range(self.workers))
 
 
+def rigs_in_use(alive: list, rigs: tuple[str, ...]) -> str | None:
+    """What ``veg imitate`` must not share: services already up on the rigs it is about to start
+    (``alive``: the bus's liveliness tokens, ``common.keys.AliveToken``). Two runs on one bus with
+    the same rig names would step and reset each other's simulators; None when the rigs are free."""
+    taken = [t for t in alive if t.rig in rigs]
+    if not taken:
+        return None
+    names = ", ".join(f"{t.service}@{t.rig} ({t.instance})" for t in taken)
+    return (f"this bus already has services on the rigs this run starts: {names}. Another veg imitate, or workers "
+            "started by hand? Stop them, or give this run a bus of its own (VEG_BUS_PORT=N or --bus-config)")
+
+
 _SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
 
 

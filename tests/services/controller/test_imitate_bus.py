@@ -96,3 +96,37 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     # subscribed one episode before the final rollouts only (not all run long): still every state of the 2 final rollouts
     counts = {c.key: c.count for c in info.channels}
     assert counts.get("veg/robot-0/graph/state", 0) >= 2 * 31 and counts.get("veg/robot-0/sim/robot/state", 0) >= 2 * 31, counts
+
+
+def test_a_second_imitate_on_the_same_rigs_is_refused_before_work(procs, tmp_path):
+    """Two runs on one bus with the same rig names would reset and step each other's simulators
+    (seen: a run died on the other's messages): the second is refused, naming what holds the rig."""
+    from tests.conftest import wait_for
+
+    sim = procs.veg("sim", "--rig", "robot-0")
+    seen = []
+
+    def up() -> bool:
+        r = procs.run_veg("list", timeout=30)
+        seen.append(r.stdout)
+        return "robot-0" in r.stdout and "sim" in r.stdout
+
+    assert wait_for(up, timeout=60, every=0.5), seen[-1:]
+    out = tmp_path / "run"
+    r = procs.run_veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--workers", "1", "--iterations", "1",
+                      "--out", str(out), "--no-progress", timeout=120)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "sim@robot-0" in r.stderr and "VEG_BUS_PORT" in r.stderr and "Traceback" not in r.stderr
+    assert not (out / "summary.json").exists()  # nothing was run
+    assert sim.poll() is None  # and the other run's simulator was left alone
+
+
+def test_rigs_in_use_names_only_the_rigs_of_this_run():
+    from common.keys import AliveToken
+    from services.controller.config import rigs_in_use
+
+    alive = [AliveToken.parse("veg/robot-0/@alive/sim/vm-1"), AliveToken.parse("veg/robot-7/@alive/graph/vm-2"),
+             AliveToken.parse("veg/robot/@alive/controller/vm-3")]
+    assert rigs_in_use(alive, ("robot-1", "robot-2")) is None
+    msg = rigs_in_use(alive, ("robot-0", "robot-1"))
+    assert msg is not None and "sim@robot-0 (vm-1)" in msg and "robot-7" not in msg
