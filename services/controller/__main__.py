@@ -145,7 +145,10 @@ def imitate_main(argv: list[str] | None = None) -> int:
     from services.controller.app import run_and_report
 
     with ServiceRuntime.from_args("controller", args) as rt:
-        busy = rigs_in_use(rt.bus.alive(), config.rigs)  # before any work: a second run would drive the first's simulators
+        # Before any work: a second run on these rigs would drive the first's simulators. Peers are
+        # found by gossip, one by one: ask once none new has come for 1 s (none at all: 3 s), as veg list.
+        rt.bus.wait_peers(3.0, settle=1.0)
+        busy = rigs_in_use(rt.bus.alive(), config.rigs)
         if busy:
             print(f"veg imitate: {busy}", file=sys.stderr)
             return 2
