@@ -20,7 +20,10 @@ Per surface condition (textured objects, then the plain primitives, ``SceneConfi
 
 Ground-truth correspondences come from simulator poses and segmentation (evaluation only;
 ``services.descriptors.evaluate``). Every PCK is printed beside its chance level, a random
-pixel in the right object's mask. The machine is shared: training seconds buy fewer steps
+pixel in the right object's mask; within an instance also beside the **shape-only ceiling**
+(``evaluate.shape_descriptors``: a perfect descriptor of each object's shape folded by its
+rotational symmetry; the ring and the mug are plain in both conditions, so only print or the
+scene around them tells their symmetric points apart). The machine is shared: training seconds buy fewer steps
 under load, so the fixed-time figures here are pessimistic. Last line: JSON.
 """
 
@@ -41,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import TrainConfig  # noqa: E402
-from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, training_fit  # noqa: E402
+from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, shape_descriptors, training_fit  # noqa: E402
 from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
@@ -107,6 +110,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             views = held_out_views(node, task, variation, args.held_out, 1000 + args.seed, objs)
             for f in views:
                 f.desc = describe(model, f.rgb)
+                f.shape = shape_descriptors(f, objs)  # the shape-only ceiling (evaluation only)
             for i in range(len(views)):
                 j = (i + 1 + int(rng.integers(len(views) - 1))) % len(views)
                 za, zb = views[i].T[:3, 2], views[j].T[:3, 2]
@@ -184,11 +188,13 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             fitted[g].add(sc)
     w, c, d = within.summary(), cross.summary(), demo.summary()
     print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
-          f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}), PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f})")
+          f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}, shape-only ceiling {w['pck5_shape']:.3f}), "
+          f"PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f}, shape-only ceiling {w['pck10_shape']:.3f})")
     for name, s in per.items():
         x = s.summary()
+        ceiling = f", shape {x['pck5_shape']:.3f} / {x['pck10_shape']:.3f}" if s.shape_errors else ""
         print(f"[{tag}]   {name:>30}: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f})  "
-              f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f})")
+              f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}){ceiling}")
     for band in ("<30", "30-60", ">=60"):
         if band in by_angle:
             x = by_angle[band].summary()
@@ -210,7 +216,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
           f"training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
     r = lambda v: round(float(v), 4)  # noqa: E731
     return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
-            "pck10_chance": r(w["pck10_chance"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
+            "pck10_chance": r(w["pck10_chance"]), "pck5_shape_ceiling": r(w["pck5_shape"]), "pck10_shape_ceiling": r(w["pck10_shape"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
             "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
             "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_cpu_ms": round(infer_cpu_ms, 1),
             "infer_ms_former_default": round(ref_ms, 1), "infer_cpu_ms_former_default": round(ref_cpu_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),

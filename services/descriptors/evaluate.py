@@ -15,6 +15,13 @@ The prediction is the pixel of ``o'``'s mask in B whose descriptor is nearest
 (``common.matching.match_points``, what the graph does). Scores: pixel error, PCK@k
 (error <= k px), and the **chance level**: the same PCK for a uniformly random pixel of
 ``o'``'s mask (objects span 15-60 px, so chance is far from 0).
+
+The **shape-only ceiling** (:func:`shape_descriptors`): the same PCK for a perfect descriptor of
+the object's *shape* alone, its body-frame point folded by the object's rotational symmetry
+about its vertical axis (``SYMMETRY``: the octagon 8-fold, the ring 8, the mug's 14 walls, a can
+a surface of revolution). A descriptor that does not read the print (or the scene around the
+object) cannot tell symmetric points apart, so it cannot beat this figure; one near it has
+learned the shape and ignored the texture.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ class EvalFrame:
     bodies: dict[str, int]  # object name -> body id
     poses: dict[str, np.ndarray]  # object name -> (7,) xyz + quaternion xyzw
     desc: np.ndarray | None = None  # (H, W, D)
+    shape: np.ndarray | None = None  # (H, W, 3) shape-only oracle descriptors (``shape_descriptors``)
 
     @classmethod
     def render(cls, node, camera: str) -> "EvalFrame":
@@ -54,16 +62,41 @@ def pose_matrix(pose7: np.ndarray) -> np.ndarray:
     return T
 
 
+# rotational symmetry about the body's z axis of each object's shape (0: a surface of revolution);
+# the mug's handle and the plain cans' 12 / 8 walls are ignored (the ceiling is a little generous there)
+SYMMETRY = {"yellow_octagon": 8, "orange_square": 4, "purple_ring": 8, "mug": 14, "can": 0, "tall_can": 0}
+
+
+def shape_descriptors(f: "EvalFrame", objects) -> np.ndarray:
+    """(H, W, 3) float32: on each of ``objects`` its body-frame point (from depth and the
+    simulator's pose) folded into one sector of its symmetry (``SYMMETRY``), a revolution's
+    points to (radius, 0, z); NaN-free zeros elsewhere. Evaluation only."""
+    P = transform(f.T, back_project(f.depth, f.K))
+    out = np.zeros(P.shape, np.float32)
+    for o in objects:
+        m = f.segmentation == f.bodies[o]
+        loc = transform(np.linalg.inv(pose_matrix(f.poses[o])), P[m])
+        r, th = np.hypot(loc[:, 0], loc[:, 1]), np.arctan2(loc[:, 1], loc[:, 0])
+        k = SYMMETRY.get(o)
+        if k is None:
+            raise ValueError(f"{o}: no symmetry known for the shape-only ceiling (evaluate.SYMMETRY)")
+        ph = np.mod(th, 2 * np.pi / k) if k else np.zeros_like(th)
+        out[m] = np.stack([r * np.cos(ph), r * np.sin(ph), loc[:, 2]], 1)
+    return out
+
+
 @dataclass
 class Scores:
     errors: list[float] = field(default_factory=list)
     chance5: list[float] = field(default_factory=list)
     chance10: list[float] = field(default_factory=list)
+    shape_errors: list[float] = field(default_factory=list)  # the shape-only oracle's errors on the same queries
 
     def add(self, other: "Scores") -> None:
         self.errors += other.errors
         self.chance5 += other.chance5
         self.chance10 += other.chance10
+        self.shape_errors += other.shape_errors
 
     @property
     def n(self) -> int:
@@ -71,12 +104,15 @@ class Scores:
 
     def summary(self) -> dict[str, float]:
         e = np.asarray(self.errors, float)
+        se = np.asarray(self.shape_errors, float)
+        nan = float("nan")
         if not len(e):
-            return {"n": 0, "median_px": float("nan"), "pck5": float("nan"), "pck10": float("nan"),
-                    "pck5_chance": float("nan"), "pck10_chance": float("nan")}
+            return {"n": 0, "median_px": nan, "pck5": nan, "pck10": nan, "pck5_chance": nan, "pck10_chance": nan,
+                    "pck5_shape": nan, "pck10_shape": nan}
         return {"n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
-                "pck5_chance": float(np.mean(self.chance5)) if self.chance5 else float("nan"),
-                "pck10_chance": float(np.mean(self.chance10)) if self.chance10 else float("nan")}
+                "pck5_chance": float(np.mean(self.chance5)) if self.chance5 else nan,
+                "pck10_chance": float(np.mean(self.chance10)) if self.chance10 else nan,
+                "pck5_shape": float(np.mean(se <= 5)) if len(se) else nan, "pck10_shape": float(np.mean(se <= 10)) if len(se) else nan}
 
 
 def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_b: str, scale: np.ndarray | None = None,
@@ -117,6 +153,9 @@ def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.rando
         return out
     found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
     err = np.linalg.norm(found - truth, axis=1)
+    if a.shape is not None and b.shape is not None and obj_a == obj_b:  # the shape-only ceiling, same queries
+        got, _, _ = match_points(a.shape, pix, b.shape, mask_b)
+        out.shape_errors = np.linalg.norm(got - truth, axis=1).tolist()
     inside = np.argwhere(mask_b)
     d = np.linalg.norm(inside[None, :, :] - truth[:, None, :], axis=2)  # (n, mask pixels)
     out.errors = err.tolist()

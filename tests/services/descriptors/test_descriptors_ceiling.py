@@ -1,0 +1,47 @@
+"""The shape-only ceiling: a perfect descriptor of an object's shape, folded by its symmetry."""
+
+import numpy as np
+import pytest
+
+from services.descriptors import evaluate
+from services.descriptors.evaluate import EvalFrame, Scores, score_pair, shape_descriptors
+
+
+def _frames(scene_views):
+    _views, frames, bodies, poses, _robot = scene_views
+    return [EvalFrame(f.rgb, f.depth, f.K, f.T_table_camera, f.segmentation, bodies, poses) for f in frames]
+
+
+def _ring_pck10(frames, use_shape_as_desc: bool = False) -> tuple[float, float]:
+    s = Scores()
+    for f in frames:
+        f.shape = shape_descriptors(f, ["purple_ring", "yellow_octagon"])
+        f.desc = f.shape if use_shape_as_desc else np.zeros(f.rgb.shape[:2] + (3,), np.float32)
+    for i, j in ((0, 2), (0, 3), (1, 3)):  # views from far apart
+        s.add(score_pair(frames[i], frames[j], "purple_ring", "purple_ring", np.random.default_rng(0), 80))
+    x = s.summary()
+    return x["pck10"], x["pck10_shape"]
+
+
+def test_the_ceiling_is_below_one_for_a_symmetric_plain_object_and_one_without_its_symmetry(scene_views, monkeypatch):
+    frames = _frames(scene_views)
+    _, ceiling = _ring_pck10(frames)
+    assert ceiling < 0.7  # 8-fold: a shape-only descriptor confuses the ring's sectors
+    # mutation: no symmetry (the body-frame point itself, what print everywhere would give): the ceiling is 1
+    monkeypatch.setitem(evaluate.SYMMETRY, "purple_ring", 1)
+    _, full = _ring_pck10(frames)
+    assert full >= 0.97
+
+
+def test_a_descriptor_equal_to_the_shape_oracle_scores_the_ceiling(scene_views):
+    pck10, ceiling = _ring_pck10(_frames(scene_views), use_shape_as_desc=True)
+    assert pck10 == pytest.approx(ceiling)
+    assert Scores().summary()["pck10_shape"] != Scores().summary()["pck10_shape"]  # NaN without queries
+
+
+def test_an_object_without_a_known_symmetry_is_named(scene_views):
+    f = _frames(scene_views)[0]
+    f.bodies = {**f.bodies, "teapot": f.bodies["purple_ring"]}
+    f.poses = {**f.poses, "teapot": f.poses["purple_ring"]}
+    with pytest.raises(ValueError, match="teapot"):
+        shape_descriptors(f, ["teapot"])
