@@ -49,6 +49,7 @@ from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa:
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
+PRINTED = ("yellow_octagon", "can")  # the objects that carry print with textures on (the ring and the mug are plain in both conditions)
 TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr")
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
 
@@ -195,6 +196,16 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         ceiling = f", shape {x['pck5_shape']:.3f} / {x['pck10_shape']:.3f}" if s.shape_errors else ""
         print(f"[{tag}]   {name:>30}: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f})  "
               f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}){ceiling}")
+    surface = {}
+    plain = tuple(o for objs in TASKS.values() for o in objs if not (textures and o in PRINTED))
+    for kind, names in (("printed", PRINTED if textures else ()), ("plain", plain)):
+        if names:
+            agg = Scores()
+            for o in names:
+                agg.add(per[o])
+            surface[kind] = x = agg.summary()
+            print(f"[{tag}]   within, {kind} objects ({', '.join(names)}): n {x['n']:4d}  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f}, "
+                  f"shape {x['pck5_shape']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}, shape {x['pck10_shape']:.3f})")
     for band in ("<30", "30-60", ">=60"):
         if band in by_angle:
             x = by_angle[band].summary()
@@ -221,7 +232,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_cpu_ms": round(infer_cpu_ms, 1),
             "infer_ms_former_default": round(ref_ms, 1), "infer_cpu_ms_former_default": round(ref_cpu_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
-            "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in per.items()},
+            "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items() if v.shape_errors or "shape" not in kk} for k, v in per.items()},
+            "within_by_surface": {k: {kk: r(vv) for kk, vv in v.items()} for k, v in surface.items()},
             "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()},
             "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fitted.items()}}
 
