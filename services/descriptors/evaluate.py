@@ -63,7 +63,8 @@ def pose_matrix(pose7: np.ndarray) -> np.ndarray:
 
 
 # rotational symmetry about the body's z axis of each object's shape (0: a surface of revolution);
-# the mug's handle and the plain cans' 12 / 8 walls are ignored (the ceiling is a little generous there)
+# the mug's handle and the plain cans' 12 / 8 flat walls are ignored, so there a descriptor of the
+# shape alone could beat the ceiling a little (the handle and the walls' shading tell some points apart)
 SYMMETRY = {"yellow_octagon": 8, "orange_square": 4, "purple_ring": 8, "mug": 14, "can": 0, "tall_can": 0}
 
 
