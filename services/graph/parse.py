@@ -340,8 +340,8 @@ def main(argv: list[str] | None = None) -> int:
             for s in ("objects", "descriptors"):
                 if not models[s]:
                     raise ValueError(f"--{s}-model: learned perception needs the {s} service's model file (veg train {s})")
-            for s, m in models.items():
-                if m and not Path(m).is_file():
+            for s, m in models.items():  # the hands model at its default path is trained when missing (below)
+                if m and not Path(m).is_file() and not (s == "hands" and m == parser.get_default("hands_model")):
                     raise ValueError(f"--{s}-model {m}: no such model file (veg train {s} makes it)")
         out.parent.mkdir(parents=True, exist_ok=True)
         return rec, cfg, models
@@ -353,6 +353,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.perception == "groundtruth":
             g = parse_groundtruth(rec, cfg)
         else:
+            from services.hands.train import ensure_model
+
+            ensure_model(Path(models["hands"]))  # issue 9: trained (veg train hands's defaults) only when no file is there
             g = parse_learned(rec, args.camera, models, args.bus_config, args.rig, args.timeout, args.start_timeout, cfg)
     except (ValueError, RuntimeError, BusError, ServicesAbsent) as e:  # e.g. no object moves: attention has no anchor; a service that never answers
         print(f"veg demo parse: {e}", file=sys.stderr)

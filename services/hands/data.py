@@ -165,6 +165,56 @@ def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, e
     return Samples(**{k: np.stack(v) for k, v in out.items()})
 
 
+HOLDING_TASKS = ("stack", "stack-simple", "pour", "push-straight-grasped")  # the hand closes on something
+
+
+def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, views: int = 3,
+                open_every: int = 4) -> Samples:
+    """A whole scripted demonstration (physics: the block or can really held) rendered from
+    ``views`` random demo-camera poses (and lightings) in every frame where the hand holds or
+    closes on something (aperture below its full opening), and from one in every
+    ``open_every``-th other frame.
+
+    Why: a hand closed on a block or can, its thumb hidden behind it, is what the grasp timing
+    hangs on, yet the random-pose scenes never put an object between the fingers and the whole
+    demonstrations show each held frame from one camera only; the aperture head read such hands
+    at held-out camera poses 1-1.5 cm too wide (inside the hysteresis band: late or spurious
+    grasps)."""
+    from dataclasses import replace
+
+    from services.sim.node import run_demonstration
+
+    base = random_variation(rng)
+    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    for t, hs in enumerate(run_demonstration(node, task, seed, base)):
+        closing = hs.grasping is not None or hs.aperture < MAX_APERTURE - 0.003
+        n = views if closing else int(t % open_every == 0)
+        for _ in range(n):
+            look = random_variation(rng)
+            node.variation = replace(base, lighting=look.lighting)
+            spec = cam.CameraSpec.from_pose("front", look.demo_camera)
+            frame, link = render_with_links(node, spec)
+            uv, xyz, vis = label(frame, link, hs.keypoints, node.scene.hand.body)
+            for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
+                         ("K", frame.K), ("T", frame.T_table_camera)):
+                out[k].append(v)
+        node.variation = base
+    return Samples(**{k: np.stack(v) for k, v in out.items()})
+
+
+def generate_held(n_demos: int, seed: int, views: int = 3, progress: bool = False,
+                  tasks: tuple[str, ...] = HOLDING_TASKS) -> Samples:
+    """:func:`render_held` of ``n_demos`` demonstrations (``tasks`` in turn, scene seeds ``seed``..)."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    with SimNode(SimConfig()) as node:
+        for i in tqdm(range(n_demos), desc="render held objects", disable=not progress):
+            parts.append(render_held(node, rng, tasks[i % len(tasks)], seed + i, views))
+    return Samples.concat(parts)
+
+
 def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progress: bool = False,
              tasks: tuple[str, ...] = tuple(TASKS), n_demos: int = 0) -> Samples:
     """Renders of ``n_scenes`` random scenes (tasks in turn, scene seeds from ``seed`` on) and of

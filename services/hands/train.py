@@ -1,10 +1,12 @@
 """``veg train hands``: render the simulated hand, train the keypoint network, save the model file.
 
     veg train hands                       # models/hands.pt
-    veg train hands --scenes 60 --steps 50 --out /tmp/tiny.pt   # a quick look
+    veg train hands --scenes 60 --held-demos 4 --steps 50 --out /tmp/tiny.pt   # a quick look
+    veg train hands --init models/hands.pt --steps 600 --lr 1e-3 --out models/hands.pt   # a fine-tune
 
-Renders ``--scenes`` random scenes (every task in turn, ``--poses`` hand poses each, see
-:mod:`services.hands.data`), trains the coarse and the fine pass together with
+Renders ``--scenes`` random scenes (every task in turn, ``--poses`` hand poses each), ``--demos``
+whole demonstrations and ``--held-demos`` demonstrations of the tasks that hold something with
+every held frame from three camera poses (see :mod:`services.hands.data`), trains the coarse and the fine pass together with
 :func:`common.training.train` (heatmaps, and the fine pass's depth residual: how far behind the
 surface seen at a keypoint's pixel the keypoint is), measures pixel and 3D errors on held-back
 renders (lifted as :mod:`services.hands.lift` does) and writes one model file with :func:`common.training.save_model`.
@@ -21,7 +23,7 @@ import cv2
 import numpy as np
 
 from common.training import choose_device, load_model, save_model, train
-from services.hands.data import Samples, generate
+from services.hands.data import Samples, generate, generate_held
 from services.hands.lift import keypoint_depth, lift
 from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, fine_input,
                                 gaussian_targets, input_to_heat, to_tensor)
@@ -30,6 +32,9 @@ DEFAULT_MODEL = Path("models/hands.pt")
 OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)
 DZ_WEIGHT = 0.2  # loss per centimetre of depth-residual error
 AP_WEIGHT = 0.6  # loss per centimetre of aperture error
+CLOSED_BELOW = 0.08  # evaluate: a hand this closed (m, true tips) is on or near an object
+MODEL_VERSION = 2  # meta "version": 1 the first models (no held-object renders), 2 with them
+HELD_SEED = 3000  # first scene seed of the held-object demonstrations (not training 1000.., validation 2000-2005, bench < 1000)
 
 
 def depth_residuals(data: Samples) -> np.ndarray:
@@ -135,19 +140,32 @@ def evaluate(model: HandKeypointNet, data: Samples) -> dict:
         px.append(np.linalg.norm(d.uv - data.uv[i], axis=1))
         e3.append(np.linalg.norm(lift(d.uv, data.depth[i], data.K[i], data.T[i], d.dz) - data.xyz[i], axis=1))
         eap.append(abs(d.aperture - np.linalg.norm(data.xyz[i, ti[0]] - data.xyz[i, ti[1]])))
+    eap = np.asarray(eap)
+    closed = np.linalg.norm(data.xyz[:, ti[0]] - data.xyz[:, ti[1]], axis=1) < CLOSED_BELOW
     return {"val_px": np.nanmedian(px, 0).round(2).tolist(), "val_cm": (np.nanmedian(e3, 0) * 100).round(2).tolist(),
-            "val_aperture_cm": round(float(np.median(eap)) * 100, 2)}
+            "val_aperture_cm": round(float(np.median(eap)) * 100, 2),
+            "val_aperture_closed_cm": round(float(np.median(eap[closed])) * 100, 2) if closed.any() else None,
+            "val_closed_frames": int(closed.sum())}
 
 
 def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, steps: int = 4000, batch: int = 24,
                 lr: float = 3e-3, seed: int = 1000, device: str = "cpu", width: int = 16, progress: bool = True,
                 max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1, demos: int = 36,
-                ) -> tuple[Path, HandKeypointNet, dict]:
+                held_demos: int = 48, held_seed: int = HELD_SEED, held_data: Samples | None = None,
+                init: str | Path | None = None) -> tuple[Path, HandKeypointNet, dict]:
     """Render, train, measure on held-back renders and save; returns (path, model, meta).
 
+    The renders: ``scenes`` random scenes x ``poses`` hand poses and ``demos`` whole
+    demonstrations (:func:`services.hands.data.generate`, scene seeds ``seed``..; or ``data``),
+    plus ``held_demos`` demonstrations of the tasks that hold something, every held frame from
+    three camera poses (:func:`services.hands.data.generate_held`, seeds ``held_seed``..; or
+    ``held_data``). ``init``: a model file to start from (a fine-tune): its settings are kept
+    and the file written records it as the parent (``meta["parent"]``: file, sha256, its meta).
     ``threads``: torch CPU threads (1 by default: on a shared, loaded CPU more threads made the
     steps several times slower, measured).
     """
+    import hashlib
+
     import torch
 
     torch.manual_seed(seed)
@@ -156,19 +174,35 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
         torch.set_num_threads(threads)
     if data is None:
         data = generate(scenes, poses, seed=seed, progress=progress, n_demos=demos)
+    if held_data is None and held_demos > 0:
+        held_data = generate_held(held_demos, held_seed, progress=progress)
+    n_held = len(held_data) if held_data is not None else 0
+    if n_held:
+        data = Samples.concat([data, held_data])
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(data))  # held-back renders from every kind of scene
     data = Samples(*(getattr(data, f)[order] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
     n_cal = max(1, min(200, len(data) // 10))
     cal = Samples(*(getattr(data, f)[-n_cal:] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
     train_set = Samples(*(getattr(data, f)[:-n_cal] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T"))) if len(data) > n_cal else data
-    settings = NetSettings(width=width)
-    model = HandKeypointNet(settings)
+    parent = None
+    if init is not None:
+        loaded = load_model(init, HandKeypointNet)
+        model, settings = loaded.model, loaded.settings
+        parent = {"file": str(init), "sha256": hashlib.sha256(Path(init).read_bytes()).hexdigest(),
+                  "meta": loaded.meta, "steps": loaded.stats.steps if loaded.stats else None}
+    else:
+        settings = NetSettings(width=width)
+        model = HandKeypointNet(settings)
     stats = train(model, loss_fn, make_batches(train_set, settings, batch, seed), steps, lr=lr, device=device,
-                  progress=progress, desc="train hands", max_seconds=max_seconds)
+                  progress=progress, desc="fine-tune hands" if init is not None else "train hands", max_seconds=max_seconds)
     model.to("cpu").eval()
-    meta = {**evaluate(model, cal), "train_frames": len(train_set), "scenes": scenes, "demos": demos,
-            "scene_seeds": [seed, seed + scenes + demos - 1]}
+    meta = {**evaluate(model, cal), "version": MODEL_VERSION, "train_frames": len(train_set), "scenes": scenes,
+            "poses": poses, "demos": demos, "scene_seeds": [seed, seed + scenes + demos - 1],
+            "held_demos": held_demos if n_held else 0, "held_frames": n_held,
+            "held_seeds": [held_seed, held_seed + held_demos - 1] if n_held else None,
+            "training": {"steps": steps, "batch": batch, "lr": lr, "seed": seed, "max_seconds": max_seconds},
+            "parent": parent}
     path = save_model(out, model, settings, stats, meta)
     return path, model, meta
 
@@ -198,6 +232,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-seconds", type=float, default=0.0, help="stop training after this long (0: no limit)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: torch's default)")
     ap.add_argument("--data-cache", default="", help="npz of rendered samples: read if there, else written")
+    ap.add_argument("--held-demos", type=int, default=48,
+                    help="demonstrations of the holding tasks rendered with every held frame from 3 camera poses (0: none)")
+    ap.add_argument("--held-seed", type=int, default=HELD_SEED, help="their first scene seed")
+    ap.add_argument("--held-cache", default="", help="npz of the held-object renders: read if there, else written")
+    ap.add_argument("--init", default="", help="fine-tune: start from this model file (recorded as the parent)")
     return ap
 
 
@@ -211,6 +250,18 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--{name.replace('_', '-')} {getattr(a, name)}: must be at least 1")
     if a.seed < 1000:
         ap.error(f"--seed {a.seed}: scene seeds below 1000 are held out for evaluation (bench/hands.py)")
+    if a.held_demos < 0:
+        ap.error(f"--held-demos {a.held_demos}: must not be negative")
+    if a.held_demos:
+        lo, hi = a.held_seed, a.held_seed + a.held_demos - 1
+        clash = [name for name, (l2, h2) in (("the bench's held-out seeds (below 1000)", (0, 999)),
+                                             ("the validation seeds 2000-2005 (bench/hands.py --validate)", (2000, 2005)),
+                                             ("the scene seeds (--seed ..)", (a.seed, a.seed + a.scenes + a.demos - 1)))
+                 if lo <= h2 and l2 <= hi]
+        if clash:
+            ap.error(f"--held-seed {a.held_seed}: seeds {lo}-{hi} overlap {', '.join(clash)}")
+    if a.init and not Path(a.init).is_file():
+        ap.error(f"--init {a.init}: no such model file")
     try:
         choose_device(a.device)
     except ValueError as e:
@@ -222,10 +273,18 @@ def main(argv: list[str] | None = None) -> int:
     elif a.data_cache:
         data = generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos)
         np.savez(a.data_cache, **data.__dict__)
+    held = None
+    if a.held_demos and a.held_cache and Path(a.held_cache).is_file():
+        z = np.load(a.held_cache)
+        held = Samples(*(z[f] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+    elif a.held_demos and a.held_cache:
+        held = generate_held(a.held_demos, a.held_seed, progress=True)
+        np.savez(a.held_cache, **held.__dict__)
     path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
-                                    data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos)
+                                    data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos,
+                                    held_demos=a.held_demos, held_seed=a.held_seed, held_data=held, init=a.init or None)
     print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}, "
-          f"aperture cm {meta['val_aperture_cm']}")
+          f"aperture cm {meta['val_aperture_cm']} (hands closed below {CLOSED_BELOW * 100:.0f} cm: {meta['val_aperture_closed_cm']})")
     return 0
 
 
