@@ -6,6 +6,12 @@ In each scene the hand is put into random poses - near the task's own scripted t
 anywhere over the workspace - with a random aperture, and rendered. The simulator's ground truth
 gives the labels (pixel keypoints, their 3D points, visibility from the segmentation mask);
 it is used for nothing else. At run time the detector sees only pixels.
+
+Whole scripted demonstrations are rendered too (:func:`render_demo`: objects really held, by
+physics), and those of the tasks that hold something once more with every frame where the hand
+closes on the block or can seen from several random demo-camera poses and lightings
+(:func:`render_held`, :func:`generate_held`): a closed hand with its thumb hidden behind what it
+holds is what the grasp timing hangs on.
 """
 
 from __future__ import annotations

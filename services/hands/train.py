@@ -195,7 +195,8 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
         settings = NetSettings(width=width)
         model = HandKeypointNet(settings)
     stats = train(model, loss_fn, make_batches(train_set, settings, batch, seed), steps, lr=lr, device=device,
-                  progress=progress, desc="fine-tune hands" if init is not None else "train hands", max_seconds=max_seconds)
+                  progress=progress, desc="fine-tune hands" if init is not None else "train hands", max_seconds=max_seconds,
+                  schedule_by_time=True)  # with max_seconds: the rate decays by whichever ends first
     model.to("cpu").eval()
     meta = {**evaluate(model, cal), "version": MODEL_VERSION, "train_frames": len(train_set), "scenes": scenes,
             "poses": poses, "demos": demos, "scene_seeds": [seed, seed + scenes + demos - 1],
