@@ -44,7 +44,7 @@ def test_heatmap_decoding_is_sub_cell():
 
 
 def test_a_tiny_training_run_lowers_the_loss_and_saves_a_loadable_model(renders, tmp_path):
-    path, model, meta = hands_train.train_model(tmp_path / "hands.pt", steps=40, batch=6, lr=3e-3, data=renders,
+    path, model, meta = hands_train.train_model(tmp_path / "hands.pt", steps=40, batch=6, lr=3e-3, data=renders, held_demos=0,
                                                 progress=False, scenes=2)
     stats = __import__("common.training", fromlist=["load_model"]).load_model(path).stats
     first, last = stats.first_last(5)
