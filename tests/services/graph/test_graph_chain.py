@@ -16,21 +16,7 @@ from common.messages import GraphState, GroundTruth, ObjectDetections
 from common.robot_features import ROBOT_DIM, robot_features
 from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
 from tests.conftest import wait_for
-
-
-class Recording:
-    """A SimClient that keeps the simulator's last reply."""
-
-    def __init__(self, worker):
-        self.worker, self.last = worker, None
-
-    def reset(self, *a):
-        self.last = self.worker.reset(*a)
-        return self.last
-
-    def step(self, u):
-        self.last = self.worker.step(u)
-        return self.last
+from tests.helpers.sim_recording import Recording
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from common.messages import GraphState, GroundTruth, ObjectDetections
 from common.robot_features import ROBOT_DIM, robot_features
 from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
 from tests.conftest import wait_for
+from tests.helpers.sim_recording import Recording
 
 NAMES = ("purple_ring", "yellow_octagon")
 
@@ -30,19 +31,6 @@ def model(tmp_path_factory):
     path, _, names = train_and_save(sim_scenes("push-straight"), TrainConfig(out=str(out), steps=100, batch=8, names=NAMES, progress=False))
     assert tuple(names) == NAMES
     return str(path)
-
-
-class Recording:
-    def __init__(self, worker):
-        self.worker, self.last = worker, None
-
-    def reset(self, *a):
-        self.last = self.worker.reset(*a)
-        return self.last
-
-    def step(self, u):
-        self.last = self.worker.step(u)
-        return self.last
 
 
 def test_learned_chain_returns_the_right_steps_state_and_a_lost_objects_service_marks_the_step_invalid(bus, procs, model, tmp_path):

@@ -29,6 +29,21 @@ def stop(p, sig=signal.SIGINT):
     return p.returncode, out
 
 
+def pause_while_publishing(rec, pub) -> tuple[int, str]:
+    """SIGSTOP the recorder for 3 s, 1 s after ``pub`` (tests.helpers.publish_steady) says it is
+    publishing; then let both finish: (frames sent, the recorder's log)."""
+    assert pub.stdout.readline().strip() == "publishing"
+    time.sleep(1.0)
+    rec.send_signal(signal.SIGSTOP)
+    time.sleep(3.0)
+    rec.send_signal(signal.SIGCONT)
+    assert pub.wait(timeout=60) == 0
+    sent = int(pub.stdout.read().split()[-1])
+    code, log = stop(rec)
+    assert code == 0, log
+    return sent, log
+
+
 def test_record_replay_round_trip_is_bit_exact(procs, tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     rec = start_recorder(procs, a)
@@ -175,15 +190,7 @@ def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     # The pause starts 1 s after the first frame went out (was: 2 s after the file appeared,
     # which under load could come before the publisher's first frame) and lasts 3 s (300
     # frames: a 2 s pause, 200 frames, was seen to fit in the buffers and lose nothing).
-    assert pub.stdout.readline().strip() == "publishing"
-    time.sleep(1.0)
-    rec.send_signal(signal.SIGSTOP)
-    time.sleep(3.0)
-    rec.send_signal(signal.SIGCONT)
-    assert pub.wait(timeout=60) == 0
-    sent = int(pub.stdout.read().split()[-1])
-    code, log = stop(rec)
-    assert code == 0, log
+    sent, log = pause_while_publishing(rec, pub)
     seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out)]
     missing = sent - len(seqs)
     assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded): no gap to count"
@@ -203,15 +210,7 @@ def test_sigstopped_recorder_recovers_or_counts_every_frame_of_a_publisher_with_
     out = tmp_path / "h.mcap"
     rec = start_recorder(procs, out, "--from-start")
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "5", "160", "120", "8")
-    assert pub.stdout.readline().strip() == "publishing"
-    time.sleep(1.0)
-    rec.send_signal(signal.SIGSTOP)
-    time.sleep(3.0)
-    rec.send_signal(signal.SIGCONT)
-    assert pub.wait(timeout=60) == 0
-    sent = int(pub.stdout.read().split()[-1])
-    code, log = stop(rec)
-    assert code == 0, log
+    sent, log = pause_while_publishing(rec, pub)
     seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out, [KEY])]
     stats = record.info(out).metadata["veg.recorder.stats"]
     missing = sent - len(seqs)
