@@ -101,19 +101,39 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
         return replace(config, demo=str(path)), {"demo": time.perf_counter() - t0}
     from services.graph.register import perceived_start, register
 
+    stages: dict[str, float] = {}
     if config.demo:
         demo = ImitationDemo.load(config.demo)
     else:
         say(f"recording the demonstration of {config.task} with ground-truth perception (a NAMED ORACLE, the demonstration side "
             "only; the robot side's perception is learned)")
         demo = record_groundtruth(config.task, config.seed, align=False)
+    stages["demo"] = time.perf_counter() - t0
+    if not config.objects_model:  # the per-scene detector, trained here (checked at the flags: only without --demo)
+        from services.graph import oracle_imitation as oi
+        from services.objects.config import TrainConfig
+        from services.objects.train import train_for_demonstration
+
+        t2 = time.perf_counter()
+        model = Path(config.out_dir) / "objects.pt"
+        say(f"no --objects-model: training the objects detector of this run's scenes (background subtraction of the "
+            f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
+        run = oi.OracleRun(task=config.task, seed=config.seed)
+        _, stats, names = train_for_demonstration(
+            config.task, demo.seed, {"perturbation_diameter": 0.0} if run.demo_nominal else None,
+            {n: demo.plan.objects[0, i] for i, n in enumerate(demo.plan.names)}, config.seed, demo.robot_variation(config.variation),
+            TrainConfig(out=str(model)), camera=config.camera)
+        say(f"objects detector {', '.join(names)}: {stats.steps} steps in {stats.seconds:.0f} s -> {model}")
+        config = replace(config, objects_model=str(model))
+        stages["objects_train"] = time.perf_counter() - t2
     t1 = time.perf_counter()
     start = perceived_start(config.objects_model, config.task, config.seed, demo.robot_variation(config.variation), config.camera)
     demo, turned = register(demo, start, "learned")
     say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
         f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")
     demo.save(path)
-    return replace(config, demo=str(path)), {"demo": t1 - t0, "register": time.perf_counter() - t1}
+    stages["register"] = time.perf_counter() - t1
+    return replace(config, demo=str(path)), stages
 
 
 def imitate_main(argv: list[str] | None = None) -> int:
@@ -125,10 +145,10 @@ def imitate_main(argv: list[str] | None = None) -> int:
     def configs(a) -> tuple[RunConfig, WorkersConfig]:
         workers = dataclass_from_args(WorkersConfig, a)
         config = dataclass_from_args(RunConfig, a, rigs=workers.rigs)
-        if config.cost == "graph" and config.perception == "learned" and not config.objects_model:
-            raise ValueError("learned perception: name the objects service's model (--objects-model M.pt, veg train objects) and the "
-                             "demonstration's graph (--demo F.npz, veg demo parse; without it the simulated hand's demonstration is "
-                             "recorded from ground truth, a named oracle); or --perception groundtruth (a named oracle throughout)")
+        if config.cost == "graph" and config.perception == "learned" and config.demo and not config.objects_model:
+            raise ValueError("learned perception with --demo: name the objects service's model (--objects-model M.pt, veg train objects "
+                             "--names <the demonstration's objects>); without --demo the simulated hand's demonstration is recorded "
+                             "from ground truth (a named oracle, the demonstration side only) and the detector trained for the run")
         if config.objects_model and not Path(config.objects_model).is_file():
             raise OSError(f"objects_model {config.objects_model}: no such file")
         _check_demo(config)

@@ -236,7 +236,7 @@ class RunConfig:
                 "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote), "
                 "or empty: veg imitate records the simulated hand's demonstration from ground truth (a NAMED ORACLE for the demonstration "
                 "side only); either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
-    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects)"})
+    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty without --demo: trained for the run's scenes into <out>/objects.pt"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "

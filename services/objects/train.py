@@ -25,7 +25,7 @@ import functools
 import logging
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -193,6 +193,53 @@ def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[Training
             full, empty, bare, _truth = training_pair(node, task, seed, rig, camera=camera)
             out.append(TrainingScene(full, empty, bare))
     return out
+
+
+def names_by_position(props: list, frame: RGBDFrame, named: dict[str, np.ndarray], max_distance: float = 0.05) -> tuple[str, ...]:
+    """The names of ``named`` (a table-frame position per object in this scene: a demonstration
+    graph's first step) in the order ``--names`` takes them (left to right by image column), by
+    matching each proposal's centroid to the nearest named position (Hungarian, on xy). ValueError
+    when the counts differ or a match is farther than ``max_distance`` (m), naming the objects."""
+    from scipy.optimize import linear_sum_assignment
+
+    from services.objects.geometry import centroid
+
+    order = sorted(props, key=lambda p: (p.box[0] + p.box[2]) / 2)
+    names = list(named)
+    if len(order) != len(names):
+        raise ValueError(f"background subtraction found {len(order)} objects where the demonstration has {len(names)} "
+                         f"({', '.join(names)}); name them yourself: veg train objects --names ...")
+    c = frame.calibration
+    found = []
+    for p in order:
+        xyz = centroid(p.mask, frame.depth_m(), c.K, c.pose)
+        found.append(np.full(3, np.inf) if xyz is None else xyz)
+    cost = np.array([[np.linalg.norm(f[:2] - np.asarray(named[n], float)[:2]) for n in names] for f in found])
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
+    far = [f"{names[j]} ({cost[i, j] * 100:.1f} cm)" for i, j in zip(rows, cols) if cost[i, j] > max_distance]
+    if far:
+        raise ValueError(f"no object found where the demonstration has {', '.join(far)}; name them yourself: veg train objects --names ...")
+    return tuple(names[j] for _, j in sorted(zip(rows, cols)))
+
+
+def train_for_demonstration(task: str, demo_seed: int, demo_variation: dict | None, demo_start: dict[str, np.ndarray],
+                            robot_seed: int, robot_variation: dict | None, cfg: TrainConfig, camera: str = "front"
+                            ) -> tuple[Path, training.TrainStats, list[str]]:
+    """The per-scene detector of a run (``veg imitate`` without ``--objects-model``): trained on the
+    simulator's demonstration scene and the run's robot scene (each with its empty workspace, as
+    ``veg train objects --sim``), the objects named by where the demonstration graph has them at
+    its start (``names_by_position``) instead of by hand."""
+    from services.objects.simscenes import training_pair
+    from services.sim.node import SimNode
+
+    scenes = []
+    with SimNode() as node:
+        for rig, seed, variation in (("demo", demo_seed, demo_variation), ("robot", robot_seed, robot_variation)):
+            full, empty, bare, _truth = training_pair(node, task, seed, rig, variation, camera=camera)
+            scenes.append(TrainingScene(full, empty, bare))
+    proposal = ProposalConfig(grabcut=cfg.grabcut)
+    names = names_by_position(pr.propose(scenes[0].frame, scenes[0].empty, proposal, 0), scenes[0].frame, demo_start)
+    return train_and_save(scenes, replace(cfg, names=names), proposal)
 
 
 # --------------------------------------------------------------------------- CLI

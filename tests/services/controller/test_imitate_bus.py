@@ -42,11 +42,9 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "--worker-restarts" in r.stderr
     r = veg("controller", "--task", "push-straight", "--rigs", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr
-    # the graph cost is the default; its learned perception needs what does not exist yet, named
-    r = veg("imitate", "--task", "push-straight")
-    assert r.returncode == 2 and "--demo F.npz" in r.stderr and "--perception groundtruth" in r.stderr
+    # the graph cost is the default; its learned perception with a given demonstration needs the detector named
     r = veg("imitate", "--task", "push-straight", "--demo", "d.npz")
-    assert r.returncode == 2 and "--objects-model" in r.stderr
+    assert r.returncode == 2 and "--objects-model" in r.stderr and "--names" in r.stderr
     r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--demo", "missing.npz")
     assert r.returncode == 2 and "missing.npz: no such file" in r.stderr
     r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--graph-timeout-s", "0")

@@ -88,3 +88,35 @@ def test_train_cli_rejects_bad_arguments_before_work(capsys):
             main(argv)
         assert e.value.code == 2, argv
         assert text in capsys.readouterr().err, argv
+
+
+def test_the_runs_detector_is_named_by_where_the_demonstration_has_its_objects(tmp_path):
+    """veg imitate without --objects-model: the proposals of the demonstration's scene take the
+    names of the demonstration graph's objects nearest them (not the list's order); a position
+    with no object there is refused, naming it; the trained file carries those names."""
+    import numpy as np
+
+    from common import training
+    from services.graph.demo import record_groundtruth
+    from services.objects import proposals as pr
+    from services.objects.config import ProposalConfig, TrainConfig
+    from services.objects.simscenes import training_pair
+    from services.objects.train import names_by_position, train_for_demonstration
+    from services.sim.node import SimNode
+
+    demo = record_groundtruth("push-straight", 0, align=False)
+    start = {n: demo.plan.objects[0, i] for i, n in enumerate(demo.plan.names)}
+    with SimNode() as node:
+        full, empty, _, truth = training_pair(node, "push-straight", demo.seed, "demo")
+    props = pr.propose(full, empty, ProposalConfig(), 0)
+    names = names_by_position(props, full, start)
+    assert sorted(names) == sorted(start)
+    assert names_by_position(props, full, dict(reversed(list(start.items())))) == names  # the positions decide
+    swapped = dict(zip(start, reversed(list(start.values()))))
+    assert names_by_position(props, full, swapped) == tuple(reversed(names))
+    far = {n: np.asarray(v) + [0.2, 0.0, 0.0] for n, v in start.items()}
+    with pytest.raises(ValueError, match="no object found where the demonstration has"):
+        names_by_position(props, full, far)
+    path, _, trained = train_for_demonstration("push-straight", demo.seed, None, start, 0, demo.robot_variation(),
+                                               TrainConfig(out=str(tmp_path / "m.pt"), steps=5, batch=4, progress=False))
+    assert tuple(trained) == names and list(training.load_model(path).meta["names"]) == list(names)
