@@ -22,8 +22,10 @@ Ground-truth correspondences come from simulator poses and segmentation (evaluat
 ``services.descriptors.evaluate``). Every PCK is printed beside its chance level, a random
 pixel in the right object's mask; within an instance also beside the **shape-only ceiling**
 (``evaluate.shape_descriptors``: a perfect descriptor of each object's shape folded by its
-rotational symmetry; the ring and the mug are plain in both conditions, so only print or the
-scene around them tells their symmetric points apart). The machine is shared: training seconds buy fewer steps
+rotational symmetry). With textures on, all four objects carry print (blocks' glyphs, the can's
+label, the ring's numbered sectors, the mug's decal), so a descriptor that reads print is not
+bound by it: there it is the **shape-only (print-blind) reference**, what knowing only the shape
+would score, and a figure above it shows print being read; plain, it is the ceiling. The machine is shared: training seconds buy fewer steps
 under load, so the fixed-time figures here are pessimistic. Last line: JSON.
 """
 
@@ -49,7 +51,7 @@ from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa:
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
-PRINTED = ("yellow_octagon", "can")  # the objects that carry print with textures on (the ring and the mug are plain in both conditions)
+PRINTED = ("yellow_octagon", "purple_ring", "can", "mug")  # the objects that carry print with textures on (all four since the ring and mug got theirs)
 TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr")
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
 

@@ -168,11 +168,23 @@ def _compound(bc, he, pos, orn, color: Color, mass: float, base_pos, yaw: float,
     return body
 
 
-def make_ring(bc, pos, yaw: float = 0.0, color: Color = PURPLE, mass: float = 0.25) -> int:
-    """The purple ring: an octagonal annulus of 8 boxes."""
+def make_ring(bc, pos, yaw: float = 0.0, color: Color = PURPLE, mass: float = 0.25, textured: bool = False) -> int:
+    """The purple ring: an octagonal annulus of 8 boxes (``textured``: drawn as an annulus mesh
+    with a printed top, a digit per sector, and marked walls; the collision shape stays the boxes)."""
     wall = RING.half_width - RING_HOLE
     he, ps, orn = _polygon_walls(8, RING_HOLE, wall, RING.height, 0.0)
-    body = _compound(bc, he, ps, orn, color, mass, pos, yaw, RING.height)
+    visual = None
+    if textured:
+        from services.sim import textures
+
+        c = math.cos(math.pi / 8)  # across flats -> circumradius
+        v, i, nrm, uv = textures.ring_mesh_uv(8, RING.half_width / c, RING_HOLE / c, RING.height)
+        v[:, 2] -= RING.height / 2
+        visual = bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(), normals=nrm.tolist(),
+                                      uvs=uv.tolist(), rgbaColor=(1.0, 1.0, 1.0, 1.0))
+    body = _compound(bc, he, ps, orn, color, mass, pos, yaw, RING.height, visual)
+    if textured:
+        _texture(bc, body, "ring", color)
     _friction(bc, body, 0.6)
     return body
 
@@ -181,8 +193,9 @@ def make_container(bc, pos, geometry: Geometry, color: Color, mass: float, sides
                    handle: bool = False, yaw: float = 0.0, label: str | None = None) -> int:
     """An open-top cup: a bottom plate and ``sides`` wall boxes (optionally a handle).
 
-    ``label`` (a can kind): drawn as a smooth cylinder mesh wearing that can's printed label
-    with its seam (``textures``); the collision shape stays the boxes.
+    ``label`` (a can kind, or "mug"): drawn as a smooth cylinder mesh wearing that kind's
+    print (``textures``: a can's label with its seam, the mug's decal), the handle as its boxes;
+    the collision shape stays the boxes.
     """
     r_in = geometry.radius - WALL
     bottom = 0.006
@@ -192,16 +205,20 @@ def make_container(bc, pos, geometry: Geometry, color: Color, mass: float, sides
     he = [[b, b, bottom / 2]] * 2 + he
     ps = [[0, 0, bottom / 2]] * 2 + ps
     orn = [[0, 0, 0, 1], _yaw_q(math.pi / 4)] + orn
+    handle_boxes = []
     if handle:  # a C-shaped handle on the +x side: two arms and a grip bar
         hx = geometry.radius + 0.012
-        he += [[0.012, 0.006, 0.005], [0.012, 0.006, 0.005], [0.005, 0.006, 0.025]]
-        ps += [[hx - 0.006, 0, 0.065], [hx - 0.006, 0, 0.025], [hx + 0.006, 0, 0.045]]
+        handle_boxes = [([0.012, 0.006, 0.005], [hx - 0.006, 0, 0.065]), ([0.012, 0.006, 0.005], [hx - 0.006, 0, 0.025]),
+                        ([0.005, 0.006, 0.025], [hx + 0.006, 0, 0.045])]
+        he += [b[0] for b in handle_boxes]
+        ps += [b[1] for b in handle_boxes]
         orn += [[0, 0, 0, 1]] * 3
     visual = None
     if label is not None:
         from services.sim import textures
 
-        v, i, nrm, uv = textures.can_mesh_uv(geometry.radius, geometry.height, WALL, bottom)
+        mesh = textures.can_mesh_uv(geometry.radius, geometry.height, WALL, bottom)
+        v, i, nrm, uv = textures.add_boxes(mesh, handle_boxes, (0.5, 0.1)) if handle_boxes else mesh
         v[:, 2] -= geometry.height / 2
         visual = bc.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=i.tolist(), normals=nrm.tolist(),
                                       uvs=uv.tolist(), rgbaColor=(1.0, 1.0, 1.0, 1.0))
@@ -221,8 +238,9 @@ def make_can(bc, pos, kind: str = "can", textured: bool = False) -> int:
     raise ValueError(f"unknown can {kind!r}; known: can, tall_can")
 
 
-def make_mug(bc, pos, yaw: float = 0.0) -> int:
-    return make_container(bc, pos, MUG, MUG_BLUE, 0.3, sides=14, handle=True, yaw=yaw)
+def make_mug(bc, pos, yaw: float = 0.0, textured: bool = False) -> int:
+    """The blue mug with its handle on +x (``textured``: a printed decal round the wall)."""
+    return make_container(bc, pos, MUG, MUG_BLUE, 0.3, sides=14, handle=True, yaw=yaw, label="mug" if textured else None)
 
 
 def make_spheres(bc, centres: np.ndarray, color: Color = LIQUID, mass: float = 0.004) -> list[int]:

@@ -105,7 +105,7 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
             names[name] = make(bc, pos, yaws[role], textured=cfg.textures)
         elif role == "ring":
             name = "purple_ring"
-            names[name] = obj.make_ring(bc, pos, yaws[role])
+            names[name] = obj.make_ring(bc, pos, yaws[role], textured=cfg.textures)
         elif role == "can":
             name = cfg.can
             names[name] = obj.make_can(bc, pos, cfg.can, textured=cfg.textures)
@@ -115,7 +115,7 @@ def build(bc, task: str, seed: int, cfg: SceneConfig, rig: str) -> Scene:
                 names[f"sphere_{k:02d}"] = s
         elif role == "mug":
             name = "mug"
-            names[name] = obj.make_mug(bc, pos, yaws[role])
+            names[name] = obj.make_mug(bc, pos, yaws[role], textured=cfg.textures)
         else:  # pragma: no cover - layouts only use the roles above
             raise ValueError(f"unknown role {role!r}")
         roles[role] = name

@@ -8,7 +8,12 @@ descriptor could tell their points apart; real blocks and cans carry print. Here
   printed glyph (a digit or letter, bars, a dot) so that the faces differ;
 * **cans** (can, tall can): a smooth cylinder mesh (outer wall, rim, inner wall, bottom); the
   outer wall wraps a printed label (brand text, stripes, a logo disc) once around, with a
-  **seam**, a narrow vertical strip where the label's ends overlap.
+  **seam**, a narrow vertical strip where the label's ends overlap;
+* **the ring**: an octagonal annulus mesh; its top (and bottom) face printed like a painted
+  wooden quoit (grain, a digit in every one of the 8 sectors, a coloured arc over three of them,
+  a start arrow), its outer and inner walls a band of per-side marks, so the 8 sectors differ;
+* **the mug**: the cans' cylinder mesh (plus its handle's boxes) wearing a printed mug decal
+  (a sun, text, a row of dots of growing size, a stripe), glaze for rim, inside and handle.
 
 Textures are generated with OpenCV from a fixed seed per object kind, so the same object
 looks the same in the demonstrator's and in the robot's workspace, and are written once per
@@ -114,6 +119,72 @@ def can_label(color, kind: str, seed: int) -> np.ndarray:
     return img
 
 
+RING_TOP = 0.75  # the ring's texture: u, v in [0, RING_TOP] x [1 - RING_TOP, 1] is the top face (planar), v < 1 - RING_TOP the walls
+
+
+def ring_print(color, seed: int) -> np.ndarray:
+    """(1024, 1024, 3) RGB uint8: the ring's top face (a planar map of the disc of the ring's outer
+    circumradius onto the top-left 768x768 square, +x to the right, +y up) and, in the bottom quarter,
+    its walls (u once around from +x counter-clockwise; outer walls above, inner walls below)."""
+    rng = np.random.default_rng(seed)
+    n = 1024
+    img = grain((n, n), color, rng, strength=0.22)
+    top = img[: int(RING_TOP * n), : int(RING_TOP * n)]  # row 0 is v = 1 (the face's +y edge)
+    s = top.shape[0]
+    c = (s // 2, s // 2)
+    for k in range(8):  # sector k is centred on the flat at angle k * 45 degrees
+        a = k * math.pi / 4
+        r = 0.36 * s  # between the hole (~0.19 s) and the outer flats (~0.46 s)
+        x, y = c[0] + r * math.cos(a), c[1] - r * math.sin(a)
+        cv2.putText(top, str(k + 1), (int(x - 22), int(y + 22)), cv2.FONT_HERSHEY_SIMPLEX, 1.9, _light(color, 0.8), 6, cv2.LINE_AA)
+        b = a + math.pi / 8  # a tick on the corner between sectors, longer every other one
+        r0, r1 = 0.24 * s, (0.31 if k % 2 else 0.28) * s
+        cv2.line(top, (int(c[0] + r0 * math.cos(b)), int(c[1] - r0 * math.sin(b))),
+                 (int(c[0] + r1 * math.cos(b)), int(c[1] - r1 * math.sin(b))), _dark(color, 0.3), 6, cv2.LINE_AA)
+    # an orange arc over sectors 2-4 and a white start arrow at sector 1
+    cv2.ellipse(top, c, (int(0.43 * s), int(0.43 * s)), 0, -157, -22, (240, 150, 40), 16, cv2.LINE_AA)
+    tip = (int(c[0] + 0.44 * s), c[1])
+    cv2.fillPoly(top, [np.array([tip, (tip[0] - 40, c[1] - 22), (tip[0] - 40, c[1] + 22)], np.int32)], (250, 250, 245), cv2.LINE_AA)
+    cv2.circle(top, (int(c[0] + 0.28 * s * math.cos(-2.4)), int(c[1] - 0.28 * s * math.sin(-2.4))), 14, (20, 20, 20), -1)
+    walls = img[int(RING_TOP * n):]
+    h = walls.shape[0]
+    for k in range(8):  # per side a different mark: k + 1 bars, in the outer band, one dot lower inside
+        x0 = int(k * n / 8)
+        cv2.line(walls, (x0, 0), (x0, h), _dark(color, 0.3), 4)
+        for b in range(k + 1):
+            bx = x0 + 12 + b * 12
+            cv2.rectangle(walls, (bx, 14), (bx + 6, h // 2 - 14), _light(color, 0.7), -1)
+        cv2.circle(walls, (x0 + 20 + 8 * k, h // 2 + 60), 12, (240, 150, 40), -1)
+    return img
+
+
+def mug_print(color, seed: int) -> np.ndarray:
+    """(512, 1024, 3) RGB uint8 in the cans' layout (``can_mesh_uv``): top 3/4 the outer wall's
+    decal, u once around from +x (the handle's side) counter-clockwise; the bottom quarter glaze."""
+    rng = np.random.default_rng(seed)
+    h, w = 512, 1024
+    lab_h = 384
+    glaze = _rgb255(color)
+    img = np.clip(glaze[None, None, :] * (1.0 + 0.04 * rng.normal(size=(h, w, 1))), 0, 255).astype(np.uint8)
+    dec = img[:lab_h]
+    cv2.rectangle(dec, (0, 0), (w, 22), (245, 245, 240), -1)  # a white lip band
+    cv2.rectangle(dec, (0, lab_h - 40), (w, lab_h - 28), (245, 245, 240), -1)  # a foot stripe
+    # a sun opposite the handle (u = 0.5), the text beside it, growing dots round the rest
+    sx, sy = 512, 170
+    for k in range(12):
+        a = k * math.pi / 6
+        cv2.line(dec, (int(sx + 62 * math.cos(a)), int(sy + 62 * math.sin(a))),
+                 (int(sx + 95 * math.cos(a)), int(sy + 95 * math.sin(a))), (250, 210, 60), 9, cv2.LINE_AA)
+    cv2.circle(dec, (sx, sy), 52, (250, 210, 60), -1)
+    cv2.putText(dec, "GOOD", (650, 150), cv2.FONT_HERSHEY_DUPLEX, 2.2, (250, 250, 245), 6, cv2.LINE_AA)
+    cv2.putText(dec, "morning", (640, 235), cv2.FONT_HERSHEY_SIMPLEX, 1.5, _dark(color, 0.3), 4, cv2.LINE_AA)
+    for k in range(7):
+        cv2.circle(dec, (130 + 40 * k, 120 + 25 * k), 6 + 3 * k, (250, 250, 245), -1, cv2.LINE_AA)
+    cv2.polylines(dec, [np.array([[120, 300], [260, 260], [330, 320], [420, 280]], np.int32)], False, (240, 150, 40), 10, cv2.LINE_AA)
+    cv2.rectangle(dec, (880, 90), (960, 300), _dark(color, 0.45), -1)  # a dark panel near the handle
+    return img
+
+
 # --------------------------------------------------------------------------- UV-mapped meshes
 
 Mesh = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # vertices, indices, normals, uvs
@@ -189,6 +260,65 @@ def can_mesh_uv(radius: float, height: float, wall: float, bottom: float, segmen
     return np.asarray(verts, float), np.asarray(idx, np.int32), np.asarray(normals, float), np.asarray(uvs, float)
 
 
+def ring_mesh_uv(n: int, r_out: float, r_in: float, height: float) -> Mesh:
+    """A flat-shaded n-gonal annulus (bottom at z = 0; corners at (k + 0.5) * 360/n degrees, flats at
+    k * 360/n as ``objects._polygon_walls``; radii are circumradii) with ``ring_print``'s UVs."""
+    ang = (np.arange(n) + 0.5) * (2 * math.pi / n)
+    co, si = np.cos(ang), np.sin(ang)
+    verts, normals, uvs, idx = [], [], [], []
+    planar = lambda x, y: [RING_TOP * (x / r_out + 1) / 2, 1 - RING_TOP + RING_TOP * (y / r_out + 1) / 2]  # noqa: E731
+    wall_v = (1 - RING_TOP) / 2
+
+    def quad(pts, nrm, uv):
+        base = len(verts)
+        verts.extend(pts)
+        normals.extend([nrm] * 4)
+        uvs.extend(uv)
+        idx.extend([base, base + 1, base + 2, base, base + 2, base + 3])
+
+    for i in range(n):
+        j = (i + 1) % n
+        oi, oj = (r_out * co[i], r_out * si[i]), (r_out * co[j], r_out * si[j])
+        ii, ij = (r_in * co[i], r_in * si[i]), (r_in * co[j], r_in * si[j])
+        mid = 0.5 * (ang[i] + ang[j] + (2 * math.pi if j == 0 else 0.0))
+        out = [math.cos(mid), math.sin(mid), 0.0]
+        u0, u1 = i / n + 0.01 / n, (i + 1) / n - 0.01 / n  # side i -> the i-th eighth of the band
+        quad([[*ii, height], [*oi, height], [*oj, height], [*ij, height]], [0.0, 0.0, 1.0],
+             [planar(*ii), planar(*oi), planar(*oj), planar(*ij)])  # top
+        quad([[*ij, 0.0], [*oj, 0.0], [*oi, 0.0], [*ii, 0.0]], [0.0, 0.0, -1.0],
+             [planar(*ij), planar(*oj), planar(*oi), planar(*ii)])  # bottom
+        quad([[*oi, 0.0], [*oj, 0.0], [*oj, height], [*oi, height]], out,
+             [[u0, wall_v], [u1, wall_v], [u1, 2 * wall_v * 0.98], [u0, 2 * wall_v * 0.98]])  # outer wall
+        quad([[*ij, 0.0], [*ii, 0.0], [*ii, height], [*ij, height]], [-out[0], -out[1], 0.0],
+             [[u1, 0.01], [u0, 0.01], [u0, wall_v * 0.98], [u1, wall_v * 0.98]])  # inner wall
+    return np.asarray(verts, float), np.asarray(idx, np.int32), np.asarray(normals, float), np.asarray(uvs, float)
+
+
+def add_boxes(mesh: Mesh, boxes, uv: tuple[float, float]) -> Mesh:
+    """``mesh`` plus flat-shaded boxes (half extents, centre; axis-aligned) all mapped to one texel ``uv``."""
+    v, i, nrm, uvs = (list(a) for a in mesh)
+    for he, c in boxes:
+        he, c = np.asarray(he, float), np.asarray(c, float)
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                a, b = [k for k in range(3) if k != axis]
+                n = np.zeros(3)
+                n[axis] = sign
+                corners = []
+                for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                    q = np.zeros(3)
+                    q[axis], q[a], q[b] = sign * he[axis], sa * he[a], sb * he[b]
+                    corners.append(c + q)
+                if np.dot(np.cross(corners[1] - corners[0], corners[2] - corners[0]), n) < 0:
+                    corners = corners[::-1]
+                base = len(v)
+                v.extend(corners)
+                nrm.extend([n] * 4)
+                uvs.extend([uv] * 4)
+                i.extend([base, base + 1, base + 2, base, base + 2, base + 3])
+    return np.asarray(v, float), np.asarray(i, np.int32), np.asarray(nrm, float), np.asarray(uvs, float)
+
+
 # --------------------------------------------------------------------------- files and pybullet
 
 
@@ -198,14 +328,24 @@ def _cache_dir() -> Path:
     return d
 
 
-SEEDS = {"octagon": 11, "square": 12, "can": 21, "tall_can": 22}
+SEEDS = {"octagon": 11, "square": 12, "can": 21, "tall_can": 22, "ring": 31, "mug": 41}
+KINDS = tuple(SEEDS)
 
 
 @lru_cache(maxsize=None)
 def texture_file(kind: str, color: tuple[float, ...]) -> str:
-    """The PNG of object ``kind`` (octagon, square, can, tall_can) in ``color``, written once."""
+    """The PNG of object ``kind`` (octagon, square, can, tall_can, ring, mug) in ``color``, written once."""
+    if kind not in SEEDS:
+        raise ValueError(f"no texture for {kind!r}; known: {', '.join(KINDS)}")
     seed = SEEDS[kind]
-    img = block_atlas(color, seed) if kind in ("octagon", "square") else can_label(color, kind, seed)
+    if kind in ("octagon", "square"):
+        img = block_atlas(color, seed)
+    elif kind == "ring":
+        img = ring_print(color, seed)
+    elif kind == "mug":
+        img = mug_print(color, seed)
+    else:
+        img = can_label(color, kind, seed)
     name = f"{kind}-{'-'.join(f'{c:.3f}' for c in color)}-v1.png"
     path = _cache_dir() / name
     if not path.exists():

@@ -14,7 +14,8 @@ def _object_pixels(node: SimNode, name: str, camera: str = "front") -> np.ndarra
 
 
 @pytest.mark.parametrize("task,variation,name", [("push-straight", {}, "yellow_octagon"), ("push-straight", {"block": "square"}, "orange_square"),
-                                                 ("pour", {}, "can"), ("pour", {"can": "tall_can"}, "tall_can")])
+                                                 ("pour", {}, "can"), ("pour", {"can": "tall_can"}, "tall_can"),
+                                                 ("push-straight", {}, "purple_ring"), ("pour", {}, "mug")])
 def test_textures_are_on_by_default_and_switch_off(node: SimNode, task, variation, name) -> None:
     assert SceneConfig().textures is True
     node.reset(task, 0, variation)
@@ -53,3 +54,30 @@ def test_same_object_looks_the_same_in_both_workspaces(node: SimNode) -> None:
     node.reset("push-straight", 0, rig="demo")
     node.reset("push-straight", 0, rig="robot")
     assert tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0)) == tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0))
+
+
+def test_ring_sectors_and_mug_sides_differ() -> None:
+    """The ring's 8 sectors (top face, planar map) and walls, and the mug's decal round the wall,
+    each differ from one another: no rotation of the 8-fold ring or the round mug looks the same."""
+    n = 1024
+    ring = tx.ring_print((0.55, 0.2, 0.7, 1.0), tx.SEEDS["ring"]).astype(float)
+    s = int(tx.RING_TOP * n)
+    top = ring[:s, :s]
+    sectors = []
+    for k in range(8):  # sample each sector on the same polar grid, so a rotation would match exactly
+        a = k * np.pi / 4 + np.linspace(-np.pi / 8, np.pi / 8, 24)
+        r = np.linspace(0.26, 0.44, 12)[:, None] * s
+        x = (s / 2 + r * np.cos(a)).astype(int)
+        y = (s / 2 - r * np.sin(a)).astype(int)
+        sectors.append(top[y, x])
+    assert min(np.abs(a - b).mean() for i, a in enumerate(sectors) for b in sectors[i + 1:]) > 5.0
+    walls = ring[s:]
+    sides = [walls[:, k * n // 8:(k + 1) * n // 8] for k in range(8)]
+    assert min(np.abs(a - b).mean() for i, a in enumerate(sides) for b in sides[i + 1:]) > 3.0
+    mug = tx.mug_print((0.2, 0.45, 0.85, 1.0), tx.SEEDS["mug"]).astype(float)[30:340]
+    eighths = [mug[:, k * 128:(k + 1) * 128] for k in range(8)]
+    assert min(np.abs(a - b).mean() for i, a in enumerate(eighths) for b in eighths[i + 1:]) > 3.0
+    v, i, nrm, uv = tx.ring_mesh_uv(8, 0.054, 0.027, 0.02)
+    assert i.max() < len(v) and len(i) == 8 * 4 * 6 and uv.min() >= 0 and uv.max() <= 1
+    with pytest.raises(ValueError, match="no texture"):
+        tx.texture_file("teapot", (1.0, 1.0, 1.0, 1.0))
