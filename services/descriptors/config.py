@@ -37,7 +37,7 @@ class TrainConfig:
 
     views: str = field(default="", metadata={"help": "views files written by `veg collect views` (comma-separated)"})
     out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
-    dim: int = field(default=8, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4; 8 measured better here, see the README)"})
+    dim: int = field(default=8, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4; 8 beat 4 here, 3 and 16 scored as 8: see the README)"})
     trunk: str = field(default="unet", metadata={"help": "unet (CPU default) or resnet34 (the paper's shape, not pretrained)"})
     base: int = field(default=8, metadata={"help": "unet: channels of the first level"})
     levels: int = field(default=5, metadata={"help": "unet: resolutions"})
