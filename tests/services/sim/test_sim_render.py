@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from services.sim import camera as cam
@@ -146,15 +147,29 @@ def test_high_resolution_available() -> None:
         n.close()
 
 
+def _mesh_bodies(n: SimNode) -> set[int]:
+    """The scene's objects whose visual is a mesh built from vertex data (services/sim/textures.py:
+    the octagon, the cans, the ring, the mug); the robot's meshes come from files."""
+    return {b for b in n.scene.names.values() for v in n.bc.getVisualShapeData(b) if v[2] == p.GEOM_MESH}
+
+
 def test_egl_renderer_agrees_with_tiny_renderer_on_depth(node: SimNode) -> None:
+    """EGL's depth agrees with TinyRenderer's wherever it draws the scene. It does not draw a mesh
+    built from vertex data (this pybullet build's EGL plugin; services/sim/README.md): on those
+    bodies' pixels EGL's segmentation shows what lies behind them, checked too, so a build that fixes it is noticed."""
     egl = SimNode(SimConfig(renderer="egl"))
     try:
         egl.reset("stack", 0)
         node.reset("stack", 0)
-        a, b = egl.render("front"), node.render("front")
+        a, b = egl.render("front", segmentation=True), node.render("front", segmentation=True)
         assert a.rgb.shape == b.rgb.shape and a.rgb.std() > 10  # a real image, not an empty scene
+        meshes = _mesh_bodies(node)
+        assert meshes, "the stack scene has mesh bodies (the ring, the octagon)"
+        on_mesh = np.isin(b.segmentation, list(meshes))
         close = np.abs(a.depth - b.depth) < 0.01
-        assert close.mean() > 0.97
+        assert close[~on_mesh].mean() > 0.97
+        # the known defect: EGL draws no vertex-data mesh (where TinyRenderer sees one, EGL sees what lies behind it)
+        assert on_mesh.sum() > 100 and np.isin(a.segmentation[on_mesh], list(meshes)).mean() < 0.05
     finally:
         egl.close()
 
