@@ -191,7 +191,9 @@ def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     # which under load could come before the publisher's first frame) and lasts 3 s (300
     # frames: a 2 s pause, 200 frames, was seen to fit in the buffers and lose nothing).
     sent, log = pause_while_publishing(rec, pub)
-    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out)]
+    # Only the key's own channel: a frame Zenoh let through cut short under the congestion (seen
+    # once in a CI run) is on its undecodable channel, and counted as a gap here.
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out, [KEY])]
     missing = sent - len(seqs)
     assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded): no gap to count"
     inf = record.info(out)
