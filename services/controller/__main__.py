@@ -109,6 +109,7 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
             "only; the robot side's perception is learned)")
         demo = record_groundtruth(config.task, config.seed, align=False)
     stages["demo"] = time.perf_counter() - t0
+    robot_variation = demo.robot_variation(config.variation)
     if not config.objects_model:  # the per-scene detector, trained here (checked at the flags: only without --demo)
         from services.graph import oracle_imitation as oi
         from services.objects.config import TrainConfig
@@ -118,16 +119,15 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
         model = Path(config.out_dir) / "objects.pt"
         say(f"no --objects-model: training the objects detector of this run's scenes (background subtraction of the "
             f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
-        run = oi.OracleRun(task=config.task, seed=config.seed)
         _, stats, names = train_for_demonstration(
-            config.task, demo.seed, {"perturbation_diameter": 0.0} if run.demo_nominal else None,
-            {n: demo.plan.objects[0, i] for i, n in enumerate(demo.plan.names)}, config.seed, demo.robot_variation(config.variation),
+            config.task, demo.seed, oi.OracleRun(task=config.task, seed=config.seed).demo_variation,
+            {n: demo.plan.objects[0, i] for i, n in enumerate(demo.plan.names)}, config.seed, robot_variation,
             TrainConfig(out=str(model)), camera=config.camera)
         say(f"objects detector {', '.join(names)}: {stats.steps} steps in {stats.seconds:.0f} s -> {model}")
         config = replace(config, objects_model=str(model))
         stages["objects_train"] = time.perf_counter() - t2
     t1 = time.perf_counter()
-    start = perceived_start(config.objects_model, config.task, config.seed, demo.robot_variation(config.variation), config.camera)
+    start = perceived_start(config.objects_model, config.task, config.seed, robot_variation, config.camera)
     demo, turned = register(demo, start, "learned")
     say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
         f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")

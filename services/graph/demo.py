@@ -166,7 +166,7 @@ def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True)
         raise ValueError(f"task {task}: point edges weigh {weights.point}; ground-truth perception has no point nodes")
     with SimNode() as sim:
         demo = oi.record_demo(sim, task, run.demo_seed, run.graph,
-                              {"perturbation_diameter": 0.0} if run.demo_nominal else None)
+                              run.demo_variation)
         if run.gripper != "clone":
             demo = replace(demo, gripper=run.gripper, yaw=None)
         registration = None

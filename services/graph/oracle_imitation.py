@@ -315,6 +315,11 @@ class OracleRun:
         if self.iterations < 1 or self.seed < 0 or self.demo_seed < 0:
             raise ValueError("iterations >= 1, seeds >= 0")
 
+    @property
+    def demo_variation(self) -> dict | None:
+        """The demonstration scene's variation: the nominal scene (no start perturbation) or the seed's."""
+        return {"perturbation_diameter": 0.0} if self.demo_nominal else None
+
 
 def final_object_error(demo: OracleDemo, x_end: np.ndarray) -> float:
     """How far the robot's final arrangement of objects is from the demonstration's (graph terms,
@@ -365,7 +370,7 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
     with SimNode() as sim:
         t0 = time.perf_counter()
         demo = record_demo(sim, cfg.task, cfg.demo_seed, cfg.graph,
-                           {"perturbation_diameter": 0.0} if cfg.demo_nominal else None)
+                           cfg.demo_variation)
         if cfg.gripper != "clone":  # an ablation: the gripper named, the task's start yaw
             demo = replace(demo, gripper=cfg.gripper, yaw=None)
         timer.add("demo", t0)

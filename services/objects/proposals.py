@@ -137,12 +137,17 @@ def components(frame: RGBDFrame, fg: np.ndarray, cfg: ProposalConfig = ProposalC
     return sorted(out, key=lambda p: -p.area)
 
 
+def left_to_right(props: Sequence[Proposal]) -> list[Proposal]:
+    """Proposals in the order ``--names`` names them: by the box centre's image column."""
+    return sorted(props, key=lambda p: (p.box[0] + p.box[2]) / 2)
+
+
 def name_proposals(props: Sequence[Proposal], names: Sequence[str] = ()) -> list[Proposal]:
     """Name the first scene's proposals: ``names`` left to right by image column, else obj0, obj1..."""
     if names and len(names) != len(props):
         log.warning("%d objects named (%s) but %d proposals found: touching objects merge into one, "
                     "tiny or background-coloured ones vanish", len(names), ", ".join(names), len(props))
-    order = sorted(props, key=lambda p: (p.box[0] + p.box[2]) / 2)
+    order = left_to_right(props)
     if names:
         order = order[: len(names)]
     for k, p in enumerate(order):

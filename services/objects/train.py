@@ -184,13 +184,18 @@ def _single(color: Path, camera: str):
 
 def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[TrainingScene]:
     """The simulator's demonstration and robot scenes of ``task`` (seed ``seed``), rendered in-process."""
+    return _rig_scenes(task, [("demo", seed, None), ("robot", seed, None)], camera)
+
+
+def _rig_scenes(task: str, rigs: list[tuple[str, int, dict | None]], camera: str) -> list[TrainingScene]:
+    """A training scene (objects, empty workspace, bare table) per (rig, seed, variation), rendered in-process."""
     from services.objects.simscenes import training_pair
     from services.sim.node import SimNode
 
     out = []
     with SimNode() as node:
-        for rig in ("demo", "robot"):
-            full, empty, bare, _truth = training_pair(node, task, seed, rig, camera=camera)
+        for rig, seed, variation in rigs:
+            full, empty, bare, _truth = training_pair(node, task, seed, rig, variation, camera=camera)
             out.append(TrainingScene(full, empty, bare))
     return out
 
@@ -204,7 +209,7 @@ def names_by_position(props: list, frame: RGBDFrame, named: dict[str, np.ndarray
 
     from services.objects.geometry import centroid
 
-    order = sorted(props, key=lambda p: (p.box[0] + p.box[2]) / 2)
+    order = pr.left_to_right(props)
     names = list(named)
     if len(order) != len(names):
         raise ValueError(f"background subtraction found {len(order)} objects where the demonstration has {len(names)} "
@@ -229,14 +234,7 @@ def train_for_demonstration(task: str, demo_seed: int, demo_variation: dict | No
     simulator's demonstration scene and the run's robot scene (each with its empty workspace, as
     ``veg train objects --sim``), the objects named by where the demonstration graph has them at
     its start (``names_by_position``) instead of by hand."""
-    from services.objects.simscenes import training_pair
-    from services.sim.node import SimNode
-
-    scenes = []
-    with SimNode() as node:
-        for rig, seed, variation in (("demo", demo_seed, demo_variation), ("robot", robot_seed, robot_variation)):
-            full, empty, bare, _truth = training_pair(node, task, seed, rig, variation, camera=camera)
-            scenes.append(TrainingScene(full, empty, bare))
+    scenes = _rig_scenes(task, [("demo", demo_seed, demo_variation), ("robot", robot_seed, robot_variation)], camera)
     proposal = ProposalConfig(grabcut=cfg.grabcut)
     names = names_by_position(pr.propose(scenes[0].frame, scenes[0].empty, proposal, 0), scenes[0].frame, demo_start)
     return train_and_save(scenes, replace(cfg, names=names), proposal)
