@@ -43,7 +43,11 @@ def test_a_stopped_subscriber_process_does_not_slow_a_publisher(bus, procs):
         resume.join()
     finally:
         os.kill(hz.pid, signal.SIGCONT)
-    assert np.median(during) < 0.005 and during.max() < 0.1, (np.median(before), np.median(during), during.max())
+    # A publisher held by the stopped link waits for it (the blocking one below: > 0.5 s); one put in
+    # 60 that the 2-core scheduler delays is not that (a fresh-clone run saw 0.156 s once beside
+    # medians of 0.9 ms), so the longest put is held to the same 0.5 s line, the typical ones tight.
+    assert np.median(during) < 0.005 and np.percentile(during, 90) < 0.02 and during.max() < 0.5, (
+        np.median(before), np.median(during), np.percentile(during, 90), during.max())
     assert blocked > 0.5, f"the blocking publisher was not held up ({blocked:.3f} s): the subscriber's link was not congested"
 
 
