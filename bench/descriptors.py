@@ -94,7 +94,16 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     collect_s = time.perf_counter() - t0
     cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads,
                       **{k: getattr(args, k) for k in TRAIN_FLAGS if getattr(args, k) is not None})
-    model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
+    if args.model:  # evaluate a saved model (``--save-model``'s file): no training here
+        from common import training
+
+        training.set_threads(args.threads)
+        loaded = training.load_model(args.model.replace("{tag}", tag), expect=DescriptorNet)
+        model, stats = loaded.model, loaded.stats
+        if stats is None:
+            raise SystemExit(f"{args.model}: the model file holds no training stats")
+    else:
+        model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
     first, last = stats.first_last()
     print(f"[{tag}] collected {sum(len(s) for s in scenes)} views in {collect_s:.1f} s; trained {stats.steps} steps in "
           f"{stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}", flush=True)
@@ -208,6 +217,13 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             surface[kind] = x = agg.summary()
             print(f"[{tag}]   within, {kind} objects ({', '.join(names)}): n {x['n']:4d}  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f}, "
                   f"shape {x['pck5_shape']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}, shape {x['pck10_shape']:.3f})")
+    surfaces = {}
+    for printed, label in ((True, "on print"), (False, "off print (cans' and mug's rims, insides, handle)")):
+        x = within.where(printed).summary()
+        surfaces["on_print" if printed else "off_print"] = x
+        if x["n"]:
+            print(f"[{tag}]   within, query points {label}: n {x['n']:4d}  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f}, shape "
+                  f"{x['pck5_shape']:.3f})  PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}, shape {x['pck10_shape']:.3f})")
     for band in ("<30", "30-60", ">=60"):
         if band in by_angle:
             x = by_angle[band].summary()
@@ -236,6 +252,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
             "train_steps": stats.steps, "train_pairs": stats.steps * cfg.pairs, "by_object": {k: {kk: r(vv) for kk, vv in v.summary().items() if v.shape_errors or "shape" not in kk} for k, v in per.items()},
             "within_by_surface": {k: {kk: r(vv) for kk, vv in v.items()} for k, v in surface.items()},
+            "within_by_print": {k: {kk: r(vv) for kk, vv in v.items()} for k, v in surfaces.items()},
             "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()},
             "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fitted.items()}}
 
@@ -267,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
     ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")
+    ap.add_argument("--model", default="", help="evaluate this saved model instead of training one ({tag}: textured/plain); "
+                                                "train_s is the file's")
     args = ap.parse_args(argv)
     if args.quick:
         args.seconds, args.views, args.held_out, args.points, args.demo_scenes, args.infer_reps = 2.0, 8, 2, 20, 1, 2

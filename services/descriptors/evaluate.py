@@ -86,9 +86,25 @@ def shape_descriptors(f: "EvalFrame", objects) -> np.ndarray:
     return out
 
 
+# objects whose print covers only their outer wall: (outer radius, height) in m; their rims, insides
+# (and the mug's handle) are plain, as a real can's metal and a mug's glaze are
+WALL_PRINT = {"can": (0.03, 0.10), "tall_can": (0.027, 0.12), "mug": (0.045, 0.085)}
+
+
+def on_print(obj: str, local: np.ndarray) -> np.ndarray:
+    """(N,) bool: which body-frame points of ``obj`` lie on its printed surface (the blocks and the
+    ring: all of it; a can or the mug: the outer wall, within 3 mm of its radius, below its rim)."""
+    if obj not in WALL_PRINT:
+        return np.ones(len(local), bool)
+    radius, height = WALL_PRINT[obj]
+    r = np.hypot(local[:, 0], local[:, 1])
+    return (np.abs(r - radius) < 0.003) & (local[:, 2] < height - 0.002)
+
+
 @dataclass
 class Scores:
     errors: list[float] = field(default_factory=list)
+    printed: list[bool] = field(default_factory=list)  # each query point on its object's printed surface (``on_print``)
     chance5: list[float] = field(default_factory=list)
     chance10: list[float] = field(default_factory=list)
     shape_errors: list[float] = field(default_factory=list)  # the shape-only oracle's errors on the same queries
@@ -98,6 +114,14 @@ class Scores:
         self.chance5 += other.chance5
         self.chance10 += other.chance10
         self.shape_errors += other.shape_errors
+        self.printed += other.printed
+
+    def where(self, printed: bool) -> "Scores":
+        """The queries on (``True``) or off the printed surface; the chance and shape-only lists follow."""
+        keep = [i for i, p in enumerate(self.printed) if p == printed]
+        pick = lambda xs: [xs[i] for i in keep] if len(xs) == len(self.printed) else []  # noqa: E731
+        return Scores(errors=pick(self.errors), printed=[printed] * len(keep), chance5=pick(self.chance5), chance10=pick(self.chance10),
+                      shape_errors=pick(self.shape_errors))
 
     @property
     def n(self) -> int:
@@ -160,6 +184,8 @@ def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.rando
     inside = np.argwhere(mask_b)
     d = np.linalg.norm(inside[None, :, :] - truth[:, None, :], axis=2)  # (n, mask pixels)
     out.errors = err.tolist()
+    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), transform(a.T, back_project(a.depth, a.K, pix)))
+    out.printed = on_print(obj_a, local).tolist()
     out.chance5 = np.mean(d <= 5, axis=1).tolist()
     out.chance10 = np.mean(d <= 10, axis=1).tolist()
     return out

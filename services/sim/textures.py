@@ -63,20 +63,39 @@ def _light(color, f: float = 0.55) -> tuple[int, int, int]:
     return tuple(int(v) for v in c + (255 - c) * f)
 
 
+# strong inks for the bold marks (scale >= ~1 cm on the object: legible to a 320x240 camera at 0.3-0.5 m)
+INKS = ((200, 30, 30), (30, 60, 190), (20, 140, 60), (25, 25, 25), (245, 245, 240), (240, 150, 40))
+
+
+def _ink(k: int, color) -> tuple[int, int, int]:
+    """The k-th ink that differs from the object's own ``color``."""
+    own = _rgb255(color)
+    inks = [c for c in INKS if np.abs(np.asarray(c, float) - own).sum() > 150]
+    return inks[k % len(inks)]
+
+
 def block_atlas(color, seed: int) -> np.ndarray:
-    """(ATLAS*CELL, ATLAS*CELL, 3) RGB uint8: one printed cell per face."""
+    """(ATLAS*CELL, ATLAS*CELL, 3) RGB uint8: one printed cell per face, alphabet-block style: a
+    large glyph in a strong ink, a corner triangle of another ink at a per-face corner, a bar and
+    a dot, on the block's colour with grain."""
     rng = np.random.default_rng(seed)
     img = grain((ATLAS * CELL, ATLAS * CELL), color, rng)
     for k, glyph in enumerate(GLYPHS):
         r, c = divmod(k, ATLAS)
         x0, y0 = c * CELL, r * CELL
         cell = img[y0:y0 + CELL, x0:x0 + CELL]
+        corner = k % 4  # a filled triangle in one corner: which corner and its ink differ face to face
+        pts = np.array([(0, 0), (CELL // 2, 0), (0, CELL // 2)])
+        if corner in (1, 2):
+            pts[:, 0] = CELL - 1 - pts[:, 0]
+        if corner in (2, 3):
+            pts[:, 1] = CELL - 1 - pts[:, 1]
+        cv2.fillPoly(cell, [pts.astype(np.int32)], _ink(k // 4 + 1, color))
         cv2.rectangle(cell, (3, 3), (CELL - 4, CELL - 4), _dark(color, 0.55), 3)
-        cv2.putText(cell, glyph, (30, 96), cv2.FONT_HERSHEY_SIMPLEX, 2.8, _dark(color, 0.25), 9, cv2.LINE_AA)
-        # a few asymmetric marks: a bar and a dot at per-face places
-        bx = int(rng.integers(10, CELL - 50))
-        cv2.rectangle(cell, (bx, 106), (bx + 40, 116), _light(color, 0.6), -1)
-        cv2.circle(cell, (int(rng.integers(14, CELL - 14)), int(rng.integers(12, 30))), 7, (20, 20, 20), -1)
+        cv2.putText(cell, glyph, (26, 100), cv2.FONT_HERSHEY_SIMPLEX, 3.2, _ink(k, color), 14, cv2.LINE_AA)
+        bx = int(rng.integers(10, CELL - 60))
+        cv2.rectangle(cell, (bx, 106), (bx + 50, 120), _light(color, 0.7), -1)
+        cv2.circle(cell, (int(rng.integers(18, CELL - 18)), int(rng.integers(16, 34))), 11, (20, 20, 20), -1)
     return img
 
 
@@ -101,13 +120,15 @@ def can_label(color, kind: str, seed: int) -> np.ndarray:
     # a wave across the label
     xs = np.arange(w)
     ys = (250 + 28 * np.sin(xs / w * 2 * math.pi * 2 + 0.7)).astype(np.int32)
-    cv2.polylines(label, [np.stack([xs, ys], 1)], False, (245, 245, 240), 12, cv2.LINE_AA)
+    cv2.rectangle(label, (500, 74), (700, lab_h - 30), (245, 245, 240), -1)  # a white panel, a fifth of the way round
+    cv2.polylines(label, [np.stack([xs, ys], 1)], False, (245, 245, 240), 30, cv2.LINE_AA)
+    cv2.line(label, (80, lab_h - 40), (380, 90), (250, 210, 60), 36, cv2.LINE_AA)  # a yellow slash
     text, sub = LABELS.get(kind, (kind.upper(), ""))
-    cv2.putText(label, text, (60, 175), cv2.FONT_HERSHEY_DUPLEX, 3.0, (250, 250, 245), 8, cv2.LINE_AA)
+    cv2.putText(label, text, (60, 175), cv2.FONT_HERSHEY_DUPLEX, 3.0, (250, 250, 245), 12, cv2.LINE_AA)
     cv2.putText(label, sub, (120, 330), cv2.FONT_HERSHEY_SIMPLEX, 1.6, _dark(color, 0.3), 4, cv2.LINE_AA)
     cx = 760
-    cv2.circle(label, (cx, 180), 70, (250, 250, 245), -1)
-    cv2.circle(label, (cx, 180), 52, _dark(color, 0.4), -1)
+    cv2.circle(label, (cx, 180), 100, (250, 250, 245), -1)
+    cv2.circle(label, (cx, 180), 74, _dark(color, 0.4), -1)
     cv2.putText(label, "V", (cx - 28, 205), cv2.FONT_HERSHEY_DUPLEX, 2.2, (250, 250, 245), 5, cv2.LINE_AA)
     for k in range(6):  # nutrition-like lines near the seam
         cv2.line(label, (915, 110 + 28 * k), (1000, 110 + 28 * k), (30, 30, 30), 4)
@@ -132,17 +153,23 @@ def ring_print(color, seed: int) -> np.ndarray:
     top = img[: int(RING_TOP * n), : int(RING_TOP * n)]  # row 0 is v = 1 (the face's +y edge)
     s = top.shape[0]
     c = (s // 2, s // 2)
+    for k in range(8):  # half of sectors 0, 1, 3 and 6 painted in a strong ink (a bold, asymmetric pattern)
+        if k in (0, 1, 3, 6):
+            a0 = -math.degrees(k * math.pi / 4)  # cv2 angles run clockwise in image rows
+            cv2.ellipse(top, c, (int(0.47 * s), int(0.47 * s)), 0, a0 - (22.5 if k % 2 else 0), a0 + (0 if k % 2 else 22.5),
+                        _ink(k, color), -1)
+    cv2.circle(top, c, int(0.2 * s), _rgb255(color).tolist(), -1)  # the hole's edge stays the ring's colour
     for k in range(8):  # sector k is centred on the flat at angle k * 45 degrees
         a = k * math.pi / 4
-        r = 0.36 * s  # between the hole (~0.19 s) and the outer flats (~0.46 s)
+        r = 0.34 * s  # between the hole (~0.19 s) and the outer flats (~0.46 s)
         x, y = c[0] + r * math.cos(a), c[1] - r * math.sin(a)
-        cv2.putText(top, str(k + 1), (int(x - 22), int(y + 22)), cv2.FONT_HERSHEY_SIMPLEX, 1.9, _light(color, 0.8), 6, cv2.LINE_AA)
+        cv2.putText(top, str(k + 1), (int(x - 32), int(y + 32)), cv2.FONT_HERSHEY_SIMPLEX, 2.8, (250, 250, 245), 12, cv2.LINE_AA)
         b = a + math.pi / 8  # a tick on the corner between sectors, longer every other one
         r0, r1 = 0.24 * s, (0.31 if k % 2 else 0.28) * s
         cv2.line(top, (int(c[0] + r0 * math.cos(b)), int(c[1] - r0 * math.sin(b))),
                  (int(c[0] + r1 * math.cos(b)), int(c[1] - r1 * math.sin(b))), _dark(color, 0.3), 6, cv2.LINE_AA)
     # an orange arc over sectors 2-4 and a white start arrow at sector 1
-    cv2.ellipse(top, c, (int(0.43 * s), int(0.43 * s)), 0, -157, -22, (240, 150, 40), 16, cv2.LINE_AA)
+    cv2.ellipse(top, c, (int(0.43 * s), int(0.43 * s)), 0, -157, -22, (240, 150, 40), 40, cv2.LINE_AA)
     tip = (int(c[0] + 0.44 * s), c[1])
     cv2.fillPoly(top, [np.array([tip, (tip[0] - 40, c[1] - 22), (tip[0] - 40, c[1] + 22)], np.int32)], (250, 250, 245), cv2.LINE_AA)
     cv2.circle(top, (int(c[0] + 0.28 * s * math.cos(-2.4)), int(c[1] - 0.28 * s * math.sin(-2.4))), 14, (20, 20, 20), -1)
@@ -151,9 +178,10 @@ def ring_print(color, seed: int) -> np.ndarray:
     for k in range(8):  # per side a different mark: k + 1 bars, in the outer band, one dot lower inside
         x0 = int(k * n / 8)
         cv2.line(walls, (x0, 0), (x0, h), _dark(color, 0.3), 4)
+        cv2.rectangle(walls, (x0 + 8 + 6 * k, 10), (x0 + 50 + 6 * k, h // 2 - 10), _ink(k, color), -1)  # a broad block per side
         for b in range(k + 1):
-            bx = x0 + 12 + b * 12
-            cv2.rectangle(walls, (bx, 14), (bx + 6, h // 2 - 14), _light(color, 0.7), -1)
+            bx = x0 + 60 + b * 8
+            cv2.rectangle(walls, (bx, 14), (bx + 4, h // 2 - 14), _light(color, 0.7), -1)
         cv2.circle(walls, (x0 + 20 + 8 * k, h // 2 + 60), 12, (240, 150, 40), -1)
     return img
 
@@ -171,17 +199,18 @@ def mug_print(color, seed: int) -> np.ndarray:
     cv2.rectangle(dec, (0, lab_h - 40), (w, lab_h - 28), (245, 245, 240), -1)  # a foot stripe
     # a sun opposite the handle (u = 0.5), the text beside it, growing dots round the rest
     sx, sy = 512, 170
+    cv2.rectangle(dec, (90, 250), (420, 340), (240, 150, 40), -1)  # a broad orange band under the dots
     for k in range(12):
         a = k * math.pi / 6
-        cv2.line(dec, (int(sx + 62 * math.cos(a)), int(sy + 62 * math.sin(a))),
-                 (int(sx + 95 * math.cos(a)), int(sy + 95 * math.sin(a))), (250, 210, 60), 9, cv2.LINE_AA)
-    cv2.circle(dec, (sx, sy), 52, (250, 210, 60), -1)
-    cv2.putText(dec, "GOOD", (650, 150), cv2.FONT_HERSHEY_DUPLEX, 2.2, (250, 250, 245), 6, cv2.LINE_AA)
+        cv2.line(dec, (int(sx + 80 * math.cos(a)), int(sy + 80 * math.sin(a))),
+                 (int(sx + 140 * math.cos(a)), int(sy + 140 * math.sin(a))), (250, 210, 60), 18, cv2.LINE_AA)
+    cv2.circle(dec, (sx, sy), 72, (250, 210, 60), -1)
+    cv2.putText(dec, "GOOD", (650, 150), cv2.FONT_HERSHEY_DUPLEX, 2.4, (250, 250, 245), 12, cv2.LINE_AA)
     cv2.putText(dec, "morning", (640, 235), cv2.FONT_HERSHEY_SIMPLEX, 1.5, _dark(color, 0.3), 4, cv2.LINE_AA)
     for k in range(7):
-        cv2.circle(dec, (130 + 40 * k, 120 + 25 * k), 6 + 3 * k, (250, 250, 245), -1, cv2.LINE_AA)
+        cv2.circle(dec, (130 + 40 * k, 100 + 22 * k), 8 + 4 * k, (250, 250, 245), -1, cv2.LINE_AA)
     cv2.polylines(dec, [np.array([[120, 300], [260, 260], [330, 320], [420, 280]], np.int32)], False, (240, 150, 40), 10, cv2.LINE_AA)
-    cv2.rectangle(dec, (880, 90), (960, 300), _dark(color, 0.45), -1)  # a dark panel near the handle
+    cv2.rectangle(dec, (850, 60), (990, 330), _dark(color, 0.45), -1)  # a dark panel near the handle
     return img
 
 
@@ -346,7 +375,7 @@ def texture_file(kind: str, color: tuple[float, ...]) -> str:
         img = mug_print(color, seed)
     else:
         img = can_label(color, kind, seed)
-    name = f"{kind}-{'-'.join(f'{c:.3f}' for c in color)}-v1.png"
+    name = f"{kind}-{'-'.join(f'{c:.3f}' for c in color)}-v2.png"
     path = _cache_dir() / name
     if not path.exists():
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.png")

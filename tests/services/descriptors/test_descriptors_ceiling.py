@@ -45,3 +45,15 @@ def test_an_object_without_a_known_symmetry_is_named(scene_views):
     f.poses = {**f.poses, "teapot": f.poses["purple_ring"]}
     with pytest.raises(ValueError, match="teapot"):
         shape_descriptors(f, ["teapot"])
+
+
+def test_only_a_containers_outer_wall_is_its_print_and_scores_split_by_it():
+    wall, inside, rim = [0.03, 0.0, 0.05], [0.026, 0.0, 0.05], [0.028, 0.0, 0.0995]
+    assert evaluate.on_print("can", np.array([wall, inside, rim])).tolist() == [True, False, False]
+    assert evaluate.on_print("mug", np.array([[0.0, 0.045, 0.04], [0.0, 0.041, 0.04]])).tolist() == [True, False]
+    assert evaluate.on_print("purple_ring", np.zeros((3, 3))).all()  # the ring and the blocks are printed all over
+    s = Scores(errors=[1.0, 20.0, 3.0], printed=[True, False, True], chance5=[0.1, 0.2, 0.3], chance10=[0.4, 0.5, 0.6],
+               shape_errors=[2.0, 2.0, 30.0])
+    on, off = s.where(True), s.where(False)
+    assert on.errors == [1.0, 3.0] and on.chance10 == [0.4, 0.6] and on.shape_errors == [2.0, 30.0]
+    assert off.errors == [20.0] and off.summary()["pck10"] == 0.0

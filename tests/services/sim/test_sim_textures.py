@@ -81,3 +81,40 @@ def test_ring_sectors_and_mug_sides_differ() -> None:
     assert i.max() < len(v) and len(i) == 8 * 4 * 6 and uv.min() >= 0 and uv.max() <= 1
     with pytest.raises(ValueError, match="no texture"):
         tx.texture_file("teapot", (1.0, 1.0, 1.0, 1.0))
+
+
+def _at_camera_scale(img: np.ndarray, texels_per_cm: float, px_per_cm: float = 4.6) -> np.ndarray:
+    """``img`` as the 320x240 cameras see it from 0.5 m (fx 230 px: 4.6 px per cm)."""
+    import cv2
+
+    s = px_per_cm / texels_per_cm
+    return cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA).astype(float)
+
+
+def _least_difference(parts) -> float:
+    return min(np.abs(a - b).mean() for i, a in enumerate(parts) for b in parts[i + 1:])
+
+
+def test_print_is_bold_enough_to_tell_sides_apart_at_the_cameras_scale() -> None:
+    """Print version 2: the marks that tell an object's sides apart survive the cameras' 4.6 px per cm
+    (version 1's fine marks scored 10.5-17.5 here: the ring's digits were 4 px tall, its arc 2 px)."""
+    s = int(tx.RING_TOP * 1024)
+    top = _at_camera_scale(tx.ring_print((0.55, 0.2, 0.7, 1.0), tx.SEEDS["ring"])[:s, :s], s / 10.8)  # 10.8 cm across
+    m = top.shape[0]
+    sectors = []
+    for k in range(8):
+        a = k * np.pi / 4 + np.linspace(-np.pi / 8, np.pi / 8, 12)
+        r = np.linspace(0.26, 0.44, 6)[:, None] * m
+        sectors.append(top[(m / 2 - r * np.sin(a)).astype(int), (m / 2 + r * np.cos(a)).astype(int)])
+    atlas = tx.block_atlas((0.95, 0.78, 0.08, 1.0), tx.SEEDS["octagon"])
+    c = tx.CELL
+    faces = [_at_camera_scale(atlas[r * c:(r + 1) * c, k * c:(k + 1) * c], c / 5.0)  # a cell spans ~5 cm
+             for r in range(tx.ATLAS) for k in range(tx.ATLAS)][:10]
+    walls = {"mug": (tx.mug_print((0.2, 0.45, 0.85, 1.0), tx.SEEDS["mug"])[30:340], 4.5),
+             "can": (tx.can_label((0.8, 0.1, 0.12, 1.0), "can", tx.SEEDS["can"])[40:350], 3.0)}
+    scores = {"ring sectors": _least_difference(sectors), "block faces": _least_difference(faces)}
+    for name, (img, radius_cm) in walls.items():
+        small = _at_camera_scale(img, 1024 / (2 * np.pi * radius_cm))
+        q = small.shape[1] // 8
+        scores[f"{name} eighths"] = _least_difference([small[:, k * q:(k + 1) * q] for k in range(8)])
+    assert min(scores.values()) > 18.0, scores
