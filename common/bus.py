@@ -20,7 +20,9 @@
   asked to block (``block=True``: replay, benchmarks). Low-rate streams that must not be missed
   are published with ``history=N`` (a ``zenoh.ext`` AdvancedPublisher keeping the last N
   samples); ``reliable`` subscriptions are AdvancedSubscribers that fetch that history when
-  they join late and ask for samples they detect as missed.
+  they join late and ask for samples they detect as missed. One that was up before its
+  publishers (``from_start``) also fetches what was lost before a publisher's first received
+  sample, which zenoh.ext neither recovers nor counts (:mod:`common.first_samples`).
 
 Split along its seams: :mod:`common.bus_config` (joining the network), :mod:`common.rpc`
 (procedures, calls, once-only), :mod:`common.liveliness` (who is up), :mod:`common.errors`;
@@ -46,6 +48,7 @@ from common.bus_config import DEFAULT_PORT, MODES, BusConfig  # noqa: F401 - re-
 from common.errors import BusError, BusOpenError, RemoteError, RpcTimeout, service_of  # noqa: F401 - re-exported
 from common.liveliness import LivelinessMixin, ServicesAbsent, watch_alive  # noqa: F401 - re-exported
 from common.codec import encode_reused
+from common.first_samples import MAX_ATTEMPTS, RETRY_PAUSES_S, FirstFetch, NewSources
 from common.messages import DecodeError, M, decode
 from common.rpc import ONCE_MEMORY, RpcMixin, Served  # noqa: F401 - re-exported
 from common.samples import RawSample  # noqa: F401 - re-exported
@@ -55,6 +58,7 @@ log = logging.getLogger("veg.bus")
 
 RECOVERY_PERIOD_S = 1.0  # how often a reliable subscription asks AdvancedPublishers for samples it missed
 SETTLE_S = 0.1  # how long the set of peers must stay the same before a matched publisher sends
+FIRST_QUERY_TIMEOUT_S = 1.0  # a from_start subscription's query for what a publisher sent before its first received sample
 
 # --------------------------------------------------------------------------- publish / subscribe
 
@@ -67,6 +71,7 @@ class SubscriptionStats:
     dropped: int = 0  # reliable mode: queue full
     handler_errors: int = 0
     missed: int = 0  # samples Zenoh saw missing from an AdvancedPublisher and could not recover
+    fetched: int = 0  # from_start: samples lost before a publisher's first received one, fetched from its cache
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -144,6 +149,7 @@ class Subscription(Generic[M]):
         mode: str = "latest",
         capacity: int = 1024,
         history: bool | None = None,
+        from_start: bool = False,
     ):
         if mode not in ("latest", "reliable"):
             raise ValueError(f"subscription mode {mode!r}: expected latest or reliable")
@@ -159,6 +165,10 @@ class Subscription(Generic[M]):
         self._worker = Worker(f"sub:{key}", self._deliver, self.capacity, overwrite=mode == "latest")
         self._misses: Any = None
         self.history = mode == "reliable" if history is None else history
+        if from_start and not self.history:
+            raise ValueError(f"subscription on {key}: from_start needs history (the publishers' caches)")
+        self._session = session
+        self._new_sources = NewSources() if from_start else None
         if not self.history:
             self._sub: Any = session.declare_subscriber(key, self._on_sample)
         else:
@@ -173,8 +183,16 @@ class Subscription(Generic[M]):
 
     # Runs on a Zenoh thread: only queue, never block.
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        fetch = None
+        if self._new_sources is not None and (si := sample.source_info) is not None:
+            source = (str(si.source_id.zid), si.source_id.eid)
+            if self._new_sources.lost_before(source, si.source_sn):
+                # The publisher's samples 0 .. sn-1 went missing before this, its first here: ask its
+                # cache now (before it drops them), hand them on before this one (see _deliver).
+                fetch = FirstFetch(str(sample.key_expr), source, si.source_sn)
+                self._query_first(fetch)
         self.stats.received += 1
-        outcome = self._worker.offer((time.time_ns(), sample))
+        outcome = self._worker.offer((time.time_ns(), sample, fetch))
         if outcome == "overwrote":
             self.stats.overwritten += 1
         elif outcome == "full":
@@ -184,8 +202,61 @@ class Subscription(Generic[M]):
         self.stats.missed += miss.nb
         self._throttle("miss", logging.WARNING, "%s: missed %d sample(s) from a publisher (%d so far)", self.key, miss.nb, self.stats.missed)
 
-    def _deliver(self, item: tuple[int, zenoh.Sample]) -> None:
-        recv_ns, sample = item
+    def _query_first(self, fetch: FirstFetch) -> bool:
+        """Ask the publisher's cache (zenoh.ext's queryable ``<key>/@adv/pub/<zid>/<eid>/_``, its
+        ``_sn`` range) for the samples ``fetch`` still lacks; False if there is nothing to ask."""
+        sn_range = fetch.wanted()
+        if sn_range is None:
+            fetch.done()
+            return False
+        zid, eid = fetch.source
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            s = reply.ok
+            si = s.source_info if s is not None else None
+            if si is not None and (str(si.source_id.zid), si.source_id.eid) == fetch.source:
+                fetch.add(si.source_sn, s, time.time_ns())
+
+        try:
+            self._session.get(zenoh.Selector(f"{fetch.key}/@adv/pub/{zid}/{eid}/**", f"_sn={sn_range}"),
+                              zenoh.handlers.Callback(on_reply, fetch.done),
+                              consolidation=zenoh.ConsolidationMode.NONE,  # every sample, not the latest per key
+                              accept_replies=zenoh.ReplyKeyExpr.ANY,  # replies come on the sample's key
+                              timeout=FIRST_QUERY_TIMEOUT_S)
+        except Exception as e:  # noqa: BLE001 - a closing session: the sample goes on without them
+            log.debug("%s: query for the samples before the first failed: %s", fetch.key, e)
+            fetch.done()
+        return True
+
+    def _fetch_first(self, fetch: FirstFetch, recv_ns: int) -> int:
+        """Hand on what the publisher's cache had of the samples before the first received one (asking
+        again for what did not come, up to MAX_ATTEMPTS queries); returns the first one's receive time,
+        no earlier than theirs."""
+        while True:
+            fetch.wait(FIRST_QUERY_TIMEOUT_S + 1.0)  # the query ends by itself within its timeout
+            if not fetch.missing() or fetch.attempts >= MAX_ATTEMPTS:
+                break
+            time.sleep(RETRY_PAUSES_S[fetch.attempts - 1])
+            self._query_first(fetch)
+        got = fetch.take()
+        for t, s in got:
+            self.stats.fetched += 1
+            self._hand(t, s)
+            recv_ns = max(recv_ns, t)
+        lacking = len(fetch.missing())
+        if got:
+            log.info("%s: fetched %d sample(s) sent before the first received one from its publisher's cache", fetch.key, len(got))
+        if lacking:
+            log.warning("%s: %d sample(s) sent before the first received one are not in its publisher's cache any more", fetch.key, lacking)
+        return recv_ns
+
+    def _deliver(self, item: tuple[int, zenoh.Sample, FirstFetch | None]) -> None:
+        recv_ns, sample, fetch = item
+        if fetch is not None:
+            recv_ns = self._fetch_first(fetch, recv_ns)
+        self._hand(recv_ns, sample)
+
+    def _hand(self, recv_ns: int, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         if sample.kind != zenoh.SampleKind.PUT:
             return
@@ -234,7 +305,7 @@ class Subscription(Generic[M]):
 
     def _busy(self) -> bool:
         s = self.stats
-        return s.received - s.overwritten - s.dropped > s.delivered + s.malformed + s.handler_errors
+        return s.received + s.fetched - s.overwritten - s.dropped > s.delivered + s.malformed + s.handler_errors
 
     def close(self) -> None:
         for obj in (self._misses, self._sub):
@@ -352,13 +423,18 @@ class Bus(RpcMixin, LivelinessMixin):
         mode: str = "latest",
         capacity: int = 1024,
         history: bool | None = None,
+        from_start: bool = False,
     ) -> Subscription[M]:
         """Subscribe to ``key``; ``cls`` None hands :class:`RawSample` s to ``handler`` undecoded.
 
         ``history`` (default: on in ``reliable`` mode) first hands over what publishers with a
         history still hold (samples from before this subscription), then recovers missed ones;
-        off, only what is published from now on (a recording of a time window, say)."""
-        sub: Subscription[M] = Subscription(self._s, key, cls, handler, mode=mode, capacity=capacity, history=history)
+        off, only what is published from now on (a recording of a time window, say).
+
+        ``from_start`` (with history): the publishers start after this subscription, so each one's
+        first sample is its number 0; a first received sample numbered k > 0 is held back until the
+        samples 0 .. k-1 lost on the way are fetched from that publisher's cache (``veg demo record``)."""
+        sub: Subscription[M] = Subscription(self._s, key, cls, handler, mode=mode, capacity=capacity, history=history, from_start=from_start)
         self._owned.append(sub)
         return sub
 

@@ -31,12 +31,16 @@ def record_main(argv: list[str] | None = None) -> int:
         rt = cleanup.enter_context(ServiceRuntime.from_args("recorder", args))
         node.on_error = lambda _e: rt.stop.set()
         rt.log.info("recording to %s", node.path)
-        subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue) for p in node.patterns()]
+        # --from-start: a first sample lost on the way (zenoh.ext neither recovers nor counts it) is
+        # fetched from its publisher's cache before the next one is recorded (common.first_samples).
+        subs = [rt.bus.subscribe(p, None, node.on_sample, mode="reliable", capacity=config.queue, from_start=config.from_start)
+                for p in node.patterns()]
 
         def stats() -> dict:
             node.missed = sum(x.stats.missed for x in subs)
             s = node.stats()
             s["dropped"] += sum(x.stats.dropped for x in subs)
+            s["fetched"] = sum(x.stats.fetched for x in subs)
             return s
 
         rt.ready()

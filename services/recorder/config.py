@@ -21,7 +21,8 @@ class RecorderConfig:
     max_message_mb: float = field(default=64.0, metadata={"help": "larger messages are not recorded (counted as oversized)"})
     metadata: dict = field(default_factory=dict, metadata={"help": "extra MCAP metadata (record 'veg.run'), as a JSON object"})
     from_start: bool = field(default=False, metadata={"help": "the recorder is up before the publishers of what it records (veg demo record): "
-                                                                "a key's first message should be seq 0, a later first seq counts as gaps"})
+                                                                "a key's first message should be seq 0: one lost on the way is fetched from its publisher's history, "
+                                                                "what is not there counts as gaps"})
 
     def __post_init__(self) -> None:
         if not self.out.endswith(".mcap"):

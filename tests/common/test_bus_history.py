@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from common import messages as m
 from common.bus import Bus, BusConfig
 from tests.conftest import wait_for
@@ -48,3 +50,57 @@ def test_a_late_subscriber_gets_the_history(bus, bus_port):
         assert wait_for(lambda: got[-1:] == [6], timeout=10)
         sub.drain()
     assert got == [2, 3, 4, 5, 6], got  # the last 4 from the cache, then live, no duplicate
+
+
+def _lose_first(monkeypatch, n: int) -> None:
+    """Perform the loss: the first ``n`` samples of each key never reach the subscription, as when
+    the transport drops a non-blocking put (zenoh.ext then takes sample n as the publisher's start,
+    and neither recovers nor counts what came before)."""
+    from common.bus import Subscription
+
+    real, seen = Subscription._on_sample, {}
+
+    def lossy(self, sample):
+        key = str(sample.key_expr)
+        seen[key] = seen.get(key, 0) + 1
+        if seen[key] > n:
+            real(self, sample)
+
+    monkeypatch.setattr(Subscription, "_on_sample", lossy)
+
+
+def _first_lost(bus_port, key: str, *, from_start: bool, history: int = 8) -> tuple[list[int], object]:
+    """A subscriber up before a new publisher of ``key`` (like veg demo record's recorder), 6
+    messages, then 4 more once the 6th was handed on."""
+    got: list[int] = []
+    with Bus(BusConfig(port=bus_port)) as rec, Bus(BusConfig(port=bus_port)) as sim:
+        sub = rec.subscribe(key, m.RobotState, lambda s: got.append(s.t), mode="reliable", from_start=from_start)
+        pub = sim.publisher(key, m.RobotState, reliable=True, block=False, history=history)
+        assert pub.wait_matched(10)
+        for t in range(6):
+            pub.publish(m.RobotState(t=t))
+        assert wait_for(lambda: got[-1:] == [5], timeout=10), got
+        for t in range(6, 10):
+            pub.publish(m.RobotState(t=t))
+        assert wait_for(lambda: got[-1:] == [9], timeout=10), got
+        sub.drain()
+        return got, sub.stats
+
+
+def test_a_from_start_subscription_fetches_what_was_lost_before_the_first_sample(bus_port, monkeypatch):
+    _lose_first(monkeypatch, 2)
+    got, stats = _first_lost(bus_port, KEY + "/a", from_start=False)
+    assert got == list(range(2, 10)) and stats.missed == 0, got  # the defect: lost, and nothing counted it
+    got, stats = _first_lost(bus_port, KEY + "/b", from_start=True)
+    assert got == list(range(10)) and (stats.fetched, stats.missed) == (2, 0), (got, stats)  # fetched from the cache, in order
+
+
+def test_what_the_cache_no_longer_holds_stays_lost(bus_port, monkeypatch):
+    _lose_first(monkeypatch, 5)
+    got, stats = _first_lost(bus_port, KEY, from_start=True, history=3)  # when 5 arrives the cache holds 3, 4, 5
+    assert got == list(range(3, 10)) and stats.fetched == 2, (got, stats)
+
+
+def test_from_start_needs_history(bus):
+    with pytest.raises(ValueError, match="from_start needs history"):
+        bus.subscribe(KEY, m.RobotState, lambda s: None, mode="reliable", history=False, from_start=True)
