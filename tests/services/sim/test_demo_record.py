@@ -33,9 +33,23 @@ def test_bad_variation_fails_before_any_process(veg, tmp_path):
     assert not (tmp_path / "d.mcap").exists()
 
 
-def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
+# A transport that drops a non-blocking put (the sim's frames) after 2 ms without a free batch, not
+# 50: under CPU load the sim's first frame was dropped so (seen in 2 fresh-clone runs; the trace of
+# zenoh_transport::common::pipeline says "dropped because it's over the deadline"), and zenoh.ext,
+# which takes the first sample it gets as the publisher's start, neither recovered nor counted it.
+# With this config the first frame was dropped in 12 of 55 runs (not received live; it varies with
+# the machine's load), which ended LOST before the fix (3 of 3) and are recorded whole now (9 of 9).
+DROPPY = "{transport: {link: {tx: {queue: {congestion_control: {drop: {wait_before_drop: 100, max_wait_before_drop_fragments: 2000}}}}}}}"
+
+
+def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path, monkeypatch):
+    """Every frame recorded, also over a transport that drops frames at the slightest congestion:
+    the recorder (--from-start) fetches a first frame lost on the way from the sim's history (before
+    the fix: LOST, exit 4, whenever the first frame was dropped)."""
     from common.messages import Episode
 
+    (tmp_path / "droppy.json5").write_text(DROPPY)
+    monkeypatch.setenv("ZENOH_CONFIG", str(tmp_path / "droppy.json5"))
     out = tmp_path / "pour.mcap"
     r = procs.run_veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -47,6 +61,7 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path):
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
     assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout
     stats = record.info(out).metadata["veg.recorder.stats"]
+    print(f"recorder stats {stats}")  # fetched: frames lost before the first received one, fetched again
     assert (stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0")
 
 
