@@ -38,8 +38,8 @@ def test_bad_variation_fails_before_any_process(veg, tmp_path):
 # failed so: gaps 1, missed 0; here the trace of zenoh_transport::common::pipeline says "dropped
 # because it's over the deadline"), and zenoh.ext, which takes the first sample it gets as the
 # publisher's start, neither recovered nor counted it.
-# With this config the first frame was dropped in 12 of 55 runs (not received live; it varies with
-# the machine's load), which ended LOST before the fix (3 of 3) and are recorded whole now (9 of 9).
+# With this config the first frame was dropped in 21 of 95 runs (not received live; more often under
+# load), which ended LOST before the fix (7 of 7) and are recorded whole now (14 of 14).
 DROPPY = "{transport: {link: {tx: {queue: {congestion_control: {drop: {wait_before_drop: 100, max_wait_before_drop_fragments: 2000}}}}}}}"
 
 
