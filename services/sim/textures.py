@@ -63,15 +63,15 @@ def _light(color, f: float = 0.55) -> tuple[int, int, int]:
     return tuple(int(v) for v in c + (255 - c) * f)
 
 
-# strong inks for the bold marks (scale >= ~1 cm on the object: legible to a 320x240 camera at 0.3-0.5 m)
-INKS = ((200, 30, 30), (30, 60, 190), (20, 140, 60), (25, 25, 25), (245, 245, 240), (240, 150, 40))
+# the bold marks (scale >= ~1 cm on the object: legible to a 320x240 camera at 0.3-0.5 m) are drawn in
+# tones of the object's own colour and white, so that the object still reads as one colour to the
+# objects service's per-scene detector (foreign inks cost its mask IoU 0.87 -> 0.83 on the stack bench)
 
 
 def _ink(k: int, color) -> tuple[int, int, int]:
-    """The k-th ink that differs from the object's own ``color``."""
-    own = _rgb255(color)
-    inks = [c for c in INKS if np.abs(np.asarray(c, float) - own).sum() > 150]
-    return inks[k % len(inks)]
+    """The k-th tone for bold marks: dark, light, mid-dark of ``color``, or white."""
+    tones = (_dark(color, 0.3), _light(color, 0.7), _dark(color, 0.6), (245, 245, 240))
+    return tones[k % len(tones)]
 
 
 def block_atlas(color, seed: int) -> np.ndarray:

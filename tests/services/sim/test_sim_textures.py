@@ -97,7 +97,7 @@ def _least_difference(parts) -> float:
 
 def test_print_is_bold_enough_to_tell_sides_apart_at_the_cameras_scale() -> None:
     """Print version 2: the marks that tell an object's sides apart survive the cameras' 4.6 px per cm
-    (version 1's fine marks scored 10.5-17.5 here: the ring's digits were 4 px tall, its arc 2 px)."""
+    (version 1's fine marks scored 10.5-18.5 here, the ring's digits 4 px tall, its arc 2 px)."""
     s = int(tx.RING_TOP * 1024)
     top = _at_camera_scale(tx.ring_print((0.55, 0.2, 0.7, 1.0), tx.SEEDS["ring"])[:s, :s], s / 10.8)  # 10.8 cm across
     m = top.shape[0]
