@@ -5,7 +5,7 @@ descriptor could tell their points apart; real blocks and cans carry print. Here
 
 * **blocks** (octagon, square): a prism mesh whose faces each map to their own cell of a
   texture atlas: the block's colour with a wood-like grain, and on every face a different
-  printed glyph (a digit or letter, bars, a dot) so that the faces differ;
+  printed glyph (a digit or letter, a corner triangle, a bar, a dot) so that the faces differ;
 * **cans** (can, tall can): a smooth cylinder mesh (outer wall, rim, inner wall, bottom); the
   outer wall wraps a printed label (brand text, stripes, a logo disc) once around, with a
   **seam**, a narrow vertical strip where the label's ends overlap;
@@ -14,6 +14,10 @@ descriptor could tell their points apart; real blocks and cans carry print. Here
   a start arrow), its outer and inner walls a band of per-side marks, so the 8 sectors differ;
 * **the mug**: the cans' cylinder mesh (plus its handle's boxes) wearing a printed mug decal
   (a sun, text, a row of dots of growing size, a stripe), glaze for rim, inside and handle.
+
+Print version 2 (the cache files' ``-v2`` suffix): every mark that tells sides apart is about a
+centimetre or more on the object, what the 320x240 cameras resolve from 0.3-0.5 m (4.6-7.7 px per
+cm); the blocks' and the ring's marks are tones of their own colour (see ``_ink``).
 
 Textures are generated with OpenCV from a fixed seed per object kind, so the same object
 looks the same in the demonstrator's and in the robot's workspace, and are written once per
@@ -76,8 +80,8 @@ def _ink(k: int, color) -> tuple[int, int, int]:
 
 def block_atlas(color, seed: int) -> np.ndarray:
     """(ATLAS*CELL, ATLAS*CELL, 3) RGB uint8: one printed cell per face, alphabet-block style: a
-    large glyph in a strong ink, a corner triangle of another ink at a per-face corner, a bar and
-    a dot, on the block's colour with grain."""
+    large glyph in a tone of the block's colour (``_ink``), a corner triangle in another tone at a
+    per-face corner, a bar and a dot, on the block's colour with grain."""
     rng = np.random.default_rng(seed)
     img = grain((ATLAS * CELL, ATLAS * CELL), color, rng)
     for k, glyph in enumerate(GLYPHS):
@@ -153,7 +157,7 @@ def ring_print(color, seed: int) -> np.ndarray:
     top = img[: int(RING_TOP * n), : int(RING_TOP * n)]  # row 0 is v = 1 (the face's +y edge)
     s = top.shape[0]
     c = (s // 2, s // 2)
-    for k in range(8):  # half of sectors 0, 1, 3 and 6 painted in a strong ink (a bold, asymmetric pattern)
+    for k in range(8):  # half of sectors 0, 1, 3 and 6 painted in a tone (a bold, asymmetric pattern)
         if k in (0, 1, 3, 6):
             a0 = -math.degrees(k * math.pi / 4)  # cv2 angles run clockwise in image rows
             cv2.ellipse(top, c, (int(0.47 * s), int(0.47 * s)), 0, a0 - (22.5 if k % 2 else 0), a0 + (0 if k % 2 else 22.5),
