@@ -17,7 +17,9 @@ holds is what the grasp timing hangs on.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pybullet as p
@@ -47,10 +49,35 @@ class Samples:
     def __len__(self) -> int:
         return len(self.rgb)
 
+    def __getitem__(self, sel) -> "Samples":
+        """The frames ``sel`` (a slice, an index array or a mask) of every field."""
+        return Samples(*(getattr(self, f)[sel] for f in FIELDS))
+
     @classmethod
     def concat(cls, parts: list["Samples"]) -> "Samples":
-        return cls(*(np.concatenate([getattr(s, f) for s in parts]) for f in
-                     ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+        return cls(*(np.concatenate([getattr(s, f) for s in parts]) for f in FIELDS))
+
+    @classmethod
+    def stack(cls, frames: dict[str, list]) -> "Samples":
+        """From per-frame lists of every field (``empty_lists``)."""
+        return cls(**{k: np.stack(v) for k, v in frames.items()})
+
+    @classmethod
+    def cached(cls, path: str | Path, make: Callable[[], "Samples"]) -> "Samples":
+        """The samples of the npz ``path`` when it is there, else ``make()``'s, written there."""
+        if Path(path).is_file():
+            with np.load(path) as z:
+                return cls(*(z[f] for f in FIELDS))
+        data = make()
+        np.savez(path, **{f: getattr(data, f) for f in FIELDS})
+        return data
+
+
+FIELDS = tuple(f.name for f in fields(Samples))
+
+
+def empty_lists() -> dict[str, list]:
+    return {k: [] for k in FIELDS}
 
 
 def jitter_camera(rng: np.random.Generator, base: CameraPose, eye: float = 0.07, target: float = 0.04) -> CameraPose:
@@ -132,7 +159,7 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
     scene = node.scene
     script = demos.trajectory(demos.hand_script(scene, variation), node.settings.episode_length)
     bc, hand = node.bc, scene.hand
-    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    out = empty_lists()
     side = jitter_camera(rng, SIDE_CAMERA) if rng.uniform() < side_prob else None
     for _ in range(n_poses):
         if rng.uniform() < 0.6:  # near the task's own trajectory
@@ -152,14 +179,14 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
         for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
                      ("K", frame.K), ("T", frame.T_table_camera)):
             out[k].append(v)
-    return Samples(**{k: np.stack(v) for k, v in out.items()})
+    return Samples.stack(out)
 
 
 def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, every: int = 1) -> Samples:
     """Every ``every``-th frame of a whole scripted demonstration (physics: objects really held)."""
     from services.sim.node import run_demonstration
 
-    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    out = empty_lists()
     for t, hs in enumerate(run_demonstration(node, task, seed, random_variation(rng))):
         if t % every:
             continue
@@ -168,7 +195,7 @@ def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, e
         for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
                      ("K", frame.K), ("T", frame.T_table_camera)):
             out[k].append(v)
-    return Samples(**{k: np.stack(v) for k, v in out.items()})
+    return Samples.stack(out)
 
 
 HOLDING_TASKS = ("stack", "stack-simple", "pour", "push-straight-grasped")  # the hand closes on something
@@ -191,7 +218,7 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
     from services.sim.node import run_demonstration
 
     base = random_variation(rng)
-    out = {k: [] for k in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")}
+    out = empty_lists()
     for t, hs in enumerate(run_demonstration(node, task, seed, base)):
         closing = hs.grasping is not None or hs.aperture < MAX_APERTURE - 0.003
         n = views if closing else int(t % open_every == 0)
@@ -205,7 +232,7 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
                          ("K", frame.K), ("T", frame.T_table_camera)):
                 out[k].append(v)
         node.variation = base
-    return Samples(**{k: np.stack(v) for k, v in out.items()})
+    return Samples.stack(out)
 
 
 def generate_held(n_demos: int, seed: int, views: int = 3, progress: bool = False,

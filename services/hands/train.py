@@ -181,10 +181,10 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
         data = Samples.concat([data, held_data])
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(data))  # held-back renders from every kind of scene
-    data = Samples(*(getattr(data, f)[order] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
+    data = data[order]
     n_cal = max(1, min(200, len(data) // 10))
-    cal = Samples(*(getattr(data, f)[-n_cal:] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
-    train_set = Samples(*(getattr(data, f)[:-n_cal] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T"))) if len(data) > n_cal else data
+    cal = data[-n_cal:]
+    train_set = data[:-n_cal] if len(data) > n_cal else data
     parent = None
     if init is not None:
         loaded = load_model(init, HandKeypointNet)
@@ -267,20 +267,10 @@ def main(argv: list[str] | None = None) -> int:
         choose_device(a.device)
     except ValueError as e:
         ap.error(str(e))
-    data = None
-    if a.data_cache and Path(a.data_cache).is_file():
-        z = np.load(a.data_cache)
-        data = Samples(*(z[f] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
-    elif a.data_cache:
-        data = generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos)
-        np.savez(a.data_cache, **data.__dict__)
-    held = None
-    if a.held_demos and a.held_cache and Path(a.held_cache).is_file():
-        z = np.load(a.held_cache)
-        held = Samples(*(z[f] for f in ("rgb", "depth", "uv", "xyz", "visible", "K", "T")))
-    elif a.held_demos and a.held_cache:
-        held = generate_held(a.held_demos, a.held_seed, progress=True)
-        np.savez(a.held_cache, **held.__dict__)
+    data = Samples.cached(a.data_cache, lambda: generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos)) \
+        if a.data_cache else None
+    held = Samples.cached(a.held_cache, lambda: generate_held(a.held_demos, a.held_seed, progress=True)) \
+        if a.held_demos and a.held_cache else None
     path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
                                     data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos,
                                     held_demos=a.held_demos, held_seed=a.held_seed, held_data=held, init=a.init or None)
