@@ -80,8 +80,8 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
 
     Ground-truth perception (a NAMED ORACLE) without ``--demo``: the simulated hand's demonstration
     recorded and registered from ground truth (``record_groundtruth``). Learned perception: the
-    ``--demo`` file (``veg demo parse``'s or an imitation demo) or, without one, the simulated hand's
-    demonstration recorded from ground truth (named oracle, the demonstration side only, said so),
+    ``--demo`` file (``veg demo parse``'s or an imitation demo) or, with ``--demo-groundtruth`` (opt-in),
+    the simulated hand's demonstration recorded from ground truth (named oracle, the demonstration side only, said so),
     then registered onto the robot scene from what the objects model sees in the run's reset frame
     (``register.perceived_start``), never from the simulator's poses."""
     import time
@@ -145,10 +145,16 @@ def imitate_main(argv: list[str] | None = None) -> int:
     def configs(a) -> tuple[RunConfig, WorkersConfig]:
         workers = dataclass_from_args(WorkersConfig, a)
         config = dataclass_from_args(RunConfig, a, rigs=workers.rigs)
+        if config.cost == "graph" and config.perception == "learned" and not config.demo and not config.demo_groundtruth:
+            raise ValueError("learned perception needs the demonstration's graph: --demo D.npz (veg demo record --task T --out R.mcap, "
+                             "then veg demo parse R.mcap --out D.npz); or --demo-groundtruth, the simulated hand's demonstration from "
+                             "ground truth (a NAMED ORACLE for the demonstration side only)")
+        if config.demo and config.demo_groundtruth:
+            raise ValueError("--demo and --demo-groundtruth: give one of them")
         if config.cost == "graph" and config.perception == "learned" and config.demo and not config.objects_model:
             raise ValueError("learned perception with --demo: name the objects service's model (--objects-model M.pt, veg train objects "
-                             "--names <the demonstration's objects>); without --demo the simulated hand's demonstration is recorded "
-                             "from ground truth (a named oracle, the demonstration side only) and the detector trained for the run")
+                             "--names <the demonstration's objects>); with --demo-groundtruth instead of --demo the simulated hand's demonstration "
+                             "is recorded from ground truth (a named oracle, the demonstration side only) and the detector trained for the run")
         if config.objects_model and not Path(config.objects_model).is_file():
             raise OSError(f"objects_model {config.objects_model}: no such file")
         _check_demo(config)

@@ -234,9 +234,12 @@ class RunConfig:
     demo: str = field(default="", metadata={
         "help": "graph cost: the demonstration graph file (.npz) the graph services also read; veg imitate --perception "
                 "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote), "
-                "or empty: veg imitate records the simulated hand's demonstration from ground truth (a NAMED ORACLE for the demonstration "
-                "side only); either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
-    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty without --demo: trained for the run's scenes into <out>/objects.pt"})
+                "or empty with --demo-groundtruth; either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
+    demo_groundtruth: bool = field(default=False, metadata={
+        "help": "veg imitate, learned perception without --demo: record the simulated hand's demonstration from ground truth (a NAMED "
+                "ORACLE for the demonstration side only; the robot side's perception stays learned). Off by default: without it a "
+                "learned run needs --demo (veg demo record, then veg demo parse)"})
+    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty with --demo-groundtruth: trained for the run's scenes into <out>/objects.pt"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "

@@ -42,6 +42,11 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "--worker-restarts" in r.stderr
     r = veg("controller", "--task", "push-straight", "--rigs", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr
+    # learned perception (the default) takes no ground-truth demonstration unless it is named
+    r = veg("imitate", "--task", "push-straight")
+    assert r.returncode == 2 and "--demo D.npz" in r.stderr and "--demo-groundtruth" in r.stderr and "NAMED ORACLE" in r.stderr, r.stderr
+    r = veg("imitate", "--task", "push-straight", "--demo", "d.npz", "--demo-groundtruth")
+    assert r.returncode == 2 and "give one of them" in r.stderr, r.stderr
     # the graph cost is the default; its learned perception with a given demonstration needs the detector named
     r = veg("imitate", "--task", "push-straight", "--demo", "d.npz")
     assert r.returncode == 2 and "--objects-model" in r.stderr and "--names" in r.stderr

@@ -61,6 +61,6 @@ def test_imitate_with_learned_perception_stops_when_the_model_cannot_register_th
     with pytest.raises(ValueError, match=r"names \['a', 'b'\] are not objects of task push-straight"):
         perceived_start(_untrained(tmp_path, ["a", "b"]), "push-straight", 0)
     blind = _untrained(tmp_path, ["purple_ring", "yellow_octagon"])  # untrained: finds nothing
-    r = procs.run_veg("imitate", "--task", "push-straight", "--objects-model", blind, "--out", str(tmp_path / "y"), timeout=120)
+    r = procs.run_veg("imitate", "--task", "push-straight", "--demo-groundtruth", "--objects-model", blind, "--out", str(tmp_path / "y"), timeout=120)
     assert r.returncode == 1 and "needs at least two of the demonstration's objects" in r.stderr, r.stderr[-2000:]
     assert "NAMED ORACLE, the demonstration side only" in r.stderr and "started sim@" not in r.stderr
