@@ -52,7 +52,7 @@ from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
 PRINTED = ("yellow_octagon", "purple_ring", "can", "mug")  # the objects that carry print with textures on (all four since the ring and mug got theirs)
-TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr")
+TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr", "loss", "temperature")
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
 
 
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="within 30 s: few views, seconds of training")
     ap.add_argument("--seconds", type=float, default=300.0, help="training seconds per condition")
     ap.add_argument("--steps", type=int, default=TrainConfig.steps, help="most training steps per condition")
-    ap.add_argument("--views", type=int, default=60, help="training views per task scene")
+    ap.add_argument("--views", type=int, default=CollectConfig.views, help="training views per task scene")
     ap.add_argument("--held-out", type=int, default=12, help="held-out views per task scene")
     ap.add_argument("--points", type=int, default=60, help="query points per object and pair")
     ap.add_argument("--demo-scenes", type=int, default=3, help="demonstration scenes (seeds 1..N) per task")
@@ -281,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=None)
     ap.add_argument("--pairs", type=int, default=None, help="image pairs per step")
     ap.add_argument("--lr", type=float, default=None)
+    ap.add_argument("--loss", choices=("contrastive", "nce", "both"), default=None, help="training loss (default: TrainConfig's)")
+    ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
     ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")

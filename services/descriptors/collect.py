@@ -1,6 +1,6 @@
 """``veg collect views``: the wrist camera moved around the static workspace, RGB-D + poses to MCAP.
 
-    veg collect views --task push-straight --scenes 2 --views 60 --out views.mcap
+    veg collect views --task push-straight --scenes 2 --views 300 --out views.mcap
     veg collect views --task pour --set can=tall_can --set textures=false --out plain.mcap
 
 For each scene (task, seed ``seed + s``) the robot follows random smooth trajectories: per
@@ -45,7 +45,7 @@ CAMERA = "wrist"
 class CollectConfig:
     task: str = "push-straight"
     scenes: int = 1
-    views: int = 60  # per scene
+    views: int = 300  # per scene (300 beat 60 by +0.03 within PCK@10 with the nce loss: README)
     views_per_trajectory: int = 10
     seed: int = 0
     min_distance: float = 0.28  # camera to the aim point (m); the gripper fills the view nearer than 0.2 m
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--out", required=True, help="MCAP file to write (replaced if it exists)")
     v.add_argument("--task", default="push-straight", choices=list(TASKS))
     v.add_argument("--scenes", type=int, default=1, help="scenes (seeds seed, seed+1, ...)")
-    v.add_argument("--views", type=int, default=60, help="frames per scene")
+    v.add_argument("--views", type=int, default=CollectConfig.views, help="frames per scene")
     v.add_argument("--views-per-trajectory", type=int, default=10)
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scene variation, e.g. textures=false, block=square")

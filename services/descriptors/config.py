@@ -52,6 +52,9 @@ class TrainConfig:
     nonmatches: int = field(default=1000, metadata={"help": "shared non-matches per pair: B pixels of the crop, half on objects, half background, "
                                                          "each contrasted with every match (> 8 px from its true match); 0: nonmatches_per_match per match"})
     margin: float = field(default=0.5, metadata={"help": "non-match hinge margin M"})
+    loss: str = field(default="nce", metadata={"help": "contrastive (Dense Object Nets' pixelwise loss), nce (each match classified among the pair's other matches and shared non-matches: loss.info_nce) or both (their sum)",
+                                                       "choices": ("contrastive", "nce", "both")})
+    temperature: float = field(default=0.1, metadata={"help": "nce: softmax temperature on squared descriptor distances (0.1 and 1 scored alike)"})
     crop: int = field(default=96, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})
     background_p: float = field(default=0.5, metadata={"help": "probability of replacing an image's background by random texture"})
     flip_p: float = field(default=0.5, metadata={"help": "probability of turning an image by 180 degrees (both axes flipped)"})
@@ -73,6 +76,10 @@ class TrainConfig:
             raise ValueError("matches must be >= 1 and nonmatches_per_match >= 2")
         if not 0 <= self.nonmatches <= 100000:
             raise ValueError(f"nonmatches {self.nonmatches}: must be in [0, 100000]")
+        if self.loss not in ("contrastive", "nce", "both"):
+            raise ValueError(f"loss {self.loss!r}: expected contrastive, nce or both")
+        if not self.temperature > 0:
+            raise ValueError(f"temperature {self.temperature}: must be positive")
         if not self.margin > 0:
             raise ValueError(f"margin {self.margin}: must be positive")
         if self.crop and not 32 <= self.crop <= 640:

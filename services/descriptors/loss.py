@@ -1,4 +1,5 @@
-"""The pixelwise contrastive loss of Dense Object Nets (Florence, Manuelli, Tedrake 2018).
+"""The trainer's losses: InfoNCE (:func:`info_nce`, the default) and the pixelwise contrastive
+loss of Dense Object Nets (Florence, Manuelli, Tedrake 2018), below.
 
 For descriptor images ``d_a``, ``d_b`` (D, H, W) and pixel pairs:
 
@@ -68,3 +69,29 @@ def contrastive_shared(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, n
         parts[name] = h.sum() / (h > 0).sum().clamp(min=1)
     total = match + parts["nonmatch_object"] + parts["nonmatch_background"]
     return total, {"match": float(match.detach()), **{k: float(v.detach()) for k, v in parts.items()}}
+
+
+
+def _nce_logits(q: torch.Tensor, c: torch.Tensor, temperature: float) -> torch.Tensor:
+    return -((q * q).sum(1, keepdim=True) + (c * c).sum(1)[None, :] - 2.0 * q @ c.T) / temperature
+
+
+def info_nce(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, nonmatch_b=None, temperature: float = 1.0,
+             min_px: float = 2.0) -> tuple[torch.Tensor, dict[str, float]]:
+    """A softmax classification of each match's true pixel (InfoNCE on negative squared descriptor
+    distances / ``temperature``): A's point against B's matched pixels of all the pair's matches
+    and ``nonmatch_b`` (B pixels); and back, B's point against A's matched pixels. Other matches
+    within ``min_px`` of the true pixel are left out (they are the same point)."""
+    ma, mb = _gather(d_a, match_a), _gather(d_b, match_b)
+    n = len(ma)
+    near_b = (torch.cdist(match_b.double(), match_b.double()) < min_px) & ~torch.eye(n, dtype=torch.bool, device=ma.device)
+    near_a = (torch.cdist(match_a.double(), match_a.double()) < min_px) & ~torch.eye(n, dtype=torch.bool, device=ma.device)
+    target = torch.arange(n, device=ma.device)
+    lab = _nce_logits(ma, mb, temperature).masked_fill(near_b, float("-inf"))
+    if nonmatch_b is not None and len(nonmatch_b):
+        far = torch.cdist(match_b.double(), nonmatch_b.double()) >= min_px
+        lab = torch.cat([lab, _nce_logits(ma, _gather(d_b, nonmatch_b), temperature).masked_fill(~far, float("-inf"))], 1)
+    lba = _nce_logits(mb, ma, temperature).masked_fill(near_a, float("-inf"))
+    f = torch.nn.functional.cross_entropy
+    total = 0.5 * (f(lab, target) + f(lba, target))
+    return total, {"nce": float(total.detach()), "match": float(((ma - mb) ** 2).sum(1).mean().detach())}

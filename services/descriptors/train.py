@@ -1,11 +1,13 @@
 """``veg train descriptors``: dense descriptors from multi-view self-supervision.
 
-    veg collect views --task push-straight --scenes 2 --views 60 --out out/views.mcap
+    veg collect views --task push-straight --scenes 2 --views 300 --out out/views.mcap
     veg train descriptors --views out/views.mcap --out out/descriptors.pt --seconds 300
 
 Each step takes one pair of frames of one scene (two wrist views), samples matches on the
 objects from depth and poses (``correspondence``) and ``nonmatches_per_match`` non-matches per
-match, and minimises the pixelwise contrastive loss (``loss``) with Adam (``common.training``).
+match, and minimises InfoNCE over the pair's matches and non-matches (``loss.info_nce``, the
+default) or Dense Object Nets' pixelwise contrastive loss (``--loss contrastive``) with Adam
+(``common.training``).
 Augmentation, independently per image: the background (every pixel off the object mask)
 replaced by random texture with ``background_p`` (Dense Object Nets' background
 randomisation, so that descriptors rest on the objects), a 180-degree turn with ``flip_p``
@@ -31,7 +33,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from services.descriptors.collect import read_views
 from services.descriptors.config import TrainConfig
 from services.descriptors.correspondence import MaskConfig, Pairs, View, sample_pairs
-from services.descriptors.loss import contrastive, contrastive_shared
+from services.descriptors.loss import contrastive, contrastive_shared, info_nce
 from services.descriptors.net import DescriptorNet, NetConfig
 
 log = logging.getLogger("veg.descriptors.train")
@@ -184,13 +186,18 @@ class PairSampler:
         raise RuntimeError("200 pairs in a row without a match: the views do not overlap")
 
 
-def loss_fn(margin: float):
-    """The mean over the step's pairs of each pair's contrastive loss (one forward pass for all)."""
+def loss_fn(margin: float, kind: str = "contrastive", temperature: float = 1.0):
+    """The mean over the step's pairs of each pair's loss (one forward pass for all)."""
     def fn(model, batches: "list[Batch] | Batch"):
         batches = [batches] if isinstance(batches, Batch) else batches
         d = model(torch.cat([b.images for b in batches]))
         total = 0
         for k, b in enumerate(batches):
+            if kind in ("nce", "both"):
+                nb = torch.cat([b.nonmatch_b_object, b.nonmatch_b_background])
+                total = total + info_nce(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, nb, temperature)[0]
+                if kind == "nce":
+                    continue
             if b.shared:
                 loss, _ = contrastive_shared(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, b.nonmatch_b_object,
                                              b.nonmatch_b_background, margin)
@@ -212,7 +219,7 @@ def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tu
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     model = DescriptorNet(net_config(cfg))
-    stats = training.train(model, loss_fn(cfg.margin), PairSampler(scenes, cfg, device), cfg.steps, lr=cfg.lr, device=device,
+    stats = training.train(model, loss_fn(cfg.margin, cfg.loss, cfg.temperature), PairSampler(scenes, cfg, device), cfg.steps, lr=cfg.lr, device=device,
                            progress=progress, desc="descriptors", max_seconds=cfg.seconds,
                            schedule_by_time=True)
     return model, stats

@@ -85,7 +85,7 @@ def test_shared_nonmatches_lie_on_the_object_and_on_the_background_of_b(scene_vi
 def test_a_tiny_run_with_shared_nonmatches_and_two_pairs_per_step_lowers_the_loss(scene_views):
     views, *_ = scene_views
     cfg = TrainConfig(steps=30, seconds=0, base=4, levels=2, stride=2, dim=4, crop=48, matches=32, nonmatches=100, pairs=2,
-                      lr=3e-3, seed=0)
+                      lr=3e-3, seed=0, loss="contrastive")
     batches = PairSampler([views[:2]], cfg)(0)
     assert len(batches) == 2 and all(b.images.shape == (2, 3, 48, 48) for b in batches)
     assert torch.isfinite(loss_fn(cfg.margin)(DescriptorNet(net_config(cfg)), batches))

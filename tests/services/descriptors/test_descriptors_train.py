@@ -48,7 +48,8 @@ def test_flips_keep_pixels_on_their_matches(scene_views):
 
 def test_a_tiny_training_run_lowers_the_loss(scene_views):
     views, *_ = scene_views
-    cfg = TrainConfig(steps=30, seconds=0, base=4, levels=2, crop=48, matches=32, nonmatches_per_match=20, lr=3e-3, seed=0)
+    cfg = TrainConfig(steps=30, seconds=0, base=4, levels=2, crop=48, matches=32, nonmatches_per_match=20, lr=3e-3, seed=0,
+                      loss="contrastive")
     model, stats = fit([views[:2]], cfg, progress=False)
     first, last = stats.first_last(10)
     assert stats.steps == 30
