@@ -44,8 +44,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from common import training  # noqa: E402
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
-from services.descriptors.config import TrainConfig  # noqa: E402
+from services.descriptors.config import LOSSES, TrainConfig  # noqa: E402
 from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, shape_descriptors, training_fit  # noqa: E402
 from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
@@ -95,8 +96,6 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     cfg = TrainConfig(seconds=args.seconds, steps=args.steps, seed=args.seed, threads=args.threads,
                       **{k: getattr(args, k) for k in TRAIN_FLAGS if getattr(args, k) is not None})
     if args.model:  # evaluate a saved model (``--save-model``'s file): no training here
-        from common import training
-
         training.set_threads(args.threads)
         loaded = training.load_model(args.model.replace("{tag}", tag), expect=DescriptorNet)
         model, stats = loaded.model, loaded.stats
@@ -109,8 +108,6 @@ def run_condition(textures: bool, args, work: Path) -> dict:
           f"{stats.seconds:.1f} s, loss {first:.3f} -> {last:.3f}", flush=True)
 
     if args.save_model:
-        from common import training
-
         training.save_model(Path(args.save_model.replace("{tag}", tag)), model, model.cfg, stats, {"bench": tag})
     rng = np.random.default_rng(args.seed + 7)
     within, cross, demo = Scores(), Scores(), Scores()
@@ -281,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=None)
     ap.add_argument("--pairs", type=int, default=None, help="image pairs per step")
     ap.add_argument("--lr", type=float, default=None)
-    ap.add_argument("--loss", choices=("contrastive", "nce", "both"), default=None, help="training loss (default: TrainConfig's)")
+    ap.add_argument("--loss", choices=LOSSES, default=None, help="training loss (default: TrainConfig's)")
     ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from common import keys
 from common.training import DEVICES
 
+LOSSES = ("contrastive", "nce", "both")  # the trainer's losses (``loss.py``)
+
 
 @dataclass(frozen=True)
 class DescriptorsConfig:
@@ -53,7 +55,7 @@ class TrainConfig:
                                                          "each contrasted with every match (> 8 px from its true match); 0: nonmatches_per_match per match"})
     margin: float = field(default=0.5, metadata={"help": "non-match hinge margin M"})
     loss: str = field(default="nce", metadata={"help": "contrastive (Dense Object Nets' pixelwise loss), nce (each match classified among the pair's other matches and shared non-matches: loss.info_nce) or both (their sum)",
-                                                       "choices": ("contrastive", "nce", "both")})
+                                                       "choices": LOSSES})
     temperature: float = field(default=0.1, metadata={"help": "nce: softmax temperature on squared descriptor distances (0.1 and 1 scored alike)"})
     crop: int = field(default=96, metadata={"help": "train on crops this size around the matched objects (0: whole frames)"})
     background_p: float = field(default=0.5, metadata={"help": "probability of replacing an image's background by random texture"})
@@ -76,8 +78,8 @@ class TrainConfig:
             raise ValueError("matches must be >= 1 and nonmatches_per_match >= 2")
         if not 0 <= self.nonmatches <= 100000:
             raise ValueError(f"nonmatches {self.nonmatches}: must be in [0, 100000]")
-        if self.loss not in ("contrastive", "nce", "both"):
-            raise ValueError(f"loss {self.loss!r}: expected contrastive, nce or both")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss {self.loss!r}: expected one of {', '.join(LOSSES)}")
         if not self.temperature > 0:
             raise ValueError(f"temperature {self.temperature}: must be positive")
         if not self.margin > 0:

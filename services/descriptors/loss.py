@@ -30,6 +30,11 @@ def _gather(d: torch.Tensor, px: torch.Tensor) -> torch.Tensor:
     return d[:, px[:, 0], px[:, 1]].T
 
 
+def sq_distances(q: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    """(N, D), (M, D) -> (N, M) squared descriptor distances, as one matrix product."""
+    return (q * q).sum(1, keepdim=True) + (c * c).sum(1)[None, :] - 2.0 * q @ c.T
+
+
 def hinge(da: torch.Tensor, db: torch.Tensor, margin: float) -> torch.Tensor:
     """Sum of squared hinges over the hard negatives divided by their number (0 with none)."""
     h = torch.clamp(margin - torch.linalg.vector_norm(da - db, dim=1), min=0.0) ** 2
@@ -62,7 +67,7 @@ def contrastive_shared(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, n
             parts[name] = d_a.sum() * 0
             continue
         nb = _gather(d_b, neg)
-        d2 = (ma * ma).sum(1, keepdim=True) + (nb * nb).sum(1)[None, :] - 2.0 * ma @ nb.T
+        d2 = sq_distances(ma, nb)
         dist = torch.sqrt(torch.clamp(d2, min=1e-8))
         far = torch.cdist(match_b.to(d2.dtype), neg.to(d2.dtype)) >= min_px  # (matches, non-matches)
         h = torch.clamp(margin - dist, min=0.0) ** 2 * far
@@ -73,7 +78,7 @@ def contrastive_shared(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, n
 
 
 def _nce_logits(q: torch.Tensor, c: torch.Tensor, temperature: float) -> torch.Tensor:
-    return -((q * q).sum(1, keepdim=True) + (c * c).sum(1)[None, :] - 2.0 * q @ c.T) / temperature
+    return -sq_distances(q, c) / temperature
 
 
 def info_nce(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, nonmatch_b=None, temperature: float = 1.0,

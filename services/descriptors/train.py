@@ -193,17 +193,16 @@ def loss_fn(margin: float, kind: str = "contrastive", temperature: float = 1.0):
         d = model(torch.cat([b.images for b in batches]))
         total = 0
         for k, b in enumerate(batches):
-            if kind in ("nce", "both"):
+            da, db = d[2 * k], d[2 * k + 1]
+            if kind != "contrastive":  # nce, both
                 nb = torch.cat([b.nonmatch_b_object, b.nonmatch_b_background])
-                total = total + info_nce(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, nb, temperature)[0]
-                if kind == "nce":
-                    continue
+                total = total + info_nce(da, db, b.match_a, b.match_b, nb, temperature)[0]
+            if kind == "nce":
+                continue
             if b.shared:
-                loss, _ = contrastive_shared(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, b.nonmatch_b_object,
-                                             b.nonmatch_b_background, margin)
+                loss, _ = contrastive_shared(da, db, b.match_a, b.match_b, b.nonmatch_b_object, b.nonmatch_b_background, margin)
             else:
-                loss, _ = contrastive(d[2 * k], d[2 * k + 1], b.match_a, b.match_b, b.nonmatch_a, b.nonmatch_b_object,
-                                      b.nonmatch_b_background, margin)
+                loss, _ = contrastive(da, db, b.match_a, b.match_b, b.nonmatch_a, b.nonmatch_b_object, b.nonmatch_b_background, margin)
             total = total + loss
         return total / len(batches)
     return fn
