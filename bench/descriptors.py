@@ -25,7 +25,10 @@ pixel in the right object's mask; within an instance also beside the **shape-onl
 rotational symmetry). With textures on, all four objects carry print (blocks' glyphs, the can's
 label, the ring's numbered sectors, the mug's decal), so a descriptor that reads print is not
 bound by it: there it is the **shape-only (print-blind) reference**, what knowing only the shape
-would score, and a figure above it shows print being read; plain, it is the ceiling. The machine is shared: training seconds buy fewer steps
+would score, and a figure above it shows print being read; plain, it is the ceiling. Within an
+instance and demonstration -> robot are also scored **made rigidly consistent** (``*_rigid``:
+the best matches' consensus rigid motion moves every query point, ``evaluate.rigid_pixels``, what
+the graph's point nodes use; ``--rigid-threshold``). The machine is shared: training seconds buy fewer steps
 under load, so the fixed-time figures here are pessimistic. Last line: JSON.
 """
 
@@ -45,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from common import training  # noqa: E402
+from common.matching import RIGID_THRESHOLD  # noqa: E402
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import LOSSES, TrainConfig  # noqa: E402
 from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, shape_descriptors, training_fit  # noqa: E402
@@ -126,7 +130,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                 angle = float(np.degrees(np.arccos(np.clip(za @ zb, -1, 1))))
                 band = "<30" if angle < 30 else "30-60" if angle < 60 else ">=60"
                 for o in objs:
-                    s = score_pair(views[i], views[j], o, o, rng, args.points)
+                    s = score_pair(views[i], views[j], o, o, rng, args.points, rigid_threshold=args.rigid_threshold)
                     within.add(s)
                     per.setdefault(o, Scores()).add(s)
                     by_angle.setdefault(band, Scores()).add(s)
@@ -147,7 +151,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                 dem = EvalFrame.render(node, "front")
                 dem.desc = describe(model, dem.rgb)
                 for o in objs:
-                    s = score_pair(dem, robot, o, o, rng, args.points)
+                    s = score_pair(dem, robot, o, o, rng, args.points, rigid_threshold=args.rigid_threshold)
                     demo.add(s)
                     per.setdefault(f"demo:{o}", Scores()).add(s)
                 if seed == 1 and args.png:
@@ -198,12 +202,13 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     w, c, d = within.summary(), cross.summary(), demo.summary()
     print(f"[{tag}] within an instance ({w['n']} points): median {w['median_px']:.1f} px, "
           f"PCK@5 {w['pck5']:.3f} (chance {w['pck5_chance']:.3f}, shape-only ceiling {w['pck5_shape']:.3f}), "
-          f"PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f}, shape-only ceiling {w['pck10_shape']:.3f})")
+          f"PCK@10 {w['pck10']:.3f} (chance {w['pck10_chance']:.3f}, shape-only ceiling {w['pck10_shape']:.3f}); "
+          f"made rigidly consistent: PCK@5 {w['pck5_rigid']:.3f}, PCK@10 {w['pck10_rigid']:.3f}")
     for name, s in per.items():
         x = s.summary()
         ceiling = f", shape {x['pck5_shape']:.3f} / {x['pck10_shape']:.3f}" if s.shape_errors else ""
         print(f"[{tag}]   {name:>30}: n {x['n']:4d}  median {x['median_px']:5.1f} px  PCK@5 {x['pck5']:.3f} ({x['pck5_chance']:.3f})  "
-              f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}){ceiling}")
+              f"PCK@10 {x['pck10']:.3f} ({x['pck10_chance']:.3f}){ceiling}; rigid PCK@10 {x['pck10_rigid']:.3f}")
     surface = {}
     plain = tuple(o for objs in TASKS.values() for o in objs if not (textures and o in PRINTED))
     for kind, names in (("printed", PRINTED if textures else ()), ("plain", plain)):
@@ -233,7 +238,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     print(f"[{tag}] across instances ({c['n']} points): PCK@5 {c['pck5']:.3f} (chance {c['pck5_chance']:.3f}), "
           f"PCK@10 {c['pck10']:.3f} (chance {c['pck10_chance']:.3f})")
     print(f"[{tag}] demonstration -> robot ({d['n']} points): median {d['median_px']:.1f} px, PCK@5 {d['pck5']:.3f} "
-          f"(chance {d['pck5_chance']:.3f}), PCK@10 {d['pck10']:.3f} (chance {d['pck10_chance']:.3f})")
+          f"(chance {d['pck5_chance']:.3f}), PCK@10 {d['pck10']:.3f} (chance {d['pck10_chance']:.3f}); "
+          f"made rigidly consistent: PCK@5 {d['pck5_rigid']:.3f}, PCK@10 {d['pck10_rigid']:.3f}")
     print(f"[{tag}] net {model.cfg}: {model.parameters_count() / 1e6:.2f} M parameters")
     print(f"[{tag}] inference {infer_ms:.1f} ms per 320x240 frame, {infer_cpu_ms:.1f} ms of CPU ({torch_threads()} torch thread(s)); "
           f"the former default (16x4 U-Net at full resolution) beside it: {ref_ms:.1f} ms, {ref_cpu_ms:.1f} ms of CPU "
@@ -243,7 +249,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     r = lambda v: round(float(v), 4)  # noqa: E731
     return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
             "pck10_chance": r(w["pck10_chance"]), "pck5_shape_ceiling": r(w["pck5_shape"]), "pck10_shape_ceiling": r(w["pck10_shape"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
-            "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
+            "pck5_rigid": r(w["pck5_rigid"]), "pck10_rigid": r(w["pck10_rigid"]),
+            "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_rigid": r(d["pck10_rigid"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
             "median_px_demo_robot": r(d["median_px"]), "infer_ms": round(infer_ms, 1), "infer_cpu_ms": round(infer_cpu_ms, 1),
             "infer_ms_former_default": round(ref_ms, 1), "infer_cpu_ms_former_default": round(ref_cpu_ms, 1), "infer_ms_crop": round(infer_ms_crop, 1),
             "crop_fraction": r(crop_frac), "train_s": round(stats.seconds, 1),
@@ -263,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--held-out", type=int, default=12, help="held-out views per task scene")
     ap.add_argument("--points", type=int, default=60, help="query points per object and pair")
     ap.add_argument("--demo-scenes", type=int, default=3, help="demonstration scenes (seeds 1..N) per task")
+    ap.add_argument("--rigid-threshold", type=float, default=RIGID_THRESHOLD, help="m: pairs within it agree on a rigid motion (the rigid figures)")
     ap.add_argument("--infer-reps", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default, one per core)")
     ap.add_argument("--plain", choices=("both", "textured", "plain"), default="both", help="which surface conditions")

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.descriptors.correspondence import back_project, transform
-from common.matching import match_points
+from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus
 
 
 @dataclass
@@ -108,12 +108,14 @@ class Scores:
     chance5: list[float] = field(default_factory=list)
     chance10: list[float] = field(default_factory=list)
     shape_errors: list[float] = field(default_factory=list)  # the shape-only oracle's errors on the same queries
+    rigid_errors: list[float] = field(default_factory=list)  # the same best matches made rigidly consistent (``rigid_pixels``)
 
     def add(self, other: "Scores") -> None:
         self.errors += other.errors
         self.chance5 += other.chance5
         self.chance10 += other.chance10
         self.shape_errors += other.shape_errors
+        self.rigid_errors += other.rigid_errors
         self.printed += other.printed
 
     def where(self, printed: bool) -> "Scores":
@@ -121,7 +123,7 @@ class Scores:
         keep = [i for i, p in enumerate(self.printed) if p == printed]
         pick = lambda xs: [xs[i] for i in keep] if len(xs) == len(self.printed) else []  # noqa: E731
         return Scores(errors=pick(self.errors), printed=[printed] * len(keep), chance5=pick(self.chance5), chance10=pick(self.chance10),
-                      shape_errors=pick(self.shape_errors))
+                      shape_errors=pick(self.shape_errors), rigid_errors=pick(self.rigid_errors))
 
     @property
     def n(self) -> int:
@@ -130,11 +132,13 @@ class Scores:
     def summary(self) -> dict[str, float]:
         e = np.asarray(self.errors, float)
         se = np.asarray(self.shape_errors, float)
+        re = np.asarray(self.rigid_errors, float)
         nan = float("nan")
         if not len(e):
             return {"n": 0, "median_px": nan, "pck5": nan, "pck10": nan, "pck5_chance": nan, "pck10_chance": nan,
-                    "pck5_shape": nan, "pck10_shape": nan}
-        return {"n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
+                    "pck5_shape": nan, "pck10_shape": nan, "pck5_rigid": nan, "pck10_rigid": nan}
+        return {"pck5_rigid": float(np.mean(re <= 5)) if len(re) else nan, "pck10_rigid": float(np.mean(re <= 10)) if len(re) else nan,
+                "n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
                 "pck5_chance": float(np.mean(self.chance5)) if self.chance5 else nan,
                 "pck10_chance": float(np.mean(self.chance10)) if self.chance10 else nan,
                 "pck5_shape": float(np.mean(se <= 5)) if len(se) else nan, "pck10_shape": float(np.mean(se <= 10)) if len(se) else nan}
@@ -163,7 +167,7 @@ def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_
 
 
 def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.random.Generator, n: int = 100,
-               scale: np.ndarray | None = None) -> Scores:
+               scale: np.ndarray | None = None, rigid_threshold: float = RIGID_THRESHOLD) -> Scores:
     """Best-match errors of up to ``n`` query pixels of ``obj_a`` in A against ``obj_b`` in B."""
     out = Scores()
     mask_a = a.segmentation == a.bodies[obj_a]
@@ -178,6 +182,9 @@ def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.rando
         return out
     found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
     err = np.linalg.norm(found - truth, axis=1)
+    # its own generator, seeded by the queries: the scores above keep the random stream they had before
+    rigid = rigid_pixels(a, pix, b, found, np.random.default_rng(pix.ravel() + 1), rigid_threshold)
+    out.rigid_errors = np.linalg.norm(rigid - truth, axis=1).tolist()
     if a.shape is not None and b.shape is not None and obj_a == obj_b:  # the shape-only ceiling, same queries
         got, _, _ = match_points(a.shape, pix, b.shape, mask_b)
         out.shape_errors = np.linalg.norm(got - truth, axis=1).tolist()
@@ -189,6 +196,24 @@ def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.rando
     out.chance5 = np.mean(d <= 5, axis=1).tolist()
     out.chance10 = np.mean(d <= 10, axis=1).tolist()
     return out
+
+
+def rigid_pixels(a: "EvalFrame", pixels: np.ndarray, b: "EvalFrame", found: np.ndarray, rng: np.random.Generator,
+                 threshold: float = RIGID_THRESHOLD) -> np.ndarray:
+    """(N, 2) float B pixels: A's ``pixels`` moved by the rigid motion their best matches ``found``
+    agree on (``common.matching.rigid_consensus`` on the lifted pairs, table frame) and projected
+    into B; the best matches themselves where no motion has enough support. Uses only what the
+    graph has (depth, K, poses), no ground truth."""
+    Pa = transform(a.T, back_project(a.depth, a.K, pixels))
+    Pb = transform(b.T, back_project(b.depth, b.K, found))
+    ok = (a.depth[pixels[:, 0], pixels[:, 1]] > 0) & (b.depth[found[:, 0], found[:, 1]] > 0)
+    fit = rigid_consensus(Pa[ok], Pb[ok], rng, threshold) if ok.sum() >= 4 else None
+    if fit is None:
+        return found.astype(float)
+    R, t, _ = fit
+    Q = transform(np.linalg.inv(b.T), Pa @ R.T + t)
+    uvw = Q @ b.K.T
+    return (uvw[:, :2] / uvw[:, 2:3])[:, ::-1]
 
 
 def instance_scale(a: str, b: str) -> np.ndarray:

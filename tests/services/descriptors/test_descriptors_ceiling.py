@@ -57,3 +57,25 @@ def test_only_a_containers_outer_wall_is_its_print_and_scores_split_by_it():
     on, off = s.where(True), s.where(False)
     assert on.errors == [1.0, 3.0] and on.chance10 == [0.4, 0.6] and on.shape_errors == [2.0, 30.0]
     assert off.errors == [20.0] and off.summary()["pck10"] == 0.0
+
+
+def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, monkeypatch):
+    """A telling descriptor (the ring's body-frame point, no symmetry fold) with 40 % of A's ring
+    pixels given another ring pixel's descriptor: those best matches land elsewhere on the ring,
+    and the rigid motion the rest agree on puts them back (``evaluate.rigid_pixels``)."""
+    monkeypatch.setitem(evaluate.SYMMETRY, "purple_ring", 1)
+    frames = _frames(scene_views)
+    rng = np.random.default_rng(5)
+    for f in frames:
+        f.desc = shape_descriptors(f, ["purple_ring", "yellow_octagon"])
+    s = Scores()
+    for i, j in ((0, 2), (0, 3), (1, 3)):
+        a = frames[i]
+        ring = np.argwhere(a.segmentation == a.bodies["purple_ring"])
+        bad = ring[rng.random(len(ring)) < 0.4]
+        a.desc = a.desc.copy()
+        a.desc[bad[:, 0], bad[:, 1]] = a.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
+        s.add(score_pair(a, frames[j], "purple_ring", "purple_ring", np.random.default_rng(0), 80))
+    x = s.summary()
+    assert 0.4 < x["pck10"] < 0.8  # the decoys' matches are off
+    assert x["pck10_rigid"] >= 0.95 and x["pck5_rigid"] >= 0.9
