@@ -3,7 +3,7 @@
 1. ``step_ms``: one episode of T=30 steps against a demonstration of 3 objects + hand
    (60 frames at 10 Hz) — attention and resampling once per demonstration, then per step the
    gripper nodes by forward kinematics, 20 point nodes sampled / matched (320x240x4
-   descriptor images) / lifted, the state vector; then the smoothed cost with its gradient and
+   descriptor images) / lifted / made rigidly consistent, the state vector; then the smoothed cost with its gradient and
    Gauss-Newton Hessian over the episode (``GraphCost.eval``). Total / T, median over repeats.
    Perception itself (detectors, descriptor network) is not in this figure.
 2. Figure 3 as a number, ``--perception groundtruth`` (the simulator's ground truth, a NAMED
@@ -99,7 +99,8 @@ def one_episode(rng: np.random.Generator, cfg: GraphConfig, demo, views) -> floa
         objs = [ObjectNode(n, p.objects[t, j] + 0.01) for j, n in enumerate(NAMES)]
         robot = robot_frame(objs, msg)
         demo_objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(NAMES)}
-        Pd, Pi = matched_points(dd, md, zd, K, None, dr, mr, zr, K, None, cfg.n_points, rng)
+        Pd, Pi = matched_points(dd, md, zd, K, None, dr, mr, zr, K, None, cfg.n_points, rng, cfg.match_max_distance,
+                                cfg.point_rigid_threshold)
         a = lay.anchors[0]
         demo_f = GraphFrame("demo", demo_objs, points={a: Pd})
         robot_f = GraphFrame("robot", robot.objects, robot.hand, points={a: Pi})

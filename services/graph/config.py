@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from common.matching import RIGID_THRESHOLD
+
 TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
 CENTRE_MATCHES = ("wrist", "pinch")
 
@@ -33,6 +35,10 @@ class GraphConfig:
         "help": "point nodes sampled per step on the demonstration's anchor-object mask"})
     match_max_distance: float = field(default=math.inf, metadata={
         "help": "a point match whose descriptor distance exceeds this is dropped (inf: keep all)"})
+    point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
+        "help": "point matches vote on their object's rigid motion, pairs within this (m) agreeing, and the "
+                "robot points follow it (a wrong match is outvoted); 0: the best matches as they are (e.g. "
+                "another instance of the object on the robot side, which is no rigid motion)"})
     wrist_edge: bool = field(default=True, metadata={
         "help": "include the demonstrator's wrist <-> gripper centre edge (the human wrist sits ~9 cm "
                 "above the pinch, the gripper centre between the pads)"})
@@ -64,6 +70,8 @@ class GraphConfig:
             raise ValueError(f"n_points {self.n_points}: must be at least 1")
         if not self.match_max_distance > 0:
             raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
+        if not (math.isfinite(self.point_rigid_threshold) and self.point_rigid_threshold >= 0):
+            raise ValueError(f"point_rigid_threshold {self.point_rigid_threshold}: must be a distance >= 0 (m; 0: off)")
         if self.centre_match not in CENTRE_MATCHES:
             raise ValueError(f"centre_match {self.centre_match!r}: expected one of {', '.join(CENTRE_MATCHES)}")
         if self.tip_pairing not in TIP_PAIRINGS:

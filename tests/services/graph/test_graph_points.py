@@ -83,3 +83,21 @@ def test_the_whole_point_chain_on_two_views():
     Pd, Pi = matched_points(dd, md, depth, K, None, dr, mr, depth, K, None, 20, np.random.default_rng(4))
     assert Pd.shape == Pi.shape == (20, 3)
     np.testing.assert_allclose(Pi - Pd, np.tile([4 / 50, 3 / 50, 0.0], (20, 1)), atol=1e-12)
+
+
+def test_rigid_consistency_replaces_wrong_matches_by_the_agreed_motion():
+    dd, md = _scene()
+    dr, mr = _scene(shift=(3, 4))
+    dr = dr.copy()
+    dr[13:16, 24:30] = dr[19:22, 32:38]  # a patch of the robot's object repeats another patch: a decoy
+    dr[19:22, 32:38] += 5.0  # and the original patch no longer matches itself
+    K = np.array([[50.0, 0, 30], [0, 50.0, 20], [0, 0, 1]])
+    depth = np.full((40, 60), 1.0)
+    shift = np.tile([4 / 50, 3 / 50, 0.0], (60, 1))
+    args = (dd, md, depth, K, None, dr, mr, depth, K, None, 60)
+    Pd, Pi = matched_points(*args, np.random.default_rng(4))
+    off = np.linalg.norm(Pi - Pd - shift, axis=1) > 1e-9
+    assert 0 < off.sum() < 20  # some best matches went to the decoy
+    Pd2, Pi2 = matched_points(*args, np.random.default_rng(4), rigid_threshold=0.005)
+    np.testing.assert_array_equal(Pd2, Pd)
+    np.testing.assert_allclose(Pi2 - Pd2, shift, atol=1e-9)  # every point moved by the one motion
