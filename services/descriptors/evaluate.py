@@ -137,11 +137,11 @@ class Scores:
         if not len(e):
             return {"n": 0, "median_px": nan, "pck5": nan, "pck10": nan, "pck5_chance": nan, "pck10_chance": nan,
                     "pck5_shape": nan, "pck10_shape": nan, "pck5_rigid": nan, "pck10_rigid": nan}
-        return {"pck5_rigid": float(np.mean(re <= 5)) if len(re) else nan, "pck10_rigid": float(np.mean(re <= 10)) if len(re) else nan,
-                "n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
+        return {"n": int(len(e)), "median_px": float(np.median(e)), "pck5": float(np.mean(e <= 5)), "pck10": float(np.mean(e <= 10)),
                 "pck5_chance": float(np.mean(self.chance5)) if self.chance5 else nan,
                 "pck10_chance": float(np.mean(self.chance10)) if self.chance10 else nan,
-                "pck5_shape": float(np.mean(se <= 5)) if len(se) else nan, "pck10_shape": float(np.mean(se <= 10)) if len(se) else nan}
+                "pck5_shape": float(np.mean(se <= 5)) if len(se) else nan, "pck10_shape": float(np.mean(se <= 10)) if len(se) else nan,
+                "pck5_rigid": float(np.mean(re <= 5)) if len(re) else nan, "pck10_rigid": float(np.mean(re <= 10)) if len(re) else nan}
 
 
 def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_b: str, scale: np.ndarray | None = None,

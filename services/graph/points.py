@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.matching import match_points, rigid_consensus  # shared with the descriptors service
+from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus  # shared with the descriptors service
 
 
 def sample_mask_points(mask: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -65,7 +65,7 @@ def point_feature(demo_points: np.ndarray, demo_anchor: np.ndarray, robot_points
 
 def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot, mask_robot, depth_robot,
                    K_robot, T_robot, n: int, rng: np.random.Generator, max_distance: float = np.inf,
-                   rigid_threshold: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                   rigid_threshold: float = RIGID_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
     """The whole chain for one object at one step: (demo points (m, 3), robot points (m, 3)) in the
     table frame, only pairs with a match and valid depth on both sides.
 
@@ -73,7 +73,8 @@ def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot,
     (``common.matching.rigid_consensus``, pairs within the threshold agree) and every robot point
     becomes its demo point moved by it, so a wrong best match (a symmetric twin, a blank surface)
     no longer enters phi; with too few agreeing pairs the best matches stay. For the same object
-    instance on both sides (a rigid body); 0 keeps the best matches as they are."""
+    instance on both sides (a rigid body; the graph's ``point_rigid_threshold``); 0 keeps the best
+    matches as they are."""
     pix_d = sample_mask_points(mask_demo, n, rng)
     pix_i, _, keep = match_points(desc_demo, pix_d, desc_robot, mask_robot, max_distance)
     P_d, ok_d = lift(pix_d, depth_demo, K_demo, T_demo)

@@ -95,7 +95,7 @@ def test_rigid_consistency_replaces_wrong_matches_by_the_agreed_motion():
     depth = np.full((40, 60), 1.0)
     shift = np.tile([4 / 50, 3 / 50, 0.0], (60, 1))
     args = (dd, md, depth, K, None, dr, mr, depth, K, None, 60)
-    Pd, Pi = matched_points(*args, np.random.default_rng(4))
+    Pd, Pi = matched_points(*args, np.random.default_rng(4), rigid_threshold=0.0)
     off = np.linalg.norm(Pi - Pd - shift, axis=1) > 1e-9
     assert 0 < off.sum() < 20  # some best matches went to the decoy
     Pd2, Pi2 = matched_points(*args, np.random.default_rng(4), rigid_threshold=0.005)
