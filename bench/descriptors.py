@@ -115,7 +115,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         training.save_model(Path(args.save_model.replace("{tag}", tag)), model, model.cfg, stats, {"bench": tag})
     rng = np.random.default_rng(args.seed + 7)
     within, cross, demo = Scores(), Scores(), Scores()
-    pictures = []
+    pictures, rigid_pictures = [], []
     by_angle: dict[str, Scores] = {}
     per: dict[str, Scores] = {}
     with SimNode() as node:
@@ -156,6 +156,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                     per.setdefault(f"demo:{o}", Scores()).add(s)
                 if seed == 1 and args.png:
                     pictures.append(draw_matches(dem, robot, list(objs), np.random.default_rng(0), scale=2))
+                    rigid_pictures.append(draw_matches(dem, robot, list(objs), np.random.default_rng(0), scale=2, rigid=True))
         img = robot.rgb
         from services.sim.camera import Frame
         from services.sim.service import frame_message
@@ -165,8 +166,9 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         import cv2
 
         png = Path(args.png.replace("{tag}", tag))
-        cv2.imwrite(str(png), cv2.cvtColor(np.concatenate(pictures, axis=0), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
-        print(f"[{tag}] wrote {png}")
+        for path, pics in ((png, pictures), (png.with_name(f"{png.stem}-rigid{png.suffix}"), rigid_pictures)):
+            cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(pics, axis=0), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+            print(f"[{tag}] wrote {path}")
     # inference time per 320x240 frame, wall and CPU (the process's own CPU time: less sensitive to the
     # other loads of a shared machine), interleaved with the former default net (16x4 U-Net at full
     # resolution, D 3; its weights do not change its time) so that the ratio is side by side
@@ -289,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss", choices=LOSSES, default=None, help="training loss (default: TrainConfig's)")
     ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain)")
+    ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain), "
+                    "and the same made rigidly consistent beside it (<stem>-rigid.png)")
     ap.add_argument("--save-model", default="", help="save each condition's model ({tag}: textured/plain)")
     ap.add_argument("--model", default="", help="evaluate this saved model instead of training one ({tag}: textured/plain); "
                                                 "train_s is the file's")

@@ -227,10 +227,12 @@ def instance_scale(a: str, b: str) -> np.ndarray:
     return np.array([s, s, gb.height / ga.height])
 
 
-def draw_matches(a: EvalFrame, b: EvalFrame, objs: list[str], rng: np.random.Generator, n: int = 12, scale: int = 2) -> np.ndarray:
+def draw_matches(a: EvalFrame, b: EvalFrame, objs: list[str], rng: np.random.Generator, n: int = 12, scale: int = 2,
+                 rigid: bool = False) -> np.ndarray:
     """A (H, 2W, 3) RGB picture: A left, B right (``scale`` x), a line from each query pixel of
-    ``objs`` in A to its best match in B: green within 10 px of the truth, red beyond (the truth
-    is a small circle); a point B does not see has no truth and is drawn grey."""
+    ``objs`` in A to its best match in B (``rigid``: the best matches made rigidly consistent,
+    ``rigid_pixels``, what the graph's point nodes use): green within 10 px of the truth, red
+    beyond (the truth is a small circle)."""
     import cv2
 
     left = cv2.resize(a.rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
@@ -246,6 +248,12 @@ def draw_matches(a: EvalFrame, b: EvalFrame, objs: list[str], rng: np.random.Gen
         truth, ok = true_pixels(a, pix, o, b, o)
         pix, truth = pix[ok][:n], truth[ok][:n]
         found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
+        if rigid:  # the consensus needs more pairs than the drawn ones: it runs on 60 queries, draws the first n
+            many = cand[rng.choice(len(cand), size=min(len(cand), 240), replace=False)]
+            many = many[true_pixels(a, many, o, b, o)[1]][:60]
+            both = np.concatenate([pix, many])
+            hit, _, _ = match_points(a.desc, both, b.desc, mask_b)
+            found = np.rint(rigid_pixels(a, both, b, hit, np.random.default_rng(both.ravel() + 1))[:len(pix)]).astype(int)
         for p, q, t in zip(pix, found, truth):
             good = np.linalg.norm(q - t) <= 10
             color = (40, 220, 40) if good else (230, 30, 30)

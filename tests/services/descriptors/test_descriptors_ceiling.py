@@ -79,3 +79,19 @@ def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, mon
     x = s.summary()
     assert 0.4 < x["pck10"] < 0.8  # the decoys' matches are off
     assert x["pck10_rigid"] >= 0.95 and x["pck5_rigid"] >= 0.9
+
+
+def test_the_match_picture_draws_the_rigid_matches_green_where_best_matches_miss(scene_views, monkeypatch):
+    monkeypatch.setitem(evaluate.SYMMETRY, "purple_ring", 1)
+    a, b = (_frames(scene_views)[k] for k in (0, 2))
+    for f in (a, b):
+        f.desc = shape_descriptors(f, ["purple_ring"])
+    ring = np.argwhere(a.segmentation == a.bodies["purple_ring"])
+    rng = np.random.default_rng(6)
+    bad = ring[rng.random(len(ring)) < 0.4]  # 40 % decoys, as above
+    a.desc[bad[:, 0], bad[:, 1]] = a.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
+    red = lambda img: int(np.all(img == (230, 30, 30), axis=2).sum())  # noqa: E731 - the miss colour
+    best = evaluate.draw_matches(a, b, ["purple_ring"], np.random.default_rng(0), n=20)
+    rigid = evaluate.draw_matches(a, b, ["purple_ring"], np.random.default_rng(0), n=20, rigid=True)
+    assert best.shape == rigid.shape == (2 * a.rgb.shape[0], 4 * a.rgb.shape[1], 3)
+    assert red(best) > 0 and red(rigid) == 0
