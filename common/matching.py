@@ -48,9 +48,8 @@ def kabsch(A: np.ndarray, B: np.ndarray, weights: np.ndarray | None = None) -> t
     H = np.swapaxes(w[..., None] * (A - ca), -1, -2) @ (B - cb)  # (..., 3, 3)
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
+    D = np.broadcast_to(np.eye(3), H.shape).copy()
+    D[..., 2, 2] = d  # -1 turns a reflection into the nearest rotation
     R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
     t = cb[..., 0, :] - (R @ ca[..., 0, :, None])[..., 0]
     return R, t

@@ -76,7 +76,6 @@ def contrastive_shared(d_a: torch.Tensor, d_b: torch.Tensor, match_a, match_b, n
     return total, {"match": float(match.detach()), **{k: float(v.detach()) for k, v in parts.items()}}
 
 
-
 def _nce_logits(q: torch.Tensor, c: torch.Tensor, temperature: float) -> torch.Tensor:
     return -sq_distances(q, c) / temperature
 

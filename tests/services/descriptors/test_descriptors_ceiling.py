@@ -59,6 +59,14 @@ def test_only_a_containers_outer_wall_is_its_print_and_scores_split_by_it():
     assert off.errors == [20.0] and off.summary()["pck10"] == 0.0
 
 
+def _decoys(f, rng, share: float = 0.4) -> None:
+    """Give ``share`` of the ring's pixels in ``f`` another ring pixel's descriptor (a copy of ``f.desc``)."""
+    ring = np.argwhere(f.segmentation == f.bodies["purple_ring"])
+    bad = ring[rng.random(len(ring)) < share]
+    f.desc = f.desc.copy()
+    f.desc[bad[:, 0], bad[:, 1]] = f.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
+
+
 def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, monkeypatch):
     """A telling descriptor (the ring's body-frame point, no symmetry fold) with 40 % of A's ring
     pixels given another ring pixel's descriptor: those best matches land elsewhere on the ring,
@@ -71,10 +79,7 @@ def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, mon
     s = Scores()
     for i, j in ((0, 2), (0, 3), (1, 3)):
         a = frames[i]
-        ring = np.argwhere(a.segmentation == a.bodies["purple_ring"])
-        bad = ring[rng.random(len(ring)) < 0.4]
-        a.desc = a.desc.copy()
-        a.desc[bad[:, 0], bad[:, 1]] = a.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
+        _decoys(a, rng)
         s.add(score_pair(a, frames[j], "purple_ring", "purple_ring", np.random.default_rng(0), 80))
     x = s.summary()
     assert 0.4 < x["pck10"] < 0.8  # the decoys' matches are off
@@ -86,10 +91,7 @@ def test_the_match_picture_draws_the_rigid_matches_green_where_best_matches_miss
     a, b = (_frames(scene_views)[k] for k in (0, 2))
     for f in (a, b):
         f.desc = shape_descriptors(f, ["purple_ring"])
-    ring = np.argwhere(a.segmentation == a.bodies["purple_ring"])
-    rng = np.random.default_rng(6)
-    bad = ring[rng.random(len(ring)) < 0.4]  # 40 % decoys, as above
-    a.desc[bad[:, 0], bad[:, 1]] = a.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
+    _decoys(a, np.random.default_rng(6))
     red = lambda img: int(np.all(img == (230, 30, 30), axis=2).sum())  # noqa: E731 - the miss colour
     best = evaluate.draw_matches(a, b, ["purple_ring"], np.random.default_rng(0), n=20)
     rigid = evaluate.draw_matches(a, b, ["purple_ring"], np.random.default_rng(0), n=20, rigid=True)
