@@ -50,13 +50,13 @@ import numpy as np
 from common.messages import RobotState
 from common.tasks import get_task
 from services.controller.rollout import ROBOT_DIM
-from services.graph.attention import plan
-from services.graph.config import GraphConfig
+from common.graph.attention import plan
+from common.graph.config import GraphConfig
 from services.graph import groundtruth as gt
-from services.graph.cost import GraphCost
-from services.graph.node import GraphFrame, GraphLayout, ObjectNode
-from services.graph.points import matched_points
-from services.graph.state import full_state, point_features, robot_frame
+from common.graph.cost import GraphCost
+from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
+from common.graph.points import matched_points
+from common.graph.state import full_state, point_features, robot_frame
 
 T = 30
 QUICK_TRAIN_STEPS = 100  # --quick's objects model (batch 8): both push-straight objects found (40 steps miss one)
@@ -121,8 +121,8 @@ def stack_demo(node, seed: int):
 def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
     from sklearn.metrics import roc_auc_score
 
-    from services.graph.attention import active_blocks, demo_frame
-    from services.graph.node import step_cost
+    from common.graph.attention import active_blocks, demo_frame
+    from common.graph.nodes import step_cost
     from services.sim.node import SimNode
 
     t0 = time.perf_counter()
@@ -224,7 +224,7 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
     from common.bus import Bus, BusConfig
     from common.messages import GraphState
     from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
-    from services.graph.demo import record_groundtruth
+    from common.graph.demo import record_groundtruth
     from services.graph.register import perceived_start, register
 
     t0 = time.perf_counter()

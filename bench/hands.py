@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from common.tasks import TASKS, get_task  # noqa: E402
 from services.hands.config import HandsConfig  # noqa: E402
-from services.hands.grasp import event_step_error, grasp_events  # noqa: E402
+from common.gripper import event_step_error, grasp_events  # noqa: E402
 
 REAL = ROOT.parent / "shared" / "data" / "real" / "hands"
 PHOTOS = sorted([*REAL.glob("mediapipe_samples/*.jpg"), *REAL.glob("mediapipe_samples/*.png"),

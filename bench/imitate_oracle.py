@@ -2,7 +2,8 @@
 
 Per scene seed: one simulated hand demonstration (demo scene ``--demo-seed``), its graph
 sequence from the simulator's ground truth, then PILQR on the robot in the simulator with
-state = robot features + graph state and cost = the graph cost (services/graph/oracle_imitation.py).
+state = robot features + graph state and cost = the graph cost (services/controller/oracle.py, the loop of
+services/controller/imitation.py).
 Judged by the simulator's success check on one noise-free execution of the kept policy's mean;
 the share of the final noisy rollouts that succeed beside it.
 
@@ -19,8 +20,12 @@ import json
 import sys
 import time
 
-from services.graph.config import GraphConfig
-from services.graph.oracle_imitation import EXPLORATION_SCALE, PERCEPTION, PUSH_MOTION_THRESHOLD, OracleRun, run
+from dataclasses import asdict, replace
+
+from common.config import add_dataclass_arguments, dataclass_from_args
+from common.graph.config import GraphConfig
+from services.controller.config import ImitationSettings
+from services.controller.oracle import PERCEPTION, PUSH_MOTION_THRESHOLD, OracleRun, run
 
 
 def _seeds(text: str) -> list[int]:
@@ -41,44 +46,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-align", dest="align", action="store_false",
                     help="ablation: the demonstration's offsets in the table frame as recorded (not registered "
                          "to the robot scene's start arrangement)")
-    ap.add_argument("--yaw", default="clone", choices=("clone", "learn"),
-                    help="yaw actions cloned from the demonstrator's pinch axis (default) or learned")
-    ap.add_argument("--init-var-scale", type=float, default=EXPLORATION_SCALE,
-                    help="the task's initial exploration variance x this (default 4/9: std = limit / 3)")
-    ap.add_argument("--dynamics-actions", default="commanded", choices=("commanded", "applied"),
-                    help="actions PILQR's dynamics are fitted on: the policy's commands (default) or, an ablation, "
-                         "the simulator's applied actions")
     ap.add_argument("--demo-same-scene", action="store_true",
                     help="diagnostic: each seed's demonstration in the robot's own scene (demo seed = seed)")
     ap.add_argument("--demo-nominal", action="store_true",
                     help="the demonstration in the nominal scene (no start perturbation; --demo-seed then moot)")
-    ap.add_argument("--iterations", type=int, default=10)
-    ap.add_argument("--rollouts", type=int, default=0, help="0: the task's (8)")
     ap.add_argument("--no-hand", action="store_true", help="ablation: hand edges weigh 0")
     ap.add_argument("--gripper", default="clone", choices=("clone", "open", "closed", "task"))
-    ap.add_argument("--no-keep-best", action="store_true", help="ablation: judge the last policy")
     ap.add_argument("--wrist-edge", action="store_true",
                     help="ablation: add the demonstrator's wrist <-> gripper centre edge (off by default here)")
     ap.add_argument("--centre-match", default="", choices=("", "wrist", "pinch"),
                     help="with a centre edge: the gripper centre <-> the wrist or <-> the pinch (thumb-index "
                          "midpoint); naming it turns the centre edge on")
     ap.add_argument("--no-wrist-edge", action="store_true", help=argparse.SUPPRESS)  # the default; kept for old commands
-    ap.add_argument("--select", default="objects", choices=("objects", "cost"),
-                    help="policy kept: nearest the demo's final object arrangement, or lowest cost")
-    ap.add_argument("--final-weight", type=float, default=1.0, help="the last step's cost x this (1: Eq. 1 as is)")
-    ap.add_argument("--stop-on-success", action="store_true", help="stop a seed at its first success")
     ap.add_argument("--out", default="", help="folder for per-seed outputs (summary.json, cost.png)")
     ap.add_argument("--quick", action="store_true", help="1 seed, 1 iteration of 2 rollouts (~30 s)")
+    add_dataclass_arguments(ap, ImitationSettings)  # the loop's settings, as veg imitate takes them
     args = ap.parse_args(argv)
     try:
         cfgs = []
         seeds = args.seed[:1] if args.quick else args.seed
         for seed in seeds:
+            loop = dataclass_from_args(ImitationSettings, args, base=ImitationSettings.for_task(args.task))
+            if args.quick:
+                loop = replace(loop, iterations=1, rollouts=2)
             cfgs.append(OracleRun(
                 task=args.task, seed=seed, demo_seed=seed if args.demo_same_scene else args.demo_seed, demo_nominal=args.demo_nominal,
-                iterations=1 if args.quick else args.iterations, rollouts=2 if args.quick else args.rollouts,
-                hand=not args.no_hand, gripper=args.gripper, keep_best=not args.no_keep_best,
-                stop_on_success=args.stop_on_success, final_weight=args.final_weight, select=args.select, align=args.align, yaw=args.yaw, init_var_scale=args.init_var_scale, dynamics_actions=args.dynamics_actions, graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge),
+                hand=not args.no_hand, gripper=args.gripper, align=args.align, loop=loop,
+                graph=GraphConfig(motion_threshold=PUSH_MOTION_THRESHOLD, wrist_edge=bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge),
                                   centre_match=args.centre_match or "wrist")))
     except ValueError as e:
         ap.error(str(e))
@@ -87,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     for cfg in cfgs:
         demo = "nominal scene" if cfg.demo_nominal else f"demo seed {cfg.demo_seed}"
         print(f"{cfg.task} seed {cfg.seed} ({demo}), perception={PERCEPTION} (named oracle), "
-              f"hand edges {'on' if cfg.hand else 'off'}, gripper {cfg.gripper}, keep best {cfg.keep_best}")
+              f"hand edges {'on' if cfg.hand else 'off'}, gripper {cfg.gripper}, keep best {cfg.loop.keep_best}")
         out = f"{args.out}/seed{cfg.seed}" if args.out else None
         s = run(cfg, out)
         rows.append(s)
@@ -99,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "task": args.task, "perception": PERCEPTION, "quick": args.quick, "demo_seed": args.demo_seed,
         "demo_nominal": args.demo_nominal, "demo_same_scene": args.demo_same_scene,
-        "hand_edges": not args.no_hand, "final_weight": args.final_weight, "select": args.select, "align": args.align, "yaw": args.yaw, "init_var_scale": args.init_var_scale, "dynamics_actions": args.dynamics_actions, "wrist_edge": bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge), "centre_match": args.centre_match or "wrist", "keep_best": not args.no_keep_best,
+        "hand_edges": not args.no_hand, "align": args.align, "settings": asdict(cfgs[0].loop),
+        "wrist_edge": bool(args.centre_match) or (args.wrist_edge and not args.no_wrist_edge), "centre_match": args.centre_match or "wrist",
         "seeds": [r["seed"] for r in rows], "success": [r["success"] for r in rows],
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],

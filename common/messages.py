@@ -253,7 +253,7 @@ class IterationReport(Message):
 
 @dataclass
 class ObjectDetection:
-    """One object in one frame: an object node of the graph (``services.graph.node.ObjectNode``)."""
+    """One object in one frame: an object node of the graph (``common.graph.nodes.ObjectNode``)."""
 
     name: str = ""
     score: float = 0.0

@@ -29,7 +29,6 @@ class Service:
 SERVICES: tuple[Service, ...] = (
     Service("sim", "services.sim", {
         "sim": Command("services.sim.__main__:main", "the simulated workspace service"),
-        "demo": Command("services.sim.demo:main", "record a demonstration by the simulated hand (veg demo record ...)"),
     }),
     Service("camera", "services.camera", {
         "camera": Command("services.camera.__main__:main", "publish RGB-D frames from the simulator, a recording or a folder"),
@@ -65,8 +64,9 @@ TOOLS: dict[str, Command] = {
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
     "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands|descriptors ...)"),
-    "cost-curves": Command("services.graph.pictures:cost_curves_main", "PNG: per-step graph cost of robot executions against a demonstration (Figure 3)"),
-    "overlay": Command("services.graph.pictures:overlay_main", "PNG contact sheet: graph nodes and attended edges on demonstration and robot frames"),
+    "demo": Command("services.demo.record:main", "record a demonstration by the simulated hand, parse one into its graph (veg demo record|parse ...)"),
+    "cost-curves": Command("tools.pictures:cost_curves_main", "PNG: per-step graph cost of robot executions against a demonstration (Figure 3)"),
+    "overlay": Command("tools.pictures:overlay_main", "PNG contact sheet: graph nodes and attended edges on demonstration and robot frames"),
 }
 
 BUILT: dict[str, str] = {s.name: s.module for s in SERVICES if s.module}  # service -> module

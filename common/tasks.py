@@ -53,6 +53,9 @@ class TaskSettings:
     gripper_closed: bool = False  # gripper held closed for the whole episode
     description: str = ""
     extra: dict = field(default_factory=dict, compare=False, hash=False)
+    # Where the imitation loop departs from its defaults for this task (the push tasks' values:
+    # services.controller.imitation.ImitationSettings; veg imitate --help prints both).
+    imitation: dict = field(default_factory=dict, compare=False, hash=False)
 
     @property
     def action_dim(self) -> int:
@@ -70,6 +73,9 @@ class TaskSettings:
 _PUSH_GAINS = (0.001, 0.001, 0.001, 0.02)
 _STACK_GAINS = (0.001, 0.001, 0.001, 0.0)
 _POUR_GAINS = (0.00125, 0.00125, 0.00125, 0.02)
+# Tasks the loop's defaults were not tuned on: exploration at the task's own variance, and the
+# policy kept by its mean execution's cost (the final arrangement of objects says less there).
+_UNTUNED = {"init_var_scale": 1.0, "select": "cost"}
 
 TASKS: dict[str, TaskSettings] = {
     t.name: t
@@ -110,6 +116,7 @@ TASKS: dict[str, TaskSettings] = {
             EdgeWeights(hand=1.0, object=1.0, point=0.0),
             _STACK_GAINS,
             description="grasp the yellow octagon and place it on the purple ring",
+            imitation=_UNTUNED,
         ),
         TaskSettings(
             "stack-simple",
@@ -119,6 +126,7 @@ TASKS: dict[str, TaskSettings] = {
             EdgeWeights(hand=1.0, object=1.0, point=0.0),
             _STACK_GAINS,
             description="place the already grasped yellow octagon on the purple ring",
+            imitation=_UNTUNED,
         ),
         TaskSettings(
             "pour",
@@ -128,6 +136,7 @@ TASKS: dict[str, TaskSettings] = {
             EdgeWeights(hand=1.0, object=1.0, point=1.0),
             _POUR_GAINS,
             description="pour the spheres from the can into the mug",
+            imitation=_UNTUNED,
         ),
     ]
 }

@@ -21,25 +21,27 @@ import json
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from common import keys, record
-from common.config import to_metadata
+from common.config import to_dict, to_metadata
+from common.graph.demo import ImitationDemo
 from common.errors import BusError, Stopped
 from common.liveliness import ServicesAbsent
 from common.messages import Empty, GraphState, Header, IterationReport
 from common.procedures import SIM
-from common.tasks import ActionSpace, get_task
 from common.samples import RawSample
 from common.service import ServiceRuntime
 from services.controller.config import RunConfig, resolve_gripper
 from services.controller.cost import StandInEndEffectorCost
+from services.controller.imitation import LoopHooks, action_override, learn
+from services.controller.imitation import summary as imitation_summary
 from services.controller.errors import BadState, EnvLost
 from services.controller.node import imitate
+from services.controller.outputs import write_outputs
 from services.controller.plot import plot_cost_curve, plot_paths
 from services.controller.rollout import EE, GraphEnv, GraphStates, InvalidStep, SimEnv, SimWorker, StageTimes, WorkerPresence, stand_in_reference
 
@@ -168,12 +170,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
 
 def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
                  failed: Callable[[], str | None], stages: dict[str, float]) -> dict:
-    """PILQR on the graph cost over the bus; the loop of the oracle harness (``oracle_imitation.run``)."""
-    from services.controller.cost import FinalWeightedCost, evaluate_samples
-    from services.controller.node import BestPolicy, ControllerNode, rollout
-    from services.graph import oracle_imitation as oi
-    from services.graph.demo import ImitationDemo
-
+    """The imitation loop (``imitation.learn``) over the bus: the state per step is the graph service's."""
     t_start = time.perf_counter() - sum(stages.values())
     times = StageTimes()
     for k, v in stages.items():
@@ -181,20 +178,10 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     demo = ImitationDemo.load(config.demo)
     if demo.task != config.task:
         raise ValueError(f"demonstration graph {config.demo} is of task {demo.task}, the run's is {config.task}")
-    settings = oi.OracleRun(task=config.task, seed=config.seed) if config.task in oi.ROLES else None
-    ccfg = config.controller_config()
-    override = None
-    if settings is not None:  # the harness's exploration and cloned yaw (oracle_imitation.run), so both paths learn alike
-        task = get_task(config.task)
-        ccfg = replace(ccfg, init_var=tuple(settings.init_var_scale * v for v in task.exploration_var()),
-                       dynamics_actions=settings.dynamics_actions)
-        if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
-            override = np.full((task.episode_length, task.action_dim), np.nan)
-            override[:, 3] = np.clip(oi.clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
-    yaw_cloned = override is not None
+    settings = config.imitation
+    ccfg = settings.controller_config(config.task, config.seed, workers=len(config.rigs))
     gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
-    if gripper.override is not None:
-        override = gripper.override if override is None else np.where(np.isnan(gripper.override), override, gripper.override)
+    override = action_override(settings, demo, gripper.override)
     t0 = time.perf_counter()
     services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
     rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
@@ -214,116 +201,46 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                              config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
                              stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
     _chain_ready(envs, rt.log)
-    cost = demo.cost()
-    final_weight = settings.final_weight if settings else 1.0
-    if final_weight != 1.0:
-        cost = FinalWeightedCost(cost, final_weight)
-    select = settings.select if settings else "cost"
-    keep_best = settings.keep_best if settings else ccfg.keep_best
     rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: GRAPH (demonstration %s, perception %s%s), state dim %d",
                 config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), config.demo, config.perception,
                 ", a NAMED ORACLE" if config.perception == "groundtruth" else "", demo.dim)
     report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     meta = {"veg.imitate": to_metadata(config), "veg.perception": {"perception": config.perception, "oracle": str(config.perception == "groundtruth").lower()}}
     final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta, arm_now=False) if config.record_final else None
-    t0 = time.perf_counter()
-    node = ControllerNode(ccfg, envs, cost, action_override=override)
-    times.add("rollouts", time.perf_counter() - t0)
-    best = BestPolicy()
-    history: list[dict] = []
-    first_success = None
 
-    def mean_execution(i: int, offer: bool = True) -> dict:
-        t0 = time.perf_counter()
-        env = next((e for e in envs if e.available), envs[0])
-        pol = node.policy
-        for attempt in range(3):
-            try:
-                env.outcomes.clear()
-                X, U, _ = rollout(env, pol, 0, np.zeros((pol.T, pol.dU)), node.override)
-                break
-            except InvalidStep:
-                if attempt == 2:
-                    raise
-        c = float(np.sum(cost.eval(X, U).l))
-        row = {"iteration": i, "mean_execution_cost": c, "success": bool(env.outcomes and env.outcomes[-1]),
-               "final_object_error_m": oi.final_object_error(demo, env.last_state)}
-        times.add("evaluate", time.perf_counter() - t0)
-        if offer:
-            best.offer(i, pol, c if select == "cost" else row["final_object_error_m"] + 1e-6 * c)
-        return row
+    class Hooks(LoopHooks):
+        def iteration(self, i: int, rollout_cost: float, step_mult: float, row: dict) -> None:
+            costs.append(rollout_cost)
+            report.publish(IterationReport(header=Header.now("controller"), task=config.task, algorithm=ccfg.algorithm, cost_name="graph",
+                                           iteration=i, mean_cost=rollout_cost, step_mult=step_mult))
+            rt.log.info("iteration %d: rollouts' cost %.3f, mean execution cost %.3f, success %s, final objects vs demo %.1f cm",
+                        i, rollout_cost, row["mean_execution_cost"], row["success"], 100 * row["final_object_error_m"])
+            if rt.stop.is_set():
+                raise Stopped(f"stopped after iteration {i}")
 
-    bar = tqdm(total=ccfg.iterations, desc=f"{ccfg.algorithm} {config.task} (graph)", disable=not progress)
-    history.append(mean_execution(0))
-    for i in range(1, ccfg.iterations + 1):
-        t0 = time.perf_counter()
-        samples = node.collect()
-        t1 = time.perf_counter()
-        node.policy, info = node.optimizer.update(node.policy, samples, cost)
-        times.add("rollouts", t1 - t0)
-        times.add("update", time.perf_counter() - t1)
-        history[-1]["rollout_cost"] = float(info.mean_cost)
-        costs.append(float(info.mean_cost))
-        report.publish(IterationReport(header=Header.now("controller"), task=config.task, algorithm=ccfg.algorithm, cost_name="graph",
-                                       iteration=i, mean_cost=info.mean_cost, step_mult=info.step_mult))
-        row = mean_execution(i)
-        history.append(row)
-        if row["success"] and first_success is None:
-            first_success = i
-        bar.update(1)
-        bar.set_postfix(cost=f"{row['mean_execution_cost']:.4g}", success=row["success"])
-        rt.log.info("iteration %d: rollouts' cost %.3f, mean execution cost %.3f, success %s, final objects vs demo %.1f cm",
-                    i, info.mean_cost, row["mean_execution_cost"], row["success"], 100 * row["final_object_error_m"])
-        if rt.stop.is_set():
-            raise Stopped(f"stopped after iteration {i}")
-    bar.close()
-    if keep_best and best.policy is not None:
-        node.policy = best.policy
-    kept = best.iteration if keep_best else history[-1]["iteration"]
-    t0 = time.perf_counter()
-    if final is not None:
-        final.arm()  # one episode before the final rollouts (see FinalRecording)
-    judged = mean_execution(kept, offer=False)
-    for e in envs:
-        e.outcomes.clear()
-    if final is not None:
-        final.start()
-    try:
-        samples = node.collect()  # the final noisy rollouts, each judged by the simulator's check
-    finally:
-        if final is not None:
-            final.close()
-    noisy = [o for e in envs for o in e.outcomes]
-    noisy_costs, _ = evaluate_samples(cost, samples.X, samples.U)
-    times.add("final", time.perf_counter() - t0)
-    result_policy = node.policy
-    result_policy.save(out / "policy.npz")
-    (out / "costs.json").write_text(json.dumps({"cost": "graph", "algorithm": ccfg.algorithm, "costs": costs,
-                                                "mean_execution_costs": [r["mean_execution_cost"] for r in history]}))
-    curves = {"mean execution": np.array([r["mean_execution_cost"] for r in history])}
-    rc = np.array([r.get("rollout_cost", np.nan) for r in history], float)
-    if np.isfinite(rc).any():
-        curves["noisy rollouts (mean)"] = rc
-    plot_cost_curve(curves, out / "cost.png", title=f"{config.task} seed {config.seed}: graph cost, perception={config.perception}")
+        def before_judging(self) -> None:
+            if final is not None:
+                final.arm()  # one episode before the final rollouts (see FinalRecording)
+
+        def before_final(self) -> None:
+            if final is not None:
+                final.start()
+
+        def after_final(self) -> None:
+            if final is not None:
+                final.close()
+
+    result = learn(settings, ccfg, envs, demo.cost(), demo, override, Hooks(), times, progress)
     if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png") is None:
         rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
-    wall = time.perf_counter() - t_start
-    summary = {
-        "task": config.task, "success": judged["success"], "iterations": len(history) - 1, "final_cost": judged["mean_execution_cost"],
-        "wall_s": round(wall, 1), "perception": config.perception, "cost": "graph", "algorithm": ccfg.algorithm, "seed": config.seed,
-        "rollouts": ccfg.rollouts, "workers": len(envs), "demo": config.demo, "demo_seed": demo.seed,
-        "demo_perception": demo.perception, "registration": demo.registration, "gripper": demo.gripper,
-        "gripper_schedule": gripper.text or None, "gripper_schedule_source": gripper.source, "start_yaw": demo.yaw, "init_var": list(ccfg.init_var), "yaw": "clone" if yaw_cloned else "learn", "select": select, "keep_best": keep_best, "kept_iteration": kept,
-        "first_success_iteration": first_success, "final_object_error_m": judged["final_object_error_m"],
-        "noisy_success_share": float(np.mean(noisy)) if noisy else None, "noisy_rollout_cost": float(noisy_costs.sum(axis=1).mean()),
-        "stage_s": {k: round(v, 2) for k, v in times.seconds.items()}, "step_ms": times.summary(),
-        "history": history, "layout": demo.layout.describe(), "status": "done", "worker_events": presence.event_dicts(),
-        "files": sorted({p.name for p in out.iterdir()} | {"summary.json"}),
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,
+                                wall_s=time.perf_counter() - t_start, workers=len(envs), demo=config.demo,
+                                gripper_schedule=gripper.text or None, gripper_schedule_source=gripper.source,
+                                run=to_dict(config), status="done", worker_events=presence.event_dicts())
+    write_outputs(out, summary, result, f"{config.task} seed {config.seed}: graph cost, perception={config.perception}")
     ms = summary["step_ms"]
     rt.log.info("success %s (kept iteration %s, first success %s), final cost %.3f, %.0f s; per step (median ms): %s; wrote %s",
-                summary["success"], kept, first_success, summary["final_cost"], wall,
+                summary["success"], result.kept, result.first_success, summary["final_cost"], summary["wall_s"],
                 ", ".join(f"{k} {v['median']:.1f}" for k, v in ms.items()), out)
     return summary
 

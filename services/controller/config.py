@@ -8,13 +8,13 @@ stretched over T). The VEG authors' configs had min and max swapped.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 
 from common import keys
+from common.gripper import demo_gripper_schedule, gripper_schedule
 from common.tasks import ActionSpace, get_task
 
 Algorithm = Literal["pilqr", "lqr", "pi2"]
@@ -209,6 +209,69 @@ class ControllerConfig:
         return cls(**base)
 
 
+EXPLORATION_SCALE = 4.0 / 9.0  # see ImitationSettings.init_var_scale
+SELECT = ("objects", "cost")
+YAW = ("clone", "learn")
+
+
+@dataclass(frozen=True)
+class ImitationSettings:
+    """The imitation loop's settings. The defaults are the push tasks'; ``common.tasks.TASKS[t].imitation``
+    names where a task departs from them (:meth:`for_task`)."""
+
+    iterations: int = field(default=10, metadata={"help": "policy updates"})
+    rollouts: int = field(default=0, metadata={"help": "noisy rollouts per update, and of the final judging (0: the task's; paper: 8, pour 10)"})
+    algorithm: str = field(default="pilqr", metadata={"help": "update rule", "choices": ALGORITHMS})
+    init_var_scale: float = field(default=EXPLORATION_SCALE, metadata={
+        "help": "the task's initial exploration variance (common.tasks, capped at (limit/2)^2) times this; 4/9 makes it "
+                "(limit/3)^2, ~0.3 %% of first actions clamped, so the dynamics are fitted where actions are applied"})
+    dynamics_actions: str = field(default="commanded", metadata={
+        "help": "the actions PILQR's dynamics are fitted on: the policy's commands, or 'applied' (after the simulator's "
+                "limits; an ablation)", "choices": DYNAMICS_ACTIONS})
+    final_weight: float = field(default=1.0, metadata={"help": "the last step's cost times this (GPS's final-step emphasis; 1: Eq. 1 as is)"})
+    select: str = field(default="objects", metadata={
+        "help": "which iteration's policy to keep: 'objects', the mean execution ending nearest the demonstration's final "
+                "arrangement of objects (ties: the lower cost); 'cost', the lowest mean-execution cost", "choices": SELECT})
+    keep_best: bool = field(default=True, metadata={"help": "keep the best policy by --select (off: the last update's)"})
+    yaw: str = field(default="clone", metadata={
+        "help": "push tasks: 'clone' the yaw actions from the demonstrator's thumb->index axis (a closed gripper's yaw is "
+                "invisible to the graph), or 'learn' them", "choices": YAW})
+    stop_on_success: bool = field(default=False, metadata={"help": "stop updating once the mean execution succeeds (judged the same)"})
+    mean_tries: int = field(default=3, metadata={"help": "tries of a mean execution whose graph state was invalid before the run stops"})
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1:
+            raise ValueError(f"iterations {self.iterations}: at least 1")
+        if self.rollouts != 0 and self.rollouts < 2:
+            raise ValueError(f"rollouts {self.rollouts}: at least 2 (or 0 for the task's)")
+        for name, allowed in (("algorithm", ALGORITHMS), ("dynamics_actions", DYNAMICS_ACTIONS), ("select", SELECT), ("yaw", YAW)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
+        if not (np.isfinite(self.init_var_scale) and self.init_var_scale > 0):
+            raise ValueError(f"init_var_scale {self.init_var_scale}: must be positive")
+        if not (np.isfinite(self.final_weight) and self.final_weight > 0):
+            raise ValueError(f"final_weight {self.final_weight}: must be positive")
+        if self.mean_tries < 1:
+            raise ValueError(f"mean_tries {self.mean_tries}: at least 1")
+
+    @classmethod
+    def for_task(cls, task: str, **given: Any) -> ImitationSettings:
+        """The defaults, the task's departures (``common.tasks.TASKS[task].imitation``), then ``given``."""
+        departures = dict(get_task(task).imitation)
+        unknown = set(departures) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"task {task}: unknown imitation settings {sorted(unknown)} in common.tasks")
+        return cls(**{**departures, **given})
+
+    def controller_config(self, task: str, seed: int, workers: int) -> ControllerConfig:
+        """PILQR's settings for this loop: the task's, with these settings' exploration, dynamics and iterations."""
+        extra = {"rollouts": self.rollouts} if self.rollouts else {}
+        var = tuple(self.init_var_scale * v for v in get_task(task).exploration_var())
+        return ControllerConfig.for_task(task, algorithm=self.algorithm, iterations=self.iterations, seed=seed, max_workers=workers,
+                                         keep_best=self.keep_best, init_var=var, dynamics_actions=self.dynamics_actions, **extra)
+
+
+
 COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
 PERCEPTIONS = ("learned", "groundtruth")  # groundtruth: a NAMED ORACLE, only when asked
 
@@ -218,9 +281,6 @@ class RunConfig:
     """One imitation run over the bus (``veg controller`` / ``veg imitate``)."""
 
     task: str = field(default="push-straight", metadata={"help": "task of common.tasks"})
-    algorithm: str = field(default="pilqr", metadata={"help": "update rule", "choices": ALGORITHMS})
-    iterations: int = field(default=10, metadata={"help": "policy updates"})
-    rollouts: int = field(default=0, metadata={"help": "rollouts per update (0: the task's, paper: 8, pour 10)"})
     seed: int = field(default=0, metadata={"help": "scene seed of the run (start perturbation) and of the exploration noise"})
     variation: dict = field(default_factory=dict, metadata={"help": "scene variation for every reset, as JSON"})
     rigs: tuple[str, ...] = field(default=("robot",), metadata={"help": "simulator workers' rigs (veg controller)"})
@@ -249,15 +309,13 @@ class RunConfig:
     out: str = field(default="", metadata={"help": "output folder (default out/imitate-<task>)"})
     record_final: bool = field(default=True, metadata={"help": "record the final rollouts to <out>/final_rollouts.mcap"})
     step_timeout_s: float = field(default=60.0, metadata={"help": "seconds to wait for a simulator reply"})
+    imitation: ImitationSettings | None = field(default=None, metadata={
+        "help": "the imitation loop's settings (their own flags); None: the task's (ImitationSettings.for_task)"})
 
     def __post_init__(self) -> None:
         get_task(self.task)
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm {self.algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
-        if self.iterations < 1:
-            raise ValueError(f"iterations {self.iterations}: at least 1")
-        if self.rollouts != 0 and self.rollouts < 2:
-            raise ValueError(f"rollouts {self.rollouts}: at least 2 (or 0 for the task's)")
+        if self.imitation is None:
+            object.__setattr__(self, "imitation", ImitationSettings.for_task(self.task))
         if not self.rigs:
             raise ValueError("rigs: name at least one simulator rig")
         for rig in self.rigs:
@@ -285,8 +343,10 @@ class RunConfig:
         return self.out or f"out/imitate-{self.task}"
 
     def controller_config(self) -> ControllerConfig:
-        extra = {"rollouts": self.rollouts} if self.rollouts else {}
-        return ControllerConfig.for_task(self.task, algorithm=self.algorithm, iterations=self.iterations, seed=self.seed,
+        """The stand-in cost's PILQR settings (the task's exploration; the graph cost's: ``ImitationSettings.controller_config``)."""
+        s = self.imitation
+        extra = {"rollouts": s.rollouts} if s.rollouts else {}
+        return ControllerConfig.for_task(self.task, algorithm=s.algorithm, iterations=s.iterations, seed=self.seed,
                                          max_workers=len(self.rigs), **extra)
 
 
@@ -321,31 +381,6 @@ def rigs_in_use(alive: list, rigs: tuple[str, ...]) -> str | None:
             "started by hand? Stop them, or give this run a bus of its own (VEG_BUS_PORT=N or --bus-config)")
 
 
-_SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
-
-
-def gripper_schedule(text: str, task: str) -> np.ndarray | None:
-    """``"open*12,closed*18"`` -> a (T, 4) action override (NaN where the policy acts, the gripper
-    command in column 3). None for an empty text. The sequence must cover the episode."""
-    if not text:
-        return None
-    settings = get_task(task)
-    if settings.action_space != ActionSpace.STACK:
-        raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
-    values: list[float] = []
-    for part in text.split(","):
-        m = _SCHEDULE.match(part)
-        if not m:
-            raise ValueError(f"gripper schedule part {part!r}: expected open*N, closed*N or VALUE*N")
-        v = {"open": 1.0, "closed": 0.0}.get(m.group(1))
-        values += [float(m.group(1)) if v is None else v] * int(m.group(2))
-    if len(values) != settings.episode_length:
-        raise ValueError(f"gripper schedule covers {len(values)} steps, task {task} has {settings.episode_length}")
-    override = np.full((settings.episode_length, 4), np.nan)
-    override[:, 3] = values
-    return override
-
-
 @dataclass(frozen=True)
 class GripperPlan:
     """The gripper commands of a run: ``override`` ((T, 4), command in column 3; None: none fixed),
@@ -372,8 +407,7 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
         return GripperPlan(None, None)
     import json
 
-    from services.graph import demo_graph
-    from services.hands.grasp import demo_gripper_schedule
+    from common.graph import demo_graph
 
     try:
         with np.load(config.demo, allow_pickle=False) as z:

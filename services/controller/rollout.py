@@ -28,7 +28,6 @@ from common.messages import ResetRequest, RobotState, StepRequest
 from common.procedures import SIM
 from common.tasks import get_task
 
-from .config import gripper_schedule  # noqa: F401 - re-exported: the schedule is parsed with the run's config
 from .errors import BadState, EnvLost
 
 log = logging.getLogger("veg.controller")
@@ -177,13 +176,6 @@ def stand_in_reference(x0: np.ndarray, T: int, offset: tuple[float, float, float
     start = np.asarray(x0, float)[list(EE)]
     frac = (np.arange(1, T + 1) / T)[:, None]
     return start + frac * np.asarray(offset, float)
-
-
-def schedule_from_apertures(apertures: np.ndarray, threshold: float) -> np.ndarray:
-    """Open (1) / closed (0) per step from the demonstrator's thumb-index distances: the paper's
-    thresholding, for the hands service to feed."""
-    return (np.asarray(apertures, float) > threshold).astype(float)
-
 
 
 # --------------------------------------------------------------------------- the graph's state per step

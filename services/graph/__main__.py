@@ -11,7 +11,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from common.messages import GraphState, ObjectDetections, RobotState
 from common.service import ServiceRuntime, parse, service_parser
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import ImitationDemo
+from common.graph.demo import ImitationDemo
 from services.graph.service import GraphService
 
 

@@ -31,12 +31,12 @@ from common import keys
 from common.messages import GraphState, Header, Message, ObjectDetections, RobotState
 from common.robot_features import robot_features
 from common.workers import LogThrottle
-from services.graph.attention import active_blocks, demo_frame
+from common.graph.attention import active_blocks, demo_frame
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import ImitationDemo
+from common.graph.demo import ImitationDemo
 from services.graph.join import Step, StepJoiner
-from services.graph.node import ObjectNode, step_cost
-from services.graph.state import full_state, robot_frame
+from common.graph.nodes import ObjectNode, step_cost
+from common.graph.state import full_state, robot_frame
 
 ROBOT = "robot"
 

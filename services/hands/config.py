@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from common import keys
+from common import gripper, keys
 
 BACKENDS = ("sim", "mediapipe")
 
@@ -15,9 +15,9 @@ class HandsConfig:
     camera: str = field(default="front", metadata={"help": "camera to read: veg/<rig>/camera/<camera>/rgbd"})
     model: str = field(default="models/hands.pt", metadata={"help": "sim backend: model file (veg train hands)"})
     min_confidence: float = field(default=0.1, metadata={"help": "a keypoint below this confidence is not measured (stale); the sim network peaks at ~1 seen, ~0.5 hidden"})
-    close_below: float = field(default=0.079, metadata={"help": "grasp: thumb-index distance (m) below which the hand closes"})
-    open_above: float = field(default=0.084, metadata={"help": "release: thumb-index distance (m) above which it opens"})
-    grasp_dwell: int = field(default=3, metadata={"help": "grasp/release: measurements in a row past a threshold that change the state (live: the event comes dwell-1 frames after its onset)"})
+    close_below: float = field(default=gripper.CLOSE_BELOW, metadata={"help": "grasp: thumb-index distance (m) below which the hand closes"})
+    open_above: float = field(default=gripper.OPEN_ABOVE, metadata={"help": "release: thumb-index distance (m) above which it opens"})
+    grasp_dwell: int = field(default=gripper.DWELL, metadata={"help": "grasp/release: measurements in a row past a threshold that change the state (live: the event comes dwell-1 frames after its onset)"})
     depth_window: int = field(default=5, metadata={"help": "depth read-out window (pixels, odd)"})
     depth_band: float = field(default=0.015, metadata={"help": "depth read-out: nearest-cluster band (m)"})
     smooth_alpha: float = field(default=0.6, metadata={"help": "live causal smoothing factor (1: none)"})

@@ -23,7 +23,7 @@ import numpy as np
 
 from common.messages import Header, HandKeypoints, RGBDFrame
 from services.hands.config import HandsConfig
-from services.hands.grasp import Hysteresis, demo_states, measured_apertures
+from common.gripper import Hysteresis, demo_states, measured_apertures
 from services.hands.lift import LiveHand, lift, smooth_track
 
 NAMES = ("wrist", "thumb_tip", "index_tip")

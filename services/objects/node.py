@@ -109,8 +109,8 @@ class ObjectsNode:
 
 
 def object_nodes(msg: ObjectDetections) -> dict:
-    """``{name: services.graph.node.ObjectNode}`` of a detections message (stale ones included, flagged)."""
-    from services.graph.node import ObjectNode
+    """``{name: common.graph.nodes.ObjectNode}`` of a detections message (stale ones included, flagged)."""
+    from common.graph.nodes import ObjectNode
 
     return {o.name: ObjectNode(o.name, o.centroid, o.score, o.stale, None if o.mask is None else o.mask.astype(bool), o.box)
             for o in msg.objects}

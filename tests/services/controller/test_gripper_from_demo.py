@@ -10,8 +10,8 @@ import pytest
 from services.controller.config import RunConfig, resolve_gripper
 from services.controller.node import rollout
 from services.controller.policy import LinearGaussianPolicy
-from services.graph import demo_graph as dg
-from services.graph.config import GraphConfig
+from common.graph import demo_graph as dg
+from common.graph.config import GraphConfig
 
 
 def parsed_demo(path, task="stack", aperture=None, frames=31, step_s=0.4):
@@ -84,7 +84,7 @@ def test_a_demonstration_without_a_gripper_sequence_is_refused_by_name(tmp_path,
     r = veg("controller", "--task", "stack", "--demo", str(never))
     assert r.returncode == 2 and "blind.npz" in r.stderr and "no gripper sequence" in r.stderr
     # an imitation-demo file (veg imitate --perception groundtruth's format) stores no gripper sequence
-    from services.graph.demo import ImitationDemo
+    from common.graph.demo import ImitationDemo
 
     d = ImitationDemo.from_parsed(parsed_demo(tmp_path / "p.npz"))
     other = d.save(tmp_path / "imitation.npz")
@@ -105,7 +105,7 @@ def test_the_final_object_error_of_a_demo_whose_anchor_is_not_its_first_object(t
     # (one entry) - an IndexError that ended every stack run on the graph cost at its first execution
     from common.robot_features import ROBOT_DIM
     from services.graph import oracle_imitation as oi
-    from services.graph.demo import ImitationDemo
+    from common.graph.demo import ImitationDemo
 
     from dataclasses import replace
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from common.messages import RobotState
-from services.controller.rollout import EE, ROBOT_DIM, SimEnv, gripper_schedule, robot_features, schedule_from_apertures, stand_in_reference
+from common.gripper import gripper_schedule
+from services.controller.rollout import EE, ROBOT_DIM, SimEnv, robot_features, stand_in_reference
 
 
 class FakeSim:
@@ -57,7 +58,6 @@ def test_gripper_schedule():
         gripper_schedule("open*30", "push-straight")
     with pytest.raises(ValueError, match="expected open"):
         gripper_schedule("ajar*30", "stack")
-    assert schedule_from_apertures(np.array([0.08, 0.05, 0.01]), 0.03).tolist() == [1.0, 1.0, 0.0]
 
 
 def test_rollouts_keep_the_applied_action_beside_the_command():

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.graph.attention import plan
-from services.graph.node import GraphFrame, GraphLayout, ObjectNode
+from common.graph.attention import plan
+from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
 
 NAMES = ("block", "ring")
 STAMPS = np.arange(40) * 0.1  # 10 Hz demonstration, 4 s

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from services.graph import demo_graph as dg
-from services.graph.attention import plan
-from services.graph.config import GraphConfig
+from common.graph import demo_graph as dg
+from common.graph.attention import plan
+from common.graph.config import GraphConfig
 
 
 def graph(T=20, perception="groundtruth") -> dg.DemoGraph:

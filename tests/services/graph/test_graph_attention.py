@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from graph_scenes import NAMES, STAMPS, layout, push_demo
-from services.graph.attention import active_blocks, anchors, moving, plan, speeds
-from services.graph.config import GraphConfig
+from common.graph.attention import active_blocks, anchors, moving, plan, speeds
+from common.graph.config import GraphConfig
 
 
 def test_attention_picks_the_moving_object():
@@ -97,7 +97,7 @@ def test_edges_around_the_anchor_and_between_two_anchors_once():
     on = active_blocks(lay, np.array([True, False]))
     assert on.all()  # anchor <-> ring, <-> three gripper nodes, <-> its points
     assert not active_blocks(lay, np.array([False, True])).any()  # the ring is not a layout anchor
-    from services.graph.node import GraphLayout
+    from common.graph.nodes import GraphLayout
 
     two = GraphLayout(NAMES, ("block", "ring"))
     both = active_blocks(two, np.array([True, True]))

@@ -21,7 +21,7 @@ from tests.helpers.sim_recording import Recording
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):
-    from services.graph.demo import record_groundtruth
+    from common.graph.demo import record_groundtruth
 
     return str(record_groundtruth("push-straight", 0).save(tmp_path_factory.mktemp("demo") / "imitation_demo.npz"))
 
@@ -46,7 +46,7 @@ def _env(bus, rig, demo, timeout_s):
 
 
 def test_chain_returns_the_state_of_the_right_step_and_marks_missing_perception_invalid(bus, procs, demo_file):
-    from services.graph.demo import ImitationDemo
+    from common.graph.demo import ImitationDemo
 
     demo = ImitationDemo.load(demo_file)
     procs.veg("sim", "--rig", "robot", "--perception", "groundtruth", "--substeps", "48")

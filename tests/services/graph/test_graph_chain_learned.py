@@ -34,7 +34,7 @@ def model(tmp_path_factory):
 
 
 def test_learned_chain_returns_the_right_steps_state_and_a_lost_objects_service_marks_the_step_invalid(bus, procs, model, tmp_path):
-    from services.graph.demo import record_groundtruth
+    from common.graph.demo import record_groundtruth
     from services.graph.register import perceived_start, register
 
     raw = record_groundtruth("push-straight", 0, align=False)

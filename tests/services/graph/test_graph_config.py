@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from services.graph.config import GraphConfig
+from common.graph.config import GraphConfig
 
 
 def test_every_field_has_help():
@@ -41,8 +41,8 @@ def test_the_graph_logic_imports_no_zenoh():
 
     root = Path(__file__).resolve().parents[3]
 
-    code = ("import sys, services.graph.node, services.graph.cost, services.graph.attention, services.graph.points, "
-            "services.graph.state, services.graph.kinematics, services.graph.groundtruth; "
+    code = ("import sys, common.graph.nodes, common.graph.cost, common.graph.attention, common.graph.points, "
+            "common.graph.state, common.graph.kinematics, services.graph.groundtruth; "
             "print(any('zenoh' in m for m in sys.modules))")
     env = {**os.environ, "PYTHONPATH": str(root)}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root, env=env)

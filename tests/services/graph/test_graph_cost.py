@@ -6,11 +6,11 @@ import pytest
 from common.tasks import EdgeWeights, get_task
 from graph_scenes import NAMES, demo_frame, layout, push_plan, robot_like
 from services.controller.cost import Cost, evaluate_samples
-from services.graph.attention import active_blocks
-from services.graph.config import GraphConfig
-from services.graph.cost import GraphCost
-from services.graph.node import GraphFrame, ObjectNode, step_cost
-from services.graph.state import graph_state
+from common.graph.attention import active_blocks
+from common.graph.config import GraphConfig
+from common.graph.cost import GraphCost
+from common.graph.nodes import GraphFrame, ObjectNode, step_cost
+from common.graph.state import graph_state
 
 W = get_task("push-straight").edge_weights
 
@@ -201,7 +201,7 @@ def test_registered_cost_is_invariant_to_turning_the_robot_scene(angle):
     """Rotation awareness: a robot scene turned (and moved) as a whole about the vertical, with
     the demonstration registered to its start arrangement, costs what the unturned one does -
     zero when it reproduces the demonstration, the same when it does not."""
-    from services.graph.attention import register_plan, rotation_z
+    from common.graph.attention import register_plan, rotation_z
 
     p, lay = push_plan(), layout()
     R, pivot = rotation_z(angle), p.objects[0, 0]
@@ -225,7 +225,7 @@ def test_registered_cost_is_invariant_to_turning_the_robot_scene(angle):
 
 
 def test_register_plan_ignores_clutter_and_keeps_lengths_and_anchors():
-    from services.graph.attention import layout_rotation, register_plan
+    from common.graph.attention import layout_rotation, register_plan
 
     p = push_plan()
     start = {"block": p.objects[0, 0] + [0.02, 0.0, 0.0], "ring": p.objects[0, 1] + [0.0, 0.05, 0.0]}

@@ -5,9 +5,9 @@ import pytest
 
 from common.tasks import get_task
 from services.graph import groundtruth as gt
-from services.graph.attention import active_blocks, demo_frame, plan
-from services.graph.config import GraphConfig
-from services.graph.node import GraphFrame, GraphLayout, step_cost
+from common.graph.attention import active_blocks, demo_frame, plan
+from common.graph.config import GraphConfig
+from common.graph.nodes import GraphFrame, GraphLayout, step_cost
 from services.sim.node import SimNode, run_demonstration
 
 

@@ -6,7 +6,7 @@ import pybullet_data
 import pytest
 from pybullet_utils import bullet_client
 
-from services.graph.kinematics import gripper_nodes
+from common.graph.kinematics import gripper_nodes
 from services.sim.robot import EE_LINK, FINGER_JOINTS
 
 

@@ -4,8 +4,8 @@ import pytest
 from common.messages import RobotState
 from graph_scenes import layout
 from services.controller.rollout import ROBOT_DIM
-from services.graph.node import GraphFrame, GraphLayout, ObjectNode
-from services.graph.state import full_state, graph_state, point_features, robot_frame
+from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
+from common.graph.state import full_state, graph_state, point_features, robot_frame
 
 
 def test_layout_of_push_straight_as_the_readme_says():

@@ -9,8 +9,8 @@ import pytest
 
 from common.tasks import get_task
 from services.graph import oracle_imitation as oi
-from services.graph.config import GraphConfig
-from services.graph.cost import GraphCost
+from common.graph.config import GraphConfig
+from common.graph.cost import GraphCost
 from services.sim.node import SimNode
 
 GRAPH = GraphConfig(motion_threshold=oi.PUSH_MOTION_THRESHOLD)

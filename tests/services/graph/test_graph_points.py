@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from services.graph.points import lift, match_points, matched_points, point_feature, sample_mask_points
+from common.graph.points import lift, match_points, matched_points, point_feature, sample_mask_points
 from services.sim.camera import intrinsics, look_at, project
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from services.graph.attention import rotation_z
-from services.graph.demo import ImitationDemo
+from common.graph.attention import rotation_z
+from common.graph.demo import ImitationDemo
 from tests.services.graph.test_graph_service import demo_graph
 
 

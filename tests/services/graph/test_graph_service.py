@@ -11,11 +11,11 @@ from common.messages import GraphState, Header, ObjectDetection, ObjectDetection
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import get_task
 from services.graph.config import GraphServiceConfig
-from services.graph.demo import ImitationDemo
+from common.graph.demo import ImitationDemo
 from services.graph.join import StepJoiner
-from services.graph.node import GraphLayout, ObjectNode
+from common.graph.nodes import GraphLayout, ObjectNode
 from services.graph.service import GraphService
-from services.graph.state import full_state, robot_frame
+from common.graph.state import full_state, robot_frame
 from tests.services.graph.graph_scenes import NAMES, push_plan
 
 
@@ -174,8 +174,8 @@ def test_bad_graph_flags_exit_2(veg, tmp_path):
 def test_a_parsed_demonstration_file_is_read_as_the_imitation_demo(tmp_path):
     """veg demo parse's file (demo_graph.py) is accepted by --demo: resampled to the episode, its layout
     after the robot features, gripper and yaw cloned from the pinch, its perception kept."""
-    from services.graph import demo_graph
-    from services.graph.config import GraphConfig
+    from common.graph import demo_graph
+    from common.graph.config import GraphConfig
     from tests.services.graph.graph_scenes import STAMPS, push_demo
 
     tracks, hand = push_demo()

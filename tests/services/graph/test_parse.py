@@ -7,7 +7,7 @@ import numpy as np
 from common import keys, record
 from common.messages import GroundTruth, decode
 from common.record import McapSink
-from services.graph import demo_graph as dg
+from common.graph import demo_graph as dg
 from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 

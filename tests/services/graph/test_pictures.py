@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.graph import demo_graph as dg
+from common.graph import demo_graph as dg
 from services.graph.pictures import COLOURS, project
 from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
@@ -44,7 +44,7 @@ def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, 
 
 
 def test_projection_is_the_inverse_of_lifting():
-    from services.graph.points import lift
+    from common.graph.points import lift
 
     K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
     T = np.eye(4)

@@ -97,7 +97,7 @@ def test_the_runs_detector_is_named_by_where_the_demonstration_has_its_objects(t
     import numpy as np
 
     from common import training
-    from services.graph.demo import record_groundtruth
+    from common.graph.demo import record_groundtruth
     from services.objects import proposals as pr
     from services.objects.config import ProposalConfig, TrainConfig
     from services.objects.simscenes import training_pair

@@ -2,24 +2,23 @@
 
 A ``ImitationDemo`` holds what both ends of the per-step chain need of the demonstration: its graph
 sequence resampled to the episode (``attention.DemoPlan``: objects, hand, anchors per step), the
-state layout (``node.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses,
+state layout (``nodes.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses,
 the gripper and start yaw cloned from the demonstrator, and which perception made it. The graph
 service (``veg graph --demo F``) computes each step's state and cost terms with it; the controller
 builds its ``GraphCost`` from the same file, so both agree on the layout by construction.
 
 Files are ``.npz``: the arrays, and one JSON entry ``meta`` for the rest.
 
-``record_groundtruth`` makes one from the simulated hand's demonstration with ground-truth
-perception (a NAMED ORACLE), by the oracle harness's own public functions
-(``oracle_imitation.record_demo``, ``align_demo``, ``OracleRun``'s settings), so a change of
-the harness's design reaches ``veg imitate --perception groundtruth`` unchanged. ``load`` also
-reads ``veg demo parse``'s files (``demo_graph.py``: the demonstration through the learned
+``services.controller.oracle.record_groundtruth`` makes one from the simulated hand's
+demonstration with ground-truth perception (a NAMED ORACLE). ``load`` also reads ``veg demo
+parse``'s files (``demo_graph.py``: the demonstration through the learned
 services, or its ground truth), resampled to the episode here (``from_parsed``).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -27,12 +26,13 @@ import numpy as np
 
 from common.robot_features import ROBOT_DIM
 from common.tasks import ActionSpace, EdgeWeights, get_task
-from services.graph.attention import DemoPlan
-from services.graph.config import GraphConfig
-from services.graph.node import GraphLayout
+from common.graph.attention import DemoPlan, register_plan
+from common.graph.cloning import clone_gripper, clone_yaw
+from common.graph.config import GraphConfig
+from common.graph.nodes import GraphLayout
 
 FORMAT = "veg.imitation_demo/1"
-PARSED = "veg.demo_graph"  # veg demo parse's files (services/graph/demo_graph.py), read by ImitationDemo.load too
+PARSED = "veg.demo_graph"  # veg demo parse's files (common/graph/demo_graph.py), read by ImitationDemo.load too
 
 
 @dataclass(frozen=True)
@@ -60,25 +60,34 @@ class ImitationDemo:
 
     def cost(self, action_weight: float = 1e-3):
         """The controller's cost: ``GraphCost`` on this demonstration."""
-        from services.graph.cost import GraphCost
+        from common.graph.cost import GraphCost
 
         return GraphCost(self.layout, self.plan, self.weights, self.config, action_weight)
 
     def robot_variation(self, variation: dict | None = None) -> dict:
-        """The scene variation of the robot's resets: the cloned gripper and start yaw (as the
-        oracle harness's env sets them), over ``variation``."""
-        from services.graph.oracle_imitation import OracleGraphEnv, OracleDemo
+        """The scene variation of the robot's resets: ``variation`` with the cloned gripper (unless the
+        task has a gripper action) and start yaw, where ``variation`` does not name them."""
+        out = dict(variation or {})
+        if self.gripper != "task":
+            out.setdefault("robot_gripper", self.gripper)
+        if self.yaw is not None:
+            out.setdefault("robot_yaw", self.yaw)
+        return out
 
-        od = OracleDemo(task=self.task, seed=self.seed, plan=self.plan, layout=self.layout,
-                        apertures=np.zeros(self.T) if self.apertures is None else self.apertures, gripper=self.gripper, yaw=self.yaw)
-        return OracleGraphEnv(None, od, 0, variation).variation  # its __init__ only builds the variation (node unused)
-
-    def oracle_demo(self):
-        """This demonstration as the oracle harness's ``OracleDemo``."""
-        from services.graph.oracle_imitation import OracleDemo
-
-        return OracleDemo(task=self.task, seed=self.seed, plan=self.plan, layout=self.layout,
-                          apertures=np.zeros(self.T) if self.apertures is None else self.apertures, gripper=self.gripper, yaw=self.yaw)
+    def registered(self, robot_start: Mapping[str, np.ndarray], by: str) -> tuple[ImitationDemo, float]:
+        """This demonstration turned about the vertical onto the robot scene's start arrangement
+        ``robot_start`` ({object name: table-frame position at reset}; ``attention.register_plan``),
+        the cloned start yaw with it; ``by`` names where those positions came from (``learned``, or
+        ``groundtruth`` for the named oracle) in :attr:`registration`. Returns it and the turn (rad)."""
+        shared = [n for n in self.plan.names if n in robot_start and np.all(np.isfinite(robot_start[n]))]
+        if len(shared) < 2:
+            raise ValueError(f"registration: the robot scene's start shows {sorted(robot_start) or 'no object'}; "
+                             f"it needs at least two of the demonstration's objects {list(self.plan.names)}")
+        plan, ang = register_plan(self.plan, {n: np.asarray(robot_start[n], float) for n in shared})
+        yaw = None if self.yaw is None else float((self.yaw + ang + np.pi / 2) % np.pi - np.pi / 2)
+        note = {"by": by, "turn_deg": round(float(np.degrees(ang)), 3),
+                "robot_start": {n: [round(float(v), 5) for v in np.asarray(robot_start[n], float)] for n in shared}}
+        return replace(self, plan=plan, yaw=yaw, registration=note), ang
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -133,8 +142,7 @@ class ImitationDemo:
         the task's episode (``DemoGraph.plan``), its layout after the robot features, the task's edge weights, the
         gripper and start yaw cloned from the demonstrator's pinch by the oracle harness's functions
         (``clone_gripper``, ``clone_yaw``); its perception is the file's."""
-        from services.graph import demo_graph
-        from services.graph import oracle_imitation as oi
+        from common.graph import demo_graph
 
         dg = demo_graph.load(path)
         task = dg.meta.get("task", "")
@@ -145,36 +153,7 @@ class ImitationDemo:
         layout = dg.layout(p, ROBOT_DIM)
         q = dg.stamps[0] + np.arange(T) / max(T - 1, 1) * (dg.stamps[-1] - dg.stamps[0])
         apertures = np.interp(q, dg.stamps, np.nan_to_num(dg.aperture, nan=np.inf))
-        gripper = "task" if settings.action_space is ActionSpace.STACK else oi.clone_gripper(apertures, p.anchors)
-        yaw = oi.clone_yaw(p.hand, p.anchors)
+        gripper = "task" if settings.action_space is ActionSpace.STACK else clone_gripper(apertures, p.anchors)
+        yaw = clone_yaw(p.hand, p.anchors)
         return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,
                    yaw if np.isfinite(yaw) else None, apertures)
-
-
-def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True) -> ImitationDemo:
-    """NAMED ORACLE: the simulated hand's demonstration of ``task`` through ground-truth perception, by
-    the oracle harness's functions and settings (``OracleRun``: demo seed, graph config, hand edges,
-    alignment onto the robot scene ``scene_seed``'s start arrangement from ITS GROUND TRUTH when it
-    aligns; ``align=False`` leaves the plan unregistered, for ``register.register`` from perceived
-    positions). In-process (its own PyBullet world), as the harness does."""
-    from services.graph import oracle_imitation as oi
-    from services.sim.node import SimNode
-
-    run = oi.OracleRun(task=task, seed=scene_seed)
-    weights = get_task(task).edge_weights if run.hand else replace(get_task(task).edge_weights, hand=0.0)
-    if weights.point > 0:
-        raise ValueError(f"task {task}: point edges weigh {weights.point}; ground-truth perception has no point nodes")
-    with SimNode() as sim:
-        demo = oi.record_demo(sim, task, run.demo_seed, run.graph,
-                              run.demo_variation)
-        if run.gripper != "clone":
-            demo = replace(demo, gripper=run.gripper, yaw=None)
-        registration = None
-        if run.align and align:
-            sim.reset(task, scene_seed)
-            demo, turned = oi.align_demo(demo, sim.ground_truth())
-            registration = {"by": oi.PERCEPTION, "turn_deg": round(float(np.degrees(turned)), 3)}
-            if log:
-                log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (align, ground truth: named oracle)")
-    return ImitationDemo(task, oi.PERCEPTION, run.demo_seed, demo.plan, demo.layout, weights, run.graph, demo.gripper, demo.yaw,
-                         demo.apertures, registration)

@@ -17,7 +17,7 @@ Its first episode is parsed.
 * ``--perception groundtruth`` (a **named oracle**, for evaluation and ablations): object
   centroids and hand keypoints from the recording's ground-truth stream
   (``veg/<rig>/sim/groundtruth/scene``), the grasp state from its thumb-index aperture through
-  the hands service's own hysteresis (``services.hands.grasp``); no process is started.
+  the hands service's own hysteresis (``common.gripper``); no process is started.
 
 Bad arguments (no such file, no ground truth in it, a model file missing, an output name not
 ending in ``.npz``) exit with status 2 before any work.
@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import subprocess
 import sys
 import threading
 import time
@@ -38,12 +39,13 @@ from typing import Any
 import numpy as np
 
 from common import keys, record
+from common.gripper import CLOSE_BELOW, CLOSED, DWELL, OPEN_ABOVE, demo_states, grasp_events
 from common.config import add_dataclass_arguments, dataclass_from_args, parse
 from common.messages import (DecodeError, DescriptorImage, Episode, GroundTruth, HandKeypoints, ObjectDetections,
                              RGBDFrame, decode)
-from services.graph.config import GraphConfig
-from services.graph.demo_graph import DemoGraph, build
-from services.graph.node import DEMO_HAND
+from common.graph.config import GraphConfig
+from common.graph.demo_graph import DemoGraph, build
+from common.graph.nodes import DEMO_HAND
 
 log = logging.getLogger("veg.demo.parse")
 STEP_TOL_S = 1e-3  # a frame within this of reset + k * step_s is step-aligned
@@ -109,8 +111,6 @@ def _meta(rec: Recording, perception: str, camera: str | None, **more: Any) -> d
 
 
 def _gripper(apertures: np.ndarray, close_below: float, open_above: float):
-    from services.hands.grasp import CLOSED, grasp_events
-
     states, events = grasp_events(apertures, close_below, open_above)
     return np.array([s == CLOSED for s in states]), events
 
@@ -120,8 +120,6 @@ def _gripper(apertures: np.ndarray, close_below: float, open_above: float):
 
 def parse_groundtruth(rec: Recording, config: GraphConfig = GraphConfig()) -> DemoGraph:
     """The demonstration graph from the recording's simulator ground truth (a NAMED ORACLE)."""
-    from services.hands.config import HandsConfig
-
     if rec.ground_truth_key is None:
         raise ValueError(f"{rec.path}: no ground truth ({keys.sim_ground_truth(rec.rig)}): recorded with --no-ground-truth? "
                          "use --perception learned")
@@ -139,10 +137,9 @@ def parse_groundtruth(rec: Recording, config: GraphConfig = GraphConfig()) -> De
         hand[t] = [kp.get(n, (np.nan,) * 3) for n in DEMO_HAND]
     stamps = np.array([(m.header.stamp_ns - rec.reset_ns) / 1e9 for m in msgs])
     ap = np.array([m.aperture for m in msgs])
-    hc = HandsConfig()
-    gripper, events = _gripper(ap, hc.close_below, hc.open_above)
+    gripper, events = _gripper(ap, CLOSE_BELOW, OPEN_ABOVE)
     meta = _meta(rec, "groundtruth", None, oracle="simulator ground truth: a named oracle, for evaluation and ablations",
-                 grasp_thresholds=[hc.close_below, hc.open_above])
+                 grasp_thresholds=[CLOSE_BELOW, OPEN_ABOVE])
     return build(names, stamps, objects, np.zeros(objects.shape[:2], bool), hand, ap, gripper, events, meta, config)
 
 
@@ -241,9 +238,6 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
 def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[RGBDFrame], results: list[dict[str, Any]],
              config: GraphConfig = GraphConfig()) -> DemoGraph:
     """The demonstration graph of the services' results, one dict (service -> message) per frame."""
-    from services.hands.config import HandsConfig
-
-    hc = HandsConfig()
     names = tuple(sorted({o.name for r in results if "objects" in r for o in r["objects"].objects}))
     T, n = len(frames), len(names)
     if not n:
@@ -274,9 +268,7 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
     # the grasp state per frame from the hands service's apertures (NaN: not measured), offline as
     # hands.node.parse_demonstration does: events dated at their onset, not grasp_dwell - 1 frames
     # later as the live service publishes them (a gripper that late closes after the hand lifts)
-    from services.hands.grasp import demo_states
-
-    states, events = demo_states(ap, hc.close_below, hc.open_above, hc.grasp_dwell)
+    states, events = demo_states(ap, CLOSE_BELOW, OPEN_ABOVE, DWELL)
     gripper = np.array([s == "closed" for s in states])
     views = {"depth": np.stack([f.depth_m() for f in frames]), "masks": masks,
              "K": np.stack([f.calibration.K for f in frames]), "pose": np.stack([f.calibration.pose for f in frames])}
@@ -285,11 +277,19 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
     stamps = np.array([(f.header.stamp_ns - rec.reset_ns) / 1e9 for f in frames])
     meta = _meta(rec, "learned", camera, models={s: models.get(s) or "(service default)" for s in SERVICES},
                  missing_frames=[t for t, r in enumerate(results) if len(r) < len(SERVICES)],
-                 grasp_thresholds=[hc.close_below, hc.open_above])
+                 grasp_thresholds=[CLOSE_BELOW, OPEN_ABOVE])
     return build(names, stamps, objects, stale, hand, ap, gripper, events, meta, config, views)
 
 
 # --------------------------------------------------------------------------- CLI
+
+
+def ensure_hands_model(path: Path) -> None:
+    """Train the hands model at ``path`` (``veg train hands``'s defaults, its own process) when no file is there."""
+    if path.is_file():
+        return
+    print(f"veg demo parse: no hands model at {path}; training one (veg train hands --out {path})", file=sys.stderr)
+    subprocess.run([sys.executable, "-m", "common.cli", "train", "hands", "--out", str(path)], check=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -353,9 +353,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.perception == "groundtruth":
             g = parse_groundtruth(rec, cfg)
         else:
-            from services.hands.train import ensure_model
-
-            ensure_model(Path(models["hands"]))  # issue 9: trained (veg train hands's defaults) only when no file is there
+            ensure_hands_model(Path(models["hands"]))
             g = parse_learned(rec, args.camera, models, args.bus_config, args.rig, args.timeout, args.start_timeout, cfg)
     except (ValueError, RuntimeError, BusError, ServicesAbsent) as e:  # e.g. no object moves: attention has no anchor; a service that never answers
         print(f"veg demo parse: {e}", file=sys.stderr)

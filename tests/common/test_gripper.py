@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.hands.grasp import (Hysteresis, demo_gripper_schedule, demo_states, episode_states, event_step_error, grasp_events,
+from common.gripper import (Hysteresis, demo_gripper_schedule, demo_states, episode_states, event_step_error, grasp_events,
                                   measured_apertures, schedule_text)
 
 

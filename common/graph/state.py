@@ -10,9 +10,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from services.graph.kinematics import robot_nodes
-from services.graph.node import GraphFrame, GraphLayout, ObjectNode, offsets
-from services.graph.points import point_feature
+from common.graph.kinematics import robot_nodes
+from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode, offsets
+from common.graph.points import point_feature
 
 
 def robot_frame(objects: Mapping[str, ObjectNode] | list[ObjectNode], state) -> GraphFrame:

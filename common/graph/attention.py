@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from services.graph.config import GraphConfig
-from services.graph.node import DEMO_HAND, GraphFrame, GraphLayout, ObjectNode
+from common.graph.config import GraphConfig
+from common.graph.nodes import DEMO_HAND, GraphFrame, GraphLayout, ObjectNode
 
 
 def _fill(track: np.ndarray) -> np.ndarray:

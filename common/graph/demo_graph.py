@@ -37,9 +37,10 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
-from services.graph.attention import DemoPlan, anchors, moving, plan, savgol_frames, speeds
-from services.graph.config import GraphConfig
-from services.graph.node import DEMO_HAND, GraphLayout
+from common.gripper import demo_gripper_schedule
+from common.graph.attention import DemoPlan, anchors, moving, plan, savgol_frames, speeds
+from common.graph.config import GraphConfig
+from common.graph.nodes import DEMO_HAND, GraphLayout
 
 FORMAT = "veg.demo_graph"
 VERSION = 1
@@ -115,10 +116,8 @@ class DemoGraph:
         return ["closed" if g else "open" for g in self.gripper]
 
     def gripper_schedule(self, task: str | None = None) -> tuple[str, np.ndarray]:
-        """The controller's gripper schedule text and override (``hands.grasp.demo_gripper_schedule``:
+        """The controller's gripper schedule text and override (``common.gripper.demo_gripper_schedule``:
         resampled to the episode on the plan's time axis)."""
-        from services.hands.grasp import demo_gripper_schedule
-
         return demo_gripper_schedule(self.gripper_states(), task or self.meta["task"], self.stamps)
 
     def plan(self, T: int, config: GraphConfig | None = None) -> DemoPlan:

@@ -15,17 +15,25 @@ An unknown aperture (None/NaN) changes no state and no run.
 For the controller (the paper's behavioural cloning of the gripper): the demonstration's
 per-frame states, resampled to the episode on the time axis of the demonstration's plan
 (:func:`episode_states`), become a ``--gripper-schedule`` text (``open*5,closed*17,open*8``) and
-the override array of :func:`services.controller.rollout.gripper_schedule`; the controller uses
+the override array of :func:`gripper_schedule`; the controller uses
 it by default for the tasks with a gripper action (``services.controller.config.resolve_gripper``).
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from common.tasks import ActionSpace, get_task
+
 OPEN, CLOSED = "open", "closed"
+# The grasp band and dwell: thumb-index distances (m) and measurements in a row. The hands service's
+# defaults (services/hands/config.py) and demonstration parsing both read them here.
+CLOSE_BELOW = 0.079
+OPEN_ABOVE = 0.084
+DWELL = 3
 
 
 @dataclass
@@ -69,7 +77,7 @@ class Hysteresis:
         return None
 
 
-def grasp_events(apertures, close_below: float = 0.079, open_above: float = 0.084,
+def grasp_events(apertures, close_below: float = CLOSE_BELOW, open_above: float = OPEN_ABOVE,
                  dwell: int = 1) -> tuple[list[str], list[tuple[int, str]]]:
     """Per-step states and the (step, event) list of a sequence of apertures, each event dated at
     its onset (the first step of the run that made it) and the states changed from there."""
@@ -131,7 +139,7 @@ def schedule_text(states: list[str]) -> str:
     return ",".join(f"{s}*{n}" for s, n in parts)
 
 
-def demo_states(apertures, close_below: float = 0.079, open_above: float = 0.084, dwell: int = 3,
+def demo_states(apertures, close_below: float = CLOSE_BELOW, open_above: float = OPEN_ABOVE, dwell: int = DWELL,
                 median: int = 3) -> tuple[list[str], list[tuple[int, str]]]:
     """A recorded demonstration's per-frame apertures (NaN: not measured) -> its grasp states and
     events, offline: :func:`measured_apertures`, then :func:`grasp_events` with ``dwell`` (events
@@ -163,14 +171,36 @@ def episode_states(states: list[str], stamps, T: int) -> list[str]:
 def demo_gripper_schedule(states: list[str], task: str, stamps=None) -> tuple[str, np.ndarray]:
     """A demonstration's per-frame states (at ``stamps``; None: evenly spaced frames) -> the
     controller's schedule for ``task``'s episode (:func:`episode_states`): the schedule text and
-    the (T, 4) override of :func:`services.controller.rollout.gripper_schedule`. ValueError for
+    the (T, 4) override of :func:`gripper_schedule`. ValueError for
     a task without a gripper action."""
-    from common.tasks import ActionSpace, get_task
-    from services.controller.rollout import gripper_schedule
-
     settings = get_task(task)
     if settings.action_space != ActionSpace.STACK:
         raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
     stamps = np.arange(len(states), dtype=float) if stamps is None else stamps
     text = schedule_text(episode_states(list(states), stamps, settings.episode_length))
     return text, gripper_schedule(text, task)
+
+
+_SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
+
+
+def gripper_schedule(text: str, task: str) -> np.ndarray | None:
+    """``"open*12,closed*18"`` -> a (T, 4) action override (NaN where the policy acts, the gripper
+    command in column 3). None for an empty text. The sequence must cover the episode."""
+    if not text:
+        return None
+    settings = get_task(task)
+    if settings.action_space != ActionSpace.STACK:
+        raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
+    values: list[float] = []
+    for part in text.split(","):
+        m = _SCHEDULE.match(part)
+        if not m:
+            raise ValueError(f"gripper schedule part {part!r}: expected open*N, closed*N or VALUE*N")
+        v = {"open": 1.0, "closed": 0.0}.get(m.group(1))
+        values += [float(m.group(1)) if v is None else v] * int(m.group(2))
+    if len(values) != settings.episode_length:
+        raise ValueError(f"gripper schedule covers {len(values)} steps, task {task} has {settings.episode_length}")
+    override = np.full((settings.episode_length, 4), np.nan)
+    override[:, 3] = values
+    return override

@@ -31,7 +31,7 @@ from common.preview import contact_sheet, read_frames
 from common.procedures import SIM
 from common.service import setup_logging
 from common.tasks import TASKS, get_task
-from services.sim.config import SceneConfig, SimServiceConfig, parse_overrides
+from services.sim.api import SceneConfig, SimServiceConfig, parse_overrides
 
 RIG = "demo"
 LINGER_S = 1.5 * RECOVERY_PERIOD_S  # after the last step, before the sim and the recorder are stopped
@@ -61,8 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["parse"]:  # the graph's command (services/graph/parse.py), under `veg demo`
-        from services.graph.parse import main as parse_main
+    if argv[:1] == ["parse"]:  # services/demo/parse.py, under `veg demo`
+        from services.demo.parse import main as parse_main
 
         return parse_main(argv[1:])
     parser = build_parser()

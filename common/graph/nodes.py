@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.tasks import EdgeWeights
-from services.graph.config import GraphConfig
+from common.graph.config import GraphConfig
 
 DEMO_HAND = ("thumb_tip", "index_tip", "wrist")
 ROBOT_HAND = ("left_tip", "right_tip", "centre")

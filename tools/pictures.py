@@ -6,7 +6,7 @@
 
 ``veg cost-curves``: Eq. 1 per step (exact norm, ``node.step_cost``) of several robot executions
 against one demonstration, one curve each. The executions are the stacking task's scripted
-ground-truth executions (``groundtruth.scripted_stack``, the ones ``bench/graph.py`` scores):
+ground-truth executions (``tools.scripted.scripted_stack``, the ones ``bench/graph.py`` scores):
 ``correct``, ``wrong`` (the ring instead of the block), ``halfway`` (stops mid-carry),
 ``cluttered`` (correct among 3 distractors), ``held``; each labelled with the simulator's success
 check. Robot-side nodes come from the simulator's ground truth (a **named oracle**) and the
@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from common.preview import write_image
-from services.graph import groundtruth as gt
-from services.graph.attention import DemoPlan, active_blocks, demo_frame
-from services.graph.demo_graph import DemoGraph, load
-from services.graph.node import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
+from tools import scripted as gt
+from common.graph.attention import DemoPlan, active_blocks, demo_frame
+from common.graph.demo_graph import DemoGraph, load
+from common.graph.nodes import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
 
 TASK = "stack"  # the scripted executions are the stacking task's
 CURVE_VARIANTS = ("correct", "wrong", "halfway", "cluttered")
@@ -93,7 +93,7 @@ def executions(g: DemoGraph, variants, seed: int, camera: str | None = None, ren
     """Run the scripted executions (robot scene ``seed``) and cost each step against ``g``; with
     ``camera``, the robot's frames of the states in ``render`` too."""
     from common.tasks import get_task
-    from services.sim.node import SimNode
+    from services.sim.api import SimNode
 
     check_demo(g)
     weights, cfg = get_task(TASK).edge_weights, g.config
@@ -199,7 +199,7 @@ def attended_edges(lay: GraphLayout, anchor_row: np.ndarray, hand: tuple[str, ..
 def demo_images(path: str | Path, camera: str) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """The first episode's step-aligned frames of ``camera`` in a demonstration recording: RGB,
     (K, pose), stamps in seconds from the reset."""
-    from services.graph.parse import open_recording, step_frames
+    from services.demo.parse import open_recording, step_frames
 
     rec = open_recording(path)
     if camera not in rec.camera_keys:

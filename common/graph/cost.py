@@ -27,9 +27,9 @@ import numpy as np
 
 from common.tasks import EdgeWeights
 from common.costs import CostDerivs
-from services.graph.attention import DemoPlan, active_blocks
-from services.graph.config import GraphConfig
-from services.graph.node import DEMO_HAND, PINCH, GraphLayout, edge_weights
+from common.graph.attention import DemoPlan, active_blocks
+from common.graph.config import GraphConfig
+from common.graph.nodes import DEMO_HAND, PINCH, GraphLayout, edge_weights
 
 
 @dataclass

@@ -1,0 +1,59 @@
+"""What the robot copies from the demonstrator outright, and how far its final arrangement is from the demonstration's.
+
+The graph cost cannot see everything: a closed gripper's yaw (its fingertips coincide) and whether the
+demonstrator pushed with pinched fingers are cloned from the demonstration (paper 3.3 clones the gripper;
+the yaw is a named extension). ``final_object_error`` judges a run in graph terms, without the simulator's
+success check: the controller keeps the policy whose mean execution ends nearest the demonstration.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.graph.attention import DemoPlan
+from common.graph.nodes import GraphLayout
+
+GRIP_THRESHOLD = 0.04  # m: thumb-index tip distance below which the demonstrator pinches
+
+
+def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float = GRIP_THRESHOLD) -> str:
+    """'closed' when the demonstrator's fingers are pinched (aperture below ``threshold``) on
+    every step its anchor moves, else 'open' (behavioural cloning of the gripper, paper 3.3)."""
+    moving = np.asarray(anchors, bool).any(axis=1)
+    a = np.asarray(apertures, float)[moving] if moving.any() else np.asarray(apertures, float)
+    return "closed" if np.all(a < threshold) else "open"
+
+
+def clone_yaw(hand: np.ndarray, anchors: np.ndarray) -> float:
+    """Start yaw of a downward Panda hand whose finger axis (the hand's y axis, (sin, -cos) of the
+    yaw) lies along the demonstrator's thumb -> index axis while its anchor moves, in [-pi/2, pi/2)
+    (the parallel gripper is symmetric)."""
+    moving = np.asarray(anchors, bool).any(axis=1)
+    d = (hand[:, 1] - hand[:, 0])[moving if moving.any() else slice(None), :2]
+    d = d * np.sign(d @ d[0])[:, None]  # one sense for all steps
+    v = d.mean(axis=0)
+    return float((np.arctan2(v[1], v[0]) + np.pi) % np.pi - np.pi / 2)
+
+
+def clone_yaw_steps(hand: np.ndarray) -> np.ndarray:
+    """(T,) the demonstrator's thumb -> index axis turn about z from step t to t + 1 (rad, the
+    last 0), each wrapped into [-pi/2, pi/2) (the parallel gripper is symmetric): the yaw actions
+    cloned from the demonstration. The graph cannot see a closed gripper's yaw (its fingertips
+    coincide), so a learned yaw would be noise the cost never corrects."""
+    d = np.asarray(hand, float)[:, 1, :2] - np.asarray(hand, float)[:, 0, :2]
+    a = np.arctan2(d[:, 1], d[:, 0])
+    steps = (np.diff(a) + np.pi / 2) % np.pi - np.pi / 2
+    return np.append(np.where(np.isfinite(steps), steps, 0.0), 0.0)
+
+
+def final_object_error(layout: GraphLayout, plan: DemoPlan, x_end: np.ndarray) -> float:
+    """How far the robot's final arrangement of objects is from the demonstration's (graph terms,
+    no success check): the sum over object edges of the last step's anchor of
+    ``|(x_I,o - x_I,a) - (x_D,o - x_D,a)|`` (m), from the state after the episode's last action."""
+    a = plan.names[int(np.flatnonzero(plan.anchors[-1])[0])] if plan.anchors[-1].any() else layout.anchors[-1]
+    pos = {n: plan.objects[-1, j] for j, n in enumerate(plan.names)}
+    err = 0.0
+    for b in layout.vector_blocks():
+        if b.kind == "object" and b.anchor == a:
+            err += float(np.linalg.norm(x_end[layout.slices[b]] - (pos[b.node] - pos[a])))
+    return err

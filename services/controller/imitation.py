@@ -1,0 +1,176 @@
+"""The imitation loop (paper section 3.4): PILQR on the graph cost, judged on the policy's mean.
+
+One loop for every run: ``veg imitate`` / ``veg controller`` over the bus (``app.py``, states from
+the graph services) and the in-process harness with ground-truth perception, a NAMED ORACLE
+(``oracle.py``, ``bench/imitate_oracle.py``). Per iteration: the policy's noise-free mean is
+executed and costed (the policy kept is the best of those, by ``select``), then ``rollouts`` noisy
+rollouts are collected and the policy updated. After the last update the kept policy's mean is
+executed once more and judged by the simulator's own success check (which the controller never
+learns from), and ``rollouts`` final noisy rollouts are judged beside it.
+
+Every setting the loop uses is a field of :class:`ImitationSettings`; a task's departures from
+the defaults are named in its entry of ``common.tasks.TASKS`` (``imitation``), never applied
+where ``--help`` cannot see them. ``summary()`` writes all of them into ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from common.graph.cloning import clone_yaw_steps, final_object_error
+from common.graph.demo import ImitationDemo
+from common.tasks import ActionSpace, get_task
+from services.controller.config import ControllerConfig, ImitationSettings
+from services.controller.cost import Cost, FinalWeightedCost, evaluate_samples
+from services.controller.node import BestPolicy, ControllerNode, rollout
+from services.controller.policy import LinearGaussianPolicy
+from services.controller.rollout import InvalidStep, StageTimes
+
+def action_override(settings: ImitationSettings, demo: ImitationDemo, gripper: np.ndarray | None = None) -> np.ndarray | None:
+    """The actions the policy does not choose, (T, 4), NaN where it does: the yaw cloned from the
+    demonstration (push tasks, ``yaw`` 'clone'), and a fixed gripper schedule (stack tasks)."""
+    task = get_task(demo.task)
+    override = None
+    if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
+        override = np.full((task.episode_length, task.action_dim), np.nan)
+        override[:, 3] = np.clip(clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
+    if gripper is not None:
+        override = gripper if override is None else np.where(np.isnan(gripper), override, gripper)
+    return override
+
+
+class LoopHooks:
+    """What a caller adds to the loop (all optional): a report per iteration, and the moments around
+    the final rollouts (the bus run records them)."""
+
+    def iteration(self, i: int, rollout_cost: float, step_mult: float, row: dict) -> None:
+        """After update ``i`` and its mean execution ``row``; may raise to stop the run."""
+
+    def before_judging(self) -> None:
+        """Before the kept policy's judged mean execution."""
+
+    def before_final(self) -> None:
+        """Before the final noisy rollouts."""
+
+    def after_final(self) -> None:
+        """After the final noisy rollouts (also when they fail)."""
+
+
+@dataclass
+class LoopResult:
+    policy: LinearGaussianPolicy  # the kept policy
+    history: list[dict]  # per iteration (0: the initial policy) its mean execution, and its rollouts' mean cost
+    rollout_costs: list[float]  # the noisy rollouts' mean cost per update
+    kept: int  # the iteration whose policy was kept
+    first_success: int | None  # the first iteration whose mean execution succeeded
+    judged: dict  # the kept policy's mean execution, judged
+    noisy: list[bool]  # the final noisy rollouts' success checks
+    noisy_cost: float  # their mean total cost
+    controller: ControllerConfig
+
+
+def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: ImitationDemo, tries: int, i: int) -> dict:
+    env = next((e for e in envs if getattr(e, "available", True)), envs[0])
+    pol = node.policy
+    for attempt in range(tries):
+        try:
+            X, U, _ = rollout(env, pol, 0, np.zeros((pol.T, pol.dU)), node.override)
+            break
+        except InvalidStep:
+            if attempt == tries - 1:
+                raise
+    row = {"iteration": i, "mean_execution_cost": float(np.sum(cost.eval(X, U).l)), "success": bool(env.outcomes and env.outcomes[-1])}
+    row.update(getattr(env, "details", dict)())
+    row["final_object_error_m"] = final_object_error(demo.layout, demo.plan, env.last_state)
+    return row
+
+
+def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, cost: Cost, demo: ImitationDemo,
+          override: np.ndarray | None = None, hooks: LoopHooks | None = None, times: StageTimes | None = None,
+          progress: bool = False) -> LoopResult:
+    """The loop over ``envs`` (``RolloutEnv``s that keep ``outcomes``, the simulator's success check per finished
+    episode, and ``last_state``, the state after the episode's last action)."""
+    hooks, times = hooks or LoopHooks(), times or StageTimes()
+    if settings.final_weight != 1.0:
+        cost = FinalWeightedCost(cost, settings.final_weight)
+    t0 = time.perf_counter()
+    node = ControllerNode(ccfg, list(envs), cost, action_override=override)
+    times.add("rollouts", time.perf_counter() - t0)
+    best = BestPolicy()
+
+    def evaluate(i: int, offer: bool = True) -> dict:
+        t0 = time.perf_counter()
+        row = _mean_execution(envs, node, cost, demo, settings.mean_tries, i)
+        times.add("evaluate", time.perf_counter() - t0)
+        if offer:
+            c = row["mean_execution_cost"]
+            best.offer(i, node.policy, c if settings.select == "cost" else row["final_object_error_m"] + 1e-6 * c)
+        return row
+
+    history, rollout_costs, first_success = [evaluate(0)], [], None
+    bar = tqdm(total=settings.iterations, desc=f"{ccfg.algorithm} {demo.task}", disable=not progress)
+    for i in range(1, settings.iterations + 1):
+        t0 = time.perf_counter()
+        samples = node.collect()
+        t1 = time.perf_counter()
+        node.policy, info = node.optimizer.update(node.policy, samples, cost)
+        times.add("rollouts", t1 - t0)
+        times.add("update", time.perf_counter() - t1)
+        history[-1]["rollout_cost"] = float(info.mean_cost)
+        rollout_costs.append(float(info.mean_cost))
+        row = evaluate(i)
+        history.append(row)
+        if row["success"] and first_success is None:
+            first_success = i
+        bar.update(1)
+        bar.set_postfix(cost=f"{row['mean_execution_cost']:.4g}", success=row["success"])
+        hooks.iteration(i, float(info.mean_cost), float(info.step_mult), row)
+        if settings.stop_on_success and row["success"]:
+            break
+    bar.close()
+    if settings.keep_best and best.policy is not None:
+        node.policy = best.policy
+    kept = best.iteration if settings.keep_best else history[-1]["iteration"]
+    t0 = time.perf_counter()
+    hooks.before_judging()
+    judged = evaluate(kept, offer=False)
+    for e in envs:
+        e.outcomes.clear()
+    hooks.before_final()
+    try:
+        samples = node.collect()  # the final noisy rollouts, each judged by the simulator's check
+    finally:
+        hooks.after_final()
+    noisy = [bool(o) for e in envs for o in e.outcomes]
+    noisy_costs, _ = evaluate_samples(cost, samples.X, samples.U)
+    times.add("final", time.perf_counter() - t0)
+    return LoopResult(node.policy, history, rollout_costs, kept, first_success, judged, noisy,
+                      float(noisy_costs.sum(axis=1).mean()), ccfg)
+
+
+def summary(result: LoopResult, settings: ImitationSettings, demo: ImitationDemo, /, *, seed: int, perception: str,
+            times: StageTimes, wall_s: float, **more: Any) -> dict[str, Any]:
+    """The run's ``summary.json``: outcome first, then every setting the loop used, then its history."""
+    j = result.judged
+    out: dict[str, Any] = {
+        "task": demo.task, "success": j["success"], "seed": seed, "perception": perception, "cost": "graph",
+        "iterations": len(result.history) - 1, "first_success_iteration": result.first_success, "kept_iteration": result.kept,
+        "final_cost": j["mean_execution_cost"], "final_object_error_m": j["final_object_error_m"],
+        "block_error_m": j.get("block_error_m"), "block_offset_m": j.get("block_offset_m"),
+        "noisy_success_share": float(np.mean(result.noisy)) if result.noisy else None, "noisy_rollout_cost": result.noisy_cost,
+        "wall_s": round(wall_s, 1),
+        "settings": asdict(settings), "algorithm": settings.algorithm, "rollouts": result.controller.rollouts,
+        "init_var": list(result.controller.init_var),
+        "demo_seed": demo.seed, "demo_perception": demo.perception, "registration": demo.registration, "gripper": demo.gripper,
+        "start_yaw": demo.yaw, "graph": asdict(demo.config), "edge_weights": asdict(demo.weights),
+        "stage_s": {k: round(v, 2) for k, v in times.seconds.items()}, "step_ms": times.summary(),
+        "history": result.history, "layout": demo.layout.describe(),
+    }
+    out.update(more)
+    return out

@@ -1,0 +1,125 @@
+"""Before ``veg imitate`` learns: the rules between its flags, and the demonstration it imitates.
+
+:func:`check_run` refuses a run whose flags cannot work together (exit 2, before any process starts).
+:func:`prepare_demo` writes the run's demonstration, registered onto its robot scene, to
+``<out>/imitation_demo.npz``:
+
+* ground-truth perception (a NAMED ORACLE) without ``--demo``: the simulated hand's demonstration
+  recorded and registered from ground truth (``oracle.record_groundtruth``);
+* learned perception: the ``--demo`` file (``veg demo parse``'s, or one ``veg imitate`` wrote) or, with
+  ``--demo-groundtruth`` (opt-in), the simulated hand's demonstration from ground truth (the
+  demonstration side only); without ``--objects-model`` the run's per-scene detector is trained first
+  (``veg train objects --for-demo``, its own process); then the demonstration is registered onto the
+  robot scene from what that model sees in the run's reset frame (``veg objects locate``, its own
+  process), never from the simulator's poses.
+
+The objects service is reached through its commands, as a user would, not through its modules.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from common.graph.demo import ImitationDemo
+from services.controller.config import RunConfig, resolve_gripper
+
+
+def check_demo(config: RunConfig) -> None:
+    """A given demonstration graph file must load, be of the run's task and, for a task with a
+    gripper action and no ``--gripper-schedule``, carry the gripper sequence (ValueError otherwise)."""
+    if config.cost == "graph" and config.demo:
+        demo = ImitationDemo.load(config.demo)
+        if demo.task != config.task:
+            raise ValueError(f"demo {config.demo}: a demonstration of {demo.task}, the run's task is {config.task}")
+        resolve_gripper(config)
+
+
+def check_run(config: RunConfig) -> None:
+    """``veg imitate``'s rules between flags; ValueError / OSError naming the way out."""
+    from services.controller.oracle import ROLES
+
+    if config.cost == "graph" and config.perception == "learned" and not config.demo and not config.demo_groundtruth:
+        raise ValueError("learned perception needs the demonstration's graph: --demo D.npz (veg demo record --task T --out R.mcap, "
+                         "then veg demo parse R.mcap --out D.npz); or --demo-groundtruth, the simulated hand's demonstration from "
+                         "ground truth (a NAMED ORACLE for the demonstration side only)")
+    if config.demo and config.demo_groundtruth:
+        raise ValueError("--demo and --demo-groundtruth: give one of them")
+    if config.cost == "graph" and config.perception == "learned" and config.demo and not config.objects_model:
+        raise ValueError("learned perception with --demo: name the objects service's model (--objects-model M.pt, veg train objects "
+                         "--names <the demonstration's objects>); with --demo-groundtruth instead of --demo the simulated hand's demonstration "
+                         "is recorded from ground truth (a named oracle, the demonstration side only) and the detector trained for the run")
+    if config.objects_model and not Path(config.objects_model).is_file():
+        raise OSError(f"objects_model {config.objects_model}: no such file")
+    check_demo(config)
+    if config.cost == "graph" and not config.demo and config.task not in ROLES:
+        raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
+                         "only; name one with --demo F.npz")
+
+
+def _say(m: str) -> None:
+    print(f"veg imitate: {m}", file=sys.stderr)
+
+
+def _veg(*argv: str) -> dict:
+    """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end otherwise."""
+    p = subprocess.run([sys.executable, "-m", "common.cli", *argv], capture_output=True, text=True)
+    if p.returncode != 0:
+        tail = "\n".join(p.stderr.strip().splitlines()[-3:])
+        raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {tail}")
+    lines = p.stdout.strip().splitlines()
+    return json.loads(lines[-1]) if lines else {}
+
+
+def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
+    """The run's demonstration in ``<out>/imitation_demo.npz`` and the config that names it (and the
+    detector trained for it), with the seconds each stage took."""
+    from services.controller.oracle import OracleRun, record_groundtruth
+
+    t0 = time.perf_counter()
+    path = Path(config.out_dir) / "imitation_demo.npz"
+    if config.perception == "groundtruth":
+        if config.demo:
+            return config, {}
+        _say(f"recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}")
+        record_groundtruth(config.task, config.seed, log=_say).save(path)
+        return replace(config, demo=str(path)), {"demo": time.perf_counter() - t0}
+    stages: dict[str, float] = {}
+    demo_variation = None
+    if config.demo:
+        demo = ImitationDemo.load(config.demo)
+    else:
+        _say(f"recording the demonstration of {config.task} with ground-truth perception (a NAMED ORACLE, the demonstration side "
+             "only; the robot side's perception is learned)")
+        demo = record_groundtruth(config.task, config.seed, align=False)
+        demo_variation = OracleRun(task=config.task, seed=config.seed).demo_variation
+    stages["demo"] = time.perf_counter() - t0
+    robot_variation = demo.robot_variation(config.variation)
+    if not config.objects_model:  # the per-scene detector, trained here (checked at the flags: only without --demo)
+        t1 = time.perf_counter()
+        model = Path(config.out_dir) / "objects.pt"
+        raw = demo.save(Path(config.out_dir) / "demo_unregistered.npz")
+        _say(f"no --objects-model: training the objects detector of this run's scenes (background subtraction of the "
+             f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
+        got = _veg("train", "objects", "--for-demo", str(raw), "--demo-variation", json.dumps(demo_variation or {}),
+                   "--robot-seed", str(config.seed), "--robot-variation", json.dumps(robot_variation), "--camera", config.camera,
+                   "--out", str(model))
+        _say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s -> {model}")
+        config = replace(config, objects_model=str(model))
+        stages["objects_train"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    got = _veg("objects", "locate", "--model", config.objects_model, "--task", config.task, "--seed", str(config.seed),
+               "--variation", json.dumps(robot_variation), "--camera", config.camera)
+    start = {n: np.asarray(v, float) for n, v in got["start"].items()}
+    demo, turned = demo.registered(start, "learned")
+    _say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
+         f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")
+    demo.save(path)
+    stages["register"] = time.perf_counter() - t1
+    return replace(config, demo=str(path)), stages
