@@ -184,7 +184,7 @@ class ChainProbe:
             bus.subscribe(key, None, lambda smp, name=name: self._on(name, smp), mode="reliable", history=False, capacity=256)
 
     def _on(self, name: str, smp) -> None:
-        from common.record import read_stamp_ns
+        from common.recording.header import read_stamp_ns
 
         self.at[name].setdefault(read_stamp_ns(smp.payload), smp.recv_ns)
 

@@ -32,8 +32,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from common import keys, record  # noqa: E402
+from common import keys  # noqa: E402
 from common.bus import Bus, BusConfig  # noqa: E402
+from common.recording.info import info  # noqa: E402
+from common.recording.reader import read  # noqa: E402
+from common.recording.sink import McapSink  # noqa: E402
 from common.service import tune_malloc  # noqa: E402
 from common.messages import CameraCalibration, GroundTruth, Header, RawImage, RGBDFrame, RobotState, encode  # noqa: E402
 
@@ -101,12 +104,12 @@ def live(seconds: float, tmp: Path, pause: float = 0.0) -> dict:
         time.sleep(0.5)
     rec.send_signal(signal.SIGINT)
     log, _ = rec.communicate(timeout=60)
-    got = list(record.read(out))
+    got = list(read(out))
     per_key: dict[str, int] = {}
     for r in got:
         per_key[r.key] = per_key.get(r.key, 0) + 1
     nbytes = sum(len(r.payload) for r in got)
-    inf = record.info(out)
+    inf = info(out)
     gaps = {c.key: c.gaps for c in inf.channels if c.gaps}
     return {"sent": sent, "recorded": len(got), "dropped": sent - len(got), "gaps": inf.gaps, "gaps_per_key": gaps, "seconds": elapsed, "stream_mb_s": nbytes / elapsed / 1e6,
             "file_mb": out.stat().st_size / 1e6, "payload_mb": nbytes / 1e6, "per_key": per_key, "log": log.strip().splitlines()[-3:]}
@@ -120,7 +123,7 @@ def capacity(tmp: Path, n: int) -> dict[str, float]:
     for comp in ("none", "lz4", "zstd"):
         path = tmp / f"cap-{comp}.mcap"
         t0 = time.perf_counter()
-        with record.McapSink(path, compression=comp) as sink:
+        with McapSink(path, compression=comp) as sink:
             for i in range(n):
                 sink.write("veg/robot/camera/front/rgbd", payloads[i % 8], enc, time.time_ns())
         secs = time.perf_counter() - t0

@@ -15,10 +15,12 @@ import threading
 import time
 from collections import deque
 
-from common import record, registry
+from common import registry
 from common.bus import Bus, BusOpenError, RawSample
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.config import parse
+from common.recording.info import info
+from common.recording.recover import Recovered, recover
 from common.service import parse_service_args, service_parser, setup_logging
 
 # command -> ("module:function", one-line help), from the one registry of services and tools
@@ -61,7 +63,7 @@ def info_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="veg info", description="Summarise an MCAP recording, with the rest of its series (r.mcap, r.1.mcap, ...).")
     parser.add_argument("file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    args, inf = parse(parser, argv, lambda a: record.info(a.file))
+    args, inf = parse(parser, argv, lambda a: info(a.file))
     if args.json:
         print(json.dumps({
             "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
@@ -100,12 +102,12 @@ def recover_main(argv: list[str]) -> int:
     parser.add_argument("file", help="the cut-off recording")
     parser.add_argument("out", help="the MCAP file to write (must not exist)")
 
-    def recover(a) -> record.Recovered:
+    def checked(a) -> Recovered:
         if not a.out.endswith(".mcap"):
             raise ValueError(f"{a.out}: the recovered file's name must end in .mcap")
-        return record.recover(a.file, a.out)
+        return recover(a.file, a.out)
 
-    args, got = parse(parser, argv, recover)
+    args, got = parse(parser, argv, checked)
     if got.stopped:
         print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
     else:

@@ -2,7 +2,7 @@
 
 Messages, settings and scene variations are dataclasses; four places need to know what
 type each field has: the codec's per-class plans (:mod:`common.codec`), the JSON Schema of
-a recording's channels (:func:`common.record.json_schema`), the command-line flags
+a recording's channels (:func:`common.recording.schema.json_schema`), the command-line flags
 (:mod:`common.config`) and the nested ``key=value`` overrides of the simulator's scene
 (:mod:`services.sim.config`). Each asks :func:`fields_of` and gets a :class:`FieldType`
 per field; a type this module does not know raises :class:`TypeError` naming the class and

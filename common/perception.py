@@ -11,8 +11,8 @@ pair results with frames::
 * **Latest only.** A slow detector never queues frames: a frame still waiting when a newer one
   comes is replaced (``overwritten``).
 * **Replicas.** Several processes may share one stream: replica ``i`` of ``n`` takes the frames
-  whose header ``seq % n == i`` (read before decoding, :func:`common.record.read_seq`), so each
-  frame is processed once with no coordination; the others are ``skipped`` at once.
+  whose header ``seq % n == i`` (read before decoding, :func:`common.recording.header.read_seq`),
+  so each frame is processed once with no coordination; the others are ``skipped`` at once.
 * **Bad input.** A payload that is not an RGB-D frame is counted (``malformed``) and dropped; a
   frame ``process`` raises on is counted (``errors``) and dropped; either way the service goes on,
   with one log line per kind of failure, rate-limited.
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from common.messages import DecodeError, Message, RGBDFrame, decode
-from common.record import read_seq
+from common.recording.header import read_seq
 from common.samples import RawSample
 from common.workers import LogThrottle
 

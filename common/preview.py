@@ -17,13 +17,13 @@ def read_frames(recording: str | Path, key: str, episode_key: str | None = None,
     records there could not be decoded (counted, logged once, skipped). With ``episode_key`` and
     ``episodes``: only the frames after the first record on ``episode_key`` and before its
     ``episodes``-th next one (reset ... end: the first episode)."""
-    from common import record
+    from common.recording.reader import read
     from common.messages import DecodeError, RGBDFrame, decode
 
     frames: list[np.ndarray] = []
     skipped, seen, first_error = 0, 0, ""
     topics = [key] + ([episode_key] if episode_key else [])
-    for rec in record.read(recording, topics=topics):
+    for rec in read(recording, topics=topics):
         if episode_key and rec.key == episode_key:
             seen += 1
             if episodes and seen > episodes:

@@ -23,11 +23,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common import record
 from common.errors import RpcTimeout
 from common.frames import frame_from_arrays  # noqa: F401 - re-exported: this module's sources build frames with it
 from common.messages import DecodeError, RGBDFrame, decode
 from common.procedures import NoEpisode
+from common.recording.reader import channels, read
 
 log = logging.getLogger("veg.camera")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -144,7 +144,7 @@ class RecordingSource(FrameSource):
         self.skipped = 0  # records of the camera that could not be decoded
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such recording")
-        if not any(self._mine(key, schema) for key, schema in record.channels(self.path)):
+        if not any(self._mine(key, schema) for key, schema in channels(self.path)):
             raise SourceError(f"{self.path}: no RGBDFrame messages of camera {camera!r} (keys veg/<rig>/camera/{camera}/rgbd)")
 
     def _mine(self, key: str, schema: str) -> bool:
@@ -153,7 +153,7 @@ class RecordingSource(FrameSource):
     def frames(self) -> Iterator[RGBDFrame]:
         while True:
             t0_log, t0_wall = None, time.monotonic()
-            for r in record.read(self.path):
+            for r in read(self.path):
                 if not self._mine(r.key, r.schema):
                     continue
                 try:

@@ -27,12 +27,13 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from common import keys, record
+from common import keys
 from common.config import to_metadata
 from common.errors import BusError, Stopped
 from common.liveliness import ServicesAbsent
 from common.messages import Empty, GraphState, Header, IterationReport
 from common.procedures import SIM
+from common.recording.sink import McapSink
 from common.tasks import ActionSpace, get_task
 from common.samples import RawSample
 from common.service import ServiceRuntime
@@ -57,7 +58,7 @@ class FinalRecording:
 
     def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]], arm_now: bool = True):
         self.path, self._metadata, self._rt, self._rigs = path, metadata, rt, rigs
-        self._sink: record.McapSink | None = None
+        self._sink: McapSink | None = None
         self._lock = threading.Lock()
         self._subs: list = []
         if arm_now:
@@ -70,7 +71,7 @@ class FinalRecording:
 
     def start(self) -> None:
         with self._lock:
-            self._sink = record.McapSink(self.path, metadata=self._metadata, overwrite=True)
+            self._sink = McapSink(self.path, metadata=self._metadata, overwrite=True)
 
     def _on_sample(self, sample: RawSample) -> None:  # the subscription's own thread: may write
         with self._lock:

@@ -128,7 +128,7 @@ def aim_point(task: str) -> np.ndarray:
 
 def collect(cfg: CollectConfig, variation: dict, out: str | Path, ground_truth: bool = True, progress=None) -> dict:
     """Write the views of ``cfg.scenes`` scenes to ``out``; returns counts."""
-    from common.record import McapSink
+    from common.recording.sink import McapSink
     from services.sim.node import SimNode
     from services.sim.service import frame_message, ground_truth_message
 
@@ -186,14 +186,14 @@ class Scene:
 
 def read_views(path: str | Path) -> list[Scene]:
     """The scenes of a views file (``veg collect views``), frames in order."""
-    from common import record
+    from common.recording.reader import read
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such views file")
     scenes: list[Scene] = []
     frame_key, ep_key, gt_key = keys.camera_rgbd(RIG, CAMERA), keys.sim_episode(RIG), keys.sim_ground_truth(RIG)
-    for r in record.read(path):
+    for r in read(path):
         if r.key == ep_key:
             ep = decode(r.payload, Episode, key=r.key)
             scenes.append(Scene(ep.task, ep.seed, dict(ep.variation), []))

@@ -37,10 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from common import keys, record
+from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args, parse
 from common.messages import (DecodeError, DescriptorImage, Episode, GroundTruth, HandKeypoints, ObjectDetections,
                              RGBDFrame, decode)
+from common.recording.reader import channels, read
 from services.graph.config import GraphConfig
 from services.graph.demo_graph import DemoGraph, build
 from services.graph.node import DEMO_HAND
@@ -70,7 +71,7 @@ def open_recording(path: str | Path) -> Recording:
     if not path.is_file():
         raise ValueError(f"{path}: no such recording")
     try:
-        chans = dict(record.channels(path))
+        chans = dict(channels(path))
     except Exception as e:  # noqa: BLE001 - any reader error is "not a recording"
         raise ValueError(f"{path}: not a readable MCAP recording: {e}") from None
     ep_keys = [k for k in chans if k.endswith("/sim/episode")]
@@ -79,7 +80,7 @@ def open_recording(path: str | Path) -> Recording:
     ep_key = ep_keys[0]
     rig = ep_key.split("/")[1]
     reset = end = None
-    for rec in record.read(path, topics=[ep_key]):
+    for rec in read(path, topics=[ep_key]):
         ep = decode(rec.payload, Episode, key=rec.key)
         if ep.event == "reset" and reset is None:
             reset = ep
@@ -125,7 +126,7 @@ def parse_groundtruth(rec: Recording, config: GraphConfig = GraphConfig()) -> De
     if rec.ground_truth_key is None:
         raise ValueError(f"{rec.path}: no ground truth ({keys.sim_ground_truth(rec.rig)}): recorded with --no-ground-truth? "
                          "use --perception learned")
-    msgs = [decode(r.payload, GroundTruth, key=r.key) for r in record.read(rec.path, topics=[rec.ground_truth_key])]
+    msgs = [decode(r.payload, GroundTruth, key=r.key) for r in read(rec.path, topics=[rec.ground_truth_key])]
     msgs = [m for m in msgs if _in_episode(rec, m.header.stamp_ns)]
     if len(msgs) < 2:
         raise ValueError(f"{rec.path}: {len(msgs)} ground-truth message(s) in the first episode, need at least 2")
@@ -177,7 +178,7 @@ class _Collector:
 def step_frames(rec: Recording, camera: str) -> list[RGBDFrame]:
     """The first episode's step-aligned frames of ``camera`` (undecodable ones logged and skipped)."""
     out, bad = [], 0
-    for r in record.read(rec.path, topics=[rec.camera_keys[camera]]):
+    for r in read(rec.path, topics=[rec.camera_keys[camera]]):
         try:
             f = decode(r.payload, RGBDFrame, key=r.key)
         except DecodeError as e:

@@ -156,10 +156,10 @@ def load_frame(spec: str, camera: str = "front", prompt: str = "") -> RGBDFrame:
         if p.suffix == ".mcap":
             src = RecordingSource(p, camera)
             src.paced = False
-            from common import record
+            from common.recording.reader import read
             from common.messages import decode
 
-            for r in record.read(p):
+            for r in read(p):
                 if src._mine(r.key, r.schema):
                     return decode(r.payload, RGBDFrame, key=r.key)
             raise SourceError(f"{p}: no frame of camera {camera!r}")

@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from common import keys
-from common import record
-from common.record import COMPRESSIONS
+from common.recording.sink import COMPRESSIONS, check_sink
 
 
 @dataclass(frozen=True)
@@ -31,7 +30,7 @@ class RecorderConfig:
             raise ValueError("rigs: name at least one rig to record")
         for rig in self.rigs:
             keys.check_rig(rig)
-        record.check_sink(self.out, self.compression, self.chunk_size)  # the sink's own checks, before work
+        check_sink(self.out, self.compression, self.chunk_size)  # the sink's own checks, before work
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")
         if not self.queue_mb > 0:

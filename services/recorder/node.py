@@ -13,11 +13,15 @@ from pathlib import Path
 
 import zenoh  # only for key-expression matching of the topic filter, no session
 
-from common import keys, record
+from common import keys
+from common.recording.channel import UNDECODABLE
+from common.recording.gaps import GapCounter
+from common.recording.reader import channels, cut_off, read_series
+from common.recording.series import next_in_series, series
+from common.recording.sink import McapSink
 from common.samples import RawSample
 from common.config import to_metadata
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
-from common.record import UNDECODABLE, GapCounter, McapSink, channels, next_in_series, read_series, series
 from common.workers import next_item
 from services.recorder.config import RecorderConfig, ReplayConfig
 
@@ -36,7 +40,7 @@ class RecorderNode:
     those before a key's first message); samples the bus saw missing and could not recover
     are ``missed`` (set by the wiring from its subscriptions). A file that exists is
     never truncated: the recording goes to the next file of its series
-    (:func:`common.record.next_in_series`) unless ``overwrite``.
+    (:func:`common.recording.series.next_in_series`) unless ``overwrite``.
     """
 
     def __init__(self, config: RecorderConfig, extra_metadata: dict[str, dict[str, str]] | None = None):
@@ -78,7 +82,7 @@ class RecorderNode:
         if index:
             log.warning("%s exists: recording to %s, the next file of its series (a recording is never overwritten)", out, path)
             before = series(out)[-1]
-            if record.cut_off(before):
+            if cut_off(before):
                 log.warning("%s was cut off (no summary): `veg recover %s OUT` makes a complete copy", before, before)
         return path, index
 

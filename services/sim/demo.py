@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys, record
+from common import keys
 from common.bus import RECOVERY_PERIOD_S, Bus, BusConfig, BusError
 from common.config import parse
 from common.launcher import build_children, launched
@@ -29,6 +29,7 @@ from common.liveliness import ServicesAbsent
 from common.messages import Empty, EpisodeStatus, ResetRequest
 from common.preview import contact_sheet, read_frames
 from common.procedures import SIM
+from common.recording.info import info
 from common.service import setup_logging
 from common.tasks import TASKS, get_task
 from services.sim.config import SceneConfig, SimServiceConfig, parse_overrides
@@ -119,7 +120,7 @@ def losses(out: Path, published: dict[str, int]) -> list[str]:
     per key, with the recorder's own counts; [] when it holds all of it. The recorder counts what it
     dropped and what the bus saw missing; this check also catches what neither saw (a first or last
     message lost on the way)."""
-    rec = record.info(out)
+    rec = info(out)
     counts = {c.key: c.count for c in rec.channels}
     stats = rec.parts[-1].metadata.get("veg.recorder.stats", {}) if rec.parts else {}
     said = ", ".join(f"{k} {stats[k]}" for k in ("dropped", "missed", "gaps") if stats.get(k, "0") != "0")

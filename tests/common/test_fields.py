@@ -12,7 +12,7 @@ from common import codec
 from common import messages as m
 from common.config import to_dict
 from common.fields import FieldType, Kind, field_type, fields_of
-from common.record import json_schema
+from common.recording.schema import json_schema
 from services.camera.config import CameraConfig
 from services.recorder.config import RecorderConfig, ReplayConfig
 from services.sim.config import CameraPose, Lighting, SceneConfig, SimConfig

@@ -4,8 +4,10 @@ import json
 
 import pytest
 
-from common import keys, record
+from common import keys
 from common.messages import RobotState, decode
+from common.recording.info import info
+from common.recording.reader import read
 
 
 def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
@@ -20,7 +22,7 @@ def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     assert len(costs) == 3 and costs[-1] < costs[0]
     assert (out / "cost.png").stat().st_size > 1000 and (out / "policy.npz").exists()
     assert (out / "paths.png").exists() and (out / "final_rollout.png").exists()
-    recorded = list(record.read(out / "final_rollouts.mcap"))
+    recorded = list(read(out / "final_rollouts.mcap"))
     states = [decode(x.payload, RobotState, key=x.key) for x in recorded if x.key.endswith("/sim/robot/state")]
     assert {x.key for x in recorded if x.key.endswith("/sim/robot/state")} == {keys.sim_robot_state("robot-0"), keys.sim_robot_state("robot-1")}
     assert len(states) == 4 * 31  # 4 final rollouts: the reset and 30 steps each
@@ -93,11 +95,11 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     scale = OracleRun(task="push-straight").init_var_scale
     assert s["init_var"] == pytest.approx([scale * v for v in get_task("push-straight").exploration_var()]) and s["yaw"] == "clone"
     assert (out / "imitation_demo.npz").exists() and "cost: GRAPH" in r.stderr and "NAMED ORACLE" in r.stderr
-    info = record.info(out / "final_rollouts.mcap")
-    meta = info.metadata
+    inf = info(out / "final_rollouts.mcap")
+    meta = inf.metadata
     assert meta["veg.perception"] == {"perception": "groundtruth", "oracle": "true"} and meta["veg.imitate"]["perception"] == "groundtruth"
     # subscribed one episode before the final rollouts only (not all run long): still every state of the 2 final rollouts
-    counts = {c.key: c.count for c in info.channels}
+    counts = {c.key: c.count for c in inf.channels}
     assert counts.get("veg/robot-0/graph/state", 0) >= 2 * 31 and counts.get("veg/robot-0/sim/robot/state", 0) >= 2 * 31, counts
 
 

@@ -10,9 +10,11 @@ import time
 
 import numpy as np
 
-from common import keys, record
+from common import keys
 from common.messages import RGBDFrame, ResetRequest, RobotState, StepRequest, encode
 from common.preview import first_episode_frames, read_frames
+from common.recording.reader import read
+from common.recording.sink import McapSink
 from tests.conftest import wait_for
 from tests.helpers.publish_frames import frame
 
@@ -58,14 +60,14 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
     assert "simulator worker robot-1 lost" in text and "redoing its rollout" in text
     assert "Traceback" not in text and "robot-0 lost" not in text
     assert (out / "final_rollout.png").exists() and (out / "paths.png").exists()
-    states = [x for x in record.read(out / "final_rollouts.mcap") if x.key.endswith("/sim/robot/state")]
+    states = [x for x in read(out / "final_rollouts.mcap") if x.key.endswith("/sim/robot/state")]
     assert len(states) == 4 * 31  # every final rollout complete
 
 
 def test_reading_frames_counts_and_skips_undecodable_records(tmp_path):
     key, ep = keys.camera_rgbd("robot-0", "front"), keys.sim_episode("robot-0")
     path = tmp_path / "g.mcap"
-    with record.McapSink(path) as sink:
+    with McapSink(path) as sink:
         sink.write(ep, b"reset", "application/msgpack;veg.Episode/1", 1)
         for i in range(6):
             sink.write(key, b"\x93garbage", RGBDFrame.encoding(), 2 + 2 * i)

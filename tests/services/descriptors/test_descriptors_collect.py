@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from common import keys, record
+from common import keys
+from common.recording.reader import channels
 from services.descriptors.collect import CollectConfig, collect, read_views
 from services.descriptors.correspondence import View
 
@@ -11,7 +12,7 @@ def test_views_are_recorded_with_poses_and_read_back(tmp_path):
     out = tmp_path / "views.mcap"
     got = collect(CollectConfig(task="push-straight", views=4, views_per_trajectory=2, seed=3), {"textures": False}, out)
     assert got["frames"] == 4 and got["ik_miss_median_m"] < 0.02  # the arm reaches the asked viewpoints
-    chans = dict(record.channels(out))
+    chans = dict(channels(out))
     assert chans[keys.camera_rgbd("robot", "wrist")] == "veg.RGBDFrame"
     assert keys.sim_ground_truth("robot") in chans and keys.sim_episode("robot") in chans
     (scene,) = read_views(out)

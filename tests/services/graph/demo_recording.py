@@ -11,7 +11,7 @@ import pytest
 
 from common.codec import encode
 from common.messages import Empty, ResetRequest
-from common.record import McapSink
+from common.recording.sink import McapSink
 
 
 def record_demo(path: Path, task: str = "stack", seed: int = 1, frames: bool = True, ground_truth: bool = True) -> Path:

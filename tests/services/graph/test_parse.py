@@ -4,15 +4,16 @@ import json
 
 import numpy as np
 
-from common import keys, record
+from common import keys
 from common.messages import GroundTruth, decode
-from common.record import McapSink
+from common.recording.reader import read
+from common.recording.sink import McapSink
 from services.graph import demo_graph as dg
 from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
 def _truth(path):
-    gts = [decode(r.payload, GroundTruth) for r in record.read(path, topics=[keys.sim_ground_truth("demo")])]
+    gts = [decode(r.payload, GroundTruth) for r in read(path, topics=[keys.sim_ground_truth("demo")])]
     moved = {n: np.linalg.norm(gts[-1].object_poses[i, :3] - gts[0].object_poses[i, :3]) for i, n in enumerate(gts[0].object_names)}
     return gts, moved
 
@@ -42,7 +43,7 @@ def test_groundtruth_parse_anchors_the_moving_object_and_clones_the_grasp_steps(
 def test_a_recording_without_ground_truth_is_refused_before_any_work(veg, stack_recording, tmp_path):
     bare = tmp_path / "bare.mcap"
     with McapSink(bare) as sink:  # the same recording with its ground-truth channel left out
-        for rec in record.read(stack_recording):
+        for rec in read(stack_recording):
             if rec.key != keys.sim_ground_truth("demo"):
                 sink.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns)
     r = veg("demo", "parse", str(bare), "--out", str(tmp_path / "g.npz"), "--perception", "groundtruth")

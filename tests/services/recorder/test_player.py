@@ -6,7 +6,7 @@ import time
 import pytest
 
 from common.messages import RobotState, encode
-from common.record import McapSink
+from common.recording.sink import McapSink
 from services.recorder.config import ReplayConfig
 from services.recorder.node import Player
 

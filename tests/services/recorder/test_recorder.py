@@ -9,8 +9,12 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from common import keys, record
+from common import keys
 from common.messages import RGBDFrame, decode
+from common.recording.channel import UNDECODABLE
+from common.recording.info import info
+from common.recording.reader import read
+from common.recording.series import series
 from services.recorder.config import ReplayConfig
 from services.recorder.node import Player
 from tests.conftest import wait_for
@@ -51,7 +55,7 @@ def test_record_replay_round_trip_is_bit_exact(procs, tmp_path):
     assert pub.wait(timeout=60) == 0, pub.stdout.read()
     code, out = stop(rec)
     assert code == 0, out
-    original = list(record.read(a))
+    original = list(read(a))
     assert len(original) == 80
     assert {r.key for r in original} == {KEY, keys.sim_robot_state("robot")}
     assert all(r.publish_time_ns > 0 and r.log_time_ns >= r.publish_time_ns - 10**9 for r in original)
@@ -61,7 +65,7 @@ def test_record_replay_round_trip_is_bit_exact(procs, tmp_path):
     assert replay.returncode == 0, replay.stderr
     code, out = stop(rec2)
     assert code == 0, out
-    replayed = list(record.read(b))
+    replayed = list(read(b))
     assert [(r.key, r.payload, r.encoding) for r in replayed] == [(r.key, r.payload, r.encoding) for r in original]
 
 
@@ -75,7 +79,7 @@ def test_replay_remaps_rig_and_filters_topics(procs, tmp_path):
     replay = procs.run_veg("replay", str(a), "--fast", "--rig", "demo", "--topics", "veg/robot/camera/**", "--wait-s", "20")
     assert replay.returncode == 0, replay.stderr
     stop(rec2)
-    replayed = list(record.read(b))
+    replayed = list(read(b))
     assert len(replayed) == 10 and {r.key for r in replayed} == {keys.camera_rgbd("demo", "front")}
 
 
@@ -87,11 +91,11 @@ def test_sigkilled_recording_still_reads(procs, veg, tmp_path):
     rec.kill()
     rec.wait(timeout=10)
     pub.wait(timeout=60)
-    got = list(record.read(a))
+    got = list(read(a))
     assert 5 < len(got) < 300
     frames = [decode(r.payload, RGBDFrame, key=r.key) for r in got]
     assert [int(f.depth.data[0, 0]) for f in frames] == list(range(len(frames)))
-    assert not record.info(a).complete
+    assert not info(a).complete
     # The mcap library cannot read it as it is; `veg recover` makes a file it reads whole.
     with open(a, "rb") as f:
         try:
@@ -109,7 +113,7 @@ def test_sigkilled_recording_still_reads(procs, veg, tmp_path):
         reader = make_reader(f)
         assert reader.get_summary().statistics.message_count == len(got)
         assert [m.data for _, _, m in reader.iter_messages()] == [g.payload for g in got]
-    assert record.info(tmp_path / "fixed.mcap").complete
+    assert info(tmp_path / "fixed.mcap").complete
     r = procs.run_veg("recover", str(a), str(tmp_path / "fixed.mcap"))
     assert r.returncode == 2 and "exists" in r.stderr
 
@@ -153,26 +157,26 @@ def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, veg, 
     up = procs.veg("up", "recorder", "--restart-delay", "0.05", "--args", f"recorder=--out {out} --chunk-size 4096 --compression none")
     log = drain(up)
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "50", "600")
-    assert wait_for(lambda: out.exists() and sum(1 for _ in record.read(out)) >= 40, timeout=60), log
+    assert wait_for(lambda: out.exists() and sum(1 for _ in read(out)) >= 40, timeout=60), log
     (first,) = children(up.pid)
     os.kill(first, signal.SIGKILL)
     assert wait_for(lambda: first not in children(up.pid), timeout=10)
     kept = out.read_bytes()
     part = tmp_path / "r.1.mcap"
-    assert wait_for(lambda: part.exists() and sum(1 for _ in record.read(part)) >= 20, timeout=60), log
+    assert wait_for(lambda: part.exists() and sum(1 for _ in read(part)) >= 20, timeout=60), log
     assert out.read_bytes() == kept
     pub.kill()
     up.send_signal(signal.SIGINT)
     assert up.wait(timeout=30) == 0, log
-    before = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out)]
-    after = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(part)]
+    before = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out)]
+    after = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(part)]
     assert len(before) >= 40 and len(after) >= 20 and before[-1] < after[0]
-    assert record.series(out) == [out, part]
-    info = json.loads(veg("info", str(out), "--json").stdout)  # in this process: it reads files
-    assert info["messages"] == len(before) + len(after)
-    assert [(p["path"], p["complete"]) for p in info["parts"]] == [(str(out), False), (str(part), True)]
+    assert series(out) == [out, part]
+    got = json.loads(veg("info", str(out), "--json").stdout)  # in this process: it reads files
+    assert got["messages"] == len(before) + len(after)
+    assert [(p["path"], p["complete"]) for p in got["parts"]] == [(str(out), False), (str(part), True)]
     seqs = before + after
-    assert info["gaps"] == seqs[-1] - seqs[0] + 1 - len(seqs) > 0  # at least the restart's downtime
+    assert got["gaps"] == seqs[-1] - seqs[0] + 1 - len(seqs) > 0  # at least the restart's downtime
     text = veg("info", str(out)).stdout
     assert "CUT OFF" in text and f"veg recover {out}" in text
     played = []
@@ -193,10 +197,10 @@ def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     sent, log = pause_while_publishing(rec, pub)
     # Only the key's own channel: a frame Zenoh let through cut short under the congestion (seen
     # once in a CI run) is on its undecodable channel, and counted as a gap here.
-    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out, [KEY])]
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out, [KEY])]
     missing = sent - len(seqs)
     assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded): no gap to count"
-    inf = record.info(out)
+    inf = info(out)
     stats = inf.metadata["veg.recorder.stats"]
     assert inf.gaps == int(stats["gaps"]) == json.loads(stats["gaps_by_key"])[KEY] == (seqs[-1] - seqs[0] + 1 - len(seqs))
     assert inf.gaps >= missing - seqs[0] - (sent - 1 - seqs[-1])
@@ -213,8 +217,8 @@ def test_sigstopped_recorder_recovers_or_counts_every_frame_of_a_publisher_with_
     rec = start_recorder(procs, out, "--from-start")
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "5", "160", "120", "8")
     sent, log = pause_while_publishing(rec, pub)
-    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in record.read(out, [KEY])]
-    stats = record.info(out).metadata["veg.recorder.stats"]
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out, [KEY])]
+    stats = info(out).metadata["veg.recorder.stats"]
     missing = sent - len(seqs)
     assert missing > 20, f"the pause lost nothing ({sent} sent, {len(seqs)} recorded)"
     assert seqs == sorted(set(seqs)), "a frame twice or out of order"
@@ -229,8 +233,8 @@ def test_garbage_on_a_recorded_key_goes_on_its_own_channel(procs, tmp_path):
     assert pub.wait(timeout=60) == 0
     code, log = stop(rec)
     assert code == 0, log
-    chans = {c.key: c for c in record.info(out).channels}
+    chans = {c.key: c for c in info(out).channels}
     assert chans[KEY].count == 20 and chans[KEY].schema == "veg.RGBDFrame"
-    assert chans[record.UNDECODABLE + KEY].count == 1
-    assert all(decode(r.payload, RGBDFrame) for r in record.read(out, topics=[KEY]))
-    assert record.info(out).metadata["veg.recorder.stats"]["undecodable"] == "1"
+    assert chans[UNDECODABLE + KEY].count == 1
+    assert all(decode(r.payload, RGBDFrame) for r in read(out, topics=[KEY]))
+    assert info(out).metadata["veg.recorder.stats"]["undecodable"] == "1"

@@ -9,9 +9,15 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from common import record
 from common.bus import RawSample
 from common.messages import Action, Header, RobotState, encode
+from common.recording.channel import UNDECODABLE
+from common.recording.gaps import GapCounter
+from common.recording.info import info
+from common.recording.reader import cut_off, read
+from common.recording.recover import recover
+from common.recording.series import series
+from common.recording.sink import McapSink
 from services.recorder.config import RecorderConfig, ReplayConfig
 from services.recorder.node import Player, RecorderNode
 from tests.conftest import ROOT
@@ -43,8 +49,8 @@ def test_a_restarted_recorder_continues_the_series_and_never_truncates(tmp_path)
     third = run_recorder(out, range(450, 460))
     assert (first.path, second.path, third.path) == (out, tmp_path / "r.1.mcap", tmp_path / "r.2.mcap")
     assert out.read_bytes() == before
-    assert record.series(out) == [out, tmp_path / "r.1.mcap", tmp_path / "r.2.mcap"]
-    inf = record.info(out)
+    assert series(out) == [out, tmp_path / "r.1.mcap", tmp_path / "r.2.mcap"]
+    inf = info(out)
     assert inf.messages == 420 and len(inf.parts) == 3 and inf.complete
     assert inf.gaps == 40  # seqs 360..399 were missed while the recorder was down
     assert inf.parts[1].metadata["veg.series"] == {"first": str(out), "index": "1"}
@@ -52,18 +58,18 @@ def test_a_restarted_recorder_continues_the_series_and_never_truncates(tmp_path)
     Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(k))
     assert len(played) == 420
     # A numbered part on its own is just that file.
-    assert record.info(tmp_path / "r.1.mcap").messages == 50
+    assert info(tmp_path / "r.1.mcap").messages == 50
 
 
 def test_overwrite_replaces_the_series_only_when_asked(tmp_path):
     out = tmp_path / "r.mcap"
     run_recorder(out, range(10))
     run_recorder(out, range(10))
-    assert len(record.series(out)) == 2
+    assert len(series(out)) == 2
     node = run_recorder(out, range(3), overwrite=True)
-    assert node.path == out and record.series(out) == [out] and record.info(out).messages == 3
+    assert node.path == out and series(out) == [out] and info(out).messages == 3
     with pytest.raises(ValueError, match="never overwritten"):
-        record.McapSink(out)
+        McapSink(out)
 
 
 def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
@@ -75,12 +81,12 @@ def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
     node.on_sample(RawSample(ACTION, encode(Action(header=Header(seq=5))), Action.encoding(), 10**9 + 1))
     stats = node.close()
     assert stats["gaps"] == 161 and stats["dropped"] == 0
-    meta = record.info(out).metadata["veg.recorder.stats"]
+    meta = info(out).metadata["veg.recorder.stats"]
     assert json.loads(meta["gaps_by_key"]) == {STATE: 157, ACTION: 4}
-    inf = record.info(out)
+    inf = info(out)
     assert {c.key: c.gaps for c in inf.channels} == {STATE: 157, ACTION: 4}
     # A publisher that restarts numbers from 0 again: not a gap.
-    counter = record.GapCounter()
+    counter = GapCounter()
     assert [counter.see("k", s) for s in (5, 6, 0, 1, 3)] == [0, 0, 0, 0, 1]
 
 
@@ -91,9 +97,9 @@ def test_from_start_counts_the_messages_lost_before_a_keys_first_one(tmp_path):
         out = tmp_path / f"f{from_start}.mcap"
         stats = run_recorder(out, [2, 3, 4], from_start=from_start).stats()
         assert stats["gaps"] == gaps
-        inf = record.info(out)
+        inf = info(out)
         assert inf.gaps == gaps and json.loads(inf.metadata["veg.recorder.stats"]["gaps"]) == gaps
-    counter = record.GapCounter(from_start=True)
+    counter = GapCounter(from_start=True)
     assert [counter.see("k", s) for s in (0, 1, 3)] == [0, 0, 1]
 
 
@@ -139,11 +145,11 @@ def test_undecodable_payloads_go_on_their_own_named_channel(tmp_path):
     node.on_sample(RawSample(ACTION, encode(Action(header=Header(seq=0))), Action.encoding(), 10**9))
     stats = node.close()
     assert stats["undecodable"] == 403 and stats["messages"] == 404
-    inf = {c.key: c for c in record.info(out).channels}
+    inf = {c.key: c for c in info(out).channels}
     assert inf[ACTION].count == 1 and inf[ACTION].schema == "veg.Action"
-    assert inf[record.UNDECODABLE + ACTION].count == 403 and inf[record.UNDECODABLE + ACTION].schema == ""
+    assert inf[UNDECODABLE + ACTION].count == 403 and inf[UNDECODABLE + ACTION].schema == ""
     # Readers of the action key see only actions; replay skips the undecodable channel.
-    assert [r.key for r in record.read(out, topics=[ACTION])] == [ACTION]
+    assert [r.key for r in read(out, topics=[ACTION])] == [ACTION]
     played = []
     Player(ReplayConfig(file=str(out), fast=True)).run(lambda k, p, e: played.append(k))
     assert played == [ACTION]
@@ -157,9 +163,9 @@ def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
     cut.write_bytes(data[: len(data) * 2 // 3])  # what SIGKILL leaves: no summary, a partial chunk
     with open(cut, "rb") as f, pytest.raises(Exception):
         make_reader(f).get_summary()
-    assert record.cut_off(cut) and not record.info(cut).complete
-    readable = len(list(record.read(cut)))
-    got = record.recover(cut, tmp_path / "fixed.mcap")
+    assert cut_off(cut) and not info(cut).complete
+    readable = len(list(read(cut)))
+    got = recover(cut, tmp_path / "fixed.mcap")
     assert got.messages == readable > 1000 and got.stopped
     with open(tmp_path / "fixed.mcap", "rb") as f:
         reader = make_reader(f)
@@ -168,6 +174,6 @@ def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
         assert [m.log_time for _, _, m in reader.iter_messages()] == [10**9 + i for i in range(readable)]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert "veg.recorder" in meta and meta["veg.recovered"]["messages"] == str(readable)
-    assert record.info(tmp_path / "fixed.mcap").complete
+    assert info(tmp_path / "fixed.mcap").complete
     with pytest.raises(FileExistsError):
-        record.recover(cut, tmp_path / "fixed.mcap")
+        recover(cut, tmp_path / "fixed.mcap")

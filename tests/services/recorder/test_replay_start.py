@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import signal
 
-from common import keys, record
+from common import keys
 from common.messages import Episode, Header, RobotState, encode
-from common.record import McapSink
+from common.recording.reader import read
+from common.recording.sink import McapSink
 from tests.conftest import wait_for
 
 
@@ -29,5 +30,5 @@ def test_a_recorder_joining_a_replay_late_still_gets_its_first_messages(bus, pro
     rec.send_signal(signal.SIGINT)
     out, _ = rec.communicate(timeout=30)
     assert rec.returncode == 0, out
-    got = list(record.read(b))
-    assert sorted((r.key, r.payload) for r in got) == sorted((keys.remap_rig(r.key, "other"), r.payload) for r in record.read(a)), [r.key for r in got]
+    got = list(read(b))
+    assert sorted((r.key, r.payload) for r in got) == sorted((keys.remap_rig(r.key, "other"), r.payload) for r in read(a)), [r.key for r in got]

@@ -7,8 +7,11 @@ from pathlib import Path
 
 import cv2
 
-from common import keys, record
+from common import keys
 from common.messages import RGBDFrame, decode, encode
+from common.recording.info import info
+from common.recording.reader import read
+from common.recording.sink import McapSink
 from tests.conftest import wait_for
 
 
@@ -17,11 +20,11 @@ def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, t
     r = procs.run_veg("demo", "record", "--task", "push-straight", "--seed", "1", "--out", str(out), "--preview", str(png), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "demonstration succeeded" in r.stdout
-    recs = list(record.read(out))
+    recs = list(read(out))
     front = [decode(x.payload, RGBDFrame, key=x.key) for x in recs if x.key == keys.camera_rgbd("demo", "front")]
     assert len(front) == 31 and all(f.calibration.K[0, 0] > 100 for f in front)
     assert any(x.key == keys.sim_ground_truth("demo") for x in recs)
-    meta = record.info(out).metadata["veg.run"]
+    meta = info(out).metadata["veg.run"]
     assert meta["task"] == "push-straight" and json.loads(meta["ground_truth_keys"]) == [keys.sim_ground_truth("demo")]
     sheet = cv2.imread(str(png))
     assert sheet.shape == (240, 3 * 320, 3)
@@ -54,14 +57,14 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path, mo
     out = tmp_path / "pour.mcap"
     r = procs.run_veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out), timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    recs = list(record.read(out))
+    recs = list(read(out))
     reset = next(decode(x.payload, Episode) for x in recs if x.key == keys.sim_episode("demo"))
     front = [decode(x.payload, RGBDFrame, key=x.key) for x in recs if x.key == keys.camera_rgbd("demo", "front")]
     rel = [f.header.stamp_ns - reset.header.stamp_ns for f in front]
     assert reset.fps == 25.0 and len(front) == 20 * 10 + 1  # 20 steps of 0.4 s at 25 fps, plus t = 0
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
     assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout
-    stats = record.info(out).metadata["veg.recorder.stats"]
+    stats = info(out).metadata["veg.recorder.stats"]
     print(f"recorder stats {stats}")  # fetched: frames lost before the first received one, fetched again
     assert (stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0")
 
@@ -75,14 +78,14 @@ def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
 
     key = keys.camera_rgbd("demo", "front")
     out = tmp_path / "lossy.mcap"
-    with record.McapSink(out, metadata={"veg.recorder": {"from_start": "true"}}) as sink:
+    with McapSink(out, metadata={"veg.recorder": {"from_start": "true"}}) as sink:
         for seq in range(1, 200):
             f = frame(seq)
             f.header = Header(stamp_ns=10**9 + seq, frame_id="front", seq=seq)
             sink.write(key, encode(f), RGBDFrame.encoding(), 10**9 + seq)
     lost = losses(out, {key: 201})
     assert len(lost) == 1 and f"{key}: 199 of 201 published messages" in lost[0], lost
-    assert record.info(out).gaps == 1  # the first, counted from seq 0; the last only the published count shows
+    assert info(out).gaps == 1  # the first, counted from seq 0; the last only the published count shows
     assert losses(out, {key: 199}) == []
 
 
@@ -125,9 +128,9 @@ def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
         finally:
             os.kill(pid, signal.SIGCONT)
         text = demo.communicate(timeout=300)[0]
-    got = len(list(record.read(out, [key])))
+    got = len(list(read(out, [key])))
     assert demo.returncode == 4, text[-3000:]
     assert f"LOST: {key}: {got} of 201 published messages" in text and got < 201, text[-3000:]
-    stats = record.info(out).metadata["veg.recorder.stats"]
+    stats = info(out).metadata["veg.recorder.stats"]
     print(f"recorded {got} of 201 frames; recorder stats {stats}")
     assert json.loads(stats["gaps_by_key"])[key] == 201 - got and int(stats["missed"]) > 0, stats
