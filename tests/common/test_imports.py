@@ -14,7 +14,7 @@ from common import service
 from common.bus import BusConfig
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMON = sorted(f"common.{p.stem}" for p in (ROOT / "common").glob("*.py") if p.stem != "__init__")
+COMMON = sorted(".".join(p.relative_to(ROOT).with_suffix("").parts) for p in (ROOT / "common").rglob("*.py") if p.stem != "__init__")
 LIGHT = ["services.controller.config", "services.sim.config", "services.camera.config", "services.recorder.config",
          "services.recorder.node", "services.controller.plot", "services.controller.dynamics"]
 HEAVY = ["matplotlib", "sklearn", "torch", "pybullet", "cv2"]
@@ -59,7 +59,7 @@ def probe(*modules: str, env: dict | None = None) -> dict:
 
 
 def test_importing_every_common_module_changes_no_process_state():
-    assert "common.bus" in COMMON and "common.codec" in COMMON and "common.fields" in COMMON
+    assert "common.bus" in COMMON and "common.codec" in COMMON and "common.fields" in COMMON and "common.recording.sink" in COMMON
     got = probe(*COMMON, *LIGHT)
     assert got["ctypes"] == [], "an import loaded a C library by ctypes (malloc tuning belongs to the service runtime)"
     assert got["changed"] == []
@@ -73,7 +73,9 @@ def test_the_probe_sees_malloc_tuning_at_import():
 
 
 def test_package_inits_are_empty():
-    for init in sorted((ROOT / "services").glob("*/__init__.py")) + [ROOT / "common" / "__init__.py", ROOT / "services" / "__init__.py"]:
+    inits = sorted((ROOT / "services").glob("*/__init__.py")) + sorted((ROOT / "common").glob("*/__init__.py"))
+    assert ROOT / "common" / "recording" / "__init__.py" in inits
+    for init in inits + [ROOT / "common" / "__init__.py", ROOT / "services" / "__init__.py"]:
         assert init.read_text().strip() == "", f"{init.relative_to(ROOT)} is not empty"
 
 
