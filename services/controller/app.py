@@ -26,13 +26,14 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from common import keys, record
+from common import keys
 from common.config import to_dict, to_metadata
 from common.graph.demo import ImitationDemo
 from common.errors import BusError, Stopped
 from common.liveliness import ServicesAbsent
 from common.messages import Empty, GraphState, Header, IterationReport
 from common.procedures import SIM
+from common.recording.sink import McapSink
 from common.samples import RawSample
 from common.service import ServiceRuntime
 from services.controller.config import RunConfig, resolve_gripper
@@ -59,7 +60,7 @@ class FinalRecording:
 
     def __init__(self, rt: ServiceRuntime, path: Path, rigs: tuple[str, ...], metadata: dict[str, dict[str, str]], arm_now: bool = True):
         self.path, self._metadata, self._rt, self._rigs = path, metadata, rt, rigs
-        self._sink: record.McapSink | None = None
+        self._sink: McapSink | None = None
         self._lock = threading.Lock()
         self._subs: list = []
         if arm_now:
@@ -72,7 +73,7 @@ class FinalRecording:
 
     def start(self) -> None:
         with self._lock:
-            self._sink = record.McapSink(self.path, metadata=self._metadata, overwrite=True)
+            self._sink = McapSink(self.path, metadata=self._metadata, overwrite=True)
 
     def _on_sample(self, sample: RawSample) -> None:  # the subscription's own thread: may write
         with self._lock:
