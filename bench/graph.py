@@ -52,7 +52,9 @@ from common.tasks import get_task
 from services.controller.rollout import ROBOT_DIM
 from common.graph.attention import plan
 from common.graph.config import GraphConfig
-from services.graph import groundtruth as gt
+from common.graph.points import PointSettings
+from services.controller import oracle
+from tools import scripted as gt
 from common.graph.cost import GraphCost
 from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
 from common.graph.points import matched_points
@@ -62,6 +64,8 @@ T = 30
 QUICK_TRAIN_STEPS = 100  # --quick's objects model (batch 8): both push-straight objects found (40 steps miss one)
 NAMES = ("block", "ring", "cup")
 H, W, D = 240, 320, 4
+
+POINTS = PointSettings()  # the point nodes timed per step (the graph service has none on the bus yet)
 
 
 def synthetic_demo(rng: np.random.Generator):
@@ -99,8 +103,8 @@ def one_episode(rng: np.random.Generator, cfg: GraphConfig, demo, views) -> floa
         objs = [ObjectNode(n, p.objects[t, j] + 0.01) for j, n in enumerate(NAMES)]
         robot = robot_frame(objs, msg)
         demo_objs = {n: ObjectNode(n, p.objects[t, j]) for j, n in enumerate(NAMES)}
-        Pd, Pi = matched_points(dd, md, zd, K, None, dr, mr, zr, K, None, cfg.n_points, rng, cfg.match_max_distance,
-                                cfg.point_rigid_threshold)
+        Pd, Pi = matched_points(dd, md, zd, K, None, dr, mr, zr, K, None, POINTS.n_points, rng, POINTS.match_max_distance,
+                                POINTS.rigid_threshold)
         a = lay.anchors[0]
         demo_f = GraphFrame("demo", demo_objs, points={a: Pd})
         robot_f = GraphFrame("robot", robot.objects, robot.hand, points={a: Pi})
@@ -115,7 +119,7 @@ def stack_demo(node, seed: int):
     from services.sim.node import run_demonstration
 
     frames = [node.ground_truth() for _ in run_demonstration(node, "stack", seed)]
-    return gt.demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
+    return oracle.demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
 
 
 def figure3(seeds: list[int], cfg: GraphConfig) -> dict:
@@ -224,8 +228,8 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
     from common.bus import Bus, BusConfig
     from common.messages import GraphState
     from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
-    from common.graph.demo import record_groundtruth
-    from services.graph.register import perceived_start, register
+    from services.controller.oracle import record_groundtruth
+    from services.objects.locate import perceived_start
 
     t0 = time.perf_counter()
     with socket.socket() as sk:
@@ -237,7 +241,7 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
     if objects_model:
         raw = record_groundtruth("push-straight", 0, align=False)  # the demonstration side: ground truth (named oracle)
         start = perceived_start(objects_model, "push-straight", 0, raw.robot_variation())
-        demo_l, _ = register(raw, start, "learned")  # registered from the objects model's view of the robot scene
+        demo_l, _ = raw.registered(start, "learned")  # registered from the objects model's view of the robot scene
         runs["learned"] = ("robot-1", demo_l, demo_l.save(tmp / "demo_learned.npz"))
     env = {**os.environ, "VEG_BUS_PORT": str(port), "VEG_BUS_MODE": "peer", "VEG_LOG": "WARNING",
            "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
@@ -368,7 +372,7 @@ def main() -> None:
     one_episode(rng, cfg, demo, views)  # warm-up
     secs = [one_episode(rng, cfg, demo, views) for _ in range(reps)]
     step_ms = 1e3 * np.array(secs) / T
-    print(f"graph step ({len(NAMES)} objects + hand + {cfg.n_points} points, T={T}, descriptors {W}x{H}x{D}): "
+    print(f"graph step ({len(NAMES)} objects + hand + {POINTS.n_points} points, T={T}, descriptors {W}x{H}x{D}): "
           f"median {np.median(step_ms):.2f} ms, max {step_ms.max():.2f} ms over {reps} episodes")
     fig = {"auroc": None, "auroc_steps": None, "clutter_delta": None, "wrong_delta": None}
     if args.perception == "groundtruth":

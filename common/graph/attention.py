@@ -4,7 +4,7 @@ An anchor is any object in motion in the demonstration at t; when none moves (th
 still reaching), the closest-in-the-future moving object. After the last motion (the hand
 retreats, nothing moves any more) the paper says nothing; here the anchor stays the object
 that moved last, so the final arrangement is still held. Motion is the speed of the track
-after Savitzky-Golay smoothing (scipy), above ``GraphConfig.motion_threshold``; runs of moving
+after Savitzky-Golay smoothing (``common.smoothing``), above ``GraphConfig.motion_threshold``; runs of moving
 frames shorter than ``min_motion_frames`` count as detector jitter. The track ends are
 padded with their edge value (``mode="nearest"``): a polynomial extrapolated at the ends
 would turn jitter into speed.
@@ -20,53 +20,19 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from common.graph.config import GraphConfig
 from common.graph.nodes import DEMO_HAND, GraphFrame, GraphLayout, ObjectNode
-
-
-def _fill(track: np.ndarray) -> np.ndarray:
-    """(T, 3) with NaN rows bridged linearly and held at the ends; all-NaN stays NaN."""
-    ok = np.all(np.isfinite(track), axis=1)
-    if ok.all() or not ok.any():
-        return track.copy()
-    t = np.arange(len(track))
-    return np.stack([np.interp(t, t[ok], track[ok, k]) for k in range(3)], axis=1)
-
-
-def savgol_frames(config: GraphConfig, dt: float, T: int) -> int:
-    """The Savitzky-Golay window in frames: odd, above the order, at most the track length."""
-    w = max(int(round(config.savgol_window_s / dt)), config.savgol_order + 1)
-    w += 1 - w % 2
-    return min(w, T if T % 2 else T - 1)
+from common.smoothing import savgol_track
 
 
 def _smoothed(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(positions, velocities), each (T_D, n, 3), of the Savitzky-Golay-smoothed tracks; NaN for
-    an object never seen."""
-    tracks, stamps = np.asarray(tracks, float), np.asarray(stamps, float)
+    """(positions, velocities), each (T_D, n, 3), of the smoothed tracks (``common.smoothing``, gaps
+    bridged and ends held); NaN for an object never seen."""
+    tracks = np.asarray(tracks, float)
     if tracks.ndim != 3 or tracks.shape[2] != 3:
         raise ValueError(f"tracks must be (T, n_objects, 3), got shape {tracks.shape}")
-    T = tracks.shape[0]
-    if stamps.shape != (T,) or (T > 1 and not np.all(np.diff(stamps) > 0)):
-        raise ValueError(f"stamps must be ({T},) strictly increasing seconds")
-    pos, vel = np.full(tracks.shape, np.nan), np.full(tracks.shape, np.nan)
-    if T < 2:
-        vel[:] = 0.0
-        return tracks.copy(), vel
-    dt = float(np.median(np.diff(stamps)))
-    window = savgol_frames(config, dt, T)
-    for j in range(tracks.shape[1]):
-        x = _fill(tracks[:, j])
-        if not np.all(np.isfinite(x)):
-            continue
-        if window > config.savgol_order:
-            pos[:, j] = savgol_filter(x, window, config.savgol_order, axis=0, mode="nearest")
-            vel[:, j] = savgol_filter(x, window, config.savgol_order, deriv=1, delta=dt, axis=0, mode="nearest")
-        else:
-            pos[:, j], vel[:, j] = x, np.gradient(x, dt, axis=0)
-    return pos, vel
+    return savgol_track(tracks, stamps, config.savgol_window_s, config.savgol_order, "hold")
 
 
 def speeds(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
@@ -165,8 +131,9 @@ class DemoPlan:
 
 
 def plan(names: tuple[str, ...], tracks: np.ndarray, hand: np.ndarray, stamps: np.ndarray, T: int,
-         config: GraphConfig = GraphConfig()) -> DemoPlan:
-    """Attention on the full-rate demonstration, then everything resampled to ``T`` steps: step k
+         config: GraphConfig = GraphConfig(), anchor_mask: np.ndarray | None = None) -> DemoPlan:
+    """Attention on the full-rate demonstration (or its ``anchor_mask``, (T_D, n), when attention has
+    already run on the unsmoothed tracks), then everything resampled to ``T`` steps: step k
     sits at demo time ``stamps[0] + k / (T - 1) * duration``; positions linearly interpolated
     (NaN if a neighbouring frame misses the node), anchors from the nearest frame."""
     tracks, hand, stamps = np.asarray(tracks, float), np.asarray(hand, float), np.asarray(stamps, float)
@@ -176,7 +143,9 @@ def plan(names: tuple[str, ...], tracks: np.ndarray, hand: np.ndarray, stamps: n
         raise ValueError(f"hand must be ({tracks.shape[0]}, 3, 3) (thumb, index, wrist), got {hand.shape}")
     if T < 1:
         raise ValueError(f"episode length {T}: must be at least 1")
-    a = anchors(tracks, stamps, config, names)
+    a = anchors(tracks, stamps, config, names) if anchor_mask is None else np.asarray(anchor_mask, bool)
+    if a.shape != tracks.shape[:2]:
+        raise ValueError(f"anchor_mask must be {tracks.shape[:2]}, got {a.shape}")
     q = stamps[0] + (np.arange(T) / max(T - 1, 1)) * (stamps[-1] - stamps[0])
     hi = np.clip(np.searchsorted(stamps, q, side="right"), 1, len(stamps) - 1) if len(stamps) > 1 else np.zeros(T, int)
     lo = np.maximum(hi - 1, 0)

@@ -9,8 +9,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from common.matching import RIGID_THRESHOLD
-
 TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
 CENTRE_MATCHES = ("wrist", "pinch")
 
@@ -31,14 +29,6 @@ class GraphConfig:
                 "to end) is detector jitter, not motion (so the speed threshold can sit low)"})
     alpha: float = field(default=1e-4, metadata={
         "help": "smoothing of the cost norm sqrt(alpha + |d|^2) (m^2); 1e-4 rounds the kink within ~1 cm"})
-    n_points: int = field(default=20, metadata={
-        "help": "point nodes sampled per step on the demonstration's anchor-object mask"})
-    match_max_distance: float = field(default=math.inf, metadata={
-        "help": "a point match whose descriptor distance exceeds this is dropped (inf: keep all)"})
-    point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
-        "help": "point matches vote on their object's rigid motion, pairs within this (m) agreeing, and the "
-                "robot points follow it (a wrong match is outvoted); 0: the best matches as they are (e.g. "
-                "another instance of the object on the robot side, which is no rigid motion)"})
     wrist_edge: bool = field(default=True, metadata={
         "help": "include the demonstrator's wrist <-> gripper centre edge (the human wrist sits ~9 cm "
                 "above the pinch, the gripper centre between the pads)"})
@@ -66,13 +56,16 @@ class GraphConfig:
             raise ValueError(f"min_motion_frames {self.min_motion_frames}: must be at least 1")
         if not (math.isfinite(self.alpha) and self.alpha > 0):
             raise ValueError(f"alpha {self.alpha}: must be positive (it keeps the cost differentiable)")
-        if self.n_points < 1:
-            raise ValueError(f"n_points {self.n_points}: must be at least 1")
-        if not self.match_max_distance > 0:
-            raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
-        if not (math.isfinite(self.point_rigid_threshold) and self.point_rigid_threshold >= 0):
-            raise ValueError(f"point_rigid_threshold {self.point_rigid_threshold}: must be a distance >= 0 (m; 0: off)")
         if self.centre_match not in CENTRE_MATCHES:
             raise ValueError(f"centre_match {self.centre_match!r}: expected one of {', '.join(CENTRE_MATCHES)}")
         if self.tip_pairing not in TIP_PAIRINGS:
             raise ValueError(f"tip_pairing {self.tip_pairing!r}: expected one of {', '.join(TIP_PAIRINGS)}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GraphConfig:
+        """A GraphConfig as a file saved it; the point-node settings files of version 1 carried (n_points,
+        match_max_distance, point_rigid_threshold: they acted in no run) are dropped."""
+        return cls(**{k: v for k, v in d.items() if k not in LEGACY})
+
+
+LEGACY = ("n_points", "match_max_distance", "point_rigid_threshold")  # GraphConfig fields until point nodes were out of it

@@ -124,7 +124,7 @@ class ImitationDemo:
             lay = meta["layout"]
             layout = GraphLayout(tuple(lay["objects"]), tuple(lay["anchors"]), bool(lay["wrist_edge"]), int(lay["start"]))
             out = cls(meta["task"], meta["perception"], int(meta["seed"]), plan, layout, EdgeWeights(**meta["weights"]),
-                      GraphConfig(**meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None,
+                      GraphConfig.from_dict(meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None,
                       meta.get("registration"))
         except (KeyError, TypeError) as e:
             raise ValueError(f"demonstration graph {path}: missing or malformed entry {e}") from None

@@ -9,7 +9,8 @@ stamps in seconds from the episode's reset):
   gaps bridged inside the seen span only; what the cost compares and attention reads;
 * ``hand`` (T, 3, 3): the demonstrator's hand nodes in ``node.DEMO_HAND`` order (thumb tip,
   index tip, wrist), smoothed the same way, NaN where missing;
-* ``speeds``, ``moving``, ``anchors`` (T, n): motion saliency (``attention``) on ``tracks``;
+* ``speeds``, ``moving``, ``anchors`` (T, n): motion saliency (``attention``) on ``objects``, which it
+  smooths itself (the same window: the tracks are smoothed once for the cost, once for motion);
 * ``aperture`` (T,) and ``gripper`` (T,) bool, True = closed, with ``events`` [(t, "grasp" |
   "release")]: the hands service's grasp state, for the behavioural cloning of the gripper;
 * ``views`` (learned perception only): per frame the descriptor image (T, H, W, D) float16, the
@@ -35,12 +36,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from common.gripper import demo_gripper_schedule
-from common.graph.attention import DemoPlan, anchors, moving, plan, savgol_frames, speeds
+from common.config import to_dict
+from common.graph.attention import DemoPlan, anchors, moving, plan, speeds
 from common.graph.config import GraphConfig
 from common.graph.nodes import DEMO_HAND, GraphLayout
+from common.smoothing import savgol_track
 
 FORMAT = "veg.demo_graph"
 VERSION = 1
@@ -50,27 +52,10 @@ ARRAYS = ("stamps", "objects", "stale", "tracks", "hand", "speeds", "moving", "a
 
 
 def smooth(track: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig()) -> np.ndarray:
-    """(T, ..., 3) positions Savitzky-Golay smoothed over time per node (the graph's window and
-    order, ends held: ``mode="nearest"``). Gaps inside a node's seen span are bridged linearly
-    for the filter and stay bridged; before its first and after its last sighting it stays NaN."""
-    x = np.array(track, float)
-    T = x.shape[0]
-    if T < 2:
-        return x
-    window = savgol_frames(config, float(np.median(np.diff(stamps))), T)
-    flat = x.reshape(T, -1, 3)
-    t = np.arange(T)
-    for j in range(flat.shape[1]):
-        ok = np.all(np.isfinite(flat[:, j]), axis=1)
-        if ok.sum() < 2:
-            continue
-        lo, hi = np.flatnonzero(ok)[[0, -1]]
-        seg = np.stack([np.interp(t[lo:hi + 1], t[ok], flat[ok, j, k]) for k in range(3)], axis=1)
-        w = min(window, len(seg) if len(seg) % 2 else len(seg) - 1)
-        if w > config.savgol_order:
-            seg = savgol_filter(seg, w, config.savgol_order, axis=0, mode="nearest")
-        flat[lo:hi + 1, j] = seg
-    return flat.reshape(x.shape)
+    """(T, ..., 3) positions smoothed over time per node (``common.smoothing``, the graph's window and
+    order). Gaps inside a node's seen span are bridged and stay bridged; before its first and after its
+    last sighting it stays NaN."""
+    return savgol_track(track, stamps, config.savgol_window_s, config.savgol_order, "nan")[0]
 
 
 @dataclass(frozen=True)
@@ -106,7 +91,7 @@ class DemoGraph:
     @property
     def config(self) -> GraphConfig:
         """The GraphConfig the smoothing and attention of this file used."""
-        return GraphConfig(**self.meta.get("graph_config", {}))
+        return GraphConfig.from_dict(self.meta.get("graph_config", {}))
 
     def anchor_names(self) -> list[list[str]]:
         """Per frame the names of its anchors."""
@@ -121,8 +106,11 @@ class DemoGraph:
         return demo_gripper_schedule(self.gripper_states(), task or self.meta["task"], self.stamps)
 
     def plan(self, T: int, config: GraphConfig | None = None) -> DemoPlan:
-        """The demonstration resampled to an episode of ``T`` steps, attention on the smoothed tracks."""
-        return plan(self.names, self.tracks, self.hand, self.stamps, T, config or self.config)
+        """The smoothed demonstration resampled to an episode of ``T`` steps; its anchors those of the file
+        (attention on the tracks as perception gave them, smoothed once), or of ``config``'s attention."""
+        if config is None or config == self.config:
+            return plan(self.names, self.tracks, self.hand, self.stamps, T, self.config, self.anchors)
+        return plan(self.names, self.tracks, self.hand, self.stamps, T, config, anchors(self.objects, self.stamps, config, self.names))
 
     def layout(self, p: DemoPlan, start: int = 0) -> GraphLayout:
         """The state layout of this demonstration's plan ``p``: its objects, anchors in order of
@@ -147,13 +135,12 @@ def build(names, stamps, objects, stale, hand, aperture, gripper, events, meta: 
     """A :class:`DemoGraph` from raw per-frame perception: smooths the tracks and hand, runs
     attention (ValueError when no object moves: no anchor, no graph)."""
     stamps = np.asarray(stamps, float)
+    objects = np.asarray(objects, float)
     tracks = smooth(objects, stamps, config)
     hand_s = smooth(hand, stamps, config)
-    a = anchors(tracks, stamps, config, tuple(names))
-    from common.config import to_dict
-
-    return DemoGraph(tuple(names), stamps, np.asarray(objects, float), np.asarray(stale, bool), tracks, hand_s,
-                     speeds(tracks, stamps, config), moving(tracks, stamps, config), a,
+    a = anchors(objects, stamps, config, tuple(names))  # attention smooths the tracks itself: once, not on the smoothed ones
+    return DemoGraph(tuple(names), stamps, objects, np.asarray(stale, bool), tracks, hand_s,
+                     speeds(objects, stamps, config), moving(objects, stamps, config), a,
                      np.asarray(aperture, float), np.asarray(gripper, bool), tuple((int(t), str(e)) for t, e in events),
                      {**meta, "graph_config": to_dict(config)}, dict(views or {}))
 

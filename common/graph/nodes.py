@@ -67,6 +67,14 @@ class ObjectNode:
             raise ValueError(f"object {self.name!r}: box must be 4 numbers, got shape {np.shape(self.box)}")
 
 
+def object_nodes(msg, masks: bool = False) -> dict[str, ObjectNode]:
+    """``{name: ObjectNode}`` of an objects service's message (``common.messages.ObjectDetections``), stale
+    ones included and flagged; with ``masks``, each node keeps its mask and box (for point nodes)."""
+    return {o.name: ObjectNode(o.name, o.centroid, float(o.score), bool(o.stale),
+                               o.mask.astype(bool) if masks and o.mask is not None else None, o.box if masks else None)
+            for o in msg.objects}
+
+
 @dataclass(frozen=True)
 class GraphFrame:
     """The graph of one side at one step. Missing nodes are simply absent.

@@ -13,9 +13,35 @@ translating a whole scene leaves it unchanged and the point weight does not scal
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus  # shared with the descriptors service
+
+
+@dataclass(frozen=True)
+class PointSettings:
+    """How point nodes are sampled and matched (``matched_points``). Not yet a setting of any run: the
+    graph service has no point nodes on the bus (bench/graph.py times them)."""
+
+    n_points: int = field(default=20, metadata={
+        "help": "point nodes sampled per step on the demonstration's anchor-object mask"})
+    match_max_distance: float = field(default=math.inf, metadata={
+        "help": "a point match whose descriptor distance exceeds this is dropped (inf: keep all)"})
+    rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
+        "help": "point matches vote on their object's rigid motion, pairs within this (m) agreeing, and the "
+                "robot points follow it (a wrong match is outvoted); 0: the best matches as they are (e.g. "
+                "another instance of the object on the robot side, which is no rigid motion)"})
+
+    def __post_init__(self) -> None:
+        if self.n_points < 1:
+            raise ValueError(f"n_points {self.n_points}: must be at least 1")
+        if not self.match_max_distance > 0:
+            raise ValueError(f"match_max_distance {self.match_max_distance}: must be positive (inf: no limit)")
+        if not (math.isfinite(self.rigid_threshold) and self.rigid_threshold >= 0):
+            raise ValueError(f"rigid_threshold {self.rigid_threshold}: must be a distance >= 0 (m; 0: off)")
 
 
 def sample_mask_points(mask: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -73,7 +99,7 @@ def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot,
     (``common.matching.rigid_consensus``, pairs within the threshold agree) and every robot point
     becomes its demo point moved by it, so a wrong best match (a symmetric twin, a blank surface)
     no longer enters phi; with too few agreeing pairs the best matches stay. For the same object
-    instance on both sides (a rigid body; the graph's ``point_rigid_threshold``); 0 keeps the best
+    instance on both sides (a rigid body; ``PointSettings.rigid_threshold``); 0 keeps the best
     matches as they are."""
     pix_d = sample_mask_points(mask_demo, n, rng)
     pix_i, _, keep = match_points(desc_demo, pix_d, desc_robot, mask_robot, max_distance)

@@ -35,7 +35,7 @@ from common.graph.attention import active_blocks, demo_frame
 from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
 from services.graph.join import Step, StepJoiner
-from common.graph.nodes import ObjectNode, step_cost
+from common.graph.nodes import ObjectNode, object_nodes, step_cost
 from common.graph.state import full_state, robot_frame
 
 ROBOT = "robot"
@@ -45,10 +45,6 @@ def stream_keys(rig: str, config: GraphServiceConfig) -> dict[str, str]:
     """The perception streams the graph joins, by name: the key each is read from."""
     objects = keys.groundtruth_objects if config.perception == "groundtruth" else keys.objects_detections
     return {"objects": objects(rig, config.camera)}
-
-
-def object_nodes(msg: ObjectDetections) -> dict[str, ObjectNode]:
-    return {o.name: ObjectNode(o.name, o.centroid, float(o.score), bool(o.stale)) for o in msg.objects}
 
 
 class GraphService:

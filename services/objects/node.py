@@ -9,7 +9,7 @@ known location with ``stale`` True (no mask), as the paper does; one never seen 
 Replicas (several processes sharing one camera stream, each frame processed once) are the
 perception pipeline's (``common/perception.py``), not the node's.
 
-:func:`object_nodes` turns a detections message into the graph's ``ObjectNode`` s.
+``common.graph.nodes.object_nodes`` turns a detections message into the graph's ``ObjectNode`` s.
 """
 
 from __future__ import annotations
@@ -106,11 +106,3 @@ class ObjectsNode:
         self.stats.infer_ms.append(ms)
         del self.stats.infer_ms[:-1000]
         return ObjectDetections(header=frame.header, camera=self.camera, model=self.model, objects=objects, infer_ms=ms)
-
-
-def object_nodes(msg: ObjectDetections) -> dict:
-    """``{name: common.graph.nodes.ObjectNode}`` of a detections message (stale ones included, flagged)."""
-    from common.graph.nodes import ObjectNode
-
-    return {o.name: ObjectNode(o.name, o.centroid, o.score, o.stale, None if o.mask is None else o.mask.astype(bool), o.box)
-            for o in msg.objects}

@@ -33,6 +33,7 @@ class SpyCDLL(ctypes.CDLL):
         return super().__getattr__(name)
 ctypes.CDLL = SpyCDLL
 import numpy  # numpy adds its own warning filters when imported: not ours to judge
+import scipy.signal  # so does scipy (the graph model, common/graph, smooths tracks with it)
 before = dict(
     signals={s.name: repr(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD)},
     root=(logging.root.level, len(logging.root.handlers)), env=dict(os.environ), filters=len(warnings.filters),

@@ -103,16 +103,15 @@ def test_the_final_object_error_of_a_demo_whose_anchor_is_not_its_first_object(t
     # stack's parsed objects are sorted (purple_ring, yellow_octagon) and the anchor is the second:
     # the last step's anchor was looked up by its object index in the layout's anchor list
     # (one entry) - an IndexError that ended every stack run on the graph cost at its first execution
-    from common.robot_features import ROBOT_DIM
-    from services.graph import oracle_imitation as oi
-    from common.graph.demo import ImitationDemo
-
     from dataclasses import replace
+
+    from common.graph.cloning import final_object_error
+    from common.graph.demo import ImitationDemo
+    from common.robot_features import ROBOT_DIM
 
     d = ImitationDemo.from_parsed(parsed_demo(tmp_path / "stack.npz"))
     assert d.plan.anchors[-1].tolist() == [True, False] and d.layout.anchors == ("a",)
     # swap the names' order: the anchor ("a") is now the second object
     plan = replace(d.plan, names=d.plan.names[::-1], objects=d.plan.objects[:, ::-1], anchors=d.plan.anchors[:, ::-1])
-    od = replace(d.oracle_demo(), plan=plan, layout=d.layout)
     x = np.zeros(ROBOT_DIM + d.layout.dim)
-    assert np.isfinite(oi.final_object_error(od, x))
+    assert np.isfinite(final_object_error(d.layout, plan, x))

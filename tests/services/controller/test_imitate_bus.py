@@ -1,6 +1,7 @@
 """PILQR over the bus: simulator workers as separate processes, the stand-in cost (a test of the loop), the outputs."""
 
 import json
+from dataclasses import asdict
 
 import pytest
 
@@ -89,11 +90,14 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     assert isinstance(s["success"], bool) and s["final_cost"] > 0 and s["wall_s"] > s["stage_s"]["demo"] > 0
     assert {"demo", "sim", "graph_wait", "rollouts", "update", "evaluate", "final"} <= set(s["stage_s"])
     assert s["step_ms"]["chain_ms"]["n"] >= 6 * 31 and s["step_ms"]["graph_ms"]["median"] < s["step_ms"]["chain_ms"]["median"]
-    # exploration and yaw as the in-process harness (oracle_imitation.run) has them: inside the clamp, yaw cloned
+    # exploration and yaw as the in-process harness has them (the one loop's settings): inside the clamp, yaw cloned
     from common.tasks import get_task
-    from services.graph.oracle_imitation import OracleRun
-    scale = OracleRun(task="push-straight").init_var_scale
-    assert s["init_var"] == pytest.approx([scale * v for v in get_task("push-straight").exploration_var()]) and s["yaw"] == "clone"
+    from services.controller.config import ImitationSettings
+    scale = ImitationSettings.for_task("push-straight").init_var_scale
+    assert s["init_var"] == pytest.approx([scale * v for v in get_task("push-straight").exploration_var()]) and s["settings"]["yaw"] == "clone"
+    # every setting the loop used, as --help prints them (push-straight's are the defaults), and the run's own config
+    assert s["settings"] == {**asdict(ImitationSettings.for_task("push-straight")), "iterations": 1, "rollouts": 2}
+    assert s["run"]["task"] == "push-straight" and s["run"]["perception"] == "groundtruth"
     assert (out / "imitation_demo.npz").exists() and "cost: GRAPH" in r.stderr and "NAMED ORACLE" in r.stderr
     inf = info(out / "final_rollouts.mcap")
     meta = inf.metadata

@@ -1,7 +1,7 @@
 """The per-step chain over real processes: sim step -> frame -> perception -> graph -> controller.
 
 A simulator with ground-truth perception (named oracle) and a graph service on rig ``robot``, whose
-states are those of the in-process oracle harness (``oracle_imitation.OracleGraphEnv``); a
+states are those of the in-process oracle harness (``services.controller.oracle.OracleGraphEnv``); a
 simulator without perception and a graph service waiting for the objects service that never runs
 on rig ``robot-1``. The controller's GraphEnv, in this process, gets the state of the right step
 (the robot part is the reply's, the graph part the ground truth's at that very stamp), and a step
@@ -21,19 +21,17 @@ from tests.helpers.sim_recording import Recording
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):
-    from common.graph.demo import record_groundtruth
+    from services.controller.oracle import record_groundtruth
 
     return str(record_groundtruth("push-straight", 0).save(tmp_path_factory.mktemp("demo") / "imitation_demo.npz"))
 
 
 def _oracle_states(demo, actions):
-    from services.graph import oracle_imitation as oi
-    from services.sim.config import SimConfig
-    from services.sim.node import SimNode
+    from services.controller.oracle import OracleGraphEnv
+    from services.sim.api import SimConfig, SimNode
 
-    od = demo.oracle_demo()
     with SimNode(SimConfig(substeps=48)) as node:
-        env = oi.OracleGraphEnv(node, od, 0)
+        env = OracleGraphEnv(node, demo, 0)
         return [env.reset(0)] + [env.step(u) for u in actions]
 
 

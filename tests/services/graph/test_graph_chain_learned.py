@@ -34,13 +34,13 @@ def model(tmp_path_factory):
 
 
 def test_learned_chain_returns_the_right_steps_state_and_a_lost_objects_service_marks_the_step_invalid(bus, procs, model, tmp_path):
-    from common.graph.demo import record_groundtruth
-    from services.graph.register import perceived_start, register
+    from services.controller.oracle import record_groundtruth
+    from services.objects.locate import perceived_start
 
     raw = record_groundtruth("push-straight", 0, align=False)
     start = perceived_start(model, "push-straight", 0, raw.robot_variation())
     assert set(start) == set(NAMES)
-    demo, turned = register(raw, start, "learned")
+    demo, turned = raw.registered(start, "learned")
     assert demo.registration["by"] == "learned" and abs(np.degrees(turned)) < 15
     demo_file = str(demo.save(tmp_path / "imitation_demo.npz"))
 

@@ -16,7 +16,7 @@ from services.graph.join import StepJoiner
 from common.graph.nodes import GraphLayout, ObjectNode
 from services.graph.service import GraphService
 from common.graph.state import full_state, robot_frame
-from tests.services.graph.graph_scenes import NAMES, push_plan
+from tests.helpers.graph_scenes import NAMES, push_plan
 
 
 class Clock:
@@ -176,7 +176,7 @@ def test_a_parsed_demonstration_file_is_read_as_the_imitation_demo(tmp_path):
     after the robot features, gripper and yaw cloned from the pinch, its perception kept."""
     from common.graph import demo_graph
     from common.graph.config import GraphConfig
-    from tests.services.graph.graph_scenes import STAMPS, push_demo
+    from tests.helpers.graph_scenes import STAMPS, push_demo
 
     tracks, hand = push_demo()
     n = len(STAMPS)

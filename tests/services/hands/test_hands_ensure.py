@@ -13,7 +13,7 @@ from services.hands import train as hands_train
 from services.hands.data import generate_held
 from services.hands.net import HandKeypointNet
 from services.sim.hand import MAX_APERTURE
-from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
+from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 TINY = dict(scenes=1, poses=3, demos=0, held_demos=0, steps=3, batch=2)
 

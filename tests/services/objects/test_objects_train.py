@@ -5,7 +5,8 @@ import pytest
 
 from common.training import ModelFileError
 from services.objects.config import TrainConfig
-from services.objects.node import ObjectsNode, object_nodes
+from common.graph.nodes import object_nodes
+from services.objects.node import ObjectsNode
 from services.objects.train import TrainingScene, main, sim_scenes, train_and_save
 
 
@@ -34,7 +35,7 @@ def test_a_tiny_training_run_lowers_the_loss_and_saves_a_model_the_node_loads(ti
     assert (msg.header.seq, msg.header.stamp_ns, msg.header.frame_id) == (17, 123, "front")
     for o in msg.objects:  # whatever the tiny model finds is well-formed and feeds the graph's object nodes
         assert np.all(np.isfinite(o.centroid)) and o.box.shape == (4,)
-    graph = object_nodes(msg)
+    graph = object_nodes(msg, masks=True)
     assert set(graph) == {o.name for o in msg.objects}
 
 
@@ -97,7 +98,7 @@ def test_the_runs_detector_is_named_by_where_the_demonstration_has_its_objects(t
     import numpy as np
 
     from common import training
-    from common.graph.demo import record_groundtruth
+    from services.controller.oracle import record_groundtruth
     from services.objects import proposals as pr
     from services.objects.config import ProposalConfig, TrainConfig
     from services.objects.simscenes import training_pair

@@ -3,19 +3,20 @@
 import numpy as np
 import pytest
 
-from common.tasks import get_task
-from services.graph import groundtruth as gt
 from common.graph.attention import active_blocks, demo_frame, plan
 from common.graph.config import GraphConfig
 from common.graph.nodes import GraphFrame, GraphLayout, step_cost
-from services.sim.node import SimNode, run_demonstration
+from common.tasks import get_task
+from services.controller.oracle import demo_tracks
+from services.sim.api import SimNode, run_demonstration
+from tools import scripted as gt
 
 
 @pytest.fixture(scope="module")
 def stacking():
     with SimNode() as node:
         frames = [node.ground_truth() for _ in run_demonstration(node, "stack", 0)]
-        names, tracks, hand, stamps = gt.demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
+        names, tracks, hand, stamps = demo_tracks(frames, ("block", "ring"), get_task("stack").dt)
         p = plan(names, tracks, hand, stamps, len(stamps))
         runs = {v: gt.scripted_stack(node, 1, v) for v in ("correct", "wrong", "halfway", "cluttered")}
     return p, runs

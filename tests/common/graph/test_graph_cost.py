@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from common.tasks import EdgeWeights, get_task
-from graph_scenes import NAMES, demo_frame, layout, push_plan, robot_like
+from tests.helpers.graph_scenes import NAMES, demo_frame, layout, push_plan, robot_like
 from services.controller.cost import Cost, evaluate_samples
 from common.graph.attention import active_blocks
 from common.graph.config import GraphConfig

@@ -9,7 +9,7 @@ from common.messages import GroundTruth, decode
 from common.graph import demo_graph as dg
 from common.recording.reader import read
 from common.recording.sink import McapSink
-from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
+from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
 def _truth(path):
@@ -80,7 +80,7 @@ def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(s
     """The learned path after the bus: each frame's ObjectDetections, HandKeypoints and DescriptorImage
     (here filled from the recording's ground truth, the frames' own calibration) -> the graph."""
     from common.messages import DescriptorImage, HandKeypoints, ObjectDetection, ObjectDetections
-    from services.graph.parse import assemble, open_recording, step_frames
+    from services.demo.parse import assemble, open_recording, step_frames
 
     rec = open_recording(stack_recording)
     frames = step_frames(rec, "front")

@@ -2,16 +2,19 @@
 in one process: a successful push costs least, the harness runs end to end."""
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
 
-from common.tasks import get_task
-from services.graph import oracle_imitation as oi
+from common.graph import cloning
 from common.graph.config import GraphConfig
 from common.graph.cost import GraphCost
-from services.sim.node import SimNode
+from common.tasks import get_task
+from services.controller import oracle as oi
+from services.controller.config import ImitationSettings
+from services.sim.api import SimNode
+from tools.scripted import PUSH_VARIANTS, scripted_push
 
 GRAPH = GraphConfig(motion_threshold=oi.PUSH_MOTION_THRESHOLD)
 
@@ -20,47 +23,47 @@ GRAPH = GraphConfig(motion_threshold=oi.PUSH_MOTION_THRESHOLD)
 def pushes():
     """One push demonstration (demo seed 7); scripted robot pushes on scene seeds 0 and 1."""
     with SimNode() as node:
-        demo = oi.record_demo(node, "push-straight", 7, GRAPH)
+        demo = oi.record_demo(node, oi.OracleRun(graph=GRAPH))
         cost = GraphCost(demo.layout, demo.plan, get_task("push-straight").edge_weights, GRAPH)
         out = {}
         harness = oi.OracleRun().graph  # the harness's graph: registered demonstration, no wrist edge
         for seed in (0, 1):
             env = oi.OracleGraphEnv(node, demo, seed)
-            for v in oi.PUSH_VARIANTS:
-                X, U, o = oi.scripted_push(env, v)
+            for v in PUSH_VARIANTS:
+                X, U, o = scripted_push(env, v)
                 out[seed, v] = (float(cost.eval(X, U).l.sum()), o)
-            node.reset("push-straight", seed)
-            reg, _ = oi.align_demo(replace(demo, layout=replace(demo.layout, wrist_edge=False)), node.ground_truth())
+            unturned = replace(demo, layout=replace(demo.layout, wrist_edge=False))
+            reg, _ = unturned.registered(oi.groundtruth_start(node, unturned, seed), "groundtruth")
             rcost = GraphCost(reg.layout, reg.plan, get_task("push-straight").edge_weights, harness)
             env = oi.OracleGraphEnv(node, reg, seed)
-            for v in oi.PUSH_VARIANTS:
-                X, U, o = oi.scripted_push(env, v)
+            for v in PUSH_VARIANTS:
+                X, U, o = scripted_push(env, v)
                 out["registered", seed, v] = (float(rcost.eval(X, U).l.sum()), o)
     return demo, out
 
 
 def test_the_robot_gripper_is_cloned_closed_from_the_pinching_demonstrator(pushes):
     demo, _ = pushes
-    assert demo.gripper == "closed" and demo.apertures.max() < oi.GRIP_THRESHOLD
+    assert demo.gripper == "closed" and demo.apertures.max() < cloning.GRIP_THRESHOLD
     assert abs(demo.yaw) < 0.3  # finger axis across the push (+x), as thumb -> index
     assert demo.layout.anchors == ("yellow_octagon",)
-    assert oi.clone_gripper(np.full(5, 0.08), np.ones((5, 1), bool)) == "open"
+    assert cloning.clone_gripper(np.full(5, 0.08), np.ones((5, 1), bool)) == "open"
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
     _, out = pushes
-    ok, short, side = (out[seed, v] for v in oi.PUSH_VARIANTS)
+    ok, short, side = (out[seed, v] for v in PUSH_VARIANTS)
     assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
     assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
     # the same with the harness's graph: registered to the robot scene, no wrist edge
-    ok, short, side = (out["registered", seed, v] for v in oi.PUSH_VARIANTS)
+    ok, short, side = (out["registered", seed, v] for v in PUSH_VARIANTS)
     assert ok[1]["success"] and not short[1]["success"] and not side[1]["success"]
     assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
 
 
 def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
-    s = oi.run(oi.OracleRun(seed=0, iterations=1, rollouts=2), tmp_path, log=None)
+    s = oi.run(oi.OracleRun(seed=0, loop=ImitationSettings(iterations=1, rollouts=2)), tmp_path, log=None)
     assert s["perception"] == "groundtruth" and s["task"] == "push-straight" and s["iterations"] == 1
     assert isinstance(s["success"], bool) and np.isfinite(s["final_cost"]) and s["gripper"] == "closed"
     assert {"demo", "rollouts", "update", "evaluate", "final", "sim", "graph_state"} <= set(s["stage_s"])
@@ -69,7 +72,7 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
         assert k in saved
     assert (tmp_path / "cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(saved["history"]) == 2 and saved["kept_iteration"] in (0, 1)
-    assert saved["align"] and saved["yaw"] == "clone"
+    assert saved["align"] and saved["settings"] == asdict(ImitationSettings(iterations=1, rollouts=2))  # every setting the loop used
     from services.controller.policy import LinearGaussianPolicy
 
     pol = LinearGaussianPolicy.load(tmp_path / "policy.npz")  # the yaw acts as cloned, not learned
@@ -82,7 +85,7 @@ def test_oracle_run_rejects_bad_settings():
     with pytest.raises(ValueError, match="gripper"):
         oi.OracleRun(gripper="half")
     with pytest.raises(ValueError, match="select"):
-        oi.OracleRun(select="success")
+        ImitationSettings(select="success")
 
 
 def test_final_object_error_measures_the_final_arrangement_against_the_demonstration(pushes):
@@ -91,22 +94,21 @@ def test_final_object_error_measures_the_final_arrangement_against_the_demonstra
     x = np.zeros(lay.start + lay.dim)
     (ring_block,) = [b for b in lay.vector_blocks() if b.kind == "object"]
     x[lay.slices[ring_block]] = p.objects[-1, 1] - p.objects[-1, 0]  # ring - block as the demo ends
-    assert oi.final_object_error(demo, x) == pytest.approx(0.0, abs=1e-12)
+    assert cloning.final_object_error(demo.layout, demo.plan, x) == pytest.approx(0.0, abs=1e-12)
     x[lay.slices[ring_block]] += [0.0, 0.01, 0.0]
-    assert oi.final_object_error(demo, x) == pytest.approx(0.01)
+    assert cloning.final_object_error(demo.layout, demo.plan, x) == pytest.approx(0.01)
     x[lay.start + 3:] = 5.0  # hand blocks take no part
-    assert oi.final_object_error(demo, x) == pytest.approx(0.01)
+    assert cloning.final_object_error(demo.layout, demo.plan, x) == pytest.approx(0.01)
 
 
-def test_align_demo_turns_the_demonstration_onto_the_robot_scene(pushes):
+def test_registration_turns_the_demonstration_onto_the_robot_scene(pushes):
     demo, _ = pushes
     p = demo.plan
     b0, r0 = p.objects[0, 0], p.objects[0, 1]
     a = np.radians(12.0)
     R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    robot = {"objects": {p.names[0]: np.r_[b0 + [0.01, 0.02, 0], 0, 0, 0, 1],
-                         p.names[1]: np.r_[b0 + [0.01, 0.02, 0] + R @ (r0 - b0), 0, 0, 0, 1]}}
-    turned, ang = oi.align_demo(demo, robot)
+    robot = {p.names[0]: b0 + [0.01, 0.02, 0], p.names[1]: b0 + [0.01, 0.02, 0] + R @ (r0 - b0)}
+    turned, ang = demo.registered(robot, "groundtruth")
     assert ang == pytest.approx(a)
     q = turned.plan
     np.testing.assert_allclose(q.objects[0, 1] - q.objects[0, 0], R @ (r0 - b0), atol=1e-12)
@@ -123,23 +125,24 @@ def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
     a = np.linspace(0.0, 0.6, T)  # the thumb -> index axis turns 0.6 rad over the episode
     hand = np.zeros((T, 3, 3))
     hand[:, 1, 0], hand[:, 1, 1] = np.cos(a), np.sin(a)
-    steps = oi.clone_yaw_steps(hand)
+    steps = cloning.clone_yaw_steps(hand)
     assert steps.shape == (T,) and steps[-1] == 0.0
     np.testing.assert_allclose(steps[:-1], np.diff(a), atol=1e-12)
     hand[15:, 1] *= -1  # thumb and index swap sides: the same axis for a parallel gripper
-    np.testing.assert_allclose(oi.clone_yaw_steps(hand)[:-1], np.diff(a), atol=1e-12)
+    np.testing.assert_allclose(cloning.clone_yaw_steps(hand)[:-1], np.diff(a), atol=1e-12)
     # the simulated push-straight demonstrator does not turn its hand
-    assert np.abs(demo.yaw_steps).max() < 0.02 and demo.yaw_steps.shape == (T,)
+    yaw_steps = cloning.clone_yaw_steps(demo.plan.hand)
+    assert np.abs(yaw_steps).max() < 0.02 and yaw_steps.shape == (T,)
     with pytest.raises(ValueError, match="yaw"):
-        oi.OracleRun(yaw="spin")
+        ImitationSettings(yaw="spin")
     with pytest.raises(ValueError, match="init_var_scale"):
-        oi.OracleRun(init_var_scale=0.0)
+        ImitationSettings(init_var_scale=0.0)
 
 
 def test_exploration_stays_inside_the_action_clamp():
     """The harness explores with std limit / 3 per translation axis (~0.3 % of first-iteration
     actions clamped), below common.tasks' limit / 2 cap."""
     t = get_task("push-straight")
-    var = np.array(t.exploration_var()) * oi.OracleRun().init_var_scale
+    var = np.array(t.exploration_var()) * oi.OracleRun().loop.init_var_scale
     assert np.sqrt(var[:3]).max() == pytest.approx(t.max_translation / 3)
     assert np.sqrt(var[3]) <= t.max_rotation / 3 + 1e-12

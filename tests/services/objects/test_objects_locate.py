@@ -1,4 +1,5 @@
-"""Registration of the demonstration onto the robot scene from perceived start positions (register.py)."""
+"""Registration of the demonstration onto the robot scene from perceived start positions (ImitationDemo.registered,
+services/objects/locate.py)."""
 
 import numpy as np
 import pytest
@@ -16,10 +17,8 @@ def _start(demo: ImitationDemo, angle: float, shift=(0.05, -0.02, 0.0)) -> dict[
 
 
 def test_the_demonstration_turns_onto_the_perceived_start_with_its_yaw_and_says_by_what(tmp_path):
-    from services.graph.register import register
-
     demo = demo_graph()
-    reg, ang = register(demo, _start(demo, np.radians(20)), "learned")
+    reg, ang = demo.registered(_start(demo, np.radians(20)), "learned")
     assert np.isclose(np.degrees(ang), 20) and reg.registration["by"] == "learned" and np.isclose(reg.registration["turn_deg"], 20)
     assert np.isclose(reg.yaw, demo.yaw + np.radians(20))
     a = demo.layout.anchors[0]
@@ -33,15 +32,13 @@ def test_the_demonstration_turns_onto_the_perceived_start_with_its_yaw_and_says_
 
 
 def test_registration_needs_two_of_the_demonstrations_objects_seen():
-    from services.graph.register import register
-
     demo = demo_graph()
     start = _start(demo, 0.3)
     start.pop(demo.plan.names[1])
     with pytest.raises(ValueError, match="needs at least two of the demonstration's objects"):
-        register(demo, start, "learned")
+        demo.registered(start, "learned")
     with pytest.raises(ValueError, match="needs at least two"):
-        register(demo, {**start, demo.plan.names[1]: np.full(3, np.nan)}, "learned")
+        demo.registered({**start, demo.plan.names[1]: np.full(3, np.nan)}, "learned")
 
 
 def _untrained(tmp_path, names):
@@ -56,7 +53,7 @@ def _untrained(tmp_path, names):
 def test_imitate_with_learned_perception_stops_when_the_model_cannot_register_the_demonstration(procs, tmp_path):
     """Registration uses what the objects model sees, never the simulator's poses: a model of other
     objects is refused by name, and one that sees nothing stops the run before any worker starts."""
-    from services.graph.register import perceived_start
+    from services.objects.locate import perceived_start
 
     with pytest.raises(ValueError, match=r"names \['a', 'b'\] are not objects of task push-straight"):
         perceived_start(_untrained(tmp_path, ["a", "b"]), "push-straight", 0)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from common.messages import RobotState
-from graph_scenes import layout
+from tests.helpers.graph_scenes import layout
 from services.controller.rollout import ROBOT_DIM
 from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
 from common.graph.state import full_state, graph_state, point_features, robot_frame

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from graph_scenes import NAMES, STAMPS, layout, push_demo
+from tests.helpers.graph_scenes import NAMES, STAMPS, layout, push_demo
 from common.graph.attention import active_blocks, anchors, moving, plan, speeds
 from common.graph.config import GraphConfig
 

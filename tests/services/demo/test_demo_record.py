@@ -73,7 +73,7 @@ def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
     """The defect: 200 of 201 frames recorded and nothing said so (a frame lost first or last has no
     gap before it). Lose the first frame and the last of 201, as on the way to the recorder."""
     from common.messages import Header
-    from services.sim.demo import losses
+    from services.demo.record import losses
     from tests.helpers.publish_frames import frame
 
     key = keys.camera_rgbd("demo", "front")

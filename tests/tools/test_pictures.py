@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from common.graph import demo_graph as dg
-from services.graph.pictures import COLOURS, project
-from tests.services.graph.demo_recording import stack_recording  # noqa: F401 - the session fixture
+from tools.pictures import COLOURS, project
+from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
 @pytest.fixture(scope="module")
 def stack_graph(stack_recording, tmp_path_factory):
-    from services.graph.parse import open_recording, parse_groundtruth
+    from services.demo.parse import open_recording, parse_groundtruth
 
     return parse_groundtruth(open_recording(stack_recording)).save(tmp_path_factory.mktemp("g") / "stack.npz")
 

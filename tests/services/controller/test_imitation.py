@@ -1,0 +1,83 @@
+"""The imitation loop's settings are in sight: every one is a flag of ``veg imitate`` whose printed default
+is the push tasks', a task's departures are named in ``common.tasks`` and printed too, and the run records
+every one of them (``summary.json``'s ``settings``)."""
+
+import re
+from dataclasses import asdict, fields
+
+import pytest
+
+from common.tasks import TASKS
+from services.controller.__main__ import add_run_arguments, run_config
+from services.controller.config import ImitationSettings, RunConfig
+from common.service import service_parser
+
+
+def _help() -> str:
+    parser = service_parser("imitate", "test")
+    add_run_arguments(parser, skip=("rigs",))
+    return parser.format_help()
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _options(help_text: str) -> dict[str, str]:
+    """The options section of a help text: each flag's entry (flag line and its wrapped help), joined."""
+    out, flag = {}, None
+    for line in help_text[help_text.index("ImitationSettings:"):].splitlines():
+        m = re.match(r"^  (--[a-z-]+)", line)
+        if m:
+            flag = m.group(1)
+            out[flag] = line
+        elif flag and line.startswith("   "):
+            out[flag] += " " + line.strip()
+        else:
+            flag = None
+    return out
+
+
+def test_imitate_help_lists_every_loop_setting_with_the_push_tasks_default():
+    options = _options(_help())
+    push = ImitationSettings.for_task("push-straight")
+    for f in fields(ImitationSettings):
+        entry = options.get(_flag(f.name))
+        assert entry, f"{f.name} is no flag of veg imitate"
+        value = getattr(push, f.name)
+        m = re.search(r"\(default: ([^)]*)\)", entry)
+        assert m and m.group(1) == str(value), (f.name, entry, value)
+
+
+def test_a_tasks_departures_are_named_in_the_task_table_and_printed():
+    text = " ".join(_help().split())
+    for name, task in TASKS.items():
+        settings = ImitationSettings.for_task(name)
+        for k, v in task.imitation.items():
+            assert getattr(settings, k) == v
+            assert f"{name}: " in text and f"{k} {v}" in text
+    assert TASKS["stack"].imitation == {"init_var_scale": 1.0, "select": "cost"}
+    assert not TASKS["push-straight"].imitation  # the defaults are the push tasks'
+    assert RunConfig(task="stack").imitation == ImitationSettings.for_task("stack")
+
+
+def test_flags_win_over_the_tasks_defaults():
+    parser = service_parser("imitate", "test")
+    add_run_arguments(parser, skip=("rigs",))
+    config = run_config(parser.parse_args(["--task", "stack", "--select", "objects", "--iterations", "3"]))
+    assert config.imitation.select == "objects" and config.imitation.iterations == 3
+    assert config.imitation.init_var_scale == 1.0  # stack's, not given
+    config = run_config(parser.parse_args(["--task", "push-straight"]))
+    assert config.imitation == ImitationSettings()
+
+
+def test_bad_settings_are_refused_naming_the_field():
+    for bad, field in ((dict(iterations=0), "iterations"), (dict(select="best"), "select"), (dict(final_weight=0.0), "final_weight"),
+                       (dict(dynamics_actions="x"), "dynamics_actions"), (dict(mean_tries=0), "mean_tries")):
+        with pytest.raises(ValueError, match=field):
+            ImitationSettings(**bad)
+
+
+def test_the_summary_records_every_setting():
+    s = ImitationSettings.for_task("stack")
+    assert set(asdict(s)) == {f.name for f in fields(ImitationSettings)}
