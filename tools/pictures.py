@@ -31,7 +31,8 @@ import numpy as np
 from common.preview import write_image
 from tools import scripted as gt
 from common.graph.attention import DemoPlan, active_blocks, demo_frame
-from common.graph.demo_graph import DemoGraph, load
+from common.graph.demo import ImitationDemo
+from common.graph.demo_graph import DemoGraph
 from common.graph.nodes import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
 
 TASK = "stack"  # the scripted executions are the stacking task's
@@ -80,6 +81,14 @@ class _Rendering:
         s = self._node.step(*a, **kw)
         self._grab()
         return s
+
+
+def frames_of(path: str) -> DemoGraph:
+    """The demonstration frame by frame from a demonstration file (``veg demo parse``'s); ValueError when it holds none."""
+    frames = ImitationDemo.load(path).frames
+    if frames is None:
+        raise ValueError(f"{path}: a plan only, no frames of the demonstration (write one with veg demo parse)")
+    return frames
 
 
 def check_demo(g: DemoGraph) -> None:
@@ -199,7 +208,7 @@ def attended_edges(lay: GraphLayout, anchor_row: np.ndarray, hand: tuple[str, ..
 def demo_images(path: str | Path, camera: str) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """The first episode's step-aligned frames of ``camera`` in a demonstration recording: RGB,
     (K, pose), stamps in seconds from the reset."""
-    from services.demo.parse import open_recording, step_frames
+    from services.demo.node import open_recording, step_frames
 
     rec = open_recording(path)
     if camera not in rec.camera_keys:
@@ -282,7 +291,7 @@ def cost_curves_main(argv: list[str] | None = None) -> int:
 
     def check(a):
         out = _png(a.out)
-        g = load(a.demo_graph)
+        g = frames_of(a.demo_graph)
         check_demo(g)
         return out, g
 
@@ -314,7 +323,7 @@ def overlay_main(argv: list[str] | None = None) -> int:
 
     def check(a):
         out = _png(a.out)
-        g = load(a.demo_graph)
+        g = frames_of(a.demo_graph)
         check_demo(g)
         demo = demo_images(a.recording, a.camera)
         if len(demo[0]) < 2:

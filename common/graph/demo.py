@@ -1,18 +1,23 @@
-"""The imitation's demonstration as the graph service and the controller both read it: one file.
+"""The demonstration a robot imitates, as the graph service and the controller both read it: one file.
 
-A ``ImitationDemo`` holds what both ends of the per-step chain need of the demonstration: its graph
-sequence resampled to the episode (``attention.DemoPlan``: objects, hand, anchors per step), the
-state layout (``nodes.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses,
-the gripper and start yaw cloned from the demonstrator, and which perception made it. The graph
-service (``veg graph --demo F``) computes each step's state and cost terms with it; the controller
-builds its ``GraphCost`` from the same file, so both agree on the layout by construction.
+An :class:`ImitationDemo` holds what both ends of the per-step chain need of the demonstration: its
+graph sequence resampled to the episode (``attention.DemoPlan``: objects, hand, anchors per step), the
+state layout (``nodes.GraphLayout``), the tied edge weights and the ``GraphConfig`` the cost uses, the
+gripper and start yaw cloned from the demonstrator, which perception made it, how it was registered
+onto the robot scene and, when it came from a recording (``veg demo parse``), the demonstration as
+perception saw it frame by frame (``frames``, a ``demo_graph.DemoGraph``: the gripper sequence the
+stacking tasks clone, the views point nodes need). The graph service (``veg graph --demo F``) computes
+each step's state and cost terms with it; the controller builds its ``GraphCost`` from the same file,
+so both agree on the layout by construction. Registration turns the plan, never ``frames``: they stay
+as observed.
 
-Files are ``.npz``: the arrays, and one JSON entry ``meta`` for the rest.
-
-``services.controller.oracle.record_groundtruth`` makes one from the simulated hand's
-demonstration with ground-truth perception (a NAMED ORACLE). ``load`` also reads ``veg demo
-parse``'s files (``demo_graph.py``: the demonstration through the learned
-services, or its ground truth), resampled to the episode here (``from_parsed``).
+The file (``FORMAT`` "veg.demonstration", ``VERSION`` 2) is a NumPy ``.npz`` read without pickle: the
+plan's arrays (``objects``, ``hand``, ``anchors``, ``apertures``), the frames' arrays prefixed
+``frames_``, and one JSON entry ``meta``. Version 1 was two files, read as they were
+(``veg.imitation_demo/1``: a plan; ``veg.demo_graph`` version 1: frames only); any other format or a
+newer version is refused by name.
+``services.controller.oracle.record_groundtruth`` makes one from the simulated hand's demonstration
+with ground-truth perception (a NAMED ORACLE).
 """
 
 from __future__ import annotations
@@ -26,13 +31,18 @@ import numpy as np
 
 from common.robot_features import ROBOT_DIM
 from common.tasks import ActionSpace, EdgeWeights, get_task
+from common.graph import demo_graph
 from common.graph.attention import DemoPlan, register_plan
 from common.graph.cloning import clone_gripper, clone_yaw
 from common.graph.config import GraphConfig
+from common.graph.demo_graph import DemoGraph
 from common.graph.nodes import GraphLayout
 
-FORMAT = "veg.imitation_demo/1"
-PARSED = "veg.demo_graph"  # veg demo parse's files (common/graph/demo_graph.py), read by ImitationDemo.load too
+FORMAT = "veg.demonstration"
+VERSION = 2
+LEGACY_PLAN = "veg.imitation_demo/1"  # version 1's plan-only file
+FRAMES = "frames_"  # prefix of the frames' arrays
+PLAN_ARRAYS = ("objects", "hand", "anchors", "apertures")
 
 
 @dataclass(frozen=True)
@@ -47,7 +57,8 @@ class ImitationDemo:
     gripper: str = "task"  # the robot's gripper cloned from the demonstration: "open", "closed" or "task"
     yaw: float | None = None  # the robot's start yaw cloned from the demonstrator's pinch (None: the task's)
     apertures: np.ndarray | None = None  # (T,) thumb-index distance per step (m)
-    registration: dict | None = None  # how the plan was turned onto the robot scene (register.py): by, turn_deg, robot_start; None: not
+    registration: dict | None = None  # how the plan was turned onto the robot scene (registered): by, turn_deg, robot_start; None: not
+    frames: DemoGraph | None = None  # the demonstration frame by frame, as perception saw it (veg demo parse); None: a plan only
 
     @property
     def T(self) -> int:
@@ -91,60 +102,72 @@ class ImitationDemo:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"{path}: a demonstration file's name ends in .npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"format": FORMAT, "task": self.task, "perception": self.perception, "seed": self.seed,
+        meta = {"format": FORMAT, "version": VERSION, "task": self.task, "perception": self.perception, "seed": self.seed,
                 "names": list(self.plan.names), "layout": {"objects": list(self.layout.objects), "anchors": list(self.layout.anchors),
                                                            "wrist_edge": self.layout.wrist_edge, "start": self.layout.start},
                 "weights": asdict(self.weights), "config": asdict(self.config), "gripper": self.gripper, "yaw": self.yaw,
                 "registration": self.registration}
+        arrays = {"objects": self.plan.objects, "hand": self.plan.hand, "anchors": self.plan.anchors,
+                  "apertures": np.zeros(0) if self.apertures is None else self.apertures}
+        if self.frames is not None:
+            meta["frames"], frame_arrays = self.frames.to_arrays()
+            arrays.update({FRAMES + k: v for k, v in frame_arrays.items()})
         with open(path, "wb") as f:
-            np.savez(f, objects=self.plan.objects, hand=self.plan.hand, anchors=self.plan.anchors,
-                     apertures=np.zeros(0) if self.apertures is None else self.apertures, meta=np.array(json.dumps(meta)))
+            np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "ImitationDemo":
+    def load(cls, path: str | Path) -> ImitationDemo:
         """ValueError naming the file and the problem (OSError when it cannot be read)."""
         path = Path(path)
         if not path.is_file():
-            raise OSError(f"demonstration graph {path}: no such file (veg imitate --perception groundtruth writes one)")
+            raise OSError(f"demonstration {path}: no such file (veg demo parse, or veg imitate, writes one)")
         try:
             with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                if meta.get("format") == PARSED:  # veg demo parse's file: resampled here
-                    return cls.from_parsed(path)
-                arrays = {k: z[k] for k in ("objects", "hand", "anchors", "apertures")}
-        except (KeyError, ValueError, json.JSONDecodeError) as e:
-            raise ValueError(f"demonstration graph {path}: not a {FORMAT} file ({e})") from None
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"demonstration graph {path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+                data = {k: z[k] for k in z.files}
+            meta = json.loads(str(data.pop("meta")))
+        except (KeyError, ValueError, OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"demonstration {path}: not a {FORMAT} file ({e})") from None
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        if fmt == demo_graph.LEGACY_FORMAT:  # version 1's frames-only file (veg demo parse): resampled here
+            return cls.from_frames(demo_graph.load_legacy(path, meta, data))
+        if fmt == LEGACY_PLAN:
+            meta = {**meta, "version": 1}
+        elif fmt != FORMAT:
+            raise ValueError(f"demonstration {path}: format {fmt!r}, expected {FORMAT!r}")
+        elif not isinstance(meta.get("version"), int) or meta["version"] > VERSION:
+            raise ValueError(f"demonstration {path}: {FORMAT} version {meta.get('version')!r}; this code reads up to version {VERSION}")
         try:
+            arrays = {k: data[k] for k in PLAN_ARRAYS}
             get_task(meta["task"])
             plan = DemoPlan(tuple(meta["names"]), arrays["objects"], arrays["hand"], arrays["anchors"].astype(bool))
             lay = meta["layout"]
             layout = GraphLayout(tuple(lay["objects"]), tuple(lay["anchors"]), bool(lay["wrist_edge"]), int(lay["start"]))
+            frames = None
+            if "frames" in meta:
+                frames = demo_graph.from_arrays(meta["frames"], {k[len(FRAMES):]: v for k, v in data.items() if k.startswith(FRAMES)},
+                                                f"demonstration {path}")
             out = cls(meta["task"], meta["perception"], int(meta["seed"]), plan, layout, EdgeWeights(**meta["weights"]),
                       GraphConfig.from_dict(meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None,
-                      meta.get("registration"))
+                      meta.get("registration"), frames)
         except (KeyError, TypeError) as e:
-            raise ValueError(f"demonstration graph {path}: missing or malformed entry {e}") from None
+            raise ValueError(f"demonstration {path}: missing or malformed entry {e}") from None
         T = out.T
         if plan.hand.shape != (T, 3, 3) or plan.anchors.shape != plan.objects.shape[:2] or plan.objects.shape[1:] != (len(plan.names), 3):
-            raise ValueError(f"demonstration graph {path}: arrays of inconsistent shapes")
+            raise ValueError(f"demonstration {path}: arrays of inconsistent shapes")
         if T != get_task(out.task).episode_length:
-            raise ValueError(f"demonstration graph {path}: {T} steps, task {out.task} has {get_task(out.task).episode_length}")
+            raise ValueError(f"demonstration {path}: {T} steps, task {out.task} has {get_task(out.task).episode_length}")
         return out
 
-
     @classmethod
-    def from_parsed(cls, path: str | Path) -> "ImitationDemo":
-        """A ``veg demo parse`` file (``demo_graph.DemoGraph``) as the imitation's demonstration: resampled to
-        the task's episode (``DemoGraph.plan``), its layout after the robot features, the task's edge weights, the
-        gripper and start yaw cloned from the demonstrator's pinch by the oracle harness's functions
-        (``clone_gripper``, ``clone_yaw``); its perception is the file's."""
-        from common.graph import demo_graph
-
-        dg = demo_graph.load(path)
+    def from_frames(cls, dg: DemoGraph) -> ImitationDemo:
+        """The demonstration frame by frame (``veg demo parse``'s ``DemoGraph``) as the robot imitates it:
+        resampled to the task's episode (``DemoGraph.plan``), its layout after the robot features, the
+        task's edge weights, the gripper and start yaw cloned from the demonstrator's pinch
+        (``clone_gripper``, ``clone_yaw``); its perception is the frames'; the frames travel with it."""
         task = dg.meta.get("task", "")
         settings = get_task(task)
         T = settings.episode_length
@@ -156,4 +179,4 @@ class ImitationDemo:
         gripper = "task" if settings.action_space is ActionSpace.STACK else clone_gripper(apertures, p.anchors)
         yaw = clone_yaw(p.hand, p.anchors)
         return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,
-                   yaw if np.isfinite(yaw) else None, apertures)
+                   yaw if np.isfinite(yaw) else None, apertures, None, dg)

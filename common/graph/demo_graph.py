@@ -1,6 +1,7 @@
-"""The parsed demonstration graph (``veg demo parse``'s output): its data, file format and loader.
+"""The demonstration as perception saw it, frame by frame (``veg demo parse``): :class:`DemoGraph`.
 
-A :class:`DemoGraph` holds, per demonstration frame t (one per simulator step of the recording,
+It travels inside the one demonstration file (``common.graph.demo``, ``frames_*`` entries) beside the
+demonstration resampled to the episode. A :class:`DemoGraph` holds, per demonstration frame t (one per simulator step of the recording,
 stamps in seconds from the episode's reset):
 
 * ``objects`` (T, n, 3): object centroids in the table frame as perception gave them (NaN:
@@ -16,36 +17,29 @@ stamps in seconds from the episode's reset):
 * ``views`` (learned perception only): per frame the descriptor image (T, H, W, D) float16, the
   depth (T, H, W) metres, the objects' masks (T, n, H, W), intrinsics K (T, 3, 3) and camera
   pose (T, 4, 4), for the point nodes sampled on the anchor's mask at robot time;
-* ``meta``: ``format`` ("veg.demo_graph"), ``version``, ``perception`` ("groundtruth", a named
-  oracle, or "learned"), ``source`` (the recording), ``task``, ``seed``, ``rig``, ``camera``,
+* ``meta``: ``perception`` ("groundtruth", a named oracle, or "learned"), ``source`` (the recording), ``task``, ``seed``, ``rig``, ``camera``,
   ``step_s``, ``graph_config`` (the GraphConfig the smoothing and attention used), and for
   learned perception the services' ``models``.
 
-File: a NumPy ``.npz`` (``np.savez_compressed``; every array by the field's name, ``meta`` a
-JSON string), read back without pickle. A file of another format or a newer version is refused
-by name. ``load(path).plan(T)`` is what the graph and the controller use: the demonstration
-resampled to an episode of T steps (``attention.plan``).
+``plan(T)`` is the demonstration resampled to an episode of T steps (``attention.plan``).
 """
 
 from __future__ import annotations
 
-import json
-import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from common.gripper import demo_gripper_schedule
 from common.config import to_dict
 from common.graph.attention import DemoPlan, anchors, moving, plan, speeds
 from common.graph.config import GraphConfig
 from common.graph.nodes import DEMO_HAND, GraphLayout
+from common.gripper import demo_gripper_schedule
 from common.smoothing import savgol_track
 
-FORMAT = "veg.demo_graph"
-VERSION = 1
+LEGACY_FORMAT = "veg.demo_graph"  # version 1 was a file of its own; now part of common.graph.demo's
 PERCEPTIONS = ("groundtruth", "learned")
 VIEW = "view_"  # prefix of the optional per-frame images (learned perception): descriptors, depth, masks, K, pose
 ARRAYS = ("stamps", "objects", "stale", "tracks", "hand", "speeds", "moving", "anchors", "aperture", "gripper")
@@ -117,17 +111,12 @@ class DemoGraph:
         first appearance, the file's ``wrist_edge``; the graph part starting at ``start``."""
         return GraphLayout(p.names, p.anchor_order(), self.config.wrist_edge, start)
 
-    def save(self, path: str | os.PathLike) -> Path:
-        path = Path(path)
-        if path.suffix != ".npz":
-            raise ValueError(f"{path}: a demonstration graph file's name ends in .npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {**self.meta, "format": FORMAT, "version": VERSION, "names": list(self.names),
-                "events": [[int(t), e] for t, e in self.events]}
+    def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """(meta, arrays) as the demonstration file stores them (``common.graph.demo``)."""
+        meta = {**self.meta, "names": list(self.names), "events": [[int(t), e] for t, e in self.events]}
         arrays = {k: np.asarray(getattr(self, k)) for k in ARRAYS}
         arrays.update({VIEW + k: np.asarray(v) for k, v in self.views.items()})
-        np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
-        return path
+        return meta, arrays
 
 
 def build(names, stamps, objects, stale, hand, aperture, gripper, events, meta: dict[str, Any],
@@ -145,31 +134,26 @@ def build(names, stamps, objects, stale, hand, aperture, gripper, events, meta: 
                      {**meta, "graph_config": to_dict(config)}, dict(views or {}))
 
 
-def load(path: str | os.PathLike) -> DemoGraph:
-    """Read a file written by :meth:`DemoGraph.save`; ValueError naming what is wrong with it."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such demonstration graph file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a demonstration graph file (.npz): {e}") from None
-    if "meta" not in data:
-        raise ValueError(f"{path}: no 'meta' entry: not a {FORMAT} file")
-    meta = json.loads(str(data.pop("meta")))
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    if not isinstance(meta.get("version"), int) or meta["version"] > VERSION:
-        raise ValueError(f"{path}: {FORMAT} version {meta.get('version')!r}; this code reads up to version {VERSION}")
+def from_arrays(meta: dict[str, Any], data: dict[str, np.ndarray], where: str) -> DemoGraph:
+    """The :class:`DemoGraph` of :meth:`DemoGraph.to_arrays`'s output; ValueError naming ``where`` and what is wrong."""
+    meta = dict(meta)
     missing = [k for k in ARRAYS if k not in data]
     if missing:
-        raise ValueError(f"{path}: missing arrays {missing}")
-    names = tuple(meta.pop("names"))
-    events = tuple((int(t), str(e)) for t, e in meta.pop("events", []))
+        raise ValueError(f"{where}: missing arrays {missing}")
+    try:
+        names = tuple(meta.pop("names"))
+        events = tuple((int(t), str(e)) for t, e in meta.pop("events", []))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{where}: malformed names or events ({e})") from None
     kw = {k: data[k] for k in ARRAYS}
     for k in ("stale", "moving", "anchors", "gripper"):
         kw[k] = kw[k].astype(bool)
-    assert {f.name for f in fields(DemoGraph)} >= set(kw)
     views = {k[len(VIEW):]: v for k, v in data.items() if k.startswith(VIEW)}
     return DemoGraph(names, events=events, meta=meta, views=views, **kw)
+
+
+def load_legacy(path: Path, meta: dict[str, Any], data: dict[str, np.ndarray]) -> DemoGraph:
+    """A ``veg.demo_graph`` file of version 1 (what ``veg demo parse`` wrote before the one demonstration file)."""
+    if meta.get("version") != 1:
+        raise ValueError(f"{path}: {LEGACY_FORMAT} version {meta.get('version')!r}; only version 1 was ever written")
+    return from_arrays({k: v for k, v in meta.items() if k not in ("format", "version")}, data, str(path))

@@ -396,29 +396,22 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
     """Which gripper schedule a run uses. ``--gripper-schedule`` wins when given. Otherwise a task
     with a gripper action (stack, stack-simple) on the graph cost takes the demonstration's
     open/close sequence (the paper's behavioural cloning of the gripper): the hands service's
-    per-frame grasp states of the ``veg demo parse`` file (``--demo``), resampled to the episode
-    (``services.hands.grasp.episode_states``). A demonstration file that carries no gripper
-    sequence - an imitation-demo file (it stores none), or a parsed one whose hands service
-    measured no thumb-index aperture in any frame - is a ValueError naming the file and the
+    per-frame grasp states in the demonstration file's frames (``--demo``, from ``veg demo parse``;
+    kept when ``veg imitate`` registers it), resampled to the episode (``common.gripper.episode_states``).
+    A demonstration file that carries no gripper sequence - a plan only (ground truth), or frames whose
+    hands service measured no thumb-index aperture in any frame - is a ValueError naming the file and the
     ``--gripper-schedule`` way out: no silent fallback to an open (or policy-driven) gripper."""
     if config.gripper_schedule:
         return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
     if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
         return GripperPlan(None, None)
-    import json
+    from common.graph.demo import ImitationDemo
 
-    from common.graph import demo_graph
-
-    try:
-        with np.load(config.demo, allow_pickle=False) as z:
-            fmt = json.loads(str(z["meta"])).get("format")
-    except (OSError, KeyError, ValueError) as e:
-        raise ValueError(f"demo {config.demo}: cannot read its format ({e})") from None
-    if fmt != demo_graph.FORMAT:
+    dg = ImitationDemo.load(config.demo).frames
+    if dg is None:
         raise ValueError(f"demo {config.demo}: task {config.task} takes its gripper schedule from the demonstration, and this "
-                         f"{fmt} file carries no gripper sequence; use a veg demo parse file, or name the schedule: "
-                         "--gripper-schedule open*N,closed*M,...")
-    dg = demo_graph.load(config.demo)
+                         "file holds no frames of it (a plan only: recorded from ground truth, or by an older veg imitate); use a "
+                         "veg demo parse file, or name the schedule: --gripper-schedule open*N,closed*M,...")
     if not np.isfinite(dg.aperture).any():
         raise ValueError(f"demo {config.demo}: no gripper sequence: the hands service measured no thumb-index aperture in any of "
                          f"its {len(dg.stamps)} frames; name the schedule: --gripper-schedule open*N,closed*M,...")

@@ -1,4 +1,4 @@
-"""``veg demo parse``: a recorded demonstration -> its demonstration graph file (``demo_graph.py``).
+"""``veg demo parse``: a recorded demonstration -> its demonstration file (``common/graph/demo.py``).
 
     veg demo parse demo.mcap --out demo_graph.npz                      # learned perception (default)
     veg demo parse demo.mcap --out demo_graph.npz --perception groundtruth   # named oracle
@@ -32,122 +32,22 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args, parse
 from common.graph.config import GraphConfig
-from common.graph.demo_graph import DemoGraph, build
-from common.graph.nodes import DEMO_HAND
-from common.gripper import CLOSE_BELOW, CLOSED, DWELL, OPEN_ABOVE, demo_states, grasp_events
-from common.messages import (DecodeError, DescriptorImage, Episode, GroundTruth, HandKeypoints, ObjectDetections,
-                             RGBDFrame, decode)
-from common.recording.reader import channels, read
+from common.graph.demo import ImitationDemo
+from common.graph.demo_graph import DemoGraph
+from common.messages import DescriptorImage, HandKeypoints, ObjectDetections, RGBDFrame
+from services.demo.config import ParseConfig
+from services.demo.node import SERVICES, Recording, assemble, open_recording, parse_groundtruth, step_frames
 
 log = logging.getLogger("veg.demo.parse")
-STEP_TOL_S = 1e-3  # a frame within this of reset + k * step_s is step-aligned
-
-
-@dataclass(frozen=True)
-class Recording:
-    """What of a demonstration recording parsing needs: the first episode's settings and keys."""
-
-    path: Path
-    rig: str
-    task: str
-    seed: int
-    step_s: float
-    reset_ns: int
-    end_ns: int | None
-    ground_truth_key: str | None
-    camera_keys: dict[str, str]  # camera -> key
-
-
-def open_recording(path: str | Path) -> Recording:
-    """Check a recording and find its first episode; ValueError naming what is missing."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such recording")
-    try:
-        chans = dict(channels(path))
-    except Exception as e:  # noqa: BLE001 - any reader error is "not a recording"
-        raise ValueError(f"{path}: not a readable MCAP recording: {e}") from None
-    ep_keys = [k for k in chans if k.endswith("/sim/episode")]
-    if not ep_keys:
-        raise ValueError(f"{path}: no episode events (veg/<rig>/sim/episode): not a recording of `veg demo record`")
-    ep_key = ep_keys[0]
-    rig = ep_key.split("/")[1]
-    reset = end = None
-    for rec in read(path, topics=[ep_key]):
-        ep = decode(rec.payload, Episode, key=rec.key)
-        if ep.event == "reset" and reset is None:
-            reset = ep
-        elif ep.event == "end" and reset is not None:
-            end = ep
-            break
-    if reset is None:
-        raise ValueError(f"{path}: no reset event on {ep_key}")
-    gt_key = keys.sim_ground_truth(rig)
-    cams = {k.split("/")[3]: k for k in chans if k.startswith(f"veg/{rig}/camera/") and k.endswith("/rgbd")}
-    return Recording(path, rig, reset.task, reset.seed, reset.step_s, reset.header.stamp_ns,
-                     None if end is None else end.header.stamp_ns, gt_key if gt_key in chans else None, cams)
-
-
-def _in_episode(rec: Recording, stamp_ns: int) -> bool:
-    return stamp_ns >= rec.reset_ns and (rec.end_ns is None or stamp_ns <= rec.end_ns)
-
-
-def _step_aligned(rec: Recording, stamp_ns: int) -> bool:
-    t = (stamp_ns - rec.reset_ns) / 1e9
-    return abs(t - round(t / rec.step_s) * rec.step_s) < STEP_TOL_S
-
-
-def _meta(rec: Recording, perception: str, camera: str | None, **more: Any) -> dict[str, Any]:
-    return {"perception": perception, "source": str(rec.path), "task": rec.task, "seed": rec.seed, "rig": rec.rig,
-            "camera": camera, "step_s": rec.step_s, **more}
-
-
-def _gripper(apertures: np.ndarray, close_below: float, open_above: float):
-    states, events = grasp_events(apertures, close_below, open_above)
-    return np.array([s == CLOSED for s in states]), events
-
-
-# --------------------------------------------------------------------------- ground truth (named oracle)
-
-
-def parse_groundtruth(rec: Recording, config: GraphConfig = GraphConfig()) -> DemoGraph:
-    """The demonstration graph from the recording's simulator ground truth (a NAMED ORACLE)."""
-    if rec.ground_truth_key is None:
-        raise ValueError(f"{rec.path}: no ground truth ({keys.sim_ground_truth(rec.rig)}): recorded with --no-ground-truth? "
-                         "use --perception learned")
-    msgs = [decode(r.payload, GroundTruth, key=r.key) for r in read(rec.path, topics=[rec.ground_truth_key])]
-    msgs = [m for m in msgs if _in_episode(rec, m.header.stamp_ns)]
-    if len(msgs) < 2:
-        raise ValueError(f"{rec.path}: {len(msgs)} ground-truth message(s) in the first episode, need at least 2")
-    names = tuple(msgs[0].object_names)
-    objects = np.full((len(msgs), len(names), 3), np.nan)
-    hand = np.full((len(msgs), len(DEMO_HAND), 3), np.nan)
-    for t, m in enumerate(msgs):
-        pos = {n: p[:3] for n, p in zip(m.object_names, m.object_poses)}
-        objects[t] = [pos.get(n, (np.nan,) * 3) for n in names]
-        kp = dict(zip(m.keypoint_names, m.keypoints))
-        hand[t] = [kp.get(n, (np.nan,) * 3) for n in DEMO_HAND]
-    stamps = np.array([(m.header.stamp_ns - rec.reset_ns) / 1e9 for m in msgs])
-    ap = np.array([m.aperture for m in msgs])
-    gripper, events = _gripper(ap, CLOSE_BELOW, OPEN_ABOVE)
-    meta = _meta(rec, "groundtruth", None, oracle="simulator ground truth: a named oracle, for evaluation and ablations",
-                 grasp_thresholds=[CLOSE_BELOW, OPEN_ABOVE])
-    return build(names, stamps, objects, np.zeros(objects.shape[:2], bool), hand, ap, gripper, events, meta, config)
 
 
 # --------------------------------------------------------------------------- learned perception over the bus
-
-
-SERVICES = ("objects", "hands", "descriptors")
 
 
 class _Collector:
@@ -170,23 +70,6 @@ class _Collector:
             while len(self.got.get(stamp_ns, {})) < len(SERVICES) and time.monotonic() < end:
                 self.cond.wait(max(end - time.monotonic(), 0.0))
             return dict(self.got.get(stamp_ns, {}))
-
-
-def step_frames(rec: Recording, camera: str) -> list[RGBDFrame]:
-    """The first episode's step-aligned frames of ``camera`` (undecodable ones logged and skipped)."""
-    out, bad = [], 0
-    for r in read(rec.path, topics=[rec.camera_keys[camera]]):
-        try:
-            f = decode(r.payload, RGBDFrame, key=r.key)
-        except DecodeError as e:
-            bad += 1
-            log.warning("%s", e)
-            continue
-        if _in_episode(rec, f.header.stamp_ns) and _step_aligned(rec, f.header.stamp_ns):
-            out.append(f)
-    if bad:
-        log.warning("%s: %d undecodable frame(s) skipped", rec.path, bad)
-    return out
 
 
 def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_config, rig: str = "demo",
@@ -236,52 +119,6 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
     return assemble(rec, camera, models, frames, results, config)
 
 
-def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[RGBDFrame], results: list[dict[str, Any]],
-             config: GraphConfig = GraphConfig()) -> DemoGraph:
-    """The demonstration graph of the services' results, one dict (service -> message) per frame."""
-    names = tuple(sorted({o.name for r in results if "objects" in r for o in r["objects"].objects}))
-    T, n = len(frames), len(names)
-    if not n:
-        raise ValueError(f"{rec.path}: the objects service found no object in {T} frames")
-    objects, stale = np.full((T, n, 3), np.nan), np.zeros((T, n), bool)
-    hand, ap = np.full((T, len(DEMO_HAND), 3), np.nan), np.full(T, np.nan)
-    h, w = frames[0].color.height, frames[0].color.width
-    masks = np.zeros((T, n, h, w), bool)
-    desc = None
-    for t, r in enumerate(results):
-        if "objects" in r:
-            for o in r["objects"].objects:
-                j = names.index(o.name)
-                objects[t, j], stale[t, j] = o.centroid, o.stale
-                if o.mask is not None and o.mask.shape == (h, w):
-                    masks[t, j] = o.mask > 0
-        if "hands" in r and r["hands"].detected:
-            k = r["hands"]
-            kp = dict(zip(k.keypoint_names, k.xyz))
-            hand[t] = [kp.get(x, (np.nan,) * 3) for x in DEMO_HAND]
-            ap[t] = k.aperture
-        if "descriptors" in r:
-            d = r["descriptors"].data
-            if desc is None:
-                desc = np.zeros((T, *d.shape), np.float16)
-            if d.shape == desc.shape[1:]:
-                desc[t] = d
-    # the grasp state per frame from the hands service's apertures (NaN: not measured), offline as
-    # hands.node.parse_demonstration does: events dated at their onset, not grasp_dwell - 1 frames
-    # later as the live service publishes them (a gripper that late closes after the hand lifts)
-    states, events = demo_states(ap, CLOSE_BELOW, OPEN_ABOVE, DWELL)
-    gripper = np.array([s == "closed" for s in states])
-    views = {"depth": np.stack([f.depth_m() for f in frames]), "masks": masks,
-             "K": np.stack([f.calibration.K for f in frames]), "pose": np.stack([f.calibration.pose for f in frames])}
-    if desc is not None:
-        views["descriptors"] = desc
-    stamps = np.array([(f.header.stamp_ns - rec.reset_ns) / 1e9 for f in frames])
-    meta = _meta(rec, "learned", camera, models={s: models.get(s) or "(service default)" for s in SERVICES},
-                 missing_frames=[t for t, r in enumerate(results) if len(r) < len(SERVICES)],
-                 grasp_thresholds=[CLOSE_BELOW, OPEN_ABOVE])
-    return build(names, stamps, objects, stale, hand, ap, gripper, events, meta, config, views)
-
-
 # --------------------------------------------------------------------------- CLI
 
 
@@ -296,20 +133,10 @@ def ensure_hands_model(path: Path) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from common.bus_config import BusConfig
 
-    p = argparse.ArgumentParser(prog="veg demo parse", description="Parse a recorded demonstration into its demonstration graph "
-                                "(nodes, smoothed tracks, anchors and the gripper sequence per step).")
+    p = argparse.ArgumentParser(prog="veg demo parse", description="Parse a recorded demonstration into its demonstration file "
+                                "(nodes, smoothed tracks, anchors and the gripper sequence per frame, and the plan per episode step).")
     p.add_argument("file", help="the demonstration's MCAP recording (veg demo record)")
-    p.add_argument("--out", required=True, help="demonstration graph file to write (.npz)")
-    p.add_argument("--perception", choices=("learned", "groundtruth"), default="learned",
-                   help="learned: the objects/hands/descriptors services over the bus; groundtruth: the recording's "
-                        "simulator ground truth (a named oracle)")
-    p.add_argument("--camera", default="front", help="learned: the camera whose frames are parsed")
-    p.add_argument("--objects-model", default="", help="learned: model file of the objects service (veg train objects)")
-    p.add_argument("--hands-model", default="models/hands.pt", help="learned: model file of the hands service (veg train hands)")
-    p.add_argument("--descriptors-model", default="", help="learned: model file of the descriptors service (veg train descriptors)")
-    p.add_argument("--rig", default="demo", help="learned: rig the perception services run on")
-    p.add_argument("--timeout", type=float, default=30.0, help="learned: seconds to wait for a frame's results")
-    p.add_argument("--start-timeout", type=float, default=120.0, help="learned: seconds to wait for the services to come up")
+    add_dataclass_arguments(p, ParseConfig)
     add_dataclass_arguments(p, GraphConfig)
     BusConfig.add_arguments(p)
     return p
@@ -322,52 +149,40 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
 
-    def check(a) -> tuple[Recording, GraphConfig, dict[str, str]]:  # everything refused before any work
-        out = Path(a.out)
-        if out.suffix != ".npz":
-            raise ValueError(f"--out {out}: the demonstration graph file's name must end in .npz")
-        if not a.timeout > 0 or not a.start_timeout > 0:
-            raise ValueError("--timeout and --start-timeout must be positive seconds")
+    def check(a) -> tuple[Recording, GraphConfig, ParseConfig]:  # everything refused before any work
+        pc = dataclass_from_args(ParseConfig, a)
         cfg = dataclass_from_args(GraphConfig, a)
         rec = open_recording(a.file)
-        models = {"objects": a.objects_model, "hands": a.hands_model, "descriptors": a.descriptors_model}
-        if a.perception == "groundtruth":
-            if rec.ground_truth_key is None:
-                raise ValueError(f"{a.file}: no ground truth in this recording (recorded with --no-ground-truth?)")
-        else:
-            keys.check_rig(a.rig)
-            if a.camera not in rec.camera_keys:
-                raise ValueError(f"--camera {a.camera!r}: the recording has camera(s) {', '.join(rec.camera_keys) or 'none'}")
-            for s in ("objects", "descriptors"):
-                if not models[s]:
-                    raise ValueError(f"--{s}-model: learned perception needs the {s} service's model file (veg train {s})")
-            for s, m in models.items():  # the hands model at its default path is trained when missing (below)
-                if m and not Path(m).is_file() and not (s == "hands" and m == parser.get_default("hands_model")):
-                    raise ValueError(f"--{s}-model {m}: no such model file (veg train {s} makes it)")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        return rec, cfg, models
+        if pc.perception == "groundtruth" and rec.ground_truth_key is None:
+            raise ValueError(f"{a.file}: no ground truth in this recording (recorded with --no-ground-truth?)")
+        if pc.perception == "learned" and pc.camera not in rec.camera_keys:
+            raise ValueError(f"--camera {pc.camera!r}: the recording has camera(s) {', '.join(rec.camera_keys) or 'none'}")
+        Path(pc.out).parent.mkdir(parents=True, exist_ok=True)
+        return rec, cfg, pc
 
-    args, (rec, cfg, models) = parse(parser, argv, check)
+    args, (rec, cfg, pc) = parse(parser, argv, check)
+    models = pc.models()
     setup_logging(None)
     t0 = time.monotonic()
     try:
-        if args.perception == "groundtruth":
+        if pc.perception == "groundtruth":
             g = parse_groundtruth(rec, cfg)
         else:
             ensure_hands_model(Path(models["hands"]))
-            g = parse_learned(rec, args.camera, models, args.bus_config, args.rig, args.timeout, args.start_timeout, cfg)
+            g = parse_learned(rec, pc.camera, models, args.bus_config, pc.rig, pc.timeout, pc.start_timeout, cfg)
+        demo = ImitationDemo.from_frames(g)  # the one demonstration file: the frames and the episode's plan
     except (ValueError, RuntimeError, BusError, ServicesAbsent) as e:  # e.g. no object moves: attention has no anchor; a service that never answers
         print(f"veg demo parse: {e}", file=sys.stderr)
         return 1
-    g.save(args.out)
+    demo.save(pc.out)
     first = {}
     for row in g.anchor_names():
         for a in row:
             first.setdefault(a, len(first))
-    print(f"{args.out}: {len(g.stamps)} frames of {rec.task} (seed {rec.seed}), perception={g.meta['perception']}, "
+    print(f"{pc.out}: {len(g.stamps)} frames of {rec.task} (seed {rec.seed}), perception={g.meta['perception']}, "
           f"objects {', '.join(g.names)}; anchors {', '.join(first)}; gripper {', '.join(f'{e} at {t}' for t, e in g.events) or 'no event'}; "
           f"{time.monotonic() - t0:.1f} s")
-    print(json.dumps({"out": args.out, "frames": len(g.stamps), "perception": g.meta["perception"], "anchors": list(first),
+    print(json.dumps({"out": pc.out, "frames": len(g.stamps), "perception": g.meta["perception"], "anchors": list(first),
                       "events": [list(e) for e in g.events]}))
     return 0
 

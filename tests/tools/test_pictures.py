@@ -7,15 +7,16 @@ import numpy as np
 import pytest
 
 from common.graph import demo_graph as dg
+from common.graph.demo import ImitationDemo
 from tools.pictures import COLOURS, project
 from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
 @pytest.fixture(scope="module")
 def stack_graph(stack_recording, tmp_path_factory):
-    from services.demo.parse import open_recording, parse_groundtruth
+    from services.demo.node import open_recording, parse_groundtruth
 
-    return parse_groundtruth(open_recording(stack_recording)).save(tmp_path_factory.mktemp("g") / "stack.npz")
+    return ImitationDemo.from_frames(parse_groundtruth(open_recording(stack_recording))).save(tmp_path_factory.mktemp("g") / "stack.npz")
 
 
 def test_cost_curves_writes_a_png_of_the_asked_size_with_the_curve_drawn(veg, stack_graph, tmp_path):
@@ -56,8 +57,8 @@ def test_projection_is_the_inverse_of_lifting():
 
 
 def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph, tmp_path):
-    g = dg.load(stack_graph)
-    push = dg.DemoGraph(**{**g.__dict__, "meta": {**g.meta, "task": "push-straight"}}).save(tmp_path / "push.npz")
+    g = ImitationDemo.load(stack_graph).frames
+    push = ImitationDemo.from_frames(dg.DemoGraph(**{**g.__dict__, "meta": {**g.meta, "task": "push-straight"}})).save(tmp_path / "push.npz")
     png = str(tmp_path / "x.png")
     cases = [
         (["cost-curves", "--demo-graph", str(stack_graph), "--out", str(tmp_path / "x.jpg")], ".png"),
@@ -76,8 +77,8 @@ def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph,
 
 
 def test_a_demonstration_whose_objects_the_robot_scene_lacks_is_named_not_drawn_as_nan(veg, stack_graph, tmp_path):
-    g = dg.load(stack_graph)
-    other = dg.DemoGraph(**{**g.__dict__, "names": ("obj0", "obj1")}).save(tmp_path / "other.npz")  # a detector's own names
+    g = ImitationDemo.load(stack_graph).frames
+    other = ImitationDemo.from_frames(dg.DemoGraph(**{**g.__dict__, "names": ("obj0", "obj1")})).save(tmp_path / "other.npz")  # a detector's own names
     r = veg("cost-curves", "--demo-graph", str(other), "--out", str(tmp_path / "x.png"))
     assert r.returncode == 1 and "no node corresponds" in r.stderr and "obj0" in r.stderr
     assert not (tmp_path / "x.png").exists()

@@ -12,6 +12,7 @@ from services.controller.node import rollout
 from services.controller.policy import LinearGaussianPolicy
 from common.graph import demo_graph as dg
 from common.graph.config import GraphConfig
+from common.graph.demo import ImitationDemo
 
 
 def parsed_demo(path, task="stack", aperture=None, frames=31, step_s=0.4):
@@ -24,8 +25,9 @@ def parsed_demo(path, task="stack", aperture=None, frames=31, step_s=0.4):
     closed = (stamps >= 2.4 - 1e-9) & (stamps < 10.0 - 1e-9)
     ap = np.where(closed, 0.07, 0.09) if aperture is None else aperture
     events = [(6, "grasp"), (25, "release")]
-    return dg.build(("a", "b"), stamps, objects, np.zeros((frames, 2), bool), hand, ap, closed, events,
-                    {"perception": "learned", "task": task, "source": "x.mcap"}, GraphConfig()).save(path)
+    g = dg.build(("a", "b"), stamps, objects, np.zeros((frames, 2), bool), hand, ap, closed, events,
+                    {"perception": "learned", "task": task, "source": "x.mcap"}, GraphConfig())
+    return ImitationDemo.from_frames(g).save(path)
 
 
 class Recorder:
@@ -83,13 +85,16 @@ def test_a_demonstration_without_a_gripper_sequence_is_refused_by_name(tmp_path,
     # before any work, exit 2, naming the file
     r = veg("controller", "--task", "stack", "--demo", str(never))
     assert r.returncode == 2 and "blind.npz" in r.stderr and "no gripper sequence" in r.stderr
-    # an imitation-demo file (veg imitate --perception groundtruth's format) stores no gripper sequence
-    from common.graph.demo import ImitationDemo
+    # a plan only (what the ground-truth recording writes) holds no frames, so no gripper sequence
+    from dataclasses import replace
 
-    d = ImitationDemo.from_parsed(parsed_demo(tmp_path / "p.npz"))
-    other = d.save(tmp_path / "imitation.npz")
-    with pytest.raises(ValueError, match="carries no gripper sequence"):
+    d = ImitationDemo.load(parsed_demo(tmp_path / "p.npz"))
+    other = replace(d, frames=None).save(tmp_path / "plan-only.npz")
+    with pytest.raises(ValueError, match="holds no frames of it"):
         resolve_gripper(RunConfig(task="stack", demo=str(other)))
+    # registered onto a robot scene and saved (what veg imitate runs on), the frames and their sequence stay
+    turned, _ = d.registered({n: d.plan.objects[0, i] + [0.01, 0.0, 0.0] for i, n in enumerate(d.plan.names)}, "learned")
+    assert resolve_gripper(RunConfig(task="stack", demo=str(turned.save(tmp_path / "registered.npz")))).source == "demonstration"
 
 
 def test_tasks_without_a_gripper_action_get_no_schedule(tmp_path):
@@ -109,7 +114,7 @@ def test_the_final_object_error_of_a_demo_whose_anchor_is_not_its_first_object(t
     from common.graph.demo import ImitationDemo
     from common.robot_features import ROBOT_DIM
 
-    d = ImitationDemo.from_parsed(parsed_demo(tmp_path / "stack.npz"))
+    d = ImitationDemo.load(parsed_demo(tmp_path / "stack.npz"))
     assert d.plan.anchors[-1].tolist() == [True, False] and d.layout.anchors == ("a",)
     # swap the names' order: the anchor ("a") is now the second object
     plan = replace(d.plan, names=d.plan.names[::-1], objects=d.plan.objects[:, ::-1], anchors=d.plan.anchors[:, ::-1])

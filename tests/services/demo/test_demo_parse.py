@@ -6,7 +6,7 @@ import numpy as np
 
 from common import keys
 from common.messages import GroundTruth, decode
-from common.graph import demo_graph as dg
+from common.graph.demo import ImitationDemo
 from common.recording.reader import read
 from common.recording.sink import McapSink
 from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
@@ -23,7 +23,7 @@ def test_groundtruth_parse_anchors_the_moving_object_and_clones_the_grasp_steps(
     r = veg("demo", "parse", str(stack_recording), "--out", str(out), "--perception", "groundtruth")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.strip().splitlines()[-1])["perception"] == "groundtruth"
-    g = dg.load(out)
+    g = ImitationDemo.load(out).frames
     gts, moved = _truth(stack_recording)
     mover = max(moved, key=moved.get)  # the block the hand carried onto the ring
     assert moved[mover] > 0.05 and mover == "yellow_octagon"
@@ -53,13 +53,16 @@ def test_a_recording_without_ground_truth_is_refused_before_any_work(veg, stack_
 
 def test_bad_arguments_exit_2_naming_the_problem(veg, stack_recording, tmp_path):
     out = str(tmp_path / "g.npz")
+    model = tmp_path / "m.pt"
+    model.write_bytes(b"")  # a file: the camera is what is wrong below
     cases = [
         (["demo", "parse", str(tmp_path / "absent.mcap"), "--out", out, "--perception", "groundtruth"], "no such recording"),
         (["demo", "parse", str(stack_recording), "--out", str(tmp_path / "g.json"), "--perception", "groundtruth"], ".npz"),
         (["demo", "parse", str(stack_recording), "--out", out, "--perception", "magic"], "--perception"),
         (["demo", "parse", str(stack_recording), "--out", out, "--motion-threshold", "-1", "--perception", "groundtruth"], "motion_threshold"),
         (["demo", "parse", str(stack_recording), "--out", out], "--objects-model"),  # learned perception needs its models
-        (["demo", "parse", str(stack_recording), "--out", out, "--camera", "top", "--objects-model", "x.pt"], "--camera 'top'"),
+        (["demo", "parse", str(stack_recording), "--out", out, "--camera", "top", "--objects-model", str(model),
+          "--descriptors-model", str(model)], "--camera 'top'"),
         (["demo", "parse", str(stack_recording), "--out", out, "--objects-model", str(tmp_path / "none.pt"),
           "--descriptors-model", str(tmp_path / "none.pt")], "no such model file"),
     ]
@@ -80,7 +83,7 @@ def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(s
     """The learned path after the bus: each frame's ObjectDetections, HandKeypoints and DescriptorImage
     (here filled from the recording's ground truth, the frames' own calibration) -> the graph."""
     from common.messages import DescriptorImage, HandKeypoints, ObjectDetection, ObjectDetections
-    from services.demo.parse import assemble, open_recording, step_frames
+    from services.demo.node import assemble, open_recording, step_frames
 
     rec = open_recording(stack_recording)
     frames = step_frames(rec, "front")

@@ -11,6 +11,7 @@ from common.messages import GraphState, Header, ObjectDetection, ObjectDetection
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import get_task
 from services.graph.config import GraphServiceConfig
+from common.graph.config import GraphConfig
 from common.graph.demo import ImitationDemo
 from services.graph.join import StepJoiner
 from common.graph.nodes import GraphLayout, ObjectNode
@@ -30,7 +31,7 @@ class Clock:
 def demo_graph() -> ImitationDemo:
     p = push_plan(T=30)
     return ImitationDemo("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
-                     get_task("push-straight").edge_weights, __import__("services.graph.config", fromlist=["GraphConfig"]).GraphConfig(),
+                     get_task("push-straight").edge_weights, GraphConfig(),
                      "closed", 0.1, np.full(30, 0.02))
 
 
@@ -145,7 +146,7 @@ def test_demo_graph_file_round_trips_and_bad_files_are_named(tmp_path):
     assert np.array_equal(back.plan.objects, d.plan.objects) and np.array_equal(back.plan.anchors, d.plan.anchors)
     assert back.robot_variation({"clutter": 1}) == {"clutter": 1, "robot_gripper": "closed", "robot_yaw": 0.1}
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="bad.npz: not a veg.imitation_demo/1 file"):
+    with pytest.raises(ValueError, match="bad.npz: not a veg.demonstration file"):
         ImitationDemo.load(tmp_path / "bad.npz")
     with pytest.raises(OSError, match="no such file"):
         ImitationDemo.load(tmp_path / "none.npz")
@@ -172,7 +173,7 @@ def test_bad_graph_flags_exit_2(veg, tmp_path):
 
 
 def test_a_parsed_demonstration_file_is_read_as_the_imitation_demo(tmp_path):
-    """veg demo parse's file (demo_graph.py) is accepted by --demo: resampled to the episode, its layout
+    """veg demo parse's file (the demonstration with its frames) is accepted by --demo: resampled to the episode, its layout
     after the robot features, gripper and yaw cloned from the pinch, its perception kept."""
     from common.graph import demo_graph
     from common.graph.config import GraphConfig
@@ -182,7 +183,7 @@ def test_a_parsed_demonstration_file_is_read_as_the_imitation_demo(tmp_path):
     n = len(STAMPS)
     dg = demo_graph.build(NAMES, STAMPS, tracks, np.zeros((n, 2), bool), hand, np.full(n, 0.02), np.ones(n, bool), [],
                           {"perception": "learned", "task": "push-straight", "seed": 3}, GraphConfig())
-    d = ImitationDemo.load(dg.save(tmp_path / "parsed.npz"))
+    d = ImitationDemo.load(ImitationDemo.from_frames(dg).save(tmp_path / "parsed.npz"))
     assert d.perception == "learned" and d.seed == 3 and d.T == 30 and d.layout.start == ROBOT_DIM
     p = dg.plan(30)
     assert np.array_equal(d.plan.objects, p.objects) and d.layout == dg.layout(p, ROBOT_DIM)

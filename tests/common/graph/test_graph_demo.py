@@ -1,4 +1,5 @@
-"""The demonstration graph file: written and read back whole, refused by name when it is not one."""
+"""The demonstration frame by frame (DemoGraph) in the one demonstration file: written and read back whole, with the
+plan resampled to the episode; a file of another format, a newer version or missing arrays is refused by name."""
 
 import json
 
@@ -6,7 +7,9 @@ import numpy as np
 import pytest
 
 from common.graph import demo_graph as dg
-from common.graph.attention import plan
+from common.graph import demo as demo_file
+from common.graph.attention import anchors, plan
+from common.graph.demo import ImitationDemo
 from common.graph.config import GraphConfig
 
 
@@ -23,29 +26,43 @@ def graph(T=20, perception="groundtruth") -> dg.DemoGraph:
 
 def test_save_and_load_give_back_every_array_and_the_metadata(tmp_path):
     g = graph()
-    g2 = dg.load(g.save(tmp_path / "g.npz"))
+    path = ImitationDemo.from_frames(g).save(tmp_path / "g.npz")
+    d = ImitationDemo.load(path)
+    g2 = d.frames
     for k in dg.ARRAYS:
         np.testing.assert_array_equal(getattr(g2, k), getattr(g, k), err_msg=k)
     assert g2.names == ("a", "b") and g2.events == ((4, "grasp"), (16, "release"))
-    assert g2.meta["perception"] == "groundtruth" and g2.meta["version"] == dg.VERSION and g2.meta["format"] == dg.FORMAT
-    assert g2.config == GraphConfig()
-    with np.load(tmp_path / "g.npz", allow_pickle=False) as z:  # plain arrays and a JSON string: no pickle needed
-        assert json.loads(str(z["meta"]))["names"] == ["a", "b"]
+    assert g2.meta["perception"] == "groundtruth" and g2.config == GraphConfig()
+    assert d.task == "stack" and d.T == 30 and d.perception == "groundtruth"  # the plan, resampled to stack's episode
+    with np.load(path, allow_pickle=False) as z:  # plain arrays and a JSON string: no pickle needed
+        meta = json.loads(str(z["meta"]))
+        assert meta["format"] == demo_file.FORMAT and meta["version"] == demo_file.VERSION and meta["frames"]["names"] == ["a", "b"]
 
 
 def test_views_travel_with_the_file(tmp_path):
     g = graph(perception="learned")
     g = dg.DemoGraph(**{**g.__dict__, "views": {"depth": np.ones((20, 4, 5), np.float32)}})
-    assert dg.load(g.save(tmp_path / "g.npz")).views["depth"].shape == (20, 4, 5)
+    back = ImitationDemo.load(ImitationDemo.from_frames(g).save(tmp_path / "g.npz"))
+    assert back.frames.views["depth"].shape == (20, 4, 5)
 
 
-def test_anchors_follow_the_moving_object_and_plan_is_attention_on_the_smoothed_tracks():
+def test_frames_survive_registration(tmp_path):
+    d = ImitationDemo.from_frames(graph())
+    turned, _ = d.registered({"a": np.zeros(3), "b": np.array([0.0, 0.2, 0.0])}, "learned")
+    back = ImitationDemo.load(turned.save(tmp_path / "r.npz"))
+    assert back.registration["by"] == "learned" and back.frames is not None
+    np.testing.assert_array_equal(back.frames.gripper, d.frames.gripper)  # the stacking tasks' gripper sequence is kept
+
+
+def test_anchors_follow_the_moving_object_and_attention_smooths_once():
     g = graph()
     assert not g.anchors[:, 1].any()  # b never moves
     assert g.anchors[:, 0].all()  # a moves, and is the closest-in-the-future mover before
     assert g.moving[8:12, 0].all() and not g.moving[:3, 0].any()
+    # attention ran on the tracks as perception gave them (it smooths them itself), not on the smoothed ones
+    np.testing.assert_array_equal(g.anchors, anchors(g.objects, g.stamps, g.config, g.names))
     p = g.plan(10)
-    ref = plan(g.names, g.tracks, g.hand, g.stamps, 10, g.config)
+    ref = plan(g.names, g.tracks, g.hand, g.stamps, 10, g.config, g.anchors)
     np.testing.assert_array_equal(p.anchors, ref.anchors)
     np.testing.assert_allclose(p.objects, ref.objects)
     lay = g.layout(p, start=13)
@@ -72,25 +89,37 @@ def test_gripper_schedule_is_the_hands_services_for_the_controller():
     assert override.shape[0] == 30
 
 
-def test_a_file_of_another_format_or_a_newer_version_is_refused_by_name(tmp_path):
-    p = graph().save(tmp_path / "g.npz")
+def _legacy_file(g: dg.DemoGraph, path) -> None:
+    """What veg demo parse wrote before the one file: veg.demo_graph version 1, frames only."""
+    meta, arrays = g.to_arrays()
+    np.savez_compressed(path, meta=np.array(json.dumps({**meta, "format": "veg.demo_graph", "version": 1})), **arrays)
+
+
+def test_version_1_files_are_read_and_anything_else_refused_by_name(tmp_path):
+    g = graph()
+    _legacy_file(g, tmp_path / "v1.npz")
+    old = ImitationDemo.load(tmp_path / "v1.npz")
+    np.testing.assert_array_equal(old.frames.gripper, g.gripper)
+    np.testing.assert_allclose(old.plan.objects, ImitationDemo.from_frames(g).plan.objects)
+    p = ImitationDemo.from_frames(g).save(tmp_path / "g.npz")
     with np.load(p, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
     meta = json.loads(str(data["meta"]))
-    for change, words in (({"version": dg.VERSION + 1}, "version"), ({"format": "other"}, "format")):
+    for change, words in (({"version": demo_file.VERSION + 1}, "version 3; this code reads up to version 2"),
+                          ({"format": "other"}, "format 'other'"), ({"format": "veg.demo_graph", "version": 2}, "only version 1")):
         np.savez(tmp_path / "bad.npz", **{**data, "meta": np.array(json.dumps({**meta, **change}))})
         with pytest.raises(ValueError, match=words):
-            dg.load(tmp_path / "bad.npz")
-    np.savez(tmp_path / "bad.npz", **{k: v for k, v in data.items() if k != "anchors"})
+            ImitationDemo.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "bad.npz", **{k: v for k, v in data.items() if k != "frames_anchors"})
     with pytest.raises(ValueError, match="anchors"):
-        dg.load(tmp_path / "bad.npz")
+        ImitationDemo.load(tmp_path / "bad.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a demonstration graph"):
-        dg.load(tmp_path / "junk.npz")
-    with pytest.raises(ValueError, match="no such"):
-        dg.load(tmp_path / "absent.npz")
+    with pytest.raises(ValueError, match="not a veg.demonstration file"):
+        ImitationDemo.load(tmp_path / "junk.npz")
+    with pytest.raises(OSError, match="no such"):
+        ImitationDemo.load(tmp_path / "absent.npz")
     with pytest.raises(ValueError, match=".npz"):
-        graph().save(tmp_path / "g.json")
+        ImitationDemo.from_frames(g).save(tmp_path / "g.json")
 
 
 def test_unknown_perception_and_wrong_shapes_are_refused():
