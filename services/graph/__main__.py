@@ -1,5 +1,5 @@
 """``veg graph``: a robot rig's robot state and perception streams in, one GraphState per step out
-(wiring of services/graph/service.py)."""
+(wiring of services/graph/node.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from common.messages import GraphState, ObjectDetections, RobotState
 from common.service import ServiceRuntime, parse, service_parser
 from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
-from services.graph.service import GraphService
+from services.graph.node import GraphService
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,3 +50,15 @@ def robot_like(p, t: int, shift=(0.0, 0.0, 0.0), pairing: str = "thumb-left") ->
     thumb, index, wrist = p.hand[t]
     left, right = (thumb, index) if pairing == "thumb-left" else (index, thumb)
     return GraphFrame("robot", objs, {"left_tip": left + s, "right_tip": right + s, "centre": wrist + s})
+
+
+def demo_graph():
+    """A push-straight demonstration file's content (plan only): the graph service's and registration's tests."""
+    from common.graph.config import GraphConfig
+    from common.graph.demo import ImitationDemo
+    from common.robot_features import ROBOT_DIM
+    from common.tasks import get_task
+
+    p = push_plan(T=30)
+    return ImitationDemo("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
+                         get_task("push-straight").edge_weights, GraphConfig(), "closed", 0.1, np.full(30, 0.02))

@@ -6,7 +6,7 @@ import pytest
 
 from common.graph.attention import rotation_z
 from common.graph.demo import ImitationDemo
-from tests.services.graph.test_graph_service import demo_graph
+from tests.helpers.graph_scenes import demo_graph
 
 
 def _start(demo: ImitationDemo, angle: float, shift=(0.05, -0.02, 0.0)) -> dict[str, np.ndarray]:

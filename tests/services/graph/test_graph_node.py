@@ -11,13 +11,12 @@ from common.messages import GraphState, Header, ObjectDetection, ObjectDetection
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import get_task
 from services.graph.config import GraphServiceConfig
-from common.graph.config import GraphConfig
 from common.graph.demo import ImitationDemo
 from services.graph.join import StepJoiner
-from common.graph.nodes import GraphLayout, ObjectNode
-from services.graph.service import GraphService
+from common.graph.nodes import ObjectNode
+from services.graph.node import GraphService
 from common.graph.state import full_state, robot_frame
-from tests.helpers.graph_scenes import NAMES, push_plan
+from tests.helpers.graph_scenes import NAMES, demo_graph
 
 
 class Clock:
@@ -28,11 +27,6 @@ class Clock:
         return self.t
 
 
-def demo_graph() -> ImitationDemo:
-    p = push_plan(T=30)
-    return ImitationDemo("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
-                     get_task("push-straight").edge_weights, GraphConfig(),
-                     "closed", 0.1, np.full(30, 0.02))
 
 
 def robot(t: int, stamp: int, x: float = 0.0) -> RobotState:
