@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from services.sim.config import SceneConfig, SimConfig, SimServiceConfig, parse_overrides
 from services.sim.node import SimNode, run_demonstration
+from services.sim.objects import BLOCK_GEOMETRY
 from services.sim.service import frame_message
 
-__all__ = ["SceneConfig", "SimConfig", "SimNode", "SimServiceConfig", "frame_message", "parse_overrides", "run_demonstration"]
+__all__ = ["BLOCK_GEOMETRY", "SceneConfig", "SimConfig", "SimNode", "SimServiceConfig", "frame_message", "parse_overrides", "run_demonstration"]
