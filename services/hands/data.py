@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 import pybullet as p
 
+from common import pinhole
 from common.tasks import TASKS
 from services.sim import camera as cam
 from services.sim import demos
@@ -140,7 +141,7 @@ def label(frame: cam.Frame, link: np.ndarray, keypoints: dict[str, np.ndarray], 
     """Pixel keypoints, their 3D points and visibility: the keypoint's own link of the hand is
     what the camera sees somewhere in a 5x5 patch around it (the palm over a fingertip hides it)."""
     xyz = np.stack([keypoints[n] for n in names])
-    uv, _ = cam.project(frame.K, frame.T_table_camera, xyz)
+    uv, _ = pinhole.project(xyz, frame.K, frame.T_table_camera)
     h, w = frame.depth.shape
     vis = np.zeros(len(names), bool)
     for k, (u, v) in enumerate(uv):

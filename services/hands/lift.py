@@ -10,8 +10,8 @@ the finger with what it touches or hovers over (the table, the block it pinches)
 The surface the camera sees is the near side of the finger or palm, or whatever hides the
 keypoint (the index finger in front of the thumb, the block it pinches), while the keypoint is
 inside or behind it: a per-keypoint offset along the optical axis (``offsets``) is added before
-deprojection. The simulated hand's network predicts it per frame from the RGB-D crop (its
-``dz`` head, trained on the renders' true depths); for MediaPipe it is 0.
+deprojection (``common.pinhole``). The simulated hand's network predicts it per frame from the
+RGB-D crop (its ``dz`` head, trained on the renders' true depths); for MediaPipe it is 0.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import savgol_filter
+
+from common.pinhole import deproject
 
 
 def keypoint_depth(depth: np.ndarray, u: float, v: float, win: int = 5, band: float = 0.015,
@@ -42,22 +44,13 @@ def keypoint_depth(depth: np.ndarray, u: float, v: float, win: int = 5, band: fl
     return float(np.median(vals[vals <= near + band]))
 
 
-def deproject(K: np.ndarray, T_table_camera: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Pixels (N, 2) at optical-axis depths z (N,) -> table-frame points (N, 3)."""
-    uv = np.atleast_2d(np.asarray(uv, float))
-    z = np.asarray(z, float).reshape(-1)
-    rays = np.linalg.solve(K, np.vstack([uv.T, np.ones(len(uv))])).T  # z = 1
-    pc = rays * z[:, None]
-    return pc @ T_table_camera[:3, :3].T + T_table_camera[:3, 3]
-
-
 def lift(uv: np.ndarray, depth: np.ndarray, K: np.ndarray, T_table_camera: np.ndarray,
          offsets: np.ndarray | None = None, win: int = 5, band: float = 0.015) -> np.ndarray:
     """Keypoints (K, 2) -> table-frame (K, 3); rows without valid depth are NaN."""
     z = np.array([keypoint_depth(depth, u, v, win, band) for u, v in uv])
     if offsets is not None:
         z = z + np.asarray(offsets, float)
-    return deproject(K, T_table_camera, uv, z)
+    return deproject(np.asarray(uv, float).reshape(-1, 2), z, K, T_table_camera)
 
 
 def smooth_track(xyz: np.ndarray, valid: np.ndarray | None = None, window: int = 5, order: int = 2) -> np.ndarray:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.hands.lift import LiveTrack, deproject, keypoint_depth, lift, smooth_track
-from services.sim.camera import intrinsics, look_at, project
+from common.pinhole import project
+from services.hands.lift import LiveTrack, keypoint_depth, lift, smooth_track
+from services.sim.camera import intrinsics, look_at
 
 K = intrinsics(320, 240, 50.0)
 T = look_at((0.38, 0.14, 0.38), (-0.03, 0.0, 0.03))
@@ -24,7 +25,7 @@ def plane_depth(z_table: float = 0.0) -> np.ndarray:
 def test_lift_onto_a_known_plane():
     depth = plane_depth(0.02)
     pts = np.array([[0.0, 0.0, 0.02], [0.1, -0.05, 0.02], [-0.12, 0.08, 0.02]])
-    uv, _ = project(K, T, pts)
+    uv, _ = project(pts, K, T)
     got = lift(uv, depth, K, T)
     assert np.abs(got - pts).max() < 2e-3  # a 5x5 median on a slanted plane: within 2 mm
     # the wrong pose (another camera) puts them far off: the pose is really used
@@ -32,15 +33,9 @@ def test_lift_onto_a_known_plane():
     assert np.abs(lift(uv, depth, K, T2) - pts).max() > 0.05
 
 
-def test_deproject_inverts_project():
-    pts = np.random.default_rng(0).uniform(-0.1, 0.1, (20, 3))
-    uv, z = project(K, T, pts)
-    assert np.allclose(deproject(K, T, uv, z), pts, atol=1e-9)
-
-
 def test_holes_are_filled_and_never_read_as_zero():
     depth = plane_depth(0.0)
-    uv, _ = project(K, T, np.array([[0.0, 0.0, 0.0]]))
+    uv, _ = project(np.array([[0.0, 0.0, 0.0]]), K, T)
     u, v = (int(round(x)) for x in uv[0])
     truth = keypoint_depth(depth, u, v)
     depth[v - 4:v + 5, u - 4:u + 5] = 0.0  # a 9x9 hole: the 5x5 window sees only zeros
@@ -61,7 +56,7 @@ def test_fingertip_depth_is_the_near_cluster_not_what_it_touches():
 
 def test_offsets_move_along_the_optical_axis():
     depth = plane_depth(0.0)
-    uv, _ = project(K, T, np.array([[0.0, 0.0, 0.0]]))
+    uv, _ = project(np.array([[0.0, 0.0, 0.0]]), K, T)
     a = lift(uv, depth, K, T)[0]
     b = lift(uv, depth, K, T, offsets=np.array([0.01]))[0]
     ray = (b - a) / np.linalg.norm(b - a)

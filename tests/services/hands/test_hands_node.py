@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
+from common.pinhole import project
 from services.hands.config import HandsConfig
 from services.hands.node import HandsNode, parse_demonstration
-from services.sim.camera import intrinsics, look_at, project
+from services.sim.camera import intrinsics, look_at
 
 K = intrinsics(320, 240, 50.0)
 T = look_at((0.38, 0.14, 0.38), (-0.03, 0.0, 0.03))
@@ -21,7 +22,7 @@ def hand_at(t: int, aperture: float) -> np.ndarray:
 
 def scene(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """RGB, and depth far away except 5x5 patches at the keypoints holding their true depth."""
-    uv, z = project(K, T, pts)
+    uv, z = project(pts, K, T)
     depth = np.full((240, 320), 2.0, np.float32)
     for (u, v), zk in zip(np.round(uv).astype(int), z):
         depth[v - 2:v + 3, u - 2:u + 3] = zk
@@ -55,7 +56,7 @@ def test_live_node_events_and_last_known_location(dwell, expected):
     for t, a in enumerate(APERTURES):
         pts = hand_at(t, a)
         rgb, depth = scene(pts)
-        uv, _ = project(K, T, pts)
+        uv, _ = project(pts, K, T)
         hidden = t == 8
         be.next = (uv, np.zeros(3) if hidden else np.ones(3))
         f = RGBDFrame(header=Header(t, "front", 500 + t), color=RawImage.of(rgb, "rgb8"),
@@ -80,7 +81,7 @@ def test_parse_demonstration_smooths_and_finds_the_events():
     rng = np.random.default_rng(0)
     for t, a in enumerate(APERTURES):
         pts = hand_at(t, a)
-        uv, _ = project(K, T, pts)
+        uv, _ = project(pts, K, T)
         uvs.append(uv + rng.normal(0, 0.3, uv.shape))
         frames.append((*scene(pts), K, T))
 
@@ -109,7 +110,7 @@ def test_a_hidden_tip_gives_no_aperture_in_a_recorded_demonstration():
     frames, replies = [], []
     for t in range(n):
         pts = hand_at(t, 0.072)
-        uv, _ = project(K, T, pts)
+        uv, _ = project(pts, K, T)
         uv[1, 0] -= 25.0 + 2.0 * t  # the thumb as the detector places it: wide of the true one, drifting
         frames.append((*scene(pts), K, T))
         replies.append((uv, np.ones(3) if seen[t] else np.array([1.0, 0.0, 0.0]), np.zeros(3), head[t]))
