@@ -4,7 +4,9 @@ inside the robot-side mask of the same object, lift to 3D, and the point feature
 Descriptor images are (H, W, D) float arrays (the descriptors service's dense output); masks
 are (H, W) bool; depth is (H, W) metres along the optical axis; intrinsics K is 3x3; the
 optional ``T_table_camera`` (4x4) maps camera coordinates (x right, y down, z forward, the
-OpenCV convention) into the table frame. Pure numpy, no I/O.
+OpenCV convention) into the table frame. Sampled and matched pixels are (row, col) index
+pairs, as the descriptor matching takes them; they are lifted to 3D with ``common.pinhole``
+as (u, v) = (col, row). Pure numpy, no I/O.
 
 phi, the point feature (paper 3.3, dim 1): the mean over matched pairs of the anchor-relative
 distance ``|(p_D - a_D) - (p_I - a_I)|``, i.e. the mean of Eq. 1's point edges, so that
@@ -19,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus  # shared with the descriptors service
+from common.pinhole import lift
 
 
 @dataclass(frozen=True)
@@ -55,28 +58,6 @@ def sample_mask_points(mask: np.ndarray, n: int, rng: np.random.Generator) -> np
     return rc[rng.choice(len(rc), size=min(n, len(rc)), replace=False)]
 
 
-def lift(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, T_table_camera: np.ndarray | None = None
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """3D points (m, 3) of pixels (row, col) from depth and intrinsics, plus valid (m,) (depth > 0
-    and finite); in the table frame when ``T_table_camera`` is given."""
-    pixels = np.asarray(pixels, int).reshape(-1, 2)
-    depth, K = np.asarray(depth, float), np.asarray(K, float)
-    if K.shape != (3, 3):
-        raise ValueError(f"intrinsics must be 3x3, got shape {K.shape}")
-    z = depth[pixels[:, 0], pixels[:, 1]]
-    ok = np.isfinite(z) & (z > 0)
-    u, v = pixels[:, 1].astype(float), pixels[:, 0].astype(float)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    P = np.stack([x, y, z], axis=1)
-    if T_table_camera is not None:
-        T = np.asarray(T_table_camera, float)
-        if T.shape != (4, 4):
-            raise ValueError(f"T_table_camera must be 4x4, got shape {T.shape}")
-        P = P @ T[:3, :3].T + T[:3, 3]
-    return P, ok
-
-
 def point_feature(demo_points: np.ndarray, demo_anchor: np.ndarray, robot_points: np.ndarray,
                   robot_anchor: np.ndarray) -> float:
     """phi: mean of ``|(p_D - a_D) - (p_I - a_I)|`` over the row-matched pairs; NaN with no pair."""
@@ -103,8 +84,8 @@ def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot,
     matches as they are."""
     pix_d = sample_mask_points(mask_demo, n, rng)
     pix_i, _, keep = match_points(desc_demo, pix_d, desc_robot, mask_robot, max_distance)
-    P_d, ok_d = lift(pix_d, depth_demo, K_demo, T_demo)
-    P_i, ok_i = lift(pix_i, depth_robot, K_robot, T_robot)
+    P_d, ok_d = lift(pix_d[:, ::-1], depth_demo, K_demo, T_demo)  # (row, col) -> (u, v)
+    P_i, ok_i = lift(pix_i[:, ::-1], depth_robot, K_robot, T_robot)
     ok = keep & ok_d & ok_i
     P_d, P_i = P_d[ok], P_i[ok]
     if rigid_threshold > 0:

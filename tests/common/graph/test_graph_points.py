@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from common.graph.points import lift, match_points, matched_points, point_feature, sample_mask_points
-from services.sim.camera import intrinsics, look_at, project
+from common.graph.points import match_points, matched_points, point_feature, sample_mask_points
+from common.pinhole import lift, project
+from services.sim.camera import intrinsics, look_at
 
 
 def _scene(shift=(0, 0)):
@@ -49,17 +50,17 @@ def test_lifting_inverts_the_camera_projection():
     T = look_at([0.5, 0.3, 0.6], [0.0, 0.0, 0.0])
     rng = np.random.default_rng(2)
     P = rng.uniform(-0.1, 0.1, (10, 3))
-    uv, z = project(K, T, P)
-    pix = np.round(uv[:, ::-1]).astype(int)
+    uv, z = project(P, K, T)
+    pix = np.round(uv[:, ::-1]).astype(int)  # (row, col), as the point chain samples them
     depth = np.zeros((48, 64))
     depth[pix[:, 0], pix[:, 1]] = z
-    Q, ok = lift(pix, depth, K, T)
+    Q, ok = lift(pix[:, ::-1], depth, K, T)  # lifted as (u, v), as matched_points does
     assert ok.all()
-    uv2, z2 = project(K, T, Q)  # the lifted point lies on the pixel's ray at the pixel's depth
+    uv2, z2 = project(Q, K, T)  # the lifted point lies on the pixel's ray at the pixel's depth
     np.testing.assert_allclose(uv2[:, ::-1], pix, atol=1e-9)
     np.testing.assert_allclose(z2, z, atol=1e-12)
     depth[pix[0, 0], pix[0, 1]] = 0.0
-    assert not lift(pix, depth, K, T)[1][0]
+    assert not lift(pix[:, ::-1], depth, K, T)[1][0]
 
 
 def test_point_feature_is_the_mean_anchor_relative_pair_distance():
