@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from common.messages import RGBDFrame
-from services.objects.geometry import deproject
+from common.pinhole import deproject, pixel_grid, project
 
 
 def fit_plane(points: np.ndarray, tol: float = 0.01, iters: int = 300, seed: int = 0) -> tuple[np.ndarray, float, np.ndarray]:
@@ -48,9 +48,8 @@ def plane_foreground(frame: RGBDFrame, roi: tuple[int, int, int, int] | None = N
     depth = frame.depth_m()
     K = frame.calibration.K
     H, W = depth.shape
-    vs, us = np.mgrid[0:H, 0:W]
     valid = depth > 0
-    pts = deproject(us.astype(float), vs.astype(float), depth.astype(float), K)  # (H, W, 3) camera frame
+    pts = deproject(pixel_grid(H, W), depth, K)  # (H, W, 3) camera frame
     x0, y0, x1, y1 = roi or (0, 0, W, H)
     sel = np.zeros_like(valid)
     sel[y0:y1, x0:x1] = True
@@ -68,9 +67,9 @@ def plane_foreground(frame: RGBDFrame, roi: tuple[int, int, int, int] | None = N
     region = np.zeros((H, W), np.uint8)
     cv2.fillConvexPoly(region, hull, 1)
     foot = pts - height[..., None] * n  # each point dropped onto the plane
-    z = np.where(foot[..., 2] > 1e-6, foot[..., 2], np.nan)
-    fu = np.round(K[0, 0] * foot[..., 0] / z + K[0, 2])
-    fv = np.round(K[1, 1] * foot[..., 1] / z + K[1, 2])
+    fuv, fz = project(foot, K)  # camera frame
+    fuv = np.round(np.where((fz > 1e-6)[..., None], fuv, np.nan))
+    fu, fv = fuv[..., 0], fuv[..., 1]
     inside = np.isfinite(fu) & np.isfinite(fv) & (fu >= 0) & (fu < W) & (fv >= 0) & (fv < H)
     on_table = np.zeros_like(inside)
     on_table[inside] = region[fv[inside].astype(int), fu[inside].astype(int)] > 0
