@@ -2,17 +2,19 @@
 
 A view is an RGB image, a depth image (metres along the optical axis, **0 = invalid**), the
 intrinsics ``K`` (pixel centres at integer coordinates) and the pose ``T`` (4x4, camera to
-table frame, OpenCV axes) - what an ``RGBDFrame`` carries. For a pixel of view A:
+table frame, OpenCV axes) - what an ``RGBDFrame`` carries. Pixels here are (row, col) index
+pairs (training indexes descriptor images with them); the camera model is ``common.pinhole``,
+which takes (u, v) = (col, row). For a pixel of view A:
 
-1. back-project with its depth: ``X_a = z K^-1 (u, v, 1)``;
-2. transform into view B: ``X_b = T_b^-1 T_a X_a``;
-3. project: ``(u_b, v_b) = K_b X_b / z_b``, rounded to the nearest pixel, inside the image;
-4. **occlusion check**: B's depth at that pixel must be valid and agree with ``z_b`` within
+1. deproject with its depth into the table frame: ``X = T_a z K_a^-1 (u, v, 1)``;
+2. project into view B: ``(u_b, v_b) = K_b X_b / z_b`` with ``X_b = T_b^-1 X``, rounded to the
+   nearest pixel, inside the image;
+3. **occlusion check**: B's depth at that pixel must be valid and agree with ``z_b`` within
    ``depth_tolerance`` (+ a fraction of the depth); otherwise something in front hides the
    point in B (or B's depth is missing) and there is no match.
 
 Object masks come from the table plane, not from the simulator: a pixel is on an object when
-its back-projected point lies more than ``min_height`` above the table top (z = 0 of the table
+its deprojected point lies more than ``min_height`` above the table top (z = 0 of the table
 frame, known from calibration) inside the workspace box, and farther than ``min_depth`` from
 the camera (the gripper's own fingers, which move with the wrist camera). This is background
 subtraction against the empty table for a camera that moves: the objects service's
@@ -27,6 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from common.pinhole import deproject, pixel_grid, project
 
 
 @dataclass
@@ -55,22 +59,6 @@ class MaskConfig:
     box_hi: tuple[float, float, float] = (0.45, 0.5, 0.3)
 
 
-def back_project(depth: np.ndarray, K: np.ndarray, pixels: np.ndarray | None = None) -> np.ndarray:
-    """Camera-frame points: (H, W, 3) for the whole image, or (N, 3) for ``pixels`` (N, 2) (row, col)."""
-    K = np.asarray(K, float)
-    if pixels is None:
-        h, w = depth.shape
-        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-        z = depth.astype(np.float64)
-    else:
-        pixels = np.asarray(pixels, int).reshape(-1, 2)
-        v, u = pixels[:, 0].astype(float), pixels[:, 1].astype(float)
-        z = depth[pixels[:, 0], pixels[:, 1]].astype(np.float64)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=-1)
-
-
 def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     T = np.asarray(T, float)
     return pts @ T[:3, :3].T + T[:3, 3]
@@ -78,7 +66,7 @@ def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def object_mask(depth: np.ndarray, K: np.ndarray, T: np.ndarray, cfg: MaskConfig = MaskConfig()) -> np.ndarray:
     """(H, W) bool: valid depth, beyond ``min_depth``, above the table top inside the workspace box."""
-    P = transform(T, back_project(depth, K))
+    P = deproject(pixel_grid(*depth.shape), depth, K, T)
     lo, hi = np.asarray(cfg.box_lo), np.asarray(cfg.box_hi)
     inside = np.all((P >= lo) & (P <= hi), axis=-1)
     return (depth > cfg.min_depth) & np.isfinite(depth) & inside & (P[..., 2] > cfg.min_height)
@@ -90,13 +78,9 @@ def warp(pixels: np.ndarray, a: View, b: View, depth_tolerance: float = 0.006, r
     A, in front of B, inside B's image, not occluded in B)."""
     pixels = np.asarray(pixels, int).reshape(-1, 2)
     z_a = a.depth[pixels[:, 0], pixels[:, 1]]
-    P = transform(np.linalg.inv(b.T) @ a.T, back_project(a.depth, a.K, pixels))
-    z = P[:, 2]
+    uv, z = project(deproject(pixels[:, ::-1], z_a, a.K, a.T), b.K, b.T)  # (row, col) -> (u, v): A -> table -> B
     ok = (z_a > 0) & np.isfinite(z_a) & (z > 1e-6)
-    uvw = P @ np.asarray(b.K, float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(uvw[:, 0] / uvw[:, 2])
-        v = np.rint(uvw[:, 1] / uvw[:, 2])
+    u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
     h, w = b.depth.shape
     ok &= np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     out = np.zeros((len(pixels), 2), int)

@@ -31,8 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.descriptors.correspondence import back_project, transform
 from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus
+from common.pinhole import deproject, pixel_grid, project
+from services.descriptors.correspondence import transform
 
 
 @dataclass
@@ -72,7 +73,7 @@ def shape_descriptors(f: "EvalFrame", objects) -> np.ndarray:
     """(H, W, 3) float32: on each of ``objects`` its body-frame point (from depth and the
     simulator's pose) folded into one sector of its symmetry (``SYMMETRY``), a revolution's
     points to (radius, 0, z); NaN-free zeros elsewhere. Evaluation only."""
-    P = transform(f.T, back_project(f.depth, f.K))
+    P = deproject(pixel_grid(*f.depth.shape), f.depth, f.K, f.T)
     out = np.zeros(P.shape, np.float32)
     for o in objects:
         m = f.segmentation == f.bodies[o]
@@ -144,18 +145,19 @@ class Scores:
                 "pck5_rigid": float(np.mean(re <= 5)) if len(re) else nan, "pck10_rigid": float(np.mean(re <= 10)) if len(re) else nan}
 
 
+def _points(f: "EvalFrame", pixels: np.ndarray) -> np.ndarray:
+    """Table-frame points (N, 3) of integer pixels (N, 2) (row, col) at ``f``'s depth there (0 too)."""
+    pixels = np.asarray(pixels, int).reshape(-1, 2)
+    return deproject(pixels[:, ::-1], f.depth[pixels[:, 0], pixels[:, 1]], f.K, f.T)
+
+
 def true_pixels(a: EvalFrame, pixels: np.ndarray, obj_a: str, b: EvalFrame, obj_b: str, scale: np.ndarray | None = None,
                 depth_tolerance: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """Where A's ``pixels`` (on ``obj_a``) fall in B on ``obj_b``: (N, 2) float (row, col) and visible (N,)."""
-    P = transform(a.T, back_project(a.depth, a.K, pixels))
-    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), P)
+    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), _points(a, pixels))
     if scale is not None:
         local = local * scale
-    Q = transform(np.linalg.inv(b.T) @ pose_matrix(b.poses[obj_b]), local)
-    z = Q[:, 2]
-    uvw = Q @ b.K.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = uvw[:, :2] / uvw[:, 2:3]
+    uv, z = project(transform(pose_matrix(b.poses[obj_b]), local), b.K, b.T)
     rc = uv[:, ::-1]
     h, w = b.depth.shape
     ri, ci = np.rint(rc[:, 0]), np.rint(rc[:, 1])
@@ -191,7 +193,7 @@ def score_pair(a: EvalFrame, b: EvalFrame, obj_a: str, obj_b: str, rng: np.rando
     inside = np.argwhere(mask_b)
     d = np.linalg.norm(inside[None, :, :] - truth[:, None, :], axis=2)  # (n, mask pixels)
     out.errors = err.tolist()
-    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), transform(a.T, back_project(a.depth, a.K, pix)))
+    local = transform(np.linalg.inv(pose_matrix(a.poses[obj_a])), _points(a, pix))
     out.printed = on_print(obj_a, local).tolist()
     out.chance5 = np.mean(d <= 5, axis=1).tolist()
     out.chance10 = np.mean(d <= 10, axis=1).tolist()
@@ -204,16 +206,13 @@ def rigid_pixels(a: "EvalFrame", pixels: np.ndarray, b: "EvalFrame", found: np.n
     agree on (``common.matching.rigid_consensus`` on the lifted pairs, table frame) and projected
     into B; the best matches themselves where no motion has enough support. Uses only what the
     graph has (depth, K, poses), no ground truth."""
-    Pa = transform(a.T, back_project(a.depth, a.K, pixels))
-    Pb = transform(b.T, back_project(b.depth, b.K, found))
+    Pa, Pb = _points(a, pixels), _points(b, found)
     ok = (a.depth[pixels[:, 0], pixels[:, 1]] > 0) & (b.depth[found[:, 0], found[:, 1]] > 0)
     fit = rigid_consensus(Pa[ok], Pb[ok], rng, threshold) if ok.sum() >= 4 else None
     if fit is None:
         return found.astype(float)
     R, t, _ = fit
-    Q = transform(np.linalg.inv(b.T), Pa @ R.T + t)
-    uvw = Q @ b.K.T
-    return (uvw[:, :2] / uvw[:, 2:3])[:, ::-1]
+    return project(Pa @ R.T + t, b.K, b.T)[0][:, ::-1]
 
 
 def instance_scale(a: str, b: str) -> np.ndarray:

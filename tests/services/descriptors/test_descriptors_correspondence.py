@@ -2,9 +2,9 @@
 
 import numpy as np
 
+from common.pinhole import project
 from services.descriptors.correspondence import View, sample_pairs, warp
 from services.sim import objects as obj
-from services.sim.camera import project
 
 
 def test_warp_lands_where_ground_truth_projects(scene_views):
@@ -14,8 +14,8 @@ def test_warp_lands_where_ground_truth_projects(scene_views):
     top = poses["yellow_octagon"][:3] + np.array([0, 0, obj.OCTAGON.height / 2])
     ring = poses["purple_ring"][:3] + np.array([obj.RING_HOLE + 0.012, 0, obj.RING.height / 2])
     for p in (top, ring):
-        uv_a, _ = project(a.K, a.T, p[None])
-        uv_b, _ = project(b.K, b.T, p[None])
+        uv_a, _ = project(p[None], a.K, a.T)
+        uv_b, _ = project(p[None], b.K, b.T)
         px_a = np.rint(uv_a[:, ::-1]).astype(int)
         got, ok = warp(px_a, a, b)
         assert ok.all()
