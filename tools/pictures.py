@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.pinhole import project
 from common.preview import write_image
 from tools import scripted as gt
 from common.graph.attention import DemoPlan, active_blocks, demo_frame
@@ -156,15 +157,6 @@ def cost_curves(g: DemoGraph, runs: list[Execution], path: str | Path, size: tup
 # --------------------------------------------------------------------------- overlay
 
 
-def project(P: np.ndarray, K: np.ndarray, T_table_camera: np.ndarray) -> np.ndarray | None:
-    """Pixel (u, v) of table-frame point ``P`` (camera: x right, y down, z forward); None behind it."""
-    T = np.asarray(T_table_camera, float)
-    c = T[:3, :3].T @ (np.asarray(P, float) - T[:3, 3])
-    if not np.all(np.isfinite(c)) or c[2] <= 1e-6:
-        return None
-    return np.array([K[0, 0] * c[0] / c[2] + K[0, 2], K[1, 1] * c[1] / c[2] + K[1, 2]])
-
-
 COLOURS = {"anchor": (40, 40, 230), "object": (40, 180, 40), "hand": (230, 120, 30), "edge": (0, 220, 255)}  # BGR
 
 
@@ -174,8 +166,9 @@ def draw_graph(rgb: np.ndarray, K: np.ndarray, pose: np.ndarray, nodes: dict[str
     import cv2  # here: importing OpenCV changes process state (see common.preview)
 
     img = np.ascontiguousarray(np.asarray(rgb, np.uint8)[..., ::-1])
-    px = {n: project(x, K, pose) for n, x in nodes.items()}
-    px = {n: tuple(int(round(c)) for c in p) for n, p in px.items() if p is not None and np.all(np.abs(p) < 1e5)}
+    px = {n: project(x, K, pose) for n, x in nodes.items()}  # (u, v) = (column, row), depth
+    px = {n: tuple(int(round(c)) for c in uv) for n, (uv, z) in px.items()
+          if np.isfinite(z) and z > 1e-6 and np.all(np.abs(uv) < 1e5)}  # not behind the camera, not off to infinity
     for a, b in edges:
         if a in px and b in px:
             cv2.line(img, px[a], px[b], COLOURS["edge"], 1, cv2.LINE_AA)

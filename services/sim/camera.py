@@ -1,8 +1,9 @@
 """Pinhole RGB-D cameras in the table frame, rendered with pybullet.
 
-Conventions: intrinsics ``K`` (3x3) map camera coordinates to pixels with pixel centres
-at integer coordinates; extrinsics ``T_table_camera`` (4x4) is the camera's pose in
-the table frame in the OpenCV convention (x right, y down, z forward). Depth is the
+Conventions (those of ``common.pinhole``, which projects and deprojects with them): intrinsics
+``K`` (3x3) map camera coordinates to pixels (u, v) = (column, row) with pixel centres at
+integer coordinates; extrinsics ``T_table_camera`` (4x4) is the camera's pose in the table
+frame in the OpenCV convention (x right, y down, z forward). Depth is the
 z coordinate in the camera frame (metres, float32), linearised from the z-buffer;
 **0 where nothing was hit** within [near, far] (no return, as a real RGB-D camera reports
 it), never the far plane.
@@ -96,15 +97,6 @@ def linearize_depth(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
     depth = far * near / (far - (far - near) * zbuf)
     depth[zbuf >= EMPTY_ZBUF] = 0.0
     return depth.astype(np.float32)
-
-
-def project(K: np.ndarray, T_table_camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Table-frame points (N,3) -> pixel coordinates (N,2) and depths (N,)."""
-    pts = np.atleast_2d(np.asarray(points, dtype=float))
-    T_cam_table = np.linalg.inv(T_table_camera)
-    pc = pts @ T_cam_table[:3, :3].T + T_cam_table[:3, 3]
-    uv = pc @ K.T
-    return uv[:, :2] / uv[:, 2:3], pc[:, 2]
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from common import keys
+from common import keys, pinhole
 from common.messages import (
     Action,
     Empty,
@@ -107,11 +107,7 @@ def groundtruth_hands_message(gt: dict, frame: RGBDFrame, camera: str) -> HandKe
     hand = dict(gt.get("hand") or {})
     names = list(hand)
     xyz = np.array([hand[n] for n in names], np.float64).reshape(-1, 3)
-    cal = frame.calibration
-    T = np.linalg.inv(cal.pose)  # table -> camera
-    pc = xyz @ T[:3, :3].T + T[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (pc @ cal.K.T)[:, :2] / pc[:, 2:3]
+    uv, _ = pinhole.project(xyz, frame.calibration.K, frame.calibration.pose)
     return HandKeypoints(header=Header(frame.header.stamp_ns, frame.header.frame_id, frame.header.seq), camera=camera,
                          backend="groundtruth", detected=bool(names), keypoint_names=names, uv=uv.reshape(-1, 2),
                          confidence=np.ones(len(names)), xyz=xyz, stale=np.zeros(len(names), np.uint8),

@@ -6,6 +6,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from common import pinhole
 from services.sim import camera as cam
 from services.sim import objects as obj
 from services.sim.config import SimConfig
@@ -62,8 +63,7 @@ def test_projection_hits_object_at_expected_depth(node: SimNode, camera: str) ->
     node.reset("push-straight", 4)
     f = node.render(camera, segmentation=True)
     gt = node.ground_truth()["objects"]["yellow_octagon"][:3]
-    uv, zs = cam.project(f.K, f.T_table_camera, gt)
-    (u, v), z = uv[0], zs[0]
+    (u, v), z = pinhole.project(gt, f.K, f.T_table_camera)
     ui, vi = int(round(u)), int(round(v))
     assert 0 <= ui < 320 and 0 <= vi < 240, (u, v)
     # The pixel shows the octagon, at the depth of its near surface (within its size).
@@ -182,10 +182,7 @@ def _table_heights(n: SimNode, up, K: np.ndarray | None = None) -> np.ndarray:
     f = cam.render(n.bc, spec, n.config.width, n.config.height, n.variation.lighting, n._renderer, True)
     K = f.K if K is None else K
     v, u = np.nonzero(f.segmentation == 0)  # the table is the scene's first body
-    d = f.depth[v, u].astype(float)
-    pc = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d], axis=1)
-    T = f.T_table_camera
-    return (pc @ T[:3, :3].T + T[:3, 3])[:, 2]
+    return pinhole.deproject(np.stack([u, v], axis=-1), f.depth[v, u], K, f.T_table_camera)[:, 2]
 
 
 @pytest.mark.parametrize("renderer", ["tiny", "egl"])
