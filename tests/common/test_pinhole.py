@@ -4,6 +4,7 @@ read there and deprojected lands back on it within 1 mm."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 
 import numpy as np
@@ -81,7 +82,9 @@ def test_point_behind_the_camera_has_negative_depth() -> None:
     T = _pose()
     behind = T[:3, 3] - 0.3 * T[:3, 2]
     assert pinhole.project(behind, K, T)[1] == pytest.approx(-0.3)
-    uv, z = pinhole.project(T[:3, 3], K, T)  # the camera centre itself: no pixel, no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the camera centre itself: no pixel, and no warning about it
+        uv, z = pinhole.project(T[:3, 3], K, T)
     assert z == pytest.approx(0.0, abs=1e-12) and not np.all(np.isfinite(uv))
 
 
@@ -97,7 +100,7 @@ def test_point_behind_the_camera_has_negative_depth() -> None:
     (lambda: pinhole.lift(np.zeros(5), np.ones((4, 4)), K), "pixels"),
 ])
 def test_bad_shape_raises_naming_it(call, name: str) -> None:
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
         call()
 
 
