@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from common.graph import demo_graph as dg
-from tools.pictures import COLOURS, project
+from tools.pictures import COLOURS, draw_graph
 from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
@@ -43,16 +43,22 @@ def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, 
             assert hit.sum() > 5, colour
 
 
-def test_projection_is_the_inverse_of_lifting():
-    from common.graph.points import lift
+def test_a_node_is_drawn_where_its_pixel_lifts_from_and_not_from_behind_the_camera():
+    from common.pinhole import lift
 
     K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
     T = np.eye(4)
     T[:3, :3] = [[0, -1, 0], [-1, 0, 0], [0, 0, -1]]
     T[:3, 3] = [0.1, 0.0, 0.6]
-    P, ok = lift(np.array([[50, 200]]), np.full((240, 320), 0.5), K, T)
-    np.testing.assert_allclose(project(P[0], K, T), [200, 50], atol=1e-9)  # (u, v) = (col, row)
-    assert project(T[:3, 3] + T[:3, :3] @ [0, 0, -1.0], K, T) is None  # behind the camera
+    P, ok = lift(np.array([[200, 50]]), np.full((240, 320), 0.5), K, T)  # (u, v) = (col 200, row 50)
+    assert ok.all()
+    behind = T[:3, 3] + T[:3, :3] @ [0, 0, -1.0]
+    img = draw_graph(np.zeros((240, 320, 3), np.uint8), K, T, {"a": P[0], "b": behind},
+                     {"a": "anchor", "b": "object"}, [("a", "b")], "")
+    v, u = np.nonzero(np.all(np.abs(img.astype(int) - COLOURS["anchor"]) <= 2, axis=2))
+    assert len(u) > 20 and abs(u.mean() - 200) < 0.5 and abs(v.mean() - 50) < 0.5
+    assert not np.all(np.abs(img.astype(int) - COLOURS["object"]) <= 2, axis=2).any()  # behind the camera: not drawn
+    assert not np.all(np.abs(img.astype(int) - COLOURS["edge"]) <= 2, axis=2).any()  # nor its edge
 
 
 def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph, tmp_path):
