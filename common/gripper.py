@@ -16,7 +16,7 @@ For the controller (the paper's behavioural cloning of the gripper): the demonst
 per-frame states, resampled to the episode on the time axis of the demonstration's plan
 (:func:`episode_states`), become a ``--gripper-schedule`` text (``open*5,closed*17,open*8``) and
 the override array of :func:`gripper_schedule`; the controller uses
-it by default for the tasks with a gripper action (``services.controller.config.resolve_gripper``).
+it by default for the tasks with a gripper action (``services.controller.prepare.resolve_gripper``).
 """
 
 from __future__ import annotations

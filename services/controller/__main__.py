@@ -20,7 +20,8 @@ import sys
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS
-from services.controller.config import ImitationSettings, RunConfig, WorkersConfig, rigs_in_use
+from services.controller.config import ImitationSettings
+from services.controller.run_config import RunConfig, WorkersConfig, rigs_in_use
 from services.controller.prepare import check_demo, check_run, prepare_demo
 
 

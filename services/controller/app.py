@@ -35,7 +35,8 @@ from common.procedures import SIM
 from common.recording.sink import McapSink
 from common.samples import RawSample
 from common.service import ServiceRuntime
-from services.controller.config import RunConfig, resolve_gripper
+from services.controller.prepare import resolve_gripper
+from services.controller.run_config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.imitation import LoopHooks, action_override, learn
 from services.controller.imitation import summary as imitation_summary

@@ -22,13 +22,51 @@ import json
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from common.graph.demo import ImitationDemo
-from services.controller.config import RunConfig, resolve_gripper
+from common.gripper import demo_gripper_schedule, gripper_schedule
+from common.tasks import ActionSpace, get_task
+from services.controller.run_config import RunConfig
+
+
+@dataclass(frozen=True)
+class GripperPlan:
+    """The gripper commands of a run: ``override`` ((T, 4), command in column 3; None: none fixed),
+    ``source`` ("--gripper-schedule", "demonstration" or None: the task has no gripper action, or
+    the stand-in cost without a flag leaves it to the policy) and the schedule ``text``."""
+
+    override: np.ndarray | None
+    source: str | None
+    text: str = ""
+
+
+def resolve_gripper(config: "RunConfig") -> GripperPlan:
+    """Which gripper schedule a run uses. ``--gripper-schedule`` wins when given. Otherwise a task
+    with a gripper action (stack, stack-simple) on the graph cost takes the demonstration's
+    open/close sequence (the paper's behavioural cloning of the gripper): the hands service's
+    per-frame grasp states in the demonstration file's frames (``--demo``, from ``veg demo parse``;
+    kept when ``veg imitate`` registers it), resampled to the episode (``common.gripper.episode_states``).
+    A demonstration file that carries no gripper sequence - a plan only (ground truth), or frames whose
+    hands service measured no thumb-index aperture in any frame - is a ValueError naming the file and the
+    ``--gripper-schedule`` way out: no silent fallback to an open (or policy-driven) gripper."""
+    if config.gripper_schedule:
+        return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
+    if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
+        return GripperPlan(None, None)
+    dg = ImitationDemo.load(config.demo).frames
+    if dg is None:
+        raise ValueError(f"demo {config.demo}: task {config.task} takes its gripper schedule from the demonstration, and this "
+                         "file holds no frames of it (a plan only: recorded from ground truth, or by an older veg imitate); use a "
+                         "veg demo parse file, or name the schedule: --gripper-schedule open*N,closed*M,...")
+    if not np.isfinite(dg.aperture).any():
+        raise ValueError(f"demo {config.demo}: no gripper sequence: the hands service measured no thumb-index aperture in any of "
+                         f"its {len(dg.stamps)} frames; name the schedule: --gripper-schedule open*N,closed*M,...")
+    text, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps)
+    return GripperPlan(override, "demonstration", text)
 
 
 def check_demo(config: RunConfig) -> None:

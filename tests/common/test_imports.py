@@ -3,7 +3,6 @@ process-wide state and pulls in nothing heavy; the service runtime tunes malloc 
 
 import json
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +14,7 @@ from common.bus import BusConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 COMMON = sorted(".".join(p.relative_to(ROOT).with_suffix("").parts) for p in (ROOT / "common").rglob("*.py") if p.stem != "__init__")
-LIGHT = ["services.controller.config", "services.sim.config", "services.camera.config", "services.recorder.config",
+LIGHT = ["services.controller.config", "services.controller.run_config", "services.sim.config", "services.camera.config", "services.recorder.config",
          "services.recorder.node", "services.controller.plot", "services.controller.dynamics"]
 HEAVY = ["matplotlib", "sklearn", "torch", "pybullet", "cv2"]
 
@@ -80,16 +79,18 @@ def test_package_inits_are_empty():
         assert init.read_text().strip() == "", f"{init.relative_to(ROOT)} is not empty"
 
 
-def test_controller_settings_import_fast():
-    # -X importtime's cumulative figure for the module itself, best of three (the machine is shared).
-    best = 1e9
-    for _ in range(3):
-        out = subprocess.run([sys.executable, "-X", "importtime", "-c", "import services.controller.config"], capture_output=True,
-                             text=True, cwd=ROOT, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
-        assert out.returncode == 0, out.stderr
-        line = [x for x in out.stderr.splitlines() if re.search(r"\|\s*services\.controller\.config$", x)][-1]
-        best = min(best, int(line.split("|")[1]) / 1e6)
-    assert best < 0.5, f"import services.controller.config took {best:.2f} s (target well under 0.3 s; it was 1.2 s)"
+def test_controller_settings_import_only_numpy_beside_the_standard_library():
+    """``veg imitate --bad-flag`` is refused in well under a second because the controller's settings pull in
+    nothing heavy: what made it slow (1.2 s) was scipy, matplotlib and the graph. A condition, not a timing:
+    every module the import loads is the standard library's, numpy's or the project's light ones."""
+    code = ("import json, sys, services.controller.config, services.controller.run_config; "
+            "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr
+    modules = set(json.loads(out.stdout.strip().splitlines()[-1]))
+    third = {m for m in modules if m not in sys.stdlib_module_names and not m.startswith("_")} - {"common", "services", "numpy"}
+    assert third == set(), f"the controller's settings import {sorted(third)}"
 
 
 class FakeLibc:

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.controller.config import RunConfig, resolve_gripper
+from services.controller.prepare import resolve_gripper
+from services.controller.run_config import RunConfig
 from services.controller.node import rollout
 from services.controller.policy import LinearGaussianPolicy
 from common.graph import demo_graph as dg

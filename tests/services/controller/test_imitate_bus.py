@@ -65,7 +65,7 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
 
 def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     from services.controller.__main__ import worker_specs
-    from services.controller.config import RunConfig, WorkersConfig
+    from services.controller.run_config import RunConfig, WorkersConfig
 
     w = WorkersConfig(workers=2)
     specs, extra = worker_specs(RunConfig(perception="groundtruth", demo="d.npz", rigs=w.rigs), w)
@@ -132,7 +132,7 @@ def test_a_second_imitate_on_the_same_rigs_is_refused_before_work(procs, tmp_pat
 
 def test_rigs_in_use_names_only_the_rigs_of_this_run():
     from common.keys import AliveToken
-    from services.controller.config import rigs_in_use
+    from services.controller.run_config import rigs_in_use
 
     alive = [AliveToken.parse("veg/robot-0/@alive/sim/vm-1"), AliveToken.parse("veg/robot-7/@alive/graph/vm-2"),
              AliveToken.parse("veg/robot/@alive/controller/vm-3")]

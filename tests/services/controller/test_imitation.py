@@ -9,7 +9,8 @@ import pytest
 
 from common.tasks import TASKS
 from services.controller.__main__ import add_run_arguments, run_config
-from services.controller.config import ImitationSettings, RunConfig
+from services.controller.config import ImitationSettings
+from services.controller.run_config import RunConfig
 from common.service import service_parser
 
 

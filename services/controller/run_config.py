@@ -1,0 +1,121 @@
+"""Settings of one imitation run (``veg imitate``, ``veg controller``): ``RunConfig`` and the workers ``veg imitate``
+starts (``WorkersConfig``); the loop's own are ``config.ImitationSettings``, PILQR's ``config.ControllerConfig``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import keys
+from common.gripper import gripper_schedule
+from common.tasks import get_task
+from services.controller.config import ControllerConfig, ImitationSettings
+
+COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
+PERCEPTIONS = ("learned", "groundtruth")  # groundtruth: a NAMED ORACLE, only when asked
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One imitation run over the bus (``veg controller`` / ``veg imitate``)."""
+
+    task: str = field(default="push-straight", metadata={"help": "task of common.tasks"})
+    seed: int = field(default=0, metadata={"help": "scene seed of the run (start perturbation) and of the exploration noise"})
+    variation: dict = field(default_factory=dict, metadata={"help": "scene variation for every reset, as JSON"})
+    rigs: tuple[str, ...] = field(default=("robot",), metadata={"help": "simulator workers' rigs (veg controller)"})
+    cost: str = field(default="graph", metadata={
+        "help": "'graph': the graph cost (Eq. 1, services/graph) on the state the graph service publishes per step; "
+                "'stand-in': a cost from the robot's own state, for tests of the loop only (says nothing about imitation)",
+        "choices": COSTS})
+    perception: str = field(default="learned", metadata={
+        "help": "graph cost: where the graph's object nodes come from: 'learned' (the objects service) or 'groundtruth' "
+                "(a NAMED ORACLE: the simulator's ground truth, veg sim --perception groundtruth)", "choices": PERCEPTIONS})
+    demo: str = field(default="", metadata={
+        "help": "graph cost: the demonstration graph file (.npz) the graph services also read; veg imitate --perception "
+                "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote), "
+                "or empty with --demo-groundtruth; either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
+    demo_groundtruth: bool = field(default=False, metadata={
+        "help": "veg imitate, learned perception without --demo: record the simulated hand's demonstration from ground truth (a NAMED "
+                "ORACLE for the demonstration side only; the robot side's perception stays learned). Off by default: without it a "
+                "learned run needs --demo (veg demo record, then veg demo parse)"})
+    objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty with --demo-groundtruth: trained for the run's scenes into <out>/objects.pt"})
+    camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
+    graph_timeout_s: float = field(default=5.0, metadata={
+        "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
+                "and its rollout is redone"})
+    standin_offset: tuple[float, float, float] = field(default=(0.10, 0.0, 0.0), metadata={"help": "stand-in cost: end-effector path from its start (m)"})
+    gripper_schedule: str = field(default="", metadata={"help": "stack tasks: gripper per step, e.g. open*12,closed*18"})
+    out: str = field(default="", metadata={"help": "output folder (default out/imitate-<task>)"})
+    record_final: bool = field(default=True, metadata={"help": "record the final rollouts to <out>/final_rollouts.mcap"})
+    step_timeout_s: float = field(default=60.0, metadata={"help": "seconds to wait for a simulator reply"})
+    imitation: ImitationSettings | None = field(default=None, metadata={
+        "help": "the imitation loop's settings (their own flags); None: the task's (ImitationSettings.for_task)"})
+
+    def __post_init__(self) -> None:
+        get_task(self.task)
+        if self.imitation is None:
+            object.__setattr__(self, "imitation", ImitationSettings.for_task(self.task))
+        if not self.rigs:
+            raise ValueError("rigs: name at least one simulator rig")
+        for rig in self.rigs:
+            if keys.rig_kind(rig) != "robot":
+                raise ValueError(f"rigs: {rig!r} is a demonstration rig; the controller learns on robot rigs (robot, robot-N)")
+        if len(set(self.rigs)) != len(self.rigs):
+            raise ValueError(f"rigs {self.rigs}: each rig once")
+        if self.cost not in COSTS:
+            raise ValueError(f"cost {self.cost!r}: expected one of {', '.join(COSTS)}")
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
+        if not (np.isfinite(self.graph_timeout_s) and self.graph_timeout_s > 0):
+            raise ValueError(f"graph_timeout_s {self.graph_timeout_s}: must be positive")
+        if self.demo and not self.demo.endswith(".npz"):
+            raise ValueError(f"demo {self.demo!r}: expected a demonstration graph file F.npz")
+        keys.camera_rgbd("robot", self.camera)
+        if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
+            raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
+        if not self.step_timeout_s > 0:
+            raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
+        gripper_schedule(self.gripper_schedule, self.task)
+
+    @property
+    def out_dir(self) -> str:
+        return self.out or f"out/imitate-{self.task}"
+
+    def controller_config(self) -> ControllerConfig:
+        """The stand-in cost's PILQR settings (the task's exploration; the graph cost's: ``ImitationSettings.controller_config``)."""
+        s = self.imitation
+        extra = {"rollouts": s.rollouts} if s.rollouts else {}
+        return ControllerConfig.for_task(self.task, algorithm=s.algorithm, iterations=s.iterations, seed=self.seed,
+                                         max_workers=len(self.rigs), **extra)
+
+
+@dataclass(frozen=True)
+class WorkersConfig:
+    """The simulator workers ``veg imitate`` starts itself (rigs robot-0 ... robot-<n-1>)."""
+
+    workers: int = field(default=2, metadata={"help": "simulator processes to start (rigs robot-0 ...)"})
+    sim_args: str = field(default="", metadata={"help": "extra flags for each simulator, e.g. \"--substeps 48\""})
+    worker_restarts: int = field(default=3, metadata={"help": "crashes of one worker (within 60 s) that are restarted; the run goes on without a worker past them"})
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.workers <= 8:
+            raise ValueError(f"workers {self.workers}: 1 to 8")
+        if self.worker_restarts < 0:
+            raise ValueError(f"worker_restarts {self.worker_restarts}: 0 or more")
+
+    @property
+    def rigs(self) -> tuple[str, ...]:
+        return tuple(f"robot-{i}" for i in range(self.workers))
+
+
+def rigs_in_use(alive: list, rigs: tuple[str, ...]) -> str | None:
+    """What ``veg imitate`` must not share: services already up on the rigs it is about to start
+    (``alive``: the bus's liveliness tokens, ``common.keys.AliveToken``). Two runs on one bus with
+    the same rig names would step and reset each other's simulators; None when the rigs are free."""
+    taken = [t for t in alive if t.rig in rigs]
+    if not taken:
+        return None
+    names = ", ".join(f"{t.service}@{t.rig} ({t.instance})" for t in taken)
+    return (f"this bus already has services on the rigs this run starts: {names}. Another veg imitate, or workers "
+            "started by hand? Stop them, or give this run a bus of its own (VEG_BUS_PORT=N or --bus-config)")
