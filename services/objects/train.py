@@ -147,7 +147,7 @@ def live_frame(rig: str, camera: str, prompt: str = "", timeout: float = 30.0) -
 
 def load_frame(spec: str, camera: str = "front", prompt: str = "") -> RGBDFrame:
     """One RGBDFrame: ``live[:RIG]`` (the bus), an MCAP file, a camera folder or a colour image with its depth beside it."""
-    from services.camera.node import FolderSource, RecordingSource, SourceError
+    from common.frame_sources import FolderSource, RecordingSource, SourceError
 
     if spec == "live" or spec.startswith("live:"):
         return live_frame(spec.partition(":")[2] or "robot", camera, prompt)
@@ -173,7 +173,7 @@ def load_frame(spec: str, camera: str = "front", prompt: str = "") -> RGBDFrame:
 
 
 def _single(color: Path, camera: str):
-    from services.camera.node import FolderSource
+    from common.frame_sources import FolderSource
 
     src = FolderSource(color.parent, camera)
     src.pairs = [pair for pair in src.pairs if pair[0] == color] or src.pairs[:0]

@@ -8,7 +8,7 @@ import pytest
 
 from common import keys
 from common.messages import RGBDFrame
-from services.camera.node import FolderSource, SourceError
+from common.frame_sources import FolderSource, SourceError
 from tests.conftest import SHARED, wait_for
 
 TUM = SHARED / "data" / "real" / "rgbd" / "tum_via_open3d"
