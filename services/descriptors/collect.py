@@ -79,7 +79,7 @@ def viewpoint(rng: np.random.Generator, cfg: CollectConfig) -> np.ndarray:
 
 def camera_pose(vp: np.ndarray, aim: np.ndarray) -> np.ndarray:
     """T_table_camera (OpenCV axes) of viewpoint ``vp`` around ``aim``."""
-    from services.sim.camera import look_at
+    from services.sim.api import look_at
 
     r, el, az, roll = vp
     eye = aim + r * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
@@ -88,21 +88,14 @@ def camera_pose(vp: np.ndarray, aim: np.ndarray) -> np.ndarray:
     return T
 
 
-def _hand_from_camera(node) -> np.ndarray:
-    """T_hand_camera of the wrist camera (fixed; see ``SimNode.camera_spec``)."""
-    from services.sim.camera import look_at
-    from services.sim.node import WRIST_EYE, WRIST_LOOK
-
-    return look_at(WRIST_EYE, WRIST_LOOK, up=(-1.0, 0.0, 0.0))
-
-
-def _pose(bc, body: int, link: int) -> np.ndarray:
+def _pose(pos_quat: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """4x4 of a link's (position, quaternion) as ``PandaArm.hand_pose`` / ``ee_pose`` give it."""
     import pybullet as p
 
-    s = bc.getLinkState(body, link, computeForwardKinematics=True)
+    pos, quat = pos_quat
     T = np.eye(4)
-    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
-    T[:3, 3] = s[4]
+    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+    T[:3, 3] = pos
     return T
 
 
@@ -110,27 +103,26 @@ def move_wrist_camera(node, T_table_camera: np.ndarray) -> None:
     """Put the arm so that the wrist camera is (as near as IK reaches) at ``T_table_camera``."""
     from scipy.spatial.transform import Rotation
 
-    from services.sim.robot import EE_LINK, HAND_LINK
+    from services.sim.api import wrist_camera_in_hand
 
     robot = node.scene.robot
-    T_hand_ee = np.linalg.inv(_pose(node.bc, robot.body, HAND_LINK)) @ _pose(node.bc, robot.body, EE_LINK)
-    T_ee = T_table_camera @ np.linalg.inv(_hand_from_camera(node)) @ T_hand_ee
+    T_hand_ee = np.linalg.inv(_pose(robot.hand_pose())) @ _pose(robot.ee_pose())
+    T_ee = T_table_camera @ np.linalg.inv(wrist_camera_in_hand()) @ T_hand_ee
     quat = Rotation.from_matrix(T_ee[:3, :3]).as_quat()
     robot.teleport(T_ee[:3, 3], quat, robot.finger_target)
 
 
 def aim_point(task: str) -> np.ndarray:
-    from services.sim import tasks as tk
+    from services.sim.api import layout_positions
 
-    xy = np.mean([np.asarray(v, float) for v in tk.LAYOUTS[task].objects.values()], axis=0)
+    xy = np.mean(list(layout_positions(task).values()), axis=0)
     return np.array([xy[0], xy[1], 0.02])
 
 
 def collect(cfg: CollectConfig, variation: dict, out: str | Path, ground_truth: bool = True, progress=None) -> dict:
     """Write the views of ``cfg.scenes`` scenes to ``out``; returns counts."""
     from common.recording.sink import McapSink
-    from services.sim.node import SimNode
-    from services.sim.service import frame_message, ground_truth_message
+    from services.sim.api import SimNode, frame_message, ground_truth_message
 
     rng = np.random.default_rng(cfg.seed)
     sink = McapSink(out, metadata={"veg.collect.views": {"config": json.dumps(cfg.__dict__), "variation": json.dumps(variation),
@@ -212,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     """``veg collect views ...``"""
     from tqdm import tqdm
 
-    from services.sim.config import SceneConfig, parse_overrides
+    from services.sim.api import SceneConfig, parse_overrides
 
     parser = argparse.ArgumentParser(prog="veg collect", description="Collect training data for the perception services.")
     sub = parser.add_subparsers(dest="what", required=True)

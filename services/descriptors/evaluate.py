@@ -217,11 +217,9 @@ def rigid_pixels(a: "EvalFrame", pixels: np.ndarray, b: "EvalFrame", found: np.n
 
 def instance_scale(a: str, b: str) -> np.ndarray:
     """Body-frame scale from instance ``a`` to ``b`` (octagon/square, can/tall_can); ones if the same."""
-    from services.sim import objects as obj
+    from services.sim.api import object_geometry
 
-    geo = {"yellow_octagon": obj.OCTAGON, "orange_square": obj.SQUARE, "can": obj.CAN, "tall_can": obj.TALL_CAN,
-           "purple_ring": obj.RING, "mug": obj.MUG}
-    ga, gb = geo[a], geo[b]
+    ga, gb = object_geometry(a), object_geometry(b)
     s = gb.half_width / ga.half_width
     return np.array([s, s, gb.height / ga.height])
 

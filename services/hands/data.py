@@ -22,17 +22,14 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import pybullet as p
 
 from common import pinhole
 from common.tasks import TASKS
-from services.sim import camera as cam
-from services.sim import demos
-from services.sim.config import DEMO_CAMERA, SIDE_CAMERA, CameraPose, Lighting, SceneConfig, SimConfig
-from services.sim.hand import INDEX, MAX_APERTURE, MIN_APERTURE, THUMB, HandDemonstrator
-from services.sim.node import SimNode
+from services.sim.api import (CameraPose, CameraSpec, Frame, Lighting, SceneConfig, SimConfig, SimNode, hand_aperture_range,
+                              hand_keypoint_link, hand_trajectory, render_with_links, run_demonstration)
 
 KEYPOINTS = ("wrist", "thumb_tip", "index_tip")  # what the detector finds (graph nodes)
+MIN_APERTURE, MAX_APERTURE = hand_aperture_range()
 
 
 @dataclass
@@ -103,40 +100,14 @@ def random_variation(rng: np.random.Generator, camera: CameraPose | None = None)
     return SceneConfig(clutter=int(rng.integers(0, 5)), block=str(rng.choice(["octagon", "square"])),
                        can=str(rng.choice(["can", "tall_can"])), yaw_jitter=float(rng.uniform(0, 0.5)),
                        lighting=light, demo_table_color=colour() if rng.uniform() < 0.7 else None,
-                       background_color=colour(), demo_camera=camera or jitter_camera(rng, DEMO_CAMERA))
-
-
-def pose_hand(bc, hand: HandDemonstrator, grip, yaw: float, tilt: float, aperture: float) -> None:
-    """Teleport the hand (no physics step): grip point, orientation and thumb-index opening."""
-    pos, quat = hand._base_pose(np.asarray(grip, float), yaw, tilt)
-    bc.resetBasePositionAndOrientation(hand.body, pos.tolist(), quat.tolist())
-    q = hand._finger_q(aperture)
-    for j in (THUMB, INDEX):
-        bc.resetJointState(hand.body, j, q)
+                       background_color=colour(), demo_camera=camera or jitter_camera(rng, SceneConfig().demo_camera))
 
 
 # the hand's link that carries each keypoint (-1: the palm, which holds the sleeve too)
-KEYPOINT_LINK = {"wrist": -1, "thumb_tip": THUMB, "index_tip": INDEX}
+KEYPOINT_LINK = {n: hand_keypoint_link(n) for n in KEYPOINTS}
 
 
-def render_with_links(node: SimNode, spec: cam.CameraSpec) -> tuple[cam.Frame, np.ndarray]:
-    """A frame as :func:`services.sim.camera.render` makes it, plus the mask's link indices."""
-    w, h, light = node.config.width, node.config.height, node.variation.lighting
-    _, _, rgba, zbuf, seg = node.bc.getCameraImage(
-        w, h, cam.view_matrix(spec.T_table_camera), cam.projection_matrix(w, h, spec.fov_deg, spec.near, spec.far),
-        lightDirection=list(light.direction), lightColor=list(light.color), lightAmbientCoeff=light.ambient,
-        lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular, shadow=int(light.shadows),
-        renderer=node._renderer, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
-    seg = np.asarray(seg, np.int64).reshape(h, w)
-    body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
-    link = np.where(seg >= 0, (seg >> 24) - 1, -2)
-    depth = cam.linearize_depth(np.asarray(zbuf).reshape(h, w), spec.near, spec.far)
-    rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(h, w, 4)[..., :3])
-    return cam.Frame(spec.name, rgb, depth, cam.intrinsics(w, h, spec.fov_deg), spec.T_table_camera.copy(),
-                     body.astype(np.int32)), link
-
-
-def label(frame: cam.Frame, link: np.ndarray, keypoints: dict[str, np.ndarray], hand_body: int,
+def label(frame: Frame, link: np.ndarray, keypoints: dict[str, np.ndarray], hand_body: int,
           names: tuple[str, ...] = KEYPOINTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixel keypoints, their 3D points and visibility: the keypoint's own link of the hand is
     what the camera sees somewhere in a 5x5 patch around it (the palm over a fingertip hides it)."""
@@ -158,10 +129,10 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
     variation = random_variation(rng)
     node.reset(task, seed, variation, rig="demo")
     scene = node.scene
-    script = demos.trajectory(demos.hand_script(scene, variation), node.settings.episode_length)
-    bc, hand = node.bc, scene.hand
+    script = hand_trajectory(node)
+    hand = scene.hand
     out = empty_lists()
-    side = jitter_camera(rng, SIDE_CAMERA) if rng.uniform() < side_prob else None
+    side = jitter_camera(rng, SceneConfig().side_camera) if rng.uniform() < side_prob else None
     for _ in range(n_poses):
         if rng.uniform() < 0.6:  # near the task's own trajectory
             row = script[int(rng.integers(len(script)))]
@@ -173,8 +144,8 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
             yaw, tilt = rng.uniform(-math.pi, math.pi), rng.normal(0, 0.25) if rng.uniform() < 0.85 else rng.uniform(0, 2.2)
             aperture = rng.uniform(MIN_APERTURE, MAX_APERTURE)
         grip[2] = max(grip[2], 0.005)
-        pose_hand(bc, hand, grip, float(yaw), float(tilt), float(aperture))
-        spec = cam.CameraSpec.from_pose("side", side) if side is not None else node.camera_spec("front")
+        hand.teleport(grip, float(yaw), float(tilt), float(aperture))
+        spec = CameraSpec.from_pose("side", side) if side is not None else node.camera_spec("front")
         frame, link = render_with_links(node, spec)
         uv, xyz, vis = label(frame, link, hand.keypoints(), hand.body)
         for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),
@@ -185,8 +156,6 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
 
 def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, every: int = 1) -> Samples:
     """Every ``every``-th frame of a whole scripted demonstration (physics: objects really held)."""
-    from services.sim.node import run_demonstration
-
     out = empty_lists()
     for t, hs in enumerate(run_demonstration(node, task, seed, random_variation(rng))):
         if t % every:
@@ -216,8 +185,6 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
     grasps)."""
     from dataclasses import replace
 
-    from services.sim.node import run_demonstration
-
     base = random_variation(rng)
     out = empty_lists()
     for t, hs in enumerate(run_demonstration(node, task, seed, base)):
@@ -226,7 +193,7 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
         for _ in range(n):
             look = random_variation(rng)
             node.variation = replace(base, lighting=look.lighting)
-            spec = cam.CameraSpec.from_pose("front", look.demo_camera)
+            spec = CameraSpec.from_pose("front", look.demo_camera)
             frame, link = render_with_links(node, spec)
             uv, xyz, vis = label(frame, link, hs.keypoints, node.scene.hand.body)
             for k, v in (("rgb", frame.rgb), ("depth", frame.depth), ("uv", uv), ("xyz", xyz), ("visible", vis),

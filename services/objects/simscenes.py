@@ -17,8 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.messages import RGBDFrame
-from services.sim.node import SimNode
-from services.sim.service import frame_message
+from services.sim.api import SimNode, frame_message
 
 
 @dataclass

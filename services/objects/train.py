@@ -190,7 +190,7 @@ def sim_scenes(task: str, seed: int = 0, camera: str = "front") -> list[Training
 def _rig_scenes(task: str, rigs: list[tuple[str, int, dict | None]], camera: str) -> list[TrainingScene]:
     """A training scene (objects, empty workspace, bare table) per (rig, seed, variation), rendered in-process."""
     from services.objects.simscenes import training_pair
-    from services.sim.node import SimNode
+    from services.sim.api import SimNode
 
     out = []
     with SimNode() as node:

@@ -141,6 +141,14 @@ class HandDemonstrator:
         a = float(np.clip(aperture, MIN_APERTURE, MAX_APERTURE))
         return (MAX_APERTURE - a) / 2
 
+    def teleport(self, grip_pos, yaw: float, tilt: float, aperture: float) -> None:
+        """Put the hand at once (no physics step) at grip point ``grip_pos``, orientation and thumb-index opening."""
+        pos, quat = self._base_pose(np.asarray(grip_pos, float), yaw, tilt)
+        self.bc.resetBasePositionAndOrientation(self.body, pos.tolist(), quat.tolist())
+        q = self._finger_q(aperture)
+        for j in (THUMB, INDEX):
+            self.bc.resetJointState(self.body, j, q)
+
     def command(self, grip_pos, yaw: float, tilt: float, aperture: float, squeeze: float = 15.0) -> None:
         """Move the palm's mocap target and the thumb/index motors (call every sub-step)."""
         pos, quat = self._base_pose(np.asarray(grip_pos, float), yaw, tilt)

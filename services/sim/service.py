@@ -63,6 +63,7 @@ DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
 
 
 def frame_message(frame: Frame, stamp_ns: int) -> RGBDFrame:
+    """A render as the RGBDFrame ``veg sim`` publishes: depth in uint16 millimetres, K and the table-frame pose."""
     return frame_from_arrays(frame.rgb, frame.depth, frame.K, depth_scale=DEPTH_SCALE, camera=frame.camera, pose=frame.T_table_camera, stamp_ns=stamp_ns)
 
 
@@ -81,6 +82,7 @@ def hand_message(state, stamp_ns: int) -> HandState:
 
 
 def ground_truth_message(gt: dict, stamp_ns: int) -> GroundTruth:
+    """``SimNode.ground_truth()`` as the GroundTruth message: object poses, the hand's keypoints or the robot's grasp target and fingertips."""
     names = sorted(gt["objects"])
     poses = np.array([gt["objects"][n] for n in names], np.float64).reshape(-1, 7)
     kp = dict(gt.get("hand") or {})

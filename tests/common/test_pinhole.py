@@ -121,10 +121,10 @@ def sim(request) -> Iterator:
 
 def _box(node):
     """The block's centre, rotation (body to table) and half extents, from the simulator's ground truth."""
-    from services.sim.api import BLOCK_GEOMETRY
+    from services.sim.api import object_geometry
 
     pose = node.ground_truth()["objects"]["orange_square"]
-    g = BLOCK_GEOMETRY["square"]
+    g = object_geometry("orange_square")
     return pose[:3], Rotation.from_quat(pose[3:]).as_matrix(), np.array([g.half_width, g.half_width, g.height / 2])
 
 
