@@ -42,7 +42,7 @@ SERVICES: tuple[Service, ...] = (
         "imitate": Command("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
     }),
     Service("objects", "services.objects", {
-        "objects": Command("services.objects.__main__:main", "detect the trained objects in camera frames (veg train objects makes the model)"),
+        "objects": Command("services.objects.__main__:main", "detect the trained objects in camera frames (veg train objects makes the model); veg objects locate: where a model sees a robot scene's objects at reset"),
     }, replicas=True),
     Service("hands", "services.hands", {
         "hands": Command("services.hands.__main__:main", "hand keypoints, aperture and grasp state from RGB-D frames"),

@@ -1,4 +1,7 @@
-"""``veg objects``: detect the trained objects in camera frames, publish detections with the frame's header."""
+"""``veg objects``: detect the trained objects in camera frames, publish detections with the frame's header.
+
+``veg objects locate ...`` (``locate.main``): where a model sees the task's objects at a robot scene's reset.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +18,11 @@ from services.objects.service import ObjectsService
 
 
 def main(argv: list[str] | None = None) -> int:
+    verb = sys.argv[1:] if argv is None else argv
+    if verb[:1] == ["locate"]:  # veg objects locate ...: a command, not the service
+        from services.objects.locate import main as locate_main
+
+        return locate_main(list(verb[1:]))
     parser = service_parser("objects", "Detect objects in veg/<rig>/camera/<camera>/rgbd, publish veg/<rig>/objects/<camera>/detections.")
     add_dataclass_arguments(parser, ObjectsConfig)
 

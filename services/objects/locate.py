@@ -12,9 +12,21 @@ the run's camera once and runs the objects service's own node (``ObjectsNode``, 
 file the run's objects services load) on that frame. Only perception at t = 0 is used: no goal,
 no success check, no simulator pose.
 
+``veg objects locate`` (:func:`main`) is the same in its own process, for ``veg imitate``, which
+reaches the objects service through its commands only::
+
+    veg objects locate --model out/push.pt --task push-straight --seed 0 --variation '{"clutter": 2}'
+
+prints one JSON line ``{"start": {name: [x, y, z], ...}}``. A bad flag or a missing model file
+exits 2 before any work; a model whose names are not the task's objects exits 1, saying so.
 """
 
 from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -37,3 +49,53 @@ def perceived_start(objects_model: str, task: str, scene_seed: int, variation: d
         raise ValueError(f"objects model {objects_model}: names {unknown} are not objects of task {task}'s robot scene "
                          f"({', '.join(sorted(objects))}); train it with --names of the demonstration's objects")
     return {o.name: np.asarray(o.centroid, float) for o in node_o.process(frame).objects if not o.stale}
+
+
+def parse_variation(flag: str, text: str) -> dict:
+    """The JSON object of a ``--...-variation`` flag, checked as a scene variation (ValueError naming the flag)."""
+    from services.sim.api import SceneConfig
+
+    try:
+        variation = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{flag}: not JSON ({e})") from None
+    if not isinstance(variation, dict):
+        raise ValueError(f"{flag}: expected a JSON object of scene settings, got {text}")
+    try:
+        SceneConfig.from_dict(variation)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{flag}: {e}") from None
+    return variation
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``veg objects locate ...``: :func:`perceived_start` as one JSON line."""
+    from common.tasks import TASKS
+
+    parser = argparse.ArgumentParser(prog="veg objects locate", description="Where the objects model sees the task's objects in "
+                                     "a robot scene's reset frame (rendered in-process): one JSON line {\"start\": {name: [x, y, z]}}.")
+    parser.add_argument("--model", required=True, help="objects model file (veg train objects)")
+    parser.add_argument("--task", required=True, choices=list(TASKS))
+    parser.add_argument("--seed", type=int, required=True, help="the robot scene's seed (the run's)")
+    parser.add_argument("--variation", default="{}", help="the robot scene's variation as a JSON object (the run's)")
+    parser.add_argument("--camera", default="front", choices=("front", "side", "wrist"), help="the camera the model sees")
+    args = parser.parse_args(argv)
+    try:
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed}: must be >= 0")
+        if not Path(args.model).is_file():
+            raise ValueError(f"--model {args.model}: no such file")
+        variation = parse_variation("--variation", args.variation)
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        start = perceived_start(args.model, args.task, args.seed, variation, args.camera)
+    except ValueError as e:  # the model's names are not the task's objects; a model file that cannot be used
+        print(f"veg objects locate: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps({"start": {n: [float(v) for v in xyz] for n, xyz in start.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,6 +3,7 @@
     veg train objects --scene demo.mcap demo-empty.mcap --scene robot.mcap robot-empty.mcap \\
         --names block ring --out out/objects.pt
     veg train objects --sim stack --out out/stack.pt     # the simulator's demo + robot scenes, in-process
+    veg train objects --for-demo demo.npz --robot-seed 3 --out out/run.pt   # a run's detector (veg imitate)
 
 Each ``--scene OBJECTS EMPTY [BARE]`` is a pair (or triple) of frame sources: ``live`` or
 ``live:RIG`` (the next frame of ``veg camera`` on the bus, after Enter), an MCAP recording
@@ -14,6 +15,12 @@ optional BARE frame is the table without the hand or robot either; its differenc
 is the hand's or gripper's mask, pasted as an occluder. Scene 1 names the objects (``--names``
 left to right, or obj0...); every later scene's proposals are matched to them by appearance.
 
+``--for-demo D.npz`` trains the detector of a ``veg imitate`` run that has no ``--objects-model``
+(:func:`train_for_demonstration`): the simulator's demonstration scene of the graph's task and
+seed (``--demo-variation``) and the run's robot scene (``--robot-seed``, ``--robot-variation``),
+the objects named by where the demonstration graph has them at its start; the last stdout line
+is JSON ``{"out", "names", "steps", "seconds"}``.
+
 The model file (``common.training``) holds the U-Net, its settings, the object names, the
 training stats and, per object, the depth offset from its visible surface to its centre.
 """
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import logging
 import sys
 import time
@@ -266,6 +274,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="OBJECTS EMPTY [BARE]: frame sources of one scene (MCAP, camera folder or colour image)")
     parser.add_argument("--sim", metavar="TASK", default=None, help="render the simulator's demo and robot scenes of TASK instead")
     parser.add_argument("--sim-seed", type=int, default=0)
+    parser.add_argument("--for-demo", metavar="D.npz", default=None,
+                        help="train a run's detector: the demonstration scene of this demonstration graph (its task and seed) and "
+                             "the robot scene --robot-seed, objects named by where the graph has them at its start")
+    parser.add_argument("--robot-seed", type=int, default=None, help="with --for-demo: the run's robot scene seed")
+    parser.add_argument("--robot-variation", metavar="JSON", default=None, help="with --for-demo: the run's robot scene variation")
+    parser.add_argument("--demo-variation", metavar="JSON", default=None, help="with --for-demo: the demonstration scene's variation")
     parser.add_argument("--camera", default="front")
     add_dataclass_arguments(parser, TrainConfig)
     args = parser.parse_args(argv)
@@ -273,8 +287,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = dataclass_from_args(TrainConfig, args)
         training.choose_device(cfg.device)
-        if bool(args.scene) == bool(args.sim):
-            raise ValueError("give either --scene OBJECTS EMPTY [BARE] (one or more) or --sim TASK")
+        if sum(map(bool, (args.scene, args.sim, args.for_demo))) != 1:
+            raise ValueError("give either --scene OBJECTS EMPTY [BARE] (one or more), --sim TASK or --for-demo D.npz")
+        for_demo = _for_demo_arguments(args, cfg) if args.for_demo else None
+        if not args.for_demo and (args.robot_seed, args.robot_variation, args.demo_variation) != (None, None, None):
+            raise ValueError("--robot-seed, --robot-variation and --demo-variation go with --for-demo")
         if args.sim:
             from common.tasks import TASKS
 
@@ -291,17 +308,39 @@ def main(argv: list[str] | None = None) -> int:
         for s in args.scene:
             if len(s) not in (2, 3):
                 raise ValueError(f"--scene takes OBJECTS EMPTY [BARE], got {len(s)} sources: {' '.join(s)}")
-        scenes = sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else [_scene(s, args.camera) for s in args.scene]
-    except ValueError as e:
+        scenes = [] if for_demo else sim_scenes(args.sim, args.sim_seed, args.camera) if args.sim else [_scene(s, args.camera) for s in args.scene]
+    except (ValueError, OSError) as e:
         parser.error(str(e))
     try:
-        path, stats, names = train_and_save(scenes, cfg)
+        if for_demo:
+            path, stats, names = train_for_demonstration(*for_demo, cfg, camera=args.camera)
+        else:
+            path, stats, names = train_and_save(scenes, cfg)
     except (ValueError, RuntimeError) as e:
         print(f"veg train objects: {e}", file=sys.stderr)
         return 1
     first, last = stats.first_last()
     print(f"{path}: objects {', '.join(names)}; {stats.steps} steps in {stats.seconds:.1f} s on {stats.device}, loss {first:.3f} -> {last:.3f}")
+    if for_demo:  # for veg imitate, which reads the last line
+        print(json.dumps({"out": str(path), "names": list(names), "steps": stats.steps, "seconds": stats.seconds}))
     return 0
+
+
+def _for_demo_arguments(args, cfg: TrainConfig) -> tuple:
+    """(task, demo seed, demo variation, demo start, robot seed, robot variation) of ``--for-demo``; ValueError / OSError
+    naming the flag."""
+    from common.graph.demo import ImitationDemo
+    from services.objects.locate import parse_variation
+
+    if args.robot_seed is None or args.robot_seed < 0:
+        raise ValueError("--for-demo needs --robot-seed S (the run's robot scene, S >= 0)")
+    if cfg.names:
+        raise ValueError("--for-demo names the objects by where the demonstration has them; leave --names out")
+    demo_variation = parse_variation("--demo-variation", args.demo_variation or "{}")
+    robot_variation = parse_variation("--robot-variation", args.robot_variation or "{}")
+    demo = ImitationDemo.load(args.for_demo)
+    start = {n: demo.plan.objects[0, i] for i, n in enumerate(demo.plan.names)}
+    return demo.task, demo.seed, demo_variation or None, start, args.robot_seed, robot_variation or None
 
 
 if __name__ == "__main__":
