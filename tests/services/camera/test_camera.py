@@ -109,26 +109,39 @@ def test_camera_service_streams_from_the_simulator(bus, procs):
     sim.wait(timeout=30)
 
 
-def test_pacing_restarts_after_a_wait_instead_of_catching_up():
+def test_pacing_restarts_after_a_wait_instead_of_catching_up(monkeypatch):
     # Seen: after waiting 40 s for the simulator, the camera "caught up" at 27 Hz instead of 10.
-    import threading
-    import time
+    # Paced on a clock of this test's (it moves only when the source stalls or the pacing waits),
+    # so the schedule is checked exactly, whatever the machine's load (the wall-clock version of
+    # this test was flaky under load: a late wake-up shifts every gap after it).
+    from types import SimpleNamespace
 
-    from services.camera.node import FrameSource, run
+    from services.camera import node
 
-    class Stalling(FrameSource):
+    clock = SimpleNamespace(t=100.0)
+    monkeypatch.setattr(node, "time", SimpleNamespace(monotonic=lambda: clock.t))
+
+    class Stalling(node.FrameSource):
         def frames(self):
             yield "first"
-            time.sleep(0.5)  # the simulator had no episode yet: 10 frames "owed" at 20 Hz, more than the 8 after it
+            clock.t += 0.5  # the simulator had no episode yet: 10 frames "owed" at 20 Hz, more than the 8 after it
             for i in range(8):
                 yield i
+                if i == 3:
+                    clock.t += 0.02  # late by less than a period: the schedule is kept
+
+    class Stop:  # the run's stop event: never set; waiting on it passes the test's time
+        def is_set(self):
+            return False
+
+        def wait(self, seconds):
+            clock.t += seconds
+            return False
 
     stamps = []
-    n = run(Stalling(), lambda f: stamps.append(time.monotonic()), threading.Event(), rate_hz=20.0)
+    n = node.run(Stalling(), lambda f: stamps.append(round(clock.t - 100.0, 9)), Stop(), rate_hz=20.0)
     assert n == 9
-    gaps = np.diff(stamps[1:])  # after the wait
-    # 20 Hz (50 ms), no burst of the 10 frames "owed" for the half second waited (the defect: all 8
-    # at once). A frame late by less than a period keeps the schedule (the next gap is shorter by as
-    # much: seen 65 ms then 35 ms under load), so the check is the rate, not the shortest gap.
-    assert np.median(gaps) > 0.045 and stamps[-1] - stamps[1] > 7 * 0.05 - 0.01, gaps
-    assert not any(a < 0.04 and b < 0.04 for a, b in zip(gaps, gaps[1:])), gaps  # never two short gaps in a row
+    # 20 Hz (50 ms) from the first frame after the wait, no burst of the 10 frames "owed" for the
+    # half second waited (the defect: all 8 at once); the frame 20 ms late shortens the next gap only.
+    assert stamps[:2] == [0.0, 0.55], stamps  # one period after the first, then the 0.5 s stall
+    assert np.allclose(np.diff(stamps[1:]), [0.05, 0.05, 0.05, 0.07, 0.03, 0.05, 0.05], atol=1e-9), np.diff(stamps[1:])
