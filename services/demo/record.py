@@ -37,6 +37,11 @@ from services.sim.api import SceneConfig, SimServiceConfig, parse_overrides
 RIG = "demo"
 LINGER_S = 1.5 * RECOVERY_PERIOD_S  # after the last step, before the sim and the recorder are stopped
 LOSSES = 4  # exit status: the demonstration succeeded but the recording lacks messages the simulator published
+# The simulator waits for the recorder's subscription before its first message on each key, and
+# publishes with Zenoh's blocking congestion control: a droppable put was dropped whenever no send
+# batch came free within Zenoh's deadline (1 ms, 50 ms for a fragmented 0.4 MB frame), which CPU
+# load made happen to the first frame, before the recorder had any sample to count a gap from.
+SIM_RECORDING_FLAGS = ["--block-streams"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = json.dumps({"task": args.task, "seed": args.seed, "variation": variation, "rig": RIG, "fps": args.fps, "step_s": get_task(args.task).dt,
                        "ground_truth_keys": [] if args.no_ground_truth else [keys.sim_ground_truth(RIG)],
                        "ground_truth_use": "evaluation only: never an input to perception"})
-    # The simulator waits for the recorder's subscription before its first message on each key.
-    sim_flags = ["--cameras", *cameras, "--fps", str(args.fps), "--wait-subscribers-s", str(min(args.timeout, 600.0))] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
+    sim_flags = ["--cameras", *cameras, "--fps", str(args.fps)] + SIM_RECORDING_FLAGS + ["--wait-subscribers-s", str(min(args.timeout, 600.0))] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
     recorder_flags = ["--out", str(out), "--rigs", RIG, "--metadata", meta, "--from-start"]  # up before the sim publishes: seq 0 is due first
     children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": recorder_flags}, args.bus_config)
     with launched(children, join_s=60, max_restarts=0, out=sys.stderr) as launcher:

@@ -67,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(key: str, msg) -> None:
             if key not in pubs:
-                # Reliable, but never blocking: a frozen subscriber must not hold up a step. Every stream
-                # keeps a short history (zenoh.ext AdvancedPublisher): a frame dropped on a congested link
-                # is recovered from it by the recorder's reliable subscription, or counted there as missed.
+                # Reliable, and by default never blocking: a frozen subscriber must not hold up a step. Every
+                # stream keeps a short history (zenoh.ext AdvancedPublisher): a frame dropped on a congested
+                # link is recovered from it by the recorder's reliable subscription, or counted there as
+                # missed. With block_streams (veg demo record) a put waits for the link and drops nothing.
                 history = FRAME_HISTORY if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
-                pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=False, history=history)
+                pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=service_config.block_streams, history=history)
                 if service_config.wait_subscribers_s and not pubs[key].wait_matched(service_config.wait_subscribers_s):
                     rt.log.warning("no subscriber on %s after %g s: publishing anyway", key, service_config.wait_subscribers_s)
             # frames are numbered by the service, and the ground-truth node messages carry their frame's header

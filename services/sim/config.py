@@ -301,6 +301,11 @@ class SimServiceConfig:
         "choices": ("none", "groundtruth")})
     wait_subscribers_s: float = field(default=0.0, metadata={"help": "before the first message on each key, wait up to this long for a "
                                                                       "subscriber to match (veg demo record: its recorder). 0: publish at once"})
+    block_streams: bool = field(default=False, metadata={"help": "publish every stream with Zenoh's blocking congestion control: a put "
+                                                                 "waits for a congested link instead of dropping the sample (veg demo "
+                                                                 "record: the recording is the product, not a control loop; a subscriber "
+                                                                 "stopped for Zenoh's wait_before_close, 5 s, has its link closed). "
+                                                                 "Default: drop, so a frozen subscriber never holds up a step"})
 
     def __post_init__(self) -> None:
         kind = keys.rig_kind(self.rig)

@@ -42,14 +42,16 @@ def test_bad_variation_fails_before_any_process(veg, tmp_path):
 # because it's over the deadline"), and zenoh.ext, which takes the first sample it gets as the
 # publisher's start, neither recovered nor counted it.
 # With this config the first frame was dropped in 21 of 95 runs (not received live; more often under
-# load), which ended LOST before the fix (7 of 7) and are recorded whole now (14 of 14).
+# load), which ended LOST before the fetch (7 of 7) and were recorded whole after it (14 of 14). The
+# sim now publishes blocking while recording (--block-streams): this transport drops none of its
+# messages, so the recorder has none to fetch.
 DROPPY = "{transport: {link: {tx: {queue: {congestion_control: {drop: {wait_before_drop: 100, max_wait_before_drop_fragments: 2000}}}}}}}"
 
 
 def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path, monkeypatch):
-    """Every frame recorded, also over a transport that drops frames at the slightest congestion:
-    the recorder (--from-start) fetches a first frame lost on the way from the sim's history (before
-    the fix: LOST, exit 4, whenever the first frame was dropped)."""
+    """Every frame recorded, also over a transport that drops droppable puts at the slightest
+    congestion: the sim's are blocking while recording, so each frame arrives live, none fetched
+    from the sim's history (before the fetch: LOST, exit 4, whenever the first frame was dropped)."""
     from common.messages import Episode
 
     (tmp_path / "droppy.json5").write_text(DROPPY)
@@ -65,8 +67,34 @@ def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path, mo
     assert [s // 400_000_000 for s in rel if s % 400_000_000 == 0] == list(range(21))
     assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout
     stats = info(out).metadata["veg.recorder.stats"]
-    print(f"recorder stats {stats}")  # fetched: frames lost before the first received one, fetched again
-    assert (stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0")
+    assert (stats["fetched"], stats["gaps"], stats["missed"], stats["dropped"]) == ("0", "0", "0", "0"), stats
+
+
+# The sim's transport starved as CPU load starves it, here every time: one send batch per priority
+# and no wait for a free one. A 0.4 MB frame travels in 7 fragments of 64 KB, so a droppable put
+# of it cannot get through (0 of 50 frames did, in a scratch run of two sessions); a blocking one
+# waits for the batch to go and loses none (50 of 50).
+STARVED = ("{transport: {link: {tx: {queue: {size: {data: 1}, "
+           "congestion_control: {drop: {wait_before_drop: 0, max_wait_before_drop_fragments: 0}}}}}}}")
+
+
+def test_demo_record_loses_no_first_frame_on_a_starved_transport(procs, tmp_path):
+    """The cause of the lost first frame: the sim's droppable put, dropped when no send batch comes
+    free in time (under load; here always). Recording, the sim publishes blocking, so every message
+    arrives as it is sent: the recorder fetches none from the sim's history, and none is missing.
+    Without --block-streams the first frame was lost on the way in 10 of 10 runs (fetched back from
+    the history in 7, missing from the file in 3)."""
+    (tmp_path / "starved.json5").write_text(STARVED)
+    out = tmp_path / "pour.mcap"
+    r = procs.run_veg("demo", "record", "--task", "pour", "--cameras", "front", "--out", str(out),
+                      "--sim-args", f"--zenoh-config {tmp_path / 'starved.json5'}", timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "recorded every message the simulator published" in r.stdout and "LOST" not in r.stdout, r.stdout
+    key = keys.camera_rgbd("demo", "front")
+    front = [decode(x.payload, RGBDFrame, key=x.key) for x in read(out, [key])]
+    assert [f.header.seq for f in front] == list(range(21))  # 20 steps and the reset, the first one too
+    stats = info(out).metadata["veg.recorder.stats"]
+    assert (stats["fetched"], stats["missed"], stats["gaps"], stats["dropped"]) == ("0", "0", "0", "0"), stats
 
 
 def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
