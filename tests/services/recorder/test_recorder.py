@@ -4,12 +4,12 @@ import json
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 
 from mcap.reader import make_reader
 
 from common import keys
+from common.bus import Bus, BusConfig
 from common.messages import RGBDFrame, decode
 from common.recording.channel import UNDECODABLE
 from common.recording.info import info
@@ -18,6 +18,7 @@ from common.recording.series import series
 from services.recorder.config import ReplayConfig
 from services.recorder.node import Player
 from tests.conftest import wait_for
+from tests.helpers import links
 
 KEY = keys.camera_rgbd("robot", "front")
 
@@ -33,14 +34,30 @@ def stop(p, sig=signal.SIGINT):
     return p.returncode, out
 
 
-def pause_while_publishing(rec, pub) -> tuple[int, str]:
-    """SIGSTOP the recorder for 3 s, 1 s after ``pub`` (tests.helpers.publish_steady) says it is
-    publishing; then let both finish: (frames sent, the recorder's log)."""
-    assert pub.stdout.readline().strip() == "publishing"
-    time.sleep(1.0)
-    rec.send_signal(signal.SIGSTOP)
-    time.sleep(3.0)
-    rec.send_signal(signal.SIGCONT)
+PAUSE_FRAMES = 100  # 160x120 frames (96 KB, 9.6 MB in all) sent while the recorder is stopped: ~20x what its link holds
+
+
+def small_links(monkeypatch, tmp_path) -> None:
+    """This test's processes (started after this) join the bus with small links (tests.helpers.links)."""
+    monkeypatch.setenv("ZENOH_CONFIG", links.zenoh_config(tmp_path / "small-links.json5", links.SMALL_LINKS))
+
+
+def pause_while_publishing(procs, rec, pub) -> tuple[int, str]:
+    """SIGSTOP the recorder while ``pub`` (tests.helpers.publish_steady) publishes, until this
+    test's own subscriber has seen PAUSE_FRAMES more frames go out (however slowly a loaded machine
+    publishes: a pause of fixed length, 3 s, lost nothing when fewer frames than the link holds
+    went out in it); then let both finish: (frames sent, the recorder's log)."""
+    assert pub.stdout.readline().strip() == "publishing"  # matched with the recorder: subscribe only now
+    with Bus(BusConfig(port=procs.port)) as bus:
+        watch = bus.subscribe(KEY, None, lambda _s: None, mode="latest", history=False)
+        assert wait_for(lambda: watch.stats.received >= 10, timeout=60), "no frames published"
+        rec.send_signal(signal.SIGSTOP)
+        try:
+            before = watch.stats.received  # (this test's own link may drop some: then more went out)
+            paused = wait_for(lambda: watch.stats.received >= before + PAUSE_FRAMES, timeout=60)
+        finally:
+            rec.send_signal(signal.SIGCONT)
+    assert paused, f"the publisher sent fewer than {PAUSE_FRAMES} frames in the pause"
     assert pub.wait(timeout=60) == 0
     sent = int(pub.stdout.read().split()[-1])
     code, log = stop(rec)
@@ -184,17 +201,14 @@ def test_sigkilled_recorder_restarted_by_veg_up_keeps_its_recording(procs, veg, 
     assert len(played) == len(seqs)
 
 
-def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
+def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path, monkeypatch):
     # As seen: SIGSTOP the recorder for 15 s while frames stream: a third of the sequence
     # numbers were missing and the stats said dropped: 0. Now the gaps are counted.
+    small_links(monkeypatch, tmp_path)
     out = tmp_path / "s.mcap"
     rec = start_recorder(procs, out)
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "6", "160", "120")
-    assert wait_for(lambda: out.exists() and out.stat().st_size > 0, timeout=60)
-    # The pause starts 1 s after the first frame went out (was: 2 s after the file appeared,
-    # which under load could come before the publisher's first frame) and lasts 3 s (300
-    # frames: a 2 s pause, 200 frames, was seen to fit in the buffers and lose nothing).
-    sent, log = pause_while_publishing(rec, pub)
+    sent, log = pause_while_publishing(procs, rec, pub)
     # Only the key's own channel: a frame Zenoh let through cut short under the congestion (seen
     # once in a CI run) is on its undecodable channel, and counted as a gap here.
     seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out, [KEY])]
@@ -208,15 +222,16 @@ def test_sigstopped_recorder_reports_the_gap(procs, veg, tmp_path):
     assert f"{inf.gaps} missing" in veg("info", str(out)).stdout
 
 
-def test_sigstopped_recorder_recovers_or_counts_every_frame_of_a_publisher_with_history(procs, veg, tmp_path):
+def test_sigstopped_recorder_recovers_or_counts_every_frame_of_a_publisher_with_history(procs, veg, tmp_path, monkeypatch):
     """Frames published as the sim publishes them (reliable, never blocking, a history of 8): the
     SIGSTOP drops frames on the congested link. Every frame sent is in the file or counted, by
     the header's seq from 0 (--from-start), and the bus's miss detection saw the same ones (but
     for a frame that arrived cut short: Zenoh let through one in ~5 runs, recorded as undecodable)."""
+    small_links(monkeypatch, tmp_path)
     out = tmp_path / "h.mcap"
     rec = start_recorder(procs, out, "--from-start")
     pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "5", "160", "120", "8")
-    sent, log = pause_while_publishing(rec, pub)
+    sent, log = pause_while_publishing(procs, rec, pub)
     seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out, [KEY])]
     stats = info(out).metadata["veg.recorder.stats"]
     missing = sent - len(seqs)
