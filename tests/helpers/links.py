@@ -6,7 +6,7 @@ stop a subscriber (SIGSTOP) and check what its publisher did meanwhile.
   transport optimisation (with it, a frame of over 3 KB goes through a 16 MB shared-memory pool
   that a stopped subscriber holds on to: a 1 s pause of 96 KB frames lost 20 of 100): a stopped
   subscriber's link holds under 0.5 MB (3 of 100 such frames got through a pause, in a scratch
-  run of two processes), which a few 0.4 MB frames exceed.
+  run of two plain Zenoh sessions with these socket buffers), which a few 0.4 MB frames exceed.
 * :data:`HOLDING`: a put blocked on a full link waits 120 s before Zenoh closes the link (not 5 s),
   so a publisher that waits for a stopped subscriber (the defect those tests look for) is held
   until the subscriber goes on, not let go by a closed link.
