@@ -28,8 +28,11 @@ def main(argv: list[str] | None = None) -> int:
             source = make_source(config, lambda camera: rt.bus.call_procedure(
                 rt.rig, SIM.render, RenderRequest(camera=camera), timeout=config.render_timeout_s), rt.stop)
         key = keys.camera_rgbd(rt.rig, config.camera)
-        pub = rt.bus.publisher(key, RGBDFrame, reliable=config.source != "sim")
-        if config.source != "sim" and not pub.wait_matched(5.0):
+        # A live simulator stream is best effort (a slow subscriber gets the latest frame); files, and a
+        # capture of --count frames, are delivered whole: reliable and blocking, once a subscriber is matched.
+        whole = config.source != "sim" or config.count > 0
+        pub = rt.bus.publisher(key, RGBDFrame, reliable=whole)
+        if whole and not pub.wait_matched(5.0):
             rt.log.info("no subscriber on %s yet; publishing anyway", key)
         rt.ready()
         try:

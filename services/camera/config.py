@@ -17,7 +17,8 @@ class CameraConfig:
     recording: str = field(default="", metadata={"help": "source recording: an MCAP file with RGBDFrame messages"})
     rate_hz: float = field(default=10.0, metadata={"help": "frames per second (sim and folder sources)"})
     loop: bool = field(default=False, metadata={"help": "start again after the last frame (folder and recording)"})
-    count: int = field(default=0, metadata={"help": "stop after this many frames (0: no limit)"})
+    count: int = field(default=0, metadata={"help": "stop after this many frames (0: no limit); a count is delivered whole "
+                                                    "(reliable, blocking, after a subscriber is matched), a live sim stream is best effort"})
     render_timeout_s: float = field(default=5.0, metadata={"help": "sim source: seconds to wait for a render"})
 
     def __post_init__(self) -> None:
