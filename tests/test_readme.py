@@ -42,7 +42,7 @@ def _stop(p, timeout=30):
     return p.wait(timeout=timeout)
 
 
-def test_readme_examples_work_as_written(procs, tmp_path):
+def test_readme_examples_work_as_written(procs, bus, tmp_path):
     cmds = {c[0]: c for c in examples()}
     assert set(cmds) == {"imitate", "up", "list", "echo", "hz", "replay"}, cmds
     assert cmds["hz"][1].endswith("/camera/wrist/rgbd")  # the camera the `up` example starts
@@ -71,11 +71,18 @@ def test_readme_examples_work_as_written(procs, tmp_path):
         # -n 5: five messages, the low-rate streams' history (state, ground truth, episode) first
         msgs = [x for x in echo_lines if x.startswith("veg/robot/")]
         assert len(msgs) == 5 and any("veg.RGBDFrame" in x for x in msgs), "".join(echo_lines)
+        # veg hz's figure against the frames this test sees arrive over the same seconds: what
+        # the camera manages depends on the machine's load, what veg hz reports of it must not
+        seen: list[int] = []
+        bus.subscribe(cmds["hz"][1], None, lambda s: seen.append(time.monotonic_ns()), mode="reliable", history=False)
         hz, hz_lines = _start(procs, tmp_path, cmds["hz"])
-        assert wait_for(lambda: any(re.search(r"wrist/rgbd: \d+\.\d Hz", x) for x in hz_lines), timeout=15), "".join(hz_lines)
+        assert wait_for(lambda: sum(bool(re.search(r"wrist/rgbd: \d+\.\d Hz", x)) for x in hz_lines) >= 3, timeout=30), "".join(hz_lines)
         _stop(hz)
         rate = float(re.search(r"wrist/rgbd: (\d+\.\d) Hz", [x for x in hz_lines if " Hz" in x][-1]).group(1))
-        assert 5.0 < rate < 13.0  # the camera's 10 Hz
+        gaps = [b - a for a, b in zip(seen, seen[1:])][-20:]
+        assert len(gaps) >= 3, len(seen)
+        truth = 1e9 / (sum(gaps) / len(gaps))
+        assert 0.7 * truth < rate < 1.3 * truth and rate < 13.0, (rate, truth)  # and never above the camera's 10 Hz pacing
         replay, replay_lines = _start(procs, tmp_path, cmds["replay"])
         time.sleep(3.0)
         assert replay.poll() in (None, 0), "".join(replay_lines)
