@@ -1,6 +1,6 @@
 # The two commands of the README:
 #   make demo   creates .venv, installs veg, and runs the main job
-#   make test   creates .venv if missing and runs the tests
+#   make test   creates .venv if missing, runs ruff, then the tests (PYTEST_ARGS: more pytest flags)
 #   make mediapipe-env   creates .venv-mediapipe: MediaPipe Hands for real hands (own venv, numpy<2)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 TASK   ?= push-straight
 
-.PHONY: demo test bench bench-quick install clean mediapipe-env
+.PHONY: demo test lint bench bench-quick install clean mediapipe-env
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,8 +36,15 @@ demo: $(STAMP)
 	$(BIN)/veg demo record --task $(TASK) --out $(OUT)/demo-$(TASK).mcap --preview $(OUT)/demo-$(TASK).png
 	$(BIN)/veg info $(OUT)/demo-$(TASK).mcap
 
-test: $(STAMP)
-	$(BIN)/python -m pytest
+PYTEST_ARGS ?=
+
+# ruff's settings are in pyproject.toml ([tool.ruff]); a finding fails the target before any test runs.
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+# pytest's exit status passes through: 5 (no test collected) fails the target as a failure does.
+test: lint
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 bench-quick: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b --quick || exit 1; done
@@ -46,4 +53,4 @@ bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) $(MP_VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(MP_VENV) $(OUT) .pytest_cache .ruff_cache

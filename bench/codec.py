@@ -66,9 +66,9 @@ def main() -> None:
         wire = msgpack.unpackb(payload)
         assert msgpack.packb(wire, use_bin_type=True) == payload  # the same bytes as msgpack's
         for op, ours, plain in (
-            ("encode", lambda: encode(msg), lambda: msgpack.packb(wire, use_bin_type=True)),
-            ("reused", lambda: encode_reused(msg), lambda: msgpack.packb(wire, use_bin_type=True)),
-            ("decode", lambda: decode(payload, cls), lambda: msgpack.unpackb(payload)),
+            ("encode", lambda: encode(msg), lambda: msgpack.packb(wire, use_bin_type=True)),  # noqa: B023 - timed within this iteration
+            ("reused", lambda: encode_reused(msg), lambda: msgpack.packb(wire, use_bin_type=True)),  # noqa: B023 - timed within this iteration
+            ("decode", lambda: decode(payload, cls), lambda: msgpack.unpackb(payload)),  # noqa: B023 - timed within this iteration
         ):
             a, b = math.inf, math.inf
             for _ in range(rounds):  # interleaved: the machine is shared and noisy

@@ -277,7 +277,7 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
                 actions = [np.r_[rng.uniform(-0.01, 0.01, 3), 0.0] for _ in range(k)]
                 live = dict(setups)  # step by step in turn, the same actions on both: both see the same load
                 for i in range(k + 1):
-                    for name, (ge, client, _) in list(live.items()):
+                    for name, (ge, _client, _) in list(live.items()):
                         try:
                             ge.reset(0) if i == 0 else ge.step(actions[i - 1])
                         except InvalidStep as e:  # that episode is over for this perception; the other goes on

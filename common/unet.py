@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["conv_block", "UNetTrunk", "fold_batchnorm"]
+__all__ = ["conv_block", "UNetTrunk", "fold_batchnorm"]  # noqa: F822 - made by _build() at first use (module __getattr__)
 
 
 def __getattr__(name: str) -> Any:

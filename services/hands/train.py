@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -27,6 +28,9 @@ from services.hands.data import Samples, generate, generate_held
 from services.hands.lift import keypoint_depth, lift
 from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, fine_input,
                                 gaussian_targets, input_to_heat, to_tensor)
+
+if TYPE_CHECKING:  # annotations only: torch is imported where it is used
+    import torch
 
 DEFAULT_MODEL = Path("models/hands.pt")
 OCCLUDED_AMP = 0.5  # heatmap peak for a keypoint the camera does not see (hidden, but still located)

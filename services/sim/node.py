@@ -339,7 +339,7 @@ class SimNode:
         scene = self.scene
         if scene.held_cid is not None:
             return scene.roles["can"]
-        for role, name in scene.roles.items():
+        for name in scene.roles.values():
             if scene.robot.touching(scene.names[name]):
                 return name
         return None

@@ -177,7 +177,7 @@ def test_mask_pixels_lift_onto_the_objects_surfaces(sim, rig: str) -> None:
     renderer, node = sim
     for f in _frames(node, rig):
         c, R, he = _box(node)
-        for body, distance in ((node.scene.names["orange_square"], lambda P: _box_distance(P, c, R, he)),
+        for body, distance in ((node.scene.names["orange_square"], lambda P: _box_distance(P, c, R, he)),  # noqa: B023 - used here
                                (TABLE, lambda P: P[:, 2])):
             v, u = np.nonzero(f.segmentation == body)
             assert len(u) > (50 if body != TABLE else 20000), (renderer, rig, f.camera, body)

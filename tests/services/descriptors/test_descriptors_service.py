@@ -36,7 +36,7 @@ def test_service_publishes_a_descriptor_image_for_each_frame_with_its_seq(tmp_pa
         f = _frame(seq, rng)
         sent[seq] = f
         pub.put_raw(encode(f), RGBDFrame.encoding())
-        assert wait_for(lambda: any(g.header.seq == seq for g in got), timeout=20), (seq, [g.header.seq for g in got], svc.poll())
+        assert wait_for(lambda: any(g.header.seq == seq for g in got), timeout=20), (seq, [g.header.seq for g in got], svc.poll())  # noqa: B023 - waited on here
     assert [g.header.seq for g in got] == [7, 8, 9, 20, 21]
     for g in got:
         f = sent[g.header.seq]

@@ -52,7 +52,7 @@ APERTURES = [0.09] * 5 + [0.08, 0.06, 0.06, 0.06, 0.06, 0.079, 0.06, 0.06] + [0.
 def test_live_node_events_and_last_known_location(dwell, expected):
     be = Oracle()
     node = HandsNode(HandsConfig(smooth_alpha=1.0, grasp_dwell=dwell), be)
-    events, stale_seen = [], []
+    events = []
     for t, a in enumerate(APERTURES):
         pts = hand_at(t, a)
         rgb, depth = scene(pts)
@@ -76,7 +76,6 @@ def test_live_node_events_and_last_known_location(dwell, expected):
 
 
 def test_parse_demonstration_smooths_and_finds_the_events():
-    be = Oracle()
     frames, uvs = [], []
     rng = np.random.default_rng(0)
     for t, a in enumerate(APERTURES):

@@ -61,7 +61,7 @@ def test_service_publishes_with_the_source_frames_seq(bus, procs, model_file):
     sent = [1000, 1007, 1013]
     for seq in sent[:2]:
         pub.put_raw(encode(frame(seq)), RGBDFrame.encoding())
-        assert wait_for(lambda: got and got[-1].header.seq == seq, 30), [m.header.seq for m in got]
+        assert wait_for(lambda: got and got[-1].header.seq == seq, 30), [m.header.seq for m in got]  # noqa: B023 - waited on here
     pub.put_raw(encode(frame(1010, calib_w=300)), RGBDFrame.encoding())  # unreadable: dropped, service goes on
     pub.put_raw(b"\x00garbage", RGBDFrame.encoding())  # malformed: counted and dropped by the subscription
     time.sleep(0.3)

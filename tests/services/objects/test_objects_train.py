@@ -7,7 +7,7 @@ from common.training import ModelFileError
 from services.objects.config import TrainConfig
 from common.graph.nodes import object_nodes
 from services.objects.node import ObjectsNode
-from services.objects.train import TrainingScene, main, sim_scenes, train_and_save
+from services.objects.train import main, sim_scenes, train_and_save
 
 
 @pytest.fixture(scope="module")

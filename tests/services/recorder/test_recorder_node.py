@@ -161,7 +161,7 @@ def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
     data = out.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])  # what SIGKILL leaves: no summary, a partial chunk
-    with open(cut, "rb") as f, pytest.raises(Exception):
+    with open(cut, "rb") as f, pytest.raises(Exception):  # noqa: B017 - the mcap library raises several types for a cut-off file
         make_reader(f).get_summary()
     assert cut_off(cut) and not info(cut).complete
     readable = len(list(read(cut)))
