@@ -9,7 +9,7 @@ z coordinate in the camera frame (metres, float32), linearised from the z-buffer
 it), never the far plane.
 
 The principal point is the one each renderer really rasterises with (measured by
-deprojecting the rendered table against z = 0, see tests/services/sim/test_sim_render.py):
+deprojecting the rendered table against z = 0, see tests/services/sim/test_sim_camera.py):
 
 * TinyRenderer (pybullet's CPU default): cx = W/2, cy = H/2 - 1;
 * EGL / OpenGL: cx = (W-1)/2, cy = (H-1)/2 (the OpenGL pixel-centre convention).
