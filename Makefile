@@ -1,6 +1,7 @@
 # The two commands of the README:
 #   make demo   creates .venv, installs veg, and runs the main job
 #   make test   creates .venv if missing, runs ruff, then the tests (PYTEST_ARGS: more pytest flags)
+#   make test-fast   the fast unit tests only (-m "unit and not slow": no processes, training or simulator), about a minute
 #   make mediapipe-env   creates .venv-mediapipe: MediaPipe Hands for real hands (own venv, numpy<2)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -9,7 +10,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 TASK   ?= push-straight
 
-.PHONY: demo test lint bench bench-quick install clean mediapipe-env
+.PHONY: demo test test-fast lint bench bench-quick install clean mediapipe-env
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +46,9 @@ lint: $(STAMP)
 # pytest's exit status passes through: 5 (no test collected) fails the target as a failure does.
 test: lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+test-fast: lint
+	$(BIN)/python -m pytest -m "unit and not slow" $(PYTEST_ARGS)
 
 bench-quick: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b --quick || exit 1; done

@@ -108,3 +108,20 @@ def wait_for(cond: Callable[[], bool], timeout: float = 10.0, every: float = 0.0
             return True
         time.sleep(every)
     return cond()
+
+
+LAYERS = ("unit", "process", "train")
+UNMARKED = pytest.StashKey[list[str]]()
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: tests/test_markers.py sees every collected test
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Note each collected test whose markers break pyproject.toml's rule: none of the layers,
+    ``unit`` beside another layer, or ``slow`` on a test that is not ``unit``."""
+    bad = []
+    for item in items:
+        names = {m.name for m in item.iter_markers()}
+        layers = sorted(names & set(LAYERS))
+        if not layers or ("unit" in layers and len(layers) > 1) or ("slow" in names and "unit" not in layers):
+            bad.append(f"{item.nodeid}: {layers + (['slow'] if 'slow' in names else []) or 'no layer marker'}")
+    config.stash[UNMARKED] = bad

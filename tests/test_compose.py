@@ -2,12 +2,15 @@
 
 from importlib.metadata import version
 
+import pytest
 import yaml
 
 from common.bus import BusConfig
 from common.cli import COMMANDS
 from common.launcher import PLANNED
 from tests.conftest import ROOT
+
+pytestmark = pytest.mark.unit
 
 COMPOSE = yaml.safe_load((ROOT / "compose.yaml").read_text())
 SERVICES = COMPOSE["services"]

@@ -13,7 +13,11 @@ import sys
 import threading
 import time
 
+import pytest
+
 from tests.conftest import ROOT, wait_for
+
+pytestmark = pytest.mark.process
 
 
 def examples() -> list[list[str]]:

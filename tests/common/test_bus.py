@@ -13,6 +13,7 @@ from tests.helpers.publish_frames import frame
 KEY = keys.camera_rgbd("robot", "front")
 
 
+@pytest.mark.process
 def test_frames_between_processes(bus, procs):
     got = []
     bus.subscribe(KEY, m.RGBDFrame, got.append, mode="reliable")
@@ -23,6 +24,7 @@ def test_frames_between_processes(bus, procs):
     assert [f.header.seq for f in got] == list(range(50))
 
 
+@pytest.mark.process
 def test_garbage_is_counted_and_dropped_and_the_stream_goes_on(bus, procs):
     got = []
     sub = bus.subscribe(KEY, m.RGBDFrame, got.append, mode="reliable")
@@ -32,6 +34,7 @@ def test_garbage_is_counted_and_dropped_and_the_stream_goes_on(bus, procs):
     assert sub.stats.malformed == 1 and sub.stats.delivered == 20
 
 
+@pytest.mark.process
 def test_latest_mode_keeps_only_the_newest(bus):
     seen, release, started = [], threading.Event(), threading.Event()
 
@@ -53,6 +56,7 @@ def test_latest_mode_keeps_only_the_newest(bus):
     assert seen == [0, 9] and sub.stats.overwritten == 8
 
 
+@pytest.mark.process
 def test_publish_numbers_messages_unless_asked_to_keep_their_header(bus):
     got = []
     bus.subscribe("veg/robot/x/state", m.RobotState, got.append, mode="reliable")
@@ -64,6 +68,7 @@ def test_publish_numbers_messages_unless_asked_to_keep_their_header(bus):
     assert [(g.header.seq, g.header.stamp_ns, g.header.frame_id) for g in got] == [(0, 5, "front"), (41, 6, "front")]
 
 
+@pytest.mark.process
 def test_handler_errors_do_not_stop_the_subscription(bus):
     got = []
 
@@ -81,6 +86,7 @@ def test_handler_errors_do_not_stop_the_subscription(bus):
     assert sub.stats.handler_errors == 1
 
 
+@pytest.mark.process
 def test_rpc_reply_error_and_timeout(bus_port):
     with Bus(BusConfig(port=bus_port)) as server, Bus(BusConfig(port=bus_port)) as client:
         def reset(req):
@@ -99,6 +105,7 @@ def test_rpc_reply_error_and_timeout(bus_port):
             client.call(keys.rpc("robot", "nobody", "reset"), m.ResetRequest(), m.RobotState, timeout=0.5)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "kw,text",
     [({"mode": "router"}, "mode"), ({"connect": ("127.0.0.1:7447",)}, "endpoint"), ({"port": 0}, "port"), ({"config_file": "/nonexistent.json5"}, "does not exist")],
@@ -108,6 +115,7 @@ def test_bad_bus_config_is_named(kw, text):
         BusConfig(**kw)
 
 
+@pytest.mark.unit
 def test_bus_config_from_env():
     c = BusConfig.from_env({"VEG_BUS_MODE": "client", "VEG_BUS_CONNECT": "tcp/10.1.2.3:7447, tcp/10.1.2.4:7447", "VEG_BUS_PORT": "7600"})
     assert c.mode == "client" and c.connect == ("tcp/10.1.2.3:7447", "tcp/10.1.2.4:7447") and c.port == 7600
@@ -116,6 +124,7 @@ def test_bus_config_from_env():
         BusConfig.from_env({"VEG_BUS_PORT": "x"})
 
 
+@pytest.mark.process
 def test_actions_after_the_episode_end_log_one_line_not_a_traceback_each(bus, procs):
     """The defect: every action received after an episode was over logged a 10-line traceback at
     ERROR (21 tracebacks for 21 messages). Now: one line per kind of failure, rate-limited."""
@@ -144,6 +153,7 @@ def test_actions_after_the_episode_end_log_one_line_not_a_traceback_each(bus, pr
     assert "Traceback" not in out and 1 <= len(failures) <= 2, out
 
 
+@pytest.mark.process
 def test_client_mode_without_a_router_is_a_named_error_with_status_2(procs):
     from tests.conftest import free_port
 
@@ -154,6 +164,7 @@ def test_client_mode_without_a_router_is_a_named_error_with_status_2(procs):
         assert "Traceback" not in r.stderr and f"no Zenoh router answers at {nobody}" in r.stderr, r.stderr
 
 
+@pytest.mark.process
 def test_published_payloads_are_whole_although_the_encode_buffer_is_reused(bus):
     """A publisher encodes into a buffer it reuses for the next message: each put must have taken
     its own copy. Large and small frames back to back, from two threads on one publisher."""

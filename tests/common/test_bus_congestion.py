@@ -16,6 +16,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bench.bus import make_frame
 from common import keys, messages as m
@@ -24,6 +25,8 @@ from tests.conftest import wait_for
 from tests.helpers import links
 
 GO_ON_S = links.HELD_S / 2  # a put that must not be held is waited for this long; a held one is held twice that
+
+pytestmark = pytest.mark.process
 
 
 def holding_config(tmp_path: Path) -> str:

@@ -11,6 +11,8 @@ from common import messages as m
 from common.bus import Bus, BusConfig
 from tests.conftest import wait_for
 
+pytestmark = pytest.mark.process
+
 KEY = "veg/robot/sim/robot/state"
 
 

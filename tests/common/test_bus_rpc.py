@@ -15,6 +15,8 @@ from common import keys, messages as m
 from common.bus import Bus, BusConfig, RemoteError, RpcTimeout
 from tests.conftest import wait_for
 
+pytestmark = pytest.mark.process
+
 STEP = keys.rpc("robot", "sim", "step")
 RESET = keys.rpc("robot", "sim", "reset")
 

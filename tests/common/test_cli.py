@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from common import keys
 from common.messages import RGBDFrame
 from common.cli import COMMANDS
@@ -18,6 +20,7 @@ def live(procs):
     return [(t["service"], t["instance"]) for t in json.loads(r.stdout)]
 
 
+@pytest.mark.process
 def test_killed_service_disappears_from_list(procs, bus, tmp_path):
     # Waits on the tokens from this process (a `veg list` process costs a second), then `veg list` says the same.
     def here():
@@ -32,6 +35,7 @@ def test_killed_service_disappears_from_list(procs, bus, tmp_path):
     assert ("recorder", "rec-1") not in live(procs)
 
 
+@pytest.mark.process
 def test_help_and_unknown_command(procs, veg):
     # One real process: the installed entry point prints the help and exits 0.
     r = procs.run_veg("--help")
@@ -47,6 +51,7 @@ def test_help_and_unknown_command(procs, veg):
         assert r.returncode == 0 and r.stdout.startswith("usage: veg ") and not r.stderr, cmd
 
 
+@pytest.mark.process
 def test_bad_bus_flags_fail_before_work(procs, veg):
     r = procs.run_veg("list", "--rig", "Robot")
     assert r.returncode == 2 and "bad rig" in r.stderr and "Traceback" not in r.stderr
@@ -56,6 +61,7 @@ def test_bad_bus_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "bad rig" in r.stderr
 
 
+@pytest.mark.process
 def test_info_and_echo(procs, bus, veg, tmp_path):
     key = keys.camera_rgbd("robot", "front")
     echo = procs.veg("echo", key, "-n", "3")
@@ -78,6 +84,7 @@ def test_info_and_echo(procs, bus, veg, tmp_path):
     assert "veg/robot/camera/front/rgbd" in r.stdout and "veg.RGBDFrame" in r.stdout
 
 
+@pytest.mark.process
 def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
     marker = tmp_path / "runs"
     # A "service" that crashes on its first two runs: the launcher must restart it.
@@ -104,21 +111,25 @@ def test_up_prefixes_logs_restarts_crashes_and_stops_all(procs, tmp_path):
     assert all(c.proc.poll() is not None for c in children)
 
 
+@pytest.mark.unit
 def test_up_rejects_unknown_services(veg):
     r = veg("up", "teleporter")
     assert r.returncode == 2 and "unknown service 'teleporter'" in r.stderr
 
 
+@pytest.mark.process
 def test_up_stops_all_when_a_service_rejects_its_flags(procs):
     r = procs.run_veg("up", "recorder", "--args", "recorder=--compression brotli", timeout=60)
     assert r.returncode == 1 and "rejected its flags" in r.stdout
 
 
+@pytest.mark.unit
 def test_demo_help(veg):
     r = veg("demo", "record", "--help")
     assert r.returncode == 0 and "--preview" in r.stdout and "--task" in r.stdout
 
 
+@pytest.mark.unit
 def test_hz_says_a_stream_stopped_instead_of_its_last_rate():
     from common.cli import hz_line
 
@@ -131,6 +142,7 @@ def test_hz_says_a_stream_stopped_instead_of_its_last_rate():
     assert hz_line("k", [], 0.0) == "k: no messages"
 
 
+@pytest.mark.process
 def test_a_tool_exits_although_its_bus_never_closes():
     # `veg hz` / `veg echo` stopped by Ctrl-C must end: a close that hangs is given up after its timeout
     code = ("import time\nfrom common.cli import _close_within\n"

@@ -8,6 +8,8 @@ import pytest
 from common import codec, messages as m
 from tests.helpers.publish_frames import frame
 
+pytestmark = pytest.mark.unit
+
 
 def test_encode_reused_writes_the_same_bytes_as_encode_in_any_order():
     big, small = frame(5, 640, 480), m.RobotState(t=4, joint_positions=np.arange(7.0))

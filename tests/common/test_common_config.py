@@ -11,6 +11,8 @@ import pytest
 
 from common.config import add_dataclass_arguments, dataclass_from_args, to_dict, to_metadata
 
+pytestmark = pytest.mark.unit
+
 
 @dataclass(frozen=True)
 class Settings:

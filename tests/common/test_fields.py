@@ -17,6 +17,8 @@ from services.camera.config import CameraConfig
 from services.recorder.config import RecorderConfig, ReplayConfig
 from services.sim.config import CameraPose, Lighting, SceneConfig, SimConfig
 
+pytestmark = pytest.mark.unit
+
 
 def unregistered(schema):
     """Like @message, without adding the test class to the global registry."""

@@ -6,6 +6,8 @@ import pytest
 
 from common.first_samples import MAX_ATTEMPTS, FirstFetch, NewSources
 
+pytestmark = pytest.mark.unit
+
 
 def test_only_a_new_sources_first_sample_past_zero_means_a_loss():
     seen = NewSources()

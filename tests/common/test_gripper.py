@@ -8,6 +8,8 @@ import pytest
 from common.gripper import (Hysteresis, demo_gripper_schedule, demo_states, episode_states, event_step_error, grasp_events,
                                   measured_apertures, schedule_text)
 
+pytestmark = pytest.mark.unit
+
 
 def test_hysteresis_ignores_wobble_inside_the_band():
     ap = [0.09, 0.09, 0.079, 0.076, 0.080, 0.074, 0.077, 0.081, 0.079, 0.083, 0.09]

@@ -58,6 +58,7 @@ def probe(*modules: str, env: dict | None = None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.process
 def test_importing_every_common_module_changes_no_process_state():
     assert "common.bus" in COMMON and "common.codec" in COMMON and "common.fields" in COMMON and "common.recording.sink" in COMMON
     got = probe(*COMMON, *LIGHT)
@@ -66,12 +67,14 @@ def test_importing_every_common_module_changes_no_process_state():
     assert not set(HEAVY) & set(got["modules"]), f"heavy modules imported: {set(HEAVY) & set(got['modules'])}"
 
 
+@pytest.mark.process
 def test_the_probe_sees_malloc_tuning_at_import():
     # The mutation: a module that tunes malloc when imported (as common/bus.py did) is caught.
     got = probe("common.service", "tests.helpers.tunes_at_import")
     assert "mallopt" in got["ctypes"]
 
 
+@pytest.mark.unit
 def test_package_inits_are_empty():
     inits = sorted((ROOT / "services").glob("*/__init__.py")) + sorted((ROOT / "common").glob("*/__init__.py"))
     assert ROOT / "common" / "recording" / "__init__.py" in inits
@@ -79,6 +82,7 @@ def test_package_inits_are_empty():
         assert init.read_text().strip() == "", f"{init.relative_to(ROOT)} is not empty"
 
 
+@pytest.mark.process
 def test_controller_settings_import_only_numpy_beside_the_standard_library():
     """``veg imitate --bad-flag`` is refused in well under a second because the controller's settings pull in
     nothing heavy: what made it slow (1.2 s) was scipy, matplotlib and the graph. A condition, not a timing:
@@ -102,6 +106,7 @@ class FakeLibc:
         return 1
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("setting,tuned", [("1", True), ("0", False)])
 def test_the_service_runtime_tunes_malloc_at_start_up(monkeypatch, setting, tuned):
     calls: list = []

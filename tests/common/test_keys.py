@@ -3,6 +3,8 @@ import zenoh
 
 from common import keys
 
+pytestmark = pytest.mark.unit
+
 
 def test_layout():
     assert keys.stream("robot", "camera", "front", "rgbd") == "veg/robot/camera/front/rgbd"

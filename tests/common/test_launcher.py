@@ -25,6 +25,7 @@ def _run(up: launcher.Launcher) -> threading.Thread:
     return t
 
 
+@pytest.mark.process
 def test_crashes_spread_over_time_are_restarted_forever(tmp_path):
     # Seen: after the sixth crash over any span of time, `veg up` stopped everything.
     out = io.StringIO()
@@ -41,6 +42,7 @@ def test_crashes_spread_over_time_are_restarted_forever(tmp_path):
     assert "(2/2 within" not in text  # never two crashes in one window
 
 
+@pytest.mark.process
 def test_a_burst_of_crashes_within_the_window_gives_up(tmp_path):
     out = io.StringIO()
     up = launcher.Launcher([_crashy(tmp_path, runs=50, alive_s=0.0)], max_restarts=3, out=out, restart_window_s=60, restart_delay_s=0.01)
@@ -52,6 +54,7 @@ def test_a_burst_of_crashes_within_the_window_gives_up(tmp_path):
     assert "crashy exited with status 3 after 3 restarts, 4 crashes within 60 s" in up.failed
 
 
+@pytest.mark.process
 def test_without_stop_all_the_others_go_on(tmp_path):
     out = io.StringIO()
     ok = launcher.Child("steady", [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"], {})
@@ -64,6 +67,7 @@ def test_without_stop_all_the_others_go_on(tmp_path):
     t.join(timeout=30)
 
 
+@pytest.mark.unit
 def test_bad_restart_settings_fail_before_work(veg):
     with pytest.raises(ValueError, match="restart window"):
         launcher.Launcher([], restart_window_s=0)
@@ -73,6 +77,7 @@ def test_bad_restart_settings_fail_before_work(veg):
     assert r.returncode == 2 and "delay -1 s (>= 0" in r.stderr
 
 
+@pytest.mark.unit
 def test_up_help_is_plain_text(veg):
     r = veg("up", "--help")
     assert r.returncode == 0 and "``" not in r.stdout and "--restart-window" in r.stdout

@@ -6,6 +6,8 @@ from scipy.spatial.transform import Rotation
 
 from common.matching import kabsch, rigid_consensus
 
+pytestmark = pytest.mark.unit
+
 
 def _motion(seed: int):
     rng = np.random.default_rng(seed)

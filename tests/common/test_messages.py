@@ -10,6 +10,7 @@ def roundtrip(msg):
     return m.decode(m.encode(msg), type(msg), key="veg/robot/x/y")
 
 
+@pytest.mark.unit
 def test_rgbd_roundtrip_is_exact_and_zero_copy_views():
     f = frame(7, 640, 480)
     g = roundtrip(f)
@@ -20,6 +21,7 @@ def test_rgbd_roundtrip_is_exact_and_zero_copy_views():
     assert not g.color.data.flags.writeable  # a view on the received bytes, not a copy
 
 
+@pytest.mark.unit
 def test_arrays_are_binary_not_lists():
     raw = msgpack.unpackb(m.encode(frame(1)))
     data = raw["fields"]["color"]["data"]
@@ -27,12 +29,14 @@ def test_arrays_are_binary_not_lists():
     assert raw["schema"] == "veg.RGBDFrame" and raw["version"] == 1
 
 
+@pytest.mark.unit
 def test_encoding_carries_schema():
     assert m.RGBDFrame.encoding() == "application/msgpack;veg.RGBDFrame/1"
     assert m.schema_of_encoding(m.RGBDFrame.encoding()) == ("veg.RGBDFrame", 1)
     assert m.schema_of_encoding("text/plain") is None
 
 
+@pytest.mark.unit
 def test_decode_without_class_uses_registry():
     msg = m.RobotState(t=3, joint_positions=np.arange(7.0))
     assert isinstance(m.decode(m.encode(msg)), m.RobotState)
@@ -47,6 +51,7 @@ def _tamper(msg, path, value):
     return msgpack.packb(raw)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "path,value,field,text",
     [
@@ -64,6 +69,7 @@ def test_strict_decoding_names_key_schema_and_field(path, value, field, text):
     assert text in str(e.value) and "veg/robot/camera/front/rgbd" in str(e.value)
 
 
+@pytest.mark.unit
 def test_wrong_schema_version_and_garbage():
     with pytest.raises(m.DecodeError, match="expected 'veg.RGBDFrame'"):
         m.decode(m.encode(m.Action()), m.RGBDFrame)
@@ -79,6 +85,7 @@ def test_wrong_schema_version_and_garbage():
         m.decode(msgpack.packb(raw), m.Action)
 
 
+@pytest.mark.unit
 def test_cross_field_validation():
     f = frame(1, 64, 48)
     f.depth = m.RawImage.of(np.zeros((10, 10), np.uint16), "16UC1")
@@ -86,17 +93,20 @@ def test_cross_field_validation():
         m.decode(m.encode(f), m.RGBDFrame)
 
 
+@pytest.mark.unit
 def test_image_construction_checks_encoding():
     with pytest.raises(ValueError, match="needs uint8"):
         m.RawImage.of(np.zeros((4, 4), np.uint16), "rgb8")
 
 
+@pytest.mark.unit
 def test_large_arrays_encode_exactly_as_msgpack_would():
     payload = m.encode(frame(3, 640, 480))
     assert len(payload) > 1_500_000
     assert msgpack.packb(msgpack.unpackb(payload), use_bin_type=True) == payload
 
 
+@pytest.mark.unit
 def test_every_schema_encodes_exactly_as_msgpack_would():
     for cls in m.REGISTRY.values():
         payload = m.encode(cls())
@@ -108,6 +118,7 @@ def test_every_schema_encodes_exactly_as_msgpack_would():
     assert msgpack.packb(msgpack.unpackb(p), use_bin_type=True) == p
 
 
+@pytest.mark.unit
 def test_decoded_arrays_are_views_on_the_payload():
     payload = m.encode(frame(5, 640, 480))
     g = m.decode(payload, m.RGBDFrame)
@@ -119,6 +130,8 @@ def test_decoded_arrays_are_views_on_the_payload():
     assert np.array_equal(m.decode(m.encode(big_endian), m.RobotState).joint_positions, np.arange(3.0))
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_damaged_large_payloads_always_raise_decode_error():
     f = frame(9, 640, 480)
     payload = m.encode(f)
@@ -143,6 +156,7 @@ def test_damaged_large_payloads_always_raise_decode_error():
     assert raised > len(damaged) // 2
 
 
+@pytest.mark.unit
 def test_descriptor_image_roundtrip_float16_and_strict():
     from common import keys
 

@@ -12,6 +12,8 @@ from common.messages import Header, HandKeypoints, RawImage, RGBDFrame, encode
 from common.perception import Perception, replica_of
 from common.samples import RawSample
 
+pytestmark = pytest.mark.unit
+
 KEY = "veg/robot/camera/front/rgbd"
 
 

@@ -25,6 +25,7 @@ def _pose() -> np.ndarray:
     return T
 
 
+@pytest.mark.unit
 def test_project_known_point_by_hand() -> None:
     T = np.eye(4)
     T[:3, 3] = [0.1, 0.0, -0.5]  # camera 0.5 m behind the table origin, axes as the table's
@@ -36,6 +37,7 @@ def test_project_known_point_by_hand() -> None:
     assert z_cam == pytest.approx(1.0)
 
 
+@pytest.mark.unit
 def test_points_round_trip_exactly() -> None:
     rng = np.random.default_rng(0)
     T = _pose()
@@ -48,6 +50,7 @@ def test_points_round_trip_exactly() -> None:
     np.testing.assert_allclose(pinhole.project(pc, K)[0], uv, atol=1e-9)
 
 
+@pytest.mark.unit
 def test_pixels_are_u_column_v_row() -> None:
     grid = pinhole.pixel_grid(3, 4)
     assert grid.shape == (3, 4, 2)
@@ -63,6 +66,7 @@ def test_pixels_are_u_column_v_row() -> None:
     np.testing.assert_allclose(img[2, 1], pinhole.deproject([1.0, 2.0], 0.5, K), atol=1e-15)
 
 
+@pytest.mark.unit
 def test_lift_reads_the_nearest_pixel_and_marks_invalid_depth() -> None:
     T = _pose()
     depth = np.full((240, 320), 0.8)
@@ -78,6 +82,7 @@ def test_lift_reads_the_nearest_pixel_and_marks_invalid_depth() -> None:
     assert z == pytest.approx(0.8)
 
 
+@pytest.mark.unit
 def test_point_behind_the_camera_has_negative_depth() -> None:
     T = _pose()
     behind = T[:3, 3] - 0.3 * T[:3, 2]
@@ -88,6 +93,7 @@ def test_point_behind_the_camera_has_negative_depth() -> None:
     assert z == pytest.approx(0.0, abs=1e-12) and not np.all(np.isfinite(uv))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("call, name", [
     (lambda: pinhole.project(np.zeros((5, 2)), K), "points"),
     (lambda: pinhole.project(np.zeros(3), np.eye(4)), "K"),
@@ -142,6 +148,8 @@ def _ray_hits_plane(f, uv, point, normal) -> np.ndarray:
     return o + (normal @ (point - o)) / (normal @ d) * d
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("rig", ["robot", "demo"])
 def test_block_top_centre_round_trips_through_the_render(sim, rig: str) -> None:
     """The block's top-face centre projects into every camera; on the ray through the pixel it
@@ -170,6 +178,8 @@ def _box_distance(P: np.ndarray, c: np.ndarray, R: np.ndarray, he: np.ndarray) -
     return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("rig", ["robot", "demo"])
 def test_mask_pixels_lift_onto_the_objects_surfaces(sim, rig: str) -> None:
     """Every pixel of the block's and the table's segmentation deprojects onto that object's

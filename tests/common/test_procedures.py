@@ -11,6 +11,7 @@ from common.messages import Empty, EpisodeStatus, HandState, RenderRequest, Rese
 from common.procedures import SIM, EpisodeOver, NoEpisode, Procedure, Procedures
 
 
+@pytest.mark.unit
 def test_the_sim_table_names_keys_types_and_once_only_procedures():
     assert SIM.step.key("robot-1") == "veg/robot-1/@rpc/sim/step"
     assert {p.name for p in SIM} == {"reset", "step", "demo_step", "render", "status"}
@@ -22,6 +23,7 @@ def test_the_sim_table_names_keys_types_and_once_only_procedures():
         Procedures("sim", Bad=Procedure(Empty, Empty))
 
 
+@pytest.mark.unit
 def test_a_declared_remote_error_comes_back_as_its_class():
     e = SIM.render.remote(RemoteError("veg/robot/@rpc/sim/render", "NoEpisode", "reset first"))
     assert isinstance(e, NoEpisode) and isinstance(e, RemoteError) and e.kind == "NoEpisode" and "reset first" in str(e)
@@ -30,6 +32,7 @@ def test_a_declared_remote_error_comes_back_as_its_class():
     assert not isinstance(SIM.status.remote(RemoteError("k", "NoEpisode", "x")), NoEpisode)  # status declares none
 
 
+@pytest.mark.process
 def test_serve_and_call_a_table_over_zenoh(bus: Bus):
     state = {"t": 0}
     lock = threading.Lock()

@@ -22,6 +22,7 @@ class FakeLibc:
         return 1
 
 
+@pytest.mark.unit
 def test_tune_malloc_sets_both_thresholds_unless_switched_off(monkeypatch):
     calls: list = []
     monkeypatch.setattr(service.ctypes, "CDLL", lambda name: (calls.append(name), FakeLibc(calls))[1])
@@ -33,6 +34,7 @@ def test_tune_malloc_sets_both_thresholds_unless_switched_off(monkeypatch):
     assert service.tune_malloc() is False and calls == []  # libc not even opened
 
 
+@pytest.mark.unit
 def test_tune_malloc_without_glibc_is_a_quiet_no(monkeypatch):
     def no_libc(name):
         raise OSError(f"{name}: cannot open shared object file")
@@ -44,11 +46,13 @@ def test_tune_malloc_without_glibc_is_a_quiet_no(monkeypatch):
     assert service.tune_malloc() is False
 
 
+@pytest.mark.unit
 def test_tune_malloc_on_this_glibc(monkeypatch):
     monkeypatch.delenv("VEG_MALLOC_TUNING", raising=False)
     assert service.tune_malloc() is True  # the real mallopt: the test machines run glibc
 
 
+@pytest.mark.unit
 def test_service_flags_are_checked_before_work(monkeypatch, capsys):
     monkeypatch.delenv("VEG_RIG", raising=False)
     parser = service.service_parser("x", "a test service")
@@ -65,6 +69,7 @@ def test_service_flags_are_checked_before_work(monkeypatch, capsys):
     assert service.parse_service_args(service.service_parser("x", ""), []).rig == "demo"
 
 
+@pytest.mark.unit
 def test_default_instance_is_a_valid_key_chunk_with_the_pid(monkeypatch):
     monkeypatch.setattr(service.socket, "gethostname", lambda: "My Host.example.org")
     name = service.default_instance()
@@ -73,6 +78,7 @@ def test_default_instance_is_a_valid_key_chunk_with_the_pid(monkeypatch):
     assert service.default_instance() == f"host-{os.getpid()}"
 
 
+@pytest.mark.process
 def test_runtime_signals_stop_ready_declares_once_and_exit_restores(bus_port, caplog, monkeypatch):
     monkeypatch.setenv("VEG_MALLOC_TUNING", "0")
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -101,6 +107,7 @@ def test_runtime_signals_stop_ready_declares_once_and_exit_restores(bus_port, ca
         assert caplog.text.count("up: rig=robot") == 1 and caplog.text.rstrip().endswith("down")
 
 
+@pytest.mark.process
 def test_runtime_sigint_stops_wait_and_stats_are_logged(bus_port, caplog, monkeypatch):
     monkeypatch.setenv("VEG_MALLOC_TUNING", "0")
     with caplog.at_level(logging.INFO, logger="veg.y"), service.ServiceRuntime("y", "demo", BusConfig(port=bus_port)) as rt:
@@ -111,6 +118,7 @@ def test_runtime_sigint_stops_wait_and_stats_are_logged(bus_port, caplog, monkey
         assert f"-{os.getpid()}" in rt.instance and "up: rig=demo" in caplog.text
 
 
+@pytest.mark.process
 def test_runtime_off_the_main_thread_leaves_signals_alone(bus_port, monkeypatch):
     monkeypatch.setenv("VEG_MALLOC_TUNING", "0")
     before = signal.getsignal(signal.SIGINT)
@@ -127,6 +135,7 @@ def test_runtime_off_the_main_thread_leaves_signals_alone(bus_port, monkeypatch)
     assert got == {"handler": before, "open": True}
 
 
+@pytest.mark.process
 def test_runtime_that_cannot_open_its_bus_exits_2_naming_it_and_restores_signals(monkeypatch, capsys):
     monkeypatch.setenv("VEG_MALLOC_TUNING", "0")
     nobody = f"tcp/127.0.0.1:{free_port()}"

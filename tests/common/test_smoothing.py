@@ -6,6 +6,8 @@ import pytest
 
 from common.smoothing import savgol_track, window_frames
 
+pytestmark = pytest.mark.unit
+
 STAMPS = np.arange(20) * 0.4
 
 

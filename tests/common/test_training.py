@@ -37,6 +37,7 @@ def _loss(model, batch):
     return torch.nn.functional.mse_loss(model(x), y)
 
 
+@pytest.mark.train
 def test_a_tiny_training_run_lowers_the_loss():
     torch.manual_seed(0)
     x, y = _data()
@@ -46,6 +47,7 @@ def test_a_tiny_training_run_lowers_the_loss():
     assert last < 0.1 * first
 
 
+@pytest.mark.train
 def test_model_file_round_trip_keeps_settings_stats_and_outputs(tmp_path):
     torch.manual_seed(0)
     m = Tiny(TinySettings(hidden=5))
@@ -59,6 +61,7 @@ def test_model_file_round_trip_keeps_settings_stats_and_outputs(tmp_path):
         assert torch.equal(got.model(x), m(x))
 
 
+@pytest.mark.unit
 def test_damaged_foreign_or_mismatched_model_files_give_clear_errors(tmp_path):
     path = save_model(tmp_path / "m.pt", Tiny(TinySettings()), TinySettings())
     data = path.read_bytes()
@@ -95,6 +98,7 @@ def test_damaged_foreign_or_mismatched_model_files_give_clear_errors(tmp_path):
         load_model(tmp_path / "missing.pt")
 
 
+@pytest.mark.unit
 def test_device_choice():
     assert training.choose_device() == "cpu"
     with pytest.raises(ValueError, match="device 'gpu'"):

@@ -7,6 +7,8 @@ from torch import nn
 from common.unet import UNetTrunk, fold_batchnorm
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("reduce_up,norm", [(True, True), (False, False)])
 def test_the_trunk_keeps_the_input_size_at_odd_sizes(reduce_up, norm):
     t = UNetTrunk([4, 8, 16], in_channels=3, norm=norm, reduce_up=reduce_up).eval()
@@ -15,6 +17,8 @@ def test_the_trunk_keeps_the_input_size_at_odd_sizes(reduce_up, norm):
     assert y.shape == (2, 4, 37, 51) and t.out_channels == 4
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_folding_batchnorm_keeps_the_outputs_and_leaves_no_batchnorm():
     torch.manual_seed(0)
     t = UNetTrunk([4, 8], norm=True)
@@ -42,6 +46,7 @@ def test_folding_batchnorm_keeps_the_outputs_and_leaves_no_batchnorm():
         assert not torch.allclose(plain(x), broken(x), atol=1e-3)
 
 
+@pytest.mark.unit
 def test_too_few_levels_is_an_error():
     with pytest.raises(ValueError, match="at least two levels"):
         UNetTrunk([8])

@@ -26,6 +26,7 @@ def _exit(parser, argv, build, capsys) -> str:
     return capsys.readouterr().err
 
 
+@pytest.mark.unit
 def test_parse_turns_config_file_and_flag_errors_into_exit_2(capsys, monkeypatch):
     monkeypatch.delenv("VEG_RIG", raising=False)
     parser = service_parser("camera", "test")
@@ -46,6 +47,7 @@ def test_parse_turns_config_file_and_flag_errors_into_exit_2(capsys, monkeypatch
     assert parse(parser, ["--rig", "robot-2"], build)[0].rig_given
 
 
+@pytest.mark.unit
 def test_one_registry_for_the_cli_and_the_launcher():
     from common.cli import COMMANDS
     from common.launcher import PLANNED, SERVICES
@@ -57,6 +59,7 @@ def test_one_registry_for_the_cli_and_the_launcher():
     assert COMMANDS["record"][0] == "services.recorder.__main__:record_main"
 
 
+@pytest.mark.process
 def test_launched_starts_children_and_stops_them_on_exit():
     child = Child("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], {})
     t0 = time.monotonic()
@@ -70,6 +73,7 @@ def test_launched_starts_children_and_stops_them_on_exit():
     assert proc.poll() is not None and time.monotonic() - t0 < 10  # stopped by leaving the block
 
 
+@pytest.mark.process
 def test_wait_alive_waits_for_named_services_and_names_the_missing(bus: Bus):
     with pytest.raises(ServicesAbsent, match=r"sim@robot-1 did not come up within 0.3 s"):
         bus.wait_alive([("robot-1", "sim")], 0.3)
@@ -86,6 +90,7 @@ def test_wait_alive_waits_for_named_services_and_names_the_missing(bus: Bus):
         assert time.monotonic() - t0 < 5
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("argv, problem", [
     (["record", "--out", "nofolder/a.mcap"], "folder nofolder does not exist"),
     (["record", "--out", "/proc/a.mcap"], "/proc/a.mcap"),  # the folder exists, the file cannot be made: still before work
@@ -102,6 +107,7 @@ def test_commands_reject_bad_input_with_exit_2_and_a_named_message(argv, problem
     assert not list(tmp_path.glob("*.mcap"))  # no work was done
 
 
+@pytest.mark.unit
 def test_parse_serves_any_parser():
     parser = argparse.ArgumentParser(prog="t")
     parser.add_argument("--n", type=int, default=1)
@@ -109,6 +115,7 @@ def test_parse_serves_any_parser():
     assert n == 6 and not hasattr(args, "rig")
 
 
+@pytest.mark.unit
 def test_rig_kinds_live_in_one_rule():
     from common import keys
     from services.sim.config import SimServiceConfig

@@ -19,6 +19,8 @@ def stack_graph(stack_recording, tmp_path_factory):
     return ImitationDemo.from_frames(parse_groundtruth(open_recording(stack_recording))).save(tmp_path_factory.mktemp("g") / "stack.npz")
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_cost_curves_writes_a_png_of_the_asked_size_with_the_curve_drawn(veg, stack_graph, tmp_path):
     # one execution keeps it quick; correct < halfway < wrong is test_graph_groundtruth's
     out = tmp_path / "curves.png"
@@ -32,6 +34,8 @@ def test_cost_curves_writes_a_png_of_the_asked_size_with_the_curve_drawn(veg, st
     assert curve.sum() > 500
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, stack_recording, stack_graph, tmp_path):
     out = tmp_path / "overlay.png"
     r = veg("overlay", str(stack_recording), "--demo-graph", str(stack_graph), "--out", str(out), "--steps", "0,15")
@@ -44,6 +48,7 @@ def test_overlay_writes_a_contact_sheet_with_nodes_and_edges_on_both_sides(veg, 
             assert hit.sum() > 5, colour
 
 
+@pytest.mark.unit
 def test_a_node_is_drawn_where_its_pixel_lifts_from_and_not_from_behind_the_camera():
     from common.pinhole import lift
 
@@ -62,6 +67,8 @@ def test_a_node_is_drawn_where_its_pixel_lifts_from_and_not_from_behind_the_came
     assert not np.all(np.abs(img.astype(int) - COLOURS["edge"]) <= 2, axis=2).any()  # nor its edge
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph, tmp_path):
     g = ImitationDemo.load(stack_graph).frames
     push = ImitationDemo.from_frames(dg.DemoGraph(**{**g.__dict__, "meta": {**g.meta, "task": "push-straight"}})).save(tmp_path / "push.npz")
@@ -82,6 +89,8 @@ def test_bad_arguments_exit_2_before_any_work(veg, stack_recording, stack_graph,
     assert not (tmp_path / "x.png").exists()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_a_demonstration_whose_objects_the_robot_scene_lacks_is_named_not_drawn_as_nan(veg, stack_graph, tmp_path):
     g = ImitationDemo.load(stack_graph).frames
     other = ImitationDemo.from_frames(dg.DemoGraph(**{**g.__dict__, "names": ("obj0", "obj1")})).save(tmp_path / "other.npz")  # a detector's own names

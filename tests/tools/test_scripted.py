@@ -11,6 +11,8 @@ from services.controller.oracle import demo_tracks
 from services.sim.api import SimNode, run_demonstration
 from tools import scripted as gt
 
+pytestmark = [pytest.mark.unit, pytest.mark.slow]
+
 
 @pytest.fixture(scope="module")
 def stacking():

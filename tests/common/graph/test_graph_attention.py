@@ -5,6 +5,8 @@ from tests.helpers.graph_scenes import NAMES, STAMPS, layout, push_demo
 from common.graph.attention import active_blocks, anchors, moving, plan, speeds
 from common.graph.config import GraphConfig
 
+pytestmark = pytest.mark.unit
+
 
 def test_attention_picks_the_moving_object():
     tracks, _ = push_demo(jitter=0.002)

@@ -5,11 +5,13 @@ import pytest
 from common.graph.config import GraphConfig
 
 
+@pytest.mark.unit
 def test_every_field_has_help():
     for f in dataclasses.fields(GraphConfig):
         assert f.metadata.get("help"), f.name
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("field,value", [
     ("savgol_window_s", 0.0), ("savgol_order", 7), ("motion_threshold", 0.0), ("min_motion_frames", 0), ("min_motion_distance", -0.01),
     ("alpha", 0.0), ("tip_pairing", "sideways"),
@@ -19,6 +21,7 @@ def test_bad_settings_name_the_field(field, value):
         GraphConfig(**{field: value})
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("field,value", [("n_points", 0), ("match_max_distance", 0.0), ("rigid_threshold", -0.01), ("rigid_threshold", float("nan"))])
 def test_bad_point_settings_name_the_field(field, value):
     from common.graph.points import PointSettings
@@ -27,6 +30,7 @@ def test_bad_point_settings_name_the_field(field, value):
         PointSettings(**{field: value})
 
 
+@pytest.mark.unit
 def test_a_config_saved_with_the_point_settings_of_version_1_still_loads():
     from common.config import to_dict
 
@@ -36,6 +40,7 @@ def test_a_config_saved_with_the_point_settings_of_version_1_still_loads():
         GraphConfig.from_dict({"tip_pairng": "nearest"})
 
 
+@pytest.mark.unit
 def test_flags_round_trip_and_a_bad_flag_names_itself():
     import argparse
 
@@ -50,6 +55,7 @@ def test_flags_round_trip_and_a_bad_flag_names_itself():
         dataclass_from_args(GraphConfig, ap.parse_args(["--motion-threshold", "-1"]))
 
 
+@pytest.mark.process
 def test_the_graph_logic_imports_no_zenoh():
     import os
     import subprocess

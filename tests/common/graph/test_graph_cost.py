@@ -12,6 +12,8 @@ from common.graph.cost import GraphCost
 from common.graph.nodes import GraphFrame, ObjectNode, step_cost
 from common.graph.state import graph_state
 
+pytestmark = pytest.mark.unit
+
 W = get_task("push-straight").edge_weights
 
 

@@ -12,6 +12,8 @@ from common.graph.attention import anchors, plan
 from common.graph.demo import ImitationDemo
 from common.graph.config import GraphConfig
 
+pytestmark = pytest.mark.unit
+
 
 def graph(T=20, perception="groundtruth") -> dg.DemoGraph:
     stamps = np.arange(T) * 0.4

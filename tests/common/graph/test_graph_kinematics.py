@@ -10,6 +10,8 @@ from common.graph.kinematics import gripper_nodes
 from services.sim.robot import EE_LINK, FINGER_JOINTS
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("opening", [0.0, 0.03, 0.08])
 def test_fingertips_from_the_end_effector_pose_match_the_panda_model(opening):
     bc = bullet_client.BulletClient(connection_mode=p.DIRECT)
@@ -33,6 +35,7 @@ def test_fingertips_from_the_end_effector_pose_match_the_panda_model(opening):
         bc.disconnect()
 
 
+@pytest.mark.unit
 def test_bad_robot_state_is_refused():
     with pytest.raises(ValueError, match="opening"):
         gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -0.01)

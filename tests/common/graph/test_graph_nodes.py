@@ -7,6 +7,8 @@ from services.controller.rollout import ROBOT_DIM
 from common.graph.nodes import GraphFrame, GraphLayout, ObjectNode
 from common.graph.state import full_state, graph_state, point_features, robot_frame
 
+pytestmark = pytest.mark.unit
+
 
 def test_layout_of_push_straight_as_the_readme_says():
     lay = GraphLayout(("block", "ring"), ("block",), start=ROBOT_DIM)

@@ -5,6 +5,8 @@ from common.graph.points import match_points, matched_points, point_feature, sam
 from common.pinhole import lift, project
 from services.sim.camera import intrinsics, look_at
 
+pytestmark = pytest.mark.unit
+
 
 def _scene(shift=(0, 0)):
     """A 40x60 descriptor image: a textured object (distinct descriptors per pixel) on a flat background."""

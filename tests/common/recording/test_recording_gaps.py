@@ -1,6 +1,10 @@
 """common/recording/gaps.py: missing sequence numbers per key."""
 
+import pytest
+
 from common.recording.gaps import GapCounter
+
+pytestmark = pytest.mark.unit
 
 
 def test_gap_counter_counts_jumps_per_key_and_starts_afresh_when_seq_goes_back():

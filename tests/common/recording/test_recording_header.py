@@ -1,9 +1,12 @@
 """common/recording/header.py: a payload's header fields, read without decoding the message."""
 
 import msgpack
+import pytest
 
 from common.recording.header import read_header, read_seq, read_stamp_ns
 from tests.helpers.small_recordings import state
+
+pytestmark = pytest.mark.unit
 
 
 def test_header_fields_are_read_without_decoding_the_message():

@@ -7,6 +7,8 @@ from common.recording.info import info
 from common.recording.reader import read
 from tests.helpers.small_recordings import ACTION, STATE, cut_in_half, two_part_series
 
+pytestmark = pytest.mark.unit
+
 
 def test_info_takes_every_part(tmp_path):
     first = two_part_series(tmp_path)

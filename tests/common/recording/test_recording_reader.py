@@ -8,6 +8,8 @@ import pytest
 from common.recording.reader import channels, cut_off, read, read_series
 from tests.helpers.small_recordings import STATE, cut_in_half, state_t, two_part_series
 
+pytestmark = pytest.mark.unit
+
 
 def test_read_series_takes_every_part_and_a_missing_recording_is_named(tmp_path):
     first = two_part_series(tmp_path)

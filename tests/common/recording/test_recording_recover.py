@@ -7,6 +7,8 @@ from common.recording.reader import cut_off, read
 from common.recording.recover import recover
 from tests.helpers.small_recordings import cut_in_half
 
+pytestmark = pytest.mark.unit
+
 
 def test_a_cut_off_file_recovers_up_to_its_last_complete_chunk(tmp_path):
     full, cut = cut_in_half(tmp_path)

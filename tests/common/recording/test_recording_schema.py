@@ -10,6 +10,8 @@ from common.messages import REGISTRY, encode
 from common.recording.schema import json_schema
 from tests.helpers.publish_frames import frame
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_every_schema_describes_the_map_its_messages_encode_to(name):

@@ -1,6 +1,10 @@
 """common/recording/series.py: the files of a series (r.mcap, r.1.mcap, ...), found by name."""
 
+import pytest
+
 from common.recording.series import next_in_series, series
+
+pytestmark = pytest.mark.unit
 
 
 def test_series_lists_parts_in_numeric_order_and_only_its_own(tmp_path):

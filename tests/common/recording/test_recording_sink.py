@@ -11,6 +11,8 @@ from common.recording.sink import McapSink
 from tests.helpers.publish_frames import frame
 from tests.helpers.small_recordings import RGBD, STATE, state, write
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
 def test_round_trip_keeps_keys_payloads_encodings_and_times(tmp_path, compression):

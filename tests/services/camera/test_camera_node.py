@@ -15,6 +15,7 @@ TUM = SHARED / "data" / "real" / "rgbd" / "tum_via_open3d"
 needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason="the real RGB-D sample (../shared/data/real/rgbd) is not on this machine")
 
 
+@pytest.mark.unit
 @needs_tum
 def test_folder_source_reads_the_real_frame_with_its_intrinsics():
     src = FolderSource(TUM, "front")
@@ -28,6 +29,7 @@ def test_folder_source_reads_the_real_frame_with_its_intrinsics():
     assert 1.4 < float(np.median(valid)) < 3.5  # README: median 2.4 m
 
 
+@pytest.mark.process
 @needs_tum
 def test_camera_service_publishes_the_real_folder(bus, procs):
     got = []
@@ -40,6 +42,7 @@ def test_camera_service_publishes_the_real_folder(bus, procs):
     assert [f.header.seq for f in got] == [0, 1, 2]
 
 
+@pytest.mark.unit
 def test_bad_folders_are_named(tmp_path, veg):
     with pytest.raises(SourceError, match="intrinsics.json"):
         FolderSource(tmp_path, "front")
@@ -52,6 +55,7 @@ def test_bad_folders_are_named(tmp_path, veg):
     assert r.returncode == 2 and "needs --folder" in r.stderr
 
 
+@pytest.mark.unit
 @needs_tum
 def test_mismatched_sizes_are_named(tmp_path):
     shutil.copy(TUM / "TUM_color.png", tmp_path / "a_color.png")
@@ -63,6 +67,7 @@ def test_mismatched_sizes_are_named(tmp_path):
         FolderSource(tmp_path, "front")
 
 
+@pytest.mark.unit
 def test_sim_source_waits_for_an_episode_and_stops_on_request():
     import threading
 
@@ -91,6 +96,7 @@ def test_sim_source_waits_for_an_episode_and_stops_on_request():
         next(SimSource(refuse, "top").frames())
 
 
+@pytest.mark.process
 def test_camera_service_streams_from_the_simulator(bus, procs):
     import numpy as np
 
@@ -109,6 +115,7 @@ def test_camera_service_streams_from_the_simulator(bus, procs):
     sim.wait(timeout=30)
 
 
+@pytest.mark.unit
 def test_pacing_restarts_after_a_wait_instead_of_catching_up(monkeypatch):
     # Seen: after waiting 40 s for the simulator, the camera "caught up" at 27 Hz instead of 10.
     # Paced on a clock of this test's (it moves only when the source stalls or the pacing waits),

@@ -4,6 +4,8 @@ import pytest
 from common.tasks import TASKS
 from services.controller.config import ControllerConfig, PI2Config, PriorConfig
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("name", list(TASKS))
 def test_for_task_reads_the_task_settings(name):

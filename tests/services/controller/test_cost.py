@@ -10,6 +10,8 @@ from services.controller.cost import (
     evaluate_samples,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def _cost():
     T = 6

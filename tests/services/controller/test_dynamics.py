@@ -24,6 +24,7 @@ def system():
     return A, B, c, rng
 
 
+@pytest.mark.unit
 def test_fit_recovers_known_linear_system(system):
     # Plain least squares with plenty of rollouts (the prior barely matters at N=40: see the
     # few-rollout tests below for where it does).
@@ -42,6 +43,8 @@ def test_fit_recovers_known_linear_system(system):
     np.testing.assert_allclose(dyn.x0mu, X[:, 0].mean(0))
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_prior_makes_underdetermined_fit_sensible(system):
     # N = 4 rollouts < dX + dU = 5: plain least squares is ill posed, the prior pools
     # the transitions of all steps (and earlier batches) of this time-invariant system.
@@ -58,6 +61,8 @@ def test_prior_makes_underdetermined_fit_sensible(system):
     assert np.median([np.abs(plain.Fm[t, :, :dX] - A).max() for t in range(19)]) > np.median(errs)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_prior_with_three_rollouts_recovers_dynamics_and_noise(seed):
     """N=3 rollouts per step for dX+dU=5 unknowns per row: only the prior (pooled over steps
@@ -82,6 +87,7 @@ def test_prior_with_three_rollouts_recovers_dynamics_and_noise(seed):
     assert 0.6 < ratio < 1.4
 
 
+@pytest.mark.unit
 def test_prior_keeps_only_max_samples_rollouts(system):
     A, B, c, rng = system
     prior = GMMPrior(max_samples=6)
@@ -90,6 +96,7 @@ def test_prior_keeps_only_max_samples_rollouts(system):
     assert prior.X.shape[0] == 6
 
 
+@pytest.mark.unit
 def test_fit_rejects_bad_input(system):
     A, B, c, rng = system
     X, U = _rollouts(A, B, c, N=1, T=5, noise=0.01, rng=rng)
@@ -99,6 +106,7 @@ def test_fit_rejects_bad_input(system):
         fit_dynamics(X[0], U[0], None)
 
 
+@pytest.mark.unit
 def test_optimizer_fits_dynamics_on_the_commands_the_lqr_plans_with(system):
     """LQR plans the policy's command u with the fitted model, so the fit maps the command to
     the next state, the env's limits included. The env applies half of every command: the
@@ -123,6 +131,7 @@ def test_optimizer_fits_dynamics_on_the_commands_the_lqr_plans_with(system):
         ControllerConfig(dynamics_actions="executed")
 
 
+@pytest.mark.unit
 def test_the_model_predicts_where_the_policys_own_commands_lead_under_a_clamp():
     """The defect behind push-straight seed 2's plateau: the policy's mean commands beyond the
     env's limit (there: 1-4 cm below the workspace floor at every pushing step), the env applies

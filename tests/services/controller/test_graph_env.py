@@ -37,6 +37,7 @@ def _state(episode, step, value, valid=True, missing=()):
     return GraphState(episode=episode, step=step, state=np.full(3, float(value)), valid=valid, missing=list(missing))
 
 
+@pytest.mark.unit
 def test_the_state_of_the_right_episode_and_step_is_returned():
     states = GraphStates()
 
@@ -51,6 +52,7 @@ def test_the_state_of_the_right_episode_and_step_is_returned():
     assert s["chain_ms"]["n"] == 4 and s["graph_wait_ms"]["median"] >= 40  # it waited for the right one
 
 
+@pytest.mark.unit
 def test_a_missing_or_invalid_graph_state_is_an_invalid_step_named(caplog):
     states = GraphStates()
     env = GraphEnv(FakeSim(lambda r, e: None), states, "robot-3", "push-straight", 0, {}, 3, 0.2,
@@ -68,6 +70,7 @@ def test_a_missing_or_invalid_graph_state_is_an_invalid_step_named(caplog):
         wrong.reset(0)
 
 
+@pytest.mark.unit
 def test_a_graph_service_reading_other_perception_is_refused():
     states = GraphStates()
 
@@ -81,6 +84,8 @@ def test_a_graph_service_reading_other_perception_is_refused():
         env.reset(0)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_run_starts_once_each_rigs_chain_gives_a_state():
     """A run's first reset may find a chain not through yet (a subscription still reaching its
     publisher, a fresh detector's slow first frame: seen as a run dying at its first step): it is

@@ -15,6 +15,8 @@ from common.graph import demo_graph as dg
 from common.graph.config import GraphConfig
 from common.graph.demo import ImitationDemo
 
+pytestmark = pytest.mark.unit
+
 
 def parsed_demo(path, task="stack", aperture=None, frames=31, step_s=0.4):
     """A veg demo parse file of ``task``: object "a" moves; the hand closed from 2.4 s to 10 s

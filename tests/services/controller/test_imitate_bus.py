@@ -11,6 +11,7 @@ from common.recording.info import info
 from common.recording.reader import read
 
 
+@pytest.mark.process
 def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     out = tmp_path / "run"
     r = procs.run_veg("imitate", "--task", "push-straight", "--cost", "stand-in", "--iterations", "2", "--rollouts", "4", "--workers", "2",
@@ -31,6 +32,7 @@ def test_imitate_lowers_the_stand_in_cost_with_two_workers(procs, tmp_path):
     assert "STAND-IN" in r.stderr
 
 
+@pytest.mark.process
 def test_bad_imitate_flags_fail_before_work(procs, veg):
     # One real process for the exit status the shell sees; the rest in this process (same main, same argv).
     r = procs.run_veg("imitate", "--task", "juggle")
@@ -63,6 +65,7 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "--demo F.npz" in r.stderr
 
 
+@pytest.mark.unit
 def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     from services.controller.__main__ import worker_specs
     from services.controller.run_config import RunConfig, WorkersConfig
@@ -78,6 +81,7 @@ def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     assert specs == ["sim@robot-0", "sim@robot-1"]
 
 
+@pytest.mark.process
 def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_path):
     """The default cost over real processes (sim + graph per worker), a named oracle's perception:
     the summary says what the issue asks, and the final rollouts' recording names the perception."""
@@ -107,6 +111,7 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     assert counts.get("veg/robot-0/graph/state", 0) >= 2 * 31 and counts.get("veg/robot-0/sim/robot/state", 0) >= 2 * 31, counts
 
 
+@pytest.mark.process
 def test_a_second_imitate_on_the_same_rigs_is_refused_before_work(procs, tmp_path):
     """Two runs on one bus with the same rig names would reset and step each other's simulators
     (seen: a run died on the other's messages): the second is refused, naming what holds the rig."""
@@ -130,6 +135,7 @@ def test_a_second_imitate_on_the_same_rigs_is_refused_before_work(procs, tmp_pat
     assert sim.poll() is None  # and the other run's simulator was left alone
 
 
+@pytest.mark.unit
 def test_rigs_in_use_names_only_the_rigs_of_this_run():
     from common.keys import AliveToken
     from services.controller.run_config import rigs_in_use

@@ -9,6 +9,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from common import keys
 from common.messages import RGBDFrame, ResetRequest, RobotState, StepRequest, encode
@@ -25,6 +26,7 @@ def _lines(proc) -> list[str]:
     return lines
 
 
+@pytest.mark.process
 def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs, bus, tmp_path):
     out = tmp_path / "run"
     # 2 iterations: the kill falls in the first, the run goes on through the second and the final rollouts
@@ -64,6 +66,7 @@ def test_imitate_goes_on_without_a_killed_worker_and_skips_garbage_frames(procs,
     assert len(states) == 4 * 31  # every final rollout complete
 
 
+@pytest.mark.unit
 def test_reading_frames_counts_and_skips_undecodable_records(tmp_path):
     key, ep = keys.camera_rgbd("robot-0", "front"), keys.sim_episode("robot-0")
     path = tmp_path / "g.mcap"
@@ -78,6 +81,7 @@ def test_reading_frames_counts_and_skips_undecodable_records(tmp_path):
     assert len(first_episode_frames(path, key, ep)) == 6
 
 
+@pytest.mark.process
 def test_controller_names_a_simulator_answering_nan_states(procs, bus, tmp_path):
     def state(_req):
         return RobotState(joint_positions=np.full(7, np.nan), ee_position=np.array([0.4, np.nan, 0.1]))

@@ -13,6 +13,8 @@ from services.controller.config import ImitationSettings
 from services.controller.run_config import RunConfig
 from common.service import service_parser
 
+pytestmark = pytest.mark.unit
+
 
 def _help() -> str:
     parser = service_parser("imitate", "test")

@@ -1,6 +1,7 @@
 """imitate keeps the best policy found: a later update that makes things worse cannot lose it."""
 
 import numpy as np
+import pytest
 
 from services.controller import node as node_mod
 from services.controller.config import ControllerConfig
@@ -13,6 +14,7 @@ def _cfg(**kw):
     return ControllerConfig(**{**dict(rollouts=6, episode_length=10, init_var=(0.5, 0.5), iterations=3, seed=0), **kw})
 
 
+@pytest.mark.unit
 def test_best_policy_keeps_the_lowest_finite_score():
     b = BestPolicy()
     p1, p2, p3 = object(), object(), object()
@@ -38,6 +40,8 @@ def _sabotage(monkeypatch, at: int):
     return bad
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_a_bad_last_update_does_not_lose_the_best_policy(monkeypatch):
     cost = reach_cost(2, 10, np.array([0.5, 0.0]))
     bad = _sabotage(monkeypatch, at=2)
@@ -50,6 +54,7 @@ def test_a_bad_last_update_does_not_lose_the_best_policy(monkeypatch):
     assert kept.costs[-1] <= min(kept.costs[:-1]) * 1.5
 
 
+@pytest.mark.unit
 def test_without_a_bad_update_the_last_policy_is_returned_when_best(monkeypatch):
     cost = reach_cost(2, 10, np.array([0.5, 0.0]))
     res = imitate(_cfg(iterations=2), [PointMassEnv(2)], cost, progress=False)

@@ -12,6 +12,8 @@ from services.controller.rollout import BadState, SimWorker, WorkerPresence
 from services.controller.toy import PointMassEnv
 from services.controller.config import ControllerConfig
 
+pytestmark = pytest.mark.unit
+
 
 class Slow(PointMassEnv):
     """A point mass whose steps take a while, so that parallel workers interleave as real ones do."""

@@ -5,6 +5,8 @@ from services.controller.cost import QuadraticCostApprox
 from services.controller.lqr import approximated_cost, backward, estimate_cost, forward, kl_per_step, lqr_update
 from services.controller.policy import LinearGaussianPolicy
 
+pytestmark = pytest.mark.unit
+
 
 def test_backward_with_vanishing_eta_is_optimal_against_perturbations(lq):
     # The code's own LQR solution (not the reference): perturbing its gains or feedforward

@@ -14,6 +14,8 @@ import pytest
 
 from tests.services.controller import mutations
 
+pytestmark = pytest.mark.process
+
 UNMUTATED = mutations.Mutation("none", "optimizer.py", "class TrajectoryOptimizer:", "class TrajectoryOptimizer:",
                                tuple(sorted({t for mm in mutations.MUTATIONS for t in mm.tests})))
 

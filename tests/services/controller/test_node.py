@@ -15,6 +15,7 @@ def _cfg(**kw):
     return ControllerConfig(**base)
 
 
+@pytest.mark.unit
 def test_toy_envs_are_rollout_envs():
     assert isinstance(PointMassEnv(), RolloutEnv)
     env = PaddedEnv(PointMassEnv(2), 30)
@@ -24,6 +25,7 @@ def test_toy_envs_are_rollout_envs():
         PaddedEnv(PointMassEnv(2), 3)
 
 
+@pytest.mark.unit
 def test_friction_is_nonlinear():
     env = PointMassEnv(1, process_noise=0.0, start_noise=0.0)
     dv = []
@@ -35,6 +37,7 @@ def test_friction_is_nonlinear():
     assert dv[0] / 0.5 < 0.75 * dv[3] / 4.0  # measured ratio ~0.6
 
 
+@pytest.mark.unit
 def test_parallel_rollouts_match_serial():
     cfg = _cfg()
     pol = initial_policy(cfg, np.zeros(4))
@@ -46,6 +49,7 @@ def test_parallel_rollouts_match_serial():
     assert a.X.shape == (6, 10, 4) and a.noise.shape == (6, 10, 2)
 
 
+@pytest.mark.unit
 def test_rollout_actions_follow_the_policy_and_the_override():
     cfg = _cfg()
     ov = np.full((10, 2), np.nan)
@@ -59,6 +63,7 @@ def test_rollout_actions_follow_the_policy_and_the_override():
         collect_rollouts([PointMassEnv(2)], pol, 2, np.random.default_rng(0), action_override=ov[:5])
 
 
+@pytest.mark.unit
 def test_run_iteration_costs_rollouts():
     cfg = _cfg()
     cost = reach_cost(2, 10, np.array([1.0, 0.0]))
@@ -67,6 +72,7 @@ def test_run_iteration_costs_rollouts():
     np.testing.assert_allclose(s.costs[1], cost.eval(s.X[1], s.U[1]).l)
 
 
+@pytest.mark.unit
 def test_env_errors_are_reported():
     class Broken:
         def reset(self, seed):
@@ -80,6 +86,7 @@ def test_env_errors_are_reported():
         collect_rollouts([Broken()], initial_policy(cfg, np.zeros(4)), 2, np.random.default_rng(0))
 
 
+@pytest.mark.unit
 def test_stack_task_keeps_the_gripper_on_its_schedule():
     # Stack tasks: zero init variance on the gripper, which follows a schedule.
     cfg = ControllerConfig.for_task("stack", episode_length=10, rollouts=6, iterations=2)
@@ -98,6 +105,8 @@ def test_stack_task_keeps_the_gripper_on_its_schedule():
     np.testing.assert_allclose(res.policy.K[:, 3], 0)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_imitate_result_and_plot(tmp_path):
     cfg = _cfg(iterations=3)
     cost = reach_cost(2, 10, np.array([0.5, 0.0]))
@@ -111,6 +120,7 @@ def test_imitate_result_and_plot(tmp_path):
     assert (tmp_path / "two.png").stat().st_size > 1000
 
 
+@pytest.mark.unit
 def test_node_rejects_mismatched_policy():
     cfg = _cfg()
     pol = initial_policy(_cfg(episode_length=5), np.zeros(4))

@@ -42,6 +42,8 @@ def pushes():
     return demo, out
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_robot_gripper_is_cloned_closed_from_the_pinching_demonstrator(pushes):
     demo, _ = pushes
     assert demo.gripper == "closed" and demo.apertures.max() < cloning.GRIP_THRESHOLD
@@ -50,6 +52,8 @@ def test_the_robot_gripper_is_cloned_closed_from_the_pinching_demonstrator(pushe
     assert cloning.clone_gripper(np.full(5, 0.08), np.ones((5, 1), bool)) == "open"
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
     _, out = pushes
@@ -62,6 +66,8 @@ def test_a_successful_push_costs_less_than_failing_ones(pushes, seed):
     assert ok[0] < short[0] and ok[0] < side[0], (ok[0], short[0], side[0])
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
     s = oi.run(oi.OracleRun(seed=0, loop=ImitationSettings(iterations=1, rollouts=2)), tmp_path, log=None)
     assert s["perception"] == "groundtruth" and s["task"] == "push-straight" and s["iterations"] == 1
@@ -79,6 +85,7 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
     assert np.abs(pol.K[:, 3]).max() == 0.0 and np.abs(pol.k[:, 3]).max() < 0.02 and pol.cov[:, 3, 3].max() <= 1e-6
 
 
+@pytest.mark.unit
 def test_oracle_run_rejects_bad_settings():
     with pytest.raises(ValueError, match="stack"):
         oi.OracleRun(task="stack")
@@ -88,6 +95,8 @@ def test_oracle_run_rejects_bad_settings():
         ImitationSettings(select="success")
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_final_object_error_measures_the_final_arrangement_against_the_demonstration(pushes):
     demo, _ = pushes
     lay, p = demo.layout, demo.plan
@@ -101,6 +110,8 @@ def test_final_object_error_measures_the_final_arrangement_against_the_demonstra
     assert cloning.final_object_error(demo.layout, demo.plan, x) == pytest.approx(0.01)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_registration_turns_the_demonstration_onto_the_robot_scene(pushes):
     demo, _ = pushes
     p = demo.plan
@@ -119,6 +130,8 @@ def test_registration_turns_the_demonstration_onto_the_robot_scene(pushes):
     assert turned.yaw == pytest.approx(demo.yaw + a)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
     demo, _ = pushes
     T = 30
@@ -139,6 +152,7 @@ def test_yaw_steps_are_cloned_from_the_pinch_axis_turn(pushes):
         ImitationSettings(init_var_scale=0.0)
 
 
+@pytest.mark.unit
 def test_exploration_stays_inside_the_action_clamp():
     """The harness explores with std limit / 3 per translation axis (~0.3 % of first-iteration
     actions clamped), below common.tasks' limit / 2 cap."""

@@ -1,6 +1,9 @@
 import numpy as np
+import pytest
 
 from services.controller.pi2 import cost_to_go, pi2_update, solve_temperatures
+
+pytestmark = pytest.mark.unit
 
 
 def _weight_kl(ctg, eta):

@@ -8,6 +8,8 @@ from services.controller.node import imitate
 from services.controller.node import ControllerNode
 from services.controller.toy import PointMassEnv, reach_cost
 
+pytestmark = [pytest.mark.unit, pytest.mark.slow]
+
 T = 30
 
 

@@ -47,6 +47,8 @@ def _toy_samples(seed=0):
     return cfg, cost, node.policy, node.collect()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_pilqr_update_is_lqr_gains_with_pi2_on_the_residual():
     """One update, rebuilt from its parts: K from the KL-bounded LQR step, k and cov from PI2
     on the residual cost with temperatures from the full cost-to-go (Chebotar et al. 2017)."""
@@ -80,6 +82,8 @@ def test_pilqr_update_is_lqr_gains_with_pi2_on_the_residual():
         assert dist(alt) > 1e-2
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_step_multiplier_doubles_when_the_model_is_right_up_to_the_schedule():
     """Exact linear dynamics: the residual is ~0, so the multiplier doubles each update
     (from the second) until it meets the per-step max schedule 10 -> 5."""
@@ -99,6 +103,7 @@ def test_step_multiplier_doubles_when_the_model_is_right_up_to_the_schedule():
     np.testing.assert_allclose(hi[[0, -1]], [10.0, 5.0])
 
 
+@pytest.mark.unit
 def test_res_percent_rule_halves_and_doubles_per_step():
     cfg = ControllerConfig(algorithm="pilqr", episode_length=4, init_var=(1.0,))
     opt = TrajectoryOptimizer(cfg)
@@ -111,6 +116,7 @@ def test_res_percent_rule_halves_and_doubles_per_step():
     np.testing.assert_allclose(opt.step_mult, [0.5, 1.0, 1.0, 2.0])
 
 
+@pytest.mark.unit
 def test_approximated_cost_replays_each_samples_noise_through_policy_and_model(lq):
     """On an exactly linear system with a quadratic cost and no dynamics noise, the model's
     cost of each sample's noise sequence is that sample's actual cost: the residual is 0."""

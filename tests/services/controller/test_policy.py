@@ -11,6 +11,7 @@ def _random_policy(T=5, dU=2, dX=3, seed=0):
     return LinearGaussianPolicy.from_cov(rng.standard_normal((T, dU, dX)), rng.standard_normal((T, dU)), cov)
 
 
+@pytest.mark.unit
 def test_from_cov_consistency():
     p = _random_policy()
     np.testing.assert_allclose(p.chol @ np.swapaxes(p.chol, 1, 2), p.cov, atol=1e-12)
@@ -18,6 +19,7 @@ def test_from_cov_consistency():
     assert np.allclose(np.triu(p.chol[0], 1), 0)
 
 
+@pytest.mark.unit
 def test_save_load_round_trip(tmp_path):
     p = _random_policy()
     path = tmp_path / "policy.npz"
@@ -30,12 +32,14 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_allclose(p.sample(2, x, rng1)[0], q.sample(2, x, rng2)[0])
 
 
+@pytest.mark.unit
 def test_load_rejects_non_policy(tmp_path):
     np.savez(tmp_path / "x.npz", a=np.zeros(3))
     with pytest.raises(ValueError, match="missing"):
         LinearGaussianPolicy.load(tmp_path / "x.npz")
 
 
+@pytest.mark.unit
 def test_shape_errors_name_the_field():
     p = _random_policy()
     with pytest.raises(ValueError, match="'k'"):
@@ -44,6 +48,8 @@ def test_shape_errors_name_the_field():
         LinearGaussianPolicy.from_cov(p.K, p.k, -p.cov)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_sample_statistics():
     p = _random_policy()
     rng = np.random.default_rng(0)
@@ -53,6 +59,7 @@ def test_sample_statistics():
     np.testing.assert_allclose(np.cov(us.T), p.cov[1], atol=0.1)
 
 
+@pytest.mark.unit
 def test_init_lqr_without_guess_is_zero_mean_with_init_variance():
     var = np.array([0.001, 0.001, 0.001, 0.02])
     p = init_lqr(np.arange(6.0), 4, 10, var)
@@ -61,6 +68,7 @@ def test_init_lqr_without_guess_is_zero_mean_with_init_variance():
     np.testing.assert_allclose(p.cov, np.broadcast_to(np.diag(var), (10, 4, 4)))
 
 
+@pytest.mark.unit
 def test_init_lqr_with_guess_holds_the_initial_position():
     # Δ-position actions on state 0..1: the policy pulls x back to x0 and is quieter.
     x0 = np.array([0.3, -0.2, 5.0])
@@ -71,6 +79,7 @@ def test_init_lqr_with_guess_holds_the_initial_position():
     assert np.all(np.diagonal(p.cov[0]) < 0.01)
 
 
+@pytest.mark.unit
 def test_clamp_to_override():
     p = _random_policy(T=4, dU=2)
     ov = np.full((4, 2), np.nan)

@@ -7,6 +7,8 @@ from common.messages import RobotState
 from common.gripper import gripper_schedule
 from services.controller.rollout import EE, ROBOT_DIM, SimEnv, robot_features, stand_in_reference
 
+pytestmark = pytest.mark.unit
+
 
 class FakeSim:
     def __init__(self):

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from common import keys
 from common.messages import GroundTruth, decode
@@ -10,6 +11,8 @@ from common.graph.demo import ImitationDemo
 from common.recording.reader import read
 from common.recording.sink import McapSink
 from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
+
+pytestmark = [pytest.mark.unit, pytest.mark.slow]
 
 
 def _truth(path):

@@ -6,6 +6,7 @@ import signal
 from pathlib import Path
 
 import cv2
+import pytest
 
 from common import keys
 from common.messages import RGBDFrame, decode, encode
@@ -15,6 +16,7 @@ from common.recording.sink import McapSink
 from tests.conftest import wait_for
 
 
+@pytest.mark.process
 def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, tmp_path):
     out, png = tmp_path / "demo.mcap", tmp_path / "demo.png"
     r = procs.run_veg("demo", "record", "--task", "push-straight", "--seed", "1", "--out", str(out), "--preview", str(png), timeout=300)
@@ -30,6 +32,7 @@ def test_demo_record_writes_frames_calibration_ground_truth_and_preview(procs, t
     assert sheet.shape == (240, 3 * 320, 3)
 
 
+@pytest.mark.unit
 def test_bad_variation_fails_before_any_process(veg, tmp_path):
     r = veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), "--set", "clutter=99")
     assert r.returncode == 2 and "clutter" in r.stderr
@@ -48,6 +51,7 @@ def test_bad_variation_fails_before_any_process(veg, tmp_path):
 DROPPY = "{transport: {link: {tx: {queue: {congestion_control: {drop: {wait_before_drop: 100, max_wait_before_drop_fragments: 2000}}}}}}}"
 
 
+@pytest.mark.process
 def test_demo_record_fps_is_a_video_with_step_aligned_frames(procs, tmp_path, monkeypatch):
     """Every frame recorded, also over a transport that drops droppable puts at the slightest
     congestion: the sim's are blocking while recording, so each frame arrives live, none fetched
@@ -97,6 +101,7 @@ def test_demo_record_loses_no_first_frame_on_a_starved_transport(procs, tmp_path
     assert (stats["fetched"], stats["missed"], stats["gaps"], stats["dropped"]) == ("0", "0", "0", "0"), stats
 
 
+@pytest.mark.unit
 def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
     """The defect: 200 of 201 frames recorded and nothing said so (a frame lost first or last has no
     gap before it). Lose the first frame and the last of 201, as on the way to the recorder."""
@@ -117,6 +122,7 @@ def test_a_recording_that_lacks_published_messages_is_reported(tmp_path):
     assert losses(out, {key: 199}) == []
 
 
+@pytest.mark.unit
 def test_bad_fps_fails_before_any_process(veg, tmp_path):
     r = veg("demo", "record", "--task", "pour", "--fps", "-3", "--out", str(tmp_path / "d.mcap"))
     assert r.returncode == 2 and "--fps" in r.stderr
@@ -133,6 +139,7 @@ def _recorder_pid(out: Path) -> int | None:
     return None
 
 
+@pytest.mark.process
 def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
     """Perform the loss: SIGSTOP the demo's recorder while the sim streams 0.4 MB frames, until 130
     more of the 201 went out (watched by a subscriber of this test, so however slowly a loaded

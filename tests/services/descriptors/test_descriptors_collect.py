@@ -1,6 +1,7 @@
 """``veg collect views``: wrist frames with their poses in MCAP, read back by scene."""
 
 import numpy as np
+import pytest
 
 from common import keys
 from common.recording.reader import channels
@@ -8,6 +9,8 @@ from services.descriptors.collect import CollectConfig, collect, read_views
 from services.descriptors.correspondence import View
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_views_are_recorded_with_poses_and_read_back(tmp_path):
     out = tmp_path / "views.mcap"
     got = collect(CollectConfig(task="push-straight", views=4, views_per_trajectory=2, seed=3), {"textures": False}, out)
@@ -23,6 +26,7 @@ def test_views_are_recorded_with_poses_and_read_back(tmp_path):
     assert all(View.of(f).mask.sum() > 20 for f in scene.frames)  # and looked at the objects
 
 
+@pytest.mark.process
 def test_bad_arguments_fail_before_work(tmp_path, procs):
     r = procs.run_veg("collect", "views", "--out", str(tmp_path / "no" / "v.mcap"))
     assert r.returncode == 2 and "does not exist" in r.stderr
@@ -30,6 +34,7 @@ def test_bad_arguments_fail_before_work(tmp_path, procs):
     assert r.returncode == 2 and "textures" in r.stderr
 
 
+@pytest.mark.process
 def test_train_cli_names_a_missing_views_file_and_trains_from_two(tmp_path, procs):
     r = procs.run_veg("train", "descriptors", "--views", str(tmp_path / "nope.mcap"))
     assert r.returncode == 2 and "nope.mcap" in r.stderr

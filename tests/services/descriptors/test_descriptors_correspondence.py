@@ -1,12 +1,15 @@
 """Correspondences from depth and poses agree with the simulator's ground truth."""
 
 import numpy as np
+import pytest
 
 from common.pinhole import project
 from services.descriptors.correspondence import View, sample_pairs, warp
 from services.sim import objects as obj
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_warp_lands_where_ground_truth_projects(scene_views):
     views, frames, _bodies, poses, _ = scene_views
     a, b = views[0], views[1]
@@ -23,6 +26,8 @@ def test_warp_lands_where_ground_truth_projects(scene_views):
         assert np.linalg.norm(got[0] - uv_b[0, ::-1]) < 1.6, (got, uv_b)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_sampled_matches_are_the_same_body_in_both_views(scene_views):
     views, frames, bodies, _poses, robot = scene_views
     rng = np.random.default_rng(0)
@@ -38,6 +43,8 @@ def test_sampled_matches_are_the_same_body_in_both_views(scene_views):
         assert len(pairs.nonmatch_a) == len(pairs.nonmatch_b_object) + len(pairs.nonmatch_b_background)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_mask_is_the_objects_not_the_table_or_the_gripper(scene_views):
     views, frames, bodies, _poses, robot = scene_views
     for v, f in zip(views, frames):
@@ -47,6 +54,7 @@ def test_the_mask_is_the_objects_not_the_table_or_the_gripper(scene_views):
         assert not (v.mask & (f.segmentation == robot)).any()
 
 
+@pytest.mark.unit
 def test_an_occluder_removes_the_match():
     """Mutation: B's depth says something stands in front of the point: no match."""
     rng = np.random.default_rng(1)

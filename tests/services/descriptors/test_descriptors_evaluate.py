@@ -23,6 +23,8 @@ def _ring_pck10(frames, use_shape_as_desc: bool = False) -> tuple[float, float]:
     return x["pck10"], x["pck10_shape"]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_ceiling_is_below_one_for_a_symmetric_plain_object_and_one_without_its_symmetry(scene_views, monkeypatch):
     frames = _frames(scene_views)
     _, ceiling = _ring_pck10(frames)
@@ -33,12 +35,16 @@ def test_the_ceiling_is_below_one_for_a_symmetric_plain_object_and_one_without_i
     assert full >= 0.97
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_a_descriptor_equal_to_the_shape_oracle_scores_the_ceiling(scene_views):
     pck10, ceiling = _ring_pck10(_frames(scene_views), use_shape_as_desc=True)
     assert pck10 == pytest.approx(ceiling)
     assert Scores().summary()["pck10_shape"] != Scores().summary()["pck10_shape"]  # NaN without queries
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_an_object_without_a_known_symmetry_is_named(scene_views):
     f = _frames(scene_views)[0]
     f.bodies = {**f.bodies, "teapot": f.bodies["purple_ring"]}
@@ -47,6 +53,7 @@ def test_an_object_without_a_known_symmetry_is_named(scene_views):
         shape_descriptors(f, ["teapot"])
 
 
+@pytest.mark.unit
 def test_only_a_containers_outer_wall_is_its_print_and_scores_split_by_it():
     wall, inside, rim = [0.03, 0.0, 0.05], [0.026, 0.0, 0.05], [0.028, 0.0, 0.0995]
     assert evaluate.on_print("can", np.array([wall, inside, rim])).tolist() == [True, False, False]
@@ -67,6 +74,8 @@ def _decoys(f, rng, share: float = 0.4) -> None:
     f.desc[bad[:, 0], bad[:, 1]] = f.desc[tuple(ring[rng.integers(len(ring), size=len(bad))].T)]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, monkeypatch):
     """A telling descriptor (the ring's body-frame point, no symmetry fold) with 40 % of A's ring
     pixels given another ring pixel's descriptor: those best matches land elsewhere on the ring,
@@ -86,6 +95,8 @@ def test_rigid_consistency_puts_the_wrongly_matched_points_back(scene_views, mon
     assert x["pck10_rigid"] >= 0.95 and x["pck5_rigid"] >= 0.9
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_match_picture_draws_the_rigid_matches_green_where_best_matches_miss(scene_views, monkeypatch):
     monkeypatch.setitem(evaluate.SYMMETRY, "purple_ring", 1)
     a, b = (_frames(scene_views)[k] for k in (0, 2))

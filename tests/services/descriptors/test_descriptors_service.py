@@ -3,6 +3,7 @@
 import time
 
 import numpy as np
+import pytest
 
 from common import keys, training
 from common.messages import DescriptorImage, RGBDFrame, encode
@@ -22,6 +23,7 @@ def _frame(seq: int, rng) -> RGBDFrame:
     return msg
 
 
+@pytest.mark.process
 def test_service_publishes_a_descriptor_image_for_each_frame_with_its_seq(tmp_path, bus, procs):
     model = DescriptorNet(NetConfig(dim=4, base=4, levels=2))
     path = training.save_model(tmp_path / "d.pt", model, model.cfg)
@@ -47,6 +49,7 @@ def test_service_publishes_a_descriptor_image_for_each_frame_with_its_seq(tmp_pa
     assert not np.array_equal(got[0].data, got[1].data)
 
 
+@pytest.mark.process
 def test_bad_model_file_fails_before_work_naming_it(tmp_path, procs):
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"\x00" * 100)
@@ -54,6 +57,7 @@ def test_bad_model_file_fails_before_work_naming_it(tmp_path, procs):
     assert r.returncode == 2 and "broken.pt" in r.stderr and "model file" in r.stderr
 
 
+@pytest.mark.unit
 def test_config_errors_are_named():
     import pytest
 

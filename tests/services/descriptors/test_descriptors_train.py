@@ -13,6 +13,7 @@ from services.descriptors.node import best_matches
 from services.descriptors.train import PairSampler, fit, make_batch
 
 
+@pytest.mark.unit
 def test_loss_parts():
     d = torch.zeros(3, 8, 8)
     d[0, :, 4:] = 1.0  # two regions 1.0 apart
@@ -27,6 +28,8 @@ def test_loss_parts():
     assert float(hinge(a[1:], b[1:], 0.5)) == 0.0  # no hard negative: 0, not 0/0
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_flips_keep_pixels_on_their_matches(scene_views):
     """Mutation check of the augmentation's bookkeeping: after a 180-degree turn (and the shared
     brightness change) each matched pixel shows the colour it had (got = gain * colour + bias)."""
@@ -46,6 +49,7 @@ def test_flips_keep_pixels_on_their_matches(scene_views):
                 assert np.corrcoef(wrong, want.astype(float))[0, 1] < 0.9
 
 
+@pytest.mark.train
 def test_a_tiny_training_run_lowers_the_loss(scene_views):
     views, *_ = scene_views
     cfg = TrainConfig(steps=30, seconds=0, base=4, levels=2, crop=48, matches=32, nonmatches_per_match=20, lr=3e-3, seed=0,
@@ -56,6 +60,8 @@ def test_a_tiny_training_run_lowers_the_loss(scene_views):
     assert last < 0.8 * first, (first, last)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_matching_an_image_with_itself_finds_the_same_pixels(scene_views):
     views, *_ = scene_views
     torch.manual_seed(0)
@@ -72,6 +78,7 @@ def test_matching_an_image_with_itself_finds_the_same_pixels(scene_views):
     assert np.mean(((shifted - pix) == [0, 3]).all(1)) > 0.9  # a shifted image: matches shift with it
 
 
+@pytest.mark.unit
 def test_model_file_round_trip_and_bad_files(tmp_path):
     from services.descriptors.node import DescriptorsNode
 
@@ -84,6 +91,8 @@ def test_model_file_round_trip_and_bad_files(tmp_path):
         DescriptorsNode.from_file(str(tmp_path / "bad.pt"))
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_net_config_and_trunks():
     with pytest.raises(ValueError, match="trunk"):
         NetConfig(trunk="vgg")
@@ -94,11 +103,14 @@ def test_net_config_and_trunks():
     assert u(torch.zeros(1, 3, 30, 50)).shape == (1, 3, 30, 50)  # odd sizes too
 
 
+@pytest.mark.unit
 def test_sampler_needs_two_views():
     with pytest.raises(ValueError, match="two views"):
         PairSampler([[]], TrainConfig())
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_cropped_inference_describes_the_objects_and_leaves_the_rest_nan(scene_views):
     from services.descriptors.node import DescriptorsNode
     from services.sim.service import frame_message

@@ -16,6 +16,7 @@ def _grid(h: int = 12, w: int = 12) -> torch.Tensor:
     return torch.stack([r, c])
 
 
+@pytest.mark.unit
 def test_a_constant_descriptor_costs_the_log_of_the_candidates_and_a_telling_one_near_nothing():
     m = torch.tensor([[1, 1], [1, 8], [6, 3], [10, 10]])
     neg = torch.tensor([[0, 5], [5, 5], [9, 0]])
@@ -28,6 +29,7 @@ def test_a_constant_descriptor_costs_the_log_of_the_candidates_and_a_telling_one
     assert float(good) < 1e-3
 
 
+@pytest.mark.unit
 def test_matches_within_min_px_of_the_true_pixel_are_left_out():
     """Mutation: two matches one pixel apart are the same point; without the exclusion a
     descriptor that gives them the same value costs log 2."""
@@ -40,6 +42,7 @@ def test_matches_within_min_px_of_the_true_pixel_are_left_out():
     assert float(naive) == pytest.approx(2 / 3 * math.log(2), rel=1e-4)
 
 
+@pytest.mark.unit
 def test_bad_loss_settings_fail_before_training():
     with pytest.raises(ValueError, match="loss"):
         TrainConfig(loss="triplet")
@@ -47,6 +50,7 @@ def test_bad_loss_settings_fail_before_training():
         TrainConfig(loss="nce", temperature=0)
 
 
+@pytest.mark.train
 @pytest.mark.parametrize("kind", ["nce", "both"])
 def test_a_tiny_run_with_the_nce_loss_lowers_it(scene_views, kind):
     views, *_ = scene_views

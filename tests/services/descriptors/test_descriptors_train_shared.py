@@ -11,6 +11,7 @@ from services.descriptors.net import DescriptorNet, NetConfig
 from services.descriptors.train import PairSampler, fit, loss_fn, make_batch, net_config
 
 
+@pytest.mark.unit
 def test_shared_loss_is_the_per_match_loss_over_every_far_pair():
     """The matrix form gives what the per-match form gives for the same (match, non-match) terms."""
     g = torch.Generator().manual_seed(0)
@@ -34,6 +35,7 @@ def test_shared_loss_is_the_per_match_loss_over_every_far_pair():
         assert parts[k] == pytest.approx(ref_parts[k], rel=1e-4, abs=1e-7)
 
 
+@pytest.mark.unit
 def test_shared_loss_leaves_out_the_true_match_and_its_neighbours():
     """Mutation: a non-match at the true match itself (same descriptor) would cost a full margin."""
     d = torch.zeros(3, 10, 10)
@@ -46,6 +48,8 @@ def test_shared_loss_leaves_out_the_true_match_and_its_neighbours():
     assert parts["nonmatch_object"] == pytest.approx(0.25, abs=1e-3)  # (0.5 - 0)^2, the one hard negative
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_stride2_net_is_the_trainer_default_and_full_resolution():
     cfg = net_config(TrainConfig())
     assert (cfg.stride, cfg.base, cfg.levels, cfg.dim) == (2, 8, 5, 8)
@@ -65,6 +69,8 @@ def test_stride2_net_is_the_trainer_default_and_full_resolution():
     assert diff[7, 7] > 0 and diff[7, 7] >= diff.max() * 0.2
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_shared_nonmatches_lie_on_the_object_and_on_the_background_of_b(scene_views):
     views, *_ = scene_views
     rng = np.random.default_rng(1)
@@ -82,6 +88,7 @@ def test_shared_nonmatches_lie_on_the_object_and_on_the_background_of_b(scene_vi
             assert (views[1].mask[q[:, 0], q[:, 1]] == on).all()
 
 
+@pytest.mark.train
 def test_a_tiny_run_with_shared_nonmatches_and_two_pairs_per_step_lowers_the_loss(scene_views):
     views, *_ = scene_views
     cfg = TrainConfig(steps=30, seconds=0, base=4, levels=2, stride=2, dim=4, crop=48, matches=32, nonmatches=100, pairs=2,
@@ -94,6 +101,7 @@ def test_a_tiny_run_with_shared_nonmatches_and_two_pairs_per_step_lowers_the_los
     assert stats.steps == 30 and last < 0.8 * first, (first, last)
 
 
+@pytest.mark.train
 def test_a_time_budget_stops_before_the_next_step_would_pass_it():
     """Steps of 0.2 s in a 0.7 s budget: three steps (0.6 s); the former check (stop once past the
     budget) ran a fourth and ended at 0.8 s, over ``--seconds``."""
@@ -112,6 +120,8 @@ def test_a_time_budget_stops_before_the_next_step_would_pass_it():
     assert 2 <= stats.steps <= 3 and stats.seconds <= 0.7, (stats.steps, stats.seconds)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_training_fit_scores_a_descriptor_by_its_own_training_views(scene_views):
     """A view against itself (the truth is each pixel itself): a descriptor that knows the pixel
     (colour and image position) scores 1, a constant one only what a fixed pixel of the blob hits."""

@@ -18,6 +18,8 @@ from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimW
 from tests.conftest import wait_for
 from tests.helpers.sim_recording import Recording
 
+pytestmark = pytest.mark.process
+
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):

@@ -18,6 +18,8 @@ from services.graph.node import GraphService
 from common.graph.state import full_state, robot_frame
 from tests.helpers.graph_scenes import NAMES, demo_graph
 
+pytestmark = pytest.mark.unit
+
 
 class Clock:
     def __init__(self):

@@ -9,6 +9,8 @@ from common.pinhole import project
 from services.hands.lift import LiveTrack, keypoint_depth, lift, smooth_track
 from services.sim.camera import intrinsics, look_at
 
+pytestmark = pytest.mark.unit
+
 K = intrinsics(320, 240, 50.0)
 T = look_at((0.38, 0.14, 0.38), (-0.03, 0.0, 0.03))
 

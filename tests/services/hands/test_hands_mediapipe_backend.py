@@ -18,6 +18,7 @@ def read(path) -> np.ndarray:
     return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
 
 
+@pytest.mark.process
 @needs_env
 def test_finds_the_hand_in_a_real_photo_where_the_annotators_put_it():
     gt = __import__("json").loads((REAL / "mmpose_testdata/onehand10k/test_onehand10k.json").read_text())
@@ -34,6 +35,7 @@ def test_finds_the_hand_in_a_real_photo_where_the_annotators_put_it():
             mp.detect(np.zeros((10, 10), np.uint8))
 
 
+@pytest.mark.unit
 def test_missing_environment_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("VEG_MEDIAPIPE_PYTHON", str(tmp_path / "nope" / "python"))
     ok, why = environment()
@@ -42,6 +44,7 @@ def test_missing_environment_is_a_clear_error(tmp_path, monkeypatch):
         MediaPipeHands()
 
 
+@pytest.mark.process
 @needs_env
 def test_the_service_node_lifts_a_real_hand_with_the_mediapipe_backend():
     from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
@@ -67,6 +70,7 @@ def test_the_service_node_lifts_a_real_hand_with_the_mediapipe_backend():
     assert msgs[-1].grasp in ("open", "closed")
 
 
+@pytest.mark.unit
 def test_retry_views_map_back_to_the_image():
     from services.hands.mediapipe_worker import RETRY_VIEWS, view_affine
 
@@ -87,6 +91,7 @@ def test_retry_views_map_back_to_the_image():
             assert np.isclose(top_left[0], top_right[0])
 
 
+@pytest.mark.process
 @needs_env
 def test_a_retry_view_of_a_real_photo_gives_the_annotated_landmarks_back():
     """The geometry the worker's retry uses, on a photo with human labels: the hand found in a

@@ -11,6 +11,8 @@ from services.hands.config import HandsConfig
 from services.hands.node import HandsNode, parse_demonstration
 from services.sim.camera import intrinsics, look_at
 
+pytestmark = pytest.mark.unit
+
 K = intrinsics(320, 240, 50.0)
 T = look_at((0.38, 0.14, 0.38), (-0.03, 0.0, 0.03))
 

@@ -36,6 +36,8 @@ def frame(seq: int, w: int = 320, h: int = 240, calib_w: int | None = None) -> R
                      depth=RawImage.of(depth, "16UC1"), calibration=cal)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_node_keeps_the_frame_header_and_names_a_bad_frame(model_file):
     node = HandsNode(HandsConfig(model=str(model_file), min_confidence=0.0))
     msg = node.process(frame(41))
@@ -50,6 +52,7 @@ def test_node_keeps_the_frame_header_and_names_a_bad_frame(model_file):
         node.process(frame(42, calib_w=300))
 
 
+@pytest.mark.process
 def test_service_publishes_with_the_source_frames_seq(bus, procs, model_file):
     got: list[HandKeypoints] = []
     bus.subscribe(keys.hands_keypoints("demo", "front"), HandKeypoints, got.append, mode="reliable")
@@ -72,6 +75,7 @@ def test_service_publishes_with_the_source_frames_seq(bus, procs, model_file):
     assert all(m.camera == "front" and m.backend == "sim" and len(m.confidence) == 3 for m in got)
 
 
+@pytest.mark.process
 def test_missing_model_file_fails_before_work(procs, tmp_path):
     r = procs.run_veg("hands", "--model", str(tmp_path / "none.pt"), timeout=60)
     assert r.returncode == 2 and "none.pt: no such model file" in r.stderr

@@ -17,6 +17,8 @@ def renders():
     return generate(2, 6, seed=1000, tasks=("stack", "pour"))
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_renders_carry_labels_that_match_the_pixels(renders):
     assert renders.rgb.shape == (12, 240, 320, 3) and renders.uv.shape == (12, len(KEYPOINTS), 2)
     # where a fingertip is marked visible (the hand in a 5x5 patch), some depth there is near the tip's own
@@ -33,6 +35,7 @@ def test_renders_carry_labels_that_match_the_pixels(renders):
                 assert np.abs(patch - z[k]).min() < 0.03
 
 
+@pytest.mark.unit
 def test_heatmap_decoding_is_sub_cell():
     xy = np.array([[[10.3, 7.6], [3.0, 20.25]]], np.float32)
     heat = gaussian_targets(xy, np.array([[1.0, 0.5]], np.float32), 32, 32, 1.0)[0]
@@ -43,6 +46,7 @@ def test_heatmap_decoding_is_sub_cell():
     assert np.allclose(A @ [100.0, 50.0, 1.0], [31.5, 31.5])
 
 
+@pytest.mark.train
 def test_a_tiny_training_run_lowers_the_loss_and_saves_a_loadable_model(renders, tmp_path):
     path, model, meta = hands_train.train_model(tmp_path / "hands.pt", steps=40, batch=6, lr=3e-3, data=renders, held_demos=0,
                                                 progress=False, scenes=2)
@@ -60,6 +64,7 @@ def test_a_tiny_training_run_lowers_the_loss_and_saves_a_loadable_model(renders,
         hands_train.ensure_model(path, progress=False)  # damaged: an error, never silently retrained
 
 
+@pytest.mark.unit
 def test_veg_train_hands_is_registered_and_checks_flags_first(capsys):
     assert "hands" in TRAINABLE
     with pytest.raises(SystemExit) as e:

@@ -18,6 +18,7 @@ from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the ses
 TINY = dict(scenes=1, poses=3, demos=0, held_demos=0, steps=3, batch=2)
 
 
+@pytest.mark.train
 def test_a_missing_model_file_is_trained_and_an_existing_one_is_not(tmp_path, monkeypatch):
     path = tmp_path / "models" / "hands.pt"
     assert hands_train.ensure_model(path, progress=False, **TINY) == path
@@ -33,6 +34,7 @@ def test_a_missing_model_file_is_trained_and_an_existing_one_is_not(tmp_path, mo
     assert path.read_bytes() == before
 
 
+@pytest.mark.train
 def test_held_renders_show_each_closing_frame_from_several_cameras_and_a_fine_tune_names_its_parent(tmp_path):
     held = generate_held(1, 3000, views=2, tasks=("stack",))
     ap = np.linalg.norm(held.xyz[:, 1] - held.xyz[:, 2], axis=1)
@@ -51,6 +53,8 @@ def test_held_renders_show_each_closing_frame_from_several_cameras_and_a_fine_tu
     assert load_model(child, HandKeypointNet).settings == load_model(parent, HandKeypointNet).settings
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_veg_demo_parse_trains_the_default_hands_model_only_when_missing(stack_recording, tmp_path, monkeypatch):
     from services.graph import parse
 

@@ -1,8 +1,11 @@
 import numpy as np
+import pytest
 import torch
 
 from services.objects.config import UNetSettings
 from services.objects.detector import UNet, UNetDetector
+
+pytestmark = pytest.mark.unit
 
 
 class _Logits(UNet):

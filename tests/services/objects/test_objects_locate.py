@@ -16,6 +16,7 @@ def _start(demo: ImitationDemo, angle: float, shift=(0.05, -0.02, 0.0)) -> dict[
     return {n: (p.objects[0, j] - a) @ rotation_z(angle).T + a + np.asarray(shift) for j, n in enumerate(p.names)}
 
 
+@pytest.mark.unit
 def test_the_demonstration_turns_onto_the_perceived_start_with_its_yaw_and_says_by_what(tmp_path):
     demo = demo_graph()
     reg, ang = demo.registered(_start(demo, np.radians(20)), "learned")
@@ -31,6 +32,7 @@ def test_the_demonstration_turns_onto_the_perceived_start_with_its_yaw_and_says_
     assert ImitationDemo.load(demo.save(tmp_path / "raw.npz")).registration is None
 
 
+@pytest.mark.unit
 def test_registration_needs_two_of_the_demonstrations_objects_seen():
     demo = demo_graph()
     start = _start(demo, 0.3)
@@ -50,6 +52,7 @@ def _untrained(tmp_path, names):
     return str(save_model(tmp_path / "m.pt", UNet(st), st, meta={"names": list(names), "depth_offset_m": {}}))
 
 
+@pytest.mark.process
 def test_imitate_with_learned_perception_stops_when_the_model_cannot_register_the_demonstration(procs, tmp_path):
     """Registration uses what the objects model sees, never the simulator's poses: a model of other
     objects is refused by name, and one that sees nothing stops the run before any worker starts."""

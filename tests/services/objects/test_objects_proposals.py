@@ -26,6 +26,8 @@ def _iou(a, b):
     return (a & b).sum() / max((a | b).sum(), 1)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_background_subtraction_finds_each_object_of_a_rendered_scene(stack_scenes):
     scenes, names = stack_scenes
     for full, empty, _bare, truth in scenes:
@@ -37,6 +39,8 @@ def test_background_subtraction_finds_each_object_of_a_rendered_scene(stack_scen
         assert pr.propose(full, full) == []
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_objects_are_named_and_matched_across_demo_and_robot_scenes(stack_scenes):
     (demo, _, _, dt), (robot, _, _, rt) = [(s[0], s[1], s[2], s[3]) for s in stack_scenes[0]]
     d_props = pr.name_proposals(pr.propose(demo, stack_scenes[0][0][1]), ("left", "right"))
@@ -55,6 +59,8 @@ def test_objects_are_named_and_matched_across_demo_and_robot_scenes(stack_scenes
         assert not np.array_equal(swapped[p.name].mask, p.mask)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_centroids_from_median_depth_with_the_surface_offset(stack_scenes):
     scenes, names = stack_scenes
     named = []
@@ -84,6 +90,7 @@ def _flat(color, depth_mm):
                      calibration=CameraCalibration.pinhole(K, w, h))
 
 
+@pytest.mark.unit
 def test_touching_objects_come_out_as_one_proposal_and_small_holes_are_filled():
     empty = _flat(np.full((60, 80, 3), 128, np.uint8), np.full((60, 80), 1000, np.uint16))
     c, d = empty.color.data.copy(), empty.depth.data.copy()
@@ -107,6 +114,8 @@ def test_touching_objects_come_out_as_one_proposal_and_small_holes_are_filled():
     assert pr.propose(_flat(empty.color.data.copy(), d3), empty) == []
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_without_an_empty_picture_the_table_plane_gives_the_foreground():
     from services.objects.plane import plane_foreground
 
@@ -127,6 +136,7 @@ def test_without_an_empty_picture_the_table_plane_gives_the_foreground():
     assert np.abs(background[box].astype(int) - 150).max() < 40  # the object inpainted away
 
 
+@pytest.mark.unit
 def test_grabcut_refinement_trims_a_loose_proposal_to_the_object():
     rng = np.random.default_rng(0)
     rgb = rng.integers(100, 140, size=(60, 80, 3)).astype(np.uint8)

@@ -34,6 +34,7 @@ def _live(bus, n):
     return lambda: sum(t.service == "objects" for t in bus.alive("robot", timeout=0.5)) >= n
 
 
+@pytest.mark.process
 def test_the_service_publishes_detections_with_the_source_frames_seq(procs, bus, model):
     got = _collect(bus)
     svc = procs.veg("objects", "--model", str(model), "--rig", "robot")
@@ -47,6 +48,7 @@ def test_the_service_publishes_detections_with_the_source_frames_seq(procs, bus,
     assert svc.poll() is None  # the garbage payload was dropped, the service went on
 
 
+@pytest.mark.process
 def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
     got = _collect(bus)
     for i in range(2):
@@ -60,6 +62,7 @@ def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
     assert {s % 2 for s in seqs} == {0, 1}
 
 
+@pytest.mark.process
 def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model, tmp_path):
     bad = tmp_path / "cut.pt"
     bad.write_bytes(model.read_bytes()[:300])
@@ -69,6 +72,7 @@ def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model,
     assert r.returncode == 2 and "--model is required" in r.stderr
 
 
+@pytest.mark.unit
 def test_veg_up_names_replicas_and_numbers_them():
     from common import launcher
 
@@ -81,6 +85,7 @@ def test_veg_up_names_replicas_and_numbers_them():
         launcher.build_children(["camera", "camera"], {}, launcher.BusConfig(port=1))
 
 
+@pytest.mark.process
 def test_help_of_the_objects_commands(procs):
     for argv in (("objects", "--help"), ("train", "objects", "--help"), ("train", "--help")):
         r = procs.run_veg(*argv)
@@ -89,6 +94,7 @@ def test_help_of_the_objects_commands(procs):
     assert r.returncode == 2 and "unknown service 'graph'" in r.stderr
 
 
+@pytest.mark.process
 def test_training_takes_a_live_frame_off_the_bus(procs):
     from services.objects.train import live_frame
 
@@ -98,6 +104,7 @@ def test_training_takes_a_live_frame_off_the_bus(procs):
     pub.kill()
 
 
+@pytest.mark.unit
 def test_the_service_draws_the_first_processed_frame_once_and_keeps_its_header(tmp_path):
     from common.messages import Header
     from services.objects.service import ObjectsService
@@ -119,6 +126,7 @@ def test_the_service_draws_the_first_processed_frame_once_and_keeps_its_header(t
     assert [m.header.seq for m in out] == [3, 4] and out[0].header.frame_id == "front"
 
 
+@pytest.mark.unit
 def test_the_warm_up_detection_leaves_the_nodes_state_alone(model):
     from services.objects.node import ObjectsNode
 

@@ -19,6 +19,8 @@ def _sources():
     return [SceneSource(bg, objs, [hand])], list(objs)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_generator_masks_agree_with_its_boxes():
     sources, names = _sources()
     gen = Generator(sources, names, SynthConfig(p_overlap=0.6), seed=1)
@@ -39,6 +41,7 @@ def test_generator_masks_agree_with_its_boxes():
     assert occluded > 20 and overlaps > 20  # partial occlusion happens: amodal boxes beyond the visible mask
 
 
+@pytest.mark.unit
 def test_pasted_pixels_carry_the_crop_colours():
     sources, names = _sources()
     cfg = SynthConfig(intensity=0.0, distractors=(0, 0), p_occluder=0.0, max_rotation_deg=0.0, scale=(1.0, 1.0))
@@ -52,12 +55,15 @@ def test_pasted_pixels_carry_the_crop_colours():
             assert np.abs(got - colour).max() <= 22  # only the brightness jitter of +-20
 
 
+@pytest.mark.unit
 def test_generator_refuses_a_name_without_a_crop():
     sources, names = _sources()
     with pytest.raises(ValueError, match="'mug' has no crop"):
         Generator(sources, names + ["mug"])
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_training_windows_cut_the_image_and_its_labels_alike_and_mostly_hold_an_object():
     sources, names = _sources()
     gen = Generator(sources, names, seed=3)

@@ -22,6 +22,7 @@ def tiny_model(scenes, tmp_path_factory):
     return path, stats, names
 
 
+@pytest.mark.train
 def test_a_tiny_training_run_lowers_the_loss_and_saves_a_model_the_node_loads(tiny_model, scenes):
     path, stats, names = tiny_model
     first, last = stats.first_last(5)
@@ -49,6 +50,8 @@ class _Fixed:
         return self.next
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_a_missed_object_keeps_its_last_location_flagged_stale(scenes):
     from services.objects.detector import Detection2D
     from services.objects.proposals import propose
@@ -71,6 +74,7 @@ def test_a_missed_object_keeps_its_last_location_flagged_stale(scenes):
     # replicas are the perception pipeline's: tests/common/test_perception.py::test_replicas_take_every_frame_exactly_once
 
 
+@pytest.mark.train
 def test_a_damaged_model_file_gives_a_clear_error(tiny_model, tmp_path):
     path, _, _ = tiny_model
     bad = tmp_path / "bad.pt"
@@ -80,6 +84,7 @@ def test_a_damaged_model_file_gives_a_clear_error(tiny_model, tmp_path):
         ObjectsNode.from_file(bad)
 
 
+@pytest.mark.unit
 def test_train_cli_rejects_bad_arguments_before_work(capsys):
     for argv, text in ((["--sim", "fly"], "--sim 'fly'"), ([], "give either --scene"), (["--sim", "stack", "--steps", "0"], "at least 1"),
                        (["--scene", "a.mcap"], "OBJECTS EMPTY"), (["--scene", "nothere.mcap", "x.mcap"], "nothere.mcap: no such"),
@@ -91,6 +96,7 @@ def test_train_cli_rejects_bad_arguments_before_work(capsys):
         assert text in capsys.readouterr().err, argv
 
 
+@pytest.mark.train
 def test_the_runs_detector_is_named_by_where_the_demonstration_has_its_objects(tmp_path):
     """veg imitate without --objects-model: the proposals of the demonstration's scene take the
     names of the demonstration graph's objects nearest them (not the list's order); a position

@@ -7,6 +7,7 @@ import threading
 from pathlib import Path
 
 from mcap.reader import make_reader
+import pytest
 
 from common import keys
 from common.bus import Bus, BusConfig
@@ -19,6 +20,8 @@ from services.recorder.config import ReplayConfig
 from services.recorder.node import Player
 from tests.conftest import wait_for
 from tests.helpers import links
+
+pytestmark = pytest.mark.process
 
 KEY = keys.camera_rgbd("robot", "front")
 

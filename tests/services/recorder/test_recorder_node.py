@@ -38,6 +38,7 @@ def run_recorder(path, seqs, **kw) -> RecorderNode:
     return node
 
 
+@pytest.mark.unit
 def test_a_restarted_recorder_continues_the_series_and_never_truncates(tmp_path):
     # compose.yaml restarts the recorder with one fixed --out; veg up does the same.
     compose = yaml.safe_load((ROOT / "compose.yaml").read_text())["services"]["recorder"]
@@ -61,6 +62,7 @@ def test_a_restarted_recorder_continues_the_series_and_never_truncates(tmp_path)
     assert info(tmp_path / "r.1.mcap").messages == 50
 
 
+@pytest.mark.unit
 def test_overwrite_replaces_the_series_only_when_asked(tmp_path):
     out = tmp_path / "r.mcap"
     run_recorder(out, range(10))
@@ -72,6 +74,7 @@ def test_overwrite_replaces_the_series_only_when_asked(tmp_path):
         McapSink(out)
 
 
+@pytest.mark.unit
 def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
     out = tmp_path / "g.mcap"
     node = RecorderNode(RecorderConfig(out=str(out)))
@@ -90,6 +93,7 @@ def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
     assert [counter.see("k", s) for s in (5, 6, 0, 1, 3)] == [0, 0, 0, 0, 1]
 
 
+@pytest.mark.unit
 def test_from_start_counts_the_messages_lost_before_a_keys_first_one(tmp_path):
     """The defect: a recorder up before the sim (veg demo record) whose first frame was lost on the
     way said nothing: a gap needs a seq before it. With --from-start, seq 0 is due first."""
@@ -103,6 +107,7 @@ def test_from_start_counts_the_messages_lost_before_a_keys_first_one(tmp_path):
     assert [counter.see("k", s) for s in (0, 1, 3)] == [0, 0, 1]
 
 
+@pytest.mark.unit
 def test_oversized_messages_on_an_unknown_key_are_refused_and_counted(tmp_path):
     big = bytes(200_000_000)  # 15 x 200 MB, labelled veg.Action, on a key nobody uses
     node = RecorderNode(RecorderConfig(out=str(tmp_path / "o.mcap")))
@@ -114,6 +119,7 @@ def test_oversized_messages_on_an_unknown_key_are_refused_and_counted(tmp_path):
     assert (tmp_path / "o.mcap").stat().st_size < 100_000
 
 
+@pytest.mark.unit
 def test_the_queue_is_bounded_in_bytes_while_the_writer_is_stuck(tmp_path):
     node = RecorderNode(RecorderConfig(out=str(tmp_path / "q.mcap"), queue=10_000, queue_mb=10.0, max_message_mb=2.0))
     release = threading.Event()
@@ -134,6 +140,7 @@ def test_the_queue_is_bounded_in_bytes_while_the_writer_is_stuck(tmp_path):
     assert stats["messages"] + stats["dropped"] == 100 and 8 <= stats["messages"] <= 11
 
 
+@pytest.mark.unit
 def test_undecodable_payloads_go_on_their_own_named_channel(tmp_path):
     out = tmp_path / "u.mcap"
     node = RecorderNode(RecorderConfig(out=str(out)))
@@ -155,6 +162,8 @@ def test_undecodable_payloads_go_on_their_own_named_channel(tmp_path):
     assert played == [ACTION]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
     out = tmp_path / "full.mcap"
     run_recorder(out, range(2000), chunk_size=8192, queue=5000)

@@ -29,6 +29,8 @@ def play(config):
     return out
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_paced_by_log_time_and_rate(recording):
     # Never early; late by at most a loaded machine's scheduling delay.
     normal = play(ReplayConfig(file=str(recording)))
@@ -38,6 +40,7 @@ def test_paced_by_log_time_and_rate(recording):
     assert fast2[-1][0] < normal[-1][0]
 
 
+@pytest.mark.unit
 def test_filter_remap_and_loop(recording):
     out = play(ReplayConfig(file=str(recording), fast=True, topics=("veg/robot/sim/**",), rig="demo"))
     assert [k for _, k, _ in out] == ["veg/demo/sim/robot/state"] * 3
@@ -53,6 +56,7 @@ def test_filter_remap_and_loop(recording):
     assert len(seen) == 12 and stats.loops >= 2
 
 
+@pytest.mark.unit
 def test_bad_replay_config():
     with pytest.raises(ValueError, match="rate"):
         ReplayConfig(file="x.mcap", rate=0)

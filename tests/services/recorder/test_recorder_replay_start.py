@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import signal
 
+import pytest
+
 from common import keys
 from common.messages import Episode, Header, RobotState, encode
 from common.recording.reader import read
 from common.recording.sink import McapSink
 from tests.conftest import wait_for
+
+pytestmark = pytest.mark.process
 
 
 def test_a_recorder_joining_a_replay_late_still_gets_its_first_messages(bus, procs, tmp_path):

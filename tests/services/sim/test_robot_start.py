@@ -8,6 +8,8 @@ from services.sim.config import SceneConfig
 from services.sim.node import SimNode
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_push_with_closed_fingers_and_a_given_yaw_keeps_them_through_the_episode():
     with SimNode() as node:
         s = node.reset("push-straight", 0)
@@ -23,6 +25,7 @@ def test_push_with_closed_fingers_and_a_given_yaw_keeps_them_through_the_episode
             node.reset("pour", 0, {"robot_yaw": 0.1})  # hand on its side
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("bad", [{"robot_gripper": "half"}, {"robot_yaw": 4.0}, {"robot_yaw": float("nan")}])
 def test_bad_robot_start_settings_name_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):

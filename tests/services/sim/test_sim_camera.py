@@ -19,6 +19,8 @@ def _skin_mask(rgb: np.ndarray) -> np.ndarray:
     return (r > 120) & (r - g >= 20) & (r - g <= 80) & (g > b) & (b >= 0.45 * r) & (b <= 0.85 * r)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_same_seed_same_frames(node: SimNode) -> None:
     other = SimNode(SimConfig())
     try:
@@ -41,6 +43,8 @@ def test_same_seed_same_frames(node: SimNode) -> None:
         other.close()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_frame_shapes_and_types(node: SimNode) -> None:
     node.reset("stack", 0)
     assert node.cameras() == ["front", "side", "wrist"]
@@ -58,6 +62,8 @@ def test_frame_shapes_and_types(node: SimNode) -> None:
         node.render("ceiling")
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("camera", ["front", "side", "wrist"])
 def test_projection_hits_object_at_expected_depth(node: SimNode, camera: str) -> None:
     node.reset("push-straight", 4)
@@ -71,6 +77,8 @@ def test_projection_hits_object_at_expected_depth(node: SimNode, camera: str) ->
     assert z - obj.OCTAGON.radius - 0.005 <= f.depth[vi, ui] <= z + 0.002
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_depth_of_table_matches_ray_plane_intersection(node: SimNode) -> None:
     node.reset("push-straight", 0)
     f = node.render("front", segmentation=True)
@@ -89,6 +97,8 @@ def test_depth_of_table_matches_ray_plane_intersection(node: SimNode) -> None:
     assert checked > 30
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_hand_is_skin_coloured_robot_is_not(node: SimNode) -> None:
     for _ in run_demonstration(node, "push-straight", 0):
         if node.t == 10:
@@ -105,6 +115,8 @@ def test_hand_is_skin_coloured_robot_is_not(node: SimNode) -> None:
     assert _skin_mask(robot.rgb).sum() < 20
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_demo_camera_differs_from_robot_camera(node: SimNode) -> None:
     node.reset("stack", 0, rig="demo")
     demo_T = node.render("front").T_table_camera
@@ -114,6 +126,8 @@ def test_demo_camera_differs_from_robot_camera(node: SimNode) -> None:
     assert np.linalg.norm(demo_T[:3, 3] - robot_T[:3, 3]) > 0.05
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_wrist_camera_follows_hand(node: SimNode) -> None:
     node.reset("push-straight", 0)
     a = node.render("wrist").T_table_camera
@@ -122,6 +136,7 @@ def test_wrist_camera_follows_hand(node: SimNode) -> None:
     assert b[0, 3] - a[0, 3] == pytest.approx(0.03, abs=0.006)
 
 
+@pytest.mark.unit
 def test_intrinsics_and_linearisation() -> None:
     K = cam.intrinsics(640, 480, 60.0, "egl")
     assert K[0, 0] == K[1, 1] == pytest.approx(240 / np.tan(np.radians(30)))
@@ -137,6 +152,8 @@ def test_intrinsics_and_linearisation() -> None:
     assert cam.linearize_depth(np.array([np.nextafter(np.float32(1), np.float32(0))]), near, far)[0] == 0.0  # TinyRenderer
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_high_resolution_available() -> None:
     n = SimNode(SimConfig(width=640, height=480, substeps=24))
     try:
@@ -153,6 +170,8 @@ def _mesh_bodies(n: SimNode) -> set[int]:
     return {b for b in n.scene.names.values() for v in n.bc.getVisualShapeData(b) if v[2] == p.GEOM_MESH}
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_egl_renderer_agrees_with_tiny_renderer_on_depth(node: SimNode) -> None:
     """EGL's depth agrees with TinyRenderer's wherever it draws the scene. It does not draw a mesh
     built from vertex data (this pybullet build's EGL plugin; services/sim/README.md): on those
@@ -185,6 +204,8 @@ def _table_heights(n: SimNode, up, K: np.ndarray | None = None) -> np.ndarray:
     return pinhole.deproject(np.stack([u, v], axis=-1), f.depth[v, u], K, f.T_table_camera)[:, 2]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("renderer", ["tiny", "egl"])
 def test_published_K_deprojects_the_table_onto_z0(renderer: str) -> None:
     """The K a frame carries is the renderer's own: its depth deprojects onto the table top
@@ -202,6 +223,8 @@ def test_published_K_deprojects_the_table_onto_z0(renderer: str) -> None:
         n.close()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_nothing_in_view_is_zero_depth_not_the_far_plane(node: SimNode) -> None:
     from services.sim.service import frame_message
 

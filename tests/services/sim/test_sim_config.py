@@ -11,6 +11,7 @@ from services.sim.node import SimNode
 from common.preview import contact_sheet
 
 
+@pytest.mark.unit
 def test_from_dict_nested_and_overrides() -> None:
     cfg = SceneConfig.from_dict(parse_overrides(
         ["clutter=3", "block=square", "lighting.ambient=0.4", "robot_camera.eye=0.6,0,0.5",
@@ -21,6 +22,7 @@ def test_from_dict_nested_and_overrides() -> None:
     assert SceneConfig.from_dict(None) == SceneConfig()
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("d,field", [
     ({"clutter": -1}, "clutter"),
     ({"clutter": 2.5}, "clutter"),
@@ -37,6 +39,7 @@ def test_bad_fields_are_named(d: dict, field: str) -> None:
         SceneConfig.from_dict(d)
 
 
+@pytest.mark.unit
 def test_sim_config_validation() -> None:
     with pytest.raises(ValueError, match="renderer"):
         SimConfig(renderer="vulkan")
@@ -48,6 +51,8 @@ def test_sim_config_validation() -> None:
         parse_overrides(["clutter"])
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["push-straight", "stack-simple", "pour"])
 def test_seeds_perturb_within_the_6cm_ball(node: SimNode, task: str) -> None:
     layout = tk.LAYOUTS[task]
@@ -69,11 +74,15 @@ def test_seeds_perturb_within_the_6cm_ball(node: SimNode, task: str) -> None:
     assert np.ptp(np.array(ees), axis=0).max() > 0.01
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_zero_perturbation_is_nominal(node: SimNode) -> None:
     node.reset("stack", 3, {"perturbation_diameter": 0.0})
     assert np.allclose(node.scene.start_xy["block"], tk.LAYOUTS["stack"].objects["block"])
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_clutter_and_substitution(node: SimNode) -> None:
     node.reset("stack", 2, {"clutter": 5, "block": "square"})
     names = set(node.ground_truth()["objects"])
@@ -85,6 +94,8 @@ def test_clutter_and_substitution(node: SimNode) -> None:
     assert node.ground_truth()["roles"]["can"] == "tall_can"
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_lighting_and_table_colour_change_the_image(node: SimNode) -> None:
     node.reset("push-straight", 0)
     base = node.render("front").rgb.astype(int)
@@ -96,6 +107,7 @@ def test_lighting_and_table_colour_change_the_image(node: SimNode) -> None:
     assert dark.mean() < base.mean() - 10
 
 
+@pytest.mark.unit
 def test_contact_sheet(tmp_path) -> None:
     import cv2
 

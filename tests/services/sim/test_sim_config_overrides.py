@@ -8,6 +8,8 @@ import pytest
 
 from services.sim.config import CameraPose, SceneConfig, _from_dict, parse_overrides
 
+pytestmark = pytest.mark.unit
+
 
 def test_partial_nested_override_keeps_the_other_nested_fields():
     cfg = SceneConfig.from_dict({"robot_camera": {"fov_deg": 40.0}, "lighting": {"shadows": True}})

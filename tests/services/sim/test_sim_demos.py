@@ -9,6 +9,8 @@ from common.tasks import TASKS
 from services.sim.hand import KEYPOINTS
 from services.sim.node import SimNode, run_demonstration
 
+pytestmark = [pytest.mark.unit, pytest.mark.slow]
+
 
 @pytest.mark.parametrize("task", list(TASKS))
 @pytest.mark.parametrize("seed", [0, 7])

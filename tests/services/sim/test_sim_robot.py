@@ -11,6 +11,8 @@ from common.tasks import TASKS
 from services.sim import demos
 from services.sim.node import WORKSPACE_LO, SimNode
 
+pytestmark = [pytest.mark.unit, pytest.mark.slow]
+
 
 def test_reset_state_shapes(node: SimNode) -> None:
     s = node.reset("push-straight", 0)

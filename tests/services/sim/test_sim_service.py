@@ -10,6 +10,8 @@ from services.sim.service import SimService, SimServiceConfig
 from tests.conftest import wait_for
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_service_publishes_state_frames_and_ground_truth_before_replying(node):
     sent = []
     svc = SimService(node, SimServiceConfig(rig="robot", cameras=("front",)), lambda k, m: sent.append((k, m)))
@@ -32,6 +34,8 @@ def test_service_publishes_state_frames_and_ground_truth_before_replying(node):
         svc.render(RenderRequest(camera="top"))
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_demo_rig_steps_the_hand(node):
     sent = []
     svc = SimService(node, SimServiceConfig(rig="demo", cameras=("front",)), lambda k, m: sent.append((k, m)))
@@ -44,6 +48,8 @@ def test_demo_rig_steps_the_hand(node):
         svc.step(StepRequest())
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_status_says_what_was_published_on_each_key(node):
     sent = []
     svc = SimService(node, SimServiceConfig(rig="demo", cameras=("front",)), lambda k, m: sent.append((k, m)))
@@ -54,12 +60,15 @@ def test_status_says_what_was_published_on_each_key(node):
     assert published[keys.camera_rgbd("demo", "front")] == 2 and published[keys.sim_episode("demo")] == 1
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_bad_variation_is_named(node):
     svc = SimService(node, SimServiceConfig(), lambda k, m: None)
     with pytest.raises(ValueError, match="clutter"):
         svc.reset(ResetRequest(task="push-straight", seed=0, variation={"clutter": 99}))
 
 
+@pytest.mark.process
 def test_reset_and_step_over_zenoh_between_processes(bus, procs):
     sim = procs.veg("sim", "--rig", "robot", "--substeps", "48")
     frames, states = [], []
@@ -88,6 +97,7 @@ def test_reset_and_step_over_zenoh_between_processes(bus, procs):
     assert "dropped a malformed message" in out and "veg.Action" in out
 
 
+@pytest.mark.unit
 def test_bad_sim_flags_fail_before_work(veg):
     r = veg("sim", "--width", "333")
     assert r.returncode == 2 and "width x height" in r.stderr
@@ -95,6 +105,8 @@ def test_bad_sim_flags_fail_before_work(veg):
     assert r.returncode == 2 and "camera" in r.stderr
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_steps_outside_an_episode_are_refused_by_name(node):
     from services.sim.config import SimConfig
     from services.sim.node import SimNode
@@ -117,6 +129,8 @@ def test_steps_outside_an_episode_are_refused_by_name(node):
         fresh.close()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_ground_truth_carries_aperture_grasp_and_fingertips(node) -> None:
     from services.sim.service import ground_truth_message
 
@@ -140,6 +154,8 @@ def test_ground_truth_carries_aperture_grasp_and_fingertips(node) -> None:
     assert decode(encode(gt), GroundTruth).grasping == "yellow_octagon"
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_demo_rig_renders_within_steps_at_camera_rate(node):
     """fps=25: nine frames inside each 0.4 s step plus the step-aligned one, stamped in simulated time."""
     from common.messages import Episode
@@ -168,6 +184,8 @@ def test_demo_rig_renders_within_steps_at_camera_rate(node):
         SimServiceConfig(rig="demo", fps=-1.0)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_groundtruth_perception_publishes_node_messages_with_the_frames_header(node):
     """--perception groundtruth (named oracle): each frame is followed by its object nodes (and, on the
     demo rig, the hand's) carrying the frame's own header; frames are numbered per camera."""
@@ -201,6 +219,7 @@ def test_groundtruth_perception_publishes_node_messages_with_the_frames_header(n
     assert not any("/groundtruth/objects/" in k for k, _ in sent)
 
 
+@pytest.mark.unit
 def test_groundtruth_perception_config_is_checked():
     with pytest.raises(ValueError, match="perception 'oracle'"):
         SimServiceConfig(perception="oracle")

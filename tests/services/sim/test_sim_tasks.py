@@ -55,6 +55,8 @@ def carry_script(scene) -> list[demos.Waypoint]:
             _wp(27, g, z + 0.002, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["push-straight", "push-straight-grasped"])
 def test_carrying_the_block_through_the_air_is_not_a_push(node: SimNode, task: str) -> None:
     play(node, task, 0, carry_script)
@@ -74,6 +76,8 @@ def detour_script(scene) -> list[demos.Waypoint]:
     return [first(scene)] + w[1:]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_a_detour_is_not_a_straight_push(node: SimNode) -> None:
     play(node, "push-straight", 0, detour_script)
     assert old_push_check(node)
@@ -89,6 +93,8 @@ def diagonal_script(scene) -> list[demos.Waypoint]:
     return [first(scene)] + w[1:]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_diagonal_push_misses_the_turn(node: SimNode, seed: int) -> None:
     play(node, "push-direction-change", seed, diagonal_script)
@@ -111,6 +117,8 @@ def upright_lowering_script(scene) -> list[demos.Waypoint]:
             _wp(14, m, zin, 0.0, ap), _wp(20, m, zin, 0.0, ap)]
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_lowering_the_upright_can_into_the_mug_is_not_pouring(node: SimNode, seed: int) -> None:
     play(node, "pour", seed, upright_lowering_script)
@@ -120,6 +128,8 @@ def test_lowering_the_upright_can_into_the_mug_is_not_pouring(node: SimNode, see
     assert not node.success()
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_spilling_beside_the_mug_counts_nothing(node: SimNode) -> None:
     """A real pour 15 cm beside the mug: tilted, spheres out of the can, none in the mug."""
     def beside(scene):
@@ -144,6 +154,7 @@ def _history(task: str, pts, ring=(0.2, 0.0)):
     return h, path
 
 
+@pytest.mark.unit
 def test_history_straight_push_passes_and_deviations_fail() -> None:
     h, path = _history("push-straight", [(x, 0.0) for x in np.linspace(0, 0.105, 40)])
     assert tk.push_success(np.array([0.105, 0.0, 0.02]), path[-1], h)
@@ -156,6 +167,7 @@ def test_history_straight_push_passes_and_deviations_fail() -> None:
     assert not tk.push_success(np.array([0.105, 0.0, 0.02]), path[-1], h, block_up=tipped)
 
 
+@pytest.mark.unit
 def test_history_turning_point_must_come_first() -> None:
     ring = (0.1, -0.2)
     o, k, g = tk.push_path("push-direction-change", np.zeros(2), np.array(ring))
@@ -168,6 +180,7 @@ def test_history_turning_point_must_come_first() -> None:
     assert not h.corners_passed
 
 
+@pytest.mark.unit
 def test_history_ring_moved_or_tipped_fails_stack_and_push() -> None:
     h = tk.History("stack", None, np.array([0.1, 0.0]))
     h.observe(ring_pos=np.array([0.1, 0.0, 0.01]), ring_up=np.array([0.0, 0.0, 1.0]))
@@ -181,6 +194,7 @@ def test_history_ring_moved_or_tipped_fails_stack_and_push() -> None:
     assert not h.ring_stayed
 
 
+@pytest.mark.unit
 def test_pour_counts_only_spheres_out_of_the_can_at_rest() -> None:
     in_mug = np.array([1, 1, 1, 1, 0], bool)
     in_can = np.array([1, 1, 0, 0, 0], bool)
@@ -190,6 +204,8 @@ def test_pour_counts_only_spheres_out_of_the_can_at_rest() -> None:
     assert tk.pour_success(np.ones(5, bool), max_can_tilt=2.0)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("task", list(TASKS))
 def test_demonstration_moves_only_what_the_task_moves(node: SimNode, task: str) -> None:
     """Over seeds, a demonstration moves its task's objects and nothing else by more than 2 mm."""

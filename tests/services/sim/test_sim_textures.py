@@ -13,6 +13,8 @@ def _object_pixels(node: SimNode, name: str, camera: str = "front") -> np.ndarra
     return f.rgb[f.segmentation == node.scene.names[name]].astype(float)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 @pytest.mark.parametrize("task,variation,name", [("push-straight", {}, "yellow_octagon"), ("push-straight", {"block": "square"}, "orange_square"),
                                                  ("pour", {}, "can"), ("pour", {"can": "tall_can"}, "tall_can"),
                                                  ("push-straight", {}, "purple_ring"), ("pour", {}, "mug")])
@@ -30,6 +32,7 @@ def test_textures_are_on_by_default_and_switch_off(node: SimNode, task, variatio
     assert np.argmax(textured.mean(0)) == np.argmax(plain.mean(0))
 
 
+@pytest.mark.unit
 def test_every_block_face_has_its_own_print() -> None:
     atlas = tx.block_atlas((0.95, 0.78, 0.08, 1.0), tx.SEEDS["octagon"]).astype(float)
     c = tx.CELL
@@ -38,6 +41,7 @@ def test_every_block_face_has_its_own_print() -> None:
     assert min(diffs) > 5.0  # no two faces alike: the octagon's 8-fold symmetry is broken
 
 
+@pytest.mark.unit
 def test_can_label_wraps_once_with_a_seam() -> None:
     img = tx.can_label((0.8, 0.1, 0.12, 1.0), "can", tx.SEEDS["can"]).astype(float)
     label = img[40:350]
@@ -50,12 +54,15 @@ def test_can_label_wraps_once_with_a_seam() -> None:
     assert i.max() < len(v) and len(i) % 3 == 0
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_same_object_looks_the_same_in_both_workspaces(node: SimNode) -> None:
     node.reset("push-straight", 0, rig="demo")
     node.reset("push-straight", 0, rig="robot")
     assert tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0)) == tx.texture_file("octagon", (0.95, 0.78, 0.08, 1.0))
 
 
+@pytest.mark.unit
 def test_ring_sectors_and_mug_sides_differ() -> None:
     """The ring's 8 sectors (top face, planar map) and walls, and the mug's decal round the wall,
     each differ from one another: no rotation of the 8-fold ring or the round mug looks the same."""
@@ -95,6 +102,7 @@ def _least_difference(parts) -> float:
     return min(np.abs(a - b).mean() for i, a in enumerate(parts) for b in parts[i + 1:])
 
 
+@pytest.mark.unit
 def test_print_is_bold_enough_to_tell_sides_apart_at_the_cameras_scale() -> None:
     """Print version 2: the marks that tell an object's sides apart survive the cameras' 4.6 px per cm
     (version 1's fine marks scored 10.5-18.5 here, the ring's digits 4 px tall, its arc 2 px)."""
