@@ -23,7 +23,11 @@ import ast
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import ROOT
+
+pytestmark = pytest.mark.unit
 
 ALLOWED_SIM = "services.sim.api"  # the simulator as a library: the one module of a service others may import
 DISPATCHERS = ("common/cli.py", "common/training.py")  # import modules by names read from data (registry, argv, model files)
@@ -193,16 +197,19 @@ def chain(cycle: list[Imp]) -> str:
 # --------------------------------------------------------------------------- the project
 
 
+@pytest.mark.slow
 def test_services_import_common_and_themselves_only_and_common_imports_no_service():
     bad = boundary_violations(ROOT)
     assert not bad, "imports across the boundaries:\n" + "\n".join(bad)
 
 
+@pytest.mark.slow
 def test_no_import_cycle_among_services_and_common():
     cycles = import_cycles(ROOT)
     assert not cycles, "import cycles:\n" + "\n".join(chain(c) for c in cycles)
 
 
+@pytest.mark.slow
 def test_the_walk_sees_the_project_imports_it_must():
     # Pins the walk on this tree: function-level imports, the one allowed sim import and common's
     # dispatchers by name are all seen (a walk that missed them would pass vacuously; relative

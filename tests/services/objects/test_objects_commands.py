@@ -35,6 +35,7 @@ def for_demo(demo_file, tmp_path_factory):
     return out, buf.getvalue().strip().splitlines()
 
 
+@pytest.mark.train
 def test_train_for_a_demonstration_writes_the_model_and_says_so_as_json(for_demo, demo_file):
     from common import training
 
@@ -46,6 +47,8 @@ def test_train_for_a_demonstration_writes_the_model_and_says_so_as_json(for_demo
     assert list(training.load_model(path).meta["names"]) == got["names"]
 
 
+@pytest.mark.process
+@pytest.mark.train
 def test_locate_prints_where_the_model_sees_the_tasks_objects(for_demo, procs):
     from services.sim.api import SimNode
 
@@ -61,12 +64,14 @@ def test_locate_prints_where_the_model_sees_the_tasks_objects(for_demo, procs):
         assert len(xyz) == 3 and np.linalg.norm(np.asarray(xyz)[:2] - truth[name][:2]) < 0.02, (name, xyz, truth[name])
 
 
+@pytest.mark.train
 def test_locate_with_a_model_of_other_objects_exits_1_saying_so(for_demo, veg):
     got = veg("objects", "locate", "--model", str(for_demo[0]), "--task", "pour", "--seed", "0")
     assert got.returncode == 1
     assert "are not objects of task pour's robot scene" in got.stderr and "purple_ring" in got.stderr
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("argv,text", [
     ([], "--model"),
     (["--model", "nothere.pt", "--task", "push-straight", "--seed", "0"], "--model nothere.pt: no such file"),
@@ -85,11 +90,13 @@ def test_locate_rejects_bad_flags_before_work(argv, text, veg, tmp_path, monkeyp
     assert got.stdout == ""
 
 
+@pytest.mark.unit
 def test_veg_objects_without_locate_is_still_the_service(veg):
     got = veg("objects", "--help")
     assert got.returncode == 0 and "--model" in got.stdout and "veg/<rig>/objects" in got.stdout
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("argv,text", [
     (["--for-demo", "D.npz", "--out", "m.pt"], "--for-demo needs --robot-seed"),
     (["--for-demo", "D.npz", "--robot-seed", "-2", "--out", "m.pt"], "--for-demo needs --robot-seed"),

@@ -13,6 +13,7 @@ from services.sim import api
 from tests.conftest import ROOT
 
 
+@pytest.mark.unit
 def test_the_api_names_what_it_exports_and_each_name_says_what_it_is():
     source = (ROOT / "services/sim/api.py").read_text()
     public = set()
@@ -48,12 +49,16 @@ def _matrix(pos, quat) -> np.ndarray:
     return T
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_wrist_camera_in_the_hand_is_where_the_node_renders_it(robot):
     T_table_hand = _matrix(*robot.scene.robot.hand_pose())
     got = T_table_hand @ api.wrist_camera_in_hand()
     np.testing.assert_allclose(got, robot.render("wrist").T_table_camera, atol=1e-9)
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_layout_and_geometry_name_the_tasks_objects(robot):
     xy = api.layout_positions("push-straight")
     assert set(xy) == {"block", "ring"} and all(v.shape == (2,) for v in xy.values())
@@ -65,6 +70,8 @@ def test_layout_and_geometry_name_the_tasks_objects(robot):
         api.object_geometry("teapot")
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_the_hand_helpers_agree_with_the_demo_episode():
     with api.SimNode() as node:
         hs = node.reset("stack", 0, rig="demo")
