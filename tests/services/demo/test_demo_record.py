@@ -82,6 +82,7 @@ STARVED = ("{transport: {link: {tx: {queue: {size: {data: 1}, "
            "congestion_control: {drop: {wait_before_drop: 0, max_wait_before_drop_fragments: 0}}}}}}}")
 
 
+@pytest.mark.process
 def test_demo_record_loses_no_first_frame_on_a_starved_transport(procs, tmp_path):
     """The cause of the lost first frame: the sim's droppable put, dropped when no send batch comes
     free in time (under load; here always). Recording, the sim publishes blocking, so every message
