@@ -11,6 +11,8 @@ from services.hands.config import HandsConfig
 from services.hands.node import HandsNode, parse_demonstration
 from services.sim.camera import intrinsics, look_at
 
+pytestmark = pytest.mark.unit
+
 K = intrinsics(320, 240, 50.0)
 T = look_at((0.38, 0.14, 0.38), (-0.03, 0.0, 0.03))
 
@@ -52,7 +54,7 @@ APERTURES = [0.09] * 5 + [0.08, 0.06, 0.06, 0.06, 0.06, 0.079, 0.06, 0.06] + [0.
 def test_live_node_events_and_last_known_location(dwell, expected):
     be = Oracle()
     node = HandsNode(HandsConfig(smooth_alpha=1.0, grasp_dwell=dwell), be)
-    events, stale_seen = [], []
+    events = []
     for t, a in enumerate(APERTURES):
         pts = hand_at(t, a)
         rgb, depth = scene(pts)
@@ -76,7 +78,6 @@ def test_live_node_events_and_last_known_location(dwell, expected):
 
 
 def test_parse_demonstration_smooths_and_finds_the_events():
-    be = Oracle()
     frames, uvs = [], []
     rng = np.random.default_rng(0)
     for t, a in enumerate(APERTURES):
