@@ -28,7 +28,7 @@ from collections.abc import Callable
 import numpy as np
 
 from common import keys
-from common.messages import GraphState, Header, Message, ObjectDetections, RobotState
+from common.messages import GraphState, Header, Message, RobotState
 from common.robot_features import robot_features
 from common.workers import LogThrottle
 from common.graph.attention import active_blocks, demo_frame
