@@ -41,31 +41,31 @@ MUTATIONS: tuple[Mutation, ...] = (
         "pi2_removed", "optimizer.py",
         'if cfg.pi2_cost == "none":',
         "if True:",
-        ("test_pilqr_pieces.py",),
+        ("test_optimizer_pieces.py",),
     ),
     Mutation(
         "pi2_on_full_cost", "optimizer.py",
         'residual if cfg.pi2_cost == "residual" else cs,',
         "cs,",
-        ("test_pilqr_pieces.py",),
+        ("test_optimizer_pieces.py",),
     ),
     Mutation(
         "step_mult_never_adapts", "optimizer.py",
         "self.step_mult = self._clip_mult(self.step_mult * factor)",
         "self.step_mult = self._clip_mult(self.step_mult)",
-        ("test_pilqr_pieces.py",),
+        ("test_optimizer_pieces.py",),
     ),
     Mutation(
         "temperatures_from_residual", "optimizer.py",
         "temps = solve_temperatures(cost_to_go(cs),",
         "temps = solve_temperatures(cost_to_go(residual),",
-        ("test_pilqr_pieces.py",),
+        ("test_optimizer_pieces.py",),
     ),
     Mutation(
         "approximated_cost_ignores_noise", "lqr.py",
         "u = x @ policy.K[t].T + policy.k[t] + noise[:, t] @ policy.chol[t].T",
         "u = x @ policy.K[t].T + policy.k[t]",
-        ("test_pilqr_pieces.py", "test_lqr.py"),
+        ("test_optimizer_pieces.py", "test_lqr.py"),
     ),
     Mutation(
         "prior_n0_dropped", "dynamics.py",
@@ -91,7 +91,7 @@ def _copy_tree(dst: Path, tests_dir: Path = TESTS) -> None:
     tests = dst / "ctrl_tests"
     tests.mkdir()
     for f in tests_dir.glob("*.py"):
-        if f.name.startswith(("test_", "conftest")) and f.name not in ("test_mutations.py", "test_imitate_bus.py"):
+        if f.name.startswith(("test_", "conftest")) and f.name not in ("test_mutations.py", "test_app_imitate.py"):
             shutil.copy(f, tests / f.name)
     (dst / "pytest.ini").write_text("[pytest]\naddopts = -p no:cacheprovider\n")
 
