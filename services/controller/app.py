@@ -2,11 +2,8 @@
 the ``__main__`` builds the configs and the runtime, this module learns and writes the outputs.
 
 The graph cost (default; :func:`_learn_graph`): the state per step is the graph service's, the
-cost ``GraphCost`` on the demonstration graph file both read; the loop is the oracle harness's
-(``services.graph.oracle_imitation``): after each update one noise-free execution of the policy's
-mean is costed, the policy kept is the best of those (its settings ``OracleRun``'s), and the run is
-judged by the simulator's own success check on that mean (the share of the final noisy rollouts
-that succeed beside it). The stand-in cost (:func:`_learn`) is for tests of the loop only.
+cost ``GraphCost`` on the demonstration file both read, the loop ``imitation.learn`` (the one the
+in-process harness runs too). The stand-in cost (:func:`_learn`) is for tests of the loop only.
 
 Outputs in ``--out``: ``policy.npz``, ``costs.json``, ``cost.png``, ``summary.json`` and
 ``final_rollouts.mcap`` (everything the workers published during the final rollouts), and two

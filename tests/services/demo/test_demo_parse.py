@@ -1,6 +1,7 @@
 """``veg demo parse``: a recorded demonstration -> its demonstration graph (anchors, gripper sequence)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,3 +119,30 @@ def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(s
     assert g.views["descriptors"].shape == (31, 240, 320, 3) and g.views["descriptors"][5, 0, 0, 0] == 5
     assert g.views["masks"].shape == (31, 2, 240, 320) and g.views["masks"][3, j, 15, 15] and not g.views["masks"][10].any()
     assert g.views["K"].shape == (31, 3, 3) and g.views["depth"].shape == (31, 240, 320)
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_veg_demo_parse_trains_the_default_hands_model_only_when_missing(stack_recording, tmp_path, monkeypatch):
+    from services.demo import parse
+
+    monkeypatch.chdir(tmp_path)
+    for f in ("objects.pt", "descriptors.pt"):
+        Path(f).write_bytes(b"stand-in")  # the check wants the files; the services are never started here
+    asked = []
+
+    class Stop(RuntimeError):
+        pass
+
+    def run(argv, *a, **k):  # veg train hands, in its own process
+        asked.append(argv[argv.index("--out") + 1])
+        raise Stop("stop before the services")
+
+    monkeypatch.setattr(parse.subprocess, "run", run)
+    monkeypatch.setattr(parse, "parse_learned", lambda *a, **k: pytest.fail("parsed without ensuring the hands model"))
+    argv = [str(stack_recording), "--out", "g.npz", "--objects-model", "objects.pt", "--descriptors-model", "descriptors.pt"]
+    assert parse.main(argv) == 1  # the default models/hands.pt is not there: veg train hands is asked for it
+    assert asked == ["models/hands.pt"]
+    with pytest.raises(SystemExit) as e:  # a named file that is not there stays a bad argument
+        parse.main(argv + ["--hands-model", "elsewhere.pt"])
+    assert e.value.code == 2 and asked == ["models/hands.pt"]

@@ -13,7 +13,6 @@ from services.hands import train as hands_train
 from services.hands.data import generate_held
 from services.hands.net import HandKeypointNet
 from services.sim.hand import MAX_APERTURE
-from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 TINY = dict(scenes=1, poses=3, demos=0, held_demos=0, steps=3, batch=2)
 
@@ -51,30 +50,3 @@ def test_held_renders_show_each_closing_frame_from_several_cameras_and_a_fine_tu
     assert meta["parent"]["sha256"] == hashlib.sha256(Path(parent).read_bytes()).hexdigest()
     assert meta["held_frames"] == len(held) and meta["held_seeds"] == [3000, 3000]
     assert load_model(child, HandKeypointNet).settings == load_model(parent, HandKeypointNet).settings
-
-
-@pytest.mark.unit
-@pytest.mark.slow
-def test_veg_demo_parse_trains_the_default_hands_model_only_when_missing(stack_recording, tmp_path, monkeypatch):
-    from services.graph import parse
-
-    monkeypatch.chdir(tmp_path)
-    for f in ("objects.pt", "descriptors.pt"):
-        Path(f).write_bytes(b"stand-in")  # the check wants the files; the services are never started here
-    asked = []
-
-    class Stop(RuntimeError):
-        pass
-
-    def ensure(path, *a, **k):
-        asked.append(Path(path))
-        raise Stop("stop before the services")
-
-    monkeypatch.setattr(hands_train, "ensure_model", ensure)
-    monkeypatch.setattr(parse, "parse_learned", lambda *a, **k: pytest.fail("parsed without ensuring the hands model"))
-    argv = [str(stack_recording), "--out", "g.npz", "--objects-model", "objects.pt", "--descriptors-model", "descriptors.pt"]
-    assert parse.main(argv) == 1  # the default models/hands.pt is not there: ensure_model is asked for it
-    assert asked == [Path("models/hands.pt")]
-    with pytest.raises(SystemExit) as e:  # a named file that is not there stays a bad argument
-        parse.main(argv + ["--hands-model", "elsewhere.pt"])
-    assert e.value.code == 2 and asked == [Path("models/hands.pt")]
