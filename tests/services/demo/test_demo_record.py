@@ -10,6 +10,7 @@ import pytest
 
 from common import keys
 from common.messages import RGBDFrame, decode, encode
+from common.recording.header import read_seq
 from common.recording.info import info
 from common.recording.reader import read
 from common.recording.sink import McapSink
@@ -146,7 +147,7 @@ def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
     more of the 201 went out (watched by a subscriber of this test, so however slowly a loaded
     machine renders): more than the link's buffers (loopback TCP grows to ~36 MB: 40 frames in a
     pause were seen all delivered) and the frames' history of 8 hold. The run says so: LOST,
-    exit 4, and the file's stats count every missing frame."""
+    exit 4, counting every frame; the file's stats count those a later frame shows missing."""
     from common.bus import Bus, BusConfig
 
     out = tmp_path / "lossy.mcap"
@@ -164,9 +165,16 @@ def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
         finally:
             os.kill(pid, signal.SIGCONT)
         text = demo.communicate(timeout=300)[0]
-    got = len(list(read(out, [key])))
+    seqs = [read_seq(r.payload) for r in read(out, [key])]
+    got = len(seqs)
     assert demo.returncode == 4, text[-3000:]
     assert f"LOST: {key}: {got} of 201 published messages" in text and got < 201, text[-3000:]
     stats = info(out).metadata["veg.recorder.stats"]
-    print(f"recorded {got} of 201 frames; recorder stats {stats}")
-    assert json.loads(stats["gaps_by_key"])[key] == 201 - got and int(stats["missed"]) > 0, stats
+    print(f"recorded {got} of 201 frames (last seq {max(seqs)}); recorder stats {stats}")
+    # The run counts every lost frame (LOST, above, against what the sim says it published); the
+    # recorder counts those a later frame shows missing. Streams block while recording, so a pause
+    # that outlasts the blocking closes the recorder's link and can end with no frame after it: then
+    # the loss is the tail, which only the run's count sees.
+    before_last = max(seqs) + 1 - got
+    assert json.loads(stats["gaps_by_key"]).get(key, 0) == before_last, stats
+    assert (int(stats["missed"]) > 0) == (before_last > 0), stats
