@@ -175,7 +175,8 @@ class ImitationDemo:
         p = dg.plan(T, config)
         layout = dg.layout(p, ROBOT_DIM)
         q = dg.stamps[0] + np.arange(T) / max(T - 1, 1) * (dg.stamps[-1] - dg.stamps[0])
-        apertures = np.interp(q, dg.stamps, np.nan_to_num(dg.aperture, nan=np.inf))
+        seen = np.isfinite(dg.aperture)  # gaps bridged from the readings around them; none at all: unknown
+        apertures = np.interp(q, dg.stamps[seen], dg.aperture[seen]) if seen.any() else np.full(T, np.nan)
         gripper = "task" if settings.action_space is ActionSpace.STACK else clone_gripper(apertures, p.anchors)
         yaw = clone_yaw(p.hand, p.anchors)
         return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,

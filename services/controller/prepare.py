@@ -70,8 +70,13 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
 
 
 def check_demo(config: RunConfig) -> None:
-    """A given demonstration graph file must load, be of the run's task and, for a task with a
-    gripper action and no ``--gripper-schedule``, carry the gripper sequence (ValueError otherwise)."""
+    """A task the graph can imitate (no point edges until the graph service has point nodes); a given
+    demonstration file must load, be of the run's task and, for a task with a gripper action and no
+    ``--gripper-schedule``, carry the gripper sequence (ValueError otherwise)."""
+    point = get_task(config.task).edge_weights.point
+    if config.cost == "graph" and point > 0:
+        raise ValueError(f"task {config.task}: its point edges weigh {point}, and the graph service has no point nodes yet "
+                         "(they need the demonstration's descriptor images at robot time); the push and stack tasks run")
     if config.cost == "graph" and config.demo:
         demo = ImitationDemo.load(config.demo)
         if demo.task != config.task:

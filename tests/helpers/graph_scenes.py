@@ -62,3 +62,14 @@ def demo_graph():
     p = push_plan(T=30)
     return ImitationDemo("push-straight", "groundtruth", 7, p, GraphLayout(NAMES, p.anchor_order(), True, ROBOT_DIM),
                          get_task("push-straight").edge_weights, GraphConfig(), "closed", 0.1, np.full(30, 0.02))
+
+
+def pinched_push_frames():
+    """``push_demo`` as ``veg demo parse`` gives it (a DemoGraph of push-straight), the demonstrator pinching (2 cm)."""
+    from common.graph import demo_graph
+    from common.graph.config import GraphConfig
+
+    tracks, hand = push_demo()
+    n = len(STAMPS)
+    return demo_graph.build(NAMES, STAMPS, tracks, np.zeros((n, 2), bool), hand, np.full(n, 0.02), np.ones(n, bool), [],
+                            {"perception": "learned", "task": "push-straight", "seed": 3}, GraphConfig())

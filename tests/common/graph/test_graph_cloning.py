@@ -1,0 +1,35 @@
+"""What is cloned from the demonstrator outright: a missing aperture reading never decides the gripper."""
+
+import numpy as np
+import pytest
+
+from common.graph.cloning import GRIP_THRESHOLD, clone_gripper
+from common.graph.demo import ImitationDemo
+from tests.helpers.graph_scenes import pinched_push_frames
+
+pytestmark = pytest.mark.unit
+
+
+def test_a_missing_aperture_does_not_open_a_pinched_gripper():
+    moving = np.ones((31, 1), bool)
+    pinched = np.full(31, 0.02)
+    assert clone_gripper(pinched, moving) == "closed"
+    one_missing = pinched.copy()
+    one_missing[12] = np.nan  # seen: one NaN in 31 frames turned the cloned gripper "open"
+    assert clone_gripper(one_missing, moving) == "closed"
+    eight_missing = pinched.copy()
+    eight_missing[::4] = np.nan
+    assert clone_gripper(eight_missing, moving) == "closed"
+    assert clone_gripper(np.full(31, np.nan), moving) == "open"  # nothing measured: the task's open gripper
+    spread = pinched.copy()
+    spread[12] = GRIP_THRESHOLD + 0.01  # a measured open hand still opens it
+    assert clone_gripper(spread, moving) == "open"
+
+
+def test_a_parsed_pinched_push_with_missing_readings_is_cloned_closed():
+    frames = pinched_push_frames()
+    assert ImitationDemo.from_frames(frames).gripper == "closed"
+    ap = frames.aperture.copy()
+    ap[[3, 15, 20]] = np.nan
+    d = ImitationDemo.from_frames(type(frames)(**{**frames.__dict__, "aperture": ap}))
+    assert d.gripper == "closed" and np.all(np.isfinite(d.apertures)) and np.all(d.apertures < GRIP_THRESHOLD)
