@@ -5,6 +5,7 @@ WORKDIR /opt/veg
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
+COPY tools ./tools
 # torch is pinned first so that the range in pyproject.toml pulls nothing newer.
 RUN pip install --no-cache-dir torch==2.13.0
 RUN pip install --no-cache-dir .

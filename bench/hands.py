@@ -1,6 +1,6 @@
 """Hand keypoints: 3D error, grasp/release timing and speed on held-out demonstrations; MediaPipe on real photos.
 
-1. Simulated hand (the trained network, ``--model``, default ``models/hands.pt``): held-out
+1. Simulated hand (the trained network, ``--model``, default the one shipped in ``services/hands/weights/``): held-out
    demonstrations of every task (scene seeds 0.. - training uses seeds >= 1000 - each with its own
    random look and a demo-camera pose drawn from a separate generator, never rendered in training),
    run by ``services.sim`` in-process and seen only through the rendered RGB-D frames (320x240).
@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from common.tasks import TASKS, get_task  # noqa: E402
-from services.hands.config import HandsConfig  # noqa: E402
+from services.hands.config import SHIPPED_MODEL, HandsConfig  # noqa: E402
 from common.gripper import event_step_error, grasp_events  # noqa: E402
 
 REAL = ROOT.parent / "shared" / "data" / "real" / "hands"
@@ -175,7 +175,7 @@ def bench_real(video: bool, retry: bool) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="two tasks, one seed, photos only (~30 s)")
-    ap.add_argument("--model", default=str(ROOT / "models" / "hands.pt"))
+    ap.add_argument("--model", default=str(SHIPPED_MODEL), help="model file (default: the one shipped with the package)")
     ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
     ap.add_argument("--validate", action="store_true", help="only the grasp threshold/dwell grid on validation demos (seeds 2000-2005)")

@@ -10,7 +10,6 @@ from pathlib import Path
 from common import keys
 
 PERCEPTIONS = ("learned", "groundtruth")
-DEFAULT_HANDS_MODEL = "models/hands.pt"  # trained there (veg train hands) when missing
 
 
 @dataclass(frozen=True)
@@ -23,8 +22,8 @@ class ParseConfig:
                 "ground truth (a named oracle)", "choices": PERCEPTIONS})
     camera: str = field(default="front", metadata={"help": "learned: the camera whose frames are parsed"})
     objects_model: str = field(default="", metadata={"help": "learned: model file of the objects service (veg train objects)"})
-    hands_model: str = field(default=DEFAULT_HANDS_MODEL, metadata={
-        "help": "learned: model file of the hands service (veg train hands; trained at the default path when missing)"})
+    hands_model: str = field(default="", metadata={
+        "help": "learned: model file of the hands service (default: the hands service's own, shipped with the package)"})
     descriptors_model: str = field(default="", metadata={"help": "learned: model file of the descriptors service (veg train descriptors)"})
     rig: str = field(default="demo", metadata={"help": "learned: rig the perception services run on"})
     timeout: float = field(default=30.0, metadata={"help": "learned: seconds to wait for a frame's results"})
@@ -44,8 +43,8 @@ class ParseConfig:
             for s in ("objects", "descriptors"):
                 if not getattr(self, f"{s}_model"):
                     raise ValueError(f"{s}_model: learned perception needs the {s} service's model file (--{s}-model, veg train {s})")
-            for s, m in self.models().items():  # the hands model at its default path is trained when missing
-                if m and not Path(m).is_file() and not (s == "hands" and m == DEFAULT_HANDS_MODEL):
+            for s, m in self.models().items():
+                if m and not Path(m).is_file():
                     raise ValueError(f"{s}_model {m}: no such model file (veg train {s} makes it)")
 
     def models(self) -> dict[str, str]:

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import subprocess
 import sys
 import threading
 import time
@@ -122,14 +121,6 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
 # --------------------------------------------------------------------------- CLI
 
 
-def ensure_hands_model(path: Path) -> None:
-    """Train the hands model at ``path`` (``veg train hands``'s defaults, its own process) when no file is there."""
-    if path.is_file():
-        return
-    print(f"veg demo parse: no hands model at {path}; training one (veg train hands --out {path})", file=sys.stderr)
-    subprocess.run([sys.executable, "-m", "common.cli", "train", "hands", "--out", str(path)], check=True)
-
-
 def build_parser() -> argparse.ArgumentParser:
     from common.bus_config import BusConfig
 
@@ -168,7 +159,6 @@ def main(argv: list[str] | None = None) -> int:
         if pc.perception == "groundtruth":
             g = parse_groundtruth(rec, cfg)
         else:
-            ensure_hands_model(Path(models["hands"]))
             g = parse_learned(rec, pc.camera, models, args.bus_config, pc.rig, pc.timeout, pc.start_timeout, cfg)
         demo = ImitationDemo.from_frames(g)  # the one demonstration file: the frames and the episode's plan
     except (ValueError, RuntimeError, BusError, ServicesAbsent) as e:  # e.g. no object moves: attention has no anchor; a service that never answers

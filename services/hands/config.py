@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from common import gripper, keys
 
 BACKENDS = ("sim", "mediapipe")
+# The simulated hand's network is trained once for the hand, not per scene: it ships with the package
+# (weights/README.md: its settings, training seeds and sha256); veg train hands rebuilds it.
+SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "hands.pt"
 
 
 @dataclass(frozen=True)
 class HandsConfig:
     backend: str = field(default="sim", metadata={"help": "sim: the trained network of the simulated hand; mediapipe: real hands", "choices": BACKENDS})
     camera: str = field(default="front", metadata={"help": "camera to read: veg/<rig>/camera/<camera>/rgbd"})
-    model: str = field(default="models/hands.pt", metadata={"help": "sim backend: model file (veg train hands)"})
+    model: str = field(default=str(SHIPPED_MODEL), metadata={"help": "sim backend: model file (default: the one shipped with the package; veg train hands makes another)"})
     min_confidence: float = field(default=0.1, metadata={"help": "a keypoint below this confidence is not measured (stale); the sim network peaks at ~1 seen, ~0.5 hidden"})
     close_below: float = field(default=gripper.CLOSE_BELOW, metadata={"help": "grasp: thumb-index distance (m) below which the hand closes"})
     open_above: float = field(default=gripper.OPEN_ABOVE, metadata={"help": "release: thumb-index distance (m) above which it opens"})

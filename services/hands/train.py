@@ -1,6 +1,7 @@
 """``veg train hands``: render the simulated hand, train the keypoint network, save the model file.
 
     veg train hands                       # models/hands.pt
+    veg train hands --ship                # rebuilds the model shipped with the package (services/hands/weights/)
     veg train hands --scenes 60 --held-demos 4 --steps 50 --out /tmp/tiny.pt   # a quick look
     veg train hands --init models/hands.pt --steps 600 --lr 1e-3 --out models/hands.pt   # a fine-tune
 
@@ -10,12 +11,16 @@ every held frame from three camera poses (see :mod:`services.hands.data`), train
 :func:`common.training.train` (heatmaps, and the fine pass's depth residual: how far behind the
 surface seen at a keypoint's pixel the keypoint is), measures pixel and 3D errors on held-back
 renders (lifted as :mod:`services.hands.lift` does) and writes one model file with :func:`common.training.save_model`.
-:func:`ensure_model` is what ``veg imitate`` calls: it trains only when no model file is there.
+The hands service's default is the model shipped with the package (``--ship`` writes it, and beside it
+``hands.json``: its sha256, size, settings, training seeds and held-back figures); :func:`ensure_model`
+trains a model file only when none is there.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -222,9 +227,22 @@ def ensure_model(path: Path = DEFAULT_MODEL, progress: bool = True, **kw) -> Pat
     return train_model(path, progress=progress, **kw)[0]
 
 
+def write_manifest(path: Path, meta: dict, argv: list[str]) -> Path:
+    """``hands.json`` beside a shipped model: what it is (sha256, bytes), how it was made (the command, its
+    settings and training seeds) and what it measured on its held-back renders."""
+    data = Path(path).read_bytes()
+    manifest = {"file": Path(path).name, "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
+                "command": "veg train hands " + " ".join(argv), "meta": meta}
+    out = Path(path).with_suffix(".json")
+    out.write_text(json.dumps(manifest, indent=2, default=float) + "\n")
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="veg train hands", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(DEFAULT_MODEL), help="model file to write")
+    ap.add_argument("--ship", action="store_true", help="write the model shipped with the package (services/hands/weights/hands.pt) "
+                    "and its hands.json, instead of --out")
     ap.add_argument("--scenes", type=int, default=300, help="random scenes to render")
     ap.add_argument("--poses", type=int, default=10, help="hand poses rendered per scene")
     ap.add_argument("--demos", type=int, default=36, help="whole scripted demonstrations rendered too (every other frame)")
@@ -248,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    if a.ship and a.out != str(DEFAULT_MODEL):
+        ap.error("--ship writes the shipped model (services/hands/weights/hands.pt): give --ship or --out, not both")
     if a.demos < 0:
         ap.error(f"--demos {a.demos}: must not be negative")
     for name in ("scenes", "poses", "steps", "batch", "width"):
@@ -275,9 +295,14 @@ def main(argv: list[str] | None = None) -> int:
         if a.data_cache else None
     held = Samples.cached(a.held_cache, lambda: generate_held(a.held_demos, a.held_seed, progress=True)) \
         if a.held_demos and a.held_cache else None
-    path, model, meta = train_model(Path(a.out), a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
+    from services.hands.config import SHIPPED_MODEL
+
+    out = SHIPPED_MODEL if a.ship else Path(a.out)
+    path, model, meta = train_model(out, a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
                                     data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos,
                                     held_demos=a.held_demos, held_seed=a.held_seed, held_data=held, init=a.init or None)
+    if a.ship:
+        print(f"hands: the shipped model's manifest {write_manifest(path, meta, list(argv if argv is not None else sys.argv[1:]))}")
     print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}, "
           f"aperture cm {meta['val_aperture_cm']} (hands closed below {CLOSED_BELOW * 100:.0f} cm: {meta['val_aperture_closed_cm']})")
     return 0

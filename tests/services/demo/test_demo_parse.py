@@ -123,7 +123,9 @@ def test_learned_results_assemble_into_the_graph_with_a_missing_frame_left_out(s
 
 @pytest.mark.unit
 @pytest.mark.slow
-def test_veg_demo_parse_trains_the_default_hands_model_only_when_missing(stack_recording, tmp_path, monkeypatch):
+def test_veg_demo_parse_uses_the_shipped_hands_model_and_trains_nothing(stack_recording, tmp_path, monkeypatch):
+    """Seen: no hands model in a clone, so the parse started veg train hands (over 16 minutes). The hands
+    service's default is the model shipped with the package; the parse names none and trains none."""
     from services.demo import parse
 
     monkeypatch.chdir(tmp_path)
@@ -134,15 +136,14 @@ def test_veg_demo_parse_trains_the_default_hands_model_only_when_missing(stack_r
     class Stop(RuntimeError):
         pass
 
-    def run(argv, *a, **k):  # veg train hands, in its own process
-        asked.append(argv[argv.index("--out") + 1])
+    def parse_learned(rec, camera, models, *a, **k):
+        asked.append(dict(models))
         raise Stop("stop before the services")
 
-    monkeypatch.setattr(parse.subprocess, "run", run)
-    monkeypatch.setattr(parse, "parse_learned", lambda *a, **k: pytest.fail("parsed without ensuring the hands model"))
+    monkeypatch.setattr(parse, "parse_learned", parse_learned)
     argv = [str(stack_recording), "--out", "g.npz", "--objects-model", "objects.pt", "--descriptors-model", "descriptors.pt"]
-    assert parse.main(argv) == 1  # the default models/hands.pt is not there: veg train hands is asked for it
-    assert asked == ["models/hands.pt"]
-    with pytest.raises(SystemExit) as e:  # a named file that is not there stays a bad argument
+    assert parse.main(argv) == 1
+    assert asked == [{"objects": "objects.pt", "hands": "", "descriptors": "descriptors.pt"}]  # "": the service's own
+    with pytest.raises(SystemExit) as e:  # a named file that is not there is a bad argument
         parse.main(argv + ["--hands-model", "elsewhere.pt"])
-    assert e.value.code == 2 and asked == ["models/hands.pt"]
+    assert e.value.code == 2 and len(asked) == 1
