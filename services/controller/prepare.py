@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from common.graph.demo import ImitationDemo
 from common.gripper import demo_gripper_schedule, gripper_schedule
 from common.tasks import ActionSpace, get_task
 from services.controller.run_config import RunConfig
@@ -53,6 +52,8 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
     A demonstration file that carries no gripper sequence - a plan only (ground truth), or frames whose
     hands service measured no thumb-index aperture in any frame - is a ValueError naming the file and the
     ``--gripper-schedule`` way out: no silent fallback to an open (or policy-driven) gripper."""
+    from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
+
     if config.gripper_schedule:
         return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
     if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
@@ -73,6 +74,8 @@ def check_demo(config: RunConfig) -> None:
     """A task the graph can imitate (no point edges until the graph service has point nodes); a given
     demonstration file must load, be of the run's task and, for a task with a gripper action and no
     ``--gripper-schedule``, carry the gripper sequence (ValueError otherwise)."""
+    from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
+
     point = get_task(config.task).edge_weights.point
     if config.cost == "graph" and point > 0:
         raise ValueError(f"task {config.task}: its point edges weigh {point}, and the graph service has no point nodes yet "
@@ -123,6 +126,8 @@ def _veg(*argv: str) -> dict:
 def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
     """The run's demonstration in ``<out>/imitation_demo.npz`` and the config that names it (and the
     detector trained for it), with the seconds each stage took."""
+    from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
+
     from services.controller.oracle import OracleRun, record_groundtruth
 
     t0 = time.perf_counter()
