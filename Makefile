@@ -33,9 +33,11 @@ $(MP_STAMP):
 
 mediapipe-env: $(MP_STAMP)
 
+# The main job: the simulated hand records one demonstration of TASK, then veg imitate trains the scene's
+# detector on it, parses it with learned perception, and learns the skill by PILQR (every service its own
+# process); each stage's seconds and the report's folder are printed at the end.
 demo: $(STAMP)
-	$(BIN)/veg demo record --task $(TASK) --out $(OUT)/demo-$(TASK).mcap --preview $(OUT)/demo-$(TASK).png
-	$(BIN)/veg info $(OUT)/demo-$(TASK).mcap
+	$(BIN)/veg imitate --task $(TASK) --record-demo --out $(OUT)/imitate-$(TASK) --cache $(OUT)/cache
 
 PYTEST_ARGS ?=
 

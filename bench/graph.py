@@ -333,7 +333,8 @@ def train_objects(quick: bool):
     from pathlib import Path
 
     from services.objects.config import TrainConfig
-    from services.objects.train import sim_scenes, train_and_save
+    from services.objects.fitting import train_and_save
+    from services.objects.frames import sim_scenes
 
     t0 = time.perf_counter()
     cfg = TrainConfig(out=str(Path(tempfile.mkdtemp(prefix="veg-bench-objects-")) / "push-straight.pt"),

@@ -35,7 +35,7 @@ from services.objects.config import TrainConfig  # noqa: E402
 from services.objects.detector import baseline_ms  # noqa: E402
 from services.objects.node import ObjectsNode  # noqa: E402
 from services.objects.simscenes import episode_frames, training_pair  # noqa: E402
-from services.objects.train import TrainingScene, train_and_save  # noqa: E402
+from services.objects.fitting import TrainingScene, train_and_save  # noqa: E402
 from services.sim.node import SimNode  # noqa: E402
 
 

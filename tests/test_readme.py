@@ -51,8 +51,8 @@ def test_readme_examples_work_as_written(procs, bus, tmp_path):
     assert set(cmds) == {"imitate", "up", "list", "echo", "hz", "replay"}, cmds
     assert cmds["hz"][1].endswith("/camera/wrist/rgbd")  # the camera the `up` example starts
 
-    # The quickstart's `make demo` writes the file the replay example reads.
-    demo = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "out" / "demo-push-straight.mcap"), timeout=180)
+    # The quickstart's `make demo` records the file the replay example reads.
+    demo = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "out" / "imitate-push-straight" / "demo.mcap"), timeout=180)
     assert demo.returncode == 0, demo.stderr[-2000:]
 
     # imitate: runs (demonstration graph recorded, simulators and graph services up, the loop started);

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,8 @@ from common.recording.gaps import GapCounter
 from common.recording.header import read_seq
 from common.recording.reader import cut_off, read, read_records
 from common.recording.series import series
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first bytes of every MCAP file (its specification)
 
 
 @dataclass
@@ -110,3 +113,27 @@ def info(path: str | os.PathLike) -> RecordingInfo:
     result.channels = sorted(chans.values(), key=lambda c: c.key)
     result.metadata = result.parts[0].metadata
     return result
+
+
+def demonstration_run(path: str | os.PathLike) -> dict:
+    """What ``veg demo record`` wrote into a recording's ``veg.run`` metadata (``task``, ``seed``,
+    ``variation``) and its camera keys (``cameras``: camera -> key), without scanning its messages;
+    ValueError naming what is missing."""
+    from common.recording.reader import channels
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such recording")
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ValueError(f"{path}: not a readable MCAP recording (it does not start as an MCAP file does)")
+    try:
+        meta = _metadata(path, not cut_off(path)).get("veg.run", {})
+        keys = [k for k, _ in channels(path)]
+    except Exception as e:  # noqa: BLE001 - any reader error is "not a recording"
+        raise ValueError(f"{path}: not a readable MCAP recording: {e}") from None
+    if "task" not in meta:
+        raise ValueError(f"{path}: no veg.run metadata (task, seed, variation): not a recording of veg demo record")
+    cams = {k.split("/")[3]: k for k in keys if k.count("/") == 4 and k.split("/")[2] == "camera" and k.endswith("/rgbd")}
+    return {"task": meta["task"], "seed": int(meta.get("seed", 0)), "variation": json.loads(meta.get("variation") or "{}"),
+            "cameras": cams}

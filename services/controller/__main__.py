@@ -31,8 +31,11 @@ def main(argv: list[str] | None = None) -> int:
 
     def build(a) -> RunConfig:
         config = run_config(a)
-        if config.cost == "graph" and not config.demo:
-            raise ValueError("cost graph: name the demonstration graph file the graph services read (--demo F.npz)")
+        if config.cost == "graph" and not config.demo.endswith(".npz"):
+            raise ValueError("cost graph: name the demonstration graph file the graph services read (--demo F.npz; veg imitate "
+                             "takes a recording R.mcap)")
+        if config.record_demo:
+            raise ValueError("--record-demo: veg imitate records the demonstration; veg controller reads the file --demo F.npz")
         check_demo(config)
         return config
 

@@ -15,6 +15,7 @@ early (an error, Ctrl-C) still writes ``summary.json`` with the reason and what 
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -99,18 +100,41 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     presence = WorkerPresence(config.rigs)
     watch = rt.bus.watch_alive(lambda tok, alive: tok.service == "sim" and presence.update(tok.rig, tok.instance, alive))
     costs: list[float] = []
+    t_start = time.perf_counter() - sum((stages or {}).values())
     try:
         if config.cost == "graph":
             return _learn_graph(rt, config, out, presence, costs, progress, failed, stages or {})
         return _learn(rt, config, out, presence, costs, progress, failed)
     except BaseException as e:
         reason = "interrupted" if isinstance(e, (KeyboardInterrupt, Stopped)) else f"{type(e).__name__}: {e}"
-        (out / "summary.json").write_text(json.dumps({
-            "task": config.task, "cost": config.cost, "perception": config.perception if config.cost == "graph" else None, "status": "stopped", "reason": reason, "iterations_done": len(costs), "costs": costs,
-            "worker_events": presence.event_dicts(), "files": sorted({p.name for p in out.iterdir()} | {"summary.json"})}, indent=2))
+        (out / "summary.json").write_text(json.dumps(stopped_summary(config, out, reason, costs, presence.event_dicts(), stages or {}, t_start),
+                                                     indent=2, default=float))
+        if len(costs) > 1:  # the iterations that finished, as a finished run's cost.png
+            plot_cost_curve({"noisy rollouts (mean)": np.array(costs)}, out / "cost.png",
+                            title=f"{config.task} seed {config.seed}: {config.cost} cost, stopped after {len(costs)} iterations")
         raise
     finally:
         watch.undeclare()
+
+
+def stopped_summary(config: RunConfig, out: Path, reason: str, costs: list[float], worker_events: list, stages: dict[str, float],
+                    t_start: float) -> dict:
+    """``summary.json`` of a run that ended early: every fact a finished run's has, those not known None."""
+    demo_perception = None
+    if config.cost == "graph" and config.demo.endswith(".npz") and Path(config.demo).is_file():
+        try:
+            demo_perception = ImitationDemo.load(config.demo).perception
+        except (OSError, ValueError, KeyError):
+            pass
+    return {
+        "task": config.task, "success": None, "seed": config.seed, "cost": config.cost,
+        "perception": config.perception if config.cost == "graph" else None, "demo_perception": demo_perception,
+        "status": "stopped", "reason": reason, "iterations": max(len(costs) - 1, 0), "iterations_done": len(costs),
+        "first_success_iteration": None, "final_cost": costs[-1] if costs else None, "final_object_error_m": None,
+        "wall_s": round(time.perf_counter() - t_start, 1), "stage_s": {k: round(v, 2) for k, v in stages.items()},
+        "gripper_schedule_source": "--gripper-schedule" if config.gripper_schedule else None, "costs": costs,
+        "demo": config.demo, "run": to_dict(config), "worker_events": worker_events,
+        "files": sorted({p.name for p in out.iterdir()} | {"summary.json"})}
 
 
 def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
@@ -278,4 +302,11 @@ def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed
         rt.log.error("%s (summary.json has the reason)", e)
         return 1
     print(json.dumps(summary))
+    if config.cost == "graph":
+        before = dict(stages or {})
+        wall = float(summary.get("wall_s") or 0.0)
+        stage_s = ", ".join(f"{k} {v:.0f} s" for k, v in {**before, "learning": wall - sum(before.values())}.items())
+        print(f"veg imitate: {config.task} {'succeeded' if summary.get('success') else 'did not succeed'} by the simulator's check "
+              f"(first success at iteration {summary.get('first_success_iteration')}), {summary.get('wall_s', 0):.0f} s in all: "
+              f"{stage_s}; the report is in {config.out_dir}/", file=sys.stderr)
     return 0

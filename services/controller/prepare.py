@@ -6,6 +6,8 @@
 
 * ground-truth perception (a NAMED ORACLE) without ``--demo``: the simulated hand's demonstration
   recorded and registered from ground truth (``oracle.record_groundtruth``);
+* learned perception, a recording (``--demo R.mcap``, or ``--record-demo``): the whole job
+  (``recorded.py``): the run's detector trained on it, the recording parsed with it, then registered;
 * learned perception: the ``--demo`` file (``veg demo parse``'s, or one ``veg imitate`` wrote) or, with
   ``--demo-groundtruth`` (opt-in), the simulated hand's demonstration from ground truth (the
   demonstration side only); without ``--objects-model`` the run's per-scene detector is trained first
@@ -19,7 +21,6 @@ The objects service is reached through its commands, as a user would, not throug
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -29,6 +30,7 @@ import numpy as np
 
 from common.gripper import demo_gripper_schedule, gripper_schedule
 from common.tasks import ActionSpace, get_task
+from services.controller.recorded import parse_recording, record_demonstration, veg_command
 from services.controller.run_config import RunConfig
 
 
@@ -80,6 +82,16 @@ def check_demo(config: RunConfig) -> None:
     if config.cost == "graph" and point > 0:
         raise ValueError(f"task {config.task}: its point edges weigh {point}, and the graph service has no point nodes yet "
                          "(they need the demonstration's descriptor images at robot time); the push and stack tasks run")
+    if config.cost == "graph" and Path(config.demo).suffix == ".mcap":
+        from common.recording.info import demonstration_run
+
+        run = demonstration_run(config.demo)
+        if run["task"] != config.task:
+            raise ValueError(f"demo {config.demo}: a recording of {run['task']}, the run's task is {config.task}")
+        if config.camera not in run["cameras"]:
+            raise ValueError(f"demo {config.demo}: no frames of camera {config.camera!r} (it has {', '.join(run['cameras']) or 'none'}); "
+                             "--camera names the one perception reads")
+        return  # its gripper sequence is known once it is parsed
     if config.cost == "graph" and config.demo:
         demo = ImitationDemo.load(config.demo)
         if demo.task != config.task:
@@ -91,36 +103,33 @@ def check_run(config: RunConfig) -> None:
     """``veg imitate``'s rules between flags; ValueError / OSError naming the way out."""
     from services.controller.oracle import ROLES
 
-    if config.cost == "graph" and config.perception == "learned" and not config.demo and not config.demo_groundtruth:
-        raise ValueError("learned perception needs the demonstration's graph: --demo D.npz (veg demo record --task T --out R.mcap, "
-                         "then veg demo parse R.mcap --out D.npz); or --demo-groundtruth, the simulated hand's demonstration from "
-                         "ground truth (a NAMED ORACLE for the demonstration side only)")
-    if config.demo and config.demo_groundtruth:
-        raise ValueError("--demo and --demo-groundtruth: give one of them")
-    if config.cost == "graph" and config.perception == "learned" and config.demo and not config.objects_model:
-        raise ValueError("learned perception with --demo: name the objects service's model (--objects-model M.pt, veg train objects "
-                         "--names <the demonstration's objects>); with --demo-groundtruth instead of --demo the simulated hand's demonstration "
-                         "is recorded from ground truth (a named oracle, the demonstration side only) and the detector trained for the run")
+    given = [f for f, on in (("--demo", bool(config.demo)), ("--record-demo", config.record_demo),
+                             ("--demo-groundtruth", config.demo_groundtruth)) if on]
+    if len(given) > 1:
+        raise ValueError(f"{' and '.join(given)}: give one of them")
+    if config.cost == "graph" and config.perception == "learned" and not given:
+        raise ValueError("learned perception needs a demonstration: --demo R.mcap (a recording: veg demo record --task T --out R.mcap), "
+                         "--record-demo (the simulated hand records one at the run's seed), --demo D.npz (veg demo parse) with "
+                         "--objects-model; or --demo-groundtruth, the simulated hand's demonstration from ground truth (a NAMED ORACLE "
+                         "for the demonstration side only)")
+    if config.record_demo and (config.perception != "learned" or config.cost != "graph"):
+        raise ValueError("--record-demo: the recording is parsed with learned perception; --perception groundtruth records its own")
+    if config.perception == "groundtruth" and Path(config.demo).suffix == ".mcap":
+        raise ValueError(f"--demo {config.demo}: a recording is parsed with learned perception; --perception groundtruth takes a "
+                         "demonstration file (veg demo parse R.mcap --perception groundtruth --out D.npz) or records its own")
+    if config.cost == "graph" and config.perception == "learned" and Path(config.demo).suffix == ".npz" and not config.objects_model:
+        raise ValueError("learned perception with --demo D.npz: name the objects service's model the file was parsed with "
+                         "(--objects-model M.pt); or give the recording (--demo R.mcap) and the run trains its detector and parses it")
     if config.objects_model and not Path(config.objects_model).is_file():
         raise OSError(f"objects_model {config.objects_model}: no such file")
     check_demo(config)
-    if config.cost == "graph" and not config.demo and config.task not in ROLES:
+    if config.cost == "graph" and not config.demo and not config.record_demo and config.task not in ROLES:
         raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
                          "only; name one with --demo F.npz")
 
 
 def _say(m: str) -> None:
     print(f"veg imitate: {m}", file=sys.stderr)
-
-
-def _veg(*argv: str) -> dict:
-    """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end otherwise."""
-    p = subprocess.run([sys.executable, "-m", "common.cli", *argv], capture_output=True, text=True)
-    if p.returncode != 0:
-        tail = "\n".join(p.stderr.strip().splitlines()[-3:])
-        raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {tail}")
-    lines = p.stdout.strip().splitlines()
-    return json.loads(lines[-1]) if lines else {}
 
 
 def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
@@ -140,14 +149,25 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
         return replace(config, demo=str(path)), {"demo": time.perf_counter() - t0}
     stages: dict[str, float] = {}
     demo_variation = None
-    if config.demo:
+    if config.record_demo:
+        config = replace(config, demo=str(record_demonstration(config, _say)))
+        stages["record_demo"] = time.perf_counter() - t0
+    if Path(config.demo).suffix == ".mcap":
+        check_demo(config)
+        # The detector is trained before the parse (which needs it) on the robot scene of the run's own variation: the cloned
+        # gripper and start yaw the parse finds are applied at the robot's resets, the objects and the table are the same.
+        config, parsed, more = parse_recording(config, config.variation, _say)
+        stages.update(more)
+        demo = ImitationDemo.load(parsed)
+    elif config.demo:
         demo = ImitationDemo.load(config.demo)
+        stages["demo"] = time.perf_counter() - t0
     else:
         _say(f"recording the demonstration of {config.task} with ground-truth perception (a NAMED ORACLE, the demonstration side "
              "only; the robot side's perception is learned)")
         demo = record_groundtruth(config.task, config.seed, align=False)
         demo_variation = OracleRun(task=config.task, seed=config.seed).demo_variation
-    stages["demo"] = time.perf_counter() - t0
+        stages["demo"] = time.perf_counter() - t0
     robot_variation = demo.robot_variation(config.variation)
     if not config.objects_model:  # the per-scene detector, trained here (checked at the flags: only without --demo)
         t1 = time.perf_counter()
@@ -155,15 +175,15 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
         raw = demo.save(Path(config.out_dir) / "demo_unregistered.npz")
         _say(f"no --objects-model: training the objects detector of this run's scenes (background subtraction of the "
              f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
-        got = _veg("train", "objects", "--for-demo", str(raw), "--demo-variation", json.dumps(demo_variation or {}),
-                   "--robot-seed", str(config.seed), "--robot-variation", json.dumps(robot_variation), "--camera", config.camera,
-                   "--out", str(model))
+        got = veg_command("train", "objects", "--for-demo", str(raw), "--demo-variation", json.dumps(demo_variation or {}),
+                          "--robot-seed", str(config.seed), "--robot-variation", json.dumps(robot_variation), "--camera", config.camera,
+                          "--out", str(model), *(["--steps", str(config.objects_steps)] if config.objects_steps else []))
         _say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s -> {model}")
         config = replace(config, objects_model=str(model))
         stages["objects_train"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    got = _veg("objects", "locate", "--model", config.objects_model, "--task", config.task, "--seed", str(config.seed),
-               "--variation", json.dumps(robot_variation), "--camera", config.camera)
+    got = veg_command("objects", "locate", "--model", config.objects_model, "--task", config.task, "--seed", str(config.seed),
+                      "--variation", json.dumps(robot_variation), "--camera", config.camera)
     start = {n: np.asarray(v, float) for n, v in got["start"].items()}
     demo, turned = demo.registered(start, "learned")
     _say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "

@@ -4,6 +4,7 @@ starts (``WorkersConfig``); the loop's own are ``config.ImitationSettings``, PIL
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -32,14 +33,23 @@ class RunConfig:
         "help": "graph cost: where the graph's object nodes come from: 'learned' (the objects service) or 'groundtruth' "
                 "(a NAMED ORACLE: the simulator's ground truth, veg sim --perception groundtruth)", "choices": PERCEPTIONS})
     demo: str = field(default="", metadata={
-        "help": "graph cost: the demonstration graph file (.npz) the graph services also read; veg imitate --perception "
-                "groundtruth records one when empty (<out>/imitation_demo.npz); learned perception: a veg demo parse file (or one veg imitate wrote), "
-                "or empty with --demo-groundtruth; either way veg imitate registers it onto the robot scene from what the objects model sees there at reset"})
+        "help": "graph cost: the demonstration. veg imitate, learned perception: a recording R.mcap (veg demo record, or a "
+                "camera's): the run trains its objects detector on it, parses it and registers it (the whole job); or a demonstration "
+                "file F.npz (veg demo parse, or one veg imitate wrote), with --objects-model. veg controller: the F.npz the graph "
+                "services read. veg imitate --perception groundtruth records one when empty (<out>/imitation_demo.npz)"})
+    record_demo: bool = field(default=False, metadata={
+        "help": "veg imitate, learned perception: first record the demonstration with the simulated hand at the run's seed "
+                "(veg demo record -> <out>/demo.mcap), then imitate it as --demo <out>/demo.mcap does"})
+    cache: str = field(default="out/cache", metadata={
+        "help": "veg imitate --demo R.mcap: folder of the models trained and the demonstrations parsed, each kept under a hash of "
+                "what it was made from (a second run on the same recording and scene skips both); empty: no cache"})
     demo_groundtruth: bool = field(default=False, metadata={
         "help": "veg imitate, learned perception without --demo: record the simulated hand's demonstration from ground truth (a NAMED "
                 "ORACLE for the demonstration side only; the robot side's perception stays learned). Off by default: without it a "
                 "learned run needs --demo (veg demo record, then veg demo parse)"})
     objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty with --demo-groundtruth: trained for the run's scenes into <out>/objects.pt"})
+    objects_steps: int = field(default=0, metadata={
+        "help": "veg imitate without --objects-model: training steps of the run's objects detector (0: veg train objects' own default)"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -69,11 +79,13 @@ class RunConfig:
             raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
         if not (np.isfinite(self.graph_timeout_s) and self.graph_timeout_s > 0):
             raise ValueError(f"graph_timeout_s {self.graph_timeout_s}: must be positive")
-        if self.demo and not self.demo.endswith(".npz"):
-            raise ValueError(f"demo {self.demo!r}: expected a demonstration graph file F.npz")
+        if self.demo and Path(self.demo).suffix not in (".npz", ".mcap"):
+            raise ValueError(f"demo {self.demo!r}: expected a recording R.mcap or a demonstration file F.npz")
         keys.camera_rgbd("robot", self.camera)
         if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
+        if self.objects_steps < 0:
+            raise ValueError(f"objects_steps {self.objects_steps}: 0 (the trainer's default) or more")
         if not self.step_timeout_s > 0:
             raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
         gripper_schedule(self.gripper_schedule, self.task)

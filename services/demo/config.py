@@ -24,7 +24,9 @@ class ParseConfig:
     objects_model: str = field(default="", metadata={"help": "learned: model file of the objects service (veg train objects)"})
     hands_model: str = field(default="", metadata={
         "help": "learned: model file of the hands service (default: the hands service's own, shipped with the package)"})
-    descriptors_model: str = field(default="", metadata={"help": "learned: model file of the descriptors service (veg train descriptors)"})
+    descriptors_model: str = field(default="", metadata={
+        "help": "learned: model file of the descriptors service (veg train descriptors); needed only by a task whose point "
+                "edges weigh more than 0 (pour): without it no descriptors service runs"})
     rig: str = field(default="demo", metadata={"help": "learned: rig the perception services run on"})
     timeout: float = field(default=30.0, metadata={"help": "learned: seconds to wait for a frame's results"})
     start_timeout: float = field(default=120.0, metadata={"help": "learned: seconds to wait for the services to come up"})
@@ -40,9 +42,9 @@ class ParseConfig:
                 raise ValueError(f"{name} {v}: must be positive seconds")
         keys.check_rig(self.rig)
         if self.perception == "learned":
-            for s in ("objects", "descriptors"):
-                if not getattr(self, f"{s}_model"):
-                    raise ValueError(f"{s}_model: learned perception needs the {s} service's model file (--{s}-model, veg train {s})")
+            if not self.objects_model:
+                raise ValueError("objects_model: learned perception needs the objects service's model file (--objects-model, "
+                                 "veg train objects)")
             for s, m in self.models().items():
                 if m and not Path(m).is_file():
                     raise ValueError(f"{s}_model {m}: no such model file (veg train {s} makes it)")

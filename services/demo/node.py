@@ -21,7 +21,13 @@ from common.recording.reader import channels, read
 
 log = logging.getLogger("veg.demo.parse")
 STEP_TOL_S = 1e-3  # a frame within this of reset + k * step_s is step-aligned
-SERVICES = ("objects", "hands", "descriptors")  # the perception services a learned parse runs
+SERVICES = ("objects", "hands", "descriptors")  # the perception services a learned parse can run
+
+
+def services_for(models: dict[str, str]) -> tuple[str, ...]:
+    """The services a learned parse runs: objects and hands always, descriptors only with a model
+    (a task whose point edges weigh 0 needs no descriptor images)."""
+    return tuple(s for s in SERVICES if s != "descriptors" or models.get("descriptors"))
 
 
 @dataclass(frozen=True)
@@ -173,8 +179,9 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
     if desc is not None:
         views["descriptors"] = desc
     stamps = np.array([(f.header.stamp_ns - rec.reset_ns) / 1e9 for f in frames])
-    meta = _meta(rec, "learned", camera, models={s: models.get(s) or "(service default)" for s in SERVICES},
-                 missing_frames=[t for t, r in enumerate(results) if len(r) < len(SERVICES)],
+    ran = services_for(models)
+    meta = _meta(rec, "learned", camera, models={s: models.get(s) or "(service default)" for s in ran},
+                 missing_frames=[t for t, r in enumerate(results) if any(s not in r for s in ran)],
                  grasp_thresholds=[CLOSE_BELOW, OPEN_ABOVE])
     return build(names, stamps, objects, stale, hand, ap, gripper, events, meta, config, views)
 

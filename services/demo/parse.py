@@ -39,9 +39,10 @@ from common.config import add_dataclass_arguments, dataclass_from_args, parse
 from common.graph.config import GraphConfig
 from common.graph.demo import ImitationDemo
 from common.graph.demo_graph import DemoGraph
+from common.tasks import get_task
 from common.messages import DescriptorImage, HandKeypoints, ObjectDetections, RGBDFrame
 from services.demo.config import ParseConfig
-from services.demo.node import SERVICES, Recording, assemble, open_recording, parse_groundtruth, step_frames
+from services.demo.node import Recording, services_for, assemble, open_recording, parse_groundtruth, step_frames
 
 log = logging.getLogger("veg.demo.parse")
 
@@ -52,7 +53,8 @@ log = logging.getLogger("veg.demo.parse")
 class _Collector:
     """Results of the three services, by source stamp."""
 
-    def __init__(self) -> None:
+    def __init__(self, services: tuple[str, ...]) -> None:
+        self.services = services
         self.got: dict[int, dict[str, Any]] = {}
         self.cond = threading.Condition()
 
@@ -66,7 +68,7 @@ class _Collector:
     def wait(self, stamp_ns: int, timeout: float) -> dict[str, Any]:
         end = time.monotonic() + timeout
         with self.cond:
-            while len(self.got.get(stamp_ns, {})) < len(SERVICES) and time.monotonic() < end:
+            while len(self.got.get(stamp_ns, {})) < len(self.services) and time.monotonic() < end:
                 self.cond.wait(max(end - time.monotonic(), 0.0))
             return dict(self.got.get(stamp_ns, {}))
 
@@ -82,9 +84,10 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
     frames = step_frames(rec, camera)
     if len(frames) < 2:
         raise ValueError(f"{rec.path}: {len(frames)} step-aligned frame(s) of camera {camera!r} in the first episode")
-    flags = {f"{s}@{rig}": ["--camera", camera] + (["--model", models[s]] if models.get(s) else []) for s in SERVICES}
-    children = build_children([f"{s}@{rig}" for s in SERVICES], flags, bus_config)
-    col = _Collector()
+    services = services_for(models)
+    flags = {f"{s}@{rig}": ["--camera", camera] + (["--model", models[s]] if models.get(s) else []) for s in services}
+    children = build_children([f"{s}@{rig}" for s in services], flags, bus_config)
+    col = _Collector(services)
     results: list[dict[str, Any]] = []
     t0 = time.monotonic()
     with launched(children, join_s=30, max_restarts=0, out=out) as launcher, Bus(bus_config) as bus:
@@ -92,9 +95,11 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
                 "hands": (keys.hands_keypoints(rig, camera), HandKeypoints),
                 "descriptors": (keys.descriptors_image(rig, camera), DescriptorImage)}
         for s, (key, cls) in subs.items():
+            if s not in services:
+                continue
             bus.subscribe(key, cls, col.on(s), mode="reliable", history=False)
         pub = bus.publisher(keys.camera_rgbd(rig, camera), RGBDFrame, reliable=True, block=True)
-        bus.wait_alive([(rig, s) for s in SERVICES], start_timeout, failed=launcher.failure, what="perception for veg demo parse")
+        bus.wait_alive([(rig, s) for s in services], start_timeout, failed=launcher.failure, what="perception for veg demo parse")
         if not pub.wait_matched(start_timeout):
             raise RuntimeError(f"no perception service subscribed to {pub.key} within {start_timeout:.0f} s")
         answered: set[str] = set()
@@ -103,17 +108,17 @@ def parse_learned(rec: Recording, camera: str, models: dict[str, str], bus_confi
                 raise RuntimeError(f"a perception service gave up: {launcher.failure()}")
             pub.publish(f, keep_header=True)
             got = col.wait(f.header.stamp_ns, timeout)
-            if len(got) < len(SERVICES):  # once more: a service may have been busy starting up
+            if len(got) < len(services):  # once more: a service may have been busy starting up
                 pub.publish(f, keep_header=True)
                 got = col.wait(f.header.stamp_ns, timeout)
-            missing = [s for s in SERVICES if s not in got]
+            missing = [s for s in services if s not in got]
             if missing:
                 log.warning("frame %d (stamp %d): no %s result within %.0f s: its nodes left out", i, f.header.stamp_ns,
                             "/".join(missing), timeout)
             results.append(got)
             answered |= set(got)
-            if i == 2 and answered != set(SERVICES):  # not one result in three frames: wiring, not a slow detector
-                raise RuntimeError(f"no result from {', '.join(sorted(set(SERVICES) - answered))} for the first 3 frames")
+            if i == 2 and answered != set(services):  # not one result in three frames: wiring, not a slow detector
+                raise RuntimeError(f"no result from {', '.join(sorted(set(services) - answered))} for the first 3 frames")
     log.info("%d frames through perception in %.1f s", len(frames), time.monotonic() - t0)
     return assemble(rec, camera, models, frames, results, config)
 
@@ -146,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         rec = open_recording(a.file)
         if pc.perception == "groundtruth" and rec.ground_truth_key is None:
             raise ValueError(f"{a.file}: no ground truth in this recording (recorded with --no-ground-truth?)")
+        if pc.perception == "learned" and not pc.descriptors_model and get_task(rec.task).edge_weights.point > 0:
+            raise ValueError(f"{a.file}: task {rec.task} weighs point edges, whose nodes need the descriptors service: "
+                             "--descriptors-model M.pt (veg train descriptors)")
         if pc.perception == "learned" and pc.camera not in rec.camera_keys:
             raise ValueError(f"--camera {pc.camera!r}: the recording has camera(s) {', '.join(rec.camera_keys) or 'none'}")
         Path(pc.out).parent.mkdir(parents=True, exist_ok=True)

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from common import gripper, keys
+from common.shipped import HANDS_MODEL
 
 BACKENDS = ("sim", "mediapipe")
 # The simulated hand's network is trained once for the hand, not per scene: it ships with the package
 # (weights/README.md: its settings, training seeds and sha256); veg train hands rebuilds it.
-SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "hands.pt"
+SHIPPED_MODEL = HANDS_MODEL
 
 
 @dataclass(frozen=True)

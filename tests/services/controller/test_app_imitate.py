@@ -54,7 +54,11 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     assert r.returncode == 2 and "give one of them" in r.stderr, r.stderr
     # the graph cost is the default; its learned perception with a given demonstration needs the detector named
     r = veg("imitate", "--task", "push-straight", "--demo", "d.npz")
-    assert r.returncode == 2 and "--objects-model" in r.stderr and "--names" in r.stderr
+    assert r.returncode == 2 and "--objects-model" in r.stderr and "--demo R.mcap" in r.stderr
+    r = veg("imitate", "--task", "push-straight", "--demo", "absent.mcap")  # a recording: the run trains and parses, once it exists
+    assert r.returncode == 2 and "absent.mcap: no such recording" in r.stderr
+    r = veg("controller", "--task", "push-straight", "--demo", "r.mcap")  # the graph services read a demonstration file
+    assert r.returncode == 2 and "--demo F.npz" in r.stderr
     r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--demo", "missing.npz")
     assert r.returncode == 2 and "missing.npz: no such file" in r.stderr
     r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--graph-timeout-s", "0")

@@ -147,3 +147,28 @@ def test_veg_demo_parse_uses_the_shipped_hands_model_and_trains_nothing(stack_re
     with pytest.raises(SystemExit) as e:  # a named file that is not there is a bad argument
         parse.main(argv + ["--hands-model", "elsewhere.pt"])
     assert e.value.code == 2 and len(asked) == 1
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_a_task_without_point_edges_parses_with_no_descriptors_service(stack_recording, tmp_path, monkeypatch):
+    """Seen: the parse required a descriptors model that push and stack never use (their point edges weigh
+    0), so a newcomer trained descriptors first. Without one no descriptors service runs, and the graph
+    is built from objects and hands alone."""
+    from services.demo import parse
+    from services.demo.node import services_for
+
+    assert services_for({"objects": "o.pt", "hands": ""}) == ("objects", "hands")
+    assert services_for({"objects": "o.pt", "descriptors": "d.pt"}) == ("objects", "hands", "descriptors")
+    monkeypatch.chdir(tmp_path)
+    Path("objects.pt").write_bytes(b"stand-in")
+    asked = []
+
+    def parse_learned(rec, camera, models, *a, **k):
+        asked.append(dict(models))
+        raise RuntimeError("stop before the services")
+
+    monkeypatch.setattr(parse, "parse_learned", parse_learned)
+    assert parse.main([str(stack_recording), "--out", "g.npz", "--objects-model", "objects.pt"]) == 1
+    assert asked == [{"objects": "objects.pt", "hands": "", "descriptors": ""}]
+

@@ -27,7 +27,8 @@ NAMES = ("purple_ring", "yellow_octagon")
 def model(tmp_path_factory):
     """A small push-straight objects model (the trainer's recipe, fewer steps): finds both objects."""
     from services.objects.config import TrainConfig
-    from services.objects.train import sim_scenes, train_and_save
+    from services.objects.fitting import train_and_save
+    from services.objects.frames import sim_scenes
 
     out = tmp_path_factory.mktemp("objects") / "push.pt"
     path, _, names = train_and_save(sim_scenes("push-straight"), TrainConfig(out=str(out), steps=100, batch=8, names=NAMES, progress=False))

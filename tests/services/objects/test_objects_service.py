@@ -96,7 +96,7 @@ def test_help_of_the_objects_commands(procs):
 
 @pytest.mark.process
 def test_training_takes_a_live_frame_off_the_bus(procs):
-    from services.objects.train import live_frame
+    from services.objects.frames import live_frame
 
     pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "200")
     frame = live_frame("robot", "front", timeout=30)

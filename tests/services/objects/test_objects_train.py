@@ -7,7 +7,9 @@ from common.training import ModelFileError
 from services.objects.config import TrainConfig
 from common.graph.nodes import object_nodes
 from services.objects.node import ObjectsNode
-from services.objects.train import main, sim_scenes, train_and_save
+from services.objects.fitting import train_and_save
+from services.objects.frames import sim_scenes
+from services.objects.train import main
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +110,7 @@ def test_the_runs_detector_is_named_by_where_the_demonstration_has_its_objects(t
     from services.objects import proposals as pr
     from services.objects.config import ProposalConfig, TrainConfig
     from services.objects.simscenes import training_pair
-    from services.objects.train import names_by_position, train_for_demonstration
+    from services.objects.for_demo import names_by_position, train_for_demonstration
     from services.sim.node import SimNode
 
     demo = record_groundtruth("push-straight", 0, align=False)

@@ -1,0 +1,125 @@
+"""``veg imitate --demo R.mcap``: from a recorded demonstration to the demonstration file a run registers.
+
+Three stages, each a ``veg`` command in its own process, as a user would type them:
+
+* ``--record-demo``: ``veg demo record`` with the simulated hand at the run's seed -> ``<out>/demo.mcap``;
+* the per-scene objects detector: ``veg train objects --for-demo R.mcap`` (the recording's first
+  frame and the run's robot scene, the objects named by the task's layout, no ``--names``);
+* the parse: ``veg demo parse R.mcap`` with that detector and the shipped hands model (descriptors
+  only for a task whose point edges weigh more than 0).
+
+Trained models and parsed demonstrations are kept in the cache folder (``--cache``) under a hash of
+what each was made from (the recording's bytes, the robot scene, the camera, the models it used and
+the command), with a JSON file beside each saying so; a second run on the same inputs skips the stage
+and says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+from common.shipped import HANDS_MODEL
+from common.tasks import get_task
+from services.controller.run_config import RunConfig
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def veg_command(*argv: str) -> dict:
+    """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end otherwise."""
+    p = subprocess.run([sys.executable, "-m", "common.cli", *argv], capture_output=True, text=True)
+    if p.returncode != 0:
+        tail = "\n".join(p.stderr.strip().splitlines()[-3:])
+        raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {tail}")
+    lines = p.stdout.strip().splitlines()
+    try:
+        return json.loads(lines[-1]) if lines else {}
+    except json.JSONDecodeError:
+        return {}
+
+
+class Cache:
+    """Files kept under a hash of what made them (``<folder>/<kind>-<hash16><suffix>`` and ``.json`` beside)."""
+
+    def __init__(self, folder: str) -> None:
+        self.folder = Path(folder) if folder else None
+
+    def path(self, kind: str, inputs: dict, suffix: str, fallback: Path) -> tuple[Path, bool]:
+        """(where the file goes, whether it is there already). No cache folder: ``fallback``, never there."""
+        if self.folder is None:
+            return fallback, False
+        key = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
+        p = self.folder / f"{kind}-{key}{suffix}"
+        return p, p.is_file() and p.with_suffix(".json").is_file()
+
+    def keep(self, path: Path, inputs: dict, made: dict) -> None:
+        if self.folder is not None:
+            path.with_suffix(".json").write_text(json.dumps({"inputs": inputs, "made": made}, indent=2))
+
+
+def record_demonstration(config: RunConfig, say: Callable[[str], None]) -> Path:
+    """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``)."""
+    out = Path(config.out_dir) / "demo.mcap"
+    say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed} -> {out}")
+    veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--out", str(out),
+                "--preview", str(out.with_suffix(".png")))
+    return out
+
+
+def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str], None]) -> tuple[RunConfig, Path, dict[str, float]]:
+    """The detector trained for the recording ``config.demo`` and the run's robot scene, and the
+    recording parsed with it: (config naming that detector, the parsed demonstration file, seconds per stage)."""
+    cache = Cache(config.cache)
+    if cache.folder is not None:
+        cache.folder.mkdir(parents=True, exist_ok=True)
+    out = Path(config.out_dir)
+    stages: dict[str, float] = {}
+    recording = config.demo
+    rec_sha = file_sha256(recording)
+    t0 = time.perf_counter()
+    if not config.objects_model:
+        argv = ["train", "objects", "--for-demo", recording, "--robot-seed", str(config.seed),
+                "--robot-variation", json.dumps(robot_variation, sort_keys=True), "--camera", config.camera]
+        argv += ["--steps", str(config.objects_steps)] if config.objects_steps else []
+        inputs = {"recording_sha256": rec_sha, "command": argv[:3] + argv[4:]}
+        model, have = cache.path("objects", inputs, ".pt", out / "objects.pt")
+        if have:
+            say(f"objects detector: cached {model} (trained before on this recording and robot scene), training skipped")
+        else:
+            say(f"training the objects detector of this run's scenes (the recording's first frame and the robot's scene at seed "
+                f"{config.seed}, objects named by the task's layout) -> {model}")
+            got = veg_command(*argv, "--out", str(model))
+            say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s")
+            cache.keep(model, inputs, got)
+        config = replace(config, objects_model=str(model))
+        stages["objects_train"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    argv = ["demo", "parse", recording, "--objects-model", config.objects_model, "--camera", config.camera]
+    if get_task(config.task).edge_weights.point > 0:  # pragma: no cover - refused at the flags until point nodes are live
+        raise ValueError(f"task {config.task}: point edges need the descriptors service's model")
+    inputs = {"recording_sha256": rec_sha, "objects_sha256": file_sha256(config.objects_model),
+              "hands_sha256": file_sha256(HANDS_MODEL), "command": argv[:3] + argv[4:5] + argv[6:]}
+    parsed, have = cache.path("demo", inputs, ".npz", out / "demo_parsed.npz")
+    if have:
+        say(f"demonstration: cached {parsed} (parsed before from this recording with these models), parse skipped")
+    else:
+        say(f"parsing {recording} with learned perception (objects, hands; each its own process) -> {parsed}")
+        got = veg_command(*argv, "--out", str(parsed))
+        say(f"parsed {got.get('frames')} frames: anchors {', '.join(got.get('anchors', []))}; gripper events "
+            f"{', '.join(f'{e} at {t}' for t, e in got.get('events', [])) or 'none'}")
+        cache.keep(parsed, inputs, got)
+    stages["parse"] = time.perf_counter() - t1
+    return config, parsed, stages

@@ -1,0 +1,73 @@
+"""``veg imitate --demo R.mcap`` before any worker: the recording's checks, and the cache of what it trains and parses."""
+
+import json
+
+import pytest
+
+from common.recording.sink import McapSink
+from services.controller.prepare import check_run
+from services.controller.recorded import Cache, file_sha256
+from services.controller.run_config import RunConfig
+
+pytestmark = pytest.mark.unit
+
+
+def _recording(path, task="push-straight", cameras=("front", "side"), run=True):
+    meta = {"veg.run": {"task": task, "seed": "3", "variation": "{}"}} if run else {}
+    with McapSink(path, metadata=meta) as sink:
+        for c in cameras:
+            sink.write(f"veg/demo/camera/{c}/rgbd", b"\x80", "msgpack", 1)
+        sink.write("veg/demo/sim/episode", b"\x80", "msgpack", 1)
+    return str(path)
+
+
+def test_a_recording_of_the_task_with_its_camera_passes_the_checks(tmp_path):
+    check_run(RunConfig(task="push-straight", demo=_recording(tmp_path / "r.mcap")))  # no --objects-model needed: the run trains it
+
+
+def test_a_recording_is_refused_naming_what_is_wrong_before_any_work(tmp_path):
+    cases = [
+        (RunConfig(task="stack", demo=_recording(tmp_path / "push.mcap")), "a recording of push-straight, the run's task is stack"),
+        (RunConfig(task="push-straight", demo=_recording(tmp_path / "nofront.mcap", cameras=("side",))), "no frames of camera 'front'"),
+        (RunConfig(task="push-straight", demo=_recording(tmp_path / "bare.mcap", run=False)), "no veg.run metadata"),
+        (RunConfig(task="push-straight", demo=str(tmp_path / "absent.mcap")), "no such recording"),
+        (RunConfig(task="push-straight", demo=_recording(tmp_path / "r.mcap"), record_demo=True), "--demo and --record-demo"),
+        (RunConfig(task="push-straight", record_demo=True, demo_groundtruth=True), "--record-demo and --demo-groundtruth"),
+        (RunConfig(task="push-straight", perception="groundtruth", demo=str(tmp_path / "r.mcap")), "parsed with learned perception"),
+        (RunConfig(task="push-straight", perception="groundtruth", record_demo=True), "--record-demo"),
+        (RunConfig(task="push-straight", demo="d.npz"), "--demo R.mcap"),  # a parsed file needs the detector it was parsed with
+        (RunConfig(task="push-straight"), "--record-demo"),  # learned perception needs a demonstration: the message names the ways
+    ]
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
+    cases.append((RunConfig(task="push-straight", demo=str(tmp_path / "junk.mcap")), "not a readable MCAP recording"))
+    for config, words in cases:
+        with pytest.raises(ValueError, match=None) as e:
+            check_run(config)
+        assert words in str(e.value), (config, str(e.value))
+    with pytest.raises(ValueError, match="R.mcap or a demonstration file F.npz"):
+        RunConfig(task="push-straight", demo="demo.json")
+    with pytest.raises(ValueError, match="objects_steps"):
+        RunConfig(objects_steps=-1)
+
+
+def test_the_cache_keeps_a_file_under_a_hash_of_what_made_it(tmp_path):
+    cache = Cache(str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    inputs = {"recording_sha256": "ab" * 32, "command": ["train", "objects", "--robot-seed", "3"]}
+    path, have = cache.path("objects", inputs, ".pt", tmp_path / "fallback.pt")
+    assert not have and path.parent == tmp_path / "cache" and path.name.startswith("objects-") and path.suffix == ".pt"
+    path.write_bytes(b"model")
+    assert not cache.path("objects", inputs, ".pt", tmp_path / "x.pt")[1]  # a file without its record of inputs is not a hit
+    cache.keep(path, inputs, {"steps": 200})
+    assert cache.path("objects", inputs, ".pt", tmp_path / "x.pt") == (path, True)
+    assert json.loads(path.with_suffix(".json").read_text()) == {"inputs": inputs, "made": {"steps": 200}}
+    other = {**inputs, "command": ["train", "objects", "--robot-seed", "4"]}  # another robot scene: another model
+    assert cache.path("objects", other, ".pt", tmp_path / "x.pt")[0] != path
+    assert Cache("").path("objects", inputs, ".pt", tmp_path / "x.pt") == (tmp_path / "x.pt", False)  # no cache: the run's folder
+
+
+def test_file_sha256_is_the_files_bytes(tmp_path):
+    import hashlib
+
+    (tmp_path / "f").write_bytes(b"x" * 3_000_000)
+    assert file_sha256(tmp_path / "f") == hashlib.sha256(b"x" * 3_000_000).hexdigest()
