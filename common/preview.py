@@ -78,3 +78,30 @@ def write_image(path: str | Path, bgr: np.ndarray) -> Path:
     if not cv2.imwrite(str(path), bgr):
         raise OSError(f"could not write {path}")
     return path
+
+
+def beside_sheet(rows: list[tuple[str, list[np.ndarray]]], path: str | Path, n: int = 4) -> Path:
+    """A labelled contact sheet of several sequences, one row each (``rows``: (label, RGB frames)):
+    ``n`` steps spread over the first row's frames, the same step indexes in every row (a row that
+    is shorter shows its last frame), each tile labelled ``"<label>, step <k>"``; tiles scaled to the
+    first row's frame size."""
+    import cv2
+
+    rows = [(label, frames) for label, frames in rows if frames]
+    if not rows:
+        raise ValueError("beside_sheet needs at least one row with frames")
+    h, w = np.asarray(rows[0][1][0]).shape[:2]
+    last = len(rows[0][1]) - 1
+    steps = sorted({round(i * last / max(n - 1, 1)) for i in range(n)})
+    out = []
+    for label, frames in rows:
+        tiles = []
+        for k in steps:
+            f = np.asarray(frames[min(k, len(frames) - 1)])
+            tile = np.ascontiguousarray(cv2.resize(f, (w, h)) if f.shape[:2] != (h, w) else f)[..., ::-1].copy()
+            text = f"{label}, step {min(k, len(frames) - 1)}"
+            tile[:24] = (tile[:24] * 0.35).astype(np.uint8)  # a dark band under the label: legible on a white wall too
+            cv2.putText(tile, text, (6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+            tiles.append(tile)
+        out.append(np.concatenate(tiles, axis=1))
+    return write_image(path, np.concatenate(out, axis=0))

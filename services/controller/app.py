@@ -253,7 +253,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 final.close()
 
     result = learn(settings, ccfg, envs, demo.cost(), demo, override, Hooks(), times, progress)
-    if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png") is None:
+    if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png", demo, config.camera) is None:
         rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
     summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,
                                 wall_s=time.perf_counter() - t_start, workers=len(envs), demo=config.demo,
@@ -282,12 +282,23 @@ def _chain_ready(envs: list[GraphEnv], log, tries: int = 3) -> None:
                 log.warning("%s: the chain of %s is not through yet, reset again (%d of %d)", e, env.rig, attempt + 2, tries)
 
 
-def rollout_sheet(recording: Path, rig: str, png: Path) -> Path | None:
-    """A contact sheet (first, middle, last frame) of the first final rollout of ``rig``."""
-    from common.preview import contact_sheet, first_episode_frames
+def rollout_sheet(recording: Path, rig: str, png: Path, demo: ImitationDemo | None = None, camera: str = "front") -> Path | None:
+    """A labelled contact sheet of the first final rollout of ``rig`` (4 steps spread over it), under the
+    demonstration's frames at the same steps when its recording is at hand (the parsed frames name it)."""
+    from common.preview import beside_sheet, first_episode_frames, read_frames
 
-    frames = first_episode_frames(recording, keys.camera_rgbd(rig, "front"), keys.sim_episode(rig))
-    return contact_sheet(frames, png) if frames else None
+    frames = first_episode_frames(recording, keys.camera_rgbd(rig, camera), keys.sim_episode(rig))
+    if not frames:
+        return None
+    rows = []
+    source = Path(str((demo.frames.meta.get("source") or "") if demo is not None and demo.frames is not None else ""))
+    if source.suffix == ".mcap" and source.is_file():
+        demo_rig = str(demo.frames.meta.get("rig") or "demo")
+        demo_frames, _ = read_frames(source, keys.camera_rgbd(demo_rig, str(demo.frames.meta.get("camera") or camera)),
+                                     keys.sim_episode(demo_rig), episodes=2)
+        rows.append((f"demonstration ({demo_rig} {demo.frames.meta.get('camera') or camera})", demo_frames[:len(demo.frames.stamps)]))
+    rows.append((f"robot, final rollout 1 ({rig} {camera})", frames))
+    return beside_sheet(rows, png)
 
 
 def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None,

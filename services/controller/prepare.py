@@ -144,7 +144,8 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
     if config.perception == "groundtruth":
         if config.demo:
             return config, {}
-        _say(f"recording the demonstration of {config.task} with ground-truth perception (named oracle) -> {path}")
+        _say(f"recording the demonstration of {config.task} with ground-truth perception (named oracle) in demonstration scene "
+             f"{OracleRun.demo_seed} (the harness's; the robot's scene is seed {config.seed}) -> {path}")
         record_groundtruth(config.task, config.seed, log=_say).save(path)
         return replace(config, demo=str(path)), {"demo": time.perf_counter() - t0}
     stages: dict[str, float] = {}
@@ -164,7 +165,7 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
         stages["demo"] = time.perf_counter() - t0
     else:
         _say(f"recording the demonstration of {config.task} with ground-truth perception (a NAMED ORACLE, the demonstration side "
-             "only; the robot side's perception is learned)")
+             f"only; the robot side's perception is learned) in demonstration scene {OracleRun.demo_seed} (the robot's: seed {config.seed})")
         demo = record_groundtruth(config.task, config.seed, align=False)
         demo_variation = OracleRun(task=config.task, seed=config.seed).demo_variation
         stages["demo"] = time.perf_counter() - t0

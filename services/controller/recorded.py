@@ -71,8 +71,12 @@ class Cache:
 
 
 def record_demonstration(config: RunConfig, say: Callable[[str], None]) -> Path:
-    """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``)."""
+    """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``), in place
+    of an earlier run's (the recorder never overwrites: it would start ``demo.1.mcap`` beside it)."""
     out = Path(config.out_dir) / "demo.mcap"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for old in [out, *out.parent.glob("demo.[0-9]*.mcap")]:  # an earlier run's, with the parts the recorder split it into
+        old.unlink(missing_ok=True)
     say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed} -> {out}")
     veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--out", str(out),
                 "--preview", str(out.with_suffix(".png")))
