@@ -46,13 +46,15 @@ PHOTOS = sorted([*REAL.glob("mediapipe_samples/*.jpg"), *REAL.glob("mediapipe_sa
                  *REAL.glob("mmpose_testdata/onehand10k/*.jpg")])
 
 
-def held_out_demo(task: str, seed: int):
-    """(frames [(rgb, depth, K, T)], truth [(wrist, thumb, index)], true apertures, grasping) of one demo."""
-    from services.hands.data import random_variation
+def held_out_demo(task: str, seed: int, wide: bool = False):
+    """(frames [(rgb, depth, K, T)], truth [(wrist, thumb, index)], true apertures, grasping) of one demo;
+    ``wide``: its demo camera drawn over the whole viewpoint range (``services.hands.data.hemisphere_camera``)."""
+    from services.hands.data import hemisphere_camera, random_variation
     from services.sim.node import SimNode, run_demonstration
 
     rng = np.random.default_rng(10_000 + 97 * seed + list(TASKS).index(task))  # not the training stream
-    variation = random_variation(rng)
+    camera = hemisphere_camera(np.random.default_rng(20_000 + 97 * seed + list(TASKS).index(task))) if wide else None
+    variation = random_variation(rng, camera)
     frames, truth, apertures, grasping = [], [], [], []
     with SimNode() as node:
         for hs in run_demonstration(node, task, seed, variation):
@@ -64,14 +66,14 @@ def held_out_demo(task: str, seed: int):
     return frames, np.stack(truth), np.asarray(apertures), grasping
 
 
-def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfig) -> dict:
+def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfig, wide: bool = False) -> dict:
     from services.hands.node import SimBackend, parse_demonstration
 
     backend = SimBackend(model, threads=1)
     wrist, mid, step_errs, ms, rows, state_acc = [], [], [], [], [], []
     for task in tasks:
         for seed in seeds:
-            frames, truth, ap_true, _ = held_out_demo(task, seed)
+            frames, truth, ap_true, _ = held_out_demo(task, seed, wide)
             demo = parse_demonstration(backend, frames, config)
             ew = np.linalg.norm(demo.point("wrist") - truth[:, 0], axis=1)
             m_est = (demo.point("thumb_tip") + demo.point("index_tip")) / 2
@@ -178,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=str(SHIPPED_MODEL), help="model file (default: the one shipped with the package)")
     ap.add_argument("--seeds", type=int, default=3, help="held-out scene seeds per task (0..N-1)")
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
+    ap.add_argument("--views", action="store_true", help="also every demonstration seen from a camera drawn over the viewpoint "
+                    "range (0.3-0.6 m, 30-70 deg up, +-60 deg azimuth), printed beside the default view's figures")
     ap.add_argument("--validate", action="store_true", help="only the grasp threshold/dwell grid on validation demos (seeds 2000-2005)")
     a = ap.parse_args(argv)
     if a.validate:
@@ -195,6 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         res = {}
     else:
         res = bench_sim(a.model, tasks, seeds, HandsConfig())
+        if a.views:
+            print("== the same demonstrations, each from a camera drawn over the viewpoint range")
+            wide = bench_sim(a.model, tasks, seeds, HandsConfig(), wide=True)
+            res.update({f"views_{k}": v for k, v in wide.items() if k in ("err_cm", "wrist_cm", "mid_cm", "grasp_step_err", "grasp_state_acc")})
+            print(f"{'':<24}{'default view':>14}{'view range':>12}")
+            for k in ("err_cm", "wrist_cm", "mid_cm", "grasp_step_err", "grasp_state_acc"):
+                print(f"{k:<24}{res[k]:>14.2f}{wide[k]:>12.2f}")
     if res:
         print(f"sim hand: wrist {res['wrist_cm']:.2f} cm, thumb-index midpoint {res['mid_cm']:.2f} cm (median), "
               f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "
@@ -203,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         res.update(bench_real(video=not a.quick, retry=not a.quick))
     res["seconds"] = round(time.perf_counter() - t0, 1)
     keys = ("err_cm", "grasp_step_err", "infer_ms", "real_detect_rate", "real_detect_rate_retry", "real_px_err", "video_detect_rate",
-            "wrist_cm", "mid_cm", "infer_ms_p90", "grasp_state_acc", "demos", "seconds")
+            "wrist_cm", "mid_cm", "infer_ms_p90", "grasp_state_acc", "demos", "seconds") + tuple(k for k in res if k.startswith("views_"))
     print(json.dumps({k: res.get(k) for k in keys}))
     return 0
 

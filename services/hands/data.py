@@ -1,7 +1,8 @@
 """Training renders of the simulated hand, made by driving ``services.sim`` in-process.
 
 Each scene is a demo-rig world of a random task and seed with a random variation (clutter,
-block and can substitution, table and background colours, lighting, a jittered camera pose).
+block and can substitution, table and background colours, lighting, a demo camera jittered about
+the default or, for a share ``wide_share`` of them, drawn anywhere over the viewpoint range).
 In each scene the hand is put into random poses - near the task's own scripted trajectory and
 anywhere over the workspace - with a random aperture, and rendered. The simulator's ground truth
 gives the labels (pixel keypoints, their 3D points, visibility from the segmentation mask);
@@ -86,8 +87,39 @@ def jitter_camera(rng: np.random.Generator, base: CameraPose, eye: float = 0.07,
     return CameraPose(tuple(e.tolist()), tuple(t.tolist()), base.fov_deg + float(rng.uniform(-4, 4)), base.near, base.far)
 
 
-def random_variation(rng: np.random.Generator, camera: CameraPose | None = None) -> SceneConfig:
-    """A random scene look: clutter, substitutions, colours, lighting, demo camera."""
+# The demonstration camera's range the hand is trained and benched over: anywhere on a hemisphere about
+# the workspace centre (the default camera's target), 0.3-0.6 m away, 30-70 degrees above the table,
+# within 60 degrees of the default camera's azimuth (about 19 degrees, 0.56 m, 39 degrees up).
+VIEW_DISTANCE_M = (0.3, 0.6)
+VIEW_ELEVATION_DEG = (30.0, 70.0)
+VIEW_AZIMUTH_DEG = 60.0
+WIDE_VIEW_SHARE = 0.5  # of the training scenes' demo cameras: the rest jittered about the default (jitter_camera)
+
+
+def view_pose(distance: float, elevation_deg: float, azimuth_deg: float, base: CameraPose | None = None) -> CameraPose:
+    """The camera ``distance`` m from ``base``'s target, ``elevation_deg`` above the table, ``azimuth_deg`` from
+    ``base``'s own azimuth about the vertical through its target, looking at that target."""
+    base = base or SceneConfig().demo_camera
+    t = np.asarray(base.target, float)
+    d = np.asarray(base.eye, float) - t
+    az = math.atan2(d[1], d[0]) + math.radians(azimuth_deg)
+    el = math.radians(elevation_deg)
+    e = t + distance * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    return CameraPose(tuple(e.tolist()), tuple(t.tolist()), base.fov_deg, base.near, base.far)
+
+
+def hemisphere_camera(rng: np.random.Generator, base: CameraPose | None = None) -> CameraPose:
+    """A demo camera drawn uniformly over the viewpoint range (distance, elevation, azimuth), its
+    target moved by up to 3 cm and its field of view by up to 4 degrees."""
+    pose = view_pose(float(rng.uniform(*VIEW_DISTANCE_M)), float(rng.uniform(*VIEW_ELEVATION_DEG)),
+                     float(rng.uniform(-VIEW_AZIMUTH_DEG, VIEW_AZIMUTH_DEG)), base)
+    t = np.asarray(pose.target) + rng.uniform(-0.03, 0.03, 3)
+    return CameraPose(pose.eye, tuple(t.tolist()), pose.fov_deg + float(rng.uniform(-4, 4)), pose.near, pose.far)
+
+
+def random_variation(rng: np.random.Generator, camera: CameraPose | None = None, wide_share: float = 0.0) -> SceneConfig:
+    """A random scene look: clutter, substitutions, colours, lighting, demo camera (``camera``, else with
+    probability ``wide_share`` one over the whole viewpoint range, else the default jittered)."""
     d = rng.normal(size=3)
     d[2] = abs(d[2]) + 0.5
     light = Lighting(direction=tuple(d.tolist()), color=tuple(rng.uniform(0.8, 1.0, 3).tolist()),
@@ -100,7 +132,14 @@ def random_variation(rng: np.random.Generator, camera: CameraPose | None = None)
     return SceneConfig(clutter=int(rng.integers(0, 5)), block=str(rng.choice(["octagon", "square"])),
                        can=str(rng.choice(["can", "tall_can"])), yaw_jitter=float(rng.uniform(0, 0.5)),
                        lighting=light, demo_table_color=colour() if rng.uniform() < 0.7 else None,
-                       background_color=colour(), demo_camera=camera or jitter_camera(rng, SceneConfig().demo_camera))
+                       background_color=colour(), demo_camera=camera or _demo_camera(rng, wide_share))
+
+
+def _demo_camera(rng: np.random.Generator, wide_share: float) -> CameraPose:
+    # no draw for the choice when there is none to make: the streams of wide_share 0 stay as they were
+    if wide_share > 0 and rng.uniform() < wide_share:
+        return hemisphere_camera(rng)
+    return jitter_camera(rng, SceneConfig().demo_camera)
 
 
 # the hand's link that carries each keypoint (-1: the palm, which holds the sleeve too)
@@ -124,9 +163,9 @@ def label(frame: Frame, link: np.ndarray, keypoints: dict[str, np.ndarray], hand
 
 
 def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, n_poses: int,
-                 side_prob: float = 0.25) -> Samples:
+                 side_prob: float = 0.25, wide_share: float = 0.0) -> Samples:
     """``n_poses`` renders of one random scene of ``task`` with the hand in random poses."""
-    variation = random_variation(rng)
+    variation = random_variation(rng, wide_share=wide_share)
     node.reset(task, seed, variation, rig="demo")
     scene = node.scene
     script = hand_trajectory(node)
@@ -154,10 +193,10 @@ def render_scene(node: SimNode, rng: np.random.Generator, task: str, seed: int, 
     return Samples.stack(out)
 
 
-def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, every: int = 1) -> Samples:
+def render_demo(node: SimNode, rng: np.random.Generator, task: str, seed: int, every: int = 1, wide_share: float = 0.0) -> Samples:
     """Every ``every``-th frame of a whole scripted demonstration (physics: objects really held)."""
     out = empty_lists()
-    for t, hs in enumerate(run_demonstration(node, task, seed, random_variation(rng))):
+    for t, hs in enumerate(run_demonstration(node, task, seed, random_variation(rng, wide_share=wide_share))):
         if t % every:
             continue
         frame, link = render_with_links(node, node.camera_spec("front"))
@@ -172,7 +211,7 @@ HOLDING_TASKS = ("stack", "stack-simple", "pour", "push-straight-grasped")  # th
 
 
 def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, views: int = 3,
-                open_every: int = 4) -> Samples:
+                open_every: int = 4, wide_share: float = 0.0) -> Samples:
     """A whole scripted demonstration (physics: the block or can really held) rendered from
     ``views`` random demo-camera poses (and lightings) in every frame where the hand holds or
     closes on something (aperture below its full opening), and from one in every
@@ -191,7 +230,7 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
         closing = hs.grasping is not None or hs.aperture < MAX_APERTURE - 0.003
         n = views if closing else int(t % open_every == 0)
         for _ in range(n):
-            look = random_variation(rng)
+            look = random_variation(rng, wide_share=wide_share)
             node.variation = replace(base, lighting=look.lighting)
             spec = CameraSpec.from_pose("front", look.demo_camera)
             frame, link = render_with_links(node, spec)
@@ -204,7 +243,7 @@ def render_held(node: SimNode, rng: np.random.Generator, task: str, seed: int, v
 
 
 def generate_held(n_demos: int, seed: int, views: int = 3, progress: bool = False,
-                  tasks: tuple[str, ...] = HOLDING_TASKS) -> Samples:
+                  tasks: tuple[str, ...] = HOLDING_TASKS, wide_share: float = 0.0) -> Samples:
     """:func:`render_held` of ``n_demos`` demonstrations (``tasks`` in turn, scene seeds ``seed``..)."""
     from tqdm import tqdm
 
@@ -212,12 +251,12 @@ def generate_held(n_demos: int, seed: int, views: int = 3, progress: bool = Fals
     parts = []
     with SimNode(SimConfig()) as node:
         for i in tqdm(range(n_demos), desc="render held objects", disable=not progress):
-            parts.append(render_held(node, rng, tasks[i % len(tasks)], seed + i, views))
+            parts.append(render_held(node, rng, tasks[i % len(tasks)], seed + i, views, wide_share=wide_share))
     return Samples.concat(parts)
 
 
 def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progress: bool = False,
-             tasks: tuple[str, ...] = tuple(TASKS), n_demos: int = 0) -> Samples:
+             tasks: tuple[str, ...] = tuple(TASKS), n_demos: int = 0, wide_share: float = 0.0) -> Samples:
     """Renders of ``n_scenes`` random scenes (tasks in turn, scene seeds from ``seed`` on) and of
     ``n_demos`` whole demonstrations (seeds after those), every other frame."""
     from tqdm import tqdm
@@ -226,7 +265,7 @@ def generate(n_scenes: int, poses_per_scene: int = 10, seed: int = 1000, progres
     parts = []
     with SimNode(SimConfig()) as node:
         for i in tqdm(range(n_scenes), desc="render hands", disable=not progress):
-            parts.append(render_scene(node, rng, tasks[i % len(tasks)], seed + i, poses_per_scene))
+            parts.append(render_scene(node, rng, tasks[i % len(tasks)], seed + i, poses_per_scene, wide_share=wide_share))
         for i in tqdm(range(n_demos), desc="render demonstrations", disable=not progress):
-            parts.append(render_demo(node, rng, tasks[i % len(tasks)], seed + n_scenes + i, every=2))
+            parts.append(render_demo(node, rng, tasks[i % len(tasks)], seed + n_scenes + i, every=2, wide_share=wide_share))
     return Samples.concat(parts)

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from common.training import choose_device, load_model, save_model, train
-from services.hands.data import Samples, generate, generate_held
+from services.hands.data import WIDE_VIEW_SHARE, Samples, generate, generate_held
 from services.hands.lift import keypoint_depth, lift
 from services.hands.net import (Detector, HandKeypointNet, NetSettings, crop_affine, crop_box, fine_input,
                                 gaussian_targets, input_to_heat, to_tensor)
@@ -161,7 +161,7 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
                 lr: float = 3e-3, seed: int = 1000, device: str = "cpu", width: int = 16, progress: bool = True,
                 max_seconds: float = 0.0, data: Samples | None = None, threads: int = 1, demos: int = 36,
                 held_demos: int = 48, held_seed: int = HELD_SEED, held_data: Samples | None = None,
-                init: str | Path | None = None) -> tuple[Path, HandKeypointNet, dict]:
+                init: str | Path | None = None, wide_share: float = WIDE_VIEW_SHARE) -> tuple[Path, HandKeypointNet, dict]:
     """Render, train, measure on held-back renders and save; returns (path, model, meta).
 
     The renders: ``scenes`` random scenes x ``poses`` hand poses and ``demos`` whole
@@ -182,9 +182,9 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
     if threads > 0:
         torch.set_num_threads(threads)
     if data is None:
-        data = generate(scenes, poses, seed=seed, progress=progress, n_demos=demos)
+        data = generate(scenes, poses, seed=seed, progress=progress, n_demos=demos, wide_share=wide_share)
     if held_data is None and held_demos > 0:
-        held_data = generate_held(held_demos, held_seed, progress=progress)
+        held_data = generate_held(held_demos, held_seed, progress=progress, wide_share=wide_share)
     n_held = len(held_data) if held_data is not None else 0
     if n_held:
         data = Samples.concat([data, held_data])
@@ -209,7 +209,7 @@ def train_model(out: Path = DEFAULT_MODEL, scenes: int = 300, poses: int = 10, s
     model.to("cpu").eval()
     meta = {**evaluate(model, cal), "version": MODEL_VERSION, "train_frames": len(train_set), "scenes": scenes,
             "poses": poses, "demos": demos, "scene_seeds": [seed, seed + scenes + demos - 1],
-            "held_demos": held_demos if n_held else 0, "held_frames": n_held,
+            "held_demos": held_demos if n_held else 0, "held_frames": n_held, "wide_view_share": wide_share,
             "held_seeds": [held_seed, held_seed + held_demos - 1] if n_held else None,
             "training": {"steps": steps, "batch": batch, "lr": lr, "seed": seed, "max_seconds": max_seconds},
             "parent": parent}
@@ -259,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="demonstrations of the holding tasks rendered with every held frame from 3 camera poses (0: none)")
     ap.add_argument("--held-seed", type=int, default=HELD_SEED, help="their first scene seed")
     ap.add_argument("--held-cache", default="", help="npz of the held-object renders: read if there, else written")
+    ap.add_argument("--wide-share", type=float, default=WIDE_VIEW_SHARE,
+                    help="share of the scenes whose demo camera is drawn over the whole viewpoint range (0.3-0.6 m, 30-70 deg up, "
+                         "+-60 deg azimuth); the rest jittered about the default")
     ap.add_argument("--init", default="", help="fine-tune: start from this model file (recorded as the parent)")
     return ap
 
@@ -291,16 +294,19 @@ def main(argv: list[str] | None = None) -> int:
         choose_device(a.device)
     except ValueError as e:
         ap.error(str(e))
-    data = Samples.cached(a.data_cache, lambda: generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos)) \
-        if a.data_cache else None
-    held = Samples.cached(a.held_cache, lambda: generate_held(a.held_demos, a.held_seed, progress=True)) \
+    if not 0.0 <= a.wide_share <= 1.0:
+        ap.error(f"--wide-share {a.wide_share}: a share in [0, 1]")
+    data = Samples.cached(a.data_cache, lambda: generate(a.scenes, a.poses, seed=a.seed, progress=True, n_demos=a.demos,
+                                                         wide_share=a.wide_share)) if a.data_cache else None
+    held = Samples.cached(a.held_cache, lambda: generate_held(a.held_demos, a.held_seed, progress=True, wide_share=a.wide_share)) \
         if a.held_demos and a.held_cache else None
     from services.hands.config import SHIPPED_MODEL
 
     out = SHIPPED_MODEL if a.ship else Path(a.out)
     path, model, meta = train_model(out, a.scenes, a.poses, a.steps, a.batch, a.lr, a.seed, a.device, a.width,
                                     data=data, max_seconds=a.max_seconds, threads=a.threads, demos=a.demos,
-                                    held_demos=a.held_demos, held_seed=a.held_seed, held_data=held, init=a.init or None)
+                                    held_demos=a.held_demos, held_seed=a.held_seed, held_data=held, init=a.init or None,
+                                    wide_share=a.wide_share)
     if a.ship:
         print(f"hands: the shipped model's manifest {write_manifest(path, meta, list(argv if argv is not None else sys.argv[1:]))}")
     print(f"hands: saved {path}; held-back renders: median px {meta['val_px']}, 3D cm {meta['val_cm']}, "
