@@ -94,27 +94,55 @@ def bench_sim(model: str, tasks: list[str], seeds: list[int], config: HandsConfi
            "grasp_step_err": float(np.mean(step_errs)), "infer_ms": float(np.median(ms)),
            "infer_ms_p90": float(np.percentile(ms, 90)), "demos": len(rows), "grasp_state_acc": float(np.mean(state_acc))}
     out["err_cm"] = max(out["wrist_cm"], out["mid_cm"])
+    # the demonstrations whose hand the camera shows (measured in 90 % of frames or more): from a close camera
+    # the hand leaves the picture, and no reading of the frames can time a grasp it does not show
+    seen = [r[6] for r in rows if r[7] >= 0.9]
+    out["grasp_step_err_seen"] = float(np.mean(seen)) if seen else None
+    out["demos_seen"] = len(seen)
     return out
 
 
 def validate_thresholds(model: str) -> None:
-    """How the grasp thresholds and dwell were picked: a small grid on validation demos (seeds
-    2000-2005 of every task - neither training seeds nor the bench's), scored like the bench."""
+    """How the grasp band was picked: grids on validation demos (seeds 2000-2005 of every task - neither
+    training seeds nor the bench's), each from the default camera and from one drawn over the viewpoint
+    range, scored like the bench: the absolute band and dwell, then the band relative to each
+    demonstration's own apertures (``common.gripper.RelativeBand``, what the parse uses)."""
+    import itertools
+
+    from common.gripper import CLOSE_BELOW, DWELL, OPEN_ABOVE, RELATIVE_BAND, RelativeBand, demo_states
     from services.hands.node import SimBackend, parse_demonstration
 
     backend = SimBackend(model, threads=1)
     series = []
     for task in TASKS:
         for seed in range(2000, 2006):
-            frames, _, ap_true, _ = held_out_demo(task, seed)
-            series.append((task, ap_true, parse_demonstration(backend, frames, HandsConfig()).apertures))
-    for dwell in (1, 2, 3, 4):
-        for close in (0.075, 0.077, 0.079, 0.081):
-            for gap in (0.003, 0.005, 0.007):
-                errs = [event_step_error(grasp_events(est, close, close + gap, dwell)[1], grasp_events(tr, close, close + gap)[1],
-                                         get_task(t).episode_length) for t, tr, est in series]
-                print(f"dwell {dwell} close_below {close:.3f} open_above {close + gap:.3f}: mean step error {np.mean(errs):.2f}, "
-                      f"demos off by more than 1: {sum(e > 1 for e in errs)} of {len(errs)}")
+            for wide in (False, True):
+                frames, _, ap_true, _ = held_out_demo(task, seed, wide)
+                series.append((task, wide, ap_true, parse_demonstration(backend, frames, HandsConfig()).apertures))
+
+    def score(band, dwell, close=CLOSE_BELOW, gap=OPEN_ABOVE - CLOSE_BELOW):
+        errs = {False: [], True: []}
+        for t, wide, tr, est in series:
+            found = demo_states(est, close, close + gap, dwell, relative=band)[1]
+            errs[wide].append(event_step_error(found, grasp_events(tr, CLOSE_BELOW, OPEN_ABOVE)[1], get_task(t).episode_length))
+        return float(np.mean(errs[False])), float(np.mean(errs[True])), sum(e > 1 for v in errs.values() for e in v)
+
+    print("absolute band: dwell, close_below, open_above -> mean step error (default view, view range), demos off by more than 1")
+    for dwell, close, gap in itertools.product((1, 2, 3, 4), (0.075, 0.077, 0.079, 0.081), (0.003, 0.005, 0.007)):
+        d, w, n = score(None, dwell, close, gap)
+        print(f"dwell {dwell} close_below {close:.3f} open_above {close + gap:.3f}: {d:.2f}, {w:.2f}; {n} of {len(series)}")
+    rows = []
+    for lo, hi, c, o, mr, mo, dw in itertools.product((0.1, 0.2, 0.3), (0.8, 0.9), (0.2, 0.3, 0.4, 0.5), (0.35, 0.45, 0.55, 0.6),
+                                                      (0.008, 0.012), (0.06, 0.07, 0.075), (2, 3)):
+        if o > c:
+            d, w, n = score(RelativeBand(lo, hi, c, o, mr, mo), dw)
+            rows.append(((d + w) / 2, d, w, n, RelativeBand(lo, hi, c, o, mr, mo), dw))
+    rows.sort(key=lambda r: (r[0], r[3]))
+    print("relative band, best 10 by the mean of the two views:")
+    for _mean, d, w, n, band, dw in rows[:10]:
+        print(f"  {band} dwell {dw}: {d:.2f}, {w:.2f}; {n} of {len(series)}")
+    d, w, n = score(RELATIVE_BAND, DWELL)
+    print(f"the parse's: {RELATIVE_BAND} dwell {DWELL}: {d:.2f}, {w:.2f}; {n} of {len(series)}")
 
 
 def bench_real(video: bool, retry: bool) -> dict:
@@ -182,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-real", action="store_true", help="skip the MediaPipe part")
     ap.add_argument("--views", action="store_true", help="also every demonstration seen from a camera drawn over the viewpoint "
                     "range (0.3-0.6 m, 30-70 deg up, +-60 deg azimuth), printed beside the default view's figures")
-    ap.add_argument("--validate", action="store_true", help="only the grasp threshold/dwell grid on validation demos (seeds 2000-2005)")
+    ap.add_argument("--validate", action="store_true", help="only the grasp band grids (absolute, relative) on validation demos (seeds 2000-2005, both views)")
     a = ap.parse_args(argv)
     if a.validate:
         if not Path(a.model).is_file():
@@ -204,8 +232,10 @@ def main(argv: list[str] | None = None) -> int:
             wide = bench_sim(a.model, tasks, seeds, HandsConfig(), wide=True)
             res.update({f"views_{k}": v for k, v in wide.items() if k in ("err_cm", "wrist_cm", "mid_cm", "grasp_step_err", "grasp_state_acc")})
             print(f"{'':<24}{'default view':>14}{'view range':>12}")
-            for k in ("err_cm", "wrist_cm", "mid_cm", "grasp_step_err", "grasp_state_acc"):
-                print(f"{k:<24}{res[k]:>14.2f}{wide[k]:>12.2f}")
+            res.update({"views_grasp_step_err_seen": wide["grasp_step_err_seen"], "views_demos_seen": wide["demos_seen"]})
+            for k in ("err_cm", "wrist_cm", "mid_cm", "grasp_step_err", "grasp_state_acc", "grasp_step_err_seen", "demos_seen"):
+                left, right = (float("nan") if x is None else x for x in (res[k], wide[k]))
+                print(f"{k:<24}{left:>14.2f}{right:>12.2f}")
     if res:
         print(f"sim hand: wrist {res['wrist_cm']:.2f} cm, thumb-index midpoint {res['mid_cm']:.2f} cm (median), "
               f"grasp/release step error {res['grasp_step_err']:.2f}, {res['infer_ms']:.1f} ms per 320x240 frame "

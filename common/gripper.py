@@ -139,12 +139,55 @@ def schedule_text(states: list[str]) -> str:
     return ",".join(f"{s}*{n}" for s, n in parts)
 
 
+@dataclass(frozen=True)
+class RelativeBand:
+    """The grasp band of a recorded demonstration, set from its own apertures: the open level is the
+    ``hi`` quantile of its measured apertures, the closed level the ``lo`` quantile; the hand closes
+    below ``close_at`` and opens above ``open_at`` of the way from the closed to the open level. Used
+    only when the two levels are ``min_range`` m or more apart and the open one reaches ``min_open`` (the
+    demonstration opens and closes its hand); otherwise the absolute band decides (a hand pinched, or
+    open, throughout: a pinched push reads 2-5 cm, drifting, and must not make events).
+
+    Why: from a camera away from the default the network reads an open hand 0.5-1.5 cm short of its
+    9 cm (and a closed one nearly right), so the absolute band (7.9 / 8.4 cm, just under the full
+    opening) missed releases and saw grasps in open hands. A demonstration's own open and closed
+    levels move together with that bias. The numbers were chosen on the validation demonstrations
+    (scene seeds 2000-2005 of every task, each from the default camera and from one drawn over the
+    viewpoint range: ``bench/hands.py --validate``), not on the bench's."""
+
+    lo: float = 0.2
+    hi: float = 0.9
+    close_at: float = 0.4
+    open_at: float = 0.55
+    min_range: float = 0.012
+    min_open: float = 0.07
+
+    def band(self, apertures, close_below: float = CLOSE_BELOW, open_above: float = OPEN_ABOVE) -> tuple[float, float]:
+        """(close_below, open_above) for these (measured) apertures."""
+        a = np.asarray(apertures, float)
+        a = a[np.isfinite(a)]
+        if a.size < 2:
+            return close_below, open_above
+        lo, hi = np.quantile(a, [self.lo, self.hi])
+        if hi - lo < self.min_range or hi < self.min_open:  # no open-and-close, or a hand pinched throughout (a push)
+            return close_below, open_above
+        return float(lo + self.close_at * (hi - lo)), float(lo + self.open_at * (hi - lo))
+
+
+RELATIVE_BAND = RelativeBand()
+
+
 def demo_states(apertures, close_below: float = CLOSE_BELOW, open_above: float = OPEN_ABOVE, dwell: int = DWELL,
-                median: int = 3) -> tuple[list[str], list[tuple[int, str]]]:
+                median: int = 3, relative: RelativeBand | None = RELATIVE_BAND) -> tuple[list[str], list[tuple[int, str]]]:
     """A recorded demonstration's per-frame apertures (NaN: not measured) -> its grasp states and
     events, offline: :func:`measured_apertures`, then :func:`grasp_events` with ``dwell`` (events
-    dated at their onset, not ``dwell - 1`` frames later as the live service knows them)."""
-    return grasp_events(measured_apertures(apertures, median), close_below, open_above, dwell)
+    dated at their onset, not ``dwell - 1`` frames later as the live service knows them), on the band
+    that ``relative`` sets from the demonstration's own apertures (:class:`RelativeBand`; None: the
+    absolute band ``close_below`` / ``open_above``). The start state of a demonstration whose hand
+    never changes is the absolute band's."""
+    a = measured_apertures(apertures, median)
+    lo, hi = relative.band(a, close_below, open_above) if relative is not None else (close_below, open_above)
+    return grasp_events(a, lo, hi, dwell)
 
 
 def episode_states(states: list[str], stamps, T: int) -> list[str]:

@@ -127,10 +127,35 @@ def test_the_end_of_a_recording_after_its_last_measurement_makes_no_grasp():
     assert np.isnan(m[11:]).all() and np.isfinite(m[:11]).all()
     assert m[10] == pytest.approx(0.0740)  # the median over measured neighbours only (9, 10, end held)
     states, events = demo_states(a, 0.079, 0.084, dwell=3)
-    assert events == []
+    assert events == []  # (its own range, 0.9 cm, is too narrow for the relative band: the absolute one decides)
     # a gap between two measurements is interpolated (bracketed by them); before the first is not
     ap = [np.nan] * 2 + [0.09] * 3 + [np.nan] * 3 + [0.065] * 3 + [np.nan] * 4 + [0.065] * 3
     m = measured_apertures(ap)
     assert np.isnan(m[:2]).all() and m[6] == pytest.approx(0.0775) and m[12] == pytest.approx(0.065)
-    assert demo_states(ap, 0.079, 0.084, dwell=3)[1] == [(6, "grasp")]
+    assert demo_states(ap, 0.079, 0.084, dwell=3, relative=None)[1] == [(6, "grasp")]  # on the absolute band
     assert demo_states([np.nan] * 5, 0.079, 0.084)[1] == [] and np.isnan(measured_apertures([np.nan] * 5)).all()
+
+
+# Apertures the shipped network read from a camera away from the default (bench/hands.py's held-out
+# stack-simple seed 0 and push-straight-grasped seed 0, views): an open hand 1-1.5 cm short of its 9 cm
+HELD_THEN_RELEASED = [5.9, 5.8, 5.8, 5.7, 5.7, 5.8, 5.8, 6.0, 6.0, 5.8, 5.7, 5.5, 5.5, 5.4, 5.4, 5.5, 5.6, 5.6, 5.7, 6.9, 7.1,
+                      7.5, 7.5, 7.5, 7.5, 7.5, 7.5, 7.6, 7.8, 7.8, 7.8]  # true: released at 19
+OPEN_GRASP_RELEASE = [8.8, 9.0, 9.1, 9.1, 8.8, 8.5, 6.7, 5.8, 5.8, 5.8, 5.8, 5.8, 5.9, 6.0, 6.0, 6.0, 6.0, 6.0, 6.0, 5.9, 5.9,
+                      5.9, 5.9, 5.9, 5.9, 5.9, 5.9, 8.0, 8.2, 8.5, 8.8]  # true: grasp at 6, release at 27
+PINCHED_PUSH = [2.7, 2.0, 1.8, 1.7, 1.5, 1.5, 1.7, 2.4, 2.6, 2.6, 2.6, 2.8, 2.9, 2.9, 2.9, 3.0, 3.4, 3.5, 3.7, 4.1, 4.1,
+                3.4, 3.4, 4.4, 4.4, 2.2, 2.2, 2.5, 2.5, 2.5, 2.6]  # true: pinched throughout, no event
+
+
+def test_the_relative_band_finds_releases_an_under_reading_network_hides_from_the_absolute_band():
+    cm = lambda v: np.asarray(v) / 100  # noqa: E731
+    assert demo_states(cm(HELD_THEN_RELEASED), relative=None)[1] == []  # 7.8 cm never crosses 8.4: the release missed
+    assert demo_states(cm(HELD_THEN_RELEASED))[1] == [(19, "release")]
+    assert demo_states(cm(OPEN_GRASP_RELEASE), relative=None)[1] == [(6, "grasp")]  # 8.8 at the end: never above 8.4 for 3
+    assert demo_states(cm(OPEN_GRASP_RELEASE))[1] == [(6, "grasp"), (27, "release")]
+    # a pinched push drifts 1.5 -> 4.4 cm: wide enough a range, but no open hand in it: the absolute band, no event
+    states, events = demo_states(cm(PINCHED_PUSH))
+    assert events == [] and set(states) == {"closed"}
+    from common.gripper import RELATIVE_BAND
+    assert RELATIVE_BAND.band(cm(PINCHED_PUSH)) == (0.079, 0.084)
+    assert RELATIVE_BAND.band([0.05]) == (0.079, 0.084)  # too few readings: the absolute band
+
