@@ -35,3 +35,24 @@ def test_one_recording_in_a_skill_out_with_learned_perception_and_the_cost_falls
     assert "training skipped" in r2.stderr and "parse skipped" in r2.stderr
     s2 = json.loads((tmp_path / "again" / "summary.json").read_text())
     assert s2["run"]["objects_model"] == s["run"]["objects_model"] and s2["stage_s"]["objects_train"] < 5
+
+
+def test_ctrl_c_while_the_detector_trains_still_leaves_a_summary_with_every_fact(procs, tmp_path):
+    import signal
+
+    from tests.conftest import wait_for
+
+    out = tmp_path / "run"
+    p = procs.veg("imitate", "--task", "push-straight", "--record-demo", "--seed", "6", "--out", str(out), "--cache", "",
+                  "--no-progress")
+    lines: list[str] = []
+    import threading
+
+    threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True).start()
+    assert wait_for(lambda: any("training the objects detector" in x for x in lines), timeout=240), "".join(lines)[-3000:]
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=120) == 130, "".join(lines)[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "stopped" and s["reason"].startswith("interrupted") and s["success"] is None
+    assert s["task"] == "push-straight" and s["seed"] == 6 and s["perception"] == "learned" and s["wall_s"] > 0
+    assert "demo.mcap" in s["files"]  # what it had done is named

@@ -62,6 +62,11 @@ def test_readme_examples_work_as_written(procs, bus, tmp_path):
     assert _stop(p) == 130, "".join(lines)[-3000:]
     summary = json.loads((tmp_path / "out" / "imitate-push-straight" / "summary.json").read_text())
     assert summary["status"] == "stopped" and summary["reason"] == "interrupted"
+    # every fact a finished run's summary has, those not known yet None (seen: no seed, success or wall_s)
+    facts = {"task", "seed", "success", "iterations", "first_success_iteration", "final_cost", "final_object_error_m", "wall_s",
+             "perception", "demo_perception", "gripper_schedule_source", "stage_s"}
+    assert facts <= set(summary), facts - set(summary)
+    assert summary["task"] == "push-straight" and summary["seed"] == 0 and summary["success"] is None and summary["wall_s"] > 0
 
     up, up_lines = _start(procs, tmp_path, cmds["up"])
     try:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -132,9 +133,10 @@ def _say(m: str) -> None:
     print(f"veg imitate: {m}", file=sys.stderr)
 
 
-def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
+def prepare_demo(config: RunConfig, stop: threading.Event | None = None) -> tuple[RunConfig, dict[str, float]]:
     """The run's demonstration in ``<out>/imitation_demo.npz`` and the config that names it (and the
-    detector trained for it), with the seconds each stage took."""
+    detector trained for it), with the seconds each stage took. ``stop`` set: the running stage's
+    process is stopped and KeyboardInterrupt raised."""
     from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
 
     from services.controller.oracle import OracleRun, record_groundtruth
@@ -151,13 +153,13 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
     stages: dict[str, float] = {}
     demo_variation = None
     if config.record_demo:
-        config = replace(config, demo=str(record_demonstration(config, _say)))
+        config = replace(config, demo=str(record_demonstration(config, _say, stop)))
         stages["record_demo"] = time.perf_counter() - t0
     if Path(config.demo).suffix == ".mcap":
         check_demo(config)
         # The detector is trained before the parse (which needs it) on the robot scene of the run's own variation: the cloned
         # gripper and start yaw the parse finds are applied at the robot's resets, the objects and the table are the same.
-        config, parsed, more = parse_recording(config, config.variation, _say)
+        config, parsed, more = parse_recording(config, config.variation, _say, stop)
         stages.update(more)
         demo = ImitationDemo.load(parsed)
     elif config.demo:
@@ -178,13 +180,13 @@ def prepare_demo(config: RunConfig) -> tuple[RunConfig, dict[str, float]]:
              f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
         got = veg_command("train", "objects", "--for-demo", str(raw), "--demo-variation", json.dumps(demo_variation or {}),
                           "--robot-seed", str(config.seed), "--robot-variation", json.dumps(robot_variation), "--camera", config.camera,
-                          "--out", str(model), *(["--steps", str(config.objects_steps)] if config.objects_steps else []))
+                          "--out", str(model), *(["--steps", str(config.objects_steps)] if config.objects_steps else []), stop=stop)
         _say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s -> {model}")
         config = replace(config, objects_model=str(model))
         stages["objects_train"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     got = veg_command("objects", "locate", "--model", config.objects_model, "--task", config.task, "--seed", str(config.seed),
-                      "--variation", json.dumps(robot_variation), "--camera", config.camera)
+                      "--variation", json.dumps(robot_variation), "--camera", config.camera, stop=stop)
     start = {n: np.asarray(v, float) for n, v in got["start"].items()}
     demo, turned = demo.registered(start, "learned")
     _say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "

@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -38,13 +40,27 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def veg_command(*argv: str) -> dict:
-    """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end otherwise."""
-    p = subprocess.run([sys.executable, "-m", "common.cli", *argv], capture_output=True, text=True)
+def veg_command(*argv: str, stop: threading.Event | None = None) -> dict:
+    """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end
+    otherwise; KeyboardInterrupt once ``stop`` is set (the command is stopped first: SIGINT, then SIGKILL)."""
+    with subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as p:
+        got: dict[str, str] = {}
+        reader = threading.Thread(target=lambda: got.update(zip(("out", "err"), p.communicate())), daemon=True)
+        reader.start()
+        while reader.is_alive():
+            reader.join(0.2)
+            if stop is not None and stop.is_set() and reader.is_alive():
+                p.send_signal(signal.SIGINT)
+                reader.join(10.0)
+                if reader.is_alive():
+                    p.kill()
+                    reader.join()
+                raise KeyboardInterrupt(f"veg {' '.join(argv[:2])} stopped")
     if p.returncode != 0:
-        tail = "\n".join(p.stderr.strip().splitlines()[-3:])
+        tail = "\n".join(got.get("err", "").strip().splitlines()[-3:])
         raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {tail}")
-    lines = p.stdout.strip().splitlines()
+    lines = got.get("out", "").strip().splitlines()
     try:
         return json.loads(lines[-1]) if lines else {}
     except json.JSONDecodeError:
@@ -70,7 +86,7 @@ class Cache:
             path.with_suffix(".json").write_text(json.dumps({"inputs": inputs, "made": made}, indent=2))
 
 
-def record_demonstration(config: RunConfig, say: Callable[[str], None]) -> Path:
+def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: threading.Event | None = None) -> Path:
     """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``), in place
     of an earlier run's (the recorder never overwrites: it would start ``demo.1.mcap`` beside it)."""
     out = Path(config.out_dir) / "demo.mcap"
@@ -79,11 +95,12 @@ def record_demonstration(config: RunConfig, say: Callable[[str], None]) -> Path:
         old.unlink(missing_ok=True)
     say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed} -> {out}")
     veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--out", str(out),
-                "--preview", str(out.with_suffix(".png")))
+                "--preview", str(out.with_suffix(".png")), stop=stop)
     return out
 
 
-def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str], None]) -> tuple[RunConfig, Path, dict[str, float]]:
+def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str], None],
+                    stop: threading.Event | None = None) -> tuple[RunConfig, Path, dict[str, float]]:
     """The detector trained for the recording ``config.demo`` and the run's robot scene, and the
     recording parsed with it: (config naming that detector, the parsed demonstration file, seconds per stage)."""
     cache = Cache(config.cache)
@@ -105,7 +122,7 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
         else:
             say(f"training the objects detector of this run's scenes (the recording's first frame and the robot's scene at seed "
                 f"{config.seed}, objects named by the task's layout) -> {model}")
-            got = veg_command(*argv, "--out", str(model))
+            got = veg_command(*argv, "--out", str(model), stop=stop)
             say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s")
             cache.keep(model, inputs, got)
         config = replace(config, objects_model=str(model))
@@ -121,7 +138,7 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
         say(f"demonstration: cached {parsed} (parsed before from this recording with these models), parse skipped")
     else:
         say(f"parsing {recording} with learned perception (objects, hands; each its own process) -> {parsed}")
-        got = veg_command(*argv, "--out", str(parsed))
+        got = veg_command(*argv, "--out", str(parsed), stop=stop)
         say(f"parsed {got.get('frames')} frames: anchors {', '.join(got.get('anchors', []))}; gripper events "
             f"{', '.join(f'{e} at {t}' for t, e in got.get('events', [])) or 'none'}")
         cache.keep(parsed, inputs, got)
