@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
-OPENING_SLACK = 1e-3  # closed fingers in contact read slightly below 0 (joint penetration): clipped to 0
+OPENING_SLACK = 3e-3  # closed fingers in contact read below 0 (joint penetration; -1.1 mm seen on push-straight-grasped): clipped to 0
 
 
 def gripper_nodes(ee_position: np.ndarray, ee_quaternion: np.ndarray, gripper: float) -> dict[str, np.ndarray]:
