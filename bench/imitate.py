@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=",".join(TASKS), help="comma-separated")
     ap.add_argument("--seeds", default="101,102,103", help="comma-separated scene seeds")
-    ap.add_argument("--no-off-view", action="store_true", help="leave out the run per task from the off-default demonstration camera")
+    ap.add_argument("--views", default="default,off", help="default: a run per task and seed from the default demonstration camera; "
+                    "off: one per task (its first seed) from the off-default camera")
     ap.add_argument("--out", default="out/bench-imitate", help="folder of the runs (each with its log, recording and report)")
     ap.add_argument("--quick", action="store_true", help="push-straight, 1 seed, 2 iterations of 4 rollouts (~2 min)")
     a = ap.parse_args(argv)
@@ -98,7 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     extra = ["--iterations", "2", "--rollouts", "4"] if a.quick else []
     out, t0 = Path(a.out), time.perf_counter()
     cache = out / "cache"
-    plan = [(t, s, "default") for t in tasks for s in seeds] + ([] if a.no_off_view or a.quick else [(t, seeds[0], "off") for t in tasks])
+    views = {v.strip() for v in a.views.split(",") if v.strip()}
+    if not views or views - {"default", "off"}:
+        ap.error(f"--views {a.views!r}: default, off or both")
+    plan = ([(t, s, "default") for t in tasks for s in seeds] if "default" in views else []) + \
+        ([(t, seeds[0], "off") for t in tasks] if "off" in views and not a.quick else [])
     rows = []
     for i, (task, seed, view) in enumerate(plan):
         row = one_run(task, seed, view, out, cache, extra)

@@ -17,13 +17,15 @@ GRIP_THRESHOLD = 0.04  # m: thumb-index tip distance below which the demonstrato
 
 
 def clone_gripper(apertures: np.ndarray, anchors: np.ndarray, threshold: float = GRIP_THRESHOLD) -> str:
-    """'closed' when the demonstrator's fingers are pinched (aperture below ``threshold``) on
-    every step its anchor moves where the aperture was measured, else 'open' (behavioural cloning of
-    the gripper, paper 3.3). A missing reading (NaN) decides nothing; with none measured, 'open'."""
+    """'closed' when the demonstrator's fingers are pinched (aperture below ``threshold``) on most
+    of the steps its anchor moves where the aperture was measured (their median), else 'open'
+    (behavioural cloning of the gripper, paper 3.3). A missing reading (NaN) decides nothing; with
+    none measured, 'open'. A vote, not every step: from a camera away from the default the network
+    read a pinch drifting from 1.5 to 4.8 cm, and the three readings above 4 cm turned it 'open'."""
     moving = np.asarray(anchors, bool).any(axis=1)
     a = np.asarray(apertures, float)[moving] if moving.any() else np.asarray(apertures, float)
     a = a[np.isfinite(a)]
-    return "closed" if a.size and np.all(a < threshold) else "open"
+    return "closed" if a.size and float(np.median(a)) < threshold else "open"
 
 
 def clone_yaw(hand: np.ndarray, anchors: np.ndarray) -> float:

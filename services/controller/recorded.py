@@ -32,6 +32,11 @@ from common.tasks import get_task
 from services.controller.run_config import RunConfig
 
 
+# Part of every cache key: raised when what a stage makes from the same inputs changes (the parse's
+# grasp band, the gripper vote), so a file made by older code is not taken for this code's.
+CACHE_VERSION = 2
+
+
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -77,7 +82,7 @@ class Cache:
         """(where the file goes, whether it is there already). No cache folder: ``fallback``, never there."""
         if self.folder is None:
             return fallback, False
-        key = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()[:16]
+        key = hashlib.sha256(json.dumps({**inputs, "cache_version": CACHE_VERSION}, sort_keys=True).encode()).hexdigest()[:16]
         p = self.folder / f"{kind}-{key}{suffix}"
         return p, p.is_file() and p.with_suffix(".json").is_file()
 

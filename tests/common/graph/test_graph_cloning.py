@@ -21,9 +21,13 @@ def test_a_missing_aperture_does_not_open_a_pinched_gripper():
     eight_missing[::4] = np.nan
     assert clone_gripper(eight_missing, moving) == "closed"
     assert clone_gripper(np.full(31, np.nan), moving) == "open"  # nothing measured: the task's open gripper
+    misread = pinched.copy()
+    misread[[12, 20, 24]] = GRIP_THRESHOLD + 0.008  # seen from an off-default camera: a pinch read 4.1-4.8 cm in 3 frames
+    assert clone_gripper(misread, moving) == "closed"
     spread = pinched.copy()
-    spread[12] = GRIP_THRESHOLD + 0.01  # a measured open hand still opens it
+    spread[10:] = GRIP_THRESHOLD + 0.01  # a hand open on most of the moving steps opens it
     assert clone_gripper(spread, moving) == "open"
+    assert clone_gripper(np.full(31, 0.09), moving) == "open"
 
 
 def test_a_parsed_pinched_push_with_missing_readings_is_cloned_closed():
