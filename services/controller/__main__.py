@@ -106,11 +106,9 @@ def imitate_main(argv: list[str] | None = None) -> int:
             return 2
         stages: dict[str, float] = {}
         if config.cost == "graph":
-            import json
             import time
-            from pathlib import Path
 
-            from services.controller.app import stopped_summary
+            from services.controller.app import write_stopped_summary
 
             t0 = time.perf_counter()
             try:
@@ -118,10 +116,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
             except (ValueError, KeyboardInterrupt) as e:  # e.g. the objects model does not see the demonstration's objects
                 stopped = isinstance(e, KeyboardInterrupt) or rt.stop.is_set()  # Ctrl-C also ends the stage's own process
                 reason = "interrupted" if stopped else f"{type(e).__name__}: {e}"
-                out = Path(config.out_dir)
-                out.mkdir(parents=True, exist_ok=True)
-                (out / "summary.json").write_text(json.dumps(stopped_summary(config, out, f"{reason} (preparing the demonstration)",
-                                                                             [], [], {}, t0), indent=2, default=float))
+                write_stopped_summary(config, f"{reason} (preparing the demonstration)", [], [], {}, t0)
                 print(f"veg imitate: {reason}", file=sys.stderr)
                 return 130 if stopped else 1
         specs, extra = worker_specs(config, workers)

@@ -107,14 +107,23 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
         return _learn(rt, config, out, presence, costs, progress, failed)
     except BaseException as e:
         reason = "interrupted" if isinstance(e, (KeyboardInterrupt, Stopped)) else f"{type(e).__name__}: {e}"
-        (out / "summary.json").write_text(json.dumps(stopped_summary(config, out, reason, costs, presence.event_dicts(), stages or {}, t_start),
-                                                     indent=2, default=float))
+        write_stopped_summary(config, reason, costs, presence.event_dicts(), stages or {}, t_start)
         if len(costs) > 1:  # the iterations that finished, as a finished run's cost.png
             plot_cost_curve({"noisy rollouts (mean)": np.array(costs)}, out / "cost.png",
                             title=f"{config.task} seed {config.seed}: {config.cost} cost, stopped after {len(costs)} iterations")
         raise
     finally:
         watch.undeclare()
+
+
+def write_stopped_summary(config: RunConfig, reason: str, costs: list[float], worker_events: list, stages: dict[str, float],
+                          t_start: float) -> Path:
+    """Write ``<out>/summary.json`` of a run that ended early (while it prepared its demonstration or learned)."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "summary.json"
+    path.write_text(json.dumps(stopped_summary(config, out, reason, costs, worker_events, stages, t_start), indent=2, default=float))
+    return path
 
 
 def stopped_summary(config: RunConfig, out: Path, reason: str, costs: list[float], worker_events: list, stages: dict[str, float],

@@ -71,3 +71,24 @@ def test_file_sha256_is_the_files_bytes(tmp_path):
 
     (tmp_path / "f").write_bytes(b"x" * 3_000_000)
     assert file_sha256(tmp_path / "f") == hashlib.sha256(b"x" * 3_000_000).hexdigest()
+
+
+def test_a_recorded_demonstration_replaces_an_earlier_runs(tmp_path, monkeypatch):
+    """Seen: with demo.mcap left by an earlier run the recorder wrote demo.1.mcap beside it, the loss
+    check read the old file and veg demo record exited 4."""
+    from services.controller import recorded
+
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in ("demo.mcap", "demo.1.mcap", "demo.2.mcap", "demo.png", "keep.mcap"):
+        (out / name).write_bytes(b"old")
+    seen = []
+
+    def veg_command(*argv, stop=None):
+        seen.append(sorted(p.name for p in out.iterdir()))  # what the recorder would find
+        return {}
+
+    monkeypatch.setattr(recorded, "veg_command", veg_command)
+    got = recorded.record_demonstration(RunConfig(task="push-straight", seed=4, record_demo=True, out=str(out)), lambda m: None)
+    assert got == out / "demo.mcap"
+    assert seen == [["demo.png", "keep.mcap"]]  # the recording and its parts gone, nothing else
