@@ -41,6 +41,9 @@ def test_bad_robot_state_is_refused():
         gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -0.01)
     closed = gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -2e-9)  # pybullet's closed fingers
     np.testing.assert_array_equal(closed["left_tip"], closed["right_tip"])
+    # seen: fingers closed on each other on push-straight-grasped read -1.1 mm and crashed the oracle harness
+    pressed = gripper_nodes(np.zeros(3), np.array([0, 0, 0, 1.0]), -0.0011452835766880554)
+    np.testing.assert_array_equal(pressed["left_tip"], pressed["right_tip"])
     with pytest.raises(ValueError, match="unit length"):
         gripper_nodes(np.zeros(3), np.array([0, 0, 0, 2.0]), 0.02)
     with pytest.raises(ValueError, match="finite"):
