@@ -69,7 +69,7 @@ class ControllerConfig:
     rollouts: int = 8  # per update
     episode_length: int = 30  # T
     init_var: tuple[float, ...] = (0.001, 0.001, 0.001, 0.02)  # initial policy variance per action dim
-    min_variance: float = 1e-6  # floor for zero init variances and for overridden action dims
+    min_variance: float = 1e-6  # floor of every action variance (exploration never collapses below it); overridden dims get it
     # KL bound per step: kl_step at t = 0, linearly to kl_step_final at T-1 (None: constant).
     kl_step: float = 0.4
     kl_step_final: float | None = 0.2

@@ -32,7 +32,7 @@ from .cost import Cost, QuadraticCostApprox, evaluate_samples
 from .dynamics import GMMPrior, LinearDynamics, fit_dynamics
 from .lqr import approximated_cost, estimate_cost, lqr_update
 from .pi2 import cost_to_go, pi2_update, solve_temperatures
-from .policy import LinearGaussianPolicy, clamp_to_override
+from .policy import LinearGaussianPolicy, clamp_to_override, floor_variance
 from .samples import Samples
 
 
@@ -152,7 +152,7 @@ class TrajectoryOptimizer:
             else:
                 new, info = self._update_pilqr(policy, samples, cs, dyn, approx, mean_cost)
             self.prev = _Iteration(policy, dyn, approx)
-        return clamp_to_override(new, self.override, cfg.min_variance), info
+        return clamp_to_override(floor_variance(new, cfg.min_variance), self.override, cfg.min_variance), info
 
     def _update_lqr(self, policy, samples, dyn, approx, mean_cost):
         cfg = self.config
@@ -177,7 +177,13 @@ class TrajectoryOptimizer:
             return lqr, UpdateInfo(mean_cost, float(self.step_mult.mean()), float(res.kl.mean()), ratio, res.converged)
         # The samples' exploration re-expressed under the LQR policy's feedforward and covariance.
         ffw = lqr.k + np.einsum("tij,ntj->nti", lqr.chol, samples.noise)
-        temps = solve_temperatures(cost_to_go(cs), cfg.pi2.kl_threshold, cfg.pi2.min_temperature)
+        # Temperatures from the full cost-to-go (Chebotar et al. 2017; GPS's TrajOptPILQR), never sharper than the
+        # KL bound allows on the residual the weights are applied to: a few failed rollouts (push-direction-change's
+        # first iteration, cost 389 against 164) left the full cost's temperatures so low that the residual's
+        # weights went one-hot at every step and the damped covariance fell to a millionth in one update.
+        temps = np.maximum(solve_temperatures(cost_to_go(cs), cfg.pi2.kl_threshold, cfg.pi2.min_temperature),
+                           solve_temperatures(cost_to_go(residual if cfg.pi2_cost == "residual" else cs),
+                                              cfg.pi2.kl_threshold, cfg.pi2.min_temperature))
         k, cov, _ = pi2_update(
             ffw, residual if cfg.pi2_cost == "residual" else cs, lqr.cov, temperatures=temps,
             covariance_damping=cfg.pi2.covariance_damping,

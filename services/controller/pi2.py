@@ -1,9 +1,13 @@
 """PI2 update of the feedforward terms and covariances (model-free half of PILQR).
 
 Per step ``t`` the samples are re-weighted by ``softmax(-S_t / eta_t)`` of their cost-to-go
-``S_t``; the temperature ``eta_t`` is the minimiser of the REPS dual
+``S_t``, normalised over the samples to [0, 1] (``(S - min) / (max - min + 1e-5)``, as GPS's
+TrajOptPI2); the temperature ``eta_t`` is the minimiser of the REPS dual
 ``g(eta) = eta*eps + eta*log mean exp(-S/eta)`` for the KL threshold ``eps`` (Theodorou et
-al. 2010; Peters et al. 2010). The new mean is the weighted mean of the samples' feedforward
+al. 2010; Peters et al. 2010). The normalisation is what lets PILQR solve the temperatures on
+the full cost and weight the residual cost with them: in absolute units the residual's spread
+(often many times the full cost's) turned the weights one-hot, the weighted scatter to zero and
+the damped covariance a millionth of the old one in one iteration, at every step. The new mean is the weighted mean of the samples' feedforward
 actions and the new covariance their weighted scatter, optionally damped as a power
 ``1/damping`` of a scalar multiple of the old covariance (Chebotar et al. 2017).
 """
@@ -19,9 +23,18 @@ def cost_to_go(costs: np.ndarray) -> np.ndarray:
     return np.flip(np.cumsum(np.flip(costs, axis=1), axis=1), axis=1)
 
 
+SPREAD_FLOOR = 1e-5  # added to a step's cost-to-go spread before normalising (GPS's)
+
+
+def normalized(ctg: np.ndarray) -> np.ndarray:
+    """(N, T) cost-to-go -> per step in [0, 1): ``(S - min) / (max - min + SPREAD_FLOOR)``."""
+    lo = ctg.min(axis=0)
+    return (ctg - lo) / (ctg.max(axis=0) - lo + SPREAD_FLOOR)
+
+
 def _weights(ctg: np.ndarray, eta: np.ndarray) -> np.ndarray:
-    """Softmax of -ctg/eta over samples, per step: (N, T)."""
-    z = -(ctg - ctg.min(axis=0)) / eta
+    """Softmax of -normalized(ctg)/eta over samples, per step: (N, T)."""
+    z = -normalized(ctg) / eta
     w = np.exp(z - z.max(axis=0))
     return w / w.sum(axis=0)
 
@@ -36,13 +49,14 @@ def _weight_kl(c: np.ndarray, log_eta: float) -> float:
 
 
 def solve_temperatures(ctg: np.ndarray, kl_threshold: float, min_temperature: float) -> np.ndarray:
-    """Per-step temperatures (T,), each step's REPS dual ``g(eta) = eta*eps + eta*log mean
-    exp(-S/eta)`` minimised on its own, as GPS's TrajOptPI2, so no step's accuracy depends on
-    the cost scale of the others. The dual is convex with ``g'(eta) = eps - KL(w_eta ||
-    uniform)``; its minimiser is the root of that (Brent's method on log eta, scipy), or
-    ``min_temperature`` where even the sharpest weighting stays below the threshold."""
+    """Per-step temperatures (T,) on the normalised cost-to-go (:func:`normalized`: units of the
+    step's spread), each step's REPS dual ``g(eta) = eta*eps + eta*log mean exp(-S/eta)``
+    minimised on its own, as GPS's TrajOptPI2, so no step's accuracy depends on the cost scale
+    of the others. The dual is convex with ``g'(eta) = eps - KL(w_eta || uniform)``; its
+    minimiser is the root of that (Brent's method on log eta, scipy), or ``min_temperature``
+    where even the sharpest weighting stays below the threshold."""
     N, T = ctg.shape
-    c = ctg - ctg.min(axis=0)  # >= 0, min 0: the dual shifts by a constant only
+    c = normalized(ctg)  # >= 0, min 0: the dual shifts by a constant only
     lo = float(np.log(min_temperature))
     out = np.full(T, min_temperature)
     for t in range(T):

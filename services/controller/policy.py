@@ -168,6 +168,18 @@ def init_lqr(
     return LinearGaussianPolicy.from_cov(K, k, cov)
 
 
+def floor_variance(policy: LinearGaussianPolicy, variance: float) -> LinearGaussianPolicy:
+    """The policy with every step's covariance eigenvalues raised to at least ``variance`` (same
+    eigenvectors): exploration never collapses below it. A KL-bounded LQR step on a steep cost
+    shrank push-direction-change's translation variances to 1e-19 by iteration 4, after which
+    PI2's damped covariance (a multiple of it) was singular and the run stopped."""
+    w, v = np.linalg.eigh(0.5 * (policy.cov + np.swapaxes(policy.cov, 1, 2)))
+    if np.all(w >= variance):
+        return policy
+    cov = np.einsum("tij,tj,tkj->tik", v, np.maximum(w, variance), v)
+    return LinearGaussianPolicy.from_cov(policy.K, policy.k, cov)
+
+
 def clamp_to_override(
     policy: LinearGaussianPolicy, override: np.ndarray | None, variance: float
 ) -> LinearGaussianPolicy:

@@ -56,9 +56,15 @@ MUTATIONS: tuple[Mutation, ...] = (
         ("test_optimizer_pieces.py",),
     ),
     Mutation(
-        "temperatures_from_residual", "optimizer.py",
-        "temps = solve_temperatures(cost_to_go(cs),",
-        "temps = solve_temperatures(cost_to_go(residual),",
+        "temperatures_from_residual_only", "optimizer.py",
+        "temps = np.maximum(",
+        "temps = (lambda full, res: res)(",
+        ("test_optimizer_pieces.py",),
+    ),
+    Mutation(
+        "temperatures_from_full_only", "optimizer.py",
+        "temps = np.maximum(",
+        "temps = (lambda full, res: full)(",
         ("test_optimizer_pieces.py",),
     ),
     Mutation(
@@ -78,6 +84,18 @@ MUTATIONS: tuple[Mutation, ...] = (
         "mult = np.maximum(mult, 1e-12) ** (1.0 / covariance_damping)",
         "mult = np.maximum(mult, 1e-12)",
         ("test_pi2.py",),
+    ),
+    Mutation(
+        "pi2_weights_in_absolute_units", "pi2.py",
+        "z = -normalized(ctg) / eta",
+        "z = -(ctg - ctg.min(axis=0)) / eta",
+        ("test_pi2.py",),
+    ),
+    Mutation(
+        "exploration_floor_dropped", "optimizer.py",
+        "return clamp_to_override(floor_variance(new, cfg.min_variance), self.override, cfg.min_variance), info",
+        "return clamp_to_override(new, self.override, cfg.min_variance), info",
+        ("test_optimizer.py",),
     ),
 )
 

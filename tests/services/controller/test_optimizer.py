@@ -67,3 +67,18 @@ def test_pilqr_lqr_step_respects_its_per_step_kl_bounds():
         assert np.all(r.kl <= (1 + cfg.kl_tolerance) * bound)
     # The bound handed to the LQR step is the base schedule times the current multiplier.
     assert np.ptp(seen[0][1] / cfg.kl_bounds()) < 1e-12
+
+
+def test_exploration_never_collapses_below_the_variance_floor():
+    """Every updated policy keeps each action variance at or above ``min_variance``: a KL-bounded LQR
+    step on a steep cost shrank push-direction-change's to 1e-19 and PI2 then stopped the run."""
+    cfg = ControllerConfig(algorithm="pilqr", rollouts=8, episode_length=T, init_var=(1.0, 1.0), seed=0,
+                           min_variance=0.05)  # far above where this toy's policy converges
+    cost = reach_cost(2, T, np.array([1.0, 0.5]))
+    node = ControllerNode(cfg, [PointMassEnv(2, coulomb=1.0, max_force=2.0)], cost)
+    lows = []
+    for _ in range(5):
+        node.step()
+        lows.append(float(np.linalg.eigvalsh(node.policy.cov).min()))
+    assert min(lows) >= 0.05 * (1 - 1e-9), lows
+    assert min(lows) < 0.06  # the floor is what holds it: without it the variances fall below

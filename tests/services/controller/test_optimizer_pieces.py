@@ -51,7 +51,8 @@ def _toy_samples(seed=0):
 @pytest.mark.slow
 def test_pilqr_update_is_lqr_gains_with_pi2_on_the_residual():
     """One update, rebuilt from its parts: K from the KL-bounded LQR step, k and cov from PI2
-    on the residual cost with temperatures from the full cost-to-go (Chebotar et al. 2017)."""
+    on the residual cost with temperatures from the full cost-to-go (Chebotar et al. 2017), raised
+    where the residual's own would be higher (its weights never sharper than the KL bound allows)."""
     cfg, cost, pol, samples = _toy_samples()
     new, _ = TrajectoryOptimizer(cfg).update(pol, samples, cost)
 
@@ -65,7 +66,8 @@ def test_pilqr_update_is_lqr_gains_with_pi2_on_the_residual():
     residual = cs - approximated_cost(samples.noise, pol, dyn, approx)
     ffw = lqr.k + np.einsum("tij,ntj->nti", lqr.chol, samples.noise)
     temps_full = solve_temperatures(cost_to_go(cs), cfg.pi2.kl_threshold, cfg.pi2.min_temperature)
-    k, cov, _ = pi2_update(ffw, residual, lqr.cov, temperatures=temps_full, covariance_damping=2.0)
+    temps_res = solve_temperatures(cost_to_go(residual), cfg.pi2.kl_threshold, cfg.pi2.min_temperature)
+    k, cov, _ = pi2_update(ffw, residual, lqr.cov, temperatures=np.maximum(temps_full, temps_res), covariance_damping=2.0)
 
     np.testing.assert_allclose(new.K, lqr.K, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(new.k, k, rtol=1e-7, atol=1e-9)
@@ -76,9 +78,9 @@ def test_pilqr_update_is_lqr_gains_with_pi2_on_the_residual():
         return float(np.max(np.abs(kk - k)))
 
     k_full, _, _ = pi2_update(ffw, cs, lqr.cov, temperatures=temps_full)
-    temps_res = solve_temperatures(cost_to_go(residual), cfg.pi2.kl_threshold, cfg.pi2.min_temperature)
     k_res_t, _, _ = pi2_update(ffw, residual, lqr.cov, temperatures=temps_res)
-    for alt in (lqr.k, k_full, k_res_t):
+    k_full_t, _, _ = pi2_update(ffw, residual, lqr.cov, temperatures=temps_full)
+    for alt in (lqr.k, k_full, k_res_t, k_full_t):
         assert dist(alt) > 1e-2
 
 

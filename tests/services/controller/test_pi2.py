@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 
-from services.controller.pi2 import cost_to_go, pi2_update, solve_temperatures
+from services.controller.pi2 import cost_to_go, normalized, pi2_update, solve_temperatures
 
 pytestmark = pytest.mark.unit
 
 
 def _weight_kl(ctg, eta):
-    z = -(ctg - ctg.min(0)) / eta
+    z = -normalized(ctg) / eta
     w = np.exp(z - z.max(0))
     w /= w.sum(0)
     return np.sum(w * np.log(np.maximum(w * ctg.shape[0], 1e-300)), axis=0)
@@ -25,8 +25,26 @@ def test_temperatures_meet_the_kl_threshold():
     eta = solve_temperatures(ctg, eps, 1e-6)
     # Stationarity of the REPS dual: KL(weights || uniform) equals the threshold.
     np.testing.assert_allclose(_weight_kl(ctg, eta), eps, rtol=2e-2)
-    # The temperature scales with the cost (the dual is homogeneous).
-    np.testing.assert_allclose(solve_temperatures(10 * ctg, eps, 1e-6), 10 * eta, rtol=1e-3)
+    # On the normalised cost-to-go the temperature is in units of the step's spread: the cost's scale
+    # and offset leave it (nearly: the spread floor) unchanged.
+    np.testing.assert_allclose(solve_temperatures(10 * ctg + 3, eps, 1e-6), eta, rtol=1e-3)
+
+
+def test_temperatures_from_the_full_cost_do_not_collapse_the_residuals_covariance():
+    """PILQR weights the residual cost with the full cost's temperatures. push-straight's second
+    iteration: the residual's spread many times the full cost's; weighted in absolute units the
+    weights went one-hot at every step and the damped covariance fell to 1e-6 of the old one.
+    Normalised per step, the weighting keeps its sharpness and the covariance its scale."""
+    rng = np.random.default_rng(3)
+    N, T, dU = 8, 30, 4
+    samples = rng.standard_normal((N, T, dU)) * 0.01
+    full = rng.exponential(size=(N, T)) * 0.1
+    residual = full + rng.standard_normal((N, T)) * 2.0  # spread ~20x the full cost's
+    cov_old = np.repeat(1e-4 * np.eye(dU)[None], T, 0)
+    eta = solve_temperatures(cost_to_go(full), 1.0, 1e-3)
+    _, cov, _ = pi2_update(samples, residual, cov_old, temperatures=eta, covariance_damping=2.0)
+    scale = np.trace(cov, axis1=1, axis2=2) / np.trace(cov_old, axis1=1, axis2=2)
+    assert scale.min() > 0.05, scale.min()  # absolute units (the defect): ~1e-6 at every step
 
 
 def test_pi2_moves_the_mean_towards_cheap_samples():
@@ -64,7 +82,7 @@ def test_damping_is_the_power_of_the_covariance_ratio():
     costs = rng.exponential(size=(N, T))
     cov_old = np.repeat(4.0 * np.eye(dU)[None], T, 0)
     eta = solve_temperatures(cost_to_go(costs), 1.0, 1e-3)
-    z = -(cost_to_go(costs) - cost_to_go(costs).min(0)) / eta
+    z = -normalized(cost_to_go(costs)) / eta
     w = np.exp(z - z.max(0))
     w /= w.sum(0)
     mean = np.einsum("nt,ntu->tu", w, samples)
