@@ -240,7 +240,7 @@ def chain(n_steps: int, objects_model: str = "") -> dict:
     runs = {"groundtruth": ("robot", demo_gt, demo_gt.save(tmp / "demo_groundtruth.npz"))}
     if objects_model:
         raw = record_groundtruth("push-straight", 0, align=False)  # the demonstration side: ground truth (named oracle)
-        start = perceived_start(objects_model, "push-straight", 0, raw.robot_variation())
+        start, _ = perceived_start(objects_model, "push-straight", 0, raw.robot_variation())
         demo_l, _ = raw.registered(start, "learned")  # registered from the objects model's view of the robot scene
         runs["learned"] = ("robot-1", demo_l, demo_l.save(tmp / "demo_learned.npz"))
     env = {**os.environ, "VEG_BUS_PORT": str(port), "VEG_BUS_MODE": "peer", "VEG_LOG": "WARNING",

@@ -85,9 +85,11 @@ def main(argv: list[str] | None = None) -> int:
         out = f"{args.out}/seed{cfg.seed}" if args.out else None
         s = run(cfg, out)
         rows.append(s)
-        err = s["block_error_m"]
+        err = s.get("block_error_m")  # None: the task has no goal point (stacking is judged on the ring)
+        err_text = "n/a" if err is None else f"{100 * err:.1f} cm"
         print(f"  => success={s['success']}  first success at iteration {s['first_success_iteration']}  kept "
-              f"iteration {s['kept_iteration']}  block error {100 * err:.1f} cm  noisy successes "
+              f"iteration {s['kept_iteration']}  block error {err_text}  objects vs demonstration "
+              f"{100 * s['final_object_error_m']:.1f} cm  noisy successes "
               f"{s['noisy_success_share']:.2f}  final cost {s['final_cost']:.3f}  gripper {s['gripper']}  "
               f"wall {s['wall_s']:.0f} s  stages {s['stage_s']}")
     result = {
@@ -99,8 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         "successes": sum(r["success"] for r in rows),
         "first_success_iteration": [r["first_success_iteration"] for r in rows],
         "kept_iteration": [r["kept_iteration"] for r in rows],
-        "block_error_cm": [round(100 * r["block_error_m"], 2) for r in rows],
-        "block_offset_cm": [[round(100 * v, 2) for v in r["block_offset_m"]] for r in rows],
+        "block_error_cm": [None if r.get("block_error_m") is None else round(100 * r["block_error_m"], 2) for r in rows],
+        "block_offset_cm": [None if r.get("block_offset_m") is None else [round(100 * v, 2) for v in r["block_offset_m"]] for r in rows],
+        "final_object_error_cm": [round(100 * r["final_object_error_m"], 2) for r in rows],
         "noisy_success_share": [r["noisy_success_share"] for r in rows],
         "final_cost": [round(r["final_cost"], 4) for r in rows],
         "wall_s": [round(r["wall_s"], 1) for r in rows], "total_s": round(time.perf_counter() - t0, 1),

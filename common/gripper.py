@@ -190,7 +190,7 @@ def demo_states(apertures, close_below: float = CLOSE_BELOW, open_above: float =
     return grasp_events(a, lo, hi, dwell)
 
 
-def episode_states(states: list[str], stamps, T: int) -> list[str]:
+def episode_states(states: list[str], stamps, T: int, times=None) -> list[str]:
     """A demonstration's per-frame states (at ``stamps``, s) -> the gripper command of each of an
     episode's ``T`` actions, on the time axis of the demonstration's plan (``attention.plan``:
     episode step k sits at demo time q_k = stamps[0] + k / (T - 1) * duration, what the cost
@@ -204,23 +204,30 @@ def episode_states(states: list[str], stamps, T: int) -> list[str]:
         raise ValueError(f"a gripper sequence needs at least 2 frames at increasing stamps, got {len(stamps)}")
     if T < 1:
         raise ValueError(f"episode length {T}: must be at least 1")
-    q = stamps[0] + np.minimum(np.arange(1, T + 1) / max(T - 1, 1), 1.0) * (stamps[-1] - stamps[0])
+    if times is None:
+        shown = np.arange(1, T + 1, dtype=float)
+    else:
+        times = np.asarray(times, float)
+        if times.shape != (T,) or not np.all(np.isfinite(times)):
+            raise ValueError(f"episode states: times must be ({T},) finite plan times, got {times.shape}")
+        shown = np.append(times[1:], T - 1.0)
+    q = stamps[0] + np.minimum(shown / max(T - 1, 1), 1.0) * (stamps[-1] - stamps[0])
     hi = np.clip(np.searchsorted(stamps, q, side="right"), 1, len(stamps) - 1)
     lo = hi - 1
     f = (q - stamps[lo]) / (stamps[hi] - stamps[lo])
     return [states[i] for i in np.where(f < 0.5, lo, hi)]
 
 
-def demo_gripper_schedule(states: list[str], task: str, stamps=None) -> tuple[str, np.ndarray]:
+def demo_gripper_schedule(states: list[str], task: str, stamps=None, times=None) -> tuple[str, np.ndarray]:
     """A demonstration's per-frame states (at ``stamps``; None: evenly spaced frames) -> the
     controller's schedule for ``task``'s episode (:func:`episode_states`): the schedule text and
-    the (T, 4) override of :func:`gripper_schedule`. ValueError for
-    a task without a gripper action."""
+    the (T, 4) override of :func:`gripper_schedule`; ``times``: a retimed plan's (:func:`episode_states`).
+    ValueError for a task without a gripper action."""
     settings = get_task(task)
     if settings.action_space != ActionSpace.STACK:
         raise ValueError(f"gripper schedule: task {task} has no gripper action ({settings.action_space.value})")
     stamps = np.arange(len(states), dtype=float) if stamps is None else stamps
-    text = schedule_text(episode_states(list(states), stamps, settings.episode_length))
+    text = schedule_text(episode_states(list(states), stamps, settings.episode_length, times))
     return text, gripper_schedule(text, task)
 
 

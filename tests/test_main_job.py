@@ -23,6 +23,7 @@ def test_one_recording_in_a_skill_out_with_learned_perception_and_the_cost_falls
     assert {"record_demo", "objects_train", "parse", "register", "rollouts", "final"} <= set(s["stage_s"])
     # learned throughout: the robot side's detector and the parse's are the one trained here, no simulator pose read
     assert s["run"]["objects_model"].startswith(str(cache)) and s["registration"]["by"] == "learned"
+    assert s["retiming"]["speed_m"] > 0 and s["retiming"]["reach_steps"] >= 0  # from the arm's start that locate read
     mean = [h["mean_execution_cost"] for h in s["history"]]
     assert mean[-1] < mean[0], mean  # the graph cost of the noise-free execution falls
     assert (out / "demo.mcap").is_file() and (out / "demo.png").is_file() and (out / "cost.png").is_file()

@@ -45,6 +45,18 @@ FRAMES = "frames_"  # prefix of the frames' arrays
 PLAN_ARRAYS = ("objects", "hand", "anchors", "apertures")
 
 
+def robot_gripper(task: str, apertures: np.ndarray, anchors: np.ndarray) -> str:
+    """The robot's gripper at reset for ``task``: "task" where the policy (or its schedule) drives it
+    (stack tasks), "closed" where the task holds it closed (push-straight-grasped: the robot pushes
+    what the person carried, paper 4.1), else cloned from the demonstrator's pinch (``clone_gripper``)."""
+    settings = get_task(task)
+    if settings.action_space is ActionSpace.STACK:
+        return "task"
+    if settings.gripper_closed:
+        return "closed"
+    return clone_gripper(apertures, anchors)
+
+
 @dataclass(frozen=True)
 class ImitationDemo:
     task: str
@@ -59,6 +71,7 @@ class ImitationDemo:
     apertures: np.ndarray | None = None  # (T,) thumb-index distance per step (m)
     registration: dict | None = None  # how the plan was turned onto the robot scene (registered): by, turn_deg, robot_start; None: not
     frames: DemoGraph | None = None  # the demonstration frame by frame, as perception saw it (veg demo parse); None: a plan only
+    timing: dict | None = None  # how the plan was retimed to the robot (:meth:`retimed`): times, reach_steps, ...; None: not
 
     @property
     def T(self) -> int:
@@ -100,6 +113,39 @@ class ImitationDemo:
                 "robot_start": {n: [round(float(v), 5) for v in np.asarray(robot_start[n], float)] for n in shared}}
         return replace(self, plan=plan, yaw=yaw, registration=note), ang
 
+    def retimed(self, grip_start: np.ndarray, speed: float) -> ImitationDemo:
+        """This registered demonstration on the time axis the robot can follow from its grip point at
+        reset ``grip_start`` (table frame; proprioception) at ``speed`` m per step
+        (``common.graph.timing``): the plan retimed, the times kept in :attr:`timing` for the gripper
+        schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
+        by the registration's start position of the plan's first anchor. A task that holds the gripper
+        closed (push-straight-grasped) keeps the demonstration's clock: its robot pushes what the hand
+        carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm)."""
+        from common.graph.timing import engaged_steps, feasible_times, pinch_points, retime_plan
+
+        if self.registration is None:
+            raise ValueError("retime: the demonstration is not registered onto the robot scene yet")
+        if self.timing is not None:
+            raise ValueError("retime: the demonstration is retimed already")
+        robot_start = self.registration["robot_start"]
+        order = [n for n in self.plan.anchor_order() + self.plan.names if n in robot_start]
+        if not order:
+            raise ValueError(f"retime: no object of the plan {list(self.plan.names)} in the registration's robot start")
+        k = self.plan.names.index(order[0])
+        seen = np.flatnonzero(np.all(np.isfinite(self.plan.objects[:, k]), axis=1))
+        shift = np.asarray(robot_start[order[0]], float) - self.plan.objects[seen[0], k]
+        if get_task(self.task).gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
+            times, reach = np.arange(self.T, dtype=float), 0.0
+        else:
+            times, reach = feasible_times(pinch_points(self.plan) + shift, np.asarray(grip_start, float), speed, engaged_steps(self.plan))
+        note = {"reach_steps": reach, "speed_m": round(float(speed), 5), "by": order[0],
+                "grip_start": [round(float(v), 5) for v in grip_start], "times": [round(float(v), 4) for v in times],
+                "changed": bool(np.any(times != np.arange(self.T)))}
+        apertures = None
+        if self.apertures is not None:
+            apertures = np.interp(times, np.arange(self.T, dtype=float), np.asarray(self.apertures, float))
+        return replace(self, plan=retime_plan(self.plan, times), apertures=apertures, timing=note)
+
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         if path.suffix != ".npz":
@@ -109,7 +155,7 @@ class ImitationDemo:
                 "names": list(self.plan.names), "layout": {"objects": list(self.layout.objects), "anchors": list(self.layout.anchors),
                                                            "wrist_edge": self.layout.wrist_edge, "start": self.layout.start},
                 "weights": asdict(self.weights), "config": asdict(self.config), "gripper": self.gripper, "yaw": self.yaw,
-                "registration": self.registration}
+                "registration": self.registration, "timing": self.timing}
         arrays = {"objects": self.plan.objects, "hand": self.plan.hand, "anchors": self.plan.anchors,
                   "apertures": np.zeros(0) if self.apertures is None else self.apertures}
         if self.frames is not None:
@@ -152,7 +198,7 @@ class ImitationDemo:
                                                 f"demonstration {path}")
             out = cls(meta["task"], meta["perception"], int(meta["seed"]), plan, layout, EdgeWeights(**meta["weights"]),
                       GraphConfig.from_dict(meta["config"]), meta["gripper"], meta["yaw"], arrays["apertures"] if arrays["apertures"].size else None,
-                      meta.get("registration"), frames)
+                      meta.get("registration"), frames, meta.get("timing"))
         except (KeyError, TypeError) as e:
             raise ValueError(f"demonstration {path}: missing or malformed entry {e}") from None
         T = out.T
@@ -177,7 +223,7 @@ class ImitationDemo:
         q = dg.stamps[0] + np.arange(T) / max(T - 1, 1) * (dg.stamps[-1] - dg.stamps[0])
         seen = np.isfinite(dg.aperture)  # gaps bridged from the readings around them; none at all: unknown
         apertures = np.interp(q, dg.stamps[seen], dg.aperture[seen]) if seen.any() else np.full(T, np.nan)
-        gripper = "task" if settings.action_space is ActionSpace.STACK else clone_gripper(apertures, p.anchors)
+        gripper = robot_gripper(task, apertures, p.anchors)
         yaw = clone_yaw(p.hand, p.anchors)
         return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,
                    yaw if np.isfinite(yaw) else None, apertures, None, dg)

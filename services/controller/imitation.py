@@ -85,7 +85,9 @@ def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: Imit
         except InvalidStep:
             if attempt == tries - 1:
                 raise
-    row = {"iteration": i, "mean_execution_cost": float(np.sum(cost.eval(X, U).l)), "success": bool(env.outcomes and env.outcomes[-1])}
+    per_step = cost.eval(X, U).l
+    row = {"iteration": i, "mean_execution_cost": float(np.sum(per_step)), "success": bool(env.outcomes and env.outcomes[-1]),
+           "step_costs": [round(float(v), 6) for v in per_step]}
     row.update(getattr(env, "details", dict)())
     row["final_object_error_m"] = final_object_error(demo.layout, demo.plan, env.last_state)
     return row
@@ -167,7 +169,9 @@ def summary(result: LoopResult, settings: ImitationSettings, demo: ImitationDemo
         "wall_s": round(wall_s, 1),
         "settings": asdict(settings), "algorithm": settings.algorithm, "rollouts": result.controller.rollouts,
         "init_var": list(result.controller.init_var),
-        "demo_seed": demo.seed, "demo_perception": demo.perception, "registration": demo.registration, "gripper": demo.gripper,
+        "demo_seed": demo.seed, "demo_perception": demo.perception, "registration": demo.registration,
+        "retiming": None if demo.timing is None else {k: demo.timing[k] for k in ("reach_steps", "speed_m", "changed")},
+        "gripper": demo.gripper,
         "start_yaw": demo.yaw, "graph": asdict(demo.config), "edge_weights": asdict(demo.weights),
         "stage_s": {k: round(v, 2) for k, v in times.seconds.items()}, "step_ms": times.summary(),
         "history": result.history, "layout": demo.layout.describe(),

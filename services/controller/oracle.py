@@ -27,11 +27,12 @@ from typing import Any
 import numpy as np
 
 from common.graph.attention import plan
-from common.graph.cloning import clone_gripper, clone_yaw
+from common.graph.cloning import clone_yaw
 from common.graph.config import GraphConfig
-from common.graph.demo import ImitationDemo
+from common.graph.demo import ImitationDemo, robot_gripper
 from common.graph.nodes import DEMO_HAND, GraphLayout, ObjectNode
 from common.graph.state import full_state, robot_frame
+from common.gripper import demo_gripper_schedule, demo_states
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import ActionSpace, get_task
 from services.controller.imitation import ImitationSettings, LoopHooks, LoopResult, action_override, learn, summary
@@ -41,7 +42,7 @@ from services.sim import api as sim_api
 PERCEPTION = "groundtruth"
 PUSH_MOTION_THRESHOLD = 0.01  # m/s: the hand pushes the block at ~2 cm/s
 ROLES = {"push-straight": ("block", "ring"), "push-direction-change": ("block", "ring"),
-         "push-straight-grasped": ("block", "ring")}
+         "push-straight-grasped": ("block", "ring"), "stack": ("block", "ring"), "stack-simple": ("block", "ring")}
 GRIPPERS = ("clone", "open", "closed", "task")
 
 
@@ -101,9 +102,7 @@ def record_demo(sim, cfg: OracleRun) -> ImitationDemo:
     p = plan(names, tracks, hand, stamps, T, cfg.graph)
     layout = GraphLayout(names, p.anchor_order(), cfg.graph.wrist_edge, ROBOT_DIM)
     apertures = np.array([f["aperture"] for f in frames[:T]], float)
-    gripper, yaw = clone_gripper(apertures, p.anchors), clone_yaw(p.hand, p.anchors)
-    if task.action_space is ActionSpace.STACK:
-        gripper = "task"  # a gripper action exists: the policy (or its schedule) drives it
+    gripper, yaw = robot_gripper(cfg.task, apertures, p.anchors), clone_yaw(p.hand, p.anchors)
     if cfg.gripper != "clone":  # an ablation: the gripper named, the task's start yaw
         gripper, yaw = cfg.gripper, None
     weights = task.edge_weights if cfg.hand else replace(task.edge_weights, hand=0.0)
@@ -112,11 +111,31 @@ def record_demo(sim, cfg: OracleRun) -> ImitationDemo:
     return ImitationDemo(cfg.task, PERCEPTION, cfg.demo_seed, p, layout, weights, cfg.graph, gripper, yaw, apertures)
 
 
-def groundtruth_start(sim, demo: ImitationDemo, scene_seed: int) -> dict[str, np.ndarray]:
-    """The robot scene's start positions of the demonstration's objects, from ground truth (named oracle)."""
-    sim.reset(demo.task, scene_seed)
+def groundtruth_start(sim, demo: ImitationDemo, scene_seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The robot scene's start positions of the demonstration's objects, from ground truth (named oracle),
+    and the robot's grip point at reset (its own state)."""
+    arm = sim.reset(demo.task, scene_seed)
     gt = sim.ground_truth()
-    return {n: np.asarray(gt["objects"][n][:3], float) for n in demo.plan.names if n in gt["objects"]}
+    return {n: np.asarray(gt["objects"][n][:3], float) for n in demo.plan.names if n in gt["objects"]}, np.asarray(arm.ee_position, float)
+
+
+def onto_robot(sim, demo: ImitationDemo, scene_seed: int) -> tuple[ImitationDemo, float]:
+    """``demo`` registered onto the robot scene ``scene_seed``'s start arrangement (ground truth) and
+    retimed to what the robot can follow from its start (``ImitationDemo.retimed``); and the turn (rad)."""
+    from common.graph.timing import SPEED_SHARE
+
+    start, grip = groundtruth_start(sim, demo, scene_seed)
+    demo, turned = demo.registered(start, PERCEPTION)
+    return demo.retimed(grip, SPEED_SHARE * get_task(demo.task).max_translation), turned
+
+
+def gripper_override(demo: ImitationDemo, apertures: np.ndarray | None) -> np.ndarray | None:
+    """Stack tasks: the gripper schedule cloned from the demonstration's per-frame ground-truth
+    ``apertures`` (``common.gripper.demo_states``) on the demonstration's (retimed) time axis."""
+    if get_task(demo.task).action_space is not ActionSpace.STACK or apertures is None:
+        return None
+    states, _ = demo_states(apertures)
+    return demo_gripper_schedule(states, demo.task, None, demo.timing["times"] if demo.timing else None)[1]
 
 
 def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True) -> ImitationDemo:
@@ -127,7 +146,7 @@ def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True)
     with sim_api.SimNode() as sim:
         demo = record_demo(sim, cfg)
         if cfg.align and align:
-            demo, turned = demo.registered(groundtruth_start(sim, demo, scene_seed), PERCEPTION)
+            demo, turned = onto_robot(sim, demo, scene_seed)
             if log:
                 log(f"demonstration turned by {np.degrees(turned):.1f} deg onto the robot scene (ground truth: named oracle)")
     return demo
@@ -206,10 +225,11 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
     with sim_api.SimNode() as sim:
         t0 = time.perf_counter()
         demo = record_demo(sim, cfg)
+        apertures = demo.apertures  # per demonstration frame (= plan step here), before any retiming
         times.add("demo", time.perf_counter() - t0)
         turned = 0.0
         if cfg.align:
-            demo, turned = demo.registered(groundtruth_start(sim, demo, cfg.seed), PERCEPTION)
+            demo, turned = onto_robot(sim, demo, cfg.seed)
         env = OracleGraphEnv(sim, demo, cfg.seed, times=times)
         ccfg = loop.controller_config(cfg.task, cfg.seed, workers=1)
 
@@ -220,7 +240,8 @@ def run(cfg: OracleRun, out_dir: str | Path | None = None, progress: bool = Fals
                         f"success={row['success']}  block error {100 * row.get('block_error_m', np.nan):5.1f} cm  "
                         f"final objects vs demo {100 * row['final_object_error_m']:5.1f} cm")
 
-        result: LoopResult = learn(loop, ccfg, [env], demo.cost(), demo, action_override(loop, demo), Log(), times, progress)
+        override = action_override(loop, demo, gripper_override(demo, apertures))
+        result: LoopResult = learn(loop, ccfg, [env], demo.cost(), demo, override, Log(), times, progress)
     out = summary(result, loop, demo, seed=cfg.seed, perception=PERCEPTION, times=times, wall_s=time.perf_counter() - t_start,
                   demo_nominal=cfg.demo_nominal, align=cfg.align, aligned_by_rad=turned, hand_edges=cfg.hand)
     if out_dir is not None:

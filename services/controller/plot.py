@@ -1,4 +1,4 @@
-"""Cost curve and end-effector paths of an imitation run as PNGs.
+"""Cost curves (per iteration; per time step, the paper's Figure 3) and end-effector paths of an imitation run as PNGs.
 
 Figures are drawn on matplotlib's object-oriented ``Figure`` (Agg canvas), imported when a
 plot is made: importing this module neither imports matplotlib nor sets its backend.
@@ -34,6 +34,7 @@ def plot_cost_curve(
             ax.plot(np.arange(len(c)), c, marker="o", ms=3, label=label)
         ax.set_xlabel("iteration")
         ax.set_ylabel("mean rollout cost")
+        _integer_ticks(ax)
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
         if len(curves) > 1:
@@ -41,6 +42,31 @@ def plot_cost_curve(
         return _save(fig, path)
     finally:
         fig.clear()
+
+
+def plot_step_costs(curves: dict[str, np.ndarray], path: str | Path, title: str = "graph cost per time step") -> Path:
+    """The paper's Figure 3 for a run: the graph cost l_t of noise-free executions against the
+    demonstration, per time step, one curve per labelled execution (e.g. the start, the kept policy)."""
+    fig, ax = _figure((7, 4))
+    try:
+        for label, c in curves.items():
+            c = np.asarray(c, float)
+            ax.plot(np.arange(len(c)), c, marker="o", ms=2.5, label=label)
+        ax.set_xlabel("time step")
+        ax.set_ylabel("graph cost $l_t$")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        _integer_ticks(ax)
+        ax.legend()
+        return _save(fig, path)
+    finally:
+        fig.clear()
+
+
+def _integer_ticks(ax) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
 
 
 def plot_paths(paths: np.ndarray, reference: np.ndarray, path: str | Path, title: str = "end-effector paths") -> Path:

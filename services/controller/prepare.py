@@ -61,7 +61,8 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
         return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
     if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
         return GripperPlan(None, None)
-    dg = ImitationDemo.load(config.demo).frames
+    demo = ImitationDemo.load(config.demo)
+    dg = demo.frames
     if dg is None:
         raise ValueError(f"demo {config.demo}: task {config.task} takes its gripper schedule from the demonstration, and this "
                          "file holds no frames of it (a plan only: recorded from ground truth, or by an older veg imitate); use a "
@@ -69,8 +70,21 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
     if not np.isfinite(dg.aperture).any():
         raise ValueError(f"demo {config.demo}: no gripper sequence: the hands service measured no thumb-index aperture in any of "
                          f"its {len(dg.stamps)} frames; name the schedule: --gripper-schedule open*N,closed*M,...")
-    text, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps)
+    times = demo.timing["times"] if demo.timing else None  # a retimed plan: the schedule on its axis
+    text, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps, times)
     return GripperPlan(override, "demonstration", text)
+
+
+def retime(demo, grip_start: np.ndarray, say=None):
+    """``demo`` (registered) on the time axis the robot can follow from its grip point at reset
+    (``ImitationDemo.retimed`` at ``timing.SPEED_SHARE`` of the task's per-step limit), said when it changes."""
+    from common.graph.timing import SPEED_SHARE
+
+    out = demo.retimed(grip_start, SPEED_SHARE * get_task(demo.task).max_translation)
+    if say and out.timing["changed"]:
+        say(f"demonstration retimed to the robot: {out.timing['reach_steps']:g} steps to reach the hand's path from the arm's start "
+            f"{np.round(grip_start, 3).tolist()}, the hand's fast moves slowed to {out.timing['speed_m'] * 100:.1f} cm per step")
+    return out
 
 
 def check_demo(config: RunConfig) -> None:
@@ -124,9 +138,13 @@ def check_run(config: RunConfig) -> None:
     if config.objects_model and not Path(config.objects_model).is_file():
         raise OSError(f"objects_model {config.objects_model}: no such file")
     check_demo(config)
-    if config.cost == "graph" and not config.demo and not config.record_demo and config.task not in ROLES:
-        raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
-                         "only; name one with --demo F.npz")
+    if config.cost == "graph" and not config.demo and not config.record_demo:
+        if config.task not in ROLES:
+            raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
+                             "only; name one with --demo F.npz")
+        if get_task(config.task).action_space is ActionSpace.STACK and not config.gripper_schedule:
+            raise ValueError(f"task {config.task}: a ground-truth demonstration graph carries no gripper sequence; record one "
+                             "(--record-demo), give one (--demo R.mcap), or name the schedule (--gripper-schedule open*N,closed*M,...)")
 
 
 def _say(m: str) -> None:
@@ -191,6 +209,7 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None) -> tupl
     demo, turned = demo.registered(start, "learned")
     _say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
          f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")
+    demo = retime(demo, np.asarray(got["grip"], float), _say)
     demo.save(path)
     stages["register"] = time.perf_counter() - t1
     return replace(config, demo=str(path)), stages

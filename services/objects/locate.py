@@ -17,7 +17,7 @@ reaches the objects service through its commands only::
 
     veg objects locate --model out/push.pt --task push-straight --seed 0 --variation '{"clutter": 2}'
 
-prints one JSON line ``{"start": {name: [x, y, z], ...}}``. A bad flag or a missing model file
+prints one JSON line ``{"start": {name: [x, y, z], ...}, "grip": [x, y, z]}`` (the robot's grip point at reset). A bad flag or a missing model file
 exits 2 before any work; a model whose names are not the task's objects exits 1, saying so.
 """
 
@@ -32,23 +32,25 @@ import numpy as np
 
 
 def perceived_start(objects_model: str, task: str, scene_seed: int, variation: dict | None = None,
-                    camera: str = "front") -> dict[str, np.ndarray]:
+                    camera: str = "front") -> tuple[dict[str, np.ndarray], np.ndarray]:
     """{object name: centroid (table frame)} that the objects model finds in the robot scene's reset
-    frame (``scene_seed``, ``variation``: the run's). Objects it misses are absent. ValueError when
-    the model's names are not the task's objects (say which)."""
+    frame (``scene_seed``, ``variation``: the run's), and the robot's grip point there (the gripper
+    centre, from the arm's own state: proprioception, not perception). Objects it misses are absent.
+    ValueError when the model's names are not the task's objects (say which)."""
     from services.objects.node import ObjectsNode
     from services.sim.api import SceneConfig, SimNode, frame_message
 
     node_o = ObjectsNode.from_file(objects_model, camera=camera)
     with SimNode() as sim:
-        sim.reset(task, scene_seed, SceneConfig.from_dict(dict(variation or {})), rig="robot")
+        state = sim.reset(task, scene_seed, SceneConfig.from_dict(dict(variation or {})), rig="robot")
         objects = set(sim.scene.names)
         frame = frame_message(sim.render(camera), 0)
     unknown = [n for n in node_o.names if n not in objects]
     if unknown:
         raise ValueError(f"objects model {objects_model}: names {unknown} are not objects of task {task}'s robot scene "
                          f"({', '.join(sorted(objects))}); train it with --names of the demonstration's objects")
-    return {o.name: np.asarray(o.centroid, float) for o in node_o.process(frame).objects if not o.stale}
+    seen = {o.name: np.asarray(o.centroid, float) for o in node_o.process(frame).objects if not o.stale}
+    return seen, np.asarray(state.ee_position, float)
 
 
 def parse_variation(flag: str, text: str) -> dict:
@@ -89,11 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         parser.error(str(e))
     try:
-        start = perceived_start(args.model, args.task, args.seed, variation, args.camera)
+        start, grip = perceived_start(args.model, args.task, args.seed, variation, args.camera)
     except ValueError as e:  # the model's names are not the task's objects; a model file that cannot be used
         print(f"veg objects locate: {e}", file=sys.stderr)
         return 1
-    print(json.dumps({"start": {n: [float(v) for v in xyz] for n, xyz in start.items()}}))
+    print(json.dumps({"start": {n: [float(v) for v in xyz] for n, xyz in start.items()}, "grip": [float(v) for v in grip]}))
     return 0
 
 

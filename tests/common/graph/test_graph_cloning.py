@@ -37,3 +37,13 @@ def test_a_parsed_pinched_push_with_missing_readings_is_cloned_closed():
     ap[[3, 15, 20]] = np.nan
     d = ImitationDemo.from_frames(type(frames)(**{**frames.__dict__, "aperture": ap}))
     assert d.gripper == "closed" and np.all(np.isfinite(d.apertures)) and np.all(d.apertures < GRIP_THRESHOLD)
+
+
+def test_the_robot_gripper_at_reset_is_the_tasks_where_the_task_fixes_it():
+    from common.graph.demo import robot_gripper
+
+    wide = np.full(10, 0.09)  # the person's fingers open: on push-straight-grasped they carry the block
+    moving = np.ones((10, 1), bool)
+    assert robot_gripper("push-straight-grasped", wide, moving) == "closed"  # the task holds it closed (paper 4.1)
+    assert robot_gripper("push-straight", wide, moving) == "open"  # cloned
+    assert robot_gripper("stack", wide, moving) == "task"  # the schedule drives it

@@ -130,3 +130,31 @@ def test_unknown_perception_and_wrong_shapes_are_refused():
         dg.DemoGraph(**{**g.__dict__, "meta": {"perception": "magic"}})
     with pytest.raises(ValueError, match="gripper"):
         dg.DemoGraph(**{**g.__dict__, "gripper": g.gripper[:-1]})
+
+
+def test_a_registered_demonstration_is_retimed_to_a_far_robot_and_its_gripper_schedule_with_it(tmp_path):
+    """The robot starts 22 cm from where the hand grasps (frame 4 of 20): on the demonstration's clock
+    its gripper would close on air; retimed, the plan holds its start while the arm closes the gap,
+    the schedule closes later, and both travel in the file."""
+    d = ImitationDemo.from_frames(graph())
+    start = {"a": np.array([0.0, 0.0, 0.02]), "b": np.array([0.2, 0.0, 0.01])}
+    reg, _ = d.registered(start, "learned")
+    with pytest.raises(ValueError, match="not registered"):
+        d.retimed(np.zeros(3), 0.024)
+    near = reg.retimed(np.array([-0.03, 0.0, 0.02]), 0.024)  # at the hand's place already
+    assert near.timing["reach_steps"] == 0
+    far = reg.retimed(np.array([-0.25, 0.0, 0.02]), 0.024)
+    assert far.timing["changed"] and far.timing["reach_steps"] > 5 and far.timing["by"] == "a"
+    assert np.allclose(far.plan.objects[: int(far.timing["reach_steps"]), 0], reg.plan.objects[0, 0])  # the start, held
+    g = far.frames
+    uniform, _ = g.gripper_schedule("stack")
+    from common.gripper import demo_gripper_schedule
+
+    text, _ = demo_gripper_schedule(g.gripper_states(), "stack", g.stamps, far.timing["times"])
+    n_open = lambda t: int(t.split(",")[0].split("*")[1])  # noqa: E731
+    assert n_open(text) > n_open(uniform), (text, uniform)
+    back = ImitationDemo.load(far.save(tmp_path / "far.npz"))
+    assert back.timing == far.timing
+    np.testing.assert_allclose(back.plan.objects, far.plan.objects)
+    with pytest.raises(ValueError, match="retimed already"):
+        far.retimed(np.zeros(3), 0.024)

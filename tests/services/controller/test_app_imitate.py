@@ -64,7 +64,7 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
     r = veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--graph-timeout-s", "0")
     assert r.returncode == 2 and "graph_timeout_s" in r.stderr
     r = veg("imitate", "--task", "stack", "--perception", "groundtruth")
-    assert r.returncode == 2 and "recorded for push-straight" in r.stderr
+    assert r.returncode == 2 and "carries no gripper sequence" in r.stderr and "--gripper-schedule" in r.stderr
     r = veg("controller", "--task", "push-straight", "--perception", "groundtruth")
     assert r.returncode == 2 and "--demo F.npz" in r.stderr
 

@@ -33,7 +33,7 @@ def pushes():
                 X, U, o = scripted_push(env, v)
                 out[seed, v] = (float(cost.eval(X, U).l.sum()), o)
             unturned = replace(demo, layout=replace(demo.layout, wrist_edge=False))
-            reg, _ = unturned.registered(oi.groundtruth_start(node, unturned, seed), "groundtruth")
+            reg, _ = unturned.registered(oi.groundtruth_start(node, unturned, seed)[0], "groundtruth")
             rcost = GraphCost(reg.layout, reg.plan, get_task("push-straight").edge_weights, harness)
             env = oi.OracleGraphEnv(node, reg, seed)
             for v in PUSH_VARIANTS:
@@ -77,6 +77,9 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
     for k in ("task", "success", "iterations", "final_cost", "wall_s", "perception", "stage_s", "noisy_success_share"):
         assert k in saved
     assert (tmp_path / "cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "cost_steps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # Figure 3: cost per time step
+    for row in saved["history"]:
+        assert len(row["step_costs"]) == 30 and np.isclose(sum(row["step_costs"]), row["mean_execution_cost"], rtol=1e-4)
     assert len(saved["history"]) == 2 and saved["kept_iteration"] in (0, 1)
     assert saved["align"] and saved["settings"] == asdict(ImitationSettings(iterations=1, rollouts=2))  # every setting the loop used
     from services.controller.policy import LinearGaussianPolicy
@@ -87,8 +90,8 @@ def test_the_harness_runs_one_iteration_and_writes_its_outputs(tmp_path):
 
 @pytest.mark.unit
 def test_oracle_run_rejects_bad_settings():
-    with pytest.raises(ValueError, match="stack"):
-        oi.OracleRun(task="stack")
+    with pytest.raises(ValueError, match="pour"):
+        oi.OracleRun(task="pour")
     with pytest.raises(ValueError, match="gripper"):
         oi.OracleRun(gripper="half")
     with pytest.raises(ValueError, match="select"):
@@ -160,3 +163,29 @@ def test_exploration_stays_inside_the_action_clamp():
     var = np.array(t.exploration_var()) * oi.OracleRun().loop.init_var_scale
     assert np.sqrt(var[:3]).max() == pytest.approx(t.max_translation / 3)
     assert np.sqrt(var[3]) <= t.max_rotation / 3 + 1e-12
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_the_harness_stacks_with_the_demonstrations_gripper_on_the_retimed_clock(tmp_path):
+    """stack in the harness: the gripper schedule is cloned from the demonstration's ground-truth
+    apertures on the plan's retimed axis (the arm starts ~18 cm from the block: the close comes
+    later than on the demonstration's clock), and the policy executes it as an override."""
+    from common.gripper import demo_gripper_schedule, demo_states
+    from services.sim import api as sim_api
+
+    cfg = oi.OracleRun(task="stack", seed=101, demo_seed=101, loop=ImitationSettings.for_task("stack"))
+    with sim_api.SimNode() as sim:
+        raw = oi.record_demo(sim, cfg)
+        demo, _ = oi.onto_robot(sim, raw, 101)
+    assert raw.gripper == "task" and demo.timing["changed"] and demo.timing["reach_steps"] > 0
+    override = oi.gripper_override(demo, raw.apertures)
+    uniform = demo_gripper_schedule(demo_states(raw.apertures)[0], "stack")[1]
+    assert np.argmin(override[:, 3]) > np.argmin(uniform[:, 3])  # closes later: the arm is still on its way
+    s = oi.run(replace(cfg, loop=ImitationSettings(iterations=1, rollouts=2)), tmp_path, log=None)
+    assert s["task"] == "stack" and s["block_error_m"] is None and np.isfinite(s["final_object_error_m"])
+    assert s["retiming"]["changed"]
+    from services.controller.policy import LinearGaussianPolicy
+
+    pol = LinearGaussianPolicy.load(tmp_path / "policy.npz")
+    np.testing.assert_array_equal(pol.k[:, 3], override[:, 3])  # the schedule, not learned

@@ -41,7 +41,7 @@ def test_learned_chain_returns_the_right_steps_state_and_a_lost_objects_service_
     from services.objects.locate import perceived_start
 
     raw = record_groundtruth("push-straight", 0, align=False)
-    start = perceived_start(model, "push-straight", 0, raw.robot_variation())
+    start, _ = perceived_start(model, "push-straight", 0, raw.robot_variation())
     assert set(start) == set(NAMES)
     demo, turned = raw.registered(start, "learned")
     assert demo.registration["by"] == "learned" and abs(np.degrees(turned)) < 15

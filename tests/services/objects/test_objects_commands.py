@@ -55,10 +55,12 @@ def test_locate_prints_where_the_model_sees_the_tasks_objects(for_demo, procs):
     p = procs.run_veg("objects", "locate", "--model", str(for_demo[0]), "--task", "push-straight", "--seed", "0",
                       "--variation", json.dumps(VARIATION), "--camera", "front", timeout=120)
     assert p.returncode == 0, p.stderr
-    start = json.loads(p.stdout.strip().splitlines()[-1])["start"]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    start = out["start"]
     with SimNode() as sim:
-        sim.reset("push-straight", 0, VARIATION, rig="robot")
+        arm = sim.reset("push-straight", 0, VARIATION, rig="robot")
         truth = {n: pose[:3] for n, pose in sim.object_poses().items()}
+    assert np.allclose(out["grip"], arm.ee_position, atol=1e-6), out["grip"]  # the arm's own reading, for retiming
     assert set(start) == {"yellow_octagon", "purple_ring"}, start
     for name, xyz in start.items():  # the model's centroid, not the simulator's pose: near it on the table
         assert len(xyz) == 3 and np.linalg.norm(np.asarray(xyz)[:2] - truth[name][:2]) < 0.02, (name, xyz, truth[name])
