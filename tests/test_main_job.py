@@ -27,6 +27,10 @@ def test_one_recording_in_a_skill_out_with_learned_perception_and_the_cost_falls
     mean = [h["mean_execution_cost"] for h in s["history"]]
     assert mean[-1] < mean[0], mean  # the graph cost of the noise-free execution falls
     assert (out / "demo.mcap").is_file() and (out / "demo.png").is_file() and (out / "cost.png").is_file()
+    import cv2
+
+    sheet = cv2.imread(str(out / "final_rollout.png"))  # the demonstration's row over the robot's, 4 steps each (4:3 frames)
+    assert sheet is not None and abs(sheet.shape[0] / sheet.shape[1] - 2 * 3 / (4 * 4)) < 0.01, None if sheet is None else sheet.shape
     assert "the report is in" in r.stderr and "objects_train" in r.stderr.split("the report is in")[0].splitlines()[-1]
     # a second run on the same recording and robot scene: trained and parsed from the cache, and it says so
     r2 = procs.run_veg("imitate", "--task", "push-straight", "--demo", str(out / "demo.mcap"), "--seed", "5", "--objects-steps", "120",

@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.pinhole import project
 from common.preview import write_image
 from tools import scripted as gt
 from common.graph.attention import DemoPlan, active_blocks, demo_frame
 from common.graph.demo import ImitationDemo
 from common.graph.demo_graph import DemoGraph
+from common.graph.drawing import attended_edges, draw_graph
 from common.graph.nodes import DEMO_HAND, ROBOT_HAND, GraphFrame, GraphLayout, step_cost
 
 TASK = "stack"  # the scripted executions are the stacking task's
@@ -166,38 +166,6 @@ def cost_curves(g: DemoGraph, runs: list[Execution], path: str | Path, size: tup
 # --------------------------------------------------------------------------- overlay
 
 
-COLOURS = {"anchor": (40, 40, 230), "object": (40, 180, 40), "hand": (230, 120, 30), "edge": (0, 220, 255)}  # BGR
-
-
-def draw_graph(rgb: np.ndarray, K: np.ndarray, pose: np.ndarray, nodes: dict[str, np.ndarray], kinds: dict[str, str],
-               edges: list[tuple[str, str]], label: str) -> np.ndarray:
-    """A BGR copy of ``rgb`` with ``edges`` (node name pairs) and ``nodes`` (name -> table-frame xyz) drawn."""
-    import cv2  # here: importing OpenCV changes process state (see common.preview)
-
-    img = np.ascontiguousarray(np.asarray(rgb, np.uint8)[..., ::-1])
-    px = {n: project(x, K, pose) for n, x in nodes.items()}  # (u, v) = (column, row), depth
-    px = {n: tuple(int(round(c)) for c in uv) for n, (uv, z) in px.items()
-          if np.isfinite(z) and z > 1e-6 and np.all(np.abs(uv) < 1e5)}  # not behind the camera, not off to infinity
-    for a, b in edges:
-        if a in px and b in px:
-            cv2.line(img, px[a], px[b], COLOURS["edge"], 1, cv2.LINE_AA)
-    for n, p in px.items():
-        cv2.circle(img, p, 5 if kinds[n] != "hand" else 3, COLOURS[kinds[n]], -1, cv2.LINE_AA)
-    cv2.rectangle(img, (0, 0), (img.shape[1] - 1, 20), (30, 30, 30), -1)  # a dark band: the label reads on any scene
-    cv2.putText(img, label, (5, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
-    return img
-
-
-def attended_edges(lay: GraphLayout, anchor_row: np.ndarray, hand: tuple[str, ...]) -> list[tuple[str, str]]:
-    """(anchor, node) pairs of the attended vector blocks at one step; ``hand`` names the side's hand nodes."""
-    act = active_blocks(lay, anchor_row)
-    out = []
-    for on, b in zip(act, lay.blocks):
-        if on and b.kind != "point":
-            out.append((b.anchor, hand[ROBOT_HAND.index(b.node)] if b.kind == "hand" else b.node))
-    return out
-
-
 def demo_images(path: str | Path, camera: str) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """The first episode's step-aligned frames of ``camera`` in a demonstration recording: RGB,
     (K, pose), stamps in seconds from the reset."""
@@ -228,7 +196,8 @@ def overlay(g: DemoGraph, demo: tuple, run: Execution, p: DemoPlan, lay: GraphLa
         kinds = {n: ("anchor" if row[m] else "object") for m, n in enumerate(g.names)} | {n: "hand" for n in DEMO_HAND + ROBOT_HAND}
         demo_hand = ("thumb_tip", "index_tip", "wrist")
         left = draw_graph(imgs[i], *cal[i], {n: x for n, x in dn.items() if np.all(np.isfinite(x))}, kinds,
-                          attended_edges(lay, row, demo_hand), f"demo t={stamps[i]:.1f}s  anchor {', '.join(n for n, a in zip(p.names, row) if a)}")
+                          attended_edges(lay, row, demo_hand), f"demo t={stamps[i]:.1f}s  anchor {', '.join(n for n, a in zip(p.names, row) if a)}",
+                          legend=k == steps[0])
         rf = run.frames[k]
         rn = {n: o.centroid for n, o in rf.objects.items()} | dict(rf.hand)
         kinds |= {n: "object" for n in rf.objects if n not in kinds}

@@ -5,10 +5,11 @@ The graph cost (default; :func:`_learn_graph`): the state per step is the graph 
 cost ``GraphCost`` on the demonstration file both read, the loop ``imitation.learn`` (the one the
 in-process harness runs too). The stand-in cost (:func:`_learn`) is for tests of the loop only.
 
-Outputs in ``--out``: ``policy.npz``, ``costs.json``, ``cost.png``, ``summary.json`` and
+Outputs in ``--out``: ``policy.npz``, ``costs.json``, ``cost.png``, ``cost_steps.png``, ``summary.json`` and
 ``final_rollouts.mcap`` (everything the workers published during the final rollouts), and two
 pictures: ``paths.png`` (the final rollouts' end-effector paths, top view) and
-``final_rollout.png`` (first, middle and last frame of one final rollout). A run that ends
+``final_rollout.png`` (4 steps of one final rollout with the graph drawn on them, under the
+demonstration's frames with theirs: ``services.controller.sheet``). A run that ends
 early (an error, Ctrl-C) still writes ``summary.json`` with the reason and what it has.
 """
 
@@ -42,6 +43,7 @@ from services.controller.errors import BadState, EnvLost
 from services.controller.node import imitate
 from services.controller.outputs import write_outputs
 from services.controller.plot import plot_cost_curve, plot_paths
+from services.controller.sheet import rollout_sheet
 from services.controller.rollout import EE, GraphEnv, GraphStates, InvalidStep, SimEnv, SimWorker, StageTimes, WorkerPresence, stand_in_reference
 
 WORKERS_TIMEOUT_S = 120.0  # how long a run waits for its simulators to come up
@@ -289,25 +291,6 @@ def _chain_ready(envs: list[GraphEnv], log, tries: int = 3) -> None:
                 if attempt == tries - 1:
                     raise
                 log.warning("%s: the chain of %s is not through yet, reset again (%d of %d)", e, env.rig, attempt + 2, tries)
-
-
-def rollout_sheet(recording: Path, rig: str, png: Path, demo: ImitationDemo | None = None, camera: str = "front") -> Path | None:
-    """A labelled contact sheet of the first final rollout of ``rig`` (4 steps spread over it), under the
-    demonstration's frames at the same steps when its recording is at hand (the parsed frames name it)."""
-    from common.preview import beside_sheet, first_episode_frames, read_frames
-
-    frames = first_episode_frames(recording, keys.camera_rgbd(rig, camera), keys.sim_episode(rig))
-    if not frames:
-        return None
-    rows = []
-    source = Path(str((demo.frames.meta.get("source") or "") if demo is not None and demo.frames is not None else ""))
-    if source.suffix == ".mcap" and source.is_file():
-        demo_rig = str(demo.frames.meta.get("rig") or "demo")
-        demo_frames, _ = read_frames(source, keys.camera_rgbd(demo_rig, str(demo.frames.meta.get("camera") or camera)),
-                                     keys.sim_episode(demo_rig), episodes=2)
-        rows.append((f"demonstration ({demo_rig} {demo.frames.meta.get('camera') or camera})", demo_frames[:len(demo.frames.stamps)]))
-    rows.append((f"robot, final rollout 1 ({rig} {camera})", frames))
-    return beside_sheet(rows, png)
 
 
 def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed: Callable[[], str | None] = lambda: None,

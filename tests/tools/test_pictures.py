@@ -8,7 +8,7 @@ import pytest
 
 from common.graph import demo_graph as dg
 from common.graph.demo import ImitationDemo
-from tools.pictures import COLOURS, draw_graph
+from common.graph.drawing import COLOURS, draw_graph
 from tests.helpers.demo_recording import stack_recording  # noqa: F401 - the session fixture
 
 
