@@ -112,7 +112,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
 
             t0 = time.perf_counter()
             try:
-                config, stages = prepare_demo(config, rt.stop)
+                config, stages = prepare_demo(config, rt.stop, None if args.no_progress else sys.stderr)  # the stages' bars
             except (ValueError, KeyboardInterrupt) as e:  # e.g. the objects model does not see the demonstration's objects
                 stopped = isinstance(e, KeyboardInterrupt) or rt.stop.is_set()  # Ctrl-C also ends the stage's own process
                 reason = "interrupted" if stopped else f"{type(e).__name__}: {e}"

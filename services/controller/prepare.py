@@ -151,7 +151,7 @@ def _say(m: str) -> None:
     print(f"veg imitate: {m}", file=sys.stderr)
 
 
-def prepare_demo(config: RunConfig, stop: threading.Event | None = None) -> tuple[RunConfig, dict[str, float]]:
+def prepare_demo(config: RunConfig, stop: threading.Event | None = None, echo=None) -> tuple[RunConfig, dict[str, float]]:
     """The run's demonstration in ``<out>/imitation_demo.npz`` and the config that names it (and the
     detector trained for it), with the seconds each stage took. ``stop`` set: the running stage's
     process is stopped and KeyboardInterrupt raised."""
@@ -171,13 +171,13 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None) -> tupl
     stages: dict[str, float] = {}
     demo_variation = None
     if config.record_demo:
-        config = replace(config, demo=str(record_demonstration(config, _say, stop)))
+        config = replace(config, demo=str(record_demonstration(config, _say, stop, echo)))
         stages["record_demo"] = time.perf_counter() - t0
     if Path(config.demo).suffix == ".mcap":
         check_demo(config)
         # The detector is trained before the parse (which needs it) on the robot scene of the run's own variation: the cloned
         # gripper and start yaw the parse finds are applied at the robot's resets, the objects and the table are the same.
-        config, parsed, more = parse_recording(config, config.variation, _say, stop)
+        config, parsed, more = parse_recording(config, config.variation, _say, stop, echo)
         stages.update(more)
         demo = ImitationDemo.load(parsed)
     elif config.demo:
@@ -198,7 +198,8 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None) -> tupl
              f"demonstration's and the robot's scenes, as veg train objects --sim) -> {model}")
         got = veg_command("train", "objects", "--for-demo", str(raw), "--demo-variation", json.dumps(demo_variation or {}),
                           "--robot-seed", str(config.seed), "--robot-variation", json.dumps(robot_variation), "--camera", config.camera,
-                          "--out", str(model), *(["--steps", str(config.objects_steps)] if config.objects_steps else []), stop=stop)
+                          "--out", str(model), *(["--steps", str(config.objects_steps)] if config.objects_steps else []), stop=stop,
+                          echo=echo)
         _say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s -> {model}")
         config = replace(config, objects_model=str(model))
         stages["objects_train"] = time.perf_counter() - t1

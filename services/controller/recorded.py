@@ -45,27 +45,60 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def veg_command(*argv: str, stop: threading.Event | None = None) -> dict:
+ERR_TAIL = 16384  # bytes of a stage's stderr kept for its error message
+
+
+def _pump(stream, keep: bytearray, echo) -> None:
+    """Read ``stream`` to its end into ``keep`` (its last ERR_TAIL bytes); the progress-bar updates in it
+    (text that redraws a line: from a carriage return on) go on to ``echo`` as they come."""
+    import codecs
+    import os
+
+    decode = codecs.getincrementaldecoder("utf-8")(errors="replace").decode  # a bar's block characters span chunks
+    fd = stream.fileno()
+    while chunk := os.read(fd, 4096):
+        keep += chunk
+        del keep[:-ERR_TAIL]
+        text = decode(chunk)
+        if echo is not None and "\r" in text:
+            echo.write(text[text.find("\r"):])
+            echo.flush()
+
+
+def _last_lines(raw: bytes, n: int = 3) -> str:
+    """The last ``n`` lines a person would see: a line redrawn by carriage returns is its last drawing."""
+    lines = [ln.split("\r")[-1].rstrip() for ln in raw.decode(errors="replace").splitlines()]
+    return "\n".join([ln for ln in lines if ln.strip()][-n:])
+
+
+def veg_command(*argv: str, stop: threading.Event | None = None, echo=None) -> dict:
     """Run a ``veg`` command in its own process; its last stdout line is JSON. ValueError with its stderr's end
-    otherwise; KeyboardInterrupt once ``stop`` is set (the command is stopped first: SIGINT, then SIGKILL)."""
-    with subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                          text=True) as p:
-        got: dict[str, str] = {}
-        reader = threading.Thread(target=lambda: got.update(zip(("out", "err"), p.communicate())), daemon=True)
-        reader.start()
-        while reader.is_alive():
-            reader.join(0.2)
-            if stop is not None and stop.is_set() and reader.is_alive():
+    otherwise; KeyboardInterrupt once ``stop`` is set (the command is stopped first: SIGINT, then SIGKILL).
+    ``echo`` (a text stream, e.g. sys.stderr): the command's progress bars are drawn there as it runs."""
+    with subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
+        err = bytearray()
+        out: list[bytes] = []
+        pumps = [threading.Thread(target=_pump, args=(p.stderr, err, echo), daemon=True),
+                 threading.Thread(target=lambda: out.append(p.stdout.read()), daemon=True)]
+        for t in pumps:
+            t.start()
+        while p.poll() is None:
+            time.sleep(0.2)
+            if stop is not None and stop.is_set() and p.poll() is None:
                 p.send_signal(signal.SIGINT)
-                reader.join(10.0)
-                if reader.is_alive():
+                try:
+                    p.wait(10.0)
+                except subprocess.TimeoutExpired:
                     p.kill()
-                    reader.join()
+                    p.wait()
                 raise KeyboardInterrupt(f"veg {' '.join(argv[:2])} stopped")
+        for t in pumps:
+            t.join(10.0)
+    if echo is not None and b"\r" in err:
+        echo.write("\n")  # the last bar's line ends
     if p.returncode != 0:
-        tail = "\n".join(got.get("err", "").strip().splitlines()[-3:])
-        raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {tail}")
-    lines = got.get("out", "").strip().splitlines()
+        raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {_last_lines(bytes(err))}")
+    lines = b"".join(out).decode(errors="replace").strip().splitlines()
     try:
         return json.loads(lines[-1]) if lines else {}
     except json.JSONDecodeError:
@@ -91,7 +124,7 @@ class Cache:
             path.with_suffix(".json").write_text(json.dumps({"inputs": inputs, "made": made}, indent=2))
 
 
-def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: threading.Event | None = None) -> Path:
+def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: threading.Event | None = None, echo=None) -> Path:
     """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``), in place
     of an earlier run's (the recorder never overwrites: it would start ``demo.1.mcap`` beside it)."""
     out = Path(config.out_dir) / "demo.mcap"
@@ -100,12 +133,12 @@ def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: th
         old.unlink(missing_ok=True)
     say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed} -> {out}")
     veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--out", str(out),
-                "--preview", str(out.with_suffix(".png")), stop=stop)
+                "--preview", str(out.with_suffix(".png")), stop=stop, echo=echo)
     return out
 
 
 def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str], None],
-                    stop: threading.Event | None = None) -> tuple[RunConfig, Path, dict[str, float]]:
+                    stop: threading.Event | None = None, echo=None) -> tuple[RunConfig, Path, dict[str, float]]:
     """The detector trained for the recording ``config.demo`` and the run's robot scene, and the
     recording parsed with it: (config naming that detector, the parsed demonstration file, seconds per stage)."""
     cache = Cache(config.cache)
@@ -127,7 +160,7 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
         else:
             say(f"training the objects detector of this run's scenes (the recording's first frame and the robot's scene at seed "
                 f"{config.seed}, objects named by the task's layout) -> {model}")
-            got = veg_command(*argv, "--out", str(model), stop=stop)
+            got = veg_command(*argv, "--out", str(model), stop=stop, echo=echo)
             say(f"objects detector {', '.join(got.get('names', []))}: {got.get('steps')} steps in {got.get('seconds', 0):.0f} s")
             cache.keep(model, inputs, got)
         config = replace(config, objects_model=str(model))
@@ -143,7 +176,7 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
         say(f"demonstration: cached {parsed} (parsed before from this recording with these models), parse skipped")
     else:
         say(f"parsing {recording} with learned perception (objects, hands; each its own process) -> {parsed}")
-        got = veg_command(*argv, "--out", str(parsed), stop=stop)
+        got = veg_command(*argv, "--out", str(parsed), stop=stop, echo=echo)
         say(f"parsed {got.get('frames')} frames: anchors {', '.join(got.get('anchors', []))}; gripper events "
             f"{', '.join(f'{e} at {t}' for t, e in got.get('events', [])) or 'none'}")
         cache.keep(parsed, inputs, got)

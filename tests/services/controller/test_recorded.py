@@ -84,7 +84,7 @@ def test_a_recorded_demonstration_replaces_an_earlier_runs(tmp_path, monkeypatch
         (out / name).write_bytes(b"old")
     seen = []
 
-    def veg_command(*argv, stop=None):
+    def veg_command(*argv, stop=None, echo=None):
         seen.append(sorted(p.name for p in out.iterdir()))  # what the recorder would find
         return {}
 
@@ -92,3 +92,20 @@ def test_a_recorded_demonstration_replaces_an_earlier_runs(tmp_path, monkeypatch
     got = recorded.record_demonstration(RunConfig(task="push-straight", seed=4, record_demo=True, out=str(out)), lambda m: None)
     assert got == out / "demo.mcap"
     assert seen == [["demo.png", "keep.mcap"]]  # the recording and its parts gone, nothing else
+
+
+def test_a_stages_progress_bar_is_drawn_live_and_its_errors_read_as_a_person_sees_them():
+    import io
+    import os
+
+    from services.controller import recorded
+
+    rfd, wfd = os.pipe()
+    os.write(wfd, "loading model\n\r  0%|          | 0/10\r 50%|█████     | 5/10\r100%|██████████| 10/10\n".encode())
+    os.write(wfd, b"veg train objects: error: something\n")
+    os.close(wfd)
+    keep, echo = bytearray(), io.StringIO()
+    with os.fdopen(rfd, "rb") as stream:
+        recorded._pump(stream, keep, echo)
+    assert "loading model" not in echo.getvalue() and "100%|██████████| 10/10" in echo.getvalue()  # the bar only, in full
+    assert recorded._last_lines(bytes(keep), 2) == "100%|██████████| 10/10\nveg train objects: error: something"
