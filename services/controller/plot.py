@@ -22,45 +22,38 @@ def _figure(size: tuple[float, float]) -> tuple["Figure", object]:
     return fig, fig.subplots()
 
 
-def plot_cost_curve(
-    costs: np.ndarray | dict[str, np.ndarray], path: str | Path, title: str = "imitation cost"
-) -> Path:
-    """Mean rollout cost per iteration; several curves when given a dict of label -> costs."""
-    curves = costs if isinstance(costs, dict) else {"cost": costs}
-    fig, ax = _figure((6, 4))
+def _curves(curves: dict[str, np.ndarray], path: str | Path, title: str, xlabel: str, ylabel: str,
+            size: tuple[float, float], ms: float, legend: bool) -> Path:
+    """One line per labelled curve against its index (integer ticks), saved as a PNG."""
+    fig, ax = _figure(size)
     try:
         for label, c in curves.items():
             c = np.asarray(c, float)
-            ax.plot(np.arange(len(c)), c, marker="o", ms=3, label=label)
-        ax.set_xlabel("iteration")
-        ax.set_ylabel("mean rollout cost")
+            ax.plot(np.arange(len(c)), c, marker="o", ms=ms, label=label)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
         _integer_ticks(ax)
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
-        if len(curves) > 1:
+        if legend:
             ax.legend()
         return _save(fig, path)
     finally:
         fig.clear()
 
 
+def plot_cost_curve(
+    costs: np.ndarray | dict[str, np.ndarray], path: str | Path, title: str = "imitation cost"
+) -> Path:
+    """Mean rollout cost per iteration; several curves when given a dict of label -> costs."""
+    curves = costs if isinstance(costs, dict) else {"cost": costs}
+    return _curves(curves, path, title, "iteration", "mean rollout cost", (6, 4), 3, len(curves) > 1)
+
+
 def plot_step_costs(curves: dict[str, np.ndarray], path: str | Path, title: str = "graph cost per time step") -> Path:
     """The paper's Figure 3 for a run: the graph cost l_t of noise-free executions against the
     demonstration, per time step, one curve per labelled execution (e.g. the start, the kept policy)."""
-    fig, ax = _figure((7, 4))
-    try:
-        for label, c in curves.items():
-            c = np.asarray(c, float)
-            ax.plot(np.arange(len(c)), c, marker="o", ms=2.5, label=label)
-        ax.set_xlabel("time step")
-        ax.set_ylabel("graph cost $l_t$")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        _integer_ticks(ax)
-        ax.legend()
-        return _save(fig, path)
-    finally:
-        fig.clear()
+    return _curves(curves, path, title, "time step", "graph cost $l_t$", (7, 4), 2.5, True)
 
 
 def _integer_ticks(ax) -> None:
