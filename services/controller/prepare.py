@@ -80,6 +80,10 @@ def retime(demo, grip_start: np.ndarray, say=None):
     (``ImitationDemo.retimed`` at ``timing.SPEED_SHARE`` of the task's per-step limit), said when it changes."""
     from common.graph.timing import SPEED_SHARE
 
+    if demo.timing is not None:  # a run's own imitation_demo.npz given again: its plan is on the arm's clock already
+        if say:
+            say(f"demonstration retimed already (reach {demo.timing['reach_steps']:g} steps): kept as it is")
+        return demo
     out = demo.retimed(grip_start, SPEED_SHARE * get_task(demo.task).max_translation)
     if say and out.timing["changed"]:
         say(f"demonstration retimed to the robot: {out.timing['reach_steps']:g} steps to reach the hand's path from the arm's start "

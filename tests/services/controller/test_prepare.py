@@ -22,3 +22,18 @@ def test_veg_imitate_refuses_pour_before_any_worker(veg):
     r = veg("imitate", "--task", "pour", "--demo-groundtruth")
     assert r.returncode == 2 and "point edges weigh 1.0" in r.stderr, r.stderr
     assert r.stderr.count("usage:") == 1 and "sim@" not in r.stderr and "graph@" not in r.stderr  # its own usage, no worker's
+
+
+def test_a_run_given_its_own_retimed_demonstration_again_keeps_it():
+    """A run's own imitation_demo.npz passed as --demo: registered again, its plan is not retimed twice."""
+    import numpy as np
+
+    from common.graph.demo import ImitationDemo
+    from services.controller.prepare import retime
+    from tests.common.graph.test_graph_demo import graph
+
+    reg, _ = ImitationDemo.from_frames(graph()).registered({"a": np.array([0.0, 0.0, 0.02]), "b": np.array([0.2, 0.0, 0.01])}, "learned")
+    once = retime(reg, np.array([-0.25, 0.0, 0.02]))
+    assert once.timing["changed"]
+    said = []
+    assert retime(once, np.array([-0.25, 0.0, 0.02]), said.append) is once and "retimed already" in said[0]
