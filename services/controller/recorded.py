@@ -94,8 +94,6 @@ def veg_command(*argv: str, stop: threading.Event | None = None, echo=None) -> d
                 raise KeyboardInterrupt(f"veg {' '.join(argv[:2])} stopped")
         for t in pumps:
             t.join(10.0)
-    if echo is not None and b"\r" in err:
-        echo.write("\n")  # the last bar's line ends
     if p.returncode != 0:
         raise ValueError(f"veg {' '.join(argv[:2])} failed (exit {p.returncode}): {_last_lines(bytes(err))}")
     lines = b"".join(out).decode(errors="replace").strip().splitlines()
