@@ -113,15 +113,17 @@ class ImitationDemo:
                 "robot_start": {n: [round(float(v), 5) for v in np.asarray(robot_start[n], float)] for n in shared}}
         return replace(self, plan=plan, yaw=yaw, registration=note), ang
 
-    def retimed(self, grip_start: np.ndarray, speed: float) -> ImitationDemo:
+    def retimed(self, grip_start: np.ndarray, speed: float | None = None) -> ImitationDemo:
         """This registered demonstration on the time axis the robot can follow from its grip point at
-        reset ``grip_start`` (table frame; proprioception) at ``speed`` m per step
-        (``common.graph.timing``): the plan retimed, the times kept in :attr:`timing` for the gripper
+        reset ``grip_start`` (table frame; proprioception) at ``speed`` m per step (None:
+        ``timing.SPEED_SHARE`` of the task's per-step limit) (``common.graph.timing``): the plan retimed, the times kept in :attr:`timing` for the gripper
         schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
         by the registration's start position of the plan's first anchor. A task that holds the gripper
         closed (push-straight-grasped) keeps the demonstration's clock: its robot pushes what the hand
         carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm)."""
-        from common.graph.timing import engaged_steps, feasible_times, pinch_points, retime_plan
+        from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, pinch_points, retime_plan
+
+        speed = SPEED_SHARE * get_task(self.task).max_translation if speed is None else speed
 
         if self.registration is None:
             raise ValueError("retime: the demonstration is not registered onto the robot scene yet")

@@ -122,11 +122,9 @@ def groundtruth_start(sim, demo: ImitationDemo, scene_seed: int) -> tuple[dict[s
 def onto_robot(sim, demo: ImitationDemo, scene_seed: int) -> tuple[ImitationDemo, float]:
     """``demo`` registered onto the robot scene ``scene_seed``'s start arrangement (ground truth) and
     retimed to what the robot can follow from its start (``ImitationDemo.retimed``); and the turn (rad)."""
-    from common.graph.timing import SPEED_SHARE
-
     start, grip = groundtruth_start(sim, demo, scene_seed)
     demo, turned = demo.registered(start, PERCEPTION)
-    return demo.retimed(grip, SPEED_SHARE * get_task(demo.task).max_translation), turned
+    return demo.retimed(grip), turned
 
 
 def gripper_override(demo: ImitationDemo, apertures: np.ndarray | None) -> np.ndarray | None:

@@ -77,14 +77,12 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
 
 def retime(demo, grip_start: np.ndarray, say=None):
     """``demo`` (registered) on the time axis the robot can follow from its grip point at reset
-    (``ImitationDemo.retimed`` at ``timing.SPEED_SHARE`` of the task's per-step limit), said when it changes."""
-    from common.graph.timing import SPEED_SHARE
-
+    (``ImitationDemo.retimed``), said when it changes."""
     if demo.timing is not None:  # a run's own imitation_demo.npz given again: its plan is on the arm's clock already
         if say:
             say(f"demonstration retimed already (reach {demo.timing['reach_steps']:g} steps): kept as it is")
         return demo
-    out = demo.retimed(grip_start, SPEED_SHARE * get_task(demo.task).max_translation)
+    out = demo.retimed(grip_start)
     if say and out.timing["changed"]:
         say(f"demonstration retimed to the robot: {out.timing['reach_steps']:g} steps to reach the hand's path from the arm's start "
             f"{np.round(grip_start, 3).tolist()}, the hand's fast moves slowed to {out.timing['speed_m'] * 100:.1f} cm per step")
