@@ -116,29 +116,29 @@ class ImitationDemo:
     def retimed(self, grip_start: np.ndarray, speed: float | None = None) -> ImitationDemo:
         """This registered demonstration on the time axis the robot can follow from its grip point at
         reset ``grip_start`` (table frame; proprioception) at ``speed`` m per step (None:
-        ``timing.SPEED_SHARE`` of the task's per-step limit) (``common.graph.timing``): the plan retimed, the times kept in :attr:`timing` for the gripper
-        schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
+        ``timing.SPEED_SHARE`` of the task's per-step limit; ``common.graph.timing``): the plan
+        retimed, the times kept in :attr:`timing` for the gripper schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
         by the registration's start position of the plan's first anchor. A task that holds the gripper
         closed (push-straight-grasped) keeps the demonstration's clock: its robot pushes what the hand
         carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm)."""
         from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, pinch_points, retime_plan
 
-        speed = SPEED_SHARE * get_task(self.task).max_translation if speed is None else speed
-
         if self.registration is None:
             raise ValueError("retime: the demonstration is not registered onto the robot scene yet")
         if self.timing is not None:
             raise ValueError("retime: the demonstration is retimed already")
+        task = get_task(self.task)
+        speed = SPEED_SHARE * task.max_translation if speed is None else speed
         robot_start = self.registration["robot_start"]
         order = [n for n in self.plan.anchor_order() + self.plan.names if n in robot_start]
         if not order:
             raise ValueError(f"retime: no object of the plan {list(self.plan.names)} in the registration's robot start")
-        k = self.plan.names.index(order[0])
-        seen = np.flatnonzero(np.all(np.isfinite(self.plan.objects[:, k]), axis=1))
-        shift = np.asarray(robot_start[order[0]], float) - self.plan.objects[seen[0], k]
-        if get_task(self.task).gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
+        if task.gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
             times, reach = np.arange(self.T, dtype=float), 0.0
         else:
+            k = self.plan.names.index(order[0])
+            seen = np.flatnonzero(np.all(np.isfinite(self.plan.objects[:, k]), axis=1))
+            shift = np.asarray(robot_start[order[0]], float) - self.plan.objects[seen[0], k]  # the hand into the robot scene
             times, reach = feasible_times(pinch_points(self.plan) + shift, np.asarray(grip_start, float), speed, engaged_steps(self.plan))
         note = {"reach_steps": reach, "speed_m": round(float(speed), 5), "by": order[0],
                 "grip_start": [round(float(v), 5) for v in grip_start], "times": [round(float(v), 4) for v in times],
