@@ -57,7 +57,8 @@ from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
 PRINTED = ("yellow_octagon", "purple_ring", "can", "mug")  # the objects that carry print with textures on (all four since the ring and mug got theirs)
-TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr", "loss", "temperature")
+TRAIN_FLAGS = ("matches", "nonmatches", "flip_p", "background_p", "crop", "dim", "base", "levels", "stride", "pairs", "lr", "loss", "temperature",
+               "trunk", "frozen", "canonical", "trunk_lr")
 CROSS = {"push-straight": ({"block": "square"}, "yellow_octagon", "orange_square"), "pour": ({"can": "tall_can"}, "can", "tall_can")}
 
 
@@ -83,6 +84,48 @@ def held_out_views(node, task: str, variation: dict, n: int, seed: int, objs: tu
     return out
 
 
+TRACK = {"pour": ("can", "mug"), "push-straight": ("yellow_octagon",)}  # what --track follows through held-out demonstrations
+
+
+def track_figures(model, variation: dict, args) -> dict:
+    """Points on the can, the mug and the block followed through held-out demonstrations (the front
+    camera, the simulated hand pouring and pushing at seeds 2001..), 3D error against ground truth."""
+    from services.descriptors.evaluate import track_errors
+    from services.sim.api import run_demonstration
+    from services.sim.node import SimNode
+
+    per: dict[str, list[np.ndarray]] = {}
+    tilts = []
+    with SimNode() as node:
+        for task, objs in TRACK.items():
+            for seed in range(2001, 2001 + args.track_demos):
+                frames = []
+                for _ in run_demonstration(node, task, seed, variation):
+                    f = EvalFrame.render(node, "front")
+                    f.desc = describe(model, f.rgb, K=f.K, T=f.T)
+                    frames.append(f)
+                for o in objs:
+                    err, tilt = track_errors(frames, o, np.random.default_rng(seed), threshold=args.rigid_threshold)
+                    per.setdefault(o, []).append(err)
+                    if o == "can":
+                        tilts.append(tilt)
+    out: dict = {"track_can_tilt_rad": round(float(max(tilts)), 3) if tilts else None, "track_by_object": {}}
+    for o, errs in per.items():
+        e = np.concatenate([x.ravel() for x in errs])
+        e = e[np.isfinite(e)]
+        frame_med = np.concatenate([np.nanmedian(x, axis=1)[np.isfinite(x).any(1)] for x in errs])
+        out["track_by_object"][o] = {"err_cm_median": round(float(np.median(e)) * 100, 2), "err_cm_p90": round(float(np.percentile(e, 90)) * 100, 2),
+                                     "frames_within_2cm": round(float(np.mean(frame_med <= 0.02)), 3), "frames": int(len(frame_med))}
+    can = out["track_by_object"].get("can", {})
+    out["track_err_cm"] = can.get("err_cm_median")
+    out["track_err_cm_p90"] = can.get("err_cm_p90")
+    out["track_within_2cm"] = can.get("frames_within_2cm")
+    print(f"tracking through held-out demonstrations (can tilts up to {out['track_can_tilt_rad']} rad): "
+          + "; ".join(f"{o} median {v['err_cm_median']} cm, p90 {v['err_cm_p90']} cm, {v['frames_within_2cm']:.0%} of frames within 2 cm"
+                      for o, v in out["track_by_object"].items()), flush=True)
+    return out
+
+
 def run_condition(textures: bool, args, work: Path) -> dict:
     from services.sim.node import SimNode
 
@@ -105,6 +148,10 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         model, stats = loaded.model, loaded.stats
         if stats is None:
             raise SystemExit(f"{args.model}: the model file holds no training stats")
+    elif args.no_head:  # the ImageNet trunk's own features, nothing trained (the frozen-feature probe)
+        training.set_threads(args.threads)
+        model = DescriptorNet(NetConfig(dim=64, trunk="lite0", head=False, canonical=cfg.canonical)).eval()
+        stats = training.TrainStats(device="cpu")
     else:
         model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
     first, last = stats.first_last()
@@ -122,7 +169,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         for task, objs in TASKS.items():
             views = held_out_views(node, task, variation, args.held_out, 1000 + args.seed, objs)
             for f in views:
-                f.desc = describe(model, f.rgb)
+                f.desc = describe(model, f.rgb, K=f.K, T=f.T)
                 f.shape = shape_descriptors(f, objs)  # the shape-only ceiling (evaluation only)
             for i in range(len(views)):
                 j = (i + 1 + int(rng.integers(len(views) - 1))) % len(views)
@@ -137,7 +184,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             sub, oa, ob = CROSS[task]
             others = held_out_views(node, task, {**variation, **sub}, args.held_out, 2000 + args.seed, (ob,))
             for f in others:
-                f.desc = describe(model, f.rgb)
+                f.desc = describe(model, f.rgb, K=f.K, T=f.T)
             for i in range(len(views)):
                 j = (i + 1) % len(others)
                 s = score_pair(views[i], others[j], oa, ob, rng, args.points, scale=instance_scale(oa, ob))
@@ -145,11 +192,11 @@ def run_condition(textures: bool, args, work: Path) -> dict:
                 per.setdefault(f"{oa}->{ob}", Scores()).add(s)
             node.reset(task, 0, variation, rig="robot")
             robot = EvalFrame.render(node, "front")
-            robot.desc = describe(model, robot.rgb)
+            robot.desc = describe(model, robot.rgb, K=robot.K, T=robot.T)
             for seed in range(1, 1 + args.demo_scenes):
                 node.reset(task, seed, variation, rig="demo")
                 dem = EvalFrame.render(node, "front")
-                dem.desc = describe(model, dem.rgb)
+                dem.desc = describe(model, dem.rgb, K=dem.K, T=dem.T)
                 for o in objs:
                     s = score_pair(dem, robot, o, o, rng, args.points, rigid_threshold=args.rigid_threshold)
                     demo.add(s)
@@ -177,7 +224,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
     for k in range(args.infer_reps + 1):
         for m, wall_list, cpu_list in ((model, times, cpu), (reference, ref_times, ref_cpu)):
             t, c = time.perf_counter(), time.process_time()
-            describe(m, img)
+            describe(m, img, K=robot.K, T=robot.T)
             if k:
                 wall_list.append((time.perf_counter() - t) * 1e3)
                 cpu_list.append((time.process_time() - c) * 1e3)
@@ -194,6 +241,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         times.append((time.perf_counter() - t) * 1e3)
     infer_ms_crop = float(np.median(times[1:]))
     crop_frac = 1.0 if box is None else (box[2] - box[0]) * (box[3] - box[1]) / img.shape[0] / img.shape[1]
+
+    track = track_figures(model, variation, args) if args.track else {}
 
     # the fit on its own training views, by distance along a collected trajectory (underfitting shows here)
     fit_gaps = (1, 3, 9)
@@ -249,7 +298,8 @@ def run_condition(textures: bool, args, work: Path) -> dict:
           f"(crop_margin 16, {crop_frac:.0%} of the robot's front frame, mask included) {infer_ms_crop:.1f} ms; "
           f"training {stats.seconds:.1f} s ({stats.steps} steps)", flush=True)
     r = lambda v: round(float(v), 4)  # noqa: E731
-    return {"median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
+    return {"trunk": model.cfg.trunk, "canonical": bool(model.cfg.canonical), "frozen": bool(model.cfg.frozen or not model.cfg.head),
+            "dim": model.cfg.dim, "median_px": r(w["median_px"]), "pck5": r(w["pck5"]), "pck10": r(w["pck10"]), "pck5_chance": r(w["pck5_chance"]),
             "pck10_chance": r(w["pck10_chance"]), "pck5_shape_ceiling": r(w["pck5_shape"]), "pck10_shape_ceiling": r(w["pck10_shape"]), "pck10_cross": r(c["pck10"]), "pck10_cross_chance": r(c["pck10_chance"]),
             "pck5_rigid": r(w["pck5_rigid"]), "pck10_rigid": r(w["pck10_rigid"]),
             "pck10_demo_robot": r(d["pck10"]), "pck10_demo_robot_rigid": r(d["pck10_rigid"]), "pck10_demo_robot_chance": r(d["pck10_chance"]), "pck5_demo_robot": r(d["pck5"]),
@@ -260,7 +310,7 @@ def run_condition(textures: bool, args, work: Path) -> dict:
             "within_by_surface": {k: {kk: r(vv) for kk, vv in v.items()} for k, v in surface.items()},
             "within_by_print": {k: {kk: r(vv) for kk, vv in v.items()} for k, v in surfaces.items()},
             "by_view_angle": {k: {kk: r(vv) for kk, vv in v.summary().items()} for k, v in by_angle.items()},
-            "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fitted.items()}}
+            "training_fit_pck10_by_gap": {str(g): r(sc.summary()["pck10"]) for g, sc in fitted.items()}, **track}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,6 +340,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--loss", choices=LOSSES, default=None, help="training loss (default: TrainConfig's)")
     ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
+    ap.add_argument("--trunk", choices=("unet", "resnet34", "lite0"), default=None, help="descriptor trunk (default: TrainConfig's)")
+    ap.add_argument("--frozen", action="store_true", default=None, help="lite0: train the head only")
+    ap.add_argument("--canonical", action="store_true", default=None, help="pose-canonical views for training and inference")
+    ap.add_argument("--track", action="store_true", help="follow points on the can, mug and block through held-out demonstrations")
+    ap.add_argument("--track-demos", type=int, default=2, help="--track: demonstrations per task (seeds 2001..)")
+    ap.add_argument("--trunk-lr", type=float, default=None, help="lite0: the trunk's share of lr")
+    ap.add_argument("--no-head", action="store_true", help="score lite0's ImageNet features as they are (no training)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain), "
                     "and the same made rigidly consistent beside it (<stem>-rigid.png)")
@@ -299,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.seconds, args.views, args.held_out, args.points, args.demo_scenes, args.infer_reps = 2.0, 8, 2, 20, 1, 2
+        args.track_demos = 1
         args.quiet = True
     t0 = time.perf_counter()
     load_start = os.getloadavg()[0]

@@ -86,7 +86,7 @@ class TrainStats:
 
 def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], Any], steps: int, *,
           lr: float = 1e-3, weight_decay: float = 0.0, device: str = "cpu", progress: bool = True,
-          desc: str = "train", max_seconds: float = 0.0, schedule_by_time: bool = False) -> TrainStats:
+          desc: str = "train", max_seconds: float = 0.0, schedule_by_time: bool = False, params=None) -> TrainStats:
     """Train ``model`` for ``steps`` steps of Adam (cosine learning rate) and return its stats.
 
     ``batches(step)`` gives one batch (anything ``loss_fn`` takes, already on ``device`` or
@@ -96,6 +96,7 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
     how many steps ran).
     ``schedule_by_time`` (with ``max_seconds``): the cosine runs over whichever of ``steps`` and
     ``max_seconds`` comes first (a loaded machine buys fewer steps; the rate still decays to its end).
+    ``params``: the optimiser's parameter groups (e.g. a pretrained trunk at a smaller rate); default all of the model's.
     """
     import torch
     from tqdm import tqdm
@@ -103,7 +104,7 @@ def train(model, loss_fn: Callable[[Any, Any], Any], batches: Callable[[int], An
     if steps < 1:
         raise ValueError(f"steps {steps}: must be at least 1")
     model.to(device).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    opt = torch.optim.AdamW(model.parameters() if params is None else params, lr=lr, weight_decay=weight_decay)
     t0 = time.perf_counter()
 
     def progress_at(s: int) -> float:
@@ -245,7 +246,7 @@ def load_model(path: str | Path, expect: type | None = None, device: str = "cpu"
         settings = scls(**blob["settings"])
     except (TypeError, ValueError) as e:
         raise ModelFileError(f"{path}: its settings do not fit {blob.get('settings_class')}: {e}") from None
-    model = cls(settings)
+    model = cls.for_loading(settings) if hasattr(cls, "for_loading") else cls(settings)
     try:
         model.load_state_dict(state)
     except (RuntimeError, KeyError) as e:

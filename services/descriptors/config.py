@@ -18,8 +18,9 @@ class DescriptorsConfig:
     camera: str = field(default="front", metadata={"help": "reads veg/<rig>/camera/<camera>/rgbd, writes veg/<rig>/descriptors/<camera>/image"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": DEVICES})
     threads: int = field(default=1, metadata={"help": "torch CPU threads (0: torch's default, one per core); 1 measured fastest on the shared 2-core box"})
-    crop_margin: int = field(default=-1, metadata={"help": "run the net only on the box around what stands on the table (its mask from depth and the "
-                                                            "frame's pose) plus this margin in px, NaN elsewhere; -1: the whole frame"})
+    crop_margin: int = field(default=16, metadata={"help": "run the net only on the box around what stands on the table (its mask from depth and the "
+                                                            "frame's pose) plus this margin in px, and send only that box (its origin in the "
+                                                            "frame); -1: the whole frame (pictures)"})
 
     def __post_init__(self) -> None:
         if not -1 <= self.crop_margin <= 200:
@@ -40,7 +41,12 @@ class TrainConfig:
     views: str = field(default="", metadata={"help": "views files written by `veg collect views` (comma-separated)"})
     out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
     dim: int = field(default=8, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4; 8 beat 4 here, 3 and 16 scored as 8: see the README)"})
-    trunk: str = field(default="unet", metadata={"help": "unet (CPU default) or resnet34 (the paper's shape, not pretrained)"})
+    trunk: str = field(default="unet", metadata={"help": "unet (CPU default), resnet34 (the paper's shape, not pretrained) or lite0 "
+                                                          "(EfficientNet-Lite0 with ImageNet weights from its installed package)"})
+    frozen: bool = field(default=False, metadata={"help": "lite0: train the head only, the ImageNet trunk as it is"})
+    trunk_lr: float = field(default=0.1, metadata={"help": "lite0: the pretrained trunk's learning rate as a share of lr (fine-tuning, not retraining)"})
+    canonical: bool = field(default=False, metadata={"help": "train and describe pose-canonical views: each frame turned so the table's +x axis "
+                                                              "points right (from its K and pose); 180-degree turns are then not drawn"})
     base: int = field(default=8, metadata={"help": "unet: channels of the first level"})
     levels: int = field(default=5, metadata={"help": "unet: resolutions"})
     stride: int = field(default=2, metadata={"help": "unet: its finest level at 1/stride of the input (1, 2, 4), a full-resolution fine head"})
@@ -72,6 +78,8 @@ class TrainConfig:
             raise ValueError(f"pairs {self.pairs}: must be in [1, 64]")
         if self.seconds < 0:
             raise ValueError(f"seconds {self.seconds}: must not be negative")
+        if not 0 < self.trunk_lr <= 1:
+            raise ValueError(f"trunk_lr {self.trunk_lr}: a share of lr in (0, 1]")
         if not self.lr > 0:
             raise ValueError(f"lr {self.lr}: must be positive")
         if self.matches < 1 or self.nonmatches_per_match < 2:
@@ -86,6 +94,8 @@ class TrainConfig:
             raise ValueError(f"margin {self.margin}: must be positive")
         if self.crop and not 32 <= self.crop <= 640:
             raise ValueError(f"crop {self.crop}: 0 or in [32, 640]")
+        if self.canonical and not self.crop:
+            raise ValueError("canonical: needs crop > 0 (turned frames differ in size, so whole frames cannot share a batch)")
         for name in ("background_p", "flip_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} {getattr(self, name)}: must be in [0, 1]")

@@ -276,7 +276,7 @@ def training_fit(model, views: list, gaps: tuple[int, ...], rng: np.random.Gener
 
     out: dict[int, Scores] = {}
     cache: dict[int, np.ndarray] = {}
-    desc = lambda k: cache.setdefault(k, describe(model, views[k].rgb))  # noqa: E731
+    desc = lambda k: cache.setdefault(k, describe(model, views[k].rgb, K=views[k].K, T=views[k].T))  # noqa: E731
     for gap in gaps:
         s = out.setdefault(gap, Scores())
         starts = [i for i in range(len(views) - gap)]
@@ -291,3 +291,38 @@ def training_fit(model, views: list, gaps: tuple[int, ...], rng: np.random.Gener
                 found, _, _ = match_points(da, a[None], db, lab == lab[b[0], b[1]])
                 s.errors.append(float(np.linalg.norm(found[0] - b)))
     return out
+
+
+def track_errors(frames: list["EvalFrame"], obj: str, rng: np.random.Generator, n: int = 40,
+                 threshold: float = RIGID_THRESHOLD) -> tuple[np.ndarray, float]:
+    """How well points on ``obj`` are followed through a sequence by what the graph does: points drawn on
+    the object in the first frame that shows it are matched into every later frame (inside the object's
+    mask there), lifted and made rigidly consistent (``rigid_pixels``' motion, in 3D), and compared with
+    the simulator's ground truth of the same surface points (the object's pose). Returns the (frames, n)
+    3D errors (m; NaN where a frame does not show the object) and the object's largest tilt (rad)."""
+    first = next((k for k, f in enumerate(frames) if (f.segmentation == f.bodies[obj]).sum() >= 20), None)
+    if first is None:
+        return np.zeros((0, n)), 0.0
+    a = frames[first]
+    mask_a = (a.segmentation == a.bodies[obj]) & (a.depth > 0)
+    cand = np.argwhere(mask_a)
+    pix = cand[rng.choice(len(cand), size=min(n, len(cand)), replace=False)]
+    Pa = _points(a, pix)
+    local = transform(np.linalg.inv(pose_matrix(a.poses[obj])), Pa)
+    out = np.full((len(frames), n), np.nan)
+    z0 = pose_matrix(a.poses[obj])[:3, 2]
+    tilt = 0.0
+    for k, b in enumerate(frames):
+        if k < first:
+            continue
+        Tb = pose_matrix(b.poses[obj])
+        tilt = max(tilt, float(np.arccos(np.clip(Tb[:3, 2] @ z0, -1, 1))))
+        mask_b = (b.segmentation == b.bodies[obj]) & (b.depth > 0)
+        if mask_b.sum() < 5:
+            continue
+        found, _, _ = match_points(a.desc, pix, b.desc, mask_b)
+        Pb = _points(b, found)
+        fit = rigid_consensus(Pa, Pb, np.random.default_rng(k), threshold) if threshold > 0 else None
+        got = Pa @ fit[0].T + fit[1] if fit is not None else Pb
+        out[k, :len(pix)] = np.linalg.norm(got - transform(Tb, local), axis=1)
+    return out, tilt

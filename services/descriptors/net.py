@@ -23,13 +23,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from common.unet import UNetTrunk
 
-TRUNKS = ("unet", "resnet34")
+TRUNKS = ("unet", "resnet34", "lite0")
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 
@@ -44,6 +45,9 @@ class NetConfig:
     resnet_width: int = 64
     norm: bool = False  # unet: batch norm after each 3x3 conv (folded into the conv at inference)
     stride: int = 1  # unet: resolution of its finest level, 1/stride of the input (1, 2 or 4)
+    frozen: bool = False  # lite0: the ImageNet trunk is not trained (only the head is)
+    head: bool = True  # lite0: a trained 1x1 head to D; False: the trunk's taps, each L2-normalised, concatenated (D = 64)
+    canonical: bool = False  # describe each frame turned so the table's +x axis points right (common.canonical)
 
     def __post_init__(self) -> None:
         if not 1 <= self.dim <= 64:
@@ -61,6 +65,8 @@ class NetConfig:
         if not 8 <= self.resnet_width <= 128:
             raise ValueError(f"resnet_width {self.resnet_width}: must be in [8, 128]")
         object.__setattr__(self, "resnet_layers", tuple(int(n) for n in self.resnet_layers))
+        if self.trunk == "lite0" and not self.head and self.dim != LITE0_CHANNELS:
+            raise ValueError(f"dim {self.dim}: lite0 without a head gives its {LITE0_CHANNELS} trunk channels")
 
 
 class UNet(nn.Module):
@@ -134,18 +140,89 @@ class ResNetFCN(nn.Module):
         return F.interpolate(y, size=size, mode="bilinear", align_corners=False)
 
 
+LITE0_TAPS = (2, 4)  # blocks whose outputs feed the head: 24 channels at stride 4, 40 at stride 8
+LITE0_CHANNELS = 64
+
+
+class Lite0FCN(nn.Module):
+    """EfficientNet-Lite0's first five blocks (ImageNet weights from the installed package), the
+    stride-8 tap upsampled onto the stride-4 one, each L2-normalised; a 1x1 head to D (a linear
+    projection plus a small MLP, the output L2-normalised), bilinear to the input size.
+    ``head=False``: the normalised taps themselves (the frozen-feature probe, D = 64)."""
+
+    def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
+        super().__init__()
+        from services.descriptors.lite0 import Lite0, load_weights
+
+        self.trunk = Lite0(last=max(LITE0_TAPS))
+        self.weights = load_weights(self.trunk) if pretrained else {}
+        self.frozen = cfg.frozen or not cfg.head
+        if self.frozen:
+            self.trunk.requires_grad_(False)
+        self.head = self.skip = None
+        if cfg.head:
+            # a linear projection of the normalised taps (random orthogonal: distances kept, the frozen features'
+            # matches from the first step) plus a small MLP starting at zero; the output L2-normalised
+            self.skip = nn.Conv2d(LITE0_CHANNELS, cfg.dim, 1, bias=False)
+            with torch.no_grad():
+                q = torch.linalg.qr(torch.randn(LITE0_CHANNELS, LITE0_CHANNELS))[0][:cfg.dim] if cfg.dim <= LITE0_CHANNELS else \
+                    torch.randn(cfg.dim, LITE0_CHANNELS) / LITE0_CHANNELS ** 0.5
+                self.skip.weight.copy_(q.view(cfg.dim, LITE0_CHANNELS, 1, 1))
+            self.head = nn.Sequential(nn.Conv2d(LITE0_CHANNELS, 64, 1), nn.ReLU(inplace=True), nn.Conv2d(64, cfg.dim, 1))
+            nn.init.zeros_(self.head[2].weight)
+            nn.init.zeros_(self.head[2].bias)
+
+    def train(self, mode: bool = True) -> "Lite0FCN":
+        super().train(mode)
+        self.trunk.eval()  # batch norm keeps ImageNet's statistics: a few crops per step are no batch to estimate them on
+        return self
+
+    def coarse(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, D, ceil(H/4), ceil(W/4)) descriptors at stride 4."""
+        a, b = self.trunk(x, LITE0_TAPS)
+        b = F.interpolate(b, size=a.shape[-2:], mode="bilinear", align_corners=False)
+        f = torch.cat([F.normalize(a, dim=1), F.normalize(b, dim=1)], 1)
+        if self.head is None:
+            return f
+        return F.normalize(self.skip(f) + self.head(f), dim=1)
+
+    def param_groups(self, lr: float, trunk_lr: float) -> list[dict]:
+        """The optimiser's groups: the pretrained trunk at ``trunk_lr`` times ``lr`` (if it trains), the head at ``lr``."""
+        head = [p for n, p in self.named_parameters() if not n.startswith("trunk.") and p.requires_grad]
+        trunk = [p for p in self.trunk.parameters() if p.requires_grad]
+        return [{"params": head, "lr": lr}] + ([{"params": trunk, "lr": lr * trunk_lr}] if trunk else [])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.interpolate(self.coarse(x), size=x.shape[-2:], mode="bilinear", align_corners=False)
+
+
 class DescriptorNet(nn.Module):
     """(B, 3, H, W) RGB in [0, 255] -> (B, D, H, W) descriptors."""
 
-    def __init__(self, cfg: NetConfig) -> None:
+    def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
         super().__init__()
         self.cfg = cfg
-        self.trunk = UNet(cfg) if cfg.trunk == "unet" else ResNetFCN(cfg)
+        if cfg.trunk == "lite0":  # ``pretrained=False`` when a model file's own weights replace ImageNet's
+            self.trunk = Lite0FCN(cfg, pretrained)
+        else:
+            self.trunk = UNet(cfg) if cfg.trunk == "unet" else ResNetFCN(cfg)
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1) * 255.0, persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1) * 255.0, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.trunk((x - self.mean) / self.std)
+
+    @classmethod
+    def for_loading(cls, cfg: NetConfig) -> "DescriptorNet":
+        """The network a model file's weights are loaded into: no ImageNet weights read first."""
+        return cls(cfg, pretrained=False)
+
+    def coarse(self, x: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """(descriptors at the trunk's output resolution, its stride): lite0 at stride 4, the others at 1."""
+        x = (x - self.mean) / self.std
+        if isinstance(self.trunk, Lite0FCN):
+            return self.trunk.coarse(x), 4
+        return self.trunk(x), 1
 
     def parameters_count(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -157,9 +234,50 @@ def image_tensor(rgb, device: str = "cpu") -> torch.Tensor:
     return t.permute(2, 0, 1).unsqueeze(0).float()
 
 
+def sample_at(coarse: torch.Tensor, uv: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(N, D) descriptors of a (1, D, h, w) map at (N, 2) float pixels (u, v) of the (H, W) image
+    it was computed on: bilinear, as upsampling the map to (H, W) and reading it there would give."""
+    H, W = size
+    grid = torch.stack([2 * (uv[:, 0] + 0.5) / W - 1, 2 * (uv[:, 1] + 0.5) / H - 1], -1).view(1, 1, -1, 2)
+    out = F.grid_sample(coarse, grid.to(coarse.dtype), mode="bilinear", padding_mode="border", align_corners=False)
+    return out[0, :, 0].T
+
+
+def _turn(model: DescriptorNet, rgb, K, T):
+    if not model.cfg.canonical:
+        return None
+    if K is None or T is None:
+        raise ValueError("this descriptor model describes pose-canonical views: the frame's K and pose are needed")
+    from common.canonical import turn_for
+
+    return turn_for(K, T, rgb.shape[:2])
+
+
 @torch.inference_mode()
-def describe(model: DescriptorNet, rgb, device: str = "cpu"):
-    """(H, W, 3) uint8 -> (H, W, D) float32 numpy descriptors."""
+def describe_at(model: DescriptorNet, rgb, pixels, device: str = "cpu", K=None, T=None):
+    """(N, D) float32 descriptors at (N, 2) (row, col) pixels of an (H, W, 3) uint8 frame: the net
+    runs once at its own resolution and only the asked pixels are read from its map (turned to the
+    pose-canonical view first when the model was trained on one: ``K`` and the pose ``T`` needed)."""
     model.eval()
-    d = model(image_tensor(rgb, device))[0]
-    return d.permute(1, 2, 0).float().cpu().numpy()
+    turn = _turn(model, rgb, K, T)
+    img = rgb if turn is None else turn.image(rgb)
+    coarse, _ = model.coarse(image_tensor(img, device))
+    uv = np.asarray(pixels, float).reshape(-1, 2)[:, ::-1]
+    if turn is not None:
+        uv = turn.pixels(uv)
+    d = sample_at(coarse, torch.from_numpy(np.ascontiguousarray(uv)).float().to(coarse.device), img.shape[:2])
+    return d.float().cpu().numpy()
+
+
+@torch.inference_mode()
+def describe(model: DescriptorNet, rgb, device: str = "cpu", K=None, T=None):
+    """(H, W, 3) uint8 -> (H, W, D) float32 numpy descriptors (``describe_at`` every pixel)."""
+    model.eval()
+    cfg = getattr(model, "cfg", None)  # any module mapping images to descriptor maps is described whole
+    if cfg is None or (not cfg.canonical and cfg.trunk != "lite0"):
+        d = model(image_tensor(rgb, device))[0]
+        return d.permute(1, 2, 0).float().cpu().numpy()
+    h, w = rgb.shape[:2]
+    rows, cols = np.mgrid[0:h, 0:w]
+    d = describe_at(model, rgb, np.stack([rows.ravel(), cols.ravel()], 1), device, K, T)
+    return d.reshape(h, w, -1)

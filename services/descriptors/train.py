@@ -20,6 +20,7 @@ frames spend most of the time on table).
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from dataclasses import dataclass
@@ -113,12 +114,11 @@ class Batch:
 
 def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.Generator, device: str = "cpu") -> Batch | None:
     """Crop, augment and flip one pair; pixel arrays follow. ``None`` if no match survives the crop."""
-    h, w = a.depth.shape
-    if cfg.crop:
+    if cfg.crop:  # each view's own size: pose-canonical canvases differ
         k = int(rng.integers(len(pairs.match_a)))
-        wa, wb = _window(pairs.match_a[k], cfg.crop, (h, w), rng), _window(pairs.match_b[k], cfg.crop, (h, w), rng)
+        wa, wb = _window(pairs.match_a[k], cfg.crop, a.depth.shape, rng), _window(pairs.match_b[k], cfg.crop, b.depth.shape, rng)
     else:
-        wa = wb = (0, 0, h, w)
+        wa, wb = (0, 0, *a.depth.shape), (0, 0, *b.depth.shape)
     keep = _inside(pairs.match_a, wa) & _inside(pairs.match_b, wb)
     if not keep.any():
         return None
@@ -144,7 +144,7 @@ def make_batch(a: View, b: View, pairs: Pairs, cfg: TrainConfig, rng: np.random.
     for side, view, win in (("a", a, wa), ("b", b, wb)):
         r0, c0, r1, c1 = win
         rgb = augment(view.rgb[r0:r1, c0:c1], view.mask[r0:r1, c0:c1], rng, cfg.background_p)
-        flips[side] = rng.uniform() < cfg.flip_p
+        flips[side] = not cfg.canonical and rng.uniform() < cfg.flip_p
         if flips[side]:
             rgb = rgb[::-1, ::-1]
         imgs.append(np.ascontiguousarray(rgb))
@@ -163,6 +163,8 @@ class PairSampler:
 
     def __init__(self, scenes: list[list[View]], cfg: TrainConfig, device: str = "cpu"):
         self.scenes = [s for s in scenes if len(s) >= 2]
+        if cfg.canonical:
+            self.scenes = [[canonical_view(v) for v in s] for s in self.scenes]
         if not self.scenes:
             raise ValueError("no scene has two views with objects in sight: collect more views")
         self.cfg, self.device = cfg, device
@@ -209,7 +211,24 @@ def loss_fn(margin: float, kind: str = "contrastive", temperature: float = 1.0):
 
 
 def net_config(cfg: TrainConfig) -> NetConfig:
-    return NetConfig(dim=cfg.dim, trunk=cfg.trunk, base=cfg.base, levels=cfg.levels, stride=cfg.stride, norm=cfg.norm)
+    return NetConfig(dim=cfg.dim, trunk=cfg.trunk, base=cfg.base, levels=cfg.levels, stride=cfg.stride, norm=cfg.norm,
+                     frozen=cfg.frozen, canonical=cfg.canonical)
+
+
+def canonical_view(v: View, mask: MaskConfig = MaskConfig()) -> View:
+    """The view turned to its pose-canonical image (``common.canonical``), as a view of its own:
+    the canvas is the image of the same camera rolled about its optical axis (K', T'), so
+    correspondences, masks and sampling work on it unchanged."""
+    from common.canonical import turn_for
+
+    from services.descriptors.correspondence import object_mask
+
+    turn = turn_for(v.K, v.T, v.depth.shape)
+    K, T = turn.camera(v.K, v.T)
+    depth = turn.image(v.depth.astype(np.float32), nearest=True)
+    out = View(turn.image(v.rgb), depth, K, T)
+    out.mask = object_mask(depth, K, T, mask)
+    return out
 
 
 def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tuple[DescriptorNet, training.TrainStats]:
@@ -218,9 +237,10 @@ def fit(scenes: list[list[View]], cfg: TrainConfig, progress: bool = True) -> tu
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     model = DescriptorNet(net_config(cfg))
+    groups = model.trunk.param_groups(cfg.lr, cfg.trunk_lr) if hasattr(model.trunk, "param_groups") else None
     stats = training.train(model, loss_fn(cfg.margin, cfg.loss, cfg.temperature), PairSampler(scenes, cfg, device), cfg.steps, lr=cfg.lr, device=device,
                            progress=progress, desc="descriptors", max_seconds=cfg.seconds,
-                           schedule_by_time=True)
+                           schedule_by_time=True, params=groups)
     return model, stats
 
 
@@ -243,6 +263,8 @@ def train_and_save(cfg: TrainConfig, progress: bool = True) -> tuple[Path, train
         info["scenes"] += inf["scenes"]
     model, stats = fit(scenes, cfg, progress)
     meta = {"views": str(cfg.views), "train": {k: v for k, v in cfg.__dict__.items()}, **info}
+    if getattr(model.trunk, "weights", None):  # the pretrained trunk it was built on
+        meta["trunk_weights"] = model.trunk.weights
     path = training.save_model(cfg.out, model, model.cfg, stats, meta)
     return path, stats, model
 
@@ -268,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     first, last = stats.first_last()
     print(f"{path}: {model.parameters_count() / 1e6:.2f} M parameters, D={model.cfg.dim}; {stats.steps} steps in "
           f"{stats.seconds:.1f} s on {stats.device}, loss {first:.3f} -> {last:.3f}")
+    print(json.dumps({"model": str(path), "trunk": model.cfg.trunk, "canonical": model.cfg.canonical, "dim": model.cfg.dim,
+                      "steps": stats.steps, "seconds": round(stats.seconds, 1), "loss": [round(first, 4), round(last, 4)]}))
     return 0
 
 
