@@ -21,14 +21,26 @@ def match_points(desc_demo: np.ndarray, pixels: np.ndarray, desc_robot: np.ndarr
     if mask_robot.shape != desc_robot.shape[:2]:
         raise ValueError(f"robot mask {mask_robot.shape} does not fit its descriptor image {desc_robot.shape[:2]}")
     pixels = np.asarray(pixels, int).reshape(-1, 2)
-    m = len(pixels)
-    cand = np.argwhere(mask_robot)
+    return match_descriptors(desc_demo[pixels[:, 0], pixels[:, 1]], desc_robot, mask_robot, max_distance)
+
+
+def match_descriptors(query: np.ndarray, desc_robot: np.ndarray, mask_robot: np.ndarray,
+                      max_distance: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`match_points` for descriptors already read, (m, D): the demonstration's points kept
+    with their descriptors (the graph service samples them once per demonstration frame)."""
+    query = np.asarray(query, np.float64).reshape(len(query), -1)
+    m = len(query)
+    cand = np.argwhere(np.asarray(mask_robot, bool))
     if m == 0 or len(cand) == 0:
         return np.zeros((m, 2), int), np.full(m, np.inf), np.zeros(m, bool)
     from scipy.spatial import cKDTree  # scipy changes warning filters at import: keep common light
 
-    query = desc_demo[pixels[:, 0], pixels[:, 1]].astype(np.float64)
-    dist, idx = cKDTree(desc_robot[cand[:, 0], cand[:, 1]].astype(np.float64)).query(query, k=1)
+    robot = desc_robot[cand[:, 0], cand[:, 1]].astype(np.float64)
+    finite = np.all(np.isfinite(robot), axis=1)  # a cropped descriptor image is NaN off its box
+    if not finite.any():
+        return np.zeros((m, 2), int), np.full(m, np.inf), np.zeros(m, bool)
+    cand, robot = cand[finite], robot[finite]
+    dist, idx = cKDTree(robot).query(query, k=1)
     return cand[idx], dist, dist <= max_distance
 
 

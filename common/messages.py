@@ -332,18 +332,51 @@ class DescriptorImage(Message):
 
     The header is the source frame's (stamp, frame_id, seq), so a consumer pairs it with that
     frame's depth; ``calibration`` is the frame's (K, pose) for lifting matched pixels.
-    ``data`` is (H, W, D) at the frame's resolution; ``model`` names the model file (the first 12
-    hex digits of its sha256).
+    ``data`` is (h, W, D) at the frame's resolution, of the whole frame or of the box of it the
+    service described (what stands on the table): ``origin`` (row, col) is where ``data[0, 0]`` sits
+    in the frame; :meth:`at` reads pixels of the frame (NaN off the box), :meth:`full` gives the
+    whole (H, W, D) image. ``model`` names the model file (the first 12 hex digits of its sha256).
     """
 
     data: np.ndarray = array(("float16", "float32"), (None, None, None), default_factory=lambda: np.zeros((0, 0, 3), np.float16))
     calibration: CameraCalibration = field(default_factory=CameraCalibration)
     model: str = ""
+    origin: np.ndarray = array("int64", (2,), default_factory=lambda: np.zeros(2, np.int64))
 
     def validate(self) -> None:
         h, w = self.data.shape[:2]
-        if self.calibration.width and (self.calibration.width, self.calibration.height) != (w, h):
-            raise ValueError(f"data is {w}x{h} but the calibration says {self.calibration.width}x{self.calibration.height}")
+        r0, c0 = (int(v) for v in self.origin)
+        if r0 < 0 or c0 < 0:
+            raise ValueError(f"origin {self.origin.tolist()}: must not be negative")
+        if self.calibration.width and (r0 + h > self.calibration.height or c0 + w > self.calibration.width):
+            raise ValueError(f"data is {w}x{h} at origin {self.origin.tolist()} but the calibration says "
+                             f"{self.calibration.width}x{self.calibration.height}")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(H, W) of the frame (the calibration's; the data's own where it has none)."""
+        if self.calibration.width:
+            return int(self.calibration.height), int(self.calibration.width)
+        return self.data.shape[0] + int(self.origin[0]), self.data.shape[1] + int(self.origin[1])
+
+    def at(self, pixels: np.ndarray) -> np.ndarray:
+        """(N, D) float32 descriptors at (N, 2) (row, col) frame pixels; NaN off the described box."""
+        px = np.asarray(pixels, int).reshape(-1, 2) - self.origin
+        h, w = self.data.shape[:2]
+        inside = (px[:, 0] >= 0) & (px[:, 0] < h) & (px[:, 1] >= 0) & (px[:, 1] < w)
+        out = np.full((len(px), self.data.shape[2]), np.nan, np.float32)
+        out[inside] = self.data[px[inside, 0], px[inside, 1]]
+        return out
+
+    def full(self) -> np.ndarray:
+        """(H, W, D) of the frame, NaN off the described box (float16 as sent)."""
+        H, W = self.size
+        r0, c0 = (int(v) for v in self.origin)
+        if (r0, c0) == (0, 0) and self.data.shape[:2] == (H, W):
+            return self.data
+        out = np.full((H, W, self.data.shape[2]), np.nan, self.data.dtype)
+        out[r0:r0 + self.data.shape[0], c0:c0 + self.data.shape[1]] = self.data
+        return out
 
 
 @message("veg.GraphState")

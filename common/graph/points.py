@@ -26,8 +26,8 @@ from common.pinhole import lift
 
 @dataclass(frozen=True)
 class PointSettings:
-    """How point nodes are sampled and matched (``matched_points``). Not yet a setting of any run: the
-    graph service has no point nodes on the bus (bench/graph.py times them)."""
+    """How point nodes are sampled and matched: the graph service's (``veg graph``, ``veg imitate``) and
+    ``matched_points``'."""
 
     n_points: int = field(default=20, metadata={
         "help": "point nodes sampled per step on the demonstration's anchor-object mask"})
@@ -94,3 +94,78 @@ def matched_points(desc_demo, mask_demo, depth_demo, K_demo, T_demo, desc_robot,
             R, t, _ = fit
             P_i = P_d @ R.T + t
     return P_d, P_i
+
+
+# --------------------------------------------------------------------------- live point nodes (the graph service)
+
+
+@dataclass(frozen=True)
+class FramePoints:
+    """One demonstration frame's point nodes on one object: table-frame points (n, 3) and their descriptors (n, D)."""
+
+    points: np.ndarray
+    desc: np.ndarray
+
+
+def sample_demo_points(views: dict, names: tuple[str, ...], n: int, seed: int = 0) -> list[dict[str, FramePoints]]:
+    """Per demonstration frame, per object seen with a mask: ``n`` pixels drawn on its mask (valid depth),
+    lifted to the table frame, with their descriptors. ``views`` is ``DemoGraph.views`` of a learned
+    parse (``descriptors`` (T, H, W, D), ``depth``, ``masks`` (T, n, H, W), ``K``, ``pose``)."""
+    for k in ("descriptors", "depth", "masks", "K", "pose"):
+        if k not in views:
+            raise ValueError(f"point nodes: the demonstration has no {k!r} views (parse it with learned perception "
+                             "and the descriptors service: veg demo parse --descriptors-model M.pt)")
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in range(len(views["depth"])):
+        depth, row = views["depth"][t], {}
+        for j, name in enumerate(names):
+            mask = views["masks"][t, j] & (depth > 0)
+            pix = sample_mask_points(mask, n, rng)
+            if len(pix) == 0:
+                continue
+            P, ok = lift(pix[:, ::-1], depth, views["K"][t], views["pose"][t])
+            d = np.asarray(views["descriptors"][t][pix[:, 0], pix[:, 1]], np.float32)
+            ok &= np.all(np.isfinite(d), axis=1)
+            if ok.any():
+                row[name] = FramePoints(P[ok], d[ok])
+        out.append(row)
+    return out
+
+
+def turn_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def live_point_feature(demo: FramePoints, demo_anchor: np.ndarray, turn: float, desc_robot: np.ndarray, mask_robot: np.ndarray,
+                       depth_robot: np.ndarray, K_robot: np.ndarray, T_robot: np.ndarray, robot_anchor: np.ndarray,
+                       settings: PointSettings, rng: np.random.Generator, origin=(0, 0)) -> tuple[float, int]:
+    """phi of one anchor at one robot step, and the number of point pairs it rests on.
+
+    The demonstration's points (kept with their descriptors) are matched in the robot frame's
+    descriptor image inside the anchor's mask, lifted with the robot's depth, made rigidly
+    consistent (``settings.rigid_threshold``), and compared anchor-relative: the demonstration's
+    offsets turned by the registration's ``turn`` (rad about the vertical: the plan was turned
+    onto the robot scene, its frames were not), so an object that sits as the demonstration's,
+    turned with the scene, reads 0. NaN with no pair. ``desc_robot`` may cover a box of the frame
+    whose top-left pixel is ``origin`` (row, col; the descriptors service's crop)."""
+    from common.matching import match_descriptors
+
+    r0, c0 = (int(v) for v in origin)
+    h, w = desc_robot.shape[:2]
+    pix, _, keep = match_descriptors(demo.desc, desc_robot, np.asarray(mask_robot, bool)[r0:r0 + h, c0:c0 + w],
+                                     settings.match_max_distance)
+    pix = pix + np.array([r0, c0])
+    P_i, ok = lift(pix[:, ::-1], depth_robot, K_robot, T_robot)
+    ok &= keep
+    P_d, P_i = demo.points[ok], P_i[ok]
+    if len(P_d) == 0:
+        return float("nan"), 0
+    if settings.rigid_threshold > 0:
+        fit = rigid_consensus(P_d, P_i, rng, settings.rigid_threshold)
+        if fit is not None:
+            R, t, _ = fit
+            P_i = P_d @ R.T + t
+    offsets = (P_d - np.asarray(demo_anchor, float)) @ turn_z(turn).T
+    return point_feature(offsets, np.zeros(3), P_i, robot_anchor), int(len(P_d))

@@ -164,7 +164,7 @@ def assemble(rec: Recording, camera: str, models: dict[str, str], frames: list[R
             hand[t] = [kp.get(x, (np.nan,) * 3) for x in DEMO_HAND]
             ap[t] = k.aperture
         if "descriptors" in r:
-            d = r["descriptors"].data
+            d = r["descriptors"].full()  # the frame's whole image (NaN off a cropped box)
             if desc is None:
                 desc = np.zeros((T, *d.shape), np.float16)
             if d.shape == desc.shape[1:]:

@@ -68,26 +68,31 @@ class DescriptorsNode:
     def dim(self) -> int:
         return self.model.cfg.dim
 
-    def describe(self, rgb: np.ndarray) -> np.ndarray:
-        """(H, W, 3) uint8 -> (H, W, D) float32."""
+    def describe(self, rgb: np.ndarray, K: np.ndarray | None = None, T: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 -> (H, W, D) float32 (``K`` and the pose ``T`` for a pose-canonical model)."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"colour image must be (H, W, 3) uint8, got {rgb.dtype}{rgb.shape}")
-        return describe(self.model, rgb, self.device)
+        return describe(self.model, rgb, self.device, K, T)
 
     def process(self, frame: RGBDFrame) -> DescriptorImage:
         t = time.perf_counter()
         box = self.crop_box(frame)
+        K, T = frame.calibration.K, frame.calibration.pose
+        origin = np.zeros(2, np.int64)
         if box is None:
-            d = self.describe(frame.color.data)
-        else:
+            d = self.describe(frame.color.data, K, T)
+        else:  # only the box goes on the wire, at its origin in the frame
             r0, c0, r1, c1 = box
-            d = np.full((*frame.color.data.shape[:2], self.dim), np.nan, np.float32)
-            d[r0:r1, c0:c1] = self.describe(np.ascontiguousarray(frame.color.data[r0:r1, c0:c1]))
+            Kc = np.array(K, float)
+            Kc[0, 2] -= c0  # the crop's own camera: its principal point moves with the crop
+            Kc[1, 2] -= r0
+            d = self.describe(np.ascontiguousarray(frame.color.data[r0:r1, c0:c1]), Kc, T)
+            origin = np.array([r0, c0], np.int64)
         self.stats.infer_ms.append((time.perf_counter() - t) * 1e3)
         self.stats.frames += 1
         h = frame.header
         return DescriptorImage(header=Header(h.stamp_ns, h.frame_id, h.seq), data=d.astype(np.float16),
-                               calibration=frame.calibration, model=self.model_id)
+                               calibration=frame.calibration, model=self.model_id, origin=origin)
 
 
 def best_matches(desc_a: np.ndarray, pixels: np.ndarray, desc_b: np.ndarray, mask_b: np.ndarray | None = None) -> np.ndarray:

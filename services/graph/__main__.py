@@ -8,11 +8,11 @@ import threading
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
-from common.messages import GraphState, ObjectDetections, RobotState
+from common.messages import GraphState, RobotState
 from common.service import ServiceRuntime, parse, service_parser
 from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
-from services.graph.node import GraphService
+from services.graph.node import STREAM_TYPES, GraphService
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         svc = GraphService(demo, config, rt.rig, lambda m: pub.publish(m, keep_header=True), log=rt.log)
         rt.bus.subscribe(keys.sim_robot_state(rt.rig), RobotState, svc.on_robot, mode="reliable", history=False)
         for name, key in svc.keys.items():
-            rt.bus.subscribe(key, ObjectDetections, svc.on_stream(name), mode="reliable", history=False)
+            rt.bus.subscribe(key, STREAM_TYPES[name], svc.on_stream(name), mode="reliable", history=False)
         ticker = threading.Thread(target=lambda: [svc.tick() for _ in iter(lambda: rt.stop.wait(0.02), True)], daemon=True)
         ticker.start()
         rt.log.info("graph of %s (%s perception, demo %s: %d steps, state dim %d), inputs %s", demo.task, config.perception,

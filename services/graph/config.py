@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from common.matching import RIGID_THRESHOLD
+
 PERCEPTIONS = ("learned", "groundtruth")
 
 
@@ -19,6 +21,13 @@ class GraphServiceConfig:
                 "'groundtruth' (a NAMED ORACLE: veg/<rig>/sim/groundtruth/objects/<camera>/detections, veg sim --perception groundtruth)",
         "choices": PERCEPTIONS})
     camera: str = field(default="front", metadata={"help": "camera whose frames' perception results are joined"})
+    n_points: int = field(default=20, metadata={
+        "help": "point nodes sampled per demonstration frame on each anchor's mask (tasks whose point edges weigh > 0)"})
+    match_max_distance: float = field(default=math.inf, metadata={
+        "help": "a point match whose descriptor distance exceeds this is dropped (inf: keep all)"})
+    point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
+        "help": "m: point matches vote on their object's rigid motion, pairs within this agreeing (a wrong match is "
+                "outvoted); 0: the best matches as they are (another instance of the object on the robot side)"})
     timeout_s: float = field(default=2.0, metadata={
         "help": "how long a step's robot state waits for its perception results; then the step is published invalid, "
                 "naming the missing stream"})
@@ -30,5 +39,11 @@ class GraphServiceConfig:
             raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
         if not (math.isfinite(self.timeout_s) and 0 < self.timeout_s <= 600):
             raise ValueError(f"timeout_s {self.timeout_s}: must be in (0, 600] s")
+        self.points()  # checks the point settings
         if not self.camera or not self.camera.replace("_", "").replace("-", "").isalnum():
             raise ValueError(f"camera {self.camera!r}: expected a camera name such as front or wrist")
+
+    def points(self):
+        from common.graph.points import PointSettings
+
+        return PointSettings(self.n_points, self.match_max_distance, self.point_rigid_threshold)

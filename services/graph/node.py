@@ -21,6 +21,7 @@ one line naming the missing stream's key (rate-limited per stream).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -28,7 +29,7 @@ from collections.abc import Callable
 import numpy as np
 
 from common import keys
-from common.messages import GraphState, Header, Message, RobotState
+from common.messages import DescriptorImage, GraphState, Header, Message, ObjectDetections, RGBDFrame, RobotState
 from common.robot_features import robot_features
 from common.workers import LogThrottle
 from common.graph.attention import active_blocks, demo_frame
@@ -36,15 +37,31 @@ from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
 from services.graph.join import Step, StepJoiner
 from common.graph.nodes import ObjectNode, object_nodes, step_cost
+from common.graph.points import live_point_feature, sample_demo_points
 from common.graph.state import full_state, robot_frame
 
 ROBOT = "robot"
+STREAM_TYPES = {"objects": ObjectDetections, "descriptors": DescriptorImage, "frame": RGBDFrame}  # what each joined stream carries
 
 
-def stream_keys(rig: str, config: GraphServiceConfig) -> dict[str, str]:
-    """The perception streams the graph joins, by name: the key each is read from."""
+def stream_keys(rig: str, config: GraphServiceConfig, points: bool = False) -> dict[str, str]:
+    """The perception streams the graph joins, by name: the key each is read from; ``points``: the
+    descriptor images and the camera frames (their depth lifts matched points) too."""
     objects = keys.groundtruth_objects if config.perception == "groundtruth" else keys.objects_detections
-    return {"objects": objects(rig, config.camera)}
+    out = {"objects": objects(rig, config.camera)}
+    if points:
+        out.update(descriptors=keys.descriptors_image(rig, config.camera), frame=keys.camera_rgbd(rig, config.camera))
+    return out
+
+
+def check_point_demo(demo: ImitationDemo) -> None:
+    """A task whose point edges weigh > 0 needs a demonstration with its frames' descriptor views."""
+    if demo.weights.point <= 0:
+        return
+    views = demo.frames.views if demo.frames is not None else {}
+    if "descriptors" not in views:
+        raise ValueError(f"task {demo.task}: point edges weigh {demo.weights.point}; point nodes need the demonstration's "
+                         "descriptor images (parse it with learned perception and --descriptors-model M.pt)")
 
 
 class GraphService:
@@ -54,11 +71,17 @@ class GraphService:
                  log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         if keys.rig_kind(rig) != "robot":
             raise ValueError(f"rig {rig!r}: the graph service runs on robot rigs (the demonstration's graph is the --demo file)")
-        if demo.weights.point > 0:
-            raise ValueError(f"task {demo.task}: point edges weigh {demo.weights.point}; point nodes need the demonstration's "
-                             "descriptor images at robot time (not wired into the graph service yet)")
+        check_point_demo(demo)
         self.demo, self.config, self.rig, self.publish = demo, config, rig, publish
-        self.keys = stream_keys(rig, config)
+        self.points = demo.weights.point > 0
+        self.keys = stream_keys(rig, config, self.points)
+        self.point_settings = config.points()
+        if self.points:  # sampled once per demonstration frame, kept with their descriptors
+            self._demo_points = sample_demo_points(demo.frames.views, demo.frames.names, self.point_settings.n_points)
+            self._frame_of = demo.frame_indices()
+            self._turn = math.radians(float((demo.registration or {}).get("turn_deg", 0.0)))
+            self._rng = np.random.default_rng(0)
+            self.point_pairs: list[int] = []
         self.joiner = StepJoiner(tuple(self.keys), config.timeout_s)
         self.log = log or logging.getLogger("veg.graph")
         self._throttle = LogThrottle(self.log)
@@ -91,7 +114,10 @@ class GraphService:
                 self.publish(self.state(s))
 
     def stats(self) -> dict:
-        return {"published": self.published, "invalid": self.invalid, **self.joiner.stats.as_dict()}
+        out = {"published": self.published, "invalid": self.invalid, **self.joiner.stats.as_dict()}
+        if self.points and self.point_pairs:
+            out["point_pairs_median"] = float(np.median(self.point_pairs[-200:]))
+        return out
 
     # ------------------------------------------------------------- one step
 
@@ -104,6 +130,32 @@ class GraphService:
         self._seen |= {n for n, o in objs.items() if not o.stale}
         return {n: o for n, o in objs.items() if not o.stale or n in self._seen}
 
+    def _phi(self, s: Step, objs: dict[str, ObjectNode], t: int) -> dict[str, float]:
+        """phi per point-block anchor at robot step ``t``: 0 where the block is not attended at this step
+        (no edge), NaN where its nodes are missing (the step goes invalid, naming them)."""
+        lay = self.demo.layout
+        phi = {b.anchor: 0.0 for b in lay.point_blocks()}
+        if not 0 <= t < self.demo.T or "descriptors" not in s.streams or "frame" not in s.streams:
+            return phi
+        i = int(self._frame_of[t])
+        desc, frame = s.streams["descriptors"], s.streams["frame"]
+        depth = frame.depth_m()
+        K, T = desc.calibration.K, desc.calibration.pose
+        d_row = self._demo_points[i]
+        k_of = {n: k for k, n in enumerate(self.demo.frames.names)}
+        for b_i, b in enumerate(lay.blocks):
+            if b.kind != "point" or not self._active[t][b_i]:
+                continue
+            node, demo_pts = objs.get(b.anchor), d_row.get(b.anchor)
+            track = self.demo.frames.tracks[i, k_of[b.anchor]] if b.anchor in k_of else np.full(3, np.nan)
+            if node is None or node.mask is None or demo_pts is None or not np.all(np.isfinite(track)):
+                phi[b.anchor] = float("nan")
+                continue
+            phi[b.anchor], pairs = live_point_feature(demo_pts, track, self._turn, desc.data, node.mask > 0, depth, K, T,
+                                                      node.centroid, self.point_settings, self._rng, desc.origin)
+            self.point_pairs.append(pairs)
+        return phi
+
     def state(self, s: Step) -> GraphState:
         t0 = time.perf_counter()
         d, lay = self.demo, self.demo.layout
@@ -113,9 +165,11 @@ class GraphService:
             self._throttle(f"missing {name}", logging.WARNING,
                            "step %d of episode %s: no %s message on %s within %.1f s of the robot state: step marked invalid",
                            robot.t, s.episode, name, self.keys[name], self.config.timeout_s)
-        objs = self._this_episodes(object_nodes(s.streams["objects"]), s.episode) if "objects" in s.streams else {}
+        objs = self._this_episodes(object_nodes(s.streams["objects"], masks=self.points), s.episode) if "objects" in s.streams else {}
         frame = robot_frame(objs, robot)
-        phi = {b.anchor: 0.0 for b in lay.point_blocks()}  # point edges weigh 0 (checked at start): no point nodes
+        phi = {b.anchor: 0.0 for b in lay.point_blocks()}  # where point edges weigh 0: no point nodes
+        if self.points and "objects" in s.streams:
+            phi = self._phi(s, objs, robot.t)
         x = full_state(robot_features(robot), frame, lay, phi)
         if "objects" in s.streams:
             gone = [o for o in lay.objects if o not in objs]

@@ -166,6 +166,18 @@ def test_descriptor_image_roundtrip_float16_and_strict():
     assert back.header.seq == 42 and back.data.dtype == np.float16 and np.array_equal(back.data, d) and back.model == "abc"
     with pytest.raises(m.DecodeError, match="data"):
         m.decode(m.encode(m.DescriptorImage(data=d.astype(np.float64))), m.DescriptorImage)
+    with pytest.raises(m.DecodeError, match="calibration says"):  # data past the frame
+        m.decode(m.encode(m.DescriptorImage(data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 7, 6))), m.DescriptorImage)
+    # a box of a 12x10 frame at (row 3, col 2): read at frame pixels, NaN off the box
+    box = m.DescriptorImage(data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 12, 10), origin=np.array([3, 2]))
+    back = m.decode(m.encode(box), m.DescriptorImage)
+    assert back.origin.tolist() == [3, 2] and back.size == (10, 12)
+    got = back.at(np.array([[3, 2], [8, 9], [2, 2], [9, 10]]))
+    assert np.array_equal(got[0], d[0, 0].astype(np.float32)) and np.array_equal(got[1], d[5, 7].astype(np.float32))
+    assert np.isnan(got[2:]).all()
+    full = back.full()
+    assert full.shape == (10, 12, 3) and np.array_equal(full[3:9, 2:10], d) and np.isnan(full[:3]).all()
     with pytest.raises(m.DecodeError, match="calibration says"):
-        m.decode(m.encode(m.DescriptorImage(data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 9, 6))), m.DescriptorImage)
+        m.decode(m.encode(m.DescriptorImage(data=d, calibration=m.CameraCalibration.pinhole(np.eye(3), 12, 10), origin=np.array([5, 2]))),
+                 m.DescriptorImage)
     assert keys.descriptors_image("robot", "front") == "veg/robot/descriptors/front/image"

@@ -122,8 +122,10 @@ def test_cropped_inference_describes_the_objects_and_leaves_the_rest_nan(scene_v
     whole = DescriptorsNode(model).process(msg).data
     node = DescriptorsNode(model, crop_margin=16)
     r0, c0, r1, c1 = node.crop_box(msg)
-    cropped = node.process(msg).data
-    assert (r1 - r0) * (c1 - c0) < 0.6 * whole.shape[0] * whole.shape[1]  # less to compute
+    sent = node.process(msg)
+    assert sent.data.shape[:2] == (r1 - r0, c1 - c0) and sent.origin.tolist() == [r0, c0]  # only the box on the wire
+    cropped = sent.full()
+    assert (r1 - r0) * (c1 - c0) < 0.6 * whole.shape[0] * whole.shape[1]  # less to compute and to send
     assert np.isnan(cropped[:r0]).all() and np.isnan(cropped[:, c1:]).all()
     obj = views[0].mask
     assert not np.isnan(cropped[obj]).any()  # every object pixel has a descriptor
