@@ -341,8 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss", choices=LOSSES, default=None, help="training loss (default: TrainConfig's)")
     ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
     ap.add_argument("--trunk", choices=("unet", "resnet34", "lite0"), default=None, help="descriptor trunk (default: TrainConfig's)")
-    ap.add_argument("--frozen", action="store_true", default=None, help="lite0: train the head only")
-    ap.add_argument("--canonical", action="store_true", default=None, help="pose-canonical views for training and inference")
+    ap.add_argument("--frozen", action=argparse.BooleanOptionalAction, default=None, help="lite0: train the head only")
+    ap.add_argument("--canonical", action=argparse.BooleanOptionalAction, default=None, help="pose-canonical views for training and inference "
+                    "(default: TrainConfig's)")
     ap.add_argument("--track", action="store_true", help="follow points on the can, mug and block through held-out demonstrations")
     ap.add_argument("--track-demos", type=int, default=2, help="--track: demonstrations per task (seeds 2001..)")
     ap.add_argument("--trunk-lr", type=float, default=None, help="lite0: the trunk's share of lr")

@@ -47,10 +47,10 @@ PLAN_ARRAYS = ("objects", "hand", "anchors", "apertures")
 
 def robot_gripper(task: str, apertures: np.ndarray, anchors: np.ndarray) -> str:
     """The robot's gripper at reset for ``task``: "task" where the policy (or its schedule) drives it
-    (stack tasks), "closed" where the task holds it closed (push-straight-grasped: the robot pushes
+    (stack tasks) or the task's layout holds an object from reset (pour's can), "closed" where the task holds it closed (push-straight-grasped: the robot pushes
     what the person carried, paper 4.1), else cloned from the demonstrator's pinch (``clone_gripper``)."""
     settings = get_task(task)
-    if settings.action_space is ActionSpace.STACK:
+    if settings.action_space in (ActionSpace.STACK, ActionSpace.POUR):  # the schedule drives it / it holds the can from reset
         return "task"
     if settings.gripper_closed:
         return "closed"
@@ -81,6 +81,16 @@ class ImitationDemo:
     def dim(self) -> int:
         """Length of the controller's state: robot features + graph part."""
         return self.layout.start + self.layout.dim
+
+    def frame_indices(self) -> np.ndarray | None:
+        """(T,) per episode step the demonstration frame it imitates (nearest in time; through the
+        retiming when there is one); None without frames."""
+        if self.frames is None:
+            return None
+        stamps = np.asarray(self.frames.stamps, float)
+        times = np.asarray(self.timing["times"], float) if self.timing else np.arange(self.T, dtype=float)
+        q = stamps[0] + times / max(self.T - 1, 1) * (stamps[-1] - stamps[0])
+        return np.abs(stamps[None, :] - q[:, None]).argmin(axis=1)
 
     def cost(self, action_weight: float = 1e-3):
         """The controller's cost: ``GraphCost`` on this demonstration."""
@@ -119,7 +129,7 @@ class ImitationDemo:
         ``timing.SPEED_SHARE`` of the task's per-step limit; ``common.graph.timing``): the plan
         retimed, the times kept in :attr:`timing` for the gripper schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
         by the registration's start position of the plan's first anchor. A task that holds the gripper
-        closed (push-straight-grasped) keeps the demonstration's clock: its robot pushes what the hand
+        closed (push-straight-grasped), or holds the can from reset (pour), keeps the demonstration's clock: its robot pushes what the hand
         carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm)."""
         from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, pinch_points, retime_plan
 
@@ -133,7 +143,7 @@ class ImitationDemo:
         order = [n for n in self.plan.anchor_order() + self.plan.names if n in robot_start]
         if not order:
             raise ValueError(f"retime: no object of the plan {list(self.plan.names)} in the registration's robot start")
-        if task.gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
+        if task.gripper_closed or task.action_space is ActionSpace.POUR:  # the robot moves what it holds from reset, as the hand did
             times, reach = np.arange(self.T, dtype=float), 0.0
         else:
             k = self.plan.names.index(order[0])
@@ -226,6 +236,6 @@ class ImitationDemo:
         seen = np.isfinite(dg.aperture)  # gaps bridged from the readings around them; none at all: unknown
         apertures = np.interp(q, dg.stamps[seen], dg.aperture[seen]) if seen.any() else np.full(T, np.nan)
         gripper = robot_gripper(task, apertures, p.anchors)
-        yaw = clone_yaw(p.hand, p.anchors)
+        yaw = clone_yaw(p.hand, p.anchors) if settings.action_space is not ActionSpace.POUR else np.nan  # pour: the hand is not pointing down
         return cls(task, dg.meta["perception"], int(dg.meta.get("seed", 0)), p, layout, settings.edge_weights, config, gripper,
                    yaw if np.isfinite(yaw) else None, apertures, None, dg)

@@ -217,6 +217,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     override = action_override(settings, demo, gripper.override)
     t0 = time.perf_counter()
     services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
+    if config.perception == "learned" and demo.weights.point > 0:
+        services += ("descriptors",)
     rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
                       failed=lambda: failed() and f"a worker failed: {failed()}",
                       what=" (start them with `veg sim --rig RIG [--perception groundtruth]`, `veg graph --rig RIG --demo F` and, for learned "

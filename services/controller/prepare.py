@@ -90,15 +90,25 @@ def retime(demo, grip_start: np.ndarray, say=None):
 
 
 def check_demo(config: RunConfig) -> None:
-    """A task the graph can imitate (no point edges until the graph service has point nodes); a given
+    """A task the graph can imitate (point edges: on learned perception, with descriptor images); a given
     demonstration file must load, be of the run's task and, for a task with a gripper action and no
     ``--gripper-schedule``, carry the gripper sequence (ValueError otherwise)."""
     from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
 
     point = get_task(config.task).edge_weights.point
-    if config.cost == "graph" and point > 0:
-        raise ValueError(f"task {config.task}: its point edges weigh {point}, and the graph service has no point nodes yet "
-                         "(they need the demonstration's descriptor images at robot time); the push and stack tasks run")
+    if config.cost == "graph" and point > 0 and (config.perception == "groundtruth" or config.demo_groundtruth):
+        raise ValueError(f"task {config.task}: its point edges weigh {point}, and point nodes come from the descriptors service on "
+                         "learned perception; ground truth has none: give --demo R.mcap or --record-demo")
+    if config.cost == "graph" and point > 0 and Path(config.demo).suffix == ".npz":
+        from common.graph.demo import ImitationDemo
+
+        demo = ImitationDemo.load(config.demo)
+        if demo.frames is None or "descriptors" not in demo.frames.views:
+            raise ValueError(f"demo {config.demo}: task {config.task}'s point edges need the demonstration's descriptor images; "
+                             "parse it with --descriptors-model M.pt, or give the recording (--demo R.mcap)")
+        if not config.descriptors_model:
+            raise ValueError(f"demo {config.demo}: a parsed demonstration of {config.task} needs the descriptor model it was parsed "
+                             "with on the robot side too: --descriptors-model M.pt")
     if config.cost == "graph" and Path(config.demo).suffix == ".mcap":
         from common.recording.info import demonstration_run
 
@@ -139,6 +149,8 @@ def check_run(config: RunConfig) -> None:
                          "(--objects-model M.pt); or give the recording (--demo R.mcap) and the run trains its detector and parses it")
     if config.objects_model and not Path(config.objects_model).is_file():
         raise OSError(f"objects_model {config.objects_model}: no such file")
+    if config.descriptors_model and not Path(config.descriptors_model).is_file():
+        raise OSError(f"descriptors_model {config.descriptors_model}: no such file")
     check_demo(config)
     if config.cost == "graph" and not config.demo and not config.record_demo:
         if config.task not in ROLES:

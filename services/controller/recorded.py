@@ -5,8 +5,10 @@ Three stages, each a ``veg`` command in its own process, as a user would type th
 * ``--record-demo``: ``veg demo record`` with the simulated hand at the run's seed -> ``<out>/demo.mcap``;
 * the per-scene objects detector: ``veg train objects --for-demo R.mcap`` (the recording's first
   frame and the run's robot scene, the objects named by the task's layout, no ``--names``);
-* the parse: ``veg demo parse R.mcap`` with that detector and the shipped hands model (descriptors
-  only for a task whose point edges weigh more than 0).
+* a task whose point edges weigh more than 0 (pour): the robot scene's descriptor model, ``veg collect
+  views`` and ``veg train descriptors`` (``train_descriptors``);
+* the parse: ``veg demo parse R.mcap`` with that detector and the shipped hands model (and the
+  descriptor model, for point edges).
 
 Trained models and parsed demonstrations are kept in the cache folder (``--cache``) under a hash of
 what each was made from (the recording's bytes, the robot scene, the camera, the models it used and
@@ -33,8 +35,9 @@ from services.controller.run_config import RunConfig
 
 
 # Part of every cache key: raised when what a stage makes from the same inputs changes (the parse's
-# grasp band, the gripper vote), so a file made by older code is not taken for this code's.
-CACHE_VERSION = 2
+# grasp band, the gripper vote; 3: the descriptors trainer's default network, lite0 on pose-canonical
+# views), so a file made by older code is not taken for this code's.
+CACHE_VERSION = 3
 
 
 def file_sha256(path: str | Path) -> str:
@@ -135,6 +138,31 @@ def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: th
     return out
 
 
+def train_descriptors(config: RunConfig, robot_variation: dict, cache: "Cache", say: Callable[[str], None],
+                      stop: threading.Event | None = None, echo=None) -> Path:
+    """The descriptor model of the run's robot scene (paper 3.1): ``veg collect views`` (the wrist camera
+    around the static workspace at the run's seed) and ``veg train descriptors`` on them, cached by the scene
+    and the commands."""
+    out = Path(config.out_dir)
+    sets = [x for k, v in sorted(robot_variation.items()) if isinstance(v, (str, int, float, bool))
+            for x in ("--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}")]
+    collect = ["collect", "views", "--task", config.task, "--seed", str(config.seed), "--no-ground-truth", *sets]
+    train = ["train", "descriptors", "--seconds", f"{config.descriptors_seconds:g}"]
+    inputs = {"collect": collect, "train": train}
+    model, have = cache.path("descriptors", inputs, ".pt", out / "descriptors.pt")
+    if have:
+        say(f"descriptor model: cached {model} (trained before on this robot scene), collection and training skipped")
+        return model
+    views = model.with_name(model.stem + "-views.mcap")
+    say(f"collecting wrist-camera views of the robot's scene at seed {config.seed} for its descriptor model -> {views}")
+    veg_command(*collect, "--out", str(views), stop=stop, echo=echo)
+    say(f"training the descriptor model on them for {config.descriptors_seconds:g} s -> {model}")
+    got = veg_command(*train, "--views", str(views), "--out", str(model), stop=stop, echo=echo)
+    views.unlink(missing_ok=True)
+    cache.keep(model, inputs, got)
+    return model
+
+
 def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str], None],
                     stop: threading.Event | None = None, echo=None) -> tuple[RunConfig, Path, dict[str, float]]:
     """The detector trained for the recording ``config.demo`` and the run's robot scene, and the
@@ -163,17 +191,23 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
             cache.keep(model, inputs, got)
         config = replace(config, objects_model=str(model))
         stages["objects_train"] = time.perf_counter() - t0
+    if get_task(config.task).edge_weights.point > 0 and not config.descriptors_model:
+        t2 = time.perf_counter()
+        config = replace(config, descriptors_model=str(train_descriptors(config, robot_variation, cache, say, stop, echo)))
+        stages["descriptors_train"] = time.perf_counter() - t2
     t1 = time.perf_counter()
     argv = ["demo", "parse", recording, "--objects-model", config.objects_model, "--camera", config.camera]
-    if get_task(config.task).edge_weights.point > 0:  # pragma: no cover - refused at the flags until point nodes are live
-        raise ValueError(f"task {config.task}: point edges need the descriptors service's model")
     inputs = {"recording_sha256": rec_sha, "objects_sha256": file_sha256(config.objects_model),
               "hands_sha256": file_sha256(HANDS_MODEL), "command": argv[:3] + argv[4:5] + argv[6:]}
+    if get_task(config.task).edge_weights.point > 0:  # point nodes: the demonstration's descriptor images
+        argv += ["--descriptors-model", config.descriptors_model]
+        inputs["descriptors_sha256"] = file_sha256(config.descriptors_model)
     parsed, have = cache.path("demo", inputs, ".npz", out / "demo_parsed.npz")
     if have:
         say(f"demonstration: cached {parsed} (parsed before from this recording with these models), parse skipped")
     else:
-        say(f"parsing {recording} with learned perception (objects, hands; each its own process) -> {parsed}")
+        services = "objects, hands, descriptors" if get_task(config.task).edge_weights.point > 0 else "objects, hands"
+        say(f"parsing {recording} with learned perception ({services}; each its own process) -> {parsed}")
         got = veg_command(*argv, "--out", str(parsed), stop=stop, echo=echo)
         say(f"parsed {got.get('frames')} frames: anchors {', '.join(got.get('anchors', []))}; gripper events "
             f"{', '.join(f'{e} at {t}' for t, e in got.get('events', [])) or 'none'}")

@@ -50,6 +50,11 @@ class RunConfig:
     objects_model: str = field(default="", metadata={"help": "veg imitate, learned perception: the objects service's model file (veg train objects); empty with --demo-groundtruth: trained for the run's scenes into <out>/objects.pt"})
     objects_steps: int = field(default=0, metadata={
         "help": "veg imitate without --objects-model: training steps of the run's objects detector (0: veg train objects' own default)"})
+    descriptors_model: str = field(default="", metadata={
+        "help": "veg imitate, a task whose point edges weigh > 0 (pour): the descriptors service's model file (veg train descriptors); "
+                "empty: views of the robot's scene are collected and a model trained for it (cached)"})
+    descriptors_seconds: float = field(default=120.0, metadata={
+        "help": "veg imitate without --descriptors-model: training seconds of the run's descriptor model"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -84,6 +89,8 @@ class RunConfig:
         keys.camera_rgbd("robot", self.camera)
         if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
+        if not 0 < self.descriptors_seconds <= 3600:
+            raise ValueError(f"descriptors_seconds {self.descriptors_seconds}: must be in (0, 3600]")
         if self.objects_steps < 0:
             raise ValueError(f"objects_steps {self.objects_steps}: 0 (the trainer's default) or more")
         if not self.step_timeout_s > 0:

@@ -81,6 +81,11 @@ def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     assert extra["graph@robot-0"] == ["--demo", "d.npz", "--perception", "groundtruth", "--camera", "front"]
     specs, extra = worker_specs(RunConfig(demo="d.npz", objects_model="m.pt", rigs=w.rigs), w)  # learned: the default
     assert "objects@robot-0" in specs and extra["sim@robot-0"] == [] and extra["graph@robot-0"][3] == "learned"
+    assert not any(x.startswith("descriptors@") for x in specs)  # push: its point edges weigh 0
+    specs, extra = worker_specs(RunConfig(task="pour", demo="d.npz", objects_model="m.pt", descriptors_model="dm.pt", rigs=w.rigs), w)
+    assert specs == ["sim@robot-0", "objects@robot-0", "descriptors@robot-0", "graph@robot-0",
+                     "sim@robot-1", "objects@robot-1", "descriptors@robot-1", "graph@robot-1"]  # pour: point nodes
+    assert extra["descriptors@robot-1"] == ["--model", "dm.pt", "--camera", "front"]
     specs, _ = worker_specs(RunConfig(cost="stand-in", rigs=w.rigs), w)
     assert specs == ["sim@robot-0", "sim@robot-1"]
 

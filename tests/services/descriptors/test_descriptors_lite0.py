@@ -114,3 +114,39 @@ def test_no_head_gives_the_normalised_taps():
     d = describe(net, np.full((48, 64, 3), 120, np.uint8))
     assert d.shape == (48, 64, 64)
     assert np.allclose(np.linalg.norm(d[20, 30, :24]), 1, atol=0.05)
+
+
+@pytest.mark.unit
+def test_the_trainer_default_is_lite0_fine_tuned_on_pose_canonical_views():
+    from services.descriptors.config import TrainConfig
+    from services.descriptors.train import net_config
+
+    cfg = net_config(TrainConfig())
+    assert (cfg.trunk, cfg.canonical, cfg.frozen, cfg.head, cfg.dim) == ("lite0", True, False, True, 16)
+    with pytest.raises(ValueError, match="canonical: needs crop"):
+        TrainConfig(crop=0)
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_canonical_training_views_are_rolled_cameras_whose_matches_still_hold(scene_views):
+    """A turned view is a view of its own (the same camera rolled): the correspondences computed on
+    two turned views land where the untouched views' correspondences, turned, land."""
+    from common.canonical import turn_for
+    from services.descriptors.correspondence import warp
+    from services.descriptors.train import canonical_view
+
+    views, *_ = scene_views
+    a, b = views[0], views[3]  # the view from the other side: a large turn between them
+    ca, cb = canonical_view(a), canonical_view(b)
+    ta, tb = turn_for(a.K, a.T, a.depth.shape), turn_for(b.K, b.T, b.depth.shape)
+    assert abs(ta.angle - tb.angle) > 0.5
+    pix = np.argwhere(a.mask)[::15]
+    got_b, ok = warp(pix, a, b)
+    # the same points on the turned canvases
+    pa = np.rint(ta.pixels(pix[:, ::-1].astype(float))[:, ::-1]).astype(int)
+    keep = ca.mask[pa[:, 0], pa[:, 1]] & ok
+    want = tb.pixels(got_b[keep][:, ::-1].astype(float))[:, ::-1]
+    turned_b, ok2 = warp(pa[keep], ca, cb)
+    assert ok2.mean() > 0.8
+    assert np.median(np.linalg.norm(turned_b[ok2] - want[ok2], axis=1)) < 1.5

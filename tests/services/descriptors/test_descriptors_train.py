@@ -37,7 +37,7 @@ def test_flips_keep_pixels_on_their_matches(scene_views):
     rng = np.random.default_rng(3)
     pairs = sample_pairs(views[0], views[1], rng, 64, 10)
     for crop, flip in ((0, 1.0), (0, 0.0)):
-        batch = make_batch(views[0], views[1], pairs, TrainConfig(crop=crop, background_p=0.0, flip_p=flip), rng)
+        batch = make_batch(views[0], views[1], pairs, TrainConfig(crop=crop, background_p=0.0, flip_p=flip, canonical=False), rng)
         img = batch.images.permute(0, 2, 3, 1).numpy()
         for side, name in ((0, "match_a"), (1, "match_b")):
             q, orig = getattr(batch, name).numpy(), getattr(pairs, name)

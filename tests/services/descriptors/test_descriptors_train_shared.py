@@ -50,8 +50,8 @@ def test_shared_loss_leaves_out_the_true_match_and_its_neighbours():
 
 @pytest.mark.unit
 @pytest.mark.slow
-def test_stride2_net_is_the_trainer_default_and_full_resolution():
-    cfg = net_config(TrainConfig())
+def test_stride2_unet_option_is_full_resolution():
+    cfg = net_config(TrainConfig(trunk="unet", dim=8, canonical=False))
     assert (cfg.stride, cfg.base, cfg.levels, cfg.dim) == (2, 8, 5, 8)
     net = DescriptorNet(cfg)
     assert 0.45e6 < net.parameters_count() < 0.52e6
@@ -78,7 +78,7 @@ def test_shared_nonmatches_lie_on_the_object_and_on_the_background_of_b(scene_vi
     assert len(pairs.nonmatch_a) == 0 and len(pairs.match_a)  # matches only: non-matches are drawn in the crop
     h, w = views[1].mask.shape
     for flip in (0.0, 1.0):
-        b = make_batch(views[0], views[1], pairs, TrainConfig(crop=0, flip_p=flip, background_p=0.0, nonmatches=200), rng)
+        b = make_batch(views[0], views[1], pairs, TrainConfig(crop=0, flip_p=flip, background_p=0.0, nonmatches=200, canonical=False), rng)
         assert b.shared and len(b.nonmatch_a) == 0
         for name, on in (("nonmatch_b_object", True), ("nonmatch_b_background", False)):
             q = getattr(b, name).numpy()
