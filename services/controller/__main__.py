@@ -81,6 +81,9 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
                 extra[f"descriptors@{rig}"] = ["--model", config.descriptors_model, "--camera", config.camera]
         specs.append(f"graph@{rig}")
         extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
+        if get_task(config.task).edge_weights.point > 0:
+            extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
+                                      "--point-rigid-threshold", str(config.point_rigid_threshold)]
     return specs, extra
 
 

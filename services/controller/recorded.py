@@ -146,7 +146,10 @@ def train_descriptors(config: RunConfig, robot_variation: dict, cache: "Cache", 
     out = Path(config.out_dir)
     sets = [x for k, v in sorted(robot_variation.items()) if isinstance(v, (str, int, float, bool))
             for x in ("--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}")]
-    collect = ["collect", "views", "--task", config.task, "--seed", str(config.seed), "--no-ground-truth", *sets]
+    # three scenes of 100 views: the laid-out one, and two with every object tipped up to 120 degrees (a pour
+    # tips the can; views of the upright can alone leave the tipped can's matches off by centimetres)
+    collect = ["collect", "views", "--task", config.task, "--seed", str(config.seed), "--scenes", "3", "--views", "100",
+               "--object-tilt", "120", "--no-ground-truth", *sets]
     train = ["train", "descriptors", "--seconds", f"{config.descriptors_seconds:g}"]
     inputs = {"collect": collect, "train": train}
     model, have = cache.path("descriptors", inputs, ".pt", out / "descriptors.pt")

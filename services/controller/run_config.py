@@ -3,12 +3,15 @@ starts (``WorkersConfig``); the loop's own are ``config.ImitationSettings``, PIL
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from common import keys
+from common.graph.points import PointSettings
+from common.matching import RIGID_THRESHOLD
 from common.gripper import gripper_schedule
 from common.tasks import get_task
 from services.controller.config import ControllerConfig, ImitationSettings
@@ -55,6 +58,12 @@ class RunConfig:
                 "empty: views of the robot's scene are collected and a model trained for it (cached)"})
     descriptors_seconds: float = field(default=120.0, metadata={
         "help": "veg imitate without --descriptors-model: training seconds of the run's descriptor model"})
+    n_points: int = field(default=20, metadata={
+        "help": "point edges (pour): point nodes per demonstration frame on each anchor's mask (veg graph --n-points)"})
+    match_max_distance: float = field(default=math.inf, metadata={
+        "help": "point edges: a match whose descriptor distance exceeds this is dropped (inf: keep all; veg graph --match-max-distance)"})
+    point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
+        "help": "point edges: m within which matched pairs agree on the object's rigid motion (0: off; veg graph --point-rigid-threshold)"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -89,6 +98,7 @@ class RunConfig:
         keys.camera_rgbd("robot", self.camera)
         if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
+        PointSettings(self.n_points, self.match_max_distance, self.point_rigid_threshold)  # checks them before any work
         if not 0 < self.descriptors_seconds <= 3600:
             raise ValueError(f"descriptors_seconds {self.descriptors_seconds}: must be in (0, 3600]")
         if self.objects_steps < 0:

@@ -53,6 +53,7 @@ class CollectConfig:
     min_elevation_deg: float = 25.0
     max_elevation_deg: float = 80.0
     max_roll_deg: float = 60.0
+    object_tilt_deg: float = 0.0  # scenes after the first: each object turned about a random horizontal axis by up to this (0: as laid out)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -63,6 +64,8 @@ class CollectConfig:
             raise ValueError(f"need 0.1 <= min_distance < max_distance <= 1.5, got {self.min_distance}, {self.max_distance}")
         if not 0 < self.min_elevation_deg < self.max_elevation_deg <= 89:
             raise ValueError("need 0 < min_elevation_deg < max_elevation_deg <= 89")
+        if not 0 <= self.object_tilt_deg <= 180:
+            raise ValueError(f"object_tilt_deg {self.object_tilt_deg}: must be in [0, 180]")
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -119,6 +122,29 @@ def aim_point(task: str) -> np.ndarray:
     return np.array([xy[0], xy[1], 0.02])
 
 
+def tilt_objects(node, max_deg: float, rng: np.random.Generator) -> None:
+    """Turn each object of the scene about a random horizontal axis through its centre by up to
+    ``max_deg`` (the spheres a can holds turn with it), lifted so it stays above the table: the
+    network then sees a can as it looks tipped, which the laid-out scene never shows. No physics
+    runs during collection, so the scene stays as put."""
+    from scipy.spatial.transform import Rotation
+
+    bc, names = node.bc, dict(node.scene.names)
+    solids = {n: b for n, b in names.items() if not n.startswith("sphere_")}
+    for name, body in solids.items():
+        pos, quat = (np.asarray(v, float) for v in bc.getBasePositionAndOrientation(body))
+        axis = _rot_z(rng.uniform(0, 2 * math.pi)) @ np.array([1.0, 0.0, 0.0])
+        R = Rotation.from_rotvec(axis * math.radians(rng.uniform(0, max_deg)))
+        lo, hi = bc.getAABB(body)
+        lift = np.array([0.0, 0.0, 0.5 * float(np.linalg.norm(np.subtract(hi, lo)))])  # above the table whatever the turn
+        centre = pos + lift
+        bc.resetBasePositionAndOrientation(body, centre.tolist(), (R * Rotation.from_quat(quat)).as_quat().tolist())
+        if name == "can":
+            for sphere in (b for n, b in names.items() if n.startswith("sphere_")):
+                sp, sq = (np.asarray(v, float) for v in bc.getBasePositionAndOrientation(sphere))
+                bc.resetBasePositionAndOrientation(sphere, (centre + R.apply(sp - pos)).tolist(), sq.tolist())
+
+
 def collect(cfg: CollectConfig, variation: dict, out: str | Path, ground_truth: bool = True, progress=None) -> dict:
     """Write the views of ``cfg.scenes`` scenes to ``out``; returns counts."""
     from common.recording.sink import McapSink
@@ -134,6 +160,8 @@ def collect(cfg: CollectConfig, variation: dict, out: str | Path, ground_truth: 
         for s in range(cfg.scenes):
             seed = cfg.seed + s
             node.reset(cfg.task, seed, variation, rig=RIG)
+            if cfg.object_tilt_deg > 0 and s > 0:
+                tilt_objects(node, cfg.object_tilt_deg, rng)
             now = time.time_ns()
             ep = Episode(header=Header(now, "table", s), event="reset", task=cfg.task, seed=seed, variation=dict(variation))
             sink.write(keys.sim_episode(RIG), encode(ep), Episode.encoding(), now)
@@ -216,11 +244,14 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--views", type=int, default=CollectConfig.views, help="frames per scene")
     v.add_argument("--views-per-trajectory", type=int, default=10)
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--object-tilt", type=float, default=0.0, metavar="DEG",
+                   help="scenes after the first: each object turned about a random horizontal axis by up to DEG (views of tipped objects)")
     v.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scene variation, e.g. textures=false, block=square")
     v.add_argument("--no-ground-truth", action="store_true", help="leave simulator ground truth out")
     args = parser.parse_args(argv)
     try:
-        cfg = CollectConfig(task=args.task, scenes=args.scenes, views=args.views, views_per_trajectory=args.views_per_trajectory, seed=args.seed)
+        cfg = CollectConfig(task=args.task, scenes=args.scenes, views=args.views, views_per_trajectory=args.views_per_trajectory, seed=args.seed,
+                            object_tilt_deg=args.object_tilt)
         variation = parse_overrides(args.set)
         SceneConfig.from_dict(variation)
         out = Path(args.out)

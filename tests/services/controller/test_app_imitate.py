@@ -86,6 +86,11 @@ def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     assert specs == ["sim@robot-0", "objects@robot-0", "descriptors@robot-0", "graph@robot-0",
                      "sim@robot-1", "objects@robot-1", "descriptors@robot-1", "graph@robot-1"]  # pour: point nodes
     assert extra["descriptors@robot-1"] == ["--model", "dm.pt", "--camera", "front"]
+    specs, extra = worker_specs(RunConfig(task="pour", demo="d.npz", objects_model="m.pt", descriptors_model="dm.pt", rigs=w.rigs,
+                                          n_points=40, point_rigid_threshold=0.03), w)
+    assert extra["graph@robot-0"][-6:] == ["--n-points", "40", "--match-max-distance", "inf", "--point-rigid-threshold", "0.03"]
+    with pytest.raises(ValueError, match="n_points"):
+        RunConfig(task="pour", n_points=0)
     specs, _ = worker_specs(RunConfig(cost="stand-in", rigs=w.rigs), w)
     assert specs == ["sim@robot-0", "sim@robot-1"]
 

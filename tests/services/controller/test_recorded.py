@@ -109,3 +109,31 @@ def test_a_stages_progress_bar_is_drawn_live_and_its_errors_read_as_a_person_see
         recorded._pump(stream, keep, echo)
     assert "loading model" not in echo.getvalue() and "100%|██████████| 10/10" in echo.getvalue()  # the bar only, in full
     assert recorded._last_lines(bytes(keep), 2) == "100%|██████████| 10/10\nveg train objects: error: something"
+
+
+def test_the_descriptor_model_of_a_point_task_is_trained_on_tipped_views_and_cached(tmp_path, monkeypatch):
+    from services.controller import recorded
+
+    calls = []
+
+    def veg_command(*argv, stop=None, echo=None):
+        calls.append(argv)
+        out = argv[argv.index("--out") + 1]
+        open(out, "wb").write(b"made")
+        return {"steps": 3}
+
+    monkeypatch.setattr(recorded, "veg_command", veg_command)
+    config = RunConfig(task="pour", seed=5, record_demo=True, out=str(tmp_path / "run"), descriptors_seconds=30)
+    (tmp_path / "run").mkdir()
+    said = []
+    cache = Cache(str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    model = recorded.train_descriptors(config, {"textures": True}, cache, said.append)
+    collect, train = calls
+    assert collect[:2] == ("collect", "views") and "--object-tilt" in collect and collect[collect.index("--scenes") + 1] == "3"
+    assert collect[collect.index("--seed") + 1] == "5" and ("--set", "textures=true") == collect[collect.index("--set"):][:2]
+    assert train[:2] == ("train", "descriptors") and train[train.index("--seconds") + 1] == "30"
+    assert model.is_file() and not list((tmp_path / "cache").glob("*-views.mcap"))  # the views are not kept
+    calls.clear()
+    assert recorded.train_descriptors(config, {"textures": True}, cache, said.append) == model and calls == []
+    assert "cached" in said[-1]

@@ -50,3 +50,35 @@ def test_train_cli_names_a_missing_views_file_and_trains_from_two(tmp_path, proc
 
     m = load_model(tmp_path / "d.pt", expect=DescriptorNet)
     assert [s["task"] for s in m.meta["scenes"]] == ["push-straight", "pour"]
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_tipped_objects_for_views_stay_above_the_table_and_the_spheres_go_with_the_can():
+    from scipy.spatial.transform import Rotation
+
+    from services.descriptors.collect import tilt_objects
+    from services.sim.node import SimNode
+
+    with SimNode() as node:
+        node.reset("pour", 0, rig="robot")
+        before = node.object_poses()
+        tilt_objects(node, 120.0, np.random.default_rng(0))
+        after = node.object_poses()
+        for name in ("can", "mug"):
+            z0 = Rotation.from_quat(before[name][3:]).apply([0, 0, 1.0])
+            z1 = Rotation.from_quat(after[name][3:]).apply([0, 0, 1.0])
+            assert 0 < np.degrees(np.arccos(np.clip(z0 @ z1, -1, 1))) <= 120.0 + 1e-6
+            lo, _ = node.bc.getAABB(dict(node.scene.names)[name])
+            assert lo[2] > -1e-3  # nothing sinks into the table
+        spheres = [n for n in before if n.startswith("sphere_")]
+        assert spheres
+        # each sphere keeps its place in the can's frame
+        def local(poses, n):
+            R = Rotation.from_quat(poses["can"][3:])
+            return R.inv().apply(poses[n][:3] - poses["can"][:3])
+        for n in spheres:
+            assert np.allclose(local(before, n), local(after, n), atol=1e-4)
+    assert CollectConfig(object_tilt_deg=90).object_tilt_deg == 90
+    with pytest.raises(ValueError, match="object_tilt_deg"):
+        CollectConfig(object_tilt_deg=200)
