@@ -129,9 +129,11 @@ class ImitationDemo:
         ``timing.SPEED_SHARE`` of the task's per-step limit; ``common.graph.timing``): the plan
         retimed, the times kept in :attr:`timing` for the gripper schedule (``common.gripper.episode_states(times=...)``). The hand is placed in the robot scene
         by the registration's start position of the plan's first anchor. A task that holds the gripper
-        closed (push-straight-grasped), or holds the can from reset (pour), keeps the demonstration's clock: its robot pushes what the hand
-        carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm)."""
-        from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, pinch_points, retime_plan
+        closed (push-straight-grasped) keeps the demonstration's clock: its robot pushes what the hand
+        carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm). Pour holds
+        the can from reset: only the hand's turns are slowed to what the wrist can follow
+        (``timing.turn_times``; the hand tips the can 25 degrees a frame, the wrist turns 14 a step)."""
+        from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, hand_turns, pinch_points, retime_plan, turn_times
 
         if self.registration is None:
             raise ValueError("retime: the demonstration is not registered onto the robot scene yet")
@@ -143,7 +145,10 @@ class ImitationDemo:
         order = [n for n in self.plan.anchor_order() + self.plan.names if n in robot_start]
         if not order:
             raise ValueError(f"retime: no object of the plan {list(self.plan.names)} in the registration's robot start")
-        if task.gripper_closed or task.action_space is ActionSpace.POUR:  # the robot moves what it holds from reset, as the hand did
+        if task.action_space is ActionSpace.POUR:  # it holds the can from reset: only the hand's turns, no faster than the wrist can
+            moves = np.linalg.norm(np.diff(pinch_points(self.plan), axis=0), axis=1)
+            times, reach = turn_times(hand_turns(self.plan), SPEED_SHARE * task.max_rotation, moves, speed), 0.0
+        elif task.gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
             times, reach = np.arange(self.T, dtype=float), 0.0
         else:
             k = self.plan.names.index(order[0])
@@ -151,6 +156,7 @@ class ImitationDemo:
             shift = np.asarray(robot_start[order[0]], float) - self.plan.objects[seen[0], k]  # the hand into the robot scene
             times, reach = feasible_times(pinch_points(self.plan) + shift, np.asarray(grip_start, float), speed, engaged_steps(self.plan))
         note = {"reach_steps": reach, "speed_m": round(float(speed), 5), "by": order[0],
+                **({"turn_rad": round(SPEED_SHARE * task.max_rotation, 4)} if task.action_space is ActionSpace.POUR else {}),
                 "grip_start": [round(float(v), 5) for v in grip_start], "times": [round(float(v), 4) for v in times],
                 "changed": bool(np.any(times != np.arange(self.T)))}
         apertures = None

@@ -135,3 +135,40 @@ def engaged_steps(p: DemoPlan, near: float = NEAR_M) -> np.ndarray:
     an object anchored through the whole of a demonstration that moves it.)"""
     d = np.linalg.norm(np.asarray(p.objects, float) - pinch_points(p)[:, None, :], axis=2)
     return np.any(np.nan_to_num(d, nan=np.inf) < near, axis=1)
+
+
+def hand_turns(p: DemoPlan) -> np.ndarray:
+    """(T - 1,) how far the demonstrator's hand turns over each plan interval (rad): the rigid rotation
+    of its thumb tip, index tip and wrist (Kabsch), gaps bridged; 0 where it cannot be told."""
+    from common.matching import kabsch
+
+    hand = np.asarray(p.hand, float)
+    T = len(hand)
+    seen = np.all(np.isfinite(hand.reshape(T, -1)), axis=1)
+    if seen.sum() < 2:
+        return np.zeros(max(T - 1, 0))
+    idx = np.arange(T)
+    flat = hand.reshape(T, -1)
+    hand = np.stack([np.interp(idx, idx[seen], flat[seen, j]) for j in range(flat.shape[1])], axis=1).reshape(T, 3, 3)
+    R, _ = kabsch(hand[:-1], hand[1:])
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    return np.arccos(cos)
+
+
+def turn_times(turns: np.ndarray, rate: float, moves: np.ndarray | None = None, speed: float = np.inf,
+               min_share: float = MIN_SHARE) -> np.ndarray:
+    """Plan time of each episode step when no interval may turn faster than ``rate`` (rad per step)
+    nor, given the hand's ``moves`` (m per interval), move faster than ``speed``: a fast interval is
+    stretched and those that need less than their length (the hand holding still) give it back, down
+    to ``min_share``; the identity when every interval is within both."""
+    turns = np.asarray(turns, float)
+    T = len(turns) + 1
+    if not (np.isfinite(rate) and rate > 0) or not speed > 0:
+        raise ValueError(f"turn times: rate {rate} and speed {speed} must be > 0")
+    moves = np.zeros_like(turns) if moves is None else np.nan_to_num(np.asarray(moves, float))
+    if moves.shape != turns.shape:
+        raise ValueError(f"turn times: {len(moves)} moves for {len(turns)} turns")
+    need = np.maximum(turns / rate, moves / speed)  # steps each interval needs at the limits
+    if T < 2 or np.all(need <= 1.0):
+        return np.arange(T, dtype=float)
+    return _times(_durations(need, 1.0, 0.0, T - 1.0, min_share, np.ones(T - 1, bool)), 0.0, T)

@@ -85,7 +85,8 @@ def retime(demo, grip_start: np.ndarray, say=None):
     out = demo.retimed(grip_start)
     if say and out.timing["changed"]:
         say(f"demonstration retimed to the robot: {out.timing['reach_steps']:g} steps to reach the hand's path from the arm's start "
-            f"{np.round(grip_start, 3).tolist()}, the hand's fast moves slowed to {out.timing['speed_m'] * 100:.1f} cm per step")
+            f"{np.round(grip_start, 3).tolist()}, the hand's fast moves slowed to {out.timing['speed_m'] * 100:.1f} cm per step"
+            + (f" and its turns to {out.timing['turn_rad']:.2f} rad per step" if "turn_rad" in out.timing else ""))
     return out
 
 

@@ -91,3 +91,34 @@ def test_bad_inputs_are_refused():
         feasible_times(np.zeros((T, 2)), np.zeros(3), SPEED)
     with pytest.raises(ValueError, match="times must be"):
         episode_states(["open"] * T, np.arange(T), T, np.arange(T - 1))
+
+
+def _turning_hand(T: int, rates: np.ndarray) -> DemoPlan:
+    """A hand (thumb, index, wrist) rolling about the x axis by ``rates`` (rad per interval)."""
+    from common.graph.points import turn_z
+
+    angles = np.concatenate([[0.0], np.cumsum(rates)])
+    base = np.array([[0.0, -0.02, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.09]])
+    swap = np.array([[0, 0, 1.0], [1, 0, 0], [0, 1, 0]])  # turn_z about x: conjugate by an axis swap
+    hand = np.stack([base @ (swap @ turn_z(a) @ swap.T).T + [0.1, 0.0, 0.1] for a in angles])
+    return DemoPlan(("can",), np.zeros((T, 1, 3)), hand, np.ones((T, 1), bool))
+
+
+def test_a_fast_turn_is_slowed_to_the_wrist_and_the_holds_give_the_time_back():
+    from common.graph.timing import hand_turns, turn_times
+
+    rates = np.r_[np.zeros(5), np.full(4, 0.45), np.zeros(10)]  # tips 1.8 rad in 4 steps, then holds: 20 steps
+    p = _turning_hand(20, rates)
+    assert np.allclose(hand_turns(p), rates, atol=1e-6)
+    times = turn_times(hand_turns(p), 0.2)
+    assert times[0] == 0 and times[-1] == pytest.approx(19) and np.all(np.diff(times) >= 0)
+    plan_rate = np.interp(times, np.arange(20), np.concatenate([[0.0], np.cumsum(rates)]))
+    assert np.max(np.diff(plan_rate)) <= 0.2 + 1e-6  # no episode step turns faster than the wrist
+    assert np.array_equal(turn_times(hand_turns(_turning_hand(20, np.full(19, 0.1))), 0.2), np.arange(20.0))  # followable: as it is
+    # a move limit binds too: the same turns with the hand also moving 5 cm an interval where it turns
+    moves = np.where(rates > 0, 0.05, 0.0)
+    both = turn_times(hand_turns(p), 1.0, moves, 0.024)
+    shown = np.interp(both, np.arange(20), np.concatenate([[0.0], np.cumsum(moves)]))
+    assert np.max(np.diff(shown)) <= 0.024 + 1e-6
+    with pytest.raises(ValueError, match="rate"):
+        turn_times(hand_turns(p), 0.0)
