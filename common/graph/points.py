@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.matching import RIGID_THRESHOLD, match_points, rigid_consensus  # shared with the descriptors service
+from common.matching import RIGID_THRESHOLD, match_descriptors, match_points, rigid_consensus  # shared with the descriptors service
 from common.pinhole import lift
 
 
@@ -150,8 +150,6 @@ def live_point_feature(demo: FramePoints, demo_anchor: np.ndarray, turn: float, 
     onto the robot scene, its frames were not), so an object that sits as the demonstration's,
     turned with the scene, reads 0. NaN with no pair. ``desc_robot`` may cover a box of the frame
     whose top-left pixel is ``origin`` (row, col; the descriptors service's crop)."""
-    from common.matching import match_descriptors
-
     r0, c0 = (int(v) for v in origin)
     h, w = desc_robot.shape[:2]
     pix, _, keep = match_descriptors(demo.desc, desc_robot, np.asarray(mask_robot, bool)[r0:r0 + h, c0:c0 + w],
