@@ -150,7 +150,10 @@ def train_descriptors(config: RunConfig, robot_variation: dict, cache: "Cache", 
     # tips the can; views of the upright can alone leave the tipped can's matches off by centimetres)
     collect = ["collect", "views", "--task", config.task, "--seed", str(config.seed), "--scenes", "3", "--views", "100",
                "--object-tilt", "120", "--no-ground-truth", *sets]
-    train = ["train", "descriptors", "--seconds", f"{config.descriptors_seconds:g}"]
+    # not pose-canonical: a pour tips the can, which turns its print in the image as no camera roll does; the model
+    # trained with 180-degree turns instead follows it (bench track p90 2.8 cm against 8.9) and its run tipped the
+    # can to 1.66 rad, where the canonical model's tipped it the wrong way (docs/measurements/controller.md)
+    train = ["train", "descriptors", "--seconds", f"{config.descriptors_seconds:g}", "--no-canonical"]
     inputs = {"collect": collect, "train": train}
     model, have = cache.path("descriptors", inputs, ".pt", out / "descriptors.pt")
     if have:

@@ -132,7 +132,7 @@ def test_the_descriptor_model_of_a_point_task_is_trained_on_tipped_views_and_cac
     collect, train = calls
     assert collect[:2] == ("collect", "views") and "--object-tilt" in collect and collect[collect.index("--scenes") + 1] == "3"
     assert collect[collect.index("--seed") + 1] == "5" and ("--set", "textures=true") == collect[collect.index("--set"):][:2]
-    assert train[:2] == ("train", "descriptors") and train[train.index("--seconds") + 1] == "30"
+    assert train[:2] == ("train", "descriptors") and train[train.index("--seconds") + 1] == "30" and "--no-canonical" in train
     assert model.is_file() and not list((tmp_path / "cache").glob("*-views.mcap"))  # the views are not kept
     calls.clear()
     assert recorded.train_descriptors(config, {"textures": True}, cache, said.append) == model and calls == []
