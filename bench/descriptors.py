@@ -52,7 +52,7 @@ from common.matching import RIGID_THRESHOLD  # noqa: E402
 from services.descriptors.collect import CollectConfig, camera_pose, collect, move_wrist_camera, viewpoint  # noqa: E402
 from services.descriptors.config import LOSSES, TrainConfig  # noqa: E402
 from services.descriptors.evaluate import EvalFrame, Scores, draw_matches, instance_scale, score_pair, shape_descriptors, training_fit  # noqa: E402
-from services.descriptors.net import DescriptorNet, NetConfig, describe  # noqa: E402
+from services.descriptors.net import PRETRAINED, DescriptorNet, NetConfig, describe  # noqa: E402
 from services.descriptors.train import fit, load_scenes  # noqa: E402
 
 TASKS = {"push-straight": ("yellow_octagon", "purple_ring"), "pour": ("can", "mug")}
@@ -148,9 +148,10 @@ def run_condition(textures: bool, args, work: Path) -> dict:
         model, stats = loaded.model, loaded.stats
         if stats is None:
             raise SystemExit(f"{args.model}: the model file holds no training stats")
-    elif args.no_head:  # the ImageNet trunk's own features, nothing trained (the frozen-feature probe)
+    elif args.no_head:  # the pretrained trunk's own features, nothing trained (the frozen-feature probe)
         training.set_threads(args.threads)
-        model = DescriptorNet(NetConfig(dim=64, trunk="lite0", head=False, canonical=cfg.canonical)).eval()
+        trunk = cfg.trunk if cfg.trunk in PRETRAINED else "lite0"
+        model = DescriptorNet(NetConfig(dim=PRETRAINED[trunk], trunk=trunk, head=False, canonical=cfg.canonical)).eval()
         stats = training.TrainStats(device="cpu")
     else:
         model, stats = fit(scenes, cfg, progress=not args.quiet)  # sets torch's threads
@@ -340,14 +341,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--loss", choices=LOSSES, default=None, help="training loss (default: TrainConfig's)")
     ap.add_argument("--temperature", type=float, default=None, help="nce softmax temperature")
-    ap.add_argument("--trunk", choices=("unet", "resnet34", "lite0"), default=None, help="descriptor trunk (default: TrainConfig's)")
-    ap.add_argument("--frozen", action=argparse.BooleanOptionalAction, default=None, help="lite0: train the head only")
+    ap.add_argument("--trunk", choices=("unet", "resnet34", "lite0", "xfeat"), default=None, help="descriptor trunk (default: TrainConfig's)")
+    ap.add_argument("--frozen", action=argparse.BooleanOptionalAction, default=None, help="lite0, xfeat: train the head only")
     ap.add_argument("--canonical", action=argparse.BooleanOptionalAction, default=None, help="pose-canonical views for training and inference "
                     "(default: TrainConfig's)")
     ap.add_argument("--track", action="store_true", help="follow points on the can, mug and block through held-out demonstrations")
     ap.add_argument("--track-demos", type=int, default=2, help="--track: demonstrations per task (seeds 2001..)")
     ap.add_argument("--trunk-lr", type=float, default=None, help="lite0: the trunk's share of lr")
-    ap.add_argument("--no-head", action="store_true", help="score lite0's ImageNet features as they are (no training)")
+    ap.add_argument("--no-head", action="store_true", help="score the pretrained trunk's features as they are (--trunk lite0 or xfeat; no training)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--png", default="", help="write demonstration -> robot matches to this PNG ({tag}: textured/plain), "
                     "and the same made rigidly consistent beside it (<stem>-rigid.png)")

@@ -42,9 +42,10 @@ class TrainConfig:
     out: str = field(default="out/descriptors.pt", metadata={"help": "model file to write"})
     dim: int = field(default=16, metadata={"help": "descriptor dimension D (DON: 3, the paper: 4; lite0: 16 and 32 scored alike, see the README)"})
     trunk: str = field(default="lite0", metadata={"help": "lite0 (the default: EfficientNet-Lite0 with ImageNet weights from its installed package, "
-                                                           "fine-tuned), unet (trained from scratch) or resnet34 (the paper's shape, not pretrained)"})
-    frozen: bool = field(default=False, metadata={"help": "lite0: train the head only, the ImageNet trunk as it is"})
-    trunk_lr: float = field(default=0.1, metadata={"help": "lite0: the pretrained trunk's learning rate as a share of lr (fine-tuning, not retraining)"})
+                                                           "fine-tuned), xfeat (XFeat's matching features from its installed package, fine-tuned), unet (trained from "
+                                                           "scratch) or resnet34 (the paper's shape, not pretrained)"})
+    frozen: bool = field(default=False, metadata={"help": "lite0, xfeat: train the head only, the pretrained trunk as it is"})
+    trunk_lr: float = field(default=0.1, metadata={"help": "lite0, xfeat: the pretrained trunk's learning rate as a share of lr (fine-tuning, not retraining)"})
     canonical: bool = field(default=True, metadata={"help": "train and describe pose-canonical views: each frame turned so the table's +x axis "
                                                              "points right (from its K and pose); 180-degree turns are then not drawn"})
     base: int = field(default=8, metadata={"help": "unet: channels of the first level"})

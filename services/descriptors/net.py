@@ -1,6 +1,7 @@
 """Fully convolutional dense descriptor networks: an RGB image in, (D, H, W) descriptors out.
 
-Two trunks (``NetConfig.trunk``):
+Trunks (``NetConfig.trunk``); ``lite0`` and ``xfeat`` carry weights read from installed packages
+(``services.descriptors.pretrained``), the others are trained from scratch:
 
 * ``unet`` (the CPU default, chosen by measurement, see the README): ``levels`` resolutions of
   two 3x3 conv + ReLU, ``base`` channels doubling per level, bilinear upsampling with skip
@@ -30,7 +31,8 @@ from torch import nn
 
 from common.unet import UNetTrunk
 
-TRUNKS = ("unet", "resnet34", "lite0")
+TRUNKS = ("unet", "resnet34", "lite0", "xfeat")
+PRETRAINED = {"lite0": 64, "xfeat": 88}  # trunks read from a package's weights file: the channels of their taps
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 
@@ -45,13 +47,13 @@ class NetConfig:
     resnet_width: int = 64
     norm: bool = False  # unet: batch norm after each 3x3 conv (folded into the conv at inference)
     stride: int = 1  # unet: resolution of its finest level, 1/stride of the input (1, 2 or 4)
-    frozen: bool = False  # lite0: the ImageNet trunk is not trained (only the head is)
-    head: bool = True  # lite0: a trained 1x1 head to D; False: the trunk's taps, each L2-normalised, concatenated (D = 64)
+    frozen: bool = False  # lite0, xfeat: the pretrained trunk is not trained (only the head is)
+    head: bool = True  # lite0, xfeat: a trained 1x1 head to D; False: the trunk's taps, each L2-normalised, concatenated (D = 64, 88)
     canonical: bool = False  # describe each frame turned so the table's +x axis points right (common.canonical)
 
     def __post_init__(self) -> None:
-        if not 1 <= self.dim <= 64:
-            raise ValueError(f"dim {self.dim}: descriptor dimension must be in [1, 64]")
+        if not 1 <= self.dim <= 128:
+            raise ValueError(f"dim {self.dim}: descriptor dimension must be in [1, 128]")
         if self.trunk not in TRUNKS:
             raise ValueError(f"trunk {self.trunk!r}: expected one of {', '.join(TRUNKS)}")
         if not 2 <= self.levels <= 6:
@@ -65,8 +67,8 @@ class NetConfig:
         if not 8 <= self.resnet_width <= 128:
             raise ValueError(f"resnet_width {self.resnet_width}: must be in [8, 128]")
         object.__setattr__(self, "resnet_layers", tuple(int(n) for n in self.resnet_layers))
-        if self.trunk == "lite0" and not self.head and self.dim != LITE0_CHANNELS:
-            raise ValueError(f"dim {self.dim}: lite0 without a head gives its {LITE0_CHANNELS} trunk channels")
+        if self.trunk in PRETRAINED and not self.head and self.dim != PRETRAINED[self.trunk]:
+            raise ValueError(f"dim {self.dim}: {self.trunk} without a head gives its {PRETRAINED[self.trunk]} trunk channels")
 
 
 class UNet(nn.Module):
@@ -140,70 +142,16 @@ class ResNetFCN(nn.Module):
         return F.interpolate(y, size=size, mode="bilinear", align_corners=False)
 
 
-LITE0_TAPS = (2, 4)  # blocks whose outputs feed the head: 24 channels at stride 4, 40 at stride 8
-LITE0_CHANNELS = 64
-
-
-class Lite0FCN(nn.Module):
-    """EfficientNet-Lite0's first five blocks (ImageNet weights from the installed package), the
-    stride-8 tap upsampled onto the stride-4 one, each L2-normalised; a 1x1 head to D (a linear
-    projection plus a small MLP, the output L2-normalised), bilinear to the input size.
-    ``head=False``: the normalised taps themselves (the frozen-feature probe, D = 64)."""
-
-    def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
-        super().__init__()
-        from services.descriptors.lite0 import Lite0, load_weights
-
-        self.trunk = Lite0(last=max(LITE0_TAPS))
-        self.weights = load_weights(self.trunk) if pretrained else {}
-        self.frozen = cfg.frozen or not cfg.head
-        if self.frozen:
-            self.trunk.requires_grad_(False)
-        self.head = self.skip = None
-        if cfg.head:
-            # a linear projection of the normalised taps (random orthogonal: distances kept, the frozen features'
-            # matches from the first step) plus a small MLP starting at zero; the output L2-normalised
-            self.skip = nn.Conv2d(LITE0_CHANNELS, cfg.dim, 1, bias=False)
-            with torch.no_grad():
-                q = torch.linalg.qr(torch.randn(LITE0_CHANNELS, LITE0_CHANNELS))[0][:cfg.dim] if cfg.dim <= LITE0_CHANNELS else \
-                    torch.randn(cfg.dim, LITE0_CHANNELS) / LITE0_CHANNELS ** 0.5
-                self.skip.weight.copy_(q.view(cfg.dim, LITE0_CHANNELS, 1, 1))
-            self.head = nn.Sequential(nn.Conv2d(LITE0_CHANNELS, 64, 1), nn.ReLU(inplace=True), nn.Conv2d(64, cfg.dim, 1))
-            nn.init.zeros_(self.head[2].weight)
-            nn.init.zeros_(self.head[2].bias)
-
-    def train(self, mode: bool = True) -> "Lite0FCN":
-        super().train(mode)
-        self.trunk.eval()  # batch norm keeps ImageNet's statistics: a few crops per step are no batch to estimate them on
-        return self
-
-    def coarse(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, D, ceil(H/4), ceil(W/4)) descriptors at stride 4."""
-        a, b = self.trunk(x, LITE0_TAPS)
-        b = F.interpolate(b, size=a.shape[-2:], mode="bilinear", align_corners=False)
-        f = torch.cat([F.normalize(a, dim=1), F.normalize(b, dim=1)], 1)
-        if self.head is None:
-            return f
-        return F.normalize(self.skip(f) + self.head(f), dim=1)
-
-    def param_groups(self, lr: float, trunk_lr: float) -> list[dict]:
-        """The optimiser's groups: the pretrained trunk at ``trunk_lr`` times ``lr`` (if it trains), the head at ``lr``."""
-        head = [p for n, p in self.named_parameters() if not n.startswith("trunk.") and p.requires_grad]
-        trunk = [p for p in self.trunk.parameters() if p.requires_grad]
-        return [{"params": head, "lr": lr}] + ([{"params": trunk, "lr": lr * trunk_lr}] if trunk else [])
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.interpolate(self.coarse(x), size=x.shape[-2:], mode="bilinear", align_corners=False)
-
-
 class DescriptorNet(nn.Module):
     """(B, 3, H, W) RGB in [0, 255] -> (B, D, H, W) descriptors."""
 
     def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
         super().__init__()
         self.cfg = cfg
-        if cfg.trunk == "lite0":  # ``pretrained=False`` when a model file's own weights replace ImageNet's
-            self.trunk = Lite0FCN(cfg, pretrained)
+        if cfg.trunk in PRETRAINED:  # ``pretrained=False`` when a model file's own weights replace the package's
+            from services.descriptors.pretrained import PretrainedFCN
+
+            self.trunk = PretrainedFCN(cfg, pretrained)
         else:
             self.trunk = UNet(cfg) if cfg.trunk == "unet" else ResNetFCN(cfg)
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1) * 255.0, persistent=False)
@@ -218,9 +166,9 @@ class DescriptorNet(nn.Module):
         return cls(cfg, pretrained=False)
 
     def coarse(self, x: torch.Tensor) -> tuple[torch.Tensor, int]:
-        """(descriptors at the trunk's output resolution, its stride): lite0 at stride 4, the others at 1."""
+        """(descriptors at the trunk's output resolution, its stride): lite0 and xfeat at stride 4, the others at 1."""
         x = (x - self.mean) / self.std
-        if isinstance(self.trunk, Lite0FCN):
+        if self.cfg.trunk in PRETRAINED:
             return self.trunk.coarse(x), 4
         return self.trunk(x), 1
 
@@ -274,7 +222,7 @@ def describe(model: DescriptorNet, rgb, device: str = "cpu", K=None, T=None):
     """(H, W, 3) uint8 -> (H, W, D) float32 numpy descriptors (``describe_at`` every pixel)."""
     model.eval()
     cfg = getattr(model, "cfg", None)  # any module mapping images to descriptor maps is described whole
-    if cfg is None or (not cfg.canonical and cfg.trunk != "lite0"):
+    if cfg is None or (not cfg.canonical and cfg.trunk not in PRETRAINED):
         d = model(image_tensor(rgb, device))[0]
         return d.permute(1, 2, 0).float().cpu().numpy()
     h, w = rgb.shape[:2]
