@@ -19,7 +19,7 @@ import sys
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
-from common.tasks import TASKS, get_task
+from common.tasks import TASKS
 from services.controller.config import ImitationSettings
 from services.controller.run_config import RunConfig, WorkersConfig, rigs_in_use
 from services.controller.prepare import check_demo, check_run, prepare_demo
@@ -76,12 +76,12 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
         if config.perception == "learned":
             specs.append(f"objects@{rig}")
             extra[f"objects@{rig}"] = ["--model", config.objects_model, "--camera", config.camera]
-            if get_task(config.task).edge_weights.point > 0:  # point nodes: the robot frames' descriptor images
+            if config.edge_weights().point > 0:  # point nodes: the robot frames' descriptor images
                 specs.append(f"descriptors@{rig}")
                 extra[f"descriptors@{rig}"] = ["--model", config.descriptors_model, "--camera", config.camera]
         specs.append(f"graph@{rig}")
         extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
-        if get_task(config.task).edge_weights.point > 0:
+        if config.edge_weights().point > 0:
             extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
                                       "--point-rigid-threshold", str(config.point_rigid_threshold)]
     return specs, extra

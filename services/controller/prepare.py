@@ -24,7 +24,7 @@ import json
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -226,6 +226,9 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None, echo=No
     _say(f"demonstration ({demo.perception} perception) turned by {np.degrees(turned):.1f} deg onto the robot scene as the objects "
          f"model {config.objects_model} sees it at reset ({', '.join(f'{n} {np.round(v, 3).tolist()}' for n, v in start.items())}) -> {path}")
     demo = retime(demo, np.asarray(got["grip"], float), _say)
+    if config.edge_weight:  # an ablation
+        _say(f"edge weights in this run: {asdict(config.edge_weights())} (the task's: {asdict(demo.weights)}; --edge-weight, an ablation)")
+        demo = replace(demo, weights=config.edge_weights())
     demo.save(path)
     stages["register"] = time.perf_counter() - t1
     return replace(config, demo=str(path)), stages

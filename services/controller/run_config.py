@@ -4,7 +4,7 @@ starts (``WorkersConfig``); the loop's own are ``config.ImitationSettings``, PIL
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,7 @@ from common import keys
 from common.graph.points import PointSettings
 from common.matching import RIGID_THRESHOLD
 from common.gripper import gripper_schedule
-from common.tasks import get_task
+from common.tasks import EdgeWeights, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
 
 COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
@@ -64,6 +64,10 @@ class RunConfig:
         "help": "point edges: a match whose descriptor distance exceeds this is dropped (inf: keep all; veg graph --match-max-distance)"})
     point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
         "help": "point edges: m within which matched pairs agree on the object's rigid motion (0: off; veg graph --point-rigid-threshold)"})
+    edge_weight: str = field(default="", metadata={
+        "help": "an ablation: edge weights in this run's cost instead of the task's, e.g. \"hand=0,point=2\" (kinds: object, hand, "
+                "point; point=0: no point nodes and no descriptors service on the robot side; the demonstration is parsed as for "
+                "the task); empty: the task's"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -99,6 +103,7 @@ class RunConfig:
         if not all(np.isfinite(self.standin_offset)) or np.linalg.norm(self.standin_offset) > 0.3:
             raise ValueError(f"standin_offset {self.standin_offset}: finite, at most 0.3 m long")
         PointSettings(self.n_points, self.match_max_distance, self.point_rigid_threshold)  # checks them before any work
+        self.edge_weights()  # checks the ablation's weights
         if not 0 < self.descriptors_seconds <= 3600:
             raise ValueError(f"descriptors_seconds {self.descriptors_seconds}: must be in (0, 3600]")
         if self.objects_steps < 0:
@@ -106,6 +111,28 @@ class RunConfig:
         if not self.step_timeout_s > 0:
             raise ValueError(f"step_timeout_s {self.step_timeout_s}: must be positive")
         gripper_schedule(self.gripper_schedule, self.task)
+
+    def edge_weights(self) -> EdgeWeights:
+        """The run's edge weights: the task's, with those ``edge_weight`` names in their place."""
+        w = get_task(self.task).edge_weights
+        if not self.edge_weight:
+            return w
+        given: dict[str, float] = {}
+        for item in self.edge_weight.split(","):
+            kind, eq, value = item.partition("=")
+            kind = kind.strip()
+            if not eq or kind not in ("object", "hand", "point"):
+                raise ValueError(f"edge_weight {self.edge_weight!r}: expected kind=weight, ... with kinds object, hand, point")
+            try:
+                given[kind] = float(value)
+            except ValueError:
+                raise ValueError(f"edge_weight {self.edge_weight!r}: {value!r} is not a number") from None
+            if not (np.isfinite(given[kind]) and given[kind] >= 0):
+                raise ValueError(f"edge_weight {self.edge_weight!r}: weight {kind}={value} must be finite and >= 0")
+        out = replace(w, **given)
+        if out.object + out.hand + out.point <= 0:
+            raise ValueError(f"edge_weight {self.edge_weight!r}: every edge would weigh 0")
+        return out
 
     @property
     def out_dir(self) -> str:

@@ -1,7 +1,7 @@
 """PILQR over the bus: simulator workers as separate processes, the stand-in cost (a test of the loop), the outputs."""
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import pytest
 
@@ -91,6 +91,17 @@ def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
     assert extra["graph@robot-0"][-6:] == ["--n-points", "40", "--match-max-distance", "inf", "--point-rigid-threshold", "0.03"]
     with pytest.raises(ValueError, match="n_points"):
         RunConfig(task="pour", n_points=0)
+    # --edge-weight point=0, the ablation: pour's robot side without point nodes (no descriptors service, no point flags)
+    off = RunConfig(task="pour", demo="d.npz", objects_model="m.pt", descriptors_model="dm.pt", rigs=w.rigs, edge_weight="point=0")
+    specs, extra = worker_specs(off, w)
+    assert off.edge_weights().point == 0 and off.edge_weights().object == RunConfig(task="pour").edge_weights().object > 0
+    assert specs == ["sim@robot-0", "objects@robot-0", "graph@robot-0", "sim@robot-1", "objects@robot-1", "graph@robot-1"]
+    assert "--n-points" not in extra["graph@robot-0"]
+    assert RunConfig(task="pour", edge_weight="hand=0, point=2").edge_weights() == replace(
+        RunConfig(task="pour").edge_weights(), hand=0.0, point=2.0)
+    for bad in ("point=-0.5", "points=1", "hand", "hand=x", "object=0,hand=0,point=0"):
+        with pytest.raises(ValueError, match="edge_weight"):
+            RunConfig(task="pour", edge_weight=bad)
     specs, _ = worker_specs(RunConfig(cost="stand-in", rigs=w.rigs), w)
     assert specs == ["sim@robot-0", "sim@robot-1"]
 
