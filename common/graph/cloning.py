@@ -2,7 +2,7 @@
 
 The graph cost cannot see everything: a closed gripper's yaw (its fingertips coincide) and whether the
 demonstrator pushed with pinched fingers are cloned from the demonstration (paper 3.3 clones the gripper;
-the yaw is a named extension). ``final_object_error`` judges a run in graph terms, without the simulator's
+the yaw is a named extension); a pour's tilt can start from the hand's own turn (``clone_tilt_steps``). ``final_object_error`` judges a run in graph terms, without the simulator's
 success check: the controller keeps the policy whose mean execution ends nearest the demonstration.
 """
 
@@ -48,6 +48,28 @@ def clone_yaw_steps(hand: np.ndarray) -> np.ndarray:
     a = np.arctan2(d[:, 1], d[:, 0])
     steps = (np.diff(a) + np.pi / 2) % np.pi - np.pi / 2
     return np.append(np.where(np.isfinite(steps), steps, 0.0), 0.0)
+
+
+def clone_tilt_steps(hand: np.ndarray) -> np.ndarray:
+    """(T,) how far the demonstrator's hand turns about the table's x axis from step t to t + 1 (rad,
+    the last 0; positive tips the top towards -y, as the pour action's tilt does): the rigid rotation
+    of its thumb tip, index tip and wrist from step to step (Kabsch), its rotation vector's x part,
+    gaps bridged; zeros when fewer than two steps see the hand. A held can turns with the hand."""
+    from scipy.spatial.transform import Rotation
+
+    from common.matching import kabsch
+
+    hand = np.asarray(hand, float)
+    T = len(hand)
+    flat = hand.reshape(T, -1)
+    seen = np.all(np.isfinite(flat), axis=1)
+    if seen.sum() < 2:
+        return np.zeros(T)
+    idx = np.arange(T)
+    flat = np.stack([np.interp(idx, idx[seen], flat[seen, j]) for j in range(flat.shape[1])], axis=1)
+    hand = flat.reshape(T, -1, 3)
+    R, _ = kabsch(hand[:-1], hand[1:])
+    return np.append(Rotation.from_matrix(R).as_rotvec()[:, 0], 0.0)
 
 
 def final_object_error(layout: GraphLayout, plan: DemoPlan, x_end: np.ndarray) -> float:

@@ -210,6 +210,7 @@ class ControllerConfig:
 EXPLORATION_SCALE = 4.0 / 9.0  # see ImitationSettings.init_var_scale
 SELECT = ("objects", "cost")
 YAW = ("clone", "learn")
+TILT = ("warm", "clone", "learn")
 
 
 @dataclass(frozen=True)
@@ -234,6 +235,10 @@ class ImitationSettings:
     yaw: str = field(default="clone", metadata={
         "help": "push tasks: 'clone' the yaw actions from the demonstrator's thumb->index axis (a closed gripper's yaw is "
                 "invisible to the graph), or 'learn' them", "choices": YAW})
+    tilt: str = field(default="warm", metadata={
+        "help": "pour: the can's tilt actions. 'warm': the initial policy's mean tilts as the demonstrator's hand turns about the "
+                "table's x axis (common.graph.cloning.clone_tilt_steps) and PILQR refines it on the graph cost; 'clone': fixed there; "
+                "'learn': from zero (the initial policy holds still)", "choices": TILT})
     stop_on_success: bool = field(default=False, metadata={"help": "stop updating once the mean execution succeeds (judged the same)"})
     mean_tries: int = field(default=3, metadata={"help": "tries of a mean execution whose graph state was invalid before the run stops"})
 
@@ -242,7 +247,8 @@ class ImitationSettings:
             raise ValueError(f"iterations {self.iterations}: at least 1")
         if self.rollouts != 0 and self.rollouts < 2:
             raise ValueError(f"rollouts {self.rollouts}: at least 2 (or 0 for the task's)")
-        for name, allowed in (("algorithm", ALGORITHMS), ("dynamics_actions", DYNAMICS_ACTIONS), ("select", SELECT), ("yaw", YAW)):
+        for name, allowed in (("algorithm", ALGORITHMS), ("dynamics_actions", DYNAMICS_ACTIONS), ("select", SELECT), ("yaw", YAW),
+                               ("tilt", TILT)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
         if not (np.isfinite(self.init_var_scale) and self.init_var_scale > 0):

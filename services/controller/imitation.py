@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from common.graph.cloning import clone_yaw_steps, final_object_error
+from common.graph.cloning import clone_tilt_steps, clone_yaw_steps, final_object_error
 from common.graph.demo import ImitationDemo
 from common.tasks import ActionSpace, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
@@ -32,17 +32,36 @@ from services.controller.node import BestPolicy, ControllerNode, rollout
 from services.controller.policy import LinearGaussianPolicy
 from services.controller.rollout import InvalidStep, StageTimes
 
+def cloned_tilt(demo: ImitationDemo) -> np.ndarray:
+    """(T, 4) NaN but the tilt column: the demonstrator's hand turn per step, within the tilt limit."""
+    task = get_task(demo.task)
+    out = np.full((task.episode_length, task.action_dim), np.nan)
+    out[:, 3] = np.clip(clone_tilt_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
+    return out
+
+
 def action_override(settings: ImitationSettings, demo: ImitationDemo, gripper: np.ndarray | None = None) -> np.ndarray | None:
     """The actions the policy does not choose, (T, 4), NaN where it does: the yaw cloned from the
-    demonstration (push tasks, ``yaw`` 'clone'), and a fixed gripper schedule (stack tasks)."""
+    demonstration (push tasks, ``yaw`` 'clone'), the tilt (pour, ``tilt`` 'clone') and a fixed
+    gripper schedule (stack tasks)."""
     task = get_task(demo.task)
     override = None
     if settings.yaw == "clone" and task.action_space is ActionSpace.PUSH:
         override = np.full((task.episode_length, task.action_dim), np.nan)
         override[:, 3] = np.clip(clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
+    if settings.tilt == "clone" and task.action_space is ActionSpace.POUR:
+        override = cloned_tilt(demo)
     if gripper is not None:
         override = gripper if override is None else np.where(np.isnan(gripper), override, gripper)
     return override
+
+
+def initial_actions(settings: ImitationSettings, demo: ImitationDemo) -> np.ndarray | None:
+    """The initial policy's mean actions where they are not zero, (T, 4) NaN elsewhere: pour's tilt
+    (``tilt`` 'warm') from the demonstrator's hand turn; PILQR goes on from there."""
+    if settings.tilt == "warm" and get_task(demo.task).action_space is ActionSpace.POUR:
+        return cloned_tilt(demo)
+    return None
 
 
 class LoopHooks:
@@ -102,7 +121,7 @@ def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, c
     if settings.final_weight != 1.0:
         cost = FinalWeightedCost(cost, settings.final_weight)
     t0 = time.perf_counter()
-    node = ControllerNode(ccfg, list(envs), cost, action_override=override)
+    node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=initial_actions(settings, demo))
     times.add("rollouts", time.perf_counter() - t0)
     best = BestPolicy()
 

@@ -181,10 +181,18 @@ def run_iteration(
 
 
 def initial_policy(
-    config: ControllerConfig, x0: np.ndarray, action_override: np.ndarray | None = None
+    config: ControllerConfig, x0: np.ndarray, action_override: np.ndarray | None = None,
+    initial_actions: np.ndarray | None = None,
 ) -> LinearGaussianPolicy:
-    """GPS-style init_lqr policy (holds x0; variance ``config.init_var`` per action dim)."""
+    """GPS-style init_lqr policy (holds x0; variance ``config.init_var`` per action dim); with
+    ``initial_actions`` (T, dU, NaN where none) its mean action there instead (a warm start)."""
     pol = init_lqr(x0, config.dU, config.episode_length, config.policy_init_var())
+    if initial_actions is not None:
+        a = _check_override(initial_actions, config.episode_length, config.dU)
+        mask = ~np.isnan(a)
+        k = pol.k.copy()
+        k[mask] = a[mask]
+        pol = LinearGaussianPolicy.from_cov(pol.K, k, pol.cov)
     return clamp_to_override(pol, action_override, config.min_variance)
 
 
@@ -198,6 +206,7 @@ class ControllerNode:
         cost: Cost,
         policy: LinearGaussianPolicy | None = None,
         action_override: np.ndarray | None = None,
+        initial_actions: np.ndarray | None = None,
     ) -> None:
         self.config = config
         self.cost = cost
@@ -206,7 +215,7 @@ class ControllerNode:
         self.rng = np.random.default_rng(config.seed)
         if policy is None:
             x0 = np.asarray(self.envs[0].reset(config.seed), float)
-            policy = initial_policy(config, x0, self.override)
+            policy = initial_policy(config, x0, self.override, initial_actions)
         if policy.T != config.episode_length or policy.dU != config.dU:
             raise ValueError(
                 f"policy (T={policy.T}, dU={policy.dU}) does not match config "

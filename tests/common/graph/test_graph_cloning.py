@@ -47,3 +47,33 @@ def test_the_robot_gripper_at_reset_is_the_tasks_where_the_task_fixes_it():
     assert robot_gripper("push-straight-grasped", wide, moving) == "closed"  # the task holds it closed (paper 4.1)
     assert robot_gripper("push-straight", wide, moving) == "open"  # cloned
     assert robot_gripper("stack", wide, moving) == "task"  # the schedule drives it
+
+
+def _rotx(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def test_the_tilt_is_the_hands_turn_about_the_table_x_axis_gaps_bridged():
+    """A hand (thumb tip, index tip, wrist) holding a can and turning 0.2 rad a step about x from step
+    5 to 15: the tilt steps are +0.2 there (tipping the top towards -y, as the pour action does), 0
+    elsewhere; a turn about z gives no tilt; a step with no reading is bridged."""
+    from common.graph.cloning import clone_tilt_steps
+
+    T = 20
+    base = np.array([[-0.04, 0.0, 0.03], [-0.04, 0.01, -0.02], [-0.08, 0.03, 0.1]])
+    angle = np.clip(np.arange(T) - 5, 0, 10) * 0.2
+    hand = np.stack([base @ _rotx(a).T + [0.0, 0.1, 0.05] for a in angle])
+    steps = clone_tilt_steps(hand)
+    assert steps.shape == (T,) and steps[-1] == 0.0
+    np.testing.assert_allclose(steps[:-1], np.diff(angle), atol=1e-9)
+    top = np.array([0.0, 0.0, 1.0]) @ _rotx(angle[-1]).T
+    assert top[1] < 0  # positive tilt tipped the top towards -y
+    gappy = hand.copy()
+    gappy[8] = np.nan
+    np.testing.assert_allclose(clone_tilt_steps(gappy)[:-1], np.diff(angle), atol=0.02)  # a steady turn, bridged
+    c, s = np.cos(0.1), np.sin(0.1)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    spun = np.stack([base @ np.linalg.matrix_power(rz, t).T for t in range(T)])
+    assert np.abs(clone_tilt_steps(spun)).max() < 1e-9
+    assert not clone_tilt_steps(np.full((T, 3, 3), np.nan)).any()

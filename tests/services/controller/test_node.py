@@ -64,6 +64,22 @@ def test_rollout_actions_follow_the_policy_and_the_override():
 
 
 @pytest.mark.unit
+def test_a_warm_start_sets_the_initial_mean_where_given_and_the_override_still_wins():
+    cfg = _cfg()
+    warm = np.full((10, 2), np.nan)
+    warm[:, 0] = np.linspace(0.0, 0.1, 10)
+    pol = initial_policy(cfg, np.zeros(4), initial_actions=warm)
+    np.testing.assert_allclose(pol.k[:, 0], warm[:, 0])
+    np.testing.assert_array_equal(pol.k[:, 1], initial_policy(cfg, np.zeros(4)).k[:, 1])
+    np.testing.assert_array_equal(pol.cov, initial_policy(cfg, np.zeros(4)).cov)  # exploration as before
+    ov = np.full((10, 2), np.nan)
+    ov[:, 0] = 0.5
+    np.testing.assert_allclose(initial_policy(cfg, np.zeros(4), ov, warm).k[:, 0], 0.5)
+    with pytest.raises(ValueError, match="shape"):
+        initial_policy(cfg, np.zeros(4), initial_actions=warm[:5])
+
+
+@pytest.mark.unit
 def test_run_iteration_costs_rollouts():
     cfg = _cfg()
     cost = reach_cost(2, 10, np.array([1.0, 0.0]))
