@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from common.digest import file_sha256
 from common.shipped import HANDS_MODEL
 from common.tasks import get_task
 from services.controller.run_config import RunConfig
@@ -38,14 +39,6 @@ from services.controller.run_config import RunConfig
 # grasp band, the gripper vote; 3: the descriptors trainer's default network, lite0 on pose-canonical
 # views), so a file made by older code is not taken for this code's.
 CACHE_VERSION = 3
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 ERR_TAIL = 16384  # bytes of a stage's stderr kept for its error message

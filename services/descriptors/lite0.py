@@ -14,13 +14,14 @@ one more pixel at the bottom and right), batch norm with eps 1e-3.
 
 from __future__ import annotations
 
-import hashlib
 import math
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from common.digest import file_sha256
 
 # (repeats, kernel, stride, expansion, channels out) per stage; input 32 channels from the stem
 STAGES = ((1, 3, 1, 1, 16), (2, 3, 2, 6, 24), (2, 5, 2, 6, 40), (3, 3, 2, 6, 80), (3, 5, 1, 6, 112),
@@ -143,20 +144,13 @@ def weights_path() -> Path:
     return path
 
 
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def load_weights(model: Lite0, path: Path | None = None, check_sha: bool = True) -> dict:
     """Copy the checkpoint into ``model``; every tensor of the file must be used with its exact shape
     (a truncated model, ``last`` < 15 or no classifier, uses the file's prefix and says what it
     left). Returns ``{"file", "sha256", "used", "unused"}``."""
     path = weights_path() if path is None else Path(path)
-    digest = sha256(path)
+    digest = file_sha256(path)
     if check_sha and digest != WEIGHTS_SHA256:
         raise ValueError(f"trunk lite0: {path} has sha256 {digest[:12]}..., expected {WEIGHTS_SHA256[:12]}... ({WEIGHTS_FILE})")
     state = torch.load(path, map_location="cpu", weights_only=True)

@@ -6,7 +6,7 @@ import pytest
 
 from common.recording.sink import McapSink
 from services.controller.prepare import check_run
-from services.controller.recorded import Cache, file_sha256
+from services.controller.recorded import Cache
 from services.controller.run_config import RunConfig
 
 pytestmark = pytest.mark.unit
@@ -64,13 +64,6 @@ def test_the_cache_keeps_a_file_under_a_hash_of_what_made_it(tmp_path):
     other = {**inputs, "command": ["train", "objects", "--robot-seed", "4"]}  # another robot scene: another model
     assert cache.path("objects", other, ".pt", tmp_path / "x.pt")[0] != path
     assert Cache("").path("objects", inputs, ".pt", tmp_path / "x.pt") == (tmp_path / "x.pt", False)  # no cache: the run's folder
-
-
-def test_file_sha256_is_the_files_bytes(tmp_path):
-    import hashlib
-
-    (tmp_path / "f").write_bytes(b"x" * 3_000_000)
-    assert file_sha256(tmp_path / "f") == hashlib.sha256(b"x" * 3_000_000).hexdigest()
 
 
 def test_a_recorded_demonstration_replaces_an_earlier_runs(tmp_path, monkeypatch):
