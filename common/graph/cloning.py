@@ -2,7 +2,8 @@
 
 The graph cost cannot see everything: a closed gripper's yaw (its fingertips coincide) and whether the
 demonstrator pushed with pinched fingers are cloned from the demonstration (paper 3.3 clones the gripper;
-the yaw is a named extension); a pour's tilt can start from the hand's own turn (``clone_tilt_steps``). ``final_object_error`` judges a run in graph terms, without the simulator's
+the yaw is a named extension); a pour's tilt can start from the hand's own turn (``clone_tilt_steps``) and the gripper's moves from the
+hand's path (``follow_steps``). ``final_object_error`` judges a run in graph terms, without the simulator's
 success check: the controller keeps the policy whose mean execution ends nearest the demonstration.
 """
 
@@ -70,6 +71,27 @@ def clone_tilt_steps(hand: np.ndarray) -> np.ndarray:
     hand = flat.reshape(T, -1, 3)
     R, _ = kabsch(hand[:-1], hand[1:])
     return np.append(Rotation.from_matrix(R).as_rotvec()[:, 0], 0.0)
+
+
+def follow_steps(path: np.ndarray, start: np.ndarray, speed: float, keep_offset: bool = False) -> np.ndarray:
+    """(T, 3) per-step displacements that take a point from ``start`` along ``path`` (T, 3; NaN rows
+    bridged), each axis at most ``speed`` a step (the last step 0): where the path goes, or with
+    ``keep_offset`` the path's own displacements from its first point (the gripper already holds what
+    the hand holds: only the hand's moves, not its place on the object)."""
+    path = np.asarray(path, float)
+    start = np.asarray(start, float)
+    T = len(path)
+    seen = np.all(np.isfinite(path), axis=1)
+    if not seen.any() or not np.all(np.isfinite(start)):
+        return np.zeros((T, 3))
+    idx = np.arange(T)
+    path = np.stack([np.interp(idx, idx[seen], path[seen, j]) for j in range(3)], axis=1)
+    target = start + (path - path[0]) if keep_offset else path
+    steps, pos = np.zeros((T, 3)), start.copy()
+    for t in range(T - 1):
+        steps[t] = np.clip(target[t + 1] - pos, -speed, speed)
+        pos = pos + steps[t]
+    return steps
 
 
 def final_object_error(layout: GraphLayout, plan: DemoPlan, x_end: np.ndarray) -> float:

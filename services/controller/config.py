@@ -211,6 +211,7 @@ EXPLORATION_SCALE = 4.0 / 9.0  # see ImitationSettings.init_var_scale
 SELECT = ("objects", "cost")
 YAW = ("clone", "learn")
 TILT = ("warm", "clone", "learn")
+PATHS = ("hold", "hand")
 
 
 @dataclass(frozen=True)
@@ -239,6 +240,10 @@ class ImitationSettings:
         "help": "pour: the can's tilt actions. 'warm': the initial policy's mean tilts as the demonstrator's hand turns about the "
                 "table's x axis (common.graph.cloning.clone_tilt_steps) and PILQR refines it on the graph cost; 'clone': fixed there; "
                 "'learn': from zero (the initial policy holds still)", "choices": TILT})
+    path: str = field(default="hold", metadata={
+        "help": "the initial policy's mean moves: 'hold' still (GPS's init_lqr), or 'hand': along the demonstrator's grip point "
+                "(the registered, retimed plan's thumb-index midpoint, from the arm's grip point at reset, at the retiming's "
+                "speed; only the hand's moves where both start at an object), PILQR refining them", "choices": PATHS})
     stop_on_success: bool = field(default=False, metadata={"help": "stop updating once the mean execution succeeds (judged the same)"})
     mean_tries: int = field(default=3, metadata={"help": "tries of a mean execution whose graph state was invalid before the run stops"})
 
@@ -248,7 +253,7 @@ class ImitationSettings:
         if self.rollouts != 0 and self.rollouts < 2:
             raise ValueError(f"rollouts {self.rollouts}: at least 2 (or 0 for the task's)")
         for name, allowed in (("algorithm", ALGORITHMS), ("dynamics_actions", DYNAMICS_ACTIONS), ("select", SELECT), ("yaw", YAW),
-                               ("tilt", TILT)):
+                               ("tilt", TILT), ("path", PATHS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected one of {', '.join(allowed)}")
         if not (np.isfinite(self.init_var_scale) and self.init_var_scale > 0):

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from common.graph.cloning import clone_tilt_steps, clone_yaw_steps, final_object_error
+from common.graph.cloning import clone_tilt_steps, clone_yaw_steps, final_object_error, follow_steps
+from common.graph.timing import NEAR_M, pinch_points
 from common.graph.demo import ImitationDemo
 from common.tasks import ActionSpace, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
@@ -56,12 +57,46 @@ def action_override(settings: ImitationSettings, demo: ImitationDemo, gripper: n
     return override
 
 
+def hand_path(demo: ImitationDemo) -> np.ndarray | None:
+    """(T, 4) NaN but the xyz columns: the gripper's moves along the demonstrator's grip point (the
+    registered, retimed plan's thumb-index midpoint, placed in the robot scene by the retiming's anchor)
+    from the arm's grip point at reset, at the retiming's speed; only the hand's moves when the hand
+    starts at an object and the gripper at the same one (it holds it already: pour, stack-simple).
+    None when the demonstration was not retimed (the grip point at reset unknown)."""
+    if demo.timing is None or demo.registration is None or "grip_start" not in demo.timing:
+        return None
+    plan, robot_start = demo.plan, demo.registration["robot_start"]
+    name = demo.timing.get("by")
+    if name not in plan.names or name not in robot_start:
+        return None
+    k = plan.names.index(name)
+    seen = np.flatnonzero(np.all(np.isfinite(plan.objects[:, k]), axis=1))
+    if not len(seen):
+        return None
+    shift = np.asarray(robot_start[name], float) - plan.objects[seen[0], k]
+    start = np.asarray(demo.timing["grip_start"], float)
+    pinch = pinch_points(plan) + shift
+    first = np.flatnonzero(np.all(np.isfinite(pinch), axis=1))
+    gap = [min(np.linalg.norm(np.asarray(v, float) - p) for v in robot_start.values()) for p in (start, pinch[first[0]])] if len(first) else [np.inf]
+    holding = max(gap) < 1.5 * NEAR_M
+    task = get_task(demo.task)
+    out = np.full((task.episode_length, task.action_dim), np.nan)
+    out[:, :3] = follow_steps(pinch, start, float(demo.timing["speed_m"]), keep_offset=holding)
+    return out
+
+
 def initial_actions(settings: ImitationSettings, demo: ImitationDemo) -> np.ndarray | None:
     """The initial policy's mean actions where they are not zero, (T, 4) NaN elsewhere: pour's tilt
-    (``tilt`` 'warm') from the demonstrator's hand turn; PILQR goes on from there."""
+    (``tilt`` 'warm') from the demonstrator's hand turn, the moves along the hand's path (``path``
+    'hand'); PILQR goes on from there."""
+    out = None
     if settings.tilt == "warm" and get_task(demo.task).action_space is ActionSpace.POUR:
-        return cloned_tilt(demo)
-    return None
+        out = cloned_tilt(demo)
+    if settings.path == "hand":
+        moves = hand_path(demo)
+        if moves is not None:
+            out = moves if out is None else np.where(np.isnan(moves), out, moves)
+    return out
 
 
 class LoopHooks:

@@ -77,3 +77,23 @@ def test_the_tilt_is_the_hands_turn_about_the_table_x_axis_gaps_bridged():
     spun = np.stack([base @ np.linalg.matrix_power(rz, t).T for t in range(T)])
     assert np.abs(clone_tilt_steps(spun)).max() < 1e-9
     assert not clone_tilt_steps(np.full((T, 3, 3), np.nan)).any()
+
+
+def test_follow_steps_go_where_the_path_goes_within_the_speed_or_keep_the_offset():
+    from common.graph.cloning import follow_steps
+
+    T = 10
+    path = np.zeros((T, 3))
+    path[:, 0] = np.linspace(0.0, 0.09, T)  # 1 cm a step along x
+    start = np.array([-0.05, 0.0, 0.0])  # 5 cm behind the path's start
+    steps = follow_steps(path, start, 0.02)
+    assert np.abs(steps).max() <= 0.02 + 1e-12 and not steps[-1].any()
+    end = start + steps.sum(0)
+    np.testing.assert_allclose(end, path[-1], atol=1e-9)  # caught up: 2 cm a step against the path's 1
+    kept = follow_steps(path, start, 0.02, keep_offset=True)
+    np.testing.assert_allclose(kept[:-1, 0], 0.01)  # only the path's own moves
+    np.testing.assert_allclose(start + kept.sum(0), start + path[-1] - path[0])
+    gappy = path.copy()
+    gappy[3:5] = np.nan
+    np.testing.assert_allclose(follow_steps(gappy, start, 0.02, keep_offset=True), kept, atol=1e-12)
+    assert not follow_steps(np.full((T, 3), np.nan), start, 0.02).any()

@@ -115,3 +115,36 @@ def test_pour_starts_tilting_as_the_hand_turned_and_the_other_tasks_do_not():
     assert initial_actions(ImitationSettings.for_task("stack"), SimpleNamespace(task="stack", plan=demo.plan)) is None
     with pytest.raises(ValueError, match="tilt"):
         ImitationSettings(tilt="spin")
+
+
+def test_the_hand_path_start_moves_the_gripper_to_the_hand_or_along_it_when_holding():
+    """``path`` 'hand': the initial mean moves take the gripper from its grip point at reset to the
+    demonstrator's grip point (placed in the robot scene by the retiming's anchor) and along it; when
+    the gripper and the hand both start at an object (held from reset) only the hand's moves."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from services.controller.imitation import hand_path, initial_actions
+
+    T = 30  # push-straight's episode
+    hand = np.zeros((T, 3, 3))
+    pinch = np.stack([np.linspace(0.0, 0.1, T), np.zeros(T), np.full(T, 0.03)], 1)  # the hand moves 10 cm along x
+    hand[:, 0], hand[:, 1], hand[:, 2] = pinch + [0, -0.01, 0], pinch + [0, 0.01, 0], pinch + [-0.05, 0, 0.05]
+    objects = np.tile(np.array([[0.2, 0.0, 0.03]]), (T, 1, 1))  # demo frame: the block 20 cm ahead
+    plan = SimpleNamespace(names=("block",), objects=objects, hand=hand)
+    reg = {"robot_start": {"block": [0.3, 0.1, 0.03]}}  # the robot's block: the demo's shifted by (0.1, 0.1, 0)
+    timing = {"by": "block", "grip_start": [0.0, 0.0, 0.1], "speed_m": 0.024}
+    demo = SimpleNamespace(task="push-straight", plan=plan, registration=reg, timing=timing)
+    moves = hand_path(demo)
+    assert moves.shape == (T, 4) and np.isnan(moves[:, 3]).all() and np.abs(moves[:, :3]).max() <= 0.024 + 1e-12
+    np.testing.assert_allclose(np.array(timing["grip_start"]) + moves[:, :3].sum(0), pinch[-1] + [0.1, 0.1, 0.0], atol=1e-9)
+    held = SimpleNamespace(task="push-straight", plan=SimpleNamespace(names=("block",), objects=np.tile(np.array([[0.0, 0.0, 0.03]]), (T, 1, 1)),
+                           hand=hand), registration={"robot_start": {"block": [0.0, 0.0, 0.03]}},
+                           timing={"by": "block", "grip_start": [0.0, 0.0, 0.06], "speed_m": 0.024})
+    np.testing.assert_allclose(hand_path(held)[:-1, :3], np.diff(pinch, axis=0), atol=1e-12)  # holding: only the moves
+    assert initial_actions(ImitationSettings(), demo) is None  # 'hold', the default
+    np.testing.assert_array_equal(initial_actions(ImitationSettings(path="hand"), demo), moves)
+    assert hand_path(SimpleNamespace(task="push-straight", plan=plan, registration=reg, timing=None)) is None
+    with pytest.raises(ValueError, match="path"):
+        ImitationSettings(path="fly")
