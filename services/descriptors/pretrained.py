@@ -22,7 +22,19 @@ from torch import nn
 from services.descriptors import lite0, xfeat
 from services.descriptors.net import MEAN, PRETRAINED, STD, NetConfig
 
-LITE0_TAPS = (2, 4)  # blocks whose outputs feed the head: 24 channels at stride 4, 40 at stride 8
+LITE0_TAPS = (2, 4)
+
+
+def check_weights(trunk: str) -> str:
+    """The pretrained trunk's weights file, found in its installed package and of the expected sha256
+    (ValueError naming the package or the file otherwise): checked before any work starts."""
+    from common.digest import file_sha256
+
+    module = lite0 if trunk == "lite0" else xfeat
+    path = module.weights_path()
+    if file_sha256(path) != module.WEIGHTS_SHA256:
+        raise ValueError(f"trunk {trunk}: {path} is not the weights file veg was built on (sha256 {module.WEIGHTS_SHA256[:12]}...)")
+    return str(path)  # blocks whose outputs feed the head: 24 channels at stride 4, 40 at stride 8
 
 
 class PretrainedFCN(nn.Module):

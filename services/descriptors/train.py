@@ -35,7 +35,8 @@ from services.descriptors.collect import read_views
 from services.descriptors.config import TrainConfig
 from services.descriptors.correspondence import MaskConfig, Pairs, View, sample_pairs
 from services.descriptors.loss import contrastive, contrastive_shared, info_nce
-from services.descriptors.net import DescriptorNet, NetConfig
+from services.descriptors.net import PRETRAINED, DescriptorNet, NetConfig
+from services.descriptors.pretrained import check_weights
 
 log = logging.getLogger("veg.descriptors.train")
 
@@ -279,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = dataclass_from_args(TrainConfig, args)
         view_files(cfg.views)
         net_config(cfg)
+        if cfg.trunk in PRETRAINED:  # the package and its weights file, before the views are read
+            check_weights(cfg.trunk)
         training.choose_device(cfg.device)
     except ValueError as e:
         parser.error(str(e))

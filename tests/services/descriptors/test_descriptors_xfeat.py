@@ -125,3 +125,20 @@ def test_fine_tuning_trains_the_trunk_at_its_share_of_the_rate():
     with pytest.raises(ValueError, match="88 trunk channels"):
         NetConfig(dim=16, trunk="xfeat", head=False)
     assert describe(DescriptorNet(NetConfig(dim=88, trunk="xfeat", head=False)), np.full((40, 48, 3), 90, np.uint8)).shape == (40, 48, 88)
+
+
+@pytest.mark.unit
+def test_a_foreign_weights_file_stops_training_before_any_work(tmp_path, monkeypatch, capsys):
+    from services.descriptors import pretrained, train
+
+    assert pretrained.check_weights("xfeat") == str(xfeat.weights_path())
+    fake = tmp_path / "xfeat.pt"
+    fake.write_bytes(b"not the weights")
+    monkeypatch.setattr(xfeat, "weights_path", lambda: fake)
+    with pytest.raises(ValueError, match="not the weights file"):
+        pretrained.check_weights("xfeat")
+    monkeypatch.setattr(train, "view_files", lambda views: [views])
+    monkeypatch.setattr(train, "train_and_save", lambda cfg: pytest.fail("training started"))
+    with pytest.raises(SystemExit) as e:
+        train.main(["--views", "v.mcap", "--trunk", "xfeat"])
+    assert e.value.code == 2 and "trunk xfeat" in capsys.readouterr().err
