@@ -10,9 +10,10 @@ scene seeds are 1000-1335 and 3000-3047) and none was used to tune the loop.
 Prints one line per run (success, first success iteration, final object error, each stage's
 seconds, chain ms) and ends with one JSON line: ``runs``, ``success_rate`` per task,
 ``wall_s_median``, ``chain_ms_median``. ``--quick``: push-straight, one seed, 2 iterations of 4
-rollouts (a smoke run, ~2 min; not expected to succeed). Pour is left out until point nodes are
-live in the graph (``veg imitate`` refuses it at the flags). Timings are of a shared 2-core machine:
-the load average is printed with each run.
+rollouts (a smoke run, ~2 min; not expected to succeed). Pour's runs train the descriptor model its
+point nodes need (cached per scene like the detector). ``--imitate-args`` passes flags on to every
+``veg imitate`` (e.g. ``"--path hand"``). Timings are of a shared 2-core machine: the load average is
+printed with each run.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -30,7 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-TASKS = ("push-straight", "push-straight-grasped", "push-direction-change", "stack", "stack-simple")
+TASKS = ("push-straight", "push-straight-grasped", "push-direction-change", "stack", "stack-simple", "pour")
 # the demonstration camera of the off-default run: 0.45 m from the workspace centre, 55 degrees up,
 # 45 degrees round from the default's azimuth (services/hands/data.py's viewpoint range)
 OFF_VIEW = (0.45, 55.0, 45.0)
@@ -87,16 +89,17 @@ def main(argv: list[str] | None = None) -> int:
                     "off: one per task (its first seed) from the off-default camera")
     ap.add_argument("--out", default="out/bench-imitate", help="folder of the runs (each with its log, recording and report)")
     ap.add_argument("--quick", action="store_true", help="push-straight, 1 seed, 2 iterations of 4 rollouts (~2 min)")
+    ap.add_argument("--imitate-args", default="", help="more flags for every veg imitate, e.g. \"--path hand\"")
     a = ap.parse_args(argv)
     tasks = ["push-straight"] if a.quick else [t.strip() for t in a.tasks.split(",") if t.strip()]
     bad = [t for t in tasks if t not in TASKS]
     if bad:
-        ap.error(f"--tasks: {', '.join(bad)}: expected some of {', '.join(TASKS)} (pour waits for point nodes)")
+        ap.error(f"--tasks: {', '.join(bad)}: expected some of {', '.join(TASKS)}")
     try:
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()][: 1 if a.quick else None]
     except ValueError:
         ap.error(f"--seeds {a.seeds!r}: comma-separated integers")
-    extra = ["--iterations", "2", "--rollouts", "4"] if a.quick else []
+    extra = (["--iterations", "2", "--rollouts", "4"] if a.quick else []) + shlex.split(a.imitate_args)
     out, t0 = Path(a.out), time.perf_counter()
     cache = out / "cache"
     views = {v.strip() for v in a.views.split(",") if v.strip()}
