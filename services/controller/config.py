@@ -210,7 +210,7 @@ class ControllerConfig:
 EXPLORATION_SCALE = 4.0 / 9.0  # see ImitationSettings.init_var_scale
 SELECT = ("objects", "cost")
 YAW = ("clone", "learn")
-TILT = ("warm", "clone", "learn")
+TILT = ("clone", "warm", "learn")
 PATHS = ("hold", "hand")
 
 
@@ -236,10 +236,10 @@ class ImitationSettings:
     yaw: str = field(default="clone", metadata={
         "help": "push tasks: 'clone' the yaw actions from the demonstrator's thumb->index axis (a closed gripper's yaw is "
                 "invisible to the graph), or 'learn' them", "choices": YAW})
-    tilt: str = field(default="warm", metadata={
-        "help": "pour: the can's tilt actions. 'warm': the initial policy's mean tilts as the demonstrator's hand turns about the "
-                "table's x axis (common.graph.cloning.clone_tilt_steps) and PILQR refines it on the graph cost; 'clone': fixed there; "
-                "'learn': from zero (the initial policy holds still)", "choices": TILT})
+    tilt: str = field(default="clone", metadata={
+        "help": "pour: the can's tilt actions. 'clone': as the demonstrator's hand turned about the table's x axis "
+                "(common.graph.cloning.clone_tilt_steps), fixed; 'warm': the initial policy's mean there, PILQR refining it on the "
+                "graph cost (it trades the tilt away: docs/measurements/controller.md); 'learn': from zero", "choices": TILT})
     path: str = field(default="hold", metadata={
         "help": "the initial policy's mean moves: 'hold' still (GPS's init_lqr), or 'hand': along the demonstrator's grip point "
                 "(the registered, retimed plan's thumb-index midpoint, from the arm's grip point at reset, at the retiming's "

@@ -87,8 +87,8 @@ def test_the_summary_records_every_setting():
 
 
 def test_pour_starts_tilting_as_the_hand_turned_and_the_other_tasks_do_not():
-    """``tilt`` 'warm' (the default): pour's initial policy tilts as the demonstrator's hand turned about
-    x, within the tilt limit; 'clone' fixes it there; 'learn' and every other task start from zero."""
+    """``tilt`` 'warm': pour's initial policy tilts as the demonstrator's hand turned about x, within the
+    tilt limit; 'clone' (the default) fixes it there; 'learn' and every other task start from zero."""
     from types import SimpleNamespace
 
     import numpy as np
@@ -103,12 +103,12 @@ def test_pour_starts_tilting_as_the_hand_turned_and_the_other_tasks_do_not():
     base = np.array([[-0.04, 0.0, 0.03], [-0.04, 0.01, -0.02], [-0.08, 0.03, 0.1]])
     hand = np.stack([base @ np.array([[1, 0, 0], [0, ci, -si], [0, si, ci]]).T for ci, si in zip(c, s)])
     demo = SimpleNamespace(task="pour", plan=SimpleNamespace(hand=hand))
-    assert ImitationSettings.for_task("pour").tilt == "warm"
-    warm = initial_actions(ImitationSettings.for_task("pour"), demo)
+    assert ImitationSettings.for_task("pour").tilt == "clone"
+    warm = initial_actions(ImitationSettings.for_task("pour", tilt="warm"), demo)
     assert np.isnan(warm[:, :3]).all()
     np.testing.assert_allclose(warm[8:16, 3], task.max_rotation)  # clipped to the limit
-    assert np.abs(warm[:8, 3]).max() < 1e-9 and action_override(ImitationSettings.for_task("pour"), demo) is None
-    clone = ImitationSettings.for_task("pour", tilt="clone")
+    assert np.abs(warm[:8, 3]).max() < 1e-9 and action_override(ImitationSettings.for_task("pour", tilt="warm"), demo) is None
+    clone = ImitationSettings.for_task("pour")
     np.testing.assert_array_equal(action_override(clone, demo), warm)
     assert initial_actions(clone, demo) is None
     assert initial_actions(ImitationSettings.for_task("pour", tilt="learn"), demo) is None
