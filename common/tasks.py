@@ -126,7 +126,9 @@ TASKS: dict[str, TaskSettings] = {
             EdgeWeights(hand=1.0, object=1.0, point=0.0),
             _STACK_GAINS,
             description="place the already grasped yellow octagon on the purple ring",
-            imitation=_UNTUNED,
+            # started along the hand's path, seed 101 placed it from iteration 2 on (kept policy and 10/10 noisy rollouts);
+            # held still at the start, 1 of 10 iterations succeeded and the kept one did not (docs/measurements/imitation.md)
+            imitation={**_UNTUNED, "path": "hand"},
         ),
         TaskSettings(
             "pour",

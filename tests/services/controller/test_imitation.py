@@ -144,6 +144,7 @@ def test_the_hand_path_start_moves_the_gripper_to_the_hand_or_along_it_when_hold
                            timing={"by": "block", "grip_start": [0.0, 0.0, 0.06], "speed_m": 0.024})
     np.testing.assert_allclose(hand_path(held)[:-1, :3], np.diff(pinch, axis=0), atol=1e-12)  # holding: only the moves
     assert initial_actions(ImitationSettings(), demo) is None  # 'hold', the default
+    assert ImitationSettings.for_task("stack-simple").path == "hand" and ImitationSettings.for_task("stack").path == "hold"
     np.testing.assert_array_equal(initial_actions(ImitationSettings(path="hand"), demo), moves)
     assert hand_path(SimpleNamespace(task="push-straight", plan=plan, registration=reg, timing=None)) is None
     with pytest.raises(ValueError, match="path"):
