@@ -30,11 +30,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from common.unet import UNetTrunk
+from services.descriptors.pretrained import MEAN, PRETRAINED, STD, PretrainedFCN
 
 TRUNKS = ("unet", "resnet34", "lite0", "xfeat")
-PRETRAINED = {"lite0": 64, "xfeat": 88}  # trunks read from a package's weights file: the channels of their taps
-MEAN = (0.485, 0.456, 0.406)
-STD = (0.229, 0.224, 0.225)
 
 
 @dataclass(frozen=True)
@@ -149,8 +147,6 @@ class DescriptorNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         if cfg.trunk in PRETRAINED:  # ``pretrained=False`` when a model file's own weights replace the package's
-            from services.descriptors.pretrained import PretrainedFCN
-
             self.trunk = PretrainedFCN(cfg, pretrained)
         else:
             self.trunk = UNet(cfg) if cfg.trunk == "unet" else ResNetFCN(cfg)

@@ -19,8 +19,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from typing import Any
+
 from services.descriptors import lite0, xfeat
-from services.descriptors.net import MEAN, PRETRAINED, STD, NetConfig
+
+PRETRAINED = {"lite0": 64, "xfeat": 88}  # trunks read from a package's weights file: the channels of their taps
+MEAN = (0.485, 0.456, 0.406)  # ImageNet's, which the descriptor network normalises its input with
+STD = (0.229, 0.224, 0.225)
 
 LITE0_TAPS = (2, 4)
 
@@ -40,7 +45,8 @@ def check_weights(trunk: str) -> str:
 class PretrainedFCN(nn.Module):
     """(B, 3, H, W) ImageNet-normalised RGB -> (B, D, H, W) descriptors (``coarse``: at stride 4)."""
 
-    def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
+    def __init__(self, cfg: Any, pretrained: bool = True) -> None:
+        """``cfg``: the network's ``NetConfig`` (``trunk``, ``dim``, ``frozen``, ``head``)."""
         super().__init__()
         self.kind = cfg.trunk
         if cfg.trunk == "lite0":
