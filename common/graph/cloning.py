@@ -53,23 +53,16 @@ def clone_yaw_steps(hand: np.ndarray) -> np.ndarray:
 
 def clone_tilt_steps(hand: np.ndarray) -> np.ndarray:
     """(T,) how far the demonstrator's hand turns about the table's x axis from step t to t + 1 (rad,
-    the last 0; positive tips the top towards -y, as the pour action's tilt does): the rigid rotation
-    of its thumb tip, index tip and wrist from step to step (Kabsch), its rotation vector's x part,
-    gaps bridged; zeros when fewer than two steps see the hand. A held can turns with the hand."""
+    the last 0; positive tips the top towards -y, as the pour action's tilt does): the x part of the
+    rotation vector of ``timing.hand_rotations``; zeros when fewer than two steps see the hand. A
+    held can turns with the hand."""
     from scipy.spatial.transform import Rotation
 
-    from common.matching import kabsch
+    from common.graph.timing import hand_rotations
 
-    hand = np.asarray(hand, float)
-    T = len(hand)
-    flat = hand.reshape(T, -1)
-    seen = np.all(np.isfinite(flat), axis=1)
-    if seen.sum() < 2:
-        return np.zeros(T)
-    idx = np.arange(T)
-    flat = np.stack([np.interp(idx, idx[seen], flat[seen, j]) for j in range(flat.shape[1])], axis=1)
-    hand = flat.reshape(T, -1, 3)
-    R, _ = kabsch(hand[:-1], hand[1:])
+    R = hand_rotations(hand)
+    if R is None:
+        return np.zeros(len(hand))
     return np.append(Rotation.from_matrix(R).as_rotvec()[:, 0], 0.0)
 
 

@@ -133,7 +133,8 @@ class ImitationDemo:
         carried and is never where the hand is (retimed, seed 101 ended 8.3 cm off; not, 3.1 cm). Pour holds
         the can from reset: only the hand's turns are slowed to what the wrist can follow
         (``timing.turn_times``; the hand tips the can 25 degrees a frame, the wrist turns 14 a step)."""
-        from common.graph.timing import SPEED_SHARE, engaged_steps, feasible_times, hand_turns, pinch_points, retime_plan, turn_times
+        from common.graph.timing import (SPEED_SHARE, engaged_steps, feasible_times, hand_shift, hand_turns, pinch_points, retime_plan,
+                                         turn_times)
 
         if self.registration is None:
             raise ValueError("retime: the demonstration is not registered onto the robot scene yet")
@@ -151,9 +152,7 @@ class ImitationDemo:
         elif task.gripper_closed:  # the robot pushes what the hand carried: it is never where the hand is
             times, reach = np.arange(self.T, dtype=float), 0.0
         else:
-            k = self.plan.names.index(order[0])
-            seen = np.flatnonzero(np.all(np.isfinite(self.plan.objects[:, k]), axis=1))
-            shift = np.asarray(robot_start[order[0]], float) - self.plan.objects[seen[0], k]  # the hand into the robot scene
+            shift = hand_shift(self.plan, order[0], robot_start)  # the hand into the robot scene
             times, reach = feasible_times(pinch_points(self.plan) + shift, np.asarray(grip_start, float), speed, engaged_steps(self.plan))
         note = {"reach_steps": reach, "speed_m": round(float(speed), 5), "by": order[0],
                 **({"turn_rad": round(SPEED_SHARE * task.max_rotation, 4)} if task.action_space is ActionSpace.POUR else {}),

@@ -137,22 +137,39 @@ def engaged_steps(p: DemoPlan, near: float = NEAR_M) -> np.ndarray:
     return np.any(np.nan_to_num(d, nan=np.inf) < near, axis=1)
 
 
-def hand_turns(p: DemoPlan) -> np.ndarray:
-    """(T - 1,) how far the demonstrator's hand turns over each plan interval (rad): the rigid rotation
-    of its thumb tip, index tip and wrist (Kabsch), gaps bridged; 0 where it cannot be told."""
+def hand_rotations(hand: np.ndarray) -> np.ndarray | None:
+    """(T - 1, 3, 3) the rigid rotation of the demonstrator's thumb tip, index tip and wrist over each
+    interval (Kabsch), gaps bridged; None when fewer than two steps see the hand."""
     from common.matching import kabsch
 
-    hand = np.asarray(p.hand, float)
+    hand = np.asarray(hand, float)
     T = len(hand)
-    seen = np.all(np.isfinite(hand.reshape(T, -1)), axis=1)
-    if seen.sum() < 2:
-        return np.zeros(max(T - 1, 0))
-    idx = np.arange(T)
     flat = hand.reshape(T, -1)
-    hand = np.stack([np.interp(idx, idx[seen], flat[seen, j]) for j in range(flat.shape[1])], axis=1).reshape(T, 3, 3)
-    R, _ = kabsch(hand[:-1], hand[1:])
-    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
-    return np.arccos(cos)
+    seen = np.all(np.isfinite(flat), axis=1)
+    if seen.sum() < 2:
+        return None
+    idx = np.arange(T)
+    hand = np.stack([np.interp(idx, idx[seen], flat[seen, j]) for j in range(flat.shape[1])], axis=1).reshape(T, -1, 3)
+    return kabsch(hand[:-1], hand[1:])[0]
+
+
+def hand_turns(p: DemoPlan) -> np.ndarray:
+    """(T - 1,) how far the demonstrator's hand turns over each plan interval (rad): the angle of
+    :func:`hand_rotations`; 0 where it cannot be told."""
+    R = hand_rotations(p.hand)
+    if R is None:
+        return np.zeros(max(len(p.hand) - 1, 0))
+    return np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+
+
+def hand_shift(p: DemoPlan, name: str, robot_start: dict) -> np.ndarray | None:
+    """What places the plan's hand in the robot scene: the robot's start of object ``name`` minus the
+    plan's first sighting of it; None when the plan never sees it or the robot start lacks it."""
+    if name not in p.names or name not in robot_start:
+        return None
+    k = p.names.index(name)
+    seen = np.flatnonzero(np.all(np.isfinite(p.objects[:, k]), axis=1))
+    return np.asarray(robot_start[name], float) - p.objects[seen[0], k] if len(seen) else None
 
 
 def turn_times(turns: np.ndarray, rate: float, moves: np.ndarray | None = None, speed: float = np.inf,

@@ -24,7 +24,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from common.graph.cloning import clone_tilt_steps, clone_yaw_steps, final_object_error, follow_steps
-from common.graph.timing import NEAR_M, pinch_points
+from common.graph.timing import NEAR_M, hand_shift, pinch_points
 from common.graph.demo import ImitationDemo
 from common.tasks import ActionSpace, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
@@ -66,14 +66,9 @@ def hand_path(demo: ImitationDemo) -> np.ndarray | None:
     if demo.timing is None or demo.registration is None or "grip_start" not in demo.timing:
         return None
     plan, robot_start = demo.plan, demo.registration["robot_start"]
-    name = demo.timing.get("by")
-    if name not in plan.names or name not in robot_start:
+    shift = hand_shift(plan, demo.timing.get("by"), robot_start)
+    if shift is None:
         return None
-    k = plan.names.index(name)
-    seen = np.flatnonzero(np.all(np.isfinite(plan.objects[:, k]), axis=1))
-    if not len(seen):
-        return None
-    shift = np.asarray(robot_start[name], float) - plan.objects[seen[0], k]
     start = np.asarray(demo.timing["grip_start"], float)
     pinch = pinch_points(plan) + shift
     first = np.flatnonzero(np.all(np.isfinite(pinch), axis=1))
