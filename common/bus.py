@@ -33,6 +33,7 @@ this module keeps the session and publish/subscribe, and re-exports the rest, so
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import uuid
@@ -341,6 +342,8 @@ class Bus(RpcMixin, LivelinessMixin):
 
     def open(self) -> "Bus":
         if self.session is None:
+            if os.environ.get("RUST_LOG"):  # Zenoh's own log (RUST_LOG=zenoh_transport=debug, say), to stderr
+                zenoh.try_init_log_from_env()
             try:
                 self.session = zenoh.open(self.config.zenoh_config())
             except Exception as e:  # noqa: BLE001 - zenoh raises plain exceptions

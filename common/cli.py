@@ -21,7 +21,7 @@ from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
 from common.config import parse
 from common.recording.info import info
 from common.recording.recover import Recovered, recover
-from common.service import parse_service_args, service_parser, setup_logging
+from common.service import parse_service_args, service_parser, setup_logging, stacks_on_usr1
 
 # command -> ("module:function", one-line help), from the one registry of services and tools
 COMMANDS: dict[str, tuple[str, str]] = {name: (c.target, c.help) for name, c in registry.commands().items()}
@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"veg: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module, func = COMMANDS[name][0].split(":")
+    stacks_on_usr1()
     try:
         result = getattr(importlib.import_module(module), func)(rest)
     except KeyboardInterrupt:

@@ -16,13 +16,16 @@ A frame -> message service (objects, hands, descriptors) runs its :class:`~commo
 instead of serving a table: ``rt.perceive(svc, keys.camera_rgbd(rt.rig, cam), out_key)``.
 
 SIGINT and SIGTERM set :attr:`ServiceRuntime.stop`; leaving the ``with`` block closes
-every subscription, queryable, token and the session, so nothing is left hanging.
+every subscription, queryable, token and the session, so nothing is left hanging. SIGUSR1 writes
+every thread's stack to stderr and the service goes on (``kill -USR1 <pid>``: where a stuck
+service waits).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import faulthandler
 import logging
 import os
 import signal
@@ -63,6 +66,18 @@ def tune_malloc() -> bool:
         libc.mallopt(m_mmap_threshold, 32 << 20)
         libc.mallopt(m_trim_threshold, 128 << 20)
     except (OSError, AttributeError):  # not glibc (musl, say): nothing to tune
+        return False
+    return True
+
+
+def stacks_on_usr1() -> bool:
+    """``kill -USR1 <pid>`` writes every thread's stack to stderr and the process goes on (where a
+    stuck process waits). False where stderr is no file (a test capturing it) or off the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    try:
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True, chain=False)
+    except (AttributeError, ValueError, OSError):  # io.UnsupportedOperation is an OSError and a ValueError
         return False
     return True
 
@@ -109,6 +124,7 @@ class ServiceRuntime:
         self.log = logging.getLogger(f"veg.{service}")
         self._previous: dict[int, Any] = {}
         self._alive = False
+        self._usr1 = False
 
     @classmethod
     def from_args(cls, service: str, args: argparse.Namespace) -> "ServiceRuntime":
@@ -119,6 +135,7 @@ class ServiceRuntime:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous[sig] = signal.signal(sig, self._on_signal)
+            self._usr1 = stacks_on_usr1()
         try:
             self.bus.open()
         except BusOpenError as e:  # no router, bad Zenoh config: one named line, status 2, no traceback
@@ -170,4 +187,6 @@ class ServiceRuntime:
         self.bus.close()
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        if self._usr1:
+            faulthandler.unregister(signal.SIGUSR1)
         self.log.info("down")

@@ -188,3 +188,20 @@ def test_published_payloads_are_whole_although_the_encode_buffer_is_reused(bus):
         i = int(f.depth.data[0, 0])
         assert f.depth.data.shape == sizes[i][::-1] and (f.depth.data == i).all() and (f.color.data == i).all()
     assert sorted(int(f.depth.data[0, 0]) for f in got) == list(range(24))
+
+
+@pytest.mark.unit
+def test_rust_log_turns_on_zenohs_own_log(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests.conftest import free_port
+
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[2])!r})\n"
+            f"from common.bus import Bus, BusConfig\nwith Bus(BusConfig(port={free_port()})):\n    pass\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "RUST_LOG"}
+    quiet = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    loud = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env={**env, "RUST_LOG": "zenoh=info"})
+    assert quiet.returncode == 0 and loud.returncode == 0, loud.stderr
+    assert "Zenoh can be reached at" in loud.stderr + loud.stdout and "Zenoh can be reached at" not in quiet.stderr + quiet.stdout

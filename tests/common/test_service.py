@@ -4,7 +4,10 @@
 import logging
 import os
 import signal
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -145,3 +148,31 @@ def test_runtime_that_cannot_open_its_bus_exits_2_naming_it_and_restores_signals
         rt.__enter__()
     assert e.value.code == 2 and signal.getsignal(signal.SIGTERM) == before
     assert f"veg x: error: no Zenoh router answers at {nobody}" in capsys.readouterr().err
+
+
+@pytest.mark.unit
+def test_sigusr1_prints_every_threads_stack_and_the_process_goes_on(tmp_path):
+    """`kill -USR1 <pid>`: where a stuck process waits (found the stall in `veg demo`'s RPC)."""
+    script = tmp_path / "wait.py"
+    script.write_text(
+        "import os, signal, sys, threading, time\n"
+        f"sys.path.insert(0, {str(Path(__file__).resolve().parents[2])!r})\n"
+        "from common.service import stacks_on_usr1\n"
+        "assert stacks_on_usr1()\n"
+        "def parked():\n    time.sleep(30)\n"
+        "threading.Thread(target=parked, name='parked', daemon=True).start()\n"
+        "os.kill(os.getpid(), signal.SIGUSR1)\n"
+        "time.sleep(0.2)\nprint('still running', flush=True)\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "still running" in r.stdout, r.stderr
+    assert "in parked" in r.stderr and "Current thread" in r.stderr, r.stderr
+
+
+@pytest.mark.unit
+def test_sigusr1_is_left_alone_where_stderr_is_no_file(monkeypatch):
+    import io
+
+    from common.service import stacks_on_usr1
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert stacks_on_usr1() is False

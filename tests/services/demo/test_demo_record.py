@@ -130,6 +130,9 @@ def test_bad_fps_fails_before_any_process(veg, tmp_path):
     assert r.returncode == 2 and "--fps" in r.stderr
 
 
+LONG_LEASE = "{transport: {link: {tx: {lease: 120000}}}}"  # ms: longer than the test's pause (at most 60 s)
+
+
 def _recorder_pid(out: Path) -> int | None:
     for d in Path("/proc").iterdir():
         try:
@@ -142,17 +145,27 @@ def _recorder_pid(out: Path) -> int | None:
 
 
 @pytest.mark.process
-def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path):
+def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path, monkeypatch):
     """Perform the loss: SIGSTOP the demo's recorder while the sim streams 0.4 MB frames, until 130
     more of the 201 went out (watched by a subscriber of this test, so however slowly a loaded
     machine renders): more than the link's buffers (loopback TCP grows to ~36 MB: 40 frames in a
     pause were seen all delivered) and the frames' history of 8 hold. The run says so: LOST,
-    exit 4, counting every frame; the file's stats count those a later frame shows missing."""
+    exit 4, counting every frame; the file's stats count those a later frame shows missing.
+
+    Every process runs with a lease (LONG_LEASE) longer than the pause: the loss is the sim's
+    blocking put closing the stopped recorder's link (wait_before_close, 5 s). With Zenoh's 10 s
+    lease, the pause under load (10-60 s) also expired the recorder at `veg demo`, and in 4 of 10
+    loaded runs `veg demo`'s own link to the sim then went silent (its query never reached the
+    sim; the sim expired it 10 s later) until the recorder was continued, once for good: the test
+    failed with "no reply from veg/demo/@rpc/sim/status within 120 s" (1 of 3 fresh-clone CI runs).
+    With the long lease: 10 of 10 loaded runs, none stalled (README, "The bus")."""
     from common.bus import Bus, BusConfig
 
+    (tmp_path / "lease.json5").write_text(LONG_LEASE)
+    monkeypatch.setenv("ZENOH_CONFIG", str(tmp_path / "lease.json5"))
     out = tmp_path / "lossy.mcap"
     key = keys.camera_rgbd("demo", "front")
-    with Bus(BusConfig(port=procs.port)) as bus:
+    with Bus(BusConfig(port=procs.port, config_file=str(tmp_path / "lease.json5"))) as bus:
         watch = bus.subscribe(key, None, lambda _s: None, mode="latest", history=False)
         demo = procs.veg("demo", "record", "--task", "pour", "--fps", "25", "--cameras", "front", "--out", str(out))
         assert wait_for(lambda: watch.stats.received >= 3, timeout=120), "no frames published"
