@@ -225,9 +225,10 @@ class RenderRequest(Message):
     camera: str = "front"
 
 
-@message("veg.EpisodeStatus")
+@message("veg.EpisodeStatus", 2)
 class EpisodeStatus(Message):
-    """Where the simulator's episode stands."""
+    """Where the simulator's episode stands. ``failed``: the success check's clauses that fail
+    now, in words (v2)."""
 
     task: str = ""
     rig: str = ""
@@ -237,6 +238,7 @@ class EpisodeStatus(Message):
     success: bool = False
     cameras: list[str] = field(default_factory=list)
     published: dict = field(default_factory=dict)  # key -> messages the simulator process has published on it
+    failed: list[str] = field(default_factory=list)
 
 
 @message("veg.IterationReport")

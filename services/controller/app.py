@@ -311,7 +311,8 @@ def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed
         before = dict(stages or {})
         wall = float(summary.get("wall_s") or 0.0)
         stage_s = ", ".join(f"{k} {v:.0f} s" for k, v in {**before, "learning": wall - sum(before.values())}.items())
-        print(f"veg imitate: {config.task} {'succeeded' if summary.get('success') else 'did not succeed'} by the simulator's check "
+        why = "" if summary.get("success") or not summary.get("failed") else f" ({'; '.join(summary['failed'])})"
+        print(f"veg imitate: {config.task} {'succeeded' if summary.get('success') else 'did not succeed'} by the simulator's check{why} "
               f"(first success at iteration {summary.get('first_success_iteration')}), {summary.get('wall_s', 0):.0f} s in all: "
               f"{stage_s}; the report is in {config.out_dir}/", file=sys.stderr)
     return 0

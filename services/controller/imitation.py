@@ -136,6 +136,7 @@ def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: Imit
                 raise
     per_step = cost.eval(X, U).l
     row = {"iteration": i, "mean_execution_cost": float(np.sum(per_step)), "success": bool(env.outcomes and env.outcomes[-1]),
+           "failed": list(env.why[-1]) if getattr(env, "why", None) else [],
            "step_costs": [round(float(v), 6) for v in per_step]}
     row.update(getattr(env, "details", dict)())
     row["final_object_error_m"] = final_object_error(demo.layout, demo.plan, env.last_state)
@@ -210,7 +211,7 @@ def summary(result: LoopResult, settings: ImitationSettings, demo: ImitationDemo
     """The run's ``summary.json``: outcome first, then every setting the loop used, then its history."""
     j = result.judged
     out: dict[str, Any] = {
-        "task": demo.task, "success": j["success"], "seed": seed, "perception": perception, "cost": "graph",
+        "task": demo.task, "success": j["success"], "failed": j.get("failed", []), "seed": seed, "perception": perception, "cost": "graph",
         "iterations": len(result.history) - 1, "first_success_iteration": result.first_success, "kept_iteration": result.kept,
         "final_cost": j["mean_execution_cost"], "final_object_error_m": j["final_object_error_m"],
         "block_error_m": j.get("block_error_m"), "block_offset_m": j.get("block_offset_m"),

@@ -165,6 +165,7 @@ class OracleGraphEnv:
         self.applied: np.ndarray | None = None
         self.last_state: np.ndarray | None = None
         self.outcomes: list[bool] = []
+        self.why: list[list[str]] = []  # per outcome: the clauses of the check that failed
 
     def state(self, s) -> np.ndarray:
         t0 = time.perf_counter()
@@ -195,7 +196,9 @@ class OracleGraphEnv:
         x = self.state(s)
         if s.t >= self.T:
             self.last_state = x
-            self.outcomes.append(bool(self.node.success()))
+            v = self.node.verdict()
+            self.outcomes.append(bool(v.success))
+            self.why.append(list(v.failed))
         return x
 
     def details(self) -> dict[str, Any]:

@@ -264,6 +264,7 @@ class GraphEnv:
         self.applied: np.ndarray | None = None
         self.last_state: np.ndarray | None = None  # after the episode's last action
         self.outcomes: list[bool] = []
+        self.why: list[list[str]] = []  # per outcome: the clauses of the check that failed
 
     @property
     def available(self) -> bool:
@@ -311,5 +312,7 @@ class GraphEnv:
         if msg.t >= self.T:
             self.last_state = x
             if self.status is not None:
-                self.outcomes.append(bool(self.status().success))
+                st = self.status()
+                self.outcomes.append(bool(st.success))
+                self.why.append(list(st.failed))
         return x

@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"veg demo: {e}", file=sys.stderr)
             return 1
     frames, skipped = read_frames(out, keys.camera_rgbd(RIG, cameras[0]))
-    print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check'}; "
+    print(f"{args.task}: {status.t} steps, demonstration {'succeeded' if status.success else 'FAILED its success check (' + '; '.join(status.failed) + ')'}; "
           f"{len(frames)} frames of camera {cameras[0]!r} in {out}" + (f" ({skipped} undecodable skipped)" if skipped else ""))
     lost = losses(out, status.published)
     for line in lost:

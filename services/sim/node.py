@@ -28,6 +28,7 @@ from pybullet_utils import bullet_client
 
 from common.tasks import ActionSpace, TaskSettings
 from services.sim import camera as cam
+from services.sim import checks as ck
 from services.sim import demos
 from services.sim import objects as obj
 from services.sim import tasks as tk
@@ -86,7 +87,7 @@ class SimNode:
         self.t = 0
         self._clamps: tuple[str, ...] = ()
         self._applied = np.zeros(4)
-        self.history: tk.History | None = None
+        self.history: ck.History | None = None
 
     def _load_egl(self) -> None:
         # Must happen before any body exists, or EGL renders an empty scene.
@@ -228,7 +229,7 @@ class SimNode:
                 f = min(1.0, (k + cfg.ik_every) / ramp)
                 robot.command_pose(p0 + f * (p1 - p0), orientation(self._layout.ee_mode, a0 + f * turn))
             self.bc.stepSimulation()
-            if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
+            if k % ck.SAMPLE_EVERY == ck.SAMPLE_EVERY - 1:
                 self._observe()
 
     def demo_step(self, fps: float = 0.0, on_frame: Callable[[float], None] | None = None) -> HandSnapshot:
@@ -259,7 +260,7 @@ class SimNode:
             self.bc.stepSimulation()
             if k % 4 == 3:
                 hand.update_grasp(graspable)
-            if k % tk.SAMPLE_EVERY == tk.SAMPLE_EVERY - 1:
+            if k % ck.SAMPLE_EVERY == ck.SAMPLE_EVERY - 1:
                 self._observe()
             if after and k + 1 in after:
                 after[k + 1]()
@@ -347,21 +348,38 @@ class SimNode:
     def _new_history(self) -> None:
         scene = self.scene
         path = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"]) if tk.is_push(scene.task) else None
-        self.history = tk.History(scene.task, path, scene.start_xy.get("ring"))
+        self.history = ck.History(scene.task, path, scene.start_xy.get("ring"), scene.start_xy.get("mug"))
 
     def _observe(self) -> None:
-        """Feed the success checks' history with the current poses (during the physics)."""
+        """Feed the success checks' history with the current poses and contacts (during the physics)."""
         scene, bc = self.scene, self.bc
         kw: dict[str, Any] = {}
         if "block" in scene.roles:
-            kw["block_pos"] = np.asarray(bc.getBasePositionAndOrientation(scene.body("block"))[0])
+            block = scene.body("block")
+            kw["block_pos"] = np.asarray(bc.getBasePositionAndOrientation(block)[0])
             kw["block_h"] = tk.block_geometry(self.variation.block).height
+            kw["block_held"] = self._holds(block)
+            kw["contacts"] = np.array([c[6] for c in bc.getContactPoints(self._manipulator(), block)]).reshape(-1, 3)
         if "ring" in scene.roles:
             pos, q = bc.getBasePositionAndOrientation(scene.body("ring"))
             kw["ring_pos"], kw["ring_up"] = np.asarray(pos), _up(q)
         if "can" in scene.roles:
             kw["can_up"] = _up(bc.getBasePositionAndOrientation(scene.body("can"))[1])
+        if "mug" in scene.roles:
+            pos, q = bc.getBasePositionAndOrientation(scene.body("mug"))
+            kw["mug_pos"], kw["mug_up"] = np.asarray(pos), _up(q)
         self.history.observe(**kw)
+
+    def _manipulator(self) -> int:
+        """The body that acts on the objects: the robot arm or the demonstrator's hand."""
+        return self.scene.robot.body if self.scene.rig == "robot" else self.scene.hand.body
+
+    def _holds(self, body: int) -> bool:
+        """Whether the hand's grasp or the gripper's two fingers hold ``body``."""
+        scene = self.scene
+        if scene.rig == "robot":
+            return scene.robot.touching(body)
+        return scene.hand.grasping is not None and scene.names.get(scene.hand.grasping) == body
 
     def _compute_goal(self) -> np.ndarray | None:
         scene = self.scene
@@ -370,26 +388,28 @@ class SimNode:
         return None
 
     def success(self) -> bool:
-        """The task's success check on the current state (see :mod:`services.sim.tasks`)."""
+        """Whether the task's success check passes on the episode so far (:meth:`verdict`)."""
+        return self.verdict().success
+
+    def verdict(self) -> ck.Verdict:
+        """The task's success check on the current state and the episode's history, with the
+        clauses that failed and the figures they read (see :mod:`services.sim.checks`)."""
         scene = self._require()
         bc = self.bc
-        if tk.is_push(scene.task):
-            pos, q = bc.getBasePositionAndOrientation(scene.body("block"))
-            return tk.push_success(np.asarray(pos), self._goal, self.history, _up(q))
-        if scene.task in ("stack", "stack-simple"):
+        if "block" in scene.roles:
             block = scene.body("block")
-            pos, quat = bc.getBasePositionAndOrientation(block)
-            ring_pos, _ = bc.getBasePositionAndOrientation(scene.body("ring"))
-            up = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)[:, 2]
+            pos, q = bc.getBasePositionAndOrientation(block)
+            pos, up = np.asarray(pos), _up(q)
             speed = float(np.linalg.norm(bc.getBaseVelocity(block)[0]))
-            if scene.rig == "robot":
-                touched = scene.robot.touches_any(block)
-            else:
-                touched = scene.hand.grasping is not None or len(bc.getContactPoints(scene.hand.body, block)) > 0
+            if tk.is_push(scene.task):
+                return ck.push_verdict(scene.task, pos, up, speed, self._holds(block), self._goal, self.history)
+            ring = scene.body("ring")
+            ring_pos, _ = bc.getBasePositionAndOrientation(ring)
+            touched = len(bc.getContactPoints(self._manipulator(), block)) > 0 or self._holds(block)
+            on_ring = len(bc.getContactPoints(block, ring)) > 0
             geo = tk.block_geometry(self.variation.block)
-            return tk.stack_success(np.asarray(pos), up, geo.height, np.asarray(ring_pos), speed, touched,
-                                    self.history.ring_stayed)
-        return tk.pour_success(self.spheres_poured(), self.history.max_can_tilt)
+            return ck.stack_verdict(pos, up, geo.height, np.asarray(ring_pos), speed, touched, on_ring, self.history)
+        return ck.pour_verdict(self.spheres_poured(), self.history)
 
     def _sphere_positions(self) -> np.ndarray:
         return np.array([self.bc.getBasePositionAndOrientation(s)[0] for s in self.scene.spheres])
@@ -398,19 +418,20 @@ class SimNode:
         """Which spheres lie inside the mug's cavity (wherever they came from)."""
         scene = self._require()
         mug_pos, mug_q = self.bc.getBasePositionAndOrientation(scene.body("mug"))
-        return tk.spheres_in_container(self._sphere_positions(), np.asarray(mug_pos), np.asarray(mug_q), obj.MUG)
+        return ck.spheres_in_container(self._sphere_positions(), np.asarray(mug_pos), np.asarray(mug_q), obj.MUG,
+                                       upright_cos=ck.MUG_UPRIGHT_COS)
 
     def spheres_in_can(self) -> np.ndarray:
         scene = self._require()
         can_pos, can_q = self.bc.getBasePositionAndOrientation(scene.body("can"))
-        return tk.spheres_in_container(self._sphere_positions(), np.asarray(can_pos), np.asarray(can_q),
+        return ck.spheres_in_container(self._sphere_positions(), np.asarray(can_pos), np.asarray(can_q),
                                        obj.CAN_GEOMETRY[self.variation.can])
 
     def spheres_poured(self) -> np.ndarray:
         """Spheres that left the can and rest in the mug (what the pour check counts)."""
         scene = self._require()
         speed = np.array([np.linalg.norm(self.bc.getBaseVelocity(s)[0]) for s in scene.spheres])
-        return tk.poured(self.spheres_in_mug(), self.spheres_in_can(), speed)
+        return ck.poured(self.spheres_in_mug(), self.spheres_in_can(), speed)
 
     def close(self) -> None:
         if self.bc is not None:

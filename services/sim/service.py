@@ -174,9 +174,10 @@ class SimService:
             node = self.node
             if node.scene is None:
                 return EpisodeStatus(header=Header.now("table"), rig=self.config.rig, published=dict(self.published))
+            verdict = node.verdict()
             return EpisodeStatus(header=Header.now("table"), task=node.scene.task, rig=self.config.rig, t=node.t,
-                                 episode_length=node.episode_length, done=node.done, success=node.success(), cameras=node.cameras(),
-                                 published=dict(self.published))
+                                 episode_length=node.episode_length, done=node.done, success=verdict.success, cameras=node.cameras(),
+                                 published=dict(self.published), failed=list(verdict.failed))
 
     def on_action(self, msg: Action) -> None:
         """The action stream: applied like a step call."""
