@@ -37,6 +37,8 @@ from services.sim.hand import HandSnapshot
 from services.sim.robot import FINGER_MAX, HAND_LINK, orientation, tilt_of, yaw_of
 from services.sim.scene import Scene, build
 
+HOLD_MIN_OPENING = 0.01  # m: fingers further apart than this, both touching a body, hold it between them
+
 STEP_S = TaskSettings.dt  # the control step before any task is set (each task's settings say its own)
 GRAVITY = -9.81
 SETTLE_SUBSTEPS = 48  # physics sub-steps at reset before t = 0 (objects and grasps settle)
@@ -375,10 +377,11 @@ class SimNode:
         return self.scene.robot.body if self.scene.rig == "robot" else self.scene.hand.body
 
     def _holds(self, body: int) -> bool:
-        """Whether the hand's grasp or the gripper's two fingers hold ``body``."""
+        """Whether the hand's grasp or the gripper holds ``body``: both fingers on it with the body
+        between them (fingers closed shut and touching it together push, as a pinch does)."""
         scene = self.scene
         if scene.rig == "robot":
-            return scene.robot.touching(body)
+            return scene.robot.touching(body) and scene.robot.finger_opening() > HOLD_MIN_OPENING
         return scene.hand.grasping is not None and scene.names.get(scene.hand.grasping) == body
 
     def _compute_goal(self) -> np.ndarray | None:
