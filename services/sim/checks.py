@@ -14,7 +14,8 @@ a :class:`Verdict` says which clauses failed, in words, with the figures they re
   :data:`RELEASE_HEIGHT` of the ring's top), and it rests flat on the ring's top surface,
   supported by the ring, let go and at rest; the ring stayed where it was, flat.
 * **pour**: the can was tilted to pour, and nearly every sphere (:data:`POUR_SHARE`) left it and
-  rests in the mug, which stayed upright where it stood; none counts in a mug that has tipped.
+  rests in the mug, which stayed upright where it stood; none counts in a mug that has tipped;
+  the can is still held at the end (poured from, not dropped).
 
 :class:`History` is fed with the poses and contacts every :data:`SAMPLE_EVERY` physics sub-steps
 (``SimNode._observe``).
@@ -255,8 +256,9 @@ def poured(in_mug: np.ndarray, in_can: np.ndarray, speed: np.ndarray) -> np.ndar
     return np.asarray(in_mug, bool) & ~np.asarray(in_can, bool) & (np.asarray(speed, float) < REST_SPEED)
 
 
-def pour_verdict(poured_mask: np.ndarray, history: History) -> Verdict:
-    """The pour check (module docstring) on the spheres that count (:func:`poured`)."""
+def pour_verdict(poured_mask: np.ndarray, history: History, can_held: bool = True) -> Verdict:
+    """The pour check (module docstring) on the spheres that count (:func:`poured`); ``can_held``:
+    the hand or gripper still holds the can at the end."""
     h = history
     n, k = len(poured_mask), int(np.sum(poured_mask))
     clauses = [
@@ -264,6 +266,7 @@ def pour_verdict(poured_mask: np.ndarray, history: History) -> Verdict:
                                           f"(pouring needs {math.degrees(POUR_MIN_TILT):.0f})"),
         (n > 0 and k / n >= POUR_SHARE - 1e-9, f"{k} of {n} spheres rest in the mug (at least {math.ceil(POUR_SHARE * n - 1e-9)})"),
         (h.mug_stayed, f"the mug moved {100 * h.max_mug_move:.1f} cm or tipped {h.max_mug_tilt_deg:.0f} deg"),
+        (can_held, "the can was let go (dropped, not poured from)"),
     ]
     return Verdict.of(clauses, {"poured": k, "spheres": n, "can_tilt_deg": math.degrees(h.max_can_tilt),
                                 "mug_move_m": h.max_mug_move, "mug_tilt_deg": h.max_mug_tilt_deg})

@@ -412,7 +412,9 @@ class SimNode:
             on_ring = len(bc.getContactPoints(block, ring)) > 0
             geo = tk.block_geometry(self.variation.block)
             return ck.stack_verdict(pos, up, geo.height, np.asarray(ring_pos), speed, touched, on_ring, self.history)
-        return ck.pour_verdict(self.spheres_poured(), self.history)
+        can = scene.body("can")
+        held = scene.held_cid is not None if scene.rig == "robot" else self._holds(can)
+        return ck.pour_verdict(self.spheres_poured(), self.history, can_held=held)
 
     def _sphere_positions(self) -> np.ndarray:
         return np.array([self.bc.getBasePositionAndOrientation(s)[0] for s in self.scene.spheres])

@@ -415,14 +415,52 @@ def test_stack_cheats_fail(node: SimNode) -> None:
     assert caught(v, "tilted"), v.failed
 
 
-def pour_script(shift=(0.0, 0.0), max_tilt: float | None = None, knock: bool = False):
+def own_stack_simple(offset=(0.0, 0.0), above: float = 0.0, hold: bool = False):
+    """stack-simple's own demonstration (the block starts in the hand), set down ``offset`` from
+    the ring's centre and ``above`` higher, or never let go."""
+    def script(scene):
+        w = demos.hand_script(scene, scene_cfg(scene))
+        out = []
+        for x in w:
+            pos = np.asarray(x.pos, float)
+            if x.t >= 12:
+                pos[:2] += offset
+            if 16 <= x.t <= 19:
+                pos[2] += above
+            ap = MIN_APERTURE if hold and x.t >= 19 else x.aperture
+            if hold and x.t > 19:
+                pos = np.asarray(out[-1].pos)
+            out.append(demos.Waypoint(x.t, tuple(pos), x.yaw, x.tilt, ap))
+        return out
+    return script
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+def test_stack_simple_cheats_fail_and_an_off_centre_placement_passes(node: SimNode) -> None:
+    assert verdict(node, "stack-simple", 0, own_stack_simple())
+    v = verdict(node, "stack-simple", 0, own_stack_simple((0.03, 0.0)))
+    assert v and abs(v.figures["offset_m"] - 0.03) < 0.005, v.failed
+    v = verdict(node, "stack-simple", 0, own_stack_simple(above=0.07))
+    assert caught(v, "dropped"), v.failed
+    v = verdict(node, "stack-simple", 0, own_stack_simple(hold=True))
+    assert caught(v, "still touches"), v.failed
+    v = verdict(node, "stack-simple", 0, own_stack_simple((0.065, 0.0)))  # over the outer edge
+    assert not v, v.figures
+
+
+def pour_script(shift=(0.0, 0.0), max_tilt: float | None = None, knock: bool = False, let_go: bool = False):
     """The demonstrator's pour ``shift`` ed off the mug, tilted at most ``max_tilt``, or followed
-    by a swing of the can into the mug's side."""
+    by a swing of the can into the mug's side, or by letting the can go."""
     def script(scene):
         w = demos.hand_script(scene, scene_cfg(scene))
         s = np.array([*shift, 0.0])
         out = [w[0]] + [demos.Waypoint(x.t, tuple(np.asarray(x.pos) + (s if x.t >= 5 else 0)), x.yaw,
                                        x.tilt if max_tilt is None else min(x.tilt, max_tilt), x.aperture) for x in w[1:]]
+        if let_go:
+            last = out[-1]
+            out[-1] = demos.Waypoint(14, last.pos, last.yaw, last.tilt, last.aperture)
+            out.append(demos.Waypoint(20, tuple(np.asarray(last.pos) + [0.0, 0.0, 0.1]), last.yaw, last.tilt, MAX_APERTURE))
         if knock:
             last, m = out[-1], scene.start_xy["mug"]
             out[-1] = demos.Waypoint(17, last.pos, last.yaw, last.tilt, last.aperture)
@@ -440,6 +478,8 @@ def test_pour_cheats_fail(node: SimNode) -> None:
     assert node.spheres_in_mug().mean() > 0.5 and caught(v, "the mug moved"), v.failed
     v = verdict(node, "pour", 0, pour_script(max_tilt=1.3))  # tilted past the bound but not enough to pour
     assert v.figures["can_tilt_deg"] > math.degrees(ck.POUR_MIN_TILT) and caught(v, "0 of 12"), v.failed
+    v = verdict(node, "pour", 2, pour_script(let_go=True))  # poured, then the can let fall
+    assert v.figures["poured"] >= 10 and caught(v, "the can was let go"), v.failed
 
 
 # The benches' variations (bench/sim.py --checks runs every one on every seed); here each seed
