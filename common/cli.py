@@ -29,15 +29,46 @@ COMMANDS: dict[str, tuple[str, str]] = {name: (c.target, c.help) for name, c in 
 
 def _usage() -> str:
     width = max(map(len, COMMANDS))
-    lines = ["usage: veg <command> [flags]   (veg <command> --help for its flags)", "", "commands:"]
+    lines = ["usage: veg <command> [flags]   (veg <command> --help for its flags; veg --version)", "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
     return "\n".join(lines)
+
+
+def _version() -> str:
+    """The installed package's version, else pyproject.toml's (a checkout run with PYTHONPATH)."""
+    from importlib import metadata
+    from pathlib import Path
+
+    try:
+        return metadata.version("veg")
+    except metadata.PackageNotFoundError:
+        import tomllib
+
+        with open(Path(__file__).resolve().parents[1] / "pyproject.toml", "rb") as f:
+            return str(tomllib.load(f)["project"]["version"])
+
+
+def key_expr(text: str) -> str:
+    """argparse type of a key argument: a valid Zenoh key expression, else exit 2 naming why."""
+    import argparse
+
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(text)
+    except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+        reason = str(e).split(" at /")[0].split(": ", 1)[-1]
+        raise argparse.ArgumentTypeError(f"{text!r} is not a Zenoh key expression ({reason}); e.g. veg/robot/**") from None
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
+        return 0
+    if argv[0] in ("-V", "--version", "version"):
+        print(f"veg {_version()}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
@@ -174,7 +205,7 @@ def _close_within(bus: Bus, timeout: float = 5.0) -> None:
 
 def echo_main(argv: list[str]) -> int:
     parser = service_parser("echo", "Print the messages on a key (a Zenoh key expression, e.g. veg/robot/**).")
-    parser.add_argument("key")
+    parser.add_argument("key", type=key_expr)
     parser.add_argument("-n", "--count", type=int, default=0, help="stop after this many messages")
     parser.add_argument("--full", action="store_true", help="print whole messages, arrays too")
     args = parse_service_args(parser, argv)
@@ -194,6 +225,7 @@ def echo_main(argv: list[str]) -> int:
     bus = Bus(args.bus_config).open()
     try:
         bus.subscribe(args.key, None, on, mode="reliable")
+        print(f"waiting for messages on {args.key} (Ctrl-C stops)", file=sys.stderr, flush=True)
         done.wait()
     finally:
         _close_within(bus)
@@ -202,7 +234,7 @@ def echo_main(argv: list[str]) -> int:
 
 def hz_main(argv: list[str]) -> int:
     parser = service_parser("hz", "Measure the rate of messages on a key.")
-    parser.add_argument("key")
+    parser.add_argument("key", type=key_expr)
     parser.add_argument("--window", type=int, default=100, help="messages in the moving window")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds")
     args = parse_service_args(parser, argv)

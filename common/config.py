@@ -38,6 +38,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, skip:
         default = f.default()
         default = None if default is dataclasses.MISSING else default
         helptext = f.metadata.get("help", "") + (f" (default: {default})" if default not in (None, "", ()) else "")
+        helptext = helptext.replace("%", "%%")  # argparse formats help with %: "seq % replicas" must stay text
         kw: dict[str, Any] = {"dest": f.name, "default": None, "help": helptext}
         if ft.kind is Kind.BOOL:
             group.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)

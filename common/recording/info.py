@@ -89,6 +89,10 @@ def info(path: str | os.PathLike) -> RecordingInfo:
     parts = series(path)
     if not parts:
         raise FileNotFoundError(f"no such recording: {path}")
+    for part in parts:
+        with open(part, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:  # a cut-off recording still starts as MCAP does
+                raise ValueError(f"{part}: not an MCAP recording (it does not start with the MCAP magic)")
     result = RecordingInfo(str(path))
     chans: dict[str, ChannelInfo] = {}
     gaps = GapCounter()

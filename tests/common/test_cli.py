@@ -153,3 +153,26 @@ def test_a_tool_exits_although_its_bus_never_closes():
     assert r.returncode == 0 and time.monotonic() - t0 < 20
     assert r.stdout == "closing\n" and "did not close within 0.2 s" in r.stderr
     assert 'in close' in r.stderr, r.stderr  # the stuck close's stack, to find where it hangs
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("command", ["echo", "hz"])
+def test_a_bad_key_expression_is_exit_2_naming_it(veg, command):
+    r = veg(command, "veg//robot", "-n", "1") if command == "echo" else veg(command, "veg//robot")
+    assert r.returncode == 2 and "'veg//robot' is not a Zenoh key expression" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.unit
+def test_info_on_a_file_that_is_not_mcap_says_so_and_fails(veg, tmp_path):
+    png = tmp_path / "demo.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)
+    r = veg("info", str(png))
+    assert r.returncode == 2 and "not an MCAP recording" in r.stderr and "CUT OFF" not in r.stdout
+
+
+@pytest.mark.unit
+def test_version_and_help_texts_render(veg):
+    r = veg("--version")
+    assert r.returncode == 0 and r.stdout.strip().startswith("veg ") and r.stdout.strip().split()[1][0].isdigit()
+    r = veg("objects", "--help")  # a help text with "%" in it (seq % replicas) once printed argparse's internals
+    assert r.returncode == 0 and "seq % replicas == replica" in r.stdout and "option_strings" not in r.stdout
