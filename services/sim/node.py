@@ -34,6 +34,7 @@ from services.sim import objects as obj
 from services.sim import tasks as tk
 from services.sim.config import RIGS, SceneConfig, SimConfig
 from services.sim.hand import HandSnapshot
+from services.sim.quiet import c_output_to_devnull
 from services.sim.robot import FINGER_MAX, HAND_LINK, orientation, tilt_of, yaw_of
 from services.sim.scene import Scene, build
 
@@ -79,7 +80,8 @@ class SimNode:
 
     def __init__(self, config: SimConfig | Mapping[str, Any] | None = None) -> None:
         self.config = config if isinstance(config, SimConfig) else SimConfig.from_dict(config)
-        self.bc = bullet_client.BulletClient(connection_mode=p.GUI if self.config.gui else p.DIRECT)
+        with c_output_to_devnull():  # "argv[0]=" on connect
+            self.bc = bullet_client.BulletClient(connection_mode=p.GUI if self.config.gui else p.DIRECT)
         self._renderer = p.ER_TINY_RENDERER
         if self.config.renderer == "egl":
             self._load_egl()
