@@ -22,6 +22,8 @@ from common.messages import RGBDFrame
 from common.procedures import NoEpisode
 
 log = logging.getLogger("veg.camera")
+RATE_WINDOW_S = 5.0  # s: the window over which the camera checks it holds its rate
+SLOW_SHARE = 0.8  # below this share of the asked rate it warns (once)
 
 
 class SimSource(FrameSource):
@@ -64,12 +66,21 @@ def run(source: FrameSource, publish: Callable[[RGBDFrame], None], stop: threadi
 
     Pacing is from now: a frame that comes more than a period late (the source waited for the
     simulator, say) restarts the schedule, so no burst follows to "catch up" on missed frames.
+    A paced source that cannot hold the rate (under :data:`SLOW_SHARE` of it over the first
+    :data:`RATE_WINDOW_S` s) is warned about once, with the rate it holds.
     """
     n, period, due = 0, 1.0 / rate_hz, None
+    start, warned = time.monotonic(), not source.paced
     for frame in source.frames():
         if stop.is_set():
             break
         now = time.monotonic()
+        if not warned and now - start >= RATE_WINDOW_S:
+            warned = True
+            held = n / (now - start)
+            if held < SLOW_SHARE * rate_hz:
+                log.warning("publishing %.1f frames/s, below the %.1f asked: the source (the simulator's render, "
+                            "on a loaded CPU) is slower; lower --rate-hz or free the CPU", held, rate_hz)
         if due is None or now - due > period:
             due = now
         publish(frame)

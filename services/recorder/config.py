@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 from common import keys
 from common.recording.sink import COMPRESSIONS, check_sink
 
 
+DEFAULT_OUT = "out/veg.mcap"  # beside every other output (out/imitate-<task>/, out/bench-*)
+
+
 @dataclass(frozen=True)
 class RecorderConfig:
-    out: str = field(default="veg.mcap", metadata={"help": "MCAP file to write; if it exists, the next of its series (veg.1.mcap, veg.2.mcap ...)"})
+    out: str = field(default=DEFAULT_OUT, metadata={"help": "MCAP file to write; if it exists, the next of its series (veg.1.mcap, veg.2.mcap ...); "
+                                                          "the default's folder out/ is made if missing, a folder you name must exist"})
     overwrite: bool = field(default=False, metadata={"help": "replace the file and delete the rest of its series instead (never under a restarting launcher)"})
     rigs: tuple[str, ...] = field(default=("demo", "robot"), metadata={"help": "rigs to record (veg/<rig>/**)"})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
@@ -30,6 +35,8 @@ class RecorderConfig:
             raise ValueError("rigs: name at least one rig to record")
         for rig in self.rigs:
             keys.check_rig(rig)
+        if self.out == DEFAULT_OUT:
+            os.makedirs(os.path.dirname(DEFAULT_OUT), exist_ok=True)
         check_sink(self.out, self.compression, self.chunk_size)  # the sink's own checks, before work
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")

@@ -2,6 +2,7 @@
 
 import json
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -152,3 +153,29 @@ def test_pacing_restarts_after_a_wait_instead_of_catching_up(monkeypatch):
     # half second waited (the defect: all 8 at once); the frame 20 ms late shortens the next gap only.
     assert stamps[:2] == [0.0, 0.55], stamps  # one period after the first, then the 0.5 s stall
     assert np.allclose(np.diff(stamps[1:]), [0.05, 0.05, 0.05, 0.07, 0.03, 0.05, 0.05], atol=1e-9), np.diff(stamps[1:])
+
+
+@pytest.mark.unit
+def test_a_camera_that_cannot_hold_its_rate_warns_once(monkeypatch, caplog):
+    import logging
+    import threading
+
+    from services.camera import node as cn
+
+    class Slow:
+        paced = True
+
+        def frames(self):
+            while True:
+                time.sleep(0.02)  # at most ~50 frames/s
+                yield object()
+
+    monkeypatch.setattr(cn, "RATE_WINDOW_S", 0.3)
+    with caplog.at_level(logging.WARNING, logger="veg.camera"):
+        cn.run(Slow(), lambda f: None, threading.Event(), rate_hz=500.0, count=40)
+    slow = [r for r in caplog.records if "below the 500.0 asked" in r.getMessage()]
+    assert len(slow) == 1
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="veg.camera"):
+        cn.run(Slow(), lambda f: None, threading.Event(), rate_hz=2.0, count=3)  # holds 2 Hz: no warning
+    assert not [r for r in caplog.records if "asked" in r.getMessage()]

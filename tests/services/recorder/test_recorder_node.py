@@ -186,3 +186,13 @@ def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
     assert info(tmp_path / "fixed.mcap").complete
     with pytest.raises(FileExistsError):
         recover(cut, tmp_path / "fixed.mcap")
+
+
+@pytest.mark.unit
+def test_the_default_recording_goes_under_out_and_a_named_folder_must_exist(tmp_path, monkeypatch):
+    from services.recorder.config import RecorderConfig
+
+    monkeypatch.chdir(tmp_path)
+    assert RecorderConfig().out == "out/veg.mcap" and (tmp_path / "out").is_dir()
+    with pytest.raises(ValueError, match="folder typo does not exist"):
+        RecorderConfig(out="typo/run.mcap")
