@@ -63,6 +63,8 @@ TOOLS: dict[str, Command] = {
     "echo": Command("common.cli:echo_main", "print the messages on a key"),
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
+    "keys": Command("common.cli_bus:keys_main", "the keys carrying messages on the bus, with schema, rate and MB/s"),
+    "call": Command("common.cli_bus:call_main", "call a service's procedure by hand (veg call sim.reset '{\"task\": \"push-straight\"}')"),
     "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands|descriptors ...)"),
     "demo": Command("services.demo.record:main", "record a demonstration by the simulated hand, parse one into its graph (veg demo record|parse ...)"),
     "cost-curves": Command("tools.pictures:cost_curves_main", "PNG: per-step graph cost of robot executions against a demonstration (Figure 3)"),
