@@ -50,7 +50,7 @@ RING_MOVE_TOLERANCE = 0.015  # m: the ring (target, not pushed) stays this close
 RING_FLAT_COS = 0.97
 # -- pour ----------------------------------------------------------------------------------------
 POUR_MIN_TILT = 1.2  # rad: the can's axis leaned at least this far from vertical
-# Nearly every sphere: 10 of 12. The demonstrator pours 12 of 12 on every seed and variation
+# Nearly every sphere: 10 of 12. The demonstrator pours 11 or 12 of 12 on every seed and variation
 # (bench/sim.py --checks); one or two may bounce out; "more than half" let 5 of 12 spill.
 POUR_SHARE = 10 / 12
 REST_SPEED = 0.05  # m/s: a sphere faster than this is still moving, not "in the mug"
