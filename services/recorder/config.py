@@ -9,6 +9,16 @@ from common import keys
 from common.recording.sink import COMPRESSIONS, check_sink
 
 
+def check_key_expr(expr: str, what: str) -> None:
+    """ValueError unless ``expr`` is a Zenoh key expression (named with the setting ``what``)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(expr)
+    except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+        raise ValueError(f"{what}: {expr!r} is not a Zenoh key expression ({str(e).split(' at /')[0].split(': ', 1)[-1]})") from None
+
+
 DEFAULT_OUT = "out/veg.mcap"  # beside every other output (out/imitate-<task>/, out/bench-*)
 
 
@@ -18,6 +28,8 @@ class RecorderConfig:
                                                           "the default's folder out/ is made if missing, a folder you name must exist"})
     overwrite: bool = field(default=False, metadata={"help": "replace the file and delete the rest of its series instead (never under a restarting launcher)"})
     rigs: tuple[str, ...] = field(default=("demo", "robot"), metadata={"help": "rigs to record (veg/<rig>/**)"})
+    topics: tuple[str, ...] = field(default=(), metadata={"help": "record these key expressions instead of the rigs' (e.g. 'veg/robot/camera/**')"})
+    exclude: tuple[str, ...] = field(default=(), metadata={"help": "leave out keys these key expressions match (e.g. 'veg/*/camera/*/rgbd'), counted as excluded"})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})
@@ -38,6 +50,9 @@ class RecorderConfig:
         if self.out == DEFAULT_OUT:
             os.makedirs(os.path.dirname(DEFAULT_OUT), exist_ok=True)
         check_sink(self.out, self.compression, self.chunk_size)  # the sink's own checks, before work
+        for name, exprs in (("topics", self.topics), ("exclude", self.exclude)):
+            for expr in exprs:
+                check_key_expr(expr, name)
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")
         if not self.queue_mb > 0:

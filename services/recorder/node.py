@@ -60,6 +60,9 @@ class RecorderNode:
         self._closed = False
         self.dropped = 0  # queue full (messages or bytes)
         self.oversized = 0
+        self.excluded = 0  # matched by an ``exclude`` expression
+        self._exclude = [zenoh.KeyExpr(e) for e in config.exclude]
+        self._excluded: dict[str, bool] = {}
         self.undecodable: dict[str, int] = {}
         self.gaps = GapCounter(from_start=config.from_start and self.index == 0)  # a restarted recorder's part starts mid-stream
         self.missed = 0  # samples the bus saw missing from AdvancedPublishers and could not recover (set by the wiring)
@@ -87,10 +90,22 @@ class RecorderNode:
         return path, index
 
     def patterns(self) -> list[str]:
-        return [keys.rig_streams(rig) for rig in self.config.rigs]
+        """What the recorder subscribes to: ``topics``, else every rig's streams."""
+        return list(self.config.topics) or [keys.rig_streams(rig) for rig in self.config.rigs]
+
+    def excluded_key(self, key: str) -> bool:
+        """Whether an ``exclude`` expression matches ``key`` (remembered per key)."""
+        hit = self._excluded.get(key)
+        if hit is None:
+            k = zenoh.KeyExpr(key)
+            hit = self._excluded[key] = any(e.includes(k) for e in self._exclude)
+        return hit
 
     # Runs on the subscription's thread: queue only, never block.
     def on_sample(self, sample: RawSample) -> None:
+        if self._exclude and self.excluded_key(sample.key):
+            self.excluded += 1
+            return
         n = len(sample.payload)
         if n > self._max_bytes:
             self.oversized += 1
@@ -163,7 +178,7 @@ class RecorderNode:
         secs = max(time.monotonic() - self.started, 1e-9)
         return {"messages": self._sink.messages, "mb": round(self._sink.bytes / 1e6, 1), "mb_s": round(self._sink.bytes / 1e6 / secs, 1),
                 "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
-                "missed": self.missed}
+                "missed": self.missed, **({"excluded": self.excluded} if self._exclude else {})}
 
     def close(self, final: dict | None = None) -> dict:
         """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata

@@ -196,3 +196,19 @@ def test_the_default_recording_goes_under_out_and_a_named_folder_must_exist(tmp_
     assert RecorderConfig().out == "out/veg.mcap" and (tmp_path / "out").is_dir()
     with pytest.raises(ValueError, match="folder typo does not exist"):
         RecorderConfig(out="typo/run.mcap")
+
+
+@pytest.mark.unit
+def test_topics_choose_what_is_recorded_and_exclude_leaves_keys_out_counted(tmp_path):
+    out = tmp_path / "t.mcap"
+    cfg = RecorderConfig(out=str(out), topics=("veg/robot/sim/**",), exclude=("veg/*/sim/robot/action",))
+    node = RecorderNode(cfg)
+    assert node.patterns() == ["veg/robot/sim/**"]
+    node.on_sample(state(0))
+    node.on_sample(RawSample(ACTION, encode(Action(header=Header(stamp_ns=10**9, seq=0))), Action.encoding(), 10**9))
+    node.on_sample(state(1))
+    stats = node.close()
+    assert [r.key for r in read(out)] == [STATE, STATE] and stats["excluded"] == 1
+    assert RecorderNode(RecorderConfig(out=str(tmp_path / "r.mcap"))).patterns() == ["veg/demo/**", "veg/robot/**"]
+    with pytest.raises(ValueError, match="exclude: 'veg//x' is not a Zenoh key expression"):
+        RecorderConfig(out=str(tmp_path / "b.mcap"), exclude=("veg//x",))
