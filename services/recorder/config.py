@@ -70,6 +70,7 @@ class ReplayConfig:
     loop: bool = field(default=False, metadata={"help": "start again at the end"})
     rig: str | None = field(default=None, metadata={"help": "republish on this rig instead (veg/robot/... -> veg/<rig>/...)"})
     wait_s: float = field(default=2.0, metadata={"help": "seconds to wait for a subscriber before the first message"})
+    start_s: float = field(default=0.0, metadata={"help": "begin this many seconds (log time) after the recording's first message"})
 
     def __post_init__(self) -> None:
         if not self.file:
@@ -80,3 +81,5 @@ class ReplayConfig:
             keys.check_rig(self.rig)
         if self.wait_s < 0:
             raise ValueError(f"wait_s {self.wait_s}: must not be negative")
+        if not self.start_s >= 0:
+            raise ValueError(f"start_s {self.start_s}: must not be negative")

@@ -232,12 +232,13 @@ class Player:
     def run(self, publish: Callable[[str, bytes, str], None], stop: threading.Event | None = None) -> ReplayStats:
         stop = stop or threading.Event()
         while not stop.is_set():
-            t0_log = None
+            t0_log = first_ns = None
             t0_wall = time.monotonic()
             for rec in read_series(self.config.file):
                 if stop.is_set():
                     break
-                if not self._wanted(rec.key):
+                first_ns = rec.log_time_ns if first_ns is None else first_ns
+                if rec.log_time_ns < first_ns + self.config.start_s * 1e9 or not self._wanted(rec.key):
                     continue
                 if not self.config.fast:
                     if t0_log is None:

@@ -62,3 +62,13 @@ def test_bad_replay_config():
         ReplayConfig(file="x.mcap", rate=0)
     with pytest.raises(ValueError, match="no such recording"):
         Player(ReplayConfig(file="/nonexistent.mcap"))
+
+
+@pytest.mark.unit
+def test_replay_starts_later_in_the_recording(recording):
+    from common.messages import decode
+
+    out = play(ReplayConfig(file=str(recording), fast=True, start_s=0.25))
+    assert [decode(p, RobotState).t for _, _, p in out] == [3, 4]  # messages at 0.3 and 0.4 s
+    with pytest.raises(ValueError, match="start_s"):
+        ReplayConfig(file=str(recording), start_s=-1)
