@@ -40,7 +40,7 @@ class McapSink:
         compression: str = "lz4",
         chunk_size: int = 4 * 1024 * 1024,
         metadata: dict[str, dict[str, str]] | None = None,
-        flush_every_s: float = 0.5,
+        flush_every_s: float = 1.0,
         overwrite: bool = False,
     ):
         check_sink(path, compression, chunk_size)
@@ -57,6 +57,7 @@ class McapSink:
         self._channels: dict[tuple[str, str], int] = {}
         self._flush_every_ns = int(flush_every_s * 1e9)
         self._last_flush = 0
+        self._unflushed = False
         self.messages = 0
         self.bytes = 0
 
@@ -91,9 +92,17 @@ class McapSink:
         self._writer.add_message(channel_id=ch, log_time=log_time_ns, publish_time=stamp or log_time_ns, data=payload, sequence=self.messages & 0xFFFFFFFF)
         self.messages += 1
         self.bytes += len(payload)
+        self._unflushed = True
         if log_time_ns - self._last_flush > self._flush_every_ns:
             self._last_flush = log_time_ns
-            self._file.flush()
+            self.flush()
+
+    def flush(self) -> None:
+        """End the chunk in progress and write it out (a SIGKILL keeps what was flushed: readers
+        read up to the last complete chunk); a no-op when nothing was written since the last."""
+        if self._unflushed and not self._file.closed:
+            self._writer.flush()
+            self._unflushed = False
 
     def write_undecodable(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> None:
         """A payload received on ``key`` that is no veg message: on channel ``@undecodable/<key>``."""

@@ -26,6 +26,9 @@ from common.workers import next_item
 from services.recorder.config import RecorderConfig, ReplayConfig
 
 log = logging.getLogger("veg.recorder")
+# s: the chunk in progress is written out at least this often (by log time while messages flow, and
+# when the queue idles), so a SIGKILL loses about a second of every stream, not a 4 MiB chunk
+FLUSH_S = 1.0
 
 
 class RecorderNode:
@@ -51,7 +54,8 @@ class RecorderNode:
         if config.metadata:
             meta["veg.run"] = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in config.metadata.items()}
         meta.update(extra_metadata or {})
-        self._sink = McapSink(self.path, compression=config.compression, chunk_size=config.chunk_size, metadata=meta, overwrite=config.overwrite)
+        self._sink = McapSink(self.path, compression=config.compression, chunk_size=config.chunk_size, metadata=meta,
+                              overwrite=config.overwrite, flush_every_s=FLUSH_S)
         self._max_bytes = int(config.max_message_mb * 1e6)
         self._queue_bytes_max = int(config.queue_mb * 1e6)
         self._queue: collections.deque[RawSample] = collections.deque()
@@ -126,10 +130,19 @@ class RecorderNode:
     def _run(self) -> None:
         while True:
             with self._cond:
-                sample = next_item(self._cond, self._queue, lambda: self._closed)
-                if sample is None:
-                    return
-                self._queued_bytes -= len(sample.payload)
+                if not self._queue and not self._closed:  # idle: the chunk in progress goes out within FLUSH_S
+                    self._cond.wait(FLUSH_S)
+                    idle = not self._queue and not self._closed
+                else:
+                    idle = False
+                if not idle:
+                    sample = next_item(self._cond, self._queue, lambda: self._closed)
+                    if sample is None:
+                        return
+                    self._queued_bytes -= len(sample.payload)
+            if idle:
+                self._sink.flush()
+                continue
             try:
                 self._write(sample)
             except Exception as e:  # noqa: BLE001 - a failed write (disk full, say) ends the recording

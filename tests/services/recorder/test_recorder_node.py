@@ -3,6 +3,7 @@ undecodable payloads, gap counting, and recovery of a cut-off file."""
 
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -212,3 +213,23 @@ def test_topics_choose_what_is_recorded_and_exclude_leaves_keys_out_counted(tmp_
     assert RecorderNode(RecorderConfig(out=str(tmp_path / "r.mcap"))).patterns() == ["veg/demo/**", "veg/robot/**"]
     with pytest.raises(ValueError, match="exclude: 'veg//x' is not a Zenoh key expression"):
         RecorderConfig(out=str(tmp_path / "b.mcap"), exclude=("veg//x",))
+
+
+@pytest.mark.unit
+def test_a_slow_stream_is_on_disk_within_a_second_not_when_a_chunk_fills(tmp_path):
+    """A killed recorder keeps all but about the last second: 40 small states (a 4 MiB chunk
+    would hold minutes of them) are readable from the still-open file after 1.5 s idle."""
+    out = tmp_path / "slow.mcap"
+    node = RecorderNode(RecorderConfig(out=str(out)))
+    try:
+        for s in range(40):
+            node.on_sample(state(s))
+        deadline = time.monotonic() + 10
+        got = 0
+        while time.monotonic() < deadline and got < 40:
+            time.sleep(0.25)
+            got = len(list(read(out)))  # the open file, as a SIGKILL would leave it
+        assert got == 40 and cut_off(out)
+    finally:
+        node.close()
+    assert len(list(read(out))) == 40 and not cut_off(out)
