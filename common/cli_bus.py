@@ -18,7 +18,7 @@ from common.config import parse
 from common.errors import RemoteError, RpcTimeout
 from common.messages import Message, schema_of_encoding
 from common.procedures import SIM, Procedure
-from common.service import parse_service_args, service_parser, setup_logging
+from common.service import service_parser, setup_logging
 
 TABLES = {t.service: t for t in (SIM,)}  # every service's procedures (common.procedures)
 
