@@ -202,7 +202,11 @@ class RecorderNode:
         if threading.current_thread() is not self._thread:
             self._thread.join()
         stats = dict(final or self.stats())
+        # Counted while the queue was written out, after ``final`` was taken: the closing line and
+        # the per-key lists must agree (a recorder stopped mid-stream said 37 missing of 3,019).
         stats["messages"] = self._sink.messages
+        stats["gaps"] = self.gaps.total
+        stats["undecodable"] = sum(self.undecodable.values())
         meta = {k: json.dumps(v) for k, v in stats.items()}
         meta["gaps_by_key"] = json.dumps(self.gaps.by_key)
         meta["undecodable_by_key"] = json.dumps(self.undecodable)

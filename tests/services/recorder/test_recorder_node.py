@@ -233,3 +233,16 @@ def test_a_slow_stream_is_on_disk_within_a_second_not_when_a_chunk_fills(tmp_pat
     finally:
         node.close()
     assert len(list(read(out))) == 40 and not cut_off(out)
+
+
+@pytest.mark.unit
+def test_the_closing_counts_agree_with_the_per_key_counts(tmp_path):
+    """Stats taken while messages were still queued (the service's final snapshot) are brought up
+    to what the writer counted: the closing gaps equal the sum over keys."""
+    node = RecorderNode(RecorderConfig(out=str(tmp_path / "g.mcap")))
+    early = node.stats()  # before anything is written
+    for s in [0, 1, 5, 6, 20]:  # 3 + 13 missing
+        node.on_sample(state(s))
+    final = node.close(early)
+    assert final["gaps"] == sum(node.gaps.by_key.values()) == 16 and final["messages"] == 5
+    assert json.loads(info(tmp_path / "g.mcap").metadata["veg.recorder.stats"]["gaps"]) == 16
