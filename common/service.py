@@ -125,6 +125,7 @@ class ServiceRuntime:
         self._previous: dict[int, Any] = {}
         self._alive = False
         self._usr1 = False
+        self.failed = False  # a thread started by every() died
 
     @classmethod
     def from_args(cls, service: str, args: argparse.Namespace) -> "ServiceRuntime":
@@ -169,6 +170,23 @@ class ServiceRuntime:
         worker.start()
         self.wait(stats_every=stats_every, stats=pipeline.stats)
         worker.join(timeout=2.0)
+
+    def every(self, period_s: float, fn: Any, name: str) -> threading.Thread:
+        """Call ``fn()`` every ``period_s`` s on a thread until stopped. If it raises, the error is
+        logged and the whole service stops (:attr:`failed`: its ``main`` exits 1 and a supervisor
+        restarts it): a dead thread must not leave a zombie with a live token."""
+        def loop() -> None:
+            try:
+                while not self.stop.wait(period_s):
+                    fn()
+            except Exception:  # noqa: BLE001 - any error ends the service, loudly
+                self.log.exception("%s failed: stopping the service (its supervisor restarts it)", name)
+                self.failed = True
+                self.stop.set()
+
+        t = threading.Thread(target=loop, name=name, daemon=True)
+        t.start()
+        return t
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.log.info("%s: stopping", signal.Signals(signum).name)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import sys
-import threading
 
 from common import keys
 from common.config import add_dataclass_arguments, dataclass_from_args
@@ -32,13 +31,12 @@ def main(argv: list[str] | None = None) -> int:
         rt.bus.subscribe(keys.sim_robot_state(rt.rig), RobotState, svc.on_robot, mode="reliable", history=False)
         for name, key in svc.keys.items():
             rt.bus.subscribe(key, STREAM_TYPES[name], svc.on_stream(name), mode="reliable", history=False)
-        ticker = threading.Thread(target=lambda: [svc.tick() for _ in iter(lambda: rt.stop.wait(0.02), True)], daemon=True)
-        ticker.start()
+        ticker = rt.every(0.02, svc.tick, "graph ticker")
         rt.log.info("graph of %s (%s perception, demo %s: %d steps, state dim %d), inputs %s", demo.task, config.perception,
                     config.demo, demo.T, demo.dim, ", ".join(svc.keys.values()))
         rt.wait(stats_every=30.0, stats=svc.stats)
         ticker.join(timeout=1.0)
-    return 0
+    return 1 if rt.failed else 0
 
 
 if __name__ == "__main__":

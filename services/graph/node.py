@@ -31,6 +31,7 @@ import numpy as np
 from common import keys
 from common.messages import DescriptorImage, GraphState, Header, Message, ObjectDetections, RGBDFrame, RobotState
 from common.robot_features import robot_features
+from common.finite import nonfinite_fields
 from common.workers import LogThrottle
 from common.graph.attention import active_blocks, demo_frame
 from services.graph.config import GraphServiceConfig
@@ -87,7 +88,7 @@ class GraphService:
         self._throttle = LogThrottle(self.log)
         self._lock = threading.Lock()
         self.clock = clock
-        self.published = self.invalid = 0
+        self.published = self.invalid = self.rejected = 0
         self._seen_episode: int | None = None
         self._seen: set[str] = set()  # objects detected fresh (not stale) in that episode
         self._active = np.stack([active_blocks(demo.layout, row) for row in demo.plan.anchors])
@@ -95,6 +96,12 @@ class GraphService:
     # ------------------------------------------------------------- inputs (any thread)
 
     def on_robot(self, msg: RobotState) -> None:
+        bad = nonfinite_fields(msg)
+        if bad:  # refused where it enters, counted; the step it belongs to times out as invalid
+            with self._lock:
+                self.rejected += 1
+            self._throttle("rejected", logging.WARNING, "robot state t=%d refused: non-finite %s (%d so far)", msg.t, ", ".join(bad), self.rejected)
+            return
         with self._lock:
             self.joiner.add_robot(msg, self.clock())
         self.tick()
@@ -114,7 +121,7 @@ class GraphService:
                 self.publish(self.state(s))
 
     def stats(self) -> dict:
-        out = {"published": self.published, "invalid": self.invalid, **self.joiner.stats.as_dict()}
+        out = {"published": self.published, "invalid": self.invalid, "rejected": self.rejected, **self.joiner.stats.as_dict()}
         if self.points and self.point_pairs:
             out["point_pairs_median"] = float(np.median(self.point_pairs[-200:]))
         return out

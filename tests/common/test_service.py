@@ -176,3 +176,22 @@ def test_sigusr1_is_left_alone_where_stderr_is_no_file(monkeypatch):
 
     monkeypatch.setattr(sys, "stderr", io.StringIO())
     assert stacks_on_usr1() is False
+
+
+@pytest.mark.unit
+def test_a_thread_that_dies_takes_the_service_down_loudly(bus_port, caplog, monkeypatch):
+    monkeypatch.setenv("VEG_BUS_PORT", str(bus_port))
+    calls = []
+
+    def tick():
+        calls.append(1)
+        if len(calls) == 3:
+            raise ValueError("gripper pose: need finite")
+
+    with caplog.at_level(logging.ERROR, logger="veg.test"):
+        with service.ServiceRuntime("test", "robot", BusConfig(port=bus_port)) as rt:
+            t = rt.every(0.01, tick, "ticker")
+            assert wait_for(rt.stop.is_set, timeout=10)
+            t.join(timeout=5)
+    assert rt.failed and len(calls) == 3
+    assert any("ticker failed: stopping the service" in r.getMessage() for r in caplog.records)

@@ -91,6 +91,23 @@ def test_a_step_whose_perception_never_arrives_is_invalid_and_named(caplog):
     assert len(sent) == 1 and svc.joiner.stats.late == 1
 
 
+def test_a_non_finite_robot_state_is_refused_counted_and_the_service_goes_on(caplog):
+    """One inf in a RobotState killed the ticker thread (ValueError deep in the gripper pose): now it
+    is refused where it enters, and the next state is joined as usual."""
+    svc, sent, clock = service()
+    bad = robot(0, 5_000)
+    bad.ee_position = np.array([np.inf, 0.0, 0.05])
+    with caplog.at_level(logging.WARNING, logger="veg.graph"):
+        svc.on_robot(bad)
+        svc.on_stream("objects")(detections(5_000, 42))
+        svc.tick()
+    assert sent == [] and svc.stats()["rejected"] == 1
+    assert any("non-finite ee_position" in r.getMessage() for r in caplog.records)
+    svc.on_robot(robot(1, 6_000))
+    svc.on_stream("objects")(detections(6_000, 43))
+    assert len(sent) == 1 and sent[0].valid and sent[0].step == 1
+
+
 def test_an_undetected_object_marks_the_step_invalid_naming_it():
     svc, sent, _ = service()
     svc.on_robot(robot(0, 1_000))
