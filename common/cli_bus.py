@@ -91,7 +91,12 @@ def find_procedure(name: str) -> Procedure:
 def request_from_json(proc: Procedure, text: str) -> Message:
     """The procedure's request built from a JSON object of its fields (arrays as lists);
     ValueError naming a bad field."""
-    cls = proc.request
+    return message_from_json(proc.request, text)
+
+
+def message_from_json(cls: type[Message], text: str) -> Message:
+    """A ``cls`` message built from a JSON object of its fields (arrays as lists); ValueError
+    naming a bad field."""
     try:
         given = json.loads(text) if text else {}
     except json.JSONDecodeError as e:
@@ -115,6 +120,45 @@ def request_from_json(proc: Procedure, text: str) -> Message:
     msg = cls(**kw)
     msg.validate()
     return msg
+
+
+def pub_main(argv: list[str]) -> int:
+    from common.messages import REGISTRY, Header
+
+    parser = service_parser("pub", "Publish a message built from JSON, e.g. veg pub veg/robot/sim/robot/action veg.Action "
+                                   "'{\"u\": [0.01, 0, 0, 0]}'.")
+    parser.add_argument("key", type=key_expr, help="the key to publish on")
+    parser.add_argument("schema", help=f"the message's schema name ({', '.join(sorted(REGISTRY)[:4])}, ...)")
+    parser.add_argument("fields", nargs="?", default="", help="the message's fields as a JSON object (default: {})")
+    parser.add_argument("-n", "--count", type=int, default=1, help="publish this many times")
+    parser.add_argument("--rate", type=float, default=10.0, help="messages per second when --count > 1")
+    parser.add_argument("--wait-s", type=float, default=3.0, help="seconds to wait for a subscriber before the first message")
+
+    def build(a):
+        if "*" in a.key or "$" in a.key:
+            raise ValueError(f"key {a.key!r}: publish on one key, not a pattern")
+        cls = REGISTRY.get(a.schema)
+        if cls is None:
+            raise ValueError(f"no message schema {a.schema!r}; known: {', '.join(sorted(REGISTRY))}")
+        _positive(a.rate, "rate")
+        if a.count < 1:
+            raise ValueError(f"--count {a.count}: at least 1")
+        return message_from_json(cls, a.fields)
+
+    args, msg = parse(parser, argv, build)
+    setup_logging(args.log_level or "WARNING")
+    with Bus(args.bus_config) as bus:
+        pub = bus.publisher(args.key, type(msg), reliable=True)
+        if not pub.wait_matched(args.wait_s):
+            print(f"veg pub: no subscriber on {args.key} after {args.wait_s:g} s; publishing anyway", file=sys.stderr)
+        for i in range(args.count):
+            msg.header = Header.now(msg.header.frame_id, seq=i)
+            pub.publish(msg, keep_header=True)
+            if i + 1 < args.count:
+                time.sleep(1.0 / args.rate)
+        time.sleep(0.2)  # let the last one leave before the session closes
+    print(f"published {args.count} {type(msg).SCHEMA} on {args.key}")
+    return 0
 
 
 def call_main(argv: list[str]) -> int:

@@ -64,6 +64,7 @@ TOOLS: dict[str, Command] = {
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
     "list": Command("common.cli:list_main", "live services (from liveliness tokens)"),
     "keys": Command("common.cli_bus:keys_main", "the keys carrying messages on the bus, with schema, rate and MB/s"),
+    "pub": Command("common.cli_bus:pub_main", "publish a message built from JSON (veg pub KEY SCHEMA '{...}')"),
     "call": Command("common.cli_bus:call_main", "call a service's procedure by hand (veg call sim.reset '{\"task\": \"push-straight\"}')"),
     "train": Command("common.training:cli_main", "train a service's network (veg train objects|hands|descriptors ...)"),
     "demo": Command("services.demo.record:main", "record a demonstration by the simulated hand, parse one into its graph (veg demo record|parse ...)"),

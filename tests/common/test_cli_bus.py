@@ -55,3 +55,23 @@ def test_call_drives_the_sim_and_keys_lists_what_it_publishes(procs):
     assert rows["veg/robot/sim/robot/state"]["schema"].startswith("veg.RobotState/") and rows["veg/robot/sim/robot/state"]["count"] >= 1
     r = procs.run_veg("call", "sim.status", "--rig", "robot", timeout=60)
     assert r.returncode == 0 and "t=3" in r.stdout and "task='push-straight'" in r.stdout, r.stdout
+
+
+@pytest.mark.process
+def test_pub_sends_a_message_that_echo_receives(procs):
+    echo = subprocess.Popen([sys.executable, "-m", "common.cli", "echo", "veg/robot/sim/robot/action", "-n", "2"], env=procs.env(),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs.procs.append(echo)
+    r = procs.run_veg("pub", "veg/robot/sim/robot/action", "veg.Action", '{"u": [0.01, 0, 0, 0]}', "-n", "2", "--wait-s", "20", timeout=60)
+    assert r.returncode == 0 and "published 2 veg.Action on veg/robot/sim/robot/action" in r.stdout, r.stderr
+    out, err = echo.communicate(timeout=60)
+    lines = [x for x in out.splitlines() if x.startswith("veg/robot/sim/robot/action")]
+    assert len(lines) == 2 and all("veg.Action" in x and "u=[0.01, 0.0, 0.0, 0.0]" in x for x in lines), (out, err)
+
+
+@pytest.mark.unit
+def test_pub_refuses_patterns_unknown_schemas_and_bad_fields(veg):
+    assert "one key, not a pattern" in veg("pub", "veg/robot/**", "veg.Action").stderr
+    assert "no message schema 'veg.Nope'" in veg("pub", "veg/robot/x", "veg.Nope").stderr
+    r = veg("pub", "veg/robot/x", "veg.Action", '{"u": [1]}')
+    assert r.returncode == 2 and "Action.u: shape (1,)" in r.stderr
