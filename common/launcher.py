@@ -26,6 +26,8 @@ import time
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from common import keys
 from common.bus_config import BusConfig
@@ -53,6 +55,11 @@ class Child:
     reader: threading.Thread | None = field(default=None, repr=False)
 
 
+def log_name(name: str) -> str:
+    """The log file's stem for a child named ``name`` (``sim@demo`` -> ``sim@demo``, no path parts)."""
+    return "".join(ch if ch.isalnum() or ch in "@-_." else "_" for ch in name) or "up"
+
+
 def parse_spec(spec: str) -> tuple[str, str | None]:
     """``sim@demo`` -> (``sim``, ``demo``); ``camera`` -> (``camera``, None)."""
     name, _, rig = spec.partition("@")
@@ -75,7 +82,7 @@ class Launcher:
 
     def __init__(self, children: list[Child], *, restart: bool = True, max_restarts: int = 5, out=sys.stdout,
                  restart_window_s: float = 60.0, restart_delay_s: float = 1.0, max_delay_s: float = 30.0,
-                 stop_all_on_failure: bool = True):
+                 stop_all_on_failure: bool = True, log_dir: str | None = None):
         if restart_window_s <= 0 or restart_delay_s < 0 or max_delay_s < restart_delay_s or max_restarts < 0:
             raise ValueError(f"restart window {restart_window_s:g} s (> 0), delay {restart_delay_s:g} s (>= 0, <= max {max_delay_s:g} s), max restarts {max_restarts} (>= 0)")
         self.children, self.restart, self.max_restarts, self.out = children, restart, max_restarts, out
@@ -86,11 +93,20 @@ class Launcher:
         self.failed: str | None = None
         self._print_lock = threading.Lock()
         self._width = max((len(c.name) for c in children), default=4)
+        self.log_dir = Path(log_dir) if log_dir else None
+        self._logs: dict[str, Any] = {}
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
 
     def _say(self, name: str, line: str) -> None:
         with self._print_lock:
             self.out.write(f"{name:>{self._width}} | {line.rstrip()}\n")
             self.out.flush()
+            if self.log_dir is not None:  # one file per service (and up.log for the launcher's own lines)
+                f = self._logs.get(name)
+                if f is None:
+                    f = self._logs[name] = open(self.log_dir / f"{log_name(name)}.log", "a", encoding="utf-8", buffering=1)
+                f.write(line.rstrip() + "\n")
 
     def _start(self, c: Child) -> None:
         c.proc = subprocess.Popen(
@@ -107,18 +123,24 @@ class Launcher:
             self._say(c.name, line)
 
     def run(self) -> int:
-        for c in self.children:
-            self._start(c)
-        while not self.stop.is_set():
-            self._check()
-            if all(c.finished for c in self.children):
-                break
-            self.stop.wait(0.2)
-        self.shutdown()
-        if self.failed:
-            self._say("up", f"stopped: {self.failed}")
-            return 1
-        return 0
+        try:
+            for c in self.children:
+                self._start(c)
+            while not self.stop.is_set():
+                self._check()
+                if all(c.finished for c in self.children):
+                    break
+                self.stop.wait(0.2)
+            self.shutdown()
+            if self.failed:
+                self._say("up", f"stopped: {self.failed}")
+                return 1
+            return 0
+        finally:
+            with self._print_lock:
+                for f in self._logs.values():
+                    f.close()
+                self._logs.clear()
 
     def _check(self) -> None:
         now = time.monotonic()
@@ -235,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-restarts", type=int, default=5, help="crashes of one service within --restart-window that are restarted (default 5)")
     parser.add_argument("--restart-window", type=float, default=60.0, metavar="S", help="seconds over which crashes are counted (default 60)")
     parser.add_argument("--restart-delay", type=float, default=1.0, metavar="S", help="delay before the first restart, doubled for each further crash in the window (default 1)")
+    parser.add_argument("--log-dir", default=None, metavar="DIR", help="also write each service's lines to DIR/<service>.log "
+                        "(and the launcher's to DIR/up.log); `veg logs SERVICE --log-dir DIR` shows them")
     BusConfig.add_arguments(parser)
 
     def build(a) -> Launcher:
@@ -245,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--args {item!r}: expected NAME=\"FLAGS\"")
             extra[name] = shlex.split(flags)
         return Launcher(build_children(a.services, extra, a.bus_config), restart=not a.no_restart, max_restarts=a.max_restarts,
-                        restart_window_s=a.restart_window, restart_delay_s=a.restart_delay)
+                        restart_window_s=a.restart_window, restart_delay_s=a.restart_delay, log_dir=a.log_dir)
 
     _, launcher = parse(parser, argv, build)
 

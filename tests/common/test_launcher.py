@@ -81,3 +81,18 @@ def test_bad_restart_settings_fail_before_work(veg):
 def test_up_help_is_plain_text(veg):
     r = veg("up", "--help")
     assert r.returncode == 0 and "``" not in r.stdout and "--restart-window" in r.stdout
+
+
+@pytest.mark.process
+def test_log_dir_keeps_one_file_per_service_and_veg_logs_shows_it(tmp_path, veg):
+    logs = tmp_path / "logs"
+    code = "print('hello from a', flush=True); print('second line', flush=True)"
+    kids = [launcher.Child("a", [sys.executable, "-c", code], {}), launcher.Child("sim@demo", [sys.executable, "-c", "print('b says hi')"], {})]
+    up = launcher.Launcher(kids, restart=False, out=io.StringIO(), log_dir=str(logs))
+    assert up.run() == 0
+    assert (logs / "a.log").read_text() == "hello from a\nsecond line\n"
+    assert (logs / "sim@demo.log").read_text() == "b says hi\n" and "started a (pid" in (logs / "up.log").read_text()
+    r = veg("logs", "a", "--log-dir", str(logs), "-n", "1")
+    assert r.returncode == 0 and r.stdout == "second line\n"
+    r = veg("logs", "objects", "--log-dir", str(logs))
+    assert r.returncode == 2 and "no log of 'objects'" in r.stderr and "a, sim@demo, up" in r.stderr
