@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             svc.reset(ResetRequest(task=args.task, seed=args.seed))
             rt.log.info("episode of %s (seed %d) started: frames and state are out", args.task, args.seed)
         try:
-            rt.wait(stats_every=30.0, stats=lambda: {"episodes": svc.episodes, "actions": actions.stats.as_dict()})
+            rt.wait(stats_every=30.0, stats=lambda: {"episodes": svc.episodes, "actions": actions.stats.as_dict(), "stale_actions": svc.stale_actions})
         finally:
             for s in served:  # finish the calls in flight before their publishers go (else: "Undeclared publisher")
                 s.close()

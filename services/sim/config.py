@@ -306,9 +306,14 @@ class SimServiceConfig:
                                                                  "record: the recording is the product, not a control loop; a subscriber "
                                                                  "stopped for Zenoh's wait_before_close, 5 s, has its link closed). "
                                                                  "Default: drop, so a frozen subscriber never holds up a step"})
+    action_max_age_s: float = field(default=1.0, metadata={"help": "an action on the action stream stamped longer ago than this (or "
+                                                                    "unstamped) is not applied: the robot holds still, and it is counted. "
+                                                                    "Assumes the senders' clocks agree within it (NTP across hosts); 0: no check"})
 
     def __post_init__(self) -> None:
         kind = keys.rig_kind(self.rig)
+        if not 0 <= self.action_max_age_s <= 3600:
+            raise ValueError(f"action_max_age_s {self.action_max_age_s}: 0 (no check) to 3600 s")
         if not 0 <= self.wait_subscribers_s <= 600:
             raise ValueError(f"wait_subscribers_s {self.wait_subscribers_s}: 0 to 600 s")
         if not (self.fps >= 0 and self.fps < 1000):

@@ -28,6 +28,7 @@ so the frames after step k are stamped ``reset + k * 0.4 s`` (step-aligned) and,
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -55,6 +56,7 @@ from common.messages import (
 )
 from common.frames import frame_from_arrays
 from common.procedures import EpisodeOver, NoEpisode  # noqa: F401 - re-exported: the errors SIM declares
+from common.workers import LogThrottle
 from services.sim.camera import Frame
 from services.sim.config import SceneConfig, SimServiceConfig  # noqa: F401 - SimServiceConfig re-exported
 from services.sim.node import SimNode
@@ -124,6 +126,8 @@ class SimService:
         self.published: dict[str, int] = {}  # per key: messages handed to the bus by this process (EpisodeStatus.published)
         self._lock = threading.Lock()  # procedures and the action stream share one world
         self.episodes = 0
+        self.stale_actions = 0  # action-stream messages too old to apply
+        self._throttle = LogThrottle(logging.getLogger("veg.sim"))
         self._t0_ns = 0  # wall time of the episode's reset: stamps are t0 + simulated time
         self._frame_seq: dict[str, int] = {}  # per camera: the next frame's header.seq
 
@@ -180,7 +184,16 @@ class SimService:
                                  published=dict(self.published), failed=list(verdict.failed))
 
     def on_action(self, msg: Action) -> None:
-        """The action stream: applied like a step call."""
+        """The action stream: applied like a step call, unless it is stale (stamped longer ago than
+        ``action_max_age_s``, or not stamped): then the robot holds still and it is counted."""
+        limit = self.config.action_max_age_s
+        if limit > 0:
+            age_s = (time.time_ns() - msg.header.stamp_ns) / 1e9
+            if msg.header.stamp_ns <= 0 or age_s > limit:
+                self.stale_actions += 1
+                self._throttle("stale", logging.WARNING, "action not applied: %s (%d so far)",
+                               "not stamped" if msg.header.stamp_ns <= 0 else f"stamped {age_s:.1f} s ago, over {limit:g} s", self.stale_actions)
+                return
         self.step(msg)
 
     # -- streams -----------------------------------------------------------------

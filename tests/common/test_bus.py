@@ -142,7 +142,7 @@ def test_actions_after_the_episode_end_log_one_line_not_a_traceback_each(bus, pr
     reader = threading.Thread(target=lambda: [lines.append(line) for line in sim.stdout], daemon=True)
     reader.start()
     for _ in range(21):
-        actions.publish(m.Action(u=np.zeros(4)))
+        actions.publish(m.Action(header=m.Header.now(), u=np.zeros(4)))  # stamped: a stale action is not applied
     # The first refusal is logged while the sim runs; stopping it then hands it what it has queued.
     assert wait_for(lambda: any("EpisodeOver" in line for line in lines), timeout=30), "".join(lines)
     sim.terminate()

@@ -1,5 +1,7 @@
 """The sim service: in-process procedures, and reset/step between two real processes over Zenoh."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -85,7 +87,10 @@ def test_reset_and_step_over_zenoh_between_processes(bus, procs):
         bus.call(keys.rpc("robot", "sim", "reset"), ResetRequest(task="juggle"), RobotState, timeout=30)
     # A garbage payload on the action stream is counted and dropped; the service goes on.
     bus.session.put(keys.sim_action("robot"), b"\x00garbage", encoding=Action.encoding())
-    bus.session.put(keys.sim_action("robot"), encode(Action(u=np.zeros(4))), encoding=Action.encoding())
+    bus.session.put(keys.sim_action("robot"), encode(Action(u=np.zeros(4))), encoding=Action.encoding())  # unstamped: not applied
+    from common.messages import Header
+
+    bus.session.put(keys.sim_action("robot"), encode(Action(header=Header.now(), u=np.zeros(4))), encoding=Action.encoding())
     assert wait_for(lambda: any(s.t == 2 for s in states), timeout=30)
     status = bus.call(keys.rpc("robot", "sim", "status"), Empty(), EpisodeStatus, timeout=30)
     assert status.t == 2 and status.task == "push-straight" and "front" in status.cameras
@@ -94,7 +99,7 @@ def test_reset_and_step_over_zenoh_between_processes(bus, procs):
     sim.terminate()
     out, _ = sim.communicate(timeout=30)
     assert sim.returncode == 0, out
-    assert "dropped a malformed message" in out and "veg.Action" in out
+    assert "dropped a malformed message" in out and "veg.Action" in out and "action not applied: not stamped" in out
 
 
 @pytest.mark.unit
@@ -225,3 +230,20 @@ def test_groundtruth_perception_config_is_checked():
         SimServiceConfig(perception="oracle")
     with pytest.raises(ValueError, match="publish_frames must be on"):
         SimServiceConfig(perception="groundtruth", publish_frames=False)
+
+
+@pytest.mark.unit
+def test_a_stale_or_unstamped_action_is_not_applied_and_is_counted(node):
+    from common.messages import Header
+
+    svc = SimService(node, SimServiceConfig(rig="robot", publish_frames=False), lambda k, m: None)
+    svc.reset(ResetRequest(task="push-straight", seed=1))
+    u = np.array([0.01, 0.0, 0.0, 0.0])
+    svc.on_action(Action(header=Header(stamp_ns=0), u=u))  # unstamped (a raw client's)
+    svc.on_action(Action(header=Header(stamp_ns=time.time_ns() - 5 * 10**9), u=u))  # 5 s old
+    assert node.t == 0 and svc.stale_actions == 2
+    svc.on_action(Action(header=Header.now(), u=u))
+    assert node.t == 1 and svc.stale_actions == 2
+    unchecked = SimService(node, SimServiceConfig(rig="robot", publish_frames=False, action_max_age_s=0), lambda k, m: None)
+    unchecked.on_action(Action(header=Header(stamp_ns=0), u=u))
+    assert node.t == 2
