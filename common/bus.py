@@ -344,18 +344,53 @@ class Bus(RpcMixin, LivelinessMixin):
         if self.session is None:
             if os.environ.get("RUST_LOG"):  # Zenoh's own log (RUST_LOG=zenoh_transport=debug, say), to stderr
                 zenoh.try_init_log_from_env()
-            try:
-                self.session = zenoh.open(self.config.zenoh_config())
-            except Exception as e:  # noqa: BLE001 - zenoh raises plain exceptions
-                text = str(e).split("  at ")[0].strip()  # drop the Rust source location
-                c = self.config
-                if c.mode == "client" and "connect" in text.lower():
+            c = self.config
+            deadline, pause, attempt = time.monotonic() + (c.router_wait_s if c.mode == "client" else 0.0), 0.5, 0
+            while True:
+                attempt += 1
+                try:
+                    self.session = zenoh.open(c.zenoh_config())
+                    break
+                except Exception as e:  # noqa: BLE001 - zenoh raises plain exceptions
+                    text = str(e).split("  at ")[0].strip()  # drop the Rust source location
                     where = ", ".join(c.connect) or f"tcp/127.0.0.1:{c.port}"
-                    raise BusOpenError(f"no Zenoh router answers at {where} (client mode needs a running zenohd 1.10.x there; "
-                                       f"start one, or leave out --mode client to use peer mode): {text}") from None
-                raise BusOpenError(f"could not open a Zenoh session (mode {c.mode}, connect {list(c.connect)}, "
-                                   f"listen {list(c.listen)}, config {c.config_file}): {text}") from None
+                    no_router = c.mode == "client" and "connect" in text.lower()
+                    if no_router and time.monotonic() + pause < deadline:  # a router started after its clients: wait for it
+                        log.warning("no Zenoh router answers at %s yet (attempt %d); trying again in %.1f s, for %.0f s more",
+                                    where, attempt, pause, deadline - time.monotonic())
+                        time.sleep(pause)
+                        pause = min(2 * pause, 4.0)
+                        continue
+                    if no_router:
+                        raise BusOpenError(f"no Zenoh router answers at {where} (tried {attempt} time(s) over {c.router_wait_s:g} s; "
+                                           f"client mode needs a router there: `veg router --listen {where}`, or zenohd 1.10.x; "
+                                           f"or leave out --mode client to use peer mode): {text}") from None
+                    raise BusOpenError(f"could not open a Zenoh session (mode {c.mode}, connect {list(c.connect)}, "
+                                       f"listen {list(c.listen)}, config {c.config_file}): {text}") from None
+            if c.mode == "client":
+                self._watch_router()
         return self
+
+    def _watch_router(self) -> None:
+        """Client mode: log when the link to the router is lost and when it is back."""
+        def watch() -> None:
+            up = True
+            while self.session is not None:
+                time.sleep(1.0)
+                s = self.session
+                try:
+                    now = bool(list(s.info.routers_zid())) if s is not None else up
+                except Exception:  # noqa: BLE001 - the session is closing
+                    return
+                if now != up:
+                    up = now
+                    if up:
+                        log.warning("the link to the Zenoh router is back")
+                    else:
+                        log.warning("lost the link to the Zenoh router at %s: messages wait until it is back",
+                                    ", ".join(self.config.connect) or f"tcp/127.0.0.1:{self.config.port}")
+
+        threading.Thread(target=watch, name="router-watch", daemon=True).start()
 
     @property
     def _s(self) -> zenoh.Session:

@@ -40,6 +40,7 @@ class BusConfig:
     multicast: bool = False
     config_file: str | None = None
     shared_memory: bool = True
+    router_wait_s: float = 30.0  # client mode: how long to keep trying a router that does not answer yet (0: fail at once)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -48,6 +49,8 @@ class BusConfig:
             raise ValueError(f"bus port {self.port} is out of range 1-65535")
         for ep in (*self.connect, *self.listen):
             _check_endpoint(ep)
+        if not 0 <= self.router_wait_s <= 3600:
+            raise ValueError(f"router wait {self.router_wait_s} s: 0 to 3600")
         if self.config_file is not None and not os.path.isfile(self.config_file):
             raise ValueError(f"Zenoh config file {self.config_file!r} does not exist")
 
@@ -79,6 +82,11 @@ class BusConfig:
             values["shared_memory"] = flag("VEG_BUS_SHM", env["VEG_BUS_SHM"])
         if env.get("ZENOH_CONFIG"):
             values["config_file"] = env["ZENOH_CONFIG"]
+        if "VEG_BUS_ROUTER_WAIT_S" in env:
+            try:
+                values["router_wait_s"] = float(env["VEG_BUS_ROUTER_WAIT_S"])
+            except ValueError:
+                raise ValueError(f"VEG_BUS_ROUTER_WAIT_S={env['VEG_BUS_ROUTER_WAIT_S']!r} is not a number of seconds") from None
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
 
@@ -91,6 +99,8 @@ class BusConfig:
         g.add_argument("--bus-port", type=int, dest="bus_port", help=f"loopback rendezvous port of the peer default ({DEFAULT_PORT})")
         g.add_argument("--multicast", action="store_true", default=None, help="turn on multicast scouting")
         g.add_argument("--zenoh-config", dest="zenoh_config", help="a Zenoh JSON5 config file")
+        g.add_argument("--router-wait-s", type=float, dest="router_wait_s", help="client mode: keep trying a router that does not answer "
+                       "yet for this long, with backoff (default 30, or VEG_BUS_ROUTER_WAIT_S; 0: fail at once)")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "BusConfig":
@@ -101,6 +111,7 @@ class BusConfig:
             port=args.bus_port,
             multicast=args.multicast,
             config_file=args.zenoh_config,
+            router_wait_s=getattr(args, "router_wait_s", None),
         )
 
     def to_env(self) -> dict[str, str]:
@@ -117,6 +128,7 @@ class BusConfig:
             env["VEG_BUS_LISTEN"] = ",".join(self.listen)
         if self.config_file:
             env["ZENOH_CONFIG"] = self.config_file
+        env["VEG_BUS_ROUTER_WAIT_S"] = f"{self.router_wait_s:g}"
         return env
 
     def zenoh_config(self) -> zenoh.Config:

@@ -58,6 +58,7 @@ SERVICES: tuple[Service, ...] = (
 
 TOOLS: dict[str, Command] = {
     "up": Command("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
+    "router": Command("common.router:main", "a Zenoh router for several hosts (services join it with --mode client --connect)"),
     "logs": Command("common.logs:logs_main", "a service's log from veg up --log-dir DIR (last lines, --follow)"),
     "info": Command("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
     "recover": Command("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),

@@ -1,6 +1,7 @@
 """The bus between real processes on loopback."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -159,7 +160,7 @@ def test_client_mode_without_a_router_is_a_named_error_with_status_2(procs):
 
     nobody = f"tcp/127.0.0.1:{free_port()}"
     for argv in (("list", "--mode", "client", "--connect", nobody), ("sim", "--mode", "client", "--connect", nobody)):
-        r = procs.run_veg(*argv)
+        r = procs.run_veg(*argv, "--router-wait-s", "1")
         assert r.returncode == 2, (argv, r.stderr)
         assert "Traceback" not in r.stderr and f"no Zenoh router answers at {nobody}" in r.stderr, r.stderr
 
@@ -205,3 +206,22 @@ def test_rust_log_turns_on_zenohs_own_log(tmp_path):
     loud = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env={**env, "RUST_LOG": "zenoh=info"})
     assert quiet.returncode == 0 and loud.returncode == 0, loud.stderr
     assert "Zenoh can be reached at" in loud.stderr + loud.stdout and "Zenoh can be reached at" not in quiet.stderr + quiet.stdout
+
+
+@pytest.mark.process
+def test_a_client_started_before_its_router_waits_for_it_and_veg_router_serves(procs):
+    """Start order across hosts must not matter: the client keeps trying (logging it), then the
+    router comes up and the client's command goes through."""
+    from tests.conftest import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    client = procs.veg("list", "--mode", "client", "--connect", ep, "--router-wait-s", "60")
+    time.sleep(3.0)
+    assert client.poll() is None  # still waiting
+    router = procs.veg("router", "--listen", ep)
+    out, _ = client.communicate(timeout=90)
+    assert client.returncode == 0 and "no live services" in out, out
+    assert f"no Zenoh router answers at {ep} yet" in out, out
+    router.terminate()
+    rout, _ = router.communicate(timeout=30)
+    assert router.returncode == 0 and f"listening on {ep}" in rout, rout

@@ -143,7 +143,7 @@ def test_runtime_that_cannot_open_its_bus_exits_2_naming_it_and_restores_signals
     monkeypatch.setenv("VEG_MALLOC_TUNING", "0")
     nobody = f"tcp/127.0.0.1:{free_port()}"
     before = signal.getsignal(signal.SIGTERM)
-    rt = service.ServiceRuntime("x", "robot", BusConfig(mode="client", connect=(nobody,)))
+    rt = service.ServiceRuntime("x", "robot", BusConfig(mode="client", connect=(nobody,), router_wait_s=0))
     with pytest.raises(SystemExit) as e:
         rt.__enter__()
     assert e.value.code == 2 and signal.getsignal(signal.SIGTERM) == before
