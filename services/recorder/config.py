@@ -30,6 +30,8 @@ class RecorderConfig:
     rigs: tuple[str, ...] = field(default=("demo", "robot"), metadata={"help": "rigs to record (veg/<rig>/**)"})
     topics: tuple[str, ...] = field(default=(), metadata={"help": "record these key expressions instead of the rigs' (e.g. 'veg/robot/camera/**')"})
     exclude: tuple[str, ...] = field(default=(), metadata={"help": "leave out keys these key expressions match (e.g. 'veg/*/camera/*/rgbd'), counted as excluded"})
+    split_mb: float = field(default=0.0, metadata={"help": "start the next file of the series once this many MB are written (0: never)"})
+    split_s: float = field(default=0.0, metadata={"help": "start the next file of the series after this many seconds (0: never)"})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})
@@ -53,6 +55,8 @@ class RecorderConfig:
         for name, exprs in (("topics", self.topics), ("exclude", self.exclude)):
             for expr in exprs:
                 check_key_expr(expr, name)
+        if not (self.split_mb >= 0 and self.split_s >= 0):
+            raise ValueError(f"split_mb {self.split_mb}, split_s {self.split_s}: must not be negative (0: no split)")
         if self.queue < 1:
             raise ValueError(f"queue {self.queue}: at least 1")
         if not self.queue_mb > 0:

@@ -54,8 +54,12 @@ class RecorderNode:
         if config.metadata:
             meta["veg.run"] = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in config.metadata.items()}
         meta.update(extra_metadata or {})
+        self._meta = meta
         self._sink = McapSink(self.path, compression=config.compression, chunk_size=config.chunk_size, metadata=meta,
                               overwrite=config.overwrite, flush_every_s=FLUSH_S)
+        self.parts = [self.path]  # the files this recorder wrote (--split-mb / --split-s start the next)
+        self._before = (0, 0)  # messages and bytes of the parts already finished
+        self._part_started = time.monotonic()
         self._max_bytes = int(config.max_message_mb * 1e6)
         self._queue_bytes_max = int(config.queue_mb * 1e6)
         self._queue: collections.deque[RawSample] = collections.deque()
@@ -145,6 +149,7 @@ class RecorderNode:
                 continue
             try:
                 self._write(sample)
+                self._maybe_split()
             except Exception as e:  # noqa: BLE001 - a failed write (disk full, say) ends the recording
                 log.exception("writing %s failed", self.path)
                 self.error = e
@@ -177,6 +182,21 @@ class RecorderNode:
         self.gaps.see(sample.key, msg.header.seq)
         self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, msg.header.stamp_ns)
 
+    def _maybe_split(self) -> None:
+        """Finish this file and go on in the next of its series once ``split_mb`` or ``split_s`` is reached."""
+        c = self.config
+        if not ((c.split_mb and self._sink.bytes >= c.split_mb * 1e6) or (c.split_s and time.monotonic() - self._part_started >= c.split_s)):
+            return
+        self._sink.add_metadata("veg.recorder.part", {"messages": str(self._sink.messages), "reason": "split"})
+        self._sink.close()
+        self._before = (self._before[0] + self._sink.messages, self._before[1] + self._sink.bytes)
+        self.path, self.index = next_in_series(Path(c.out))
+        meta = {**self._meta, "veg.series": {"first": c.out, "index": str(self.index)}}
+        self._sink = McapSink(self.path, compression=c.compression, chunk_size=c.chunk_size, metadata=meta, flush_every_s=FLUSH_S)
+        self.parts.append(self.path)
+        self._part_started = time.monotonic()
+        log.info("recording goes on in %s (split)", self.path)
+
     def _warn(self, kind: str, text: str) -> None:
         now = time.monotonic()
         if now - self._warned.get(kind, -1e9) > 5.0:
@@ -185,11 +205,12 @@ class RecorderNode:
 
     @property
     def messages(self) -> int:
-        return self._sink.messages
+        return self._before[0] + self._sink.messages
 
     def stats(self) -> dict[str, float]:
         secs = max(time.monotonic() - self.started, 1e-9)
-        return {"messages": self._sink.messages, "mb": round(self._sink.bytes / 1e6, 1), "mb_s": round(self._sink.bytes / 1e6 / secs, 1),
+        written = self._before[1] + self._sink.bytes
+        return {"messages": self.messages, "mb": round(written / 1e6, 1), "mb_s": round(written / 1e6 / secs, 1),
                 "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
                 "missed": self.missed, **({"excluded": self.excluded} if self._exclude else {})}
 
@@ -204,7 +225,7 @@ class RecorderNode:
         stats = dict(final or self.stats())
         # Counted while the queue was written out, after ``final`` was taken: the closing line and
         # the per-key lists must agree (a recorder stopped mid-stream said 37 missing of 3,019).
-        stats["messages"] = self._sink.messages
+        stats["messages"] = self.messages
         stats["gaps"] = self.gaps.total
         stats["undecodable"] = sum(self.undecodable.values())
         meta = {k: json.dumps(v) for k, v in stats.items()}

@@ -246,3 +246,25 @@ def test_the_closing_counts_agree_with_the_per_key_counts(tmp_path):
     final = node.close(early)
     assert final["gaps"] == sum(node.gaps.by_key.values()) == 16 and final["messages"] == 5
     assert json.loads(info(tmp_path / "g.mcap").metadata["veg.recorder.stats"]["gaps"]) == 16
+
+
+@pytest.mark.unit
+def test_split_mb_goes_on_in_the_next_file_of_the_series_losing_nothing(tmp_path):
+    out = tmp_path / "s.mcap"
+    node = RecorderNode(RecorderConfig(out=str(out), split_mb=0.002))  # ~2 KB per file: a few states each
+    for s in range(40):
+        node.on_sample(state(s))
+    stats = node.close()
+    parts = series(out)
+    assert len(parts) >= 3 and parts == node.parts and not any(cut_off(p) for p in parts)
+    inf = info(out)
+    assert inf.messages == 40 == stats["messages"] and inf.gaps == 0
+    assert [read_seq_of(r) for r in read(parts[1])][0] > 0  # the second file goes on where the first ended
+    with pytest.raises(ValueError, match="split_mb"):
+        RecorderConfig(out=str(tmp_path / "x.mcap"), split_mb=-1)
+
+
+def read_seq_of(rec) -> int:
+    from common.recording.header import read_seq
+
+    return read_seq(rec.payload)
