@@ -192,11 +192,16 @@ def test_carried_3_5_mm_high_is_not_resting_on_the_table() -> None:
         assert bool(v) is ok, v.failed
 
 
-@pytest.mark.unit
-def test_a_push_must_come_from_behind_on_every_leg_and_never_grasp() -> None:
+def _l_path():
+    """push-direction-change's path from the origin to a ring at (0.1, -0.2), sampled along both legs."""
     ring = (0.1, -0.2)
     o, k, g = tk.push_path("push-direction-change", np.zeros(2), np.array(ring))
-    legs = [o + f * (k - o) for f in np.linspace(0, 1, 20)] + [k + f * (g - k) for f in np.linspace(0, 1, 20)]
+    return ring, (o, k, g), [o + f * (k - o) for f in np.linspace(0, 1, 20)] + [k + f * (g - k) for f in np.linspace(0, 1, 20)]
+
+
+@pytest.mark.unit
+def test_a_push_must_come_from_behind_on_every_leg_and_never_grasp() -> None:
+    ring, (o, k, g), legs = _l_path()
     h, _ = _history("push-direction-change", legs, ring)
     assert h.pushed_from_behind == [True, True] and _push("push-direction-change", [*g, 0.02], g, h)
     # One contact side all the way (the first leg's): no second side after the turn.
@@ -218,9 +223,7 @@ def test_a_push_must_come_from_behind_on_every_leg_and_never_grasp() -> None:
 
 @pytest.mark.unit
 def test_history_turning_point_must_come_first() -> None:
-    ring = (0.1, -0.2)
-    o, k, g = tk.push_path("push-direction-change", np.zeros(2), np.array(ring))
-    legs = [o + f * (k - o) for f in np.linspace(0, 1, 20)] + [k + f * (g - k) for f in np.linspace(0, 1, 20)]
+    ring, (o, k, g), legs = _l_path()
     h, path = _history("push-direction-change", legs, ring)
     assert h.corners_passed and _push("push-direction-change", [*g, 0.02], g, h)
     # Reach the goal first, then visit the corner and come back: the order is wrong.
