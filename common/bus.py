@@ -345,6 +345,16 @@ class Bus(RpcMixin, LivelinessMixin):
             if os.environ.get("RUST_LOG"):  # Zenoh's own log (RUST_LOG=zenoh_transport=debug, say), to stderr
                 zenoh.try_init_log_from_env()
             c = self.config
+            if c.certs and not c.role:  # a command, not a service: a person's certificate
+                import dataclasses
+
+                from common.security import check_certs
+
+                try:
+                    check_certs(c.certs, "veg")
+                except ValueError as e:
+                    raise BusOpenError(str(e)) from None
+                c = self.config = dataclasses.replace(c, role="veg")
             deadline, pause, attempt = time.monotonic() + (c.router_wait_s if c.mode == "client" else 0.0), 0.5, 0
             while True:
                 attempt += 1

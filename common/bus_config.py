@@ -41,6 +41,8 @@ class BusConfig:
     config_file: str | None = None
     shared_memory: bool = True
     router_wait_s: float = 30.0  # client mode: how long to keep trying a router that does not answer yet (0: fail at once)
+    certs: str | None = None  # a `veg certs make` folder: mutual TLS as ``role`` (common.security)
+    role: str = ""  # the certificate shown with ``certs``: the service's name (ServiceRuntime sets it), "veg" for commands
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -51,6 +53,13 @@ class BusConfig:
             _check_endpoint(ep)
         if not 0 <= self.router_wait_s <= 3600:
             raise ValueError(f"router wait {self.router_wait_s} s: 0 to 3600")
+        if self.certs is not None:
+            from common.security import check_certs
+
+            check_certs(self.certs, self.role or None)
+            plain = [ep for ep in (*self.connect, *self.listen) if not ep.startswith("tls/")]
+            if plain or not (self.connect or self.listen):
+                raise ValueError(f"--certs: every endpoint must be tls/HOST:PORT (got {plain or 'none'}); e.g. --mode client --connect tls/ROUTER:7447")
         if self.config_file is not None and not os.path.isfile(self.config_file):
             raise ValueError(f"Zenoh config file {self.config_file!r} does not exist")
 
@@ -82,6 +91,10 @@ class BusConfig:
             values["shared_memory"] = flag("VEG_BUS_SHM", env["VEG_BUS_SHM"])
         if env.get("ZENOH_CONFIG"):
             values["config_file"] = env["ZENOH_CONFIG"]
+        if env.get("VEG_BUS_CERTS"):
+            values["certs"] = env["VEG_BUS_CERTS"]
+        if env.get("VEG_BUS_ROLE"):
+            values["role"] = env["VEG_BUS_ROLE"]
         if "VEG_BUS_ROUTER_WAIT_S" in env:
             try:
                 values["router_wait_s"] = float(env["VEG_BUS_ROUTER_WAIT_S"])
@@ -99,6 +112,8 @@ class BusConfig:
         g.add_argument("--bus-port", type=int, dest="bus_port", help=f"loopback rendezvous port of the peer default ({DEFAULT_PORT})")
         g.add_argument("--multicast", action="store_true", default=None, help="turn on multicast scouting")
         g.add_argument("--zenoh-config", dest="zenoh_config", help="a Zenoh JSON5 config file")
+        g.add_argument("--certs", dest="certs", metavar="DIR", help="mutual TLS with the certificates of `veg certs make DIR` (VEG_BUS_CERTS); "
+                       "endpoints tls/HOST:PORT")
         g.add_argument("--router-wait-s", type=float, dest="router_wait_s", help="client mode: keep trying a router that does not answer "
                        "yet for this long, with backoff (default 30, or VEG_BUS_ROUTER_WAIT_S; 0: fail at once)")
 
@@ -112,6 +127,7 @@ class BusConfig:
             multicast=args.multicast,
             config_file=args.zenoh_config,
             router_wait_s=getattr(args, "router_wait_s", None),
+            certs=getattr(args, "certs", None),
         )
 
     def to_env(self) -> dict[str, str]:
@@ -129,6 +145,8 @@ class BusConfig:
         if self.config_file:
             env["ZENOH_CONFIG"] = self.config_file
         env["VEG_BUS_ROUTER_WAIT_S"] = f"{self.router_wait_s:g}"
+        if self.certs:
+            env["VEG_BUS_CERTS"] = self.certs  # the role is each child's own service name
         return env
 
     def zenoh_config(self) -> zenoh.Config:
@@ -154,6 +172,11 @@ class BusConfig:
             conf.insert_json5("connect/exit_on_failure", "false")
             conf.insert_json5("connect/timeout_ms", "0")
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        if self.certs:
+            from common.security import insert_tls
+
+            for listen in (False, True):
+                insert_tls(conf, self.certs, self.role or "veg", listen=listen)
         return conf
 
 

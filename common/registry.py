@@ -58,6 +58,7 @@ SERVICES: tuple[Service, ...] = (
 
 TOOLS: dict[str, Command] = {
     "up": Command("common.launcher:main", "start services as separate processes (Ctrl-C stops all)"),
+    "certs": Command("common.certs:main", "veg certs make DIR: a CA and one certificate per role, for --certs (mutual TLS, access control)"),
     "router": Command("common.router:main", "a Zenoh router for several hosts (services join it with --mode client --connect)"),
     "logs": Command("common.logs:logs_main", "a service's log from veg up --log-dir DIR (last lines, --follow)"),
     "info": Command("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),

@@ -119,6 +119,13 @@ class ServiceRuntime:
         tune_malloc()  # before the bus moves its first frame
         self.service, self.rig = service, rig
         self.instance = instance or default_instance()
+        if bus_config.certs and not bus_config.role:  # the certificate of this service's role
+            import dataclasses
+
+            from common.security import check_certs
+
+            check_certs(bus_config.certs, service)
+            bus_config = dataclasses.replace(bus_config, role=service)
         self.bus = Bus(bus_config)
         self.stop = threading.Event()
         self.log = logging.getLogger(f"veg.{service}")
