@@ -15,7 +15,7 @@ PyBullet client of its world) and ``variation`` (the episode's :class:`SceneConf
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
 
 from services.sim import camera as _cam
 from services.sim import demos as _demos
@@ -27,6 +27,8 @@ from services.sim.camera import CameraSpec, Frame, look_at
 from services.sim.config import CameraPose, Lighting, SceneConfig, SimConfig, SimServiceConfig, parse_overrides
 from services.sim.node import SimNode, run_demonstration
 from services.sim.service import frame_message, ground_truth_message
+
+p = import_pybullet()
 
 __all__ = [
     "CameraPose",  # a camera's eye, target, field of view and clip planes (SceneConfig's cameras)

@@ -23,9 +23,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
 
 from services.sim.config import CameraPose, Lighting
+
+p = import_pybullet()
 
 # OpenCV camera axes -> OpenGL camera axes (y and z flip).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])

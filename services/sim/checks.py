@@ -239,7 +239,9 @@ def spheres_in_container(sphere_pos: np.ndarray, pos: np.ndarray, quat: np.ndarr
                          upright_cos: float = -1.0) -> np.ndarray:
     """Boolean mask: which spheres (N,3) lie inside the container's cavity; none where its axis
     leans further from vertical than ``acos(upright_cos)`` (a lying mug holds nothing)."""
-    import pybullet as p
+    from services.sim.quiet import import_pybullet
+
+    p = import_pybullet()
 
     R = np.asarray(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
     pts = np.atleast_2d(sphere_pos)

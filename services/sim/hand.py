@@ -32,7 +32,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
+
+p = import_pybullet()
 
 SKIN = (0.93, 0.72, 0.58, 1.0)
 SLEEVE = (0.15, 0.25, 0.55, 1.0)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pybullet as p
-from pybullet_utils import bullet_client
+from services.sim.quiet import import_pybullet
+
 
 from common.tasks import ActionSpace, TaskSettings
 from services.sim import camera as cam
@@ -37,6 +37,10 @@ from services.sim.hand import HandSnapshot
 from services.sim.quiet import c_output_to_devnull
 from services.sim.robot import FINGER_MAX, HAND_LINK, orientation, tilt_of, yaw_of
 from services.sim.scene import Scene, build
+
+p = import_pybullet()
+with c_output_to_devnull():  # pybullet_utils imports pybullet too
+    from pybullet_utils import bullet_client
 
 HOLD_MIN_OPENING = 0.01  # m: fingers further apart than this, both touching a body, hold it between them
 

@@ -14,7 +14,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
+
+p = import_pybullet()
 
 Color = tuple[float, float, float, float]
 

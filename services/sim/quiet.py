@@ -32,3 +32,11 @@ def c_output_to_devnull() -> Iterator[None]:
         for fd, copy in saved:
             os.dup2(copy, fd)
             os.close(copy)
+
+
+def import_pybullet():
+    """pybullet, imported without its banner (the first import prints "pybullet build time: ..." to
+    the C stderr): every simulator module takes it from here."""
+    with c_output_to_devnull():
+        import pybullet
+    return pybullet

@@ -16,8 +16,11 @@ import math
 import os
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
+
 import pybullet_data
+
+p = import_pybullet()
 
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)

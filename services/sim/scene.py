@@ -9,13 +9,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
+from services.sim.quiet import import_pybullet
 
 from services.sim import objects as obj
 from services.sim import tasks as tk
 from services.sim.config import SceneConfig
 from services.sim.hand import HandDemonstrator
 from services.sim.robot import FINGER_JOINTS, FINGER_MAX, HAND_LINK, PandaArm, orientation
+
+p = import_pybullet()
 
 CAN_GRIP_HEIGHT = 0.075  # robot pour: the gripper holds the can this high (m)
 
