@@ -276,7 +276,10 @@ class Player:
                 if stop.is_set():
                     break
                 first_ns = rec.log_time_ns if first_ns is None else first_ns
-                if rec.log_time_ns < first_ns + self.config.start_s * 1e9 or not self._wanted(rec.key):
+                if not self._wanted(rec.key):
+                    continue
+                # --start-s: skip the recording's first seconds (log times in a file are nearly, not strictly, in order)
+                if self.config.start_s and rec.log_time_ns < first_ns + self.config.start_s * 1e9:
                     continue
                 if not self.config.fast:
                     if t0_log is None:
