@@ -48,7 +48,7 @@ def _stop(p, timeout=30):
 
 def test_readme_examples_work_as_written(procs, bus, tmp_path):
     cmds = {c[0]: c for c in examples()}
-    assert set(cmds) == {"imitate", "up", "list", "echo", "hz", "replay"}, cmds
+    assert set(cmds) == {"imitate", "up", "list", "echo", "hz", "keys", "call", "replay"}, cmds
     assert cmds["hz"][1].endswith("/camera/wrist/rgbd")  # the camera the `up` example starts
 
     # The quickstart's `make demo` records the file the replay example reads.
@@ -92,6 +92,10 @@ def test_readme_examples_work_as_written(procs, bus, tmp_path):
         assert len(gaps) >= 3, len(seen)
         truth = 1e9 / (sum(gaps) / len(gaps))
         assert 0.7 * truth < rate < 1.3 * truth and rate < 13.0, (rate, truth)  # and never above the camera's 10 Hz pacing
+        r = procs.run_veg(*cmds["keys"], timeout=60)  # what is on the bus, with schema and rate
+        assert r.returncode == 0 and "veg/robot/camera/wrist/rgbd" in r.stdout and "veg.RGBDFrame/" in r.stdout, r.stdout + r.stderr
+        r = procs.run_veg(*cmds["call"], timeout=60)  # a procedure by hand
+        assert r.returncode == 0 and "EpisodeStatus" in r.stdout and "task='push-straight'" in r.stdout, r.stdout + r.stderr
         replay, replay_lines = _start(procs, tmp_path, cmds["replay"])
         time.sleep(3.0)
         assert replay.poll() in (None, 0), "".join(replay_lines)
