@@ -315,9 +315,10 @@ def caught(v: ck.Verdict, words: str) -> bool:
     return not v.success and any(words in f for f in v.failed)
 
 
-def pinch_carry(height: float, let_go: bool = True):
+def pinch_carry(height: float, let_go: bool = True, drop: bool = False):
     """Pinch the block and take it along the task's path ``height`` above where it rests (0: slid
-    in the grasp), set it down at the goal, then open (``let_go``) or keep holding it."""
+    in the grasp), set it down at the goal (or ``drop`` it there from that height), then open
+    (``let_go``) or keep holding it."""
     def script(scene):
         path = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
         o, legs = path[0], path[1:]
@@ -330,6 +331,8 @@ def pinch_carry(height: float, let_go: bool = True):
             t += 12 // len(legs)
             w.append(_wp(t, q, z + height, y, MIN_APERTURE))
         g = legs[-1]
+        if drop:
+            return w + [_wp(t + 1, g, z + height, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
         w += [_wp(t + 1, g, z, y, MIN_APERTURE), _wp(t + 2, g, z, y, MIN_APERTURE)]
         if let_go:
             return w + [_wp(t + 4, g, z, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
@@ -363,6 +366,55 @@ def test_the_grasped_push_done_as_the_demonstrator_does_it_passes_but_not_if_nev
     assert verdict(node, "push-straight-grasped", 1, pinch_carry(0.0))
     v = verdict(node, "push-straight-grasped", 1, pinch_carry(0.0, let_go=False))
     assert old_push_check(node) and caught(v, "still held at the end"), v.failed
+
+
+def grab_at_goal(scene):
+    """push-straight pushed as shown, then the hand rises, turns, comes down round the block at the
+    goal and closes on it: the block ends there, held."""
+    w = [x for x in demos.hand_script(scene, scene_cfg(scene)) if x.t <= 24]
+    g = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])[-1]
+    y = demos.pinch_yaw(scene.start_yaw["block"], 0.0, 8)
+    z = demos._grip_z(tk.block_geometry("octagon"))
+    last = w[-1]
+    return w + [demos.Waypoint(25, (last.pos[0], last.pos[1], HOVER_Z), last.yaw, 0.0, last.aperture), _wp(26, g, HOVER_Z, y, MAX_APERTURE),
+                _wp(27.5, g, z, y, MAX_APERTURE), _wp(28.5, g, z, y, MIN_APERTURE), _wp(30, g, z, y, MIN_APERTURE)]
+
+
+def first_leg_then_pinch(scene):
+    """push-direction-change: the first leg pushed as shown, the second slid in a pinch."""
+    w = [x for x in demos.hand_script(scene, scene_cfg(scene)) if x.t <= 13]
+    _, k, g = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
+    y = demos.pinch_yaw(scene.start_yaw["block"], 0.0, 8)
+    z = demos._grip_z(tk.block_geometry("octagon"))
+    back = np.asarray(w[-1].pos[:2]) - np.array([0.03, 0.0])
+    return w + [_wp(14, back, 0.08, w[-1].yaw, w[-1].aperture), _wp(16, k, 0.08, y, MAX_APERTURE), _wp(18, k, z, y, MAX_APERTURE),
+                _wp(20, k, z, y, MIN_APERTURE), _wp(27, g, z, y, MIN_APERTURE), _wp(28, g, z, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
+
+
+def hop(scene):
+    """push-straight-grasped slid in the pinch, but lifted 1 cm over the middle of the line."""
+    o, g = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
+    y = demos.pinch_yaw(scene.start_yaw["block"], 0.0, 8)
+    z = demos._grip_z(tk.block_geometry("octagon"))
+    a, b = o + 0.35 * (g - o), o + 0.65 * (g - o)
+    return [first(scene), _wp(4, o, HOVER_Z, y, MAX_APERTURE), _wp(8, o, z, y, MAX_APERTURE), _wp(10, o, z, y, MIN_APERTURE),
+            _wp(14, a, z, y, MIN_APERTURE), _wp(16, a, z + 0.01, y, MIN_APERTURE), _wp(18, b, z + 0.01, y, MIN_APERTURE),
+            _wp(20, b, z, y, MIN_APERTURE), _wp(24, g, z, y, MIN_APERTURE), _wp(26, g, z, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+@pytest.mark.parametrize("task, cheat, clause", [
+    ("push-straight", grab_at_goal, "still held at the end"),
+    ("push-straight", pinch_carry(0.02, drop=True), "left the table"),  # carried 2 cm up and dropped onto the goal
+    ("push-direction-change", first_leg_then_pinch, "closed on the block"),
+    ("push-direction-change", pinch_carry(0.02, drop=True), "left the table"),
+    ("push-straight-grasped", pinch_carry(0.02, drop=True), "left the table"),
+    ("push-straight-grasped", hop, "left the table"),
+], ids=["grab-at-goal", "drop-on-goal", "first-leg-then-pinch", "drop-round-the-corner", "grasped-drop-on-goal", "grasped-hop"])
+def test_more_push_cheats_reach_the_goal_and_fail(node: SimNode, task: str, cheat, clause: str) -> None:
+    v = verdict(node, task, 0, cheat)
+    assert old_push_check(node) and caught(v, clause), v.failed
 
 
 def stack_script(offset=(0.0, 0.0), above: float = 0.0, hold: bool = False, shove_ring: float = 0.0, block: str = "octagon"):
