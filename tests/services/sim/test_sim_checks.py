@@ -391,6 +391,14 @@ def first_leg_then_pinch(scene):
                 _wp(20, k, z, y, MIN_APERTURE), _wp(27, g, z, y, MIN_APERTURE), _wp(28, g, z, y, MAX_APERTURE), _wp(30, g, HOVER_Z, y, MAX_APERTURE)]
 
 
+def lifted_at_the_end(scene):
+    """push-straight-grasped slid to the goal in the pinch, then lifted 3 cm and held there."""
+    w = pinch_carry(0.0, let_go=False)(scene)
+    g, last = np.asarray(w[-1].pos, float), w[-1]
+    return [x for x in w if x.t < 26] + [demos.Waypoint(28, (g[0], g[1], g[2] + 0.03), last.yaw, 0.0, MIN_APERTURE),
+                                         demos.Waypoint(30, (g[0], g[1], g[2] + 0.03), last.yaw, 0.0, MIN_APERTURE)]
+
+
 def hop(scene):
     """push-straight-grasped slid in the pinch, but lifted 1 cm over the middle of the line."""
     o, g = tk.push_path(scene.task, scene.start_xy["block"], scene.start_xy["ring"])
@@ -411,7 +419,9 @@ def hop(scene):
     ("push-direction-change", pinch_carry(0.02, drop=True), "left the table"),
     ("push-straight-grasped", pinch_carry(0.02, drop=True), "left the table"),
     ("push-straight-grasped", hop, "left the table"),
-], ids=["grab-at-goal", "drop-on-goal", "first-leg-then-pinch", "drop-round-the-corner", "grasped-drop-on-goal", "grasped-hop"])
+    ("push-straight-grasped", lifted_at_the_end, "still held at the end"),
+], ids=["grab-at-goal", "drop-on-goal", "first-leg-then-pinch", "drop-round-the-corner", "grasped-drop-on-goal", "grasped-hop",
+        "grasped-lifted-at-the-end"])
 def test_more_push_cheats_reach_the_goal_and_fail(node: SimNode, task: str, cheat, clause: str) -> None:
     v = verdict(node, task, 0, cheat)
     assert old_push_check(node) and caught(v, clause), v.failed
@@ -497,6 +507,8 @@ def test_stack_simple_cheats_fail_and_an_off_centre_placement_passes(node: SimNo
     v = verdict(node, "stack-simple", 0, own_stack_simple((0.03, 0.0)))
     assert v and abs(v.figures["offset_m"] - 0.03) < 0.005, v.failed
     v = verdict(node, "stack-simple", 0, own_stack_simple(above=0.07))
+    assert caught(v, "dropped"), v.failed
+    v = verdict(node, "stack-simple", 0, own_stack_simple(above=0.025))  # a short drop
     assert caught(v, "dropped"), v.failed
     v = verdict(node, "stack-simple", 0, own_stack_simple(hold=True))
     assert caught(v, "still touches"), v.failed
