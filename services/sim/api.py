@@ -15,7 +15,7 @@ PyBullet client of its world) and ``variation`` (the episode's :class:`SceneConf
 from __future__ import annotations
 
 import numpy as np
-from services.sim.quiet import import_pybullet
+from services.sim.quiet import import_pybullet as _import_pybullet
 
 from services.sim import camera as _cam
 from services.sim import demos as _demos
@@ -28,7 +28,7 @@ from services.sim.config import CameraPose, Lighting, SceneConfig, SimConfig, Si
 from services.sim.node import SimNode, run_demonstration
 from services.sim.service import frame_message, ground_truth_message
 
-p = import_pybullet()
+p = _import_pybullet()
 
 __all__ = [
     "CameraPose",  # a camera's eye, target, field of view and clip planes (SceneConfig's cameras)
