@@ -124,7 +124,11 @@ class ServiceRuntime:
 
             from common.security import check_certs
 
-            check_certs(bus_config.certs, service)
+            try:
+                check_certs(bus_config.certs, service)
+            except ValueError as e:  # a setup error, before any work: named, status 2
+                print(f"veg {service}: error: {e}", file=sys.stderr)
+                raise SystemExit(2) from None
             bus_config = dataclasses.replace(bus_config, role=service)
         self.bus = Bus(bus_config)
         self.stop = threading.Event()

@@ -87,3 +87,15 @@ def test_only_authenticated_roles_join_and_each_does_only_its_part(procs, certs)
         router.terminate()
         out, _ = router.communicate(timeout=30)
     assert "mutual TLS, access control by role" in out, out
+
+
+@pytest.mark.unit
+def test_a_service_without_its_certificate_stops_before_work_naming_it(tmp_path, capsys):
+    from common import service
+
+    folder = make(tmp_path / "c", roles=("controller",))
+    config = BusConfig(mode="client", connect=("tls/localhost:7447",), certs=str(folder))
+    with pytest.raises(SystemExit) as e:
+        service.ServiceRuntime("sim", "robot", config)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "veg sim: error:" in err and "no sim.pem" in err, err
