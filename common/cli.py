@@ -224,8 +224,11 @@ def echo_main(argv: list[str]) -> int:
     _stop_on_signals(done)
     bus = Bus(args.bus_config).open()
     try:
+        # Said before the subscription starts printing, in one write: merged into one pipe with the
+        # messages, it must not land inside one of their lines.
+        sys.stderr.write(f"waiting for messages on {args.key} (Ctrl-C stops)\n")
+        sys.stderr.flush()
         bus.subscribe(args.key, None, on, mode="reliable")
-        print(f"waiting for messages on {args.key} (Ctrl-C stops)", file=sys.stderr, flush=True)
         done.wait()
     finally:
         _close_within(bus)

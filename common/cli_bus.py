@@ -44,8 +44,9 @@ def keys_main(argv: list[str]) -> int:
     _stop_on_signals(stop)
     bus = Bus(args.bus_config).open()
     try:
+        sys.stderr.write(f"listening on {args.key} for {args.duration:g} s ...\n")  # before anything prints, in one write
+        sys.stderr.flush()
         bus.subscribe(args.key, None, on, mode="reliable")
-        print(f"listening on {args.key} for {args.duration:g} s ...", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         stop.wait(args.duration)
         span = max(time.monotonic() - t0, 1e-9)
