@@ -22,6 +22,17 @@ MODES = ("peer", "client")
 
 
 
+def key_expr_problem(text: str) -> str | None:
+    """Why ``text`` is not a Zenoh key expression (Zenoh's reason, without its source location); None if it is one."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(text)
+    except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+        return str(e).split(" at /")[0].split(": ", 1)[-1]
+    return None
+
+
 def _check_endpoint(ep: str) -> str:
     proto, sep, addr = ep.partition("/")
     if not sep or proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws") or not addr:

@@ -52,13 +52,11 @@ def key_expr(text: str) -> str:
     """argparse type of a key argument: a valid Zenoh key expression, else exit 2 naming why."""
     import argparse
 
-    import zenoh
+    from common.bus_config import key_expr_problem
 
-    try:
-        zenoh.KeyExpr(text)
-    except Exception as e:  # noqa: BLE001 - zenoh raises ZError
-        reason = str(e).split(" at /")[0].split(": ", 1)[-1]
-        raise argparse.ArgumentTypeError(f"{text!r} is not a Zenoh key expression ({reason}); e.g. veg/robot/**") from None
+    reason = key_expr_problem(text)
+    if reason is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a Zenoh key expression ({reason}); e.g. veg/robot/**")
     return text
 
 

@@ -11,12 +11,11 @@ from common.recording.sink import COMPRESSIONS, check_sink
 
 def check_key_expr(expr: str, what: str) -> None:
     """ValueError unless ``expr`` is a Zenoh key expression (named with the setting ``what``)."""
-    import zenoh
+    from common.bus_config import key_expr_problem
 
-    try:
-        zenoh.KeyExpr(expr)
-    except Exception as e:  # noqa: BLE001 - zenoh raises ZError
-        raise ValueError(f"{what}: {expr!r} is not a Zenoh key expression ({str(e).split(' at /')[0].split(': ', 1)[-1]})") from None
+    reason = key_expr_problem(expr)
+    if reason is not None:
+        raise ValueError(f"{what}: {expr!r} is not a Zenoh key expression ({reason})")
 
 
 DEFAULT_OUT = "out/veg.mcap"  # beside every other output (out/imitate-<task>/, out/bench-*)

@@ -210,7 +210,9 @@ def test_topics_choose_what_is_recorded_and_exclude_leaves_keys_out_counted(tmp_
     node.on_sample(state(1))
     stats = node.close()
     assert [r.key for r in read(out)] == [STATE, STATE] and stats["excluded"] == 1
-    assert RecorderNode(RecorderConfig(out=str(tmp_path / "r.mcap"))).patterns() == ["veg/demo/**", "veg/robot/**"]
+    default = RecorderNode(RecorderConfig(out=str(tmp_path / "r.mcap")))
+    assert default.patterns() == ["veg/demo/**", "veg/robot/**"]
+    default.close()
     with pytest.raises(ValueError, match="exclude: 'veg//x' is not a Zenoh key expression"):
         RecorderConfig(out=str(tmp_path / "b.mcap"), exclude=("veg//x",))
 
