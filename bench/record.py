@@ -6,12 +6,16 @@
    ``--pause S`` the recorder is stopped (SIGSTOP) for S seconds in the middle of the run,
    as a frozen or swapped-out recorder would be: the loss then shows in both.
 2. Capacity: how fast the MCAP writer itself takes the same frames, per compression
-   (``write_mb_s`` is that of the default, lz4).
+   (``write_mb_s`` is that of the default, lz4, with Foxglove views, as the recorder writes by
+   default; ``write_mb_s_no_views`` without).
+
+Both run with the Foxglove views on (the default) and off (``--no-views``), one after the other.
 
     python bench/record.py [--quick] [--seconds S] [--pause S]
 
-Last line: JSON with write_mb_s, dropped, gaps, seconds (and the live stream's MB/s).
-Target: dropped = gaps = 0 in the normal run; with --pause, gaps > 0 (reported, not hidden).
+Last line: JSON with write_mb_s, dropped, gaps, seconds (and the live stream's MB/s), each also
+``*_no_views``. Target: dropped = gaps = 0 in the normal run, views on; with --pause, gaps > 0
+(reported, not hidden).
 """
 
 from __future__ import annotations
@@ -59,11 +63,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def live(seconds: float, tmp: Path, pause: float = 0.0) -> dict:
+def live(seconds: float, tmp: Path, pause: float = 0.0, views: bool = True) -> dict:
     port = free_port()
-    out = tmp / "live.mcap"
+    out = tmp / f"live-{'views' if views else 'no-views'}.mcap"
     env = {**os.environ, "VEG_BUS_PORT": str(port), "PYTHONUNBUFFERED": "1", "VEG_LOG": "WARNING"}
-    rec = subprocess.Popen([sys.executable, "-m", "common.cli", "record", "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rec = subprocess.Popen([sys.executable, "-m", "common.cli", "record", "--out", str(out), "--views" if views else "--no-views"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rng = np.random.default_rng(0)
     frames = {cam: [camera_like_frame(rng, t, cam) for t in range(8)] for cam in ("front", "side")}
     sent = 0
@@ -104,7 +108,8 @@ def live(seconds: float, tmp: Path, pause: float = 0.0) -> dict:
         time.sleep(0.5)
     rec.send_signal(signal.SIGINT)
     log, _ = rec.communicate(timeout=60)
-    got = list(read(out))
+    got = list(read(out))  # the bus.s channels (read leaves the views out)
+    n_views = sum(1 for r in read(out, views=True) if r.key.startswith("/"))
     per_key: dict[str, int] = {}
     for r in got:
         per_key[r.key] = per_key.get(r.key, 0) + 1
@@ -112,23 +117,33 @@ def live(seconds: float, tmp: Path, pause: float = 0.0) -> dict:
     inf = info(out)
     gaps = {c.key: c.gaps for c in inf.channels if c.gaps}
     return {"sent": sent, "recorded": len(got), "dropped": sent - len(got), "gaps": inf.gaps, "gaps_per_key": gaps, "seconds": elapsed, "stream_mb_s": nbytes / elapsed / 1e6,
-            "file_mb": out.stat().st_size / 1e6, "payload_mb": nbytes / 1e6, "per_key": per_key, "log": log.strip().splitlines()[-3:]}
+            "file_mb": out.stat().st_size / 1e6, "payload_mb": nbytes / 1e6, "per_key": per_key, "views": n_views, "log": log.strip().splitlines()[-3:]}
 
 
 def capacity(tmp: Path, n: int) -> dict[str, float]:
+    """MB/s of frame payload the writer takes, per compression, with views (decoding each frame
+    and writing its views, as the recorder does) and without (``<comp>_no_views``)."""
+    from common.messages import decode
+
     rng = np.random.default_rng(1)
     payloads = [encode(camera_like_frame(rng, t, "front")) for t in range(8)]
     enc = RGBDFrame.encoding()
+    key = "veg/robot/camera/front/rgbd"
     result = {}
-    for comp in ("none", "lz4", "zstd"):
-        path = tmp / f"cap-{comp}.mcap"
-        t0 = time.perf_counter()
-        with McapSink(path, compression=comp) as sink:
-            for i in range(n):
-                sink.write("veg/robot/camera/front/rgbd", payloads[i % 8], enc, time.time_ns())
-        secs = time.perf_counter() - t0
-        result[comp] = n * len(payloads[0]) / secs / 1e6
-        result[f"{comp}_ratio"] = path.stat().st_size / (n * len(payloads[0]))
+    for views in (True, False):
+        for comp in ("none", "lz4", "zstd"):
+            name = comp if views else f"{comp}_no_views"
+            path = tmp / f"cap-{name}.mcap"
+            t0 = time.perf_counter()
+            with McapSink(path, compression=comp) as sink:
+                for i in range(n):
+                    p = payloads[i % 8]
+                    sink.write(key, p, enc, time.time_ns())
+                    if views:
+                        sink.write_views(key, decode(p, RGBDFrame, key=key), time.time_ns())
+            secs = time.perf_counter() - t0
+            result[name] = n * len(payloads[0]) / secs / 1e6
+            result[f"{name}_ratio"] = path.stat().st_size / (n * len(payloads[0]))
     return result
 
 
@@ -147,8 +162,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         res = live(seconds, tmp, args.pause)
+        bare = live(seconds, tmp, args.pause, views=False)
         cap = capacity(tmp, 60 if args.quick else 300)
-    print(f"live: {res['sent']} messages sent over {res['seconds']:.1f} s, {res['recorded']} recorded, {res['dropped']} dropped; "
+    print(f"live, views off: {bare['sent']} sent, {bare['recorded']} recorded, {bare['dropped']} dropped, gaps {bare['gaps']}, "
+          f"file {bare['file_mb']:.1f} MB")
+    print(f"live, views on: {res['views']} view messages beside the bus's; {res['sent']} messages sent over {res['seconds']:.1f} s, {res['recorded']} recorded, {res['dropped']} dropped; "
           f"{res['stream_mb_s']:.1f} MB/s of payload, file {res['file_mb']:.1f} MB for {res['payload_mb']:.1f} MB")
     print(f"  recorded per key: {res['per_key']} (sent {res['sent'] // 6} on each)")
     print(f"  gaps (sequence numbers missing in the file): {res['gaps']} {res['gaps_per_key'] or ''}"
@@ -156,9 +174,12 @@ def main() -> None:
     for line in res["log"]:
         print(f"  recorder: {line}")
     for comp in ("none", "lz4", "zstd"):
-        print(f"writer capacity {comp:>4}: {cap[comp]:7.1f} MB/s, file/payload {cap[f'{comp}_ratio']:.2f}")
+        print(f"writer capacity {comp:>4}: {cap[comp]:7.1f} MB/s with views (file/payload {cap[f'{comp}_ratio']:.2f}), "
+              f"{cap[comp + '_no_views']:7.1f} MB/s without ({cap[comp + '_no_views_ratio']:.2f})")
     print(json.dumps({"write_mb_s": round(cap["lz4"], 1), "dropped": res["dropped"], "gaps": res["gaps"], "pause_s": args.pause, "seconds": round(res["seconds"], 2),
-                      "stream_mb_s": round(res["stream_mb_s"], 1), "write_mb_s_none": round(cap["none"], 1), "write_mb_s_zstd": round(cap["zstd"], 1), "quick": args.quick}))
+                      "stream_mb_s": round(res["stream_mb_s"], 1), "write_mb_s_none": round(cap["none"], 1), "write_mb_s_zstd": round(cap["zstd"], 1),
+                      "write_mb_s_no_views": round(cap["lz4_no_views"], 1), "dropped_no_views": bare["dropped"], "gaps_no_views": bare["gaps"],
+                      "file_mb": round(res["file_mb"], 1), "file_mb_no_views": round(bare["file_mb"], 1), "quick": args.quick}))
 
 
 if __name__ == "__main__":

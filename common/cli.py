@@ -96,17 +96,17 @@ def info_main(argv: list[str]) -> int:
     args, inf = parse(parser, argv, lambda a: info(a.file))
     if args.json:
         print(json.dumps({
-            "path": inf.path, "messages": inf.messages, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
+            "path": inf.path, "messages": inf.messages, "views": inf.views, "duration_s": inf.duration_s, "complete": inf.complete, "gaps": inf.gaps,
             "metadata": inf.metadata,
             "parts": [{"path": p.path, "messages": p.messages, "complete": p.complete, "stats": p.metadata.get("veg.recorder.stats")} for p in inf.parts],
-            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz, "gaps": c.gaps} for c in inf.channels],
+            "channels": [{"key": c.key, "schema": c.schema, "count": c.count, "bytes": c.bytes, "rate_hz": c.rate_hz, "gaps": c.gaps, "view": c.view} for c in inf.channels],
         }))
         return 0
     print(f"file:      {inf.path}")
     for p in inf.parts if len(inf.parts) > 1 or not inf.complete else []:
         note = "" if p.complete else f"  CUT OFF (no summary; read up to its last complete chunk): `veg recover {p.path} OUT.mcap` makes a complete copy"
         print(f"  part:    {p.path}  {p.messages} messages{note}")
-    print(f"messages:  {inf.messages}")
+    print(f"messages:  {inf.messages}" + (f"  (and {inf.views} Foxglove view messages on the channels starting with /)" if inf.views else ""))
     print(f"gaps:      {inf.gaps} missing sequence numbers")
     print(f"duration:  {inf.duration_s:.3f} s")
     print(f"channels:  {len(inf.channels)}")
@@ -139,7 +139,8 @@ def recover_main(argv: list[str]) -> int:
 
     args, got = parse(parser, argv, checked)
     if got.stopped:
-        print(f"{args.out}: {got.messages} messages on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
+        views = f" (and {got.views} Foxglove view messages)" if got.views else ""
+        print(f"{args.out}: {got.messages} messages{views} on {got.channels} channels recovered; {args.file} stops there ({got.stopped})")
     else:
         print(f"{args.out}: {got.messages} messages on {got.channels} channels; {args.file} was complete, copied as it was")
     return 0
@@ -156,11 +157,11 @@ def _summary(sample: RawSample, full: bool) -> str:
         msg = decode(sample.payload, REGISTRY[parsed[0]], key=sample.key)
     except DecodeError as e:
         return f"{sample.key} MALFORMED: {e}"
-    text = repr(msg) if full else _short(msg)
+    text = repr(msg) if full else short_repr(msg)
     return f"{sample.key} {parsed[0]} {text}"
 
 
-def _short(msg: object) -> str:
+def short_repr(msg: object) -> str:
     import dataclasses
 
     import numpy as np
@@ -171,20 +172,20 @@ def _short(msg: object) -> str:
         if isinstance(v, np.ndarray):
             parts.append(f"{f.name}={v.dtype}{list(v.shape)}" if v.size > 8 else f"{f.name}={np.round(v, 4).tolist()}")
         elif dataclasses.is_dataclass(v):
-            parts.append(f"{f.name}=<{_short(v)}>")
+            parts.append(f"{f.name}=<{short_repr(v)}>")
         else:
             parts.append(f"{f.name}={v!r}")
     return " ".join(parts)
 
 
-def _stop_on_signals(stop: threading.Event) -> None:
+def stop_on_signals(stop: threading.Event) -> None:
     """Ctrl-C and SIGTERM set ``stop`` instead of raising KeyboardInterrupt at an arbitrary
     bytecode (inside a ``with lock:`` or a Zenoh call), which could leave the tool hanging."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
 
 
-def _close_within(bus: Bus, timeout: float = 5.0) -> None:
+def close_within(bus: Bus, timeout: float = 5.0) -> None:
     """Close ``bus``; a read-only tool that Ctrl-C stopped must exit, so if closing has not finished
     within ``timeout`` s it says so, with every thread's stack (where the close is stuck), and exits
     at once (seen in suite runs before Ctrl-C set an event: `veg hz` still alive 30 s after SIGINT;
@@ -219,7 +220,7 @@ def echo_main(argv: list[str]) -> int:
         if args.count and seen[0] >= args.count:
             done.set()
 
-    _stop_on_signals(done)
+    stop_on_signals(done)
     bus = Bus(args.bus_config).open()
     try:
         # Said before the subscription starts printing, in one write: merged into one pipe with the
@@ -229,7 +230,7 @@ def echo_main(argv: list[str]) -> int:
         bus.subscribe(args.key, None, on, mode="reliable")
         done.wait()
     finally:
-        _close_within(bus)
+        close_within(bus)
     return 0
 
 
@@ -249,7 +250,7 @@ def hz_main(argv: list[str]) -> int:
 
     start = time.monotonic()
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     bus = Bus(args.bus_config).open()
     try:
         bus.subscribe(args.key, None, on, mode="reliable", history=False)  # a burst of cached samples is no rate
@@ -262,7 +263,7 @@ def hz_main(argv: list[str]) -> int:
                     times.clear()
             print(line, flush=True)
     finally:
-        _close_within(bus)
+        close_within(bus)
     return 0
 
 

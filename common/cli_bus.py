@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from common.bus import Bus, RawSample
-from common.cli import _short, _stop_on_signals, _close_within, key_expr
+from common.cli import close_within, key_expr, short_repr, stop_on_signals
 from common.config import parse
 from common.errors import RemoteError, RpcTimeout
 from common.messages import Message, schema_of_encoding
@@ -41,7 +41,7 @@ def keys_main(argv: list[str]) -> int:
             s["bytes"] += len(sample.payload)
 
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     bus = Bus(args.bus_config).open()
     try:
         sys.stderr.write(f"listening on {args.key} for {args.duration:g} s ...\n")  # before anything prints, in one write
@@ -51,7 +51,7 @@ def keys_main(argv: list[str]) -> int:
         stop.wait(args.duration)
         span = max(time.monotonic() - t0, 1e-9)
     finally:
-        _close_within(bus)
+        close_within(bus)
     rows = []
     for key in sorted(seen):
         s = seen[key]
@@ -196,5 +196,5 @@ def call_main(argv: list[str]) -> int:
         except (RpcTimeout, RemoteError) as e:
             print(f"veg call: {e}", file=sys.stderr)
             return 1
-    print(f"{proc.key(args.rig)} -> {type(reply).__name__} {repr(reply) if args.full else _short(reply)}")
+    print(f"{proc.key(args.rig)} -> {type(reply).__name__} {repr(reply) if args.full else short_repr(reply)}")
     return 0

@@ -381,7 +381,7 @@ class DescriptorImage(Message):
         return out
 
 
-@message("veg.GraphState")
+@message("veg.GraphState", 2)
 class GraphState(Message):
     """The graph service's output for one step of a robot episode (services/graph).
 
@@ -396,6 +396,11 @@ class GraphState(Message):
     state to its last stream; ``graph_ms``: the graph's own computation; ``infer_ms``: the
     perception services' own processing of the step's frame, as they report it (the objects
     service's ``ObjectDetections.infer_ms``; 0 for the ground-truth oracle).
+
+    The graph as drawn (v2): ``node_names`` with ``node_kinds`` ("anchor", "object", "hand") and
+    their table-frame positions ``nodes`` (N, 3) (NaN where missing); ``edges`` (E, 2) the node
+    indices of this step's attended edges (anchor first); ``term_names`` names each of
+    ``cost_terms`` (``<kind>:<node>-<anchor>``, as the state layout's blocks).
     """
 
     episode: int = 0
@@ -409,3 +414,17 @@ class GraphState(Message):
     wait_ms: float = 0.0
     graph_ms: float = 0.0
     infer_ms: float = 0.0
+    node_names: list[str] = field(default_factory=list)
+    node_kinds: list[str] = field(default_factory=list)
+    nodes: np.ndarray = array("float64", (None, 3), default_factory=lambda: np.zeros((0, 3)))
+    edges: np.ndarray = array("int64", (None, 2), default_factory=lambda: np.zeros((0, 2), np.int64))
+    term_names: list[str] = field(default_factory=list)
+
+    def validate(self) -> None:
+        n = len(self.node_names)
+        if len(self.node_kinds) != n or len(self.nodes) != n:
+            raise ValueError(f"{n} node names, {len(self.node_kinds)} kinds and {len(self.nodes)} positions: one each per node")
+        if len(self.edges) and (int(self.edges.min()) < 0 or int(self.edges.max()) >= n):
+            raise ValueError(f"edges {self.edges.tolist()}: node indices must lie in [0, {n})")
+        if self.term_names and len(self.term_names) != len(self.cost_terms):
+            raise ValueError(f"{len(self.term_names)} term names for {len(self.cost_terms)} cost terms")

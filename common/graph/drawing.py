@@ -56,3 +56,23 @@ def attended_edges(lay: GraphLayout, anchor_row: np.ndarray, hand: tuple[str, ..
         if on and b.kind != "point":
             out.append((b.anchor, hand[ROBOT_HAND.index(b.node)] if b.kind == "hand" else b.node))
     return out
+
+
+def drawn_graph(frame, names: tuple[str, ...] | list[str], anchor_row: np.ndarray | None, lay: GraphLayout | None,
+                ) -> tuple[list[str], list[str], np.ndarray, np.ndarray]:
+    """The robot side's graph at one step as ``GraphState`` carries it for views: node names, kinds
+    ("anchor" / "object" / "hand"), table-frame positions (N, 3) (NaN missing) and the attended
+    edges (E, 2) as node indices. ``names``: the demonstration's objects; ``anchor_row`` the step's
+    anchors (None past the demonstration: no anchor, no edges)."""
+    row = np.zeros(len(names), bool) if anchor_row is None else np.asarray(anchor_row, bool)
+    node_names = list(names) + list(ROBOT_HAND)
+    kinds = ["anchor" if a else "object" for a in row] + ["hand"] * len(ROBOT_HAND)
+    pos = np.full((len(node_names), 3), np.nan)
+    for i, n in enumerate(node_names):
+        p = frame.position(n)
+        if p is not None:
+            pos[i] = p
+    edges = attended_edges(lay, row, ROBOT_HAND) if anchor_row is not None and lay is not None else []
+    at = {n: i for i, n in enumerate(node_names)}
+    idx = np.array([(at[a], at[b]) for a, b in edges if a in at and b in at], np.int64).reshape(-1, 2)
+    return node_names, kinds, pos, idx

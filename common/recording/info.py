@@ -10,7 +10,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.records import Metadata
 
-from common.recording.channel import UNDECODABLE
+from common.recording.channel import UNDECODABLE, VIEW_PREFIX
 from common.recording.gaps import GapCounter
 from common.recording.header import read_seq
 from common.recording.reader import cut_off, read, read_records
@@ -33,6 +33,11 @@ class ChannelInfo:
     @property
     def undecodable(self) -> bool:
         return self.key.startswith(UNDECODABLE)
+
+    @property
+    def view(self) -> bool:
+        """A Foxglove view channel (common.views.convert: its topic starts with ``/``), not bus traffic."""
+        return self.key.startswith(VIEW_PREFIX)
 
     @property
     def rate_hz(self) -> float:
@@ -62,7 +67,12 @@ class RecordingInfo:
 
     @property
     def messages(self) -> int:
-        return sum(c.count for c in self.channels)
+        """Messages of the bus's channels (Foxglove views not counted: :attr:`views`)."""
+        return sum(c.count for c in self.channels if not c.view)
+
+    @property
+    def views(self) -> int:
+        return sum(c.count for c in self.channels if c.view)
 
     @property
     def gaps(self) -> int:
@@ -75,7 +85,8 @@ class RecordingInfo:
         return (max(c.last_ns for c in self.channels) - min(c.first_ns for c in self.channels)) / 1e9
 
 
-def _metadata(path: Path, complete: bool) -> dict[str, dict[str, str]]:
+def read_metadata(path: Path, complete: bool) -> dict[str, dict[str, str]]:
+    """The metadata records of one file (``complete``: read from its summary, else scanned)."""
     with open(path, "rb") as f:
         if complete:
             return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
@@ -99,10 +110,10 @@ def info(path: str | os.PathLike) -> RecordingInfo:
     for part in parts:
         pinfo = PartInfo(str(part))
         pinfo.complete = not cut_off(part)
-        pinfo.metadata = _metadata(part, pinfo.complete)
+        pinfo.metadata = read_metadata(part, pinfo.complete)
         if part == parts[0] and pinfo.metadata.get("veg.recorder", {}).get("from_start") == "true":
             gaps.from_start = True  # the recorder was up before the publishers (see GapCounter)
-        for rec in read(part):
+        for rec in read(part, views=True):
             c = chans.get(rec.key)
             if c is None:
                 c = chans[rec.key] = ChannelInfo(rec.key, rec.schema, rec.encoding, first_ns=rec.log_time_ns)
@@ -110,11 +121,13 @@ def info(path: str | os.PathLike) -> RecordingInfo:
             c.bytes += len(rec.payload)
             c.first_ns = min(c.first_ns, rec.log_time_ns)
             c.last_ns = max(c.last_ns, rec.log_time_ns)
+            if rec.key.startswith(VIEW_PREFIX):  # a Foxglove view: no veg header, not a bus message
+                continue
             if rec.schema:
                 c.gaps += gaps.see(rec.key, read_seq(rec.payload))
             pinfo.messages += 1
         result.parts.append(pinfo)
-    result.channels = sorted(chans.values(), key=lambda c: c.key)
+    result.channels = sorted(chans.values(), key=lambda c: (c.view, c.key))  # the bus's channels, then the views
     result.metadata = result.parts[0].metadata
     return result
 
@@ -132,7 +145,7 @@ def demonstration_run(path: str | os.PathLike) -> dict:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise ValueError(f"{path}: not a readable MCAP recording (it does not start as an MCAP file does)")
     try:
-        meta = _metadata(path, not cut_off(path)).get("veg.run", {})
+        meta = read_metadata(path, not cut_off(path)).get("veg.run", {})
         keys = [k for k, _ in channels(path)]
     except Exception as e:  # noqa: BLE001 - any reader error is "not a recording"
         raise ValueError(f"{path}: not a readable MCAP recording: {e}") from None

@@ -15,6 +15,7 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
+from common.recording.channel import VIEW_PREFIX
 from common.recording.series import series
 
 log = logging.getLogger("veg.record")
@@ -30,8 +31,10 @@ class Recorded:
     schema: str
 
 
-def _iter(reader: Any, topics: list[str] | None) -> Iterator[Recorded]:
+def _iter(reader: Any, topics: list[str] | None, views: bool) -> Iterator[Recorded]:
     for schema, channel, msg in reader.iter_messages(topics=topics, log_time_order=False):
+        if not views and channel.topic.startswith(VIEW_PREFIX):
+            continue
         yield Recorded(
             key=channel.topic,
             payload=msg.data,
@@ -42,9 +45,10 @@ def _iter(reader: Any, topics: list[str] | None) -> Iterator[Recorded]:
         )
 
 
-def read(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[Recorded]:
-    """Every message of an MCAP file in file order; a file cut off mid-write is read up to its
-    last complete chunk (a warning says where it stopped)."""
+def read(path: str | os.PathLike, topics: Iterable[str] | None = None, views: bool = False) -> Iterator[Recorded]:
+    """Every message of an MCAP file in file order, the bus's traffic only unless ``views`` (the
+    Foxglove view channels, common.views: topics starting with ``/``); a file cut off mid-write is
+    read up to its last complete chunk (a warning says where it stopped)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such recording: {path}")
@@ -53,7 +57,7 @@ def read(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterat
         reader = NonSeekingReader(f, validate_crcs=True)
         count = 0
         try:
-            for rec in _iter(reader, topic_list):
+            for rec in _iter(reader, topic_list, views):
                 count += 1
                 yield rec
         except (McapError, EOFError, ValueError, struct.error) as e:
@@ -76,13 +80,13 @@ def channels(path: str | os.PathLike) -> list[tuple[str, str]]:
     return list(seen)
 
 
-def read_series(path: str | os.PathLike, topics: Iterable[str] | None = None) -> Iterator[Recorded]:
-    """Every message of the series ``path`` starts (see :func:`series`), file after file."""
+def read_series(path: str | os.PathLike, topics: Iterable[str] | None = None, views: bool = False) -> Iterator[Recorded]:
+    """Every message of the series ``path`` starts (see :func:`series`), file after file (as :func:`read`)."""
     parts = series(path)
     if not parts:
         raise FileNotFoundError(f"no such recording: {path}")
     for part in parts:
-        yield from read(part, topics)
+        yield from read(part, topics, views)
 
 
 def cut_off(path: str | os.PathLike) -> bool:

@@ -55,6 +55,8 @@ class McapSink:
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
+        self._view_channels: dict[tuple[str, str], int] = {}
+        self.views = 0  # Foxglove view messages written (common.views.convert), not counted in ``messages``
         self._flush_every_ns = int(flush_every_s * 1e9)
         self._last_flush = 0
         self._unflushed = False
@@ -96,6 +98,44 @@ class McapSink:
         if log_time_ns - self._last_flush > self._flush_every_ns:
             self._last_flush = log_time_ns
             self.flush()
+
+    def write_views(self, key: str, msg: Any, log_time_ns: int) -> None:
+        """The Foxglove views of ``msg`` (received on ``key``: :func:`common.views.convert.views_of`),
+        each on its view channel, at the source message's log time."""
+        from common.views.convert import schema_record, views_of
+
+        stamp = msg.header.stamp_ns or log_time_ns
+        for v in views_of(key, msg):
+            ch = self._view_channels.get((v.topic, v.schema))
+            if ch is None:
+                if v.schema not in self._schemas:
+                    name, enc, data = schema_record(v.schema)
+                    self._schemas[v.schema] = self._writer.register_schema(name=name, encoding=enc, data=data)
+                ch = self._writer.register_channel(topic=v.topic, message_encoding="json" if v.json else "protobuf",
+                                                   schema_id=self._schemas[v.schema], metadata={"veg_view_of": key})
+                self._view_channels[(v.topic, v.schema)] = ch
+            self._writer.add_message(channel_id=ch, log_time=log_time_ns, publish_time=stamp, data=v.data, sequence=self.views & 0xFFFFFFFF)
+            self.views += 1
+            self.bytes += len(v.data)
+        self._unflushed = True
+
+    def write_views_of(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> bool | None:
+        """The Foxglove views of a payload not yet decoded: None when its schema has no views, False
+        when it does not decode or cannot be drawn (nothing written), True when written."""
+        from common.messages import DecodeError, decode
+        from common.views.convert import has_views
+
+        parsed = schema_of_encoding(encoding)
+        cls = REGISTRY.get(parsed[0]) if parsed else None
+        if cls is None or not has_views(cls.SCHEMA):
+            return None
+        if parsed[1] != cls.VERSION:
+            return False
+        try:
+            self.write_views(key, decode(payload, cls, key=key), log_time_ns)
+        except (DecodeError, ValueError, TypeError):
+            return False
+        return True
 
     def flush(self) -> None:
         """End the chunk in progress and write it out (a SIGKILL keeps what was flushed: readers

@@ -79,6 +79,7 @@ class FinalRecording:
         with self._lock:
             if self._sink is not None:
                 self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns)
+                self._sink.write_views_of(sample.key, sample.payload, sample.encoding, sample.recv_ns)  # Foxglove views beside
 
     @property
     def started(self) -> bool:

@@ -34,6 +34,7 @@ from common.robot_features import robot_features
 from common.finite import nonfinite_fields
 from common.workers import LogThrottle
 from common.graph.attention import active_blocks, demo_frame
+from common.graph.drawing import drawn_graph
 from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
 from services.graph.join import Step, StepJoiner
@@ -91,6 +92,7 @@ class GraphService:
         self.published = self.invalid = self.rejected = 0
         self._seen_episode: int | None = None
         self._seen: set[str] = set()  # objects detected fresh (not stale) in that episode
+        self._term_names = [f"{b.kind}:{b.node}-{b.anchor}" for b in demo.layout.blocks]
         self._active = np.stack([active_blocks(demo.layout, row) for row in demo.plan.anchors])
 
     # ------------------------------------------------------------- inputs (any thread)
@@ -191,10 +193,13 @@ class GraphService:
                            alpha=d.config.alpha, phi=phi)
             terms, cost = sc.terms, sc.value
         src = next(iter(s.streams.values())).header if s.streams else robot.header
+        names, kinds, pos, edges = drawn_graph(frame, d.plan.names, d.plan.anchors[robot.t] if 0 <= robot.t < d.T else None, lay)
         out = GraphState(header=Header(src.stamp_ns, src.frame_id, src.seq), episode=int(s.episode or 0), step=int(robot.t),
                          perception=self.config.perception, state=x, cost_terms=np.asarray(terms, np.float64), cost=float(cost),
                          valid=valid, missing=missing, wait_ms=s.wait_ms, graph_ms=1000.0 * (time.perf_counter() - t0),
-                         infer_ms=float(sum(getattr(m, "infer_ms", 0.0) for m in s.streams.values())))
+                         infer_ms=float(sum(getattr(m, "infer_ms", 0.0) for m in s.streams.values())),
+                         node_names=names, node_kinds=kinds, nodes=pos, edges=edges,
+                         term_names=self._term_names if len(terms) == len(self._term_names) else [])
         self.published += 1
         self.invalid += not valid
         return out

@@ -31,6 +31,8 @@ class RecorderConfig:
     exclude: tuple[str, ...] = field(default=(), metadata={"help": "leave out keys these key expressions match (e.g. 'veg/*/camera/*/rgbd'), counted as excluded"})
     split_mb: float = field(default=0.0, metadata={"help": "start the next file of the series once this many MB are written (0: never)"})
     split_s: float = field(default=0.0, metadata={"help": "start the next file of the series after this many seconds (0: never)"})
+    views: bool = field(default=True, metadata={"help": "write Foxglove views beside the msgpack channels (camera images, calibration, transforms, "
+                                                         "annotations, the graph in 3D, the cost as JSON: common/views/convert.py); --no-views: the bus traffic only"})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})

@@ -14,11 +14,12 @@ from pathlib import Path
 import zenoh  # only for key-expression matching of the topic filter, no session
 
 from common import keys
-from common.recording.channel import UNDECODABLE
+from common.recording.channel import UNDECODABLE, VIEW_PREFIX
 from common.recording.gaps import GapCounter
 from common.recording.reader import channels, cut_off, read_series
 from common.recording.series import next_in_series, series
 from common.recording.sink import McapSink
+from common.views.convert import has_views
 from common.samples import RawSample
 from common.config import to_metadata
 from common.messages import REGISTRY, DecodeError, decode, schema_of_encoding
@@ -59,6 +60,7 @@ class RecorderNode:
                               overwrite=config.overwrite, flush_every_s=FLUSH_S)
         self.parts = [self.path]  # the files this recorder wrote (--split-mb / --split-s start the next)
         self._before = (0, 0)  # messages and bytes of the parts already finished
+        self._views_before = 0
         self._part_started = time.monotonic()
         self._max_bytes = int(config.max_message_mb * 1e6)
         self._queue_bytes_max = int(config.queue_mb * 1e6)
@@ -73,6 +75,7 @@ class RecorderNode:
         self._excluded: dict[str, bool] = {}
         self.undecodable: dict[str, int] = {}
         self.gaps = GapCounter(from_start=config.from_start and self.index == 0)  # a restarted recorder's part starts mid-stream
+        self.view_errors = 0  # messages recorded whose Foxglove views could not be made
         self.missed = 0  # samples the bus saw missing from AdvancedPublishers and could not recover (set by the wiring)
         self.error: BaseException | None = None
         self.on_error: Callable[[BaseException], None] | None = None
@@ -181,6 +184,12 @@ class RecorderNode:
             return
         self.gaps.see(sample.key, msg.header.seq)
         self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, msg.header.stamp_ns)
+        if self.config.views and has_views(cls.SCHEMA):
+            try:
+                self._sink.write_views(sample.key, msg, sample.recv_ns)
+            except (ValueError, TypeError) as e:  # a message that decodes but cannot be drawn: counted, the recording goes on
+                self.view_errors += 1
+                self._warn("views", f"{sample.key}: no Foxglove view of this message ({type(e).__name__}: {e}; {self.view_errors} so far)")
 
     def _maybe_split(self) -> None:
         """Finish this file and go on in the next of its series once ``split_mb`` or ``split_s`` is reached."""
@@ -190,6 +199,7 @@ class RecorderNode:
         self._sink.add_metadata("veg.recorder.part", {"messages": str(self._sink.messages), "reason": "split"})
         self._sink.close()
         self._before = (self._before[0] + self._sink.messages, self._before[1] + self._sink.bytes)
+        self._views_before += self._sink.views
         self.path, self.index = next_in_series(Path(c.out))
         meta = {**self._meta, "veg.series": {"first": c.out, "index": str(self.index)}}
         self._sink = McapSink(self.path, compression=c.compression, chunk_size=c.chunk_size, metadata=meta, flush_every_s=FLUSH_S)
@@ -212,7 +222,7 @@ class RecorderNode:
         written = self._before[1] + self._sink.bytes
         return {"messages": self.messages, "mb": round(written / 1e6, 1), "mb_s": round(written / 1e6 / secs, 1),
                 "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
-                "missed": self.missed, **({"excluded": self.excluded} if self._exclude else {})}
+                "missed": self.missed, "views": self._sink.views + self._views_before, **({"view_errors": self.view_errors} if self.view_errors else {}), **({"excluded": self.excluded} if self._exclude else {})}
 
     def close(self, final: dict | None = None) -> dict:
         """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata
@@ -260,7 +270,7 @@ class Player:
         return list(dict.fromkeys(self._remap(key) for f in self.files for key, _ in channels(f) if self._wanted(key)))
 
     def _wanted(self, key: str) -> bool:
-        if key.startswith(UNDECODABLE):
+        if key.startswith(UNDECODABLE) or key.startswith(VIEW_PREFIX):  # undecodable payloads; Foxglove views
             return False
         return not self._filters or any(f.intersects(zenoh.KeyExpr(key)) for f in self._filters)
 

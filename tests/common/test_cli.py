@@ -145,9 +145,9 @@ def test_hz_says_a_stream_stopped_instead_of_its_last_rate():
 @pytest.mark.process
 def test_a_tool_exits_although_its_bus_never_closes():
     # `veg hz` / `veg echo` stopped by Ctrl-C must end: a close that hangs is given up after its timeout
-    code = ("import time\nfrom common.cli import _close_within\n"
+    code = ("import time\nfrom common.cli import close_within\n"
             "class Stuck:\n    def close(self):\n        time.sleep(60)\n"
-            "print('closing', flush=True)\n_close_within(Stuck(), 0.2)\nprint('not reached')\n")
+            "print('closing', flush=True)\nclose_within(Stuck(), 0.2)\nprint('not reached')\n")
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, cwd=ROOT)
     assert r.returncode == 0 and time.monotonic() - t0 < 20

@@ -73,6 +73,26 @@ def test_a_step_is_published_with_the_frames_header_and_the_oracle_harness_state
     assert not np.allclose(sent[1].state[7:10], sent[0].state[7:10])
 
 
+def test_a_step_carries_the_graph_as_drawn_nodes_kinds_and_the_attended_edges():
+    svc, sent, clock = service()
+    svc.on_robot(robot(0, 5_000))
+    svc.on_stream("objects")(detections(5_000, 42))
+    g = decode(encode(sent[0]), GraphState)
+    demo = svc.demo
+    assert g.node_names == list(demo.plan.names) + ["left_tip", "right_tip", "centre"]
+    row = demo.plan.anchors[0]
+    assert g.node_kinds[:len(row)] == ["anchor" if a else "object" for a in row] and g.node_kinds[len(row):] == ["hand"] * 3
+    assert np.allclose(g.nodes[g.node_names.index("block")], [-0.1, 0.0, 0.02])
+    assert np.allclose(g.nodes[g.node_names.index("centre")], robot(0, 5_000).ee_position, atol=0.05)  # forward kinematics, near the flange
+    # every attended edge joins the step's anchor to another node, and there is one per counted vector term
+    anchors = {i for i, k in enumerate(g.node_kinds) if k == "anchor"}
+    assert len(g.edges) > 0 and all(int(a) in anchors and int(b) != int(a) for a, b in g.edges)
+    counted = [n for n, v in zip(g.term_names, g.cost_terms) if np.isfinite(v) and not n.startswith("point")]
+    assert len(g.term_names) == len(g.cost_terms) and len(counted) <= len(g.edges)
+    with pytest.raises(ValueError, match="node indices"):
+        GraphState(node_names=["a"], node_kinds=["object"], nodes=np.zeros((1, 3)), edges=np.array([[0, 1]])).validate()
+
+
 def test_a_step_whose_perception_never_arrives_is_invalid_and_named(caplog):
     svc, sent, clock = service(perception="learned", timeout_s=0.5)
     with caplog.at_level(logging.WARNING, logger="veg.graph"):

@@ -131,8 +131,8 @@ def test_sigkilled_recording_still_reads(procs, veg, tmp_path):
     assert r.returncode == 0 and f"{len(got)} messages" in r.stdout, r.stderr
     with open(tmp_path / "fixed.mcap", "rb") as f:
         reader = make_reader(f)
-        assert reader.get_summary().statistics.message_count == len(got)
-        assert [m.data for _, _, m in reader.iter_messages()] == [g.payload for g in got]
+        bus = [m.data for _, c, m in reader.iter_messages() if not c.topic.startswith("/")]  # the frames' Foxglove views are kept beside
+        assert bus == [g.payload for g in got]
     assert info(tmp_path / "fixed.mcap").complete
     r = procs.run_veg("recover", str(a), str(tmp_path / "fixed.mcap"))
     assert r.returncode == 2 and "exists" in r.stderr

@@ -88,7 +88,7 @@ def test_gaps_are_counted_per_key_in_stats_and_file(tmp_path):
     meta = info(out).metadata["veg.recorder.stats"]
     assert json.loads(meta["gaps_by_key"]) == {STATE: 157, ACTION: 4}
     inf = info(out)
-    assert {c.key: c.gaps for c in inf.channels} == {STATE: 157, ACTION: 4}
+    assert {c.key: c.gaps for c in inf.channels if not c.view} == {STATE: 157, ACTION: 4}
     # A publisher that restarts numbers from 0 again: not a gap.
     counter = GapCounter()
     assert [counter.see("k", s) for s in (5, 6, 0, 1, 3)] == [0, 0, 0, 0, 1]
@@ -175,13 +175,14 @@ def test_recover_makes_a_cut_off_file_readable_by_the_mcap_library(tmp_path):
         make_reader(f).get_summary()
     assert cut_off(cut) and not info(cut).complete
     readable = len(list(read(cut)))
+    with_views = len(list(read(cut, views=True)))  # the states' Foxglove views are kept too
     got = recover(cut, tmp_path / "fixed.mcap")
-    assert got.messages == readable > 1000 and got.stopped
+    assert got.messages == readable > 1000 and got.messages + got.views == with_views > readable and got.stopped
     with open(tmp_path / "fixed.mcap", "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count == readable
-        assert [m.log_time for _, _, m in reader.iter_messages()] == [10**9 + i for i in range(readable)]
+        assert summary is not None and summary.statistics.message_count == with_views
+        assert [m.log_time for _, c, m in reader.iter_messages() if not c.topic.startswith("/")] == [10**9 + i for i in range(readable)]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert "veg.recorder" in meta and meta["veg.recovered"]["messages"] == str(readable)
     assert info(tmp_path / "fixed.mcap").complete

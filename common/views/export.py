@@ -1,0 +1,101 @@
+"""``veg export foxglove IN.mcap OUT.mcap``: a recording (and the rest of its series) rewritten
+with its Foxglove views (common.views.convert) beside its msgpack channels, for a recording
+made with ``--no-views`` or before views existed. The msgpack channels and the metadata are
+copied as they are (replay reads the new file as it read the old); views already in IN are
+made anew, not copied twice."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.recording.info import MCAP_MAGIC, read_metadata
+from common.recording.reader import cut_off, read_series
+from common.recording.series import series
+from common.recording.sink import McapSink
+
+log = logging.getLogger("veg.export")
+
+
+@dataclass
+class Exported:
+    path: str
+    messages: int = 0  # msgpack messages copied
+    views: int = 0  # Foxglove view messages written
+    undrawn: int = 0  # messages that decode but whose views could not be made
+    undecodable: int = 0  # payloads of IN that are no veg message (copied to @undecodable/ as they were)
+
+
+def check(src: str, out: str, overwrite: bool = False) -> list[Path]:
+    """The parts of IN's series, after the checks (ValueError naming the problem, before any work)."""
+    parts = series(src)
+    if not parts:
+        raise ValueError(f"{src}: no such recording")
+    for p in parts:
+        with open(p, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise ValueError(f"{p}: not an MCAP recording (it does not start with the MCAP magic)")
+    if not out.endswith(".mcap"):
+        raise ValueError(f"{out}: the exported file's name must end in .mcap")
+    if Path(out).resolve() in {p.resolve() for p in parts}:
+        raise ValueError(f"{out}: is the recording itself (write the export to another file)")
+    if Path(out).exists() and not overwrite:
+        raise ValueError(f"{out} exists: name another file, or --overwrite")
+    if not Path(out).resolve().parent.is_dir():
+        raise ValueError(f"cannot write {out}: folder {Path(out).parent} does not exist")
+    return parts
+
+
+def export(src: str, out: str, overwrite: bool = False, progress: bool = False) -> Exported:
+    """Write ``out``: every message of ``src``'s series with the views of those that have them."""
+    from common.recording.channel import UNDECODABLE
+
+    parts = check(src, out, overwrite)
+    first = parts[0]
+    meta = read_metadata(first, not cut_off(first))
+    result = Exported(out)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(desc=f"export {Path(src).name}", unit=" msg", file=sys.stderr)
+    with McapSink(out, metadata=meta, overwrite=overwrite) as sink:
+        for rec in read_series(src):
+            if rec.key.startswith(UNDECODABLE) or not rec.schema:
+                sink.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns, rec.publish_time_ns)
+                result.undecodable += 1
+                continue
+            sink.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns, rec.publish_time_ns)
+            result.messages += 1
+            if sink.write_views_of(rec.key, rec.payload, rec.encoding, rec.log_time_ns) is False:
+                result.undrawn += 1
+                if result.undrawn == 1:
+                    log.warning("%s: no views of a message (it does not decode as its schema's current version, or cannot be drawn)", rec.key)
+            if bar is not None:
+                bar.update(1)
+        result.views = sink.views
+    if bar is not None:
+        bar.close()
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    from common.config import parse
+
+    parser = argparse.ArgumentParser(prog="veg export", description="Convert a recording for other tools. "
+                                     "veg export foxglove IN.mcap OUT.mcap: IN with its Foxglove views (images, calibration, transforms, "
+                                     "annotations, the graph in 3D, the cost) beside its msgpack channels; open OUT in Foxglove or Lichtblick.")
+    parser.add_argument("format", choices=("foxglove",), help="what to export to")
+    parser.add_argument("file", help="the recording (with the rest of its series)")
+    parser.add_argument("out", help="the MCAP file to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    args, _ = parse(parser, argv, lambda a: check(a.file, a.out, a.overwrite))
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    got = export(args.file, args.out, args.overwrite, progress=sys.stderr.isatty())
+    extra = f", {got.undrawn} without views" if got.undrawn else ""
+    print(f"wrote {got.path}: {got.messages} messages and {got.views} Foxglove view messages{extra}"
+          + (f", {got.undecodable} undecodable copied as they were" if got.undecodable else ""))
+    return 0
