@@ -62,7 +62,7 @@ TOOLS: dict[str, Command] = {
     "router": Command("common.router:main", "a Zenoh router for several hosts (services join it with --mode client --connect)"),
     "logs": Command("common.logs:logs_main", "a service's log from veg up --log-dir DIR (last lines, --follow)"),
     "info": Command("common.cli:info_main", "channels, schemas, counts, rates, gaps and duration of a recording (and its series)"),
-    "export": Command("common.views.export:main", "veg export foxglove IN.mcap OUT.mcap: a recording with its Foxglove views (images, transforms, annotations, the graph in 3D, the cost)"),
+    "export": Command("common.views.export:main", "veg export foxglove IN.mcap OUT.mcap: a recording with its Foxglove views; veg export layout OUT.json; veg export still IN.mcap OUT.png"),
     "view": Command("common.views.live:view_main", "serve the Foxglove views over a WebSocket (Foxglove/Lichtblick: Open connection, ws://localhost:8765), live or from --file"),
     "recover": Command("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
     "echo": Command("common.cli:echo_main", "print the messages on a key"),

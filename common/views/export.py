@@ -85,15 +85,57 @@ def export(src: str, out: str, overwrite: bool = False, progress: bool = False) 
 def main(argv: list[str] | None = None) -> int:
     from common.config import parse
 
-    parser = argparse.ArgumentParser(prog="veg export", description="Convert a recording for other tools. "
-                                     "veg export foxglove IN.mcap OUT.mcap: IN with its Foxglove views (images, calibration, transforms, "
-                                     "annotations, the graph in 3D, the cost) beside its msgpack channels; open OUT in Foxglove or Lichtblick.")
-    parser.add_argument("format", choices=("foxglove",), help="what to export to")
-    parser.add_argument("file", help="the recording (with the rest of its series)")
-    parser.add_argument("out", help="the MCAP file to write")
-    parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
-    args, _ = parse(parser, argv, lambda a: check(a.file, a.out, a.overwrite))
+    parser = argparse.ArgumentParser(prog="veg export", description="Convert a recording for other tools (Foxglove, Lichtblick).")
+    sub = parser.add_subparsers(dest="format", required=True, metavar="{foxglove,layout,still}")
+    fox = sub.add_parser("foxglove", help="IN with its Foxglove views beside its msgpack channels", description=__doc__.split("\n\n")[0])
+    fox.add_argument("file", help="the recording (with the rest of its series)")
+    fox.add_argument("out", help="the MCAP file to write")
+    fox.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    lay = sub.add_parser("layout", help="the Foxglove layout of a run (Layouts, Import from file)")
+    lay.add_argument("out", help="the JSON file to write")
+    lay.add_argument("--rig", default="robot-0", help="the robot rig the panels show (veg imitate's first worker: robot-0)")
+    still = sub.add_parser("still", help="a PNG of the layout's panels drawn from a recording's view channels (matplotlib)")
+    still.add_argument("file", help="a recording with views (veg record writes them; veg export foxglove adds them)")
+    still.add_argument("out", help="the PNG to write")
+    still.add_argument("--rig", default="robot-0", help="the robot rig to draw")
+    still.add_argument("--camera", default="front", help="the camera to draw")
+    still.add_argument("--at", type=float, default=0.5, help="where in the recording, 0 (first graph step) to 1 (last)")
+
+    def checked(a):
+        if a.format == "foxglove":
+            return check(a.file, a.out, a.overwrite)
+        from common import keys
+
+        keys.check_rig(a.rig)
+        if a.format == "still":
+            if not Path(a.file).is_file():
+                raise ValueError(f"{a.file}: no such recording")
+            if not 0 <= a.at <= 1:
+                raise ValueError(f"--at {a.at}: expected 0 to 1")
+            if not a.out.endswith(".png"):
+                raise ValueError(f"{a.out}: the still's name must end in .png")
+        if not Path(a.out).resolve().parent.is_dir():
+            raise ValueError(f"cannot write {a.out}: folder {Path(a.out).parent} does not exist")
+        return None
+
+    args, _ = parse(parser, argv, checked)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.format == "layout":
+        from common.views.layout import layout_json
+
+        Path(args.out).write_text(layout_json(args.rig) + "\n")
+        print(f"wrote {args.out}: the Foxglove layout of {args.rig} (in Foxglove: Layouts, Import from file)")
+        return 0
+    if args.format == "still":
+        from common.views.still import render_still
+
+        try:
+            path = render_still(args.file, args.out, args.rig, args.camera, args.at)
+        except ValueError as e:
+            print(f"veg export still: error: {e}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}")
+        return 0
     got = export(args.file, args.out, args.overwrite, progress=sys.stderr.isatty())
     extra = f", {got.undrawn} without views" if got.undrawn else ""
     print(f"wrote {got.path}: {got.messages} messages and {got.views} Foxglove view messages{extra}"

@@ -38,6 +38,7 @@ from services.controller.prepare import resolve_gripper
 from services.controller.run_config import RunConfig
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.imitation import LoopHooks, action_override, learn
+from services.controller.faults import FaultLog
 from services.controller.imitation import summary as imitation_summary
 from services.controller.errors import BadState, EnvLost
 from services.controller.node import imitate
@@ -101,16 +102,34 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     presence = WorkerPresence(config.rigs)
-    watch = rt.bus.watch_alive(lambda tok, alive: tok.service == "sim" and presence.update(tok.rig, tok.instance, alive))
+    faults = FaultLog()
+
+    gone: set[tuple[str, str, str]] = set()
+
+    def on_token(tok, alive: bool) -> None:
+        if tok.service == "sim":
+            presence.update(tok.rig, tok.instance, alive)
+        if tok.rig not in config.rigs:
+            return
+        # every service of a worker's chain on record, the simulator's too: when it goes, and when one comes back after a loss
+        who = (tok.rig, tok.service, tok.instance)
+        if not alive:
+            gone.add(who)
+            faults.add("service_lost", tok.rig, f"{tok.service} instance {tok.instance}: its liveliness token went away", service=tok.service)
+        elif any(g[:2] == who[:2] for g in gone):
+            gone.difference_update({g for g in gone if g[:2] == who[:2]})
+            faults.add("service_back", tok.rig, f"{tok.service} instance {tok.instance}", service=tok.service)
+
+    watch = rt.bus.watch_alive(on_token)
     costs: list[float] = []
     t_start = time.perf_counter() - sum((stages or {}).values())
     try:
         if config.cost == "graph":
-            return _learn_graph(rt, config, out, presence, costs, progress, failed, stages or {})
+            return _learn_graph(rt, config, out, presence, costs, progress, failed, stages or {}, faults)
         return _learn(rt, config, out, presence, costs, progress, failed)
     except BaseException as e:
         reason = "interrupted" if isinstance(e, (KeyboardInterrupt, Stopped)) else f"{type(e).__name__}: {e}"
-        write_stopped_summary(config, reason, costs, presence.event_dicts(), stages or {}, t_start)
+        write_stopped_summary(config, reason, costs, presence.event_dicts(), stages or {}, t_start, faults.rows())
         if len(costs) > 1:  # the iterations that finished, as a finished run's cost.png
             plot_cost_curve({"noisy rollouts (mean)": np.array(costs)}, out / "cost.png",
                             title=f"{config.task} seed {config.seed}: {config.cost} cost, stopped after {len(costs)} iterations")
@@ -120,17 +139,17 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
 
 
 def write_stopped_summary(config: RunConfig, reason: str, costs: list[float], worker_events: list, stages: dict[str, float],
-                          t_start: float) -> Path:
+                          t_start: float, faults: list[dict] | None = None) -> Path:
     """Write ``<out>/summary.json`` of a run that ended early (while it prepared its demonstration or learned)."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "summary.json"
-    path.write_text(json.dumps(stopped_summary(config, out, reason, costs, worker_events, stages, t_start), indent=2, default=float))
+    path.write_text(json.dumps(stopped_summary(config, out, reason, costs, worker_events, stages, t_start, faults), indent=2, default=float))
     return path
 
 
 def stopped_summary(config: RunConfig, out: Path, reason: str, costs: list[float], worker_events: list, stages: dict[str, float],
-                    t_start: float) -> dict:
+                    t_start: float, faults: list[dict] | None = None) -> dict:
     """``summary.json`` of a run that ended early: every fact a finished run's has, those not known None."""
     demo_perception = None
     if config.cost == "graph" and config.demo.endswith(".npz") and Path(config.demo).is_file():
@@ -145,7 +164,7 @@ def stopped_summary(config: RunConfig, out: Path, reason: str, costs: list[float
         "first_success_iteration": None, "final_cost": costs[-1] if costs else None, "final_object_error_m": None,
         "wall_s": round(time.perf_counter() - t_start, 1), "stage_s": {k: round(v, 2) for k, v in stages.items()},
         "gripper_schedule_source": "--gripper-schedule" if config.gripper_schedule else None, "costs": costs,
-        "demo": config.demo, "run": to_dict(config), "worker_events": worker_events,
+        "demo": config.demo, "run": to_dict(config), "worker_events": worker_events, "faults": faults or [],
         "files": sorted({p.name for p in out.iterdir()} | {"summary.json"})}
 
 
@@ -203,7 +222,7 @@ def _learn(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPre
 
 
 def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: WorkerPresence, costs: list[float], progress: bool,
-                 failed: Callable[[], str | None], stages: dict[str, float]) -> dict:
+                 failed: Callable[[], str | None], stages: dict[str, float], faults: FaultLog | None = None) -> dict:
     """The imitation loop (``imitation.learn``) over the bus: the state per step is the graph service's."""
     t_start = time.perf_counter() - sum(stages.values())
     times = StageTimes()
@@ -266,13 +285,14 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
             if final is not None:
                 final.close()
 
-    result = learn(settings, ccfg, envs, demo.cost(), demo, override, Hooks(), times, progress)
+    result = learn(settings, ccfg, envs, demo.cost(), demo, override, Hooks(), times, progress, faults)
     if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png", demo, config.camera) is None:
         rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
     summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,
                                 wall_s=time.perf_counter() - t_start, workers=len(envs), demo=config.demo,
                                 gripper_schedule=gripper.text or None, gripper_schedule_source=gripper.source,
-                                run=to_dict(config), status="done", worker_events=presence.event_dicts())
+                                run=to_dict(config), status="done", worker_events=presence.event_dicts(),
+                                faults=faults.rows() if faults is not None else [], fault_counts=faults.counts() if faults is not None else {})
     write_outputs(out, summary, result, f"{config.task} seed {config.seed}: graph cost, perception={config.perception}")
     ms = summary["step_ms"]
     rt.log.info("success %s (kept iteration %s, first success %s), final cost %.3f, %.0f s; per step (median ms): %s; wrote %s",

@@ -245,7 +245,11 @@ class ImitationSettings:
                 "(the registered, retimed plan's thumb-index midpoint, from the arm's grip point at reset, at the retiming's "
                 "speed; only the hand's moves where both start at an object), PILQR refining them", "choices": PATHS})
     stop_on_success: bool = field(default=False, metadata={"help": "stop updating once the mean execution succeeds (judged the same)"})
-    mean_tries: int = field(default=3, metadata={"help": "tries of a mean execution whose graph state was invalid before the run stops"})
+    mean_tries: int = field(default=3, metadata={"help": "tries of a mean execution, each on the next live worker, before the run may stop "
+                                                              "(it stops only once mean_wait_s has passed too)"})
+    mean_wait_s: float = field(default=30.0, metadata={"help": "seconds a mean execution whose worker or graph state was lost keeps being "
+                                                                "redone on any live worker before the run stops: longer than Zenoh's 10 s lease, "
+                                                                "so a paused or restarted service is back in time"})
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -262,6 +266,8 @@ class ImitationSettings:
             raise ValueError(f"final_weight {self.final_weight}: must be positive")
         if self.mean_tries < 1:
             raise ValueError(f"mean_tries {self.mean_tries}: at least 1")
+        if not (np.isfinite(self.mean_wait_s) and self.mean_wait_s >= 0):
+            raise ValueError(f"mean_wait_s {self.mean_wait_s}: must be 0 or more")
 
     @classmethod
     def for_task(cls, task: str, **given: Any) -> ImitationSettings:

@@ -15,10 +15,11 @@ where ``--help`` cannot see them. ``summary()`` writes all of them into ``summar
 
 from __future__ import annotations
 
+import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -31,7 +32,12 @@ from services.controller.config import ControllerConfig, ImitationSettings
 from services.controller.cost import Cost, FinalWeightedCost, evaluate_samples
 from services.controller.node import BestPolicy, ControllerNode, rollout
 from services.controller.policy import LinearGaussianPolicy
-from services.controller.rollout import InvalidStep, StageTimes
+from services.controller.errors import EnvLost
+from services.controller.faults import FaultLog
+from services.controller.rollout import StageTimes
+
+log = logging.getLogger("veg.controller")
+T_ = TypeVar("T_")
 
 def cloned_tilt(demo: ImitationDemo) -> np.ndarray:
     """(T, 4) NaN but the tilt column: the demonstrator's hand turn per step, within the tilt limit."""
@@ -124,16 +130,44 @@ class LoopResult:
     controller: ControllerConfig
 
 
-def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: ImitationDemo, tries: int, i: int) -> dict:
-    env = next((e for e in envs if getattr(e, "available", True)), envs[0])
-    pol = node.policy
-    for attempt in range(tries):
+def on_live_worker(envs: Sequence, run: Callable[[Any], T_], settings: ImitationSettings, what: str, faults: FaultLog | None = None,
+                   clock=time.monotonic, sleep=time.sleep) -> tuple[Any, T_]:
+    """``run(env)`` on the first live worker: (env, its result). A worker lost or a step invalid on
+    the way (a perception service paused or restarting) redoes it on the next live worker, after a
+    wait that grows (0.5, 1, 2 ... 5 s), until ``mean_tries`` tries have failed AND ``mean_wait_s``
+    has passed: then the last error stops the run. Each redo goes to ``faults``."""
+    deadline = clock() + settings.mean_wait_s
+    start = next((k for k, e in enumerate(envs) if getattr(e, "available", True)), 0)
+    attempt = 0
+    while True:
+        live = [k for k in range(len(envs)) if getattr(envs[k], "available", True)] or list(range(len(envs)))
+        k = next((k for k in live if k >= start), live[0])
+        env = envs[k]
         try:
-            X, U, _ = rollout(env, pol, 0, np.zeros((pol.T, pol.dU)), node.override)
-            break
-        except InvalidStep:
-            if attempt == tries - 1:
+            return env, run(env)
+        except EnvLost as e:  # InvalidStep included
+            attempt += 1
+            if faults is not None:
+                faults.add("mean_execution_redone", getattr(env, "rig", e.worker), f"{what}: {e}", attempt=attempt)
+            if attempt >= settings.mean_tries and clock() >= deadline:
                 raise
+            wait = min(0.5 * 2 ** (attempt - 1), 5.0, max(deadline - clock(), 0.0))
+            log.warning("%s: %s is redone on the next live worker in %.1f s (try %d)", e, what, wait, attempt + 1)
+            sleep(wait)
+            start = k + 1 if k + 1 < len(envs) else 0
+
+
+def execute_mean(envs: Sequence, policy: LinearGaussianPolicy, override: np.ndarray | None, settings: ImitationSettings, i: int,
+                 faults: FaultLog | None = None, clock=time.monotonic, sleep=time.sleep) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The policy's noise-free mean executed on a live worker (:func:`on_live_worker`): (env, X, U)."""
+    env, (X, U, _) = on_live_worker(envs, lambda e: rollout(e, policy, 0, np.zeros((policy.T, policy.dU)), override), settings,
+                                    f"the mean execution of iteration {i}", faults, clock, sleep)
+    return env, X, U
+
+
+def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: ImitationDemo, settings: ImitationSettings, i: int,
+                    faults: FaultLog | None = None) -> dict:
+    env, X, U = execute_mean(envs, node.policy, node.override, settings, i, faults)
     per_step = cost.eval(X, U).l
     row = {"iteration": i, "mean_execution_cost": float(np.sum(per_step)), "success": bool(env.outcomes and env.outcomes[-1]),
            "failed": list(env.why[-1]) if getattr(env, "why", None) else [],
@@ -145,20 +179,23 @@ def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: Imit
 
 def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, cost: Cost, demo: ImitationDemo,
           override: np.ndarray | None = None, hooks: LoopHooks | None = None, times: StageTimes | None = None,
-          progress: bool = False) -> LoopResult:
+          progress: bool = False, faults: FaultLog | None = None) -> LoopResult:
     """The loop over ``envs`` (``RolloutEnv``s that keep ``outcomes``, the simulator's success check per finished
     episode, and ``last_state``, the state after the episode's last action)."""
     hooks, times = hooks or LoopHooks(), times or StageTimes()
     if settings.final_weight != 1.0:
         cost = FinalWeightedCost(cost, settings.final_weight)
     t0 = time.perf_counter()
-    node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=initial_actions(settings, demo))
+    _, x0 = on_live_worker(list(envs), lambda e: np.asarray(e.reset(ccfg.seed), float), settings, "the first reset (the initial policy's x0)", faults)
+    node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=initial_actions(settings, demo), x0=x0)
+    if faults is not None:
+        node.on_lost = lambda e, k: faults.add("rollout_redone", e.worker, str(e), rollout=k)
     times.add("rollouts", time.perf_counter() - t0)
     best = BestPolicy()
 
     def evaluate(i: int, offer: bool = True) -> dict:
         t0 = time.perf_counter()
-        row = _mean_execution(envs, node, cost, demo, settings.mean_tries, i)
+        row = _mean_execution(envs, node, cost, demo, settings, i, faults)
         times.add("evaluate", time.perf_counter() - t0)
         if offer:
             c = row["mean_execution_cost"]
@@ -168,6 +205,8 @@ def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, c
     history, rollout_costs, first_success = [evaluate(0)], [], None
     bar = tqdm(total=settings.iterations, desc=f"{ccfg.algorithm} {demo.task}", disable=not progress)
     for i in range(1, settings.iterations + 1):
+        if faults is not None:
+            faults.iteration = i
         t0 = time.perf_counter()
         samples = node.collect()
         t1 = time.perf_counter()

@@ -103,6 +103,7 @@ def collect_rollouts(
     action_override: np.ndarray | None = None,
     max_workers: int = 8,
     lost_wait_s: float = 60.0,
+    on_lost: Callable[[EnvLost, int], None] | None = None,
 ) -> Samples:
     """``n_rollouts`` episodes, spread over the envs (one thread per env, each env serial, each
     taking the next rollout to do from a shared queue).
@@ -112,6 +113,7 @@ def collect_rollouts(
     :class:`EnvLost` stops taking rollouts and its interrupted one goes back to the queue for the
     others; envs that are not ``available`` are left out; when none is, the rollouts wait up to
     ``lost_wait_s`` for one to come back (a restarted worker), then raise :class:`EnvLost`.
+    ``on_lost(error, rollout)`` hears of every rollout redone (the run's fault log).
     """
     pool = _resolve_envs(envs, n_rollouts, max_workers)
     override = _check_override(action_override, policy.T, policy.dU)
@@ -135,6 +137,8 @@ def collect_rollouts(
                     todo.appendleft(i)
                     lost.append(e)
                 log.warning("%s: redoing its rollout %d on the other workers", e, i)
+                if on_lost is not None:
+                    on_lost(e, i)
                 return
 
     stalled = 0  # rounds in a row that finished no rollout (every env lost again at once)
@@ -207,14 +211,17 @@ class ControllerNode:
         policy: LinearGaussianPolicy | None = None,
         action_override: np.ndarray | None = None,
         initial_actions: np.ndarray | None = None,
+        x0: np.ndarray | None = None,
     ) -> None:
         self.config = config
         self.cost = cost
         self.envs = _resolve_envs(envs, config.rollouts, config.max_workers)
         self.override = _check_override(action_override, config.episode_length, config.dU)
         self.rng = np.random.default_rng(config.seed)
+        self.on_lost: Callable[[EnvLost, int], None] | None = None  # told of every rollout redone (the run's fault log)
         if policy is None:
-            x0 = np.asarray(self.envs[0].reset(config.seed), float)
+            if x0 is None:  # the state the initial policy holds: the first env's at reset, unless given
+                x0 = np.asarray(self.envs[0].reset(config.seed), float)
             policy = initial_policy(config, x0, self.override, initial_actions)
         if policy.T != config.episode_length or policy.dU != config.dU:
             raise ValueError(
@@ -226,7 +233,7 @@ class ControllerNode:
 
     def collect(self) -> Samples:
         return collect_rollouts(
-            self.envs, self.policy, self.config.rollouts, self.rng, self.override, self.config.max_workers
+            self.envs, self.policy, self.config.rollouts, self.rng, self.override, self.config.max_workers, on_lost=self.on_lost
         )
 
     def step(self) -> tuple[Samples, UpdateInfo]:

@@ -170,3 +170,42 @@ def test_rigs_in_use_names_only_the_rigs_of_this_run():
     assert rigs_in_use(alive, ("robot-1", "robot-2")) is None
     msg = rigs_in_use(alive, ("robot-0", "robot-1"))
     assert msg is not None and "sim@robot-0 (vm-1)" in msg and "robot-7" not in msg
+
+
+@pytest.mark.process
+def test_a_12_s_pause_of_every_graph_service_during_the_mean_execution_is_waited_out_and_on_record(procs, tmp_path):
+    """Seen: with a service SIGSTOPped past the 10 s lease during the noise-free mean execution, the run
+    aborted after ~7 s (three tries on the first worker, no wait). Here both workers' graph services stop
+    for 12 s as the first mean execution starts: the run waits, goes round the workers, completes, and
+    ``summary.json`` lists every redone mean execution."""
+    import os
+    import re
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "run"
+    p = procs.veg("imitate", "--task", "push-straight", "--perception", "groundtruth", "--iterations", "1", "--rollouts", "2",
+                  "--workers", "2", "--sim-args", "--substeps 48", "--graph-timeout-s", "1", "--out", str(out), "--no-progress")
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True).start()
+    deadline = time.monotonic() + 300
+    while not any("cost: GRAPH" in x for x in lines) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    pids = [int(m.group(1)) for x in list(lines) if (m := re.search(r"started graph@robot-\d \(pid (\d+)\)", x))]
+    assert len(pids) == 2, "".join(lines)[-3000:]
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    time.sleep(12.0)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGCONT)
+        except ProcessLookupError:
+            raise AssertionError("".join(lines)[-6000:]) from None
+    assert p.wait(timeout=400) == 0, "".join(lines)[-4000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "done" and isinstance(s["success"], bool)
+    redone = [f for f in s["faults"] if f["kind"] == "mean_execution_redone"]
+    assert len(redone) >= 3 and {f["iteration"] for f in redone} == {0} and {f["rig"] for f in redone} == {"robot-0", "robot-1"}, s["faults"]
+    assert s["fault_counts"]["mean_execution_redone"] == len(redone)
+    assert any("redone on the next live worker" in x for x in lines)
