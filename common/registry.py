@@ -40,6 +40,7 @@ SERVICES: tuple[Service, ...] = (
     Service("controller", "services.controller", {
         "controller": Command("services.controller.__main__:main", "the PILQR controller"),
         "imitate": Command("services.controller.__main__:imitate_main", "learn a task by PILQR over the bus"),
+        "eval": Command("services.controller.evaluate:eval_main", "run a saved policy.npz noise-free and report the simulator's success check"),
     }),
     Service("objects", "services.objects", {
         "objects": Command("services.objects.__main__:main", "detect the trained objects in camera frames (veg train objects makes the model); veg objects locate: where a model sees a robot scene's objects at reset"),

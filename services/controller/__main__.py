@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import sys
 
 from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS
 from services.controller.config import ImitationSettings
-from services.controller.run_config import RunConfig, WorkersConfig, rigs_in_use
+from services.controller.run_config import RunConfig, WorkersConfig, rigs_in_use, worker_specs
 from services.controller.prepare import check_demo, check_run, prepare_demo
 
 
@@ -62,29 +61,6 @@ def run_config(a: argparse.Namespace, **fixed) -> RunConfig:
     task = a.task or RunConfig.task
     imitation = dataclass_from_args(ImitationSettings, a, base=ImitationSettings.for_task(task))
     return dataclass_from_args(RunConfig, a, imitation=imitation, **fixed)
-
-
-def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], dict[str, list[str]]]:
-    """The processes ``veg imitate`` starts, and their flags."""
-    specs, extra = [], {}
-    sim = shlex.split(workers.sim_args)
-    for rig in config.rigs:
-        specs.append(f"sim@{rig}")
-        extra[f"sim@{rig}"] = sim + (["--perception", "groundtruth"] if config.cost == "graph" and config.perception == "groundtruth" else [])
-        if config.cost != "graph":
-            continue
-        if config.perception == "learned":
-            specs.append(f"objects@{rig}")
-            extra[f"objects@{rig}"] = ["--model", config.objects_model, "--camera", config.camera]
-            if config.edge_weights().point > 0:  # point nodes: the robot frames' descriptor images
-                specs.append(f"descriptors@{rig}")
-                extra[f"descriptors@{rig}"] = ["--model", config.descriptors_model, "--camera", config.camera]
-        specs.append(f"graph@{rig}")
-        extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
-        if config.edge_weights().point > 0:
-            extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
-                                      "--point-rigid-threshold", str(config.point_rigid_threshold)]
-    return specs, extra
 
 
 def imitate_main(argv: list[str] | None = None) -> int:

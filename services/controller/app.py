@@ -236,26 +236,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
     override = action_override(settings, demo, gripper.override)
     t0 = time.perf_counter()
-    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
-    if config.perception == "learned" and demo.weights.point > 0:
-        services += ("descriptors",)
-    rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
-                      failed=lambda: failed() and f"a worker failed: {failed()}",
-                      what=" (start them with `veg sim --rig RIG [--perception groundtruth]`, `veg graph --rig RIG --demo F` and, for learned "
-                           "perception, `veg objects --rig RIG --model M`)")
+    envs = graph_envs(rt, config, demo, presence, times, failed)
     times.add("start", time.perf_counter() - t0)
-    envs = []
-    for rig in config.rigs:
-        states = GraphStates()
-        rt.bus.subscribe(keys.graph_state(rig), GraphState, states.on_state, mode="reliable", history=False)
-
-        def status(rig=rig):
-            return rt.bus.call_procedure(rig, SIM.status, Empty(), timeout=config.step_timeout_s)
-
-        envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
-                             config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
-                             stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
-    _chain_ready(envs, rt.log)
     rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: GRAPH (demonstration %s, perception %s%s), state dim %d",
                 config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), config.demo, config.perception,
                 ", a NAMED ORACLE" if config.perception == "groundtruth" else "", demo.dim)
@@ -299,6 +281,32 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
                 summary["success"], result.kept, result.first_success, summary["final_cost"], summary["wall_s"],
                 ", ".join(f"{k} {v['median']:.1f}" for k, v in ms.items()), out)
     return summary
+
+
+def graph_envs(rt: ServiceRuntime, config: RunConfig, demo: ImitationDemo, presence: WorkerPresence, times: StageTimes,
+               failed: Callable[[], str | None] = lambda: None) -> list[GraphEnv]:
+    """One ``GraphEnv`` per worker of ``config.rigs``, once every process of its chain is up (liveliness)
+    and a reset's graph state has come through (:func:`_chain_ready`)."""
+    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
+    if config.perception == "learned" and demo.weights.point > 0:
+        services += ("descriptors",)
+    rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
+                      failed=lambda: failed() and f"a worker failed: {failed()}",
+                      what=" (start them with `veg sim --rig RIG [--perception groundtruth]`, `veg graph --rig RIG --demo F` and, for learned "
+                           "perception, `veg objects --rig RIG --model M`)")
+    envs = []
+    for rig in config.rigs:
+        states = GraphStates()
+        rt.bus.subscribe(keys.graph_state(rig), GraphState, states.on_state, mode="reliable", history=False)
+
+        def status(rig=rig):
+            return rt.bus.call_procedure(rig, SIM.status, Empty(), timeout=config.step_timeout_s)
+
+        envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
+                             config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
+                             stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
+    _chain_ready(envs, rt.log)
+    return envs
 
 
 def _chain_ready(envs: list[GraphEnv], log, tries: int = 3) -> None:

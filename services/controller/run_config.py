@@ -4,6 +4,7 @@ starts (``WorkersConfig``); the loop's own are ``config.ImitationSettings``, PIL
 from __future__ import annotations
 
 import math
+import shlex
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -175,3 +176,26 @@ def rigs_in_use(alive: list, rigs: tuple[str, ...]) -> str | None:
     names = ", ".join(f"{t.service}@{t.rig} ({t.instance})" for t in taken)
     return (f"this bus already has services on the rigs this run starts: {names}. Another veg imitate, or workers "
             "started by hand? Stop them, or give this run a bus of its own (VEG_BUS_PORT=N or --bus-config)")
+
+
+def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], dict[str, list[str]]]:
+    """The processes ``veg imitate`` starts, and their flags."""
+    specs, extra = [], {}
+    sim = shlex.split(workers.sim_args)
+    for rig in config.rigs:
+        specs.append(f"sim@{rig}")
+        extra[f"sim@{rig}"] = sim + (["--perception", "groundtruth"] if config.cost == "graph" and config.perception == "groundtruth" else [])
+        if config.cost != "graph":
+            continue
+        if config.perception == "learned":
+            specs.append(f"objects@{rig}")
+            extra[f"objects@{rig}"] = ["--model", config.objects_model, "--camera", config.camera]
+            if config.edge_weights().point > 0:  # point nodes: the robot frames' descriptor images
+                specs.append(f"descriptors@{rig}")
+                extra[f"descriptors@{rig}"] = ["--model", config.descriptors_model, "--camera", config.camera]
+        specs.append(f"graph@{rig}")
+        extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
+        if config.edge_weights().point > 0:
+            extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
+                                      "--point-rigid-threshold", str(config.point_rigid_threshold)]
+    return specs, extra

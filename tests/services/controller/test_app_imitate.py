@@ -71,7 +71,7 @@ def test_bad_imitate_flags_fail_before_work(procs, veg):
 
 @pytest.mark.unit
 def test_imitate_starts_a_graph_service_per_worker_with_the_perception_named():
-    from services.controller.__main__ import worker_specs
+    from services.controller.run_config import worker_specs
     from services.controller.run_config import RunConfig, WorkersConfig
 
     w = WorkersConfig(workers=2)
@@ -134,6 +134,15 @@ def test_imitate_learns_from_the_graph_with_groundtruth_perception(procs, tmp_pa
     # subscribed one episode before the final rollouts only (not all run long): still every state of the 2 final rollouts
     counts = {c.key: c.count for c in inf.channels}
     assert counts.get("veg/robot-0/graph/state", 0) >= 2 * 31 and counts.get("veg/robot-0/sim/robot/state", 0) >= 2 * 31, counts
+    # veg eval: the kept policy run noise-free again, from the run's summary, judged by the simulator's check as the run judged it
+    r = procs.run_veg("eval", str(out / "policy.npz"), "--sim-args", "--substeps 48", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ev = json.loads((out / "eval.json").read_text())
+    assert ev["success"] == s["success"] and ev["failed"] == s["failed"] and ev["seed"] == 0 and ev["perception"] == "groundtruth"
+    assert ev["cost"] == pytest.approx(s["final_cost"], rel=1e-3), (ev["cost"], s["final_cost"])
+    assert "veg eval: push-straight seed 0: the policy" in r.stdout
+    bad = procs.run_veg("eval", str(tmp_path / "none.npz"), timeout=60)
+    assert bad.returncode == 2 and "no such policy file" in bad.stderr
 
 
 @pytest.mark.process
