@@ -17,10 +17,10 @@ from common.cli import close_within, key_expr, short_repr, stop_on_signals
 from common.config import parse
 from common.errors import RemoteError, RpcTimeout
 from common.messages import Message, schema_of_encoding
-from common.procedures import SIM, Procedure
+from common.procedures import REPLAY, SIM, Procedure
 from common.service import service_parser, setup_logging
 
-TABLES = {t.service: t for t in (SIM,)}  # every service's procedures (common.procedures)
+TABLES = {t.service: t for t in (SIM, REPLAY)}  # every service's procedures (common.procedures)
 
 
 def keys_main(argv: list[str]) -> int:

@@ -114,3 +114,9 @@ SIM = Procedures(
     render=Procedure(RenderRequest, RGBDFrame, errors=(NoEpisode, ValueError), help="render one camera now"),
     status=Procedure(Empty, EpisodeStatus, help="where the episode stands"),
 )
+
+REPLAY = Procedures(
+    "replay",
+    pause=Procedure(Empty, Empty, help="hold the replay where it is (veg replay --pause starts it held)"),
+    resume=Procedure(Empty, Empty, help="go on replaying from where it was held"),
+)

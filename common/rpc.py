@@ -157,6 +157,13 @@ class RpcMixin:
                 raise RpcTimeout(key, service, timeout, absent=False, detail=" (the query ended with no reply)")
             time.sleep(0.05)
 
+    def get_raw(self, key: str, payload: bytes, encoding: str, *, timeout: float = 2.0) -> list[tuple[bool, bytes]]:
+        """One query of ``payload`` as it is (no request id, no decoding): ``(ok, payload)`` per reply.
+        For tools that send what a client never would (``bench/fuzz.py``); clients use :meth:`call`."""
+        replies = self._s.get(key, payload=payload, encoding=zenoh.Encoding(encoding), timeout=timeout,
+                              target=zenoh.QueryTarget.BEST_MATCHING)
+        return [(r.ok is not None, (r.ok.payload if r.ok is not None else r.err.payload).to_bytes()) for r in replies]
+
     def _wait_for_service(self, key: str, deadline: float) -> bool:
         """Whether a queryable for ``key`` is known (waiting for one until ``deadline``)."""
         querier = self._queriers.get(key)

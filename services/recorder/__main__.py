@@ -8,6 +8,8 @@ import sys
 import time
 
 from common.config import add_dataclass_arguments, dataclass_from_args
+from common.messages import Empty
+from common.procedures import REPLAY
 from common.service import ServiceRuntime, parse, service_parser
 from services.recorder.config import RecorderConfig, ReplayConfig
 from services.recorder.node import Player, RecorderNode
@@ -72,6 +74,20 @@ def replay_main(argv: list[str] | None = None) -> int:
     args, player = parse(parser, argv, lambda a: Player(dataclass_from_args(ReplayConfig, a, rig=a.rig if a.rig_given else None)))
     config = player.config
     with ServiceRuntime.from_args("replay", args) as rt:
+        def hold(_req: Empty) -> Empty:
+            player.pause()
+            rt.log.info("held (replay.pause)")
+            return Empty()
+
+        def go_on(_req: Empty) -> Empty:
+            player.resume()
+            rt.log.info("going on (replay.resume)")
+            return Empty()
+
+        rt.bus.serve_procedure(rt.rig, REPLAY.pause, hold)
+        rt.bus.serve_procedure(rt.rig, REPLAY.resume, go_on)
+        if config.pause:
+            rt.log.info("held until `veg call replay.resume --rig %s`", rt.rig)
         rt.ready()
         pubs = {}
         for key in player.keys():

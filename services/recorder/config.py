@@ -76,6 +76,9 @@ class ReplayConfig:
     rig: str | None = field(default=None, metadata={"help": "republish on this rig instead (veg/robot/... -> veg/<rig>/...)"})
     wait_s: float = field(default=2.0, metadata={"help": "seconds to wait for a subscriber before the first message"})
     start_s: float = field(default=0.0, metadata={"help": "begin this many seconds (log time) after the recording's first message"})
+    remap: tuple[str, ...] = field(default=(), metadata={"help": "OLD=NEW: republish keys that start with the key OLD under NEW instead "
+                                                              "(whole chunks: veg/robot/camera/front=veg/robot/camera/left); after --rig"})
+    pause: bool = field(default=False, metadata={"help": "start held: nothing goes out until `veg call replay.resume` (`veg call replay.pause` holds it again)"})
 
     def __post_init__(self) -> None:
         if not self.file:
@@ -88,3 +91,15 @@ class ReplayConfig:
             raise ValueError(f"wait_s {self.wait_s}: must not be negative")
         if not self.start_s >= 0:
             raise ValueError(f"start_s {self.start_s}: must not be negative")
+        for rule in self.remap:
+            old, sep, new = rule.partition("=")
+            if not sep or not old or not new:
+                raise ValueError(f"remap {rule!r}: expected OLD=NEW (two keys)")
+            for side, k in (("OLD", old), ("NEW", new)):
+                check_key_expr(k, f"remap {side}")
+                if any(c in k for c in "*$?#"):
+                    raise ValueError(f"remap {rule!r}: {side} must be a key, not a pattern")
+
+    def remaps(self) -> list[tuple[str, str]]:
+        """(old, new) key prefixes, the longest first (the most specific rule wins)."""
+        return sorted((tuple(r.split("=", 1)) for r in self.remap), key=lambda p: -len(p[0]))  # type: ignore[misc]

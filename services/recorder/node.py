@@ -263,7 +263,11 @@ class Player:
         self.config = config
         self.files = series(config.file)
         self._filters = [zenoh.KeyExpr(t) for t in config.topics]
+        self._remaps = config.remaps()
         self.stats = ReplayStats()
+        self.running = threading.Event()  # cleared: held (--pause, pause()); the log-time clock stops with it
+        if not config.pause:
+            self.running.set()
 
     def keys(self) -> list[str]:
         """The (remapped) keys the recording will publish on."""
@@ -275,7 +279,18 @@ class Player:
         return not self._filters or any(f.intersects(zenoh.KeyExpr(key)) for f in self._filters)
 
     def _remap(self, key: str) -> str:
-        return keys.remap_rig(key, self.config.rig) if self.config.rig else key
+        key = keys.remap_rig(key, self.config.rig) if self.config.rig else key
+        for old, new in self._remaps:
+            if key == old or key.startswith(old + "/"):
+                return new + key[len(old):]
+        return key
+
+    def pause(self) -> None:
+        """Hold the replay where it is (from any thread): nothing goes out until :meth:`resume`."""
+        self.running.clear()
+
+    def resume(self) -> None:
+        self.running.set()
 
     def run(self, publish: Callable[[str, bytes, str], None], stop: threading.Event | None = None) -> ReplayStats:
         stop = stop or threading.Event()
@@ -291,6 +306,14 @@ class Player:
                 # --start-s: skip the recording's first seconds (log times in a file are nearly, not strictly, in order)
                 if self.config.start_s and rec.log_time_ns < first_ns + self.config.start_s * 1e9:
                     continue
+                if not self.running.is_set():  # held: wait, then go on as if no time had passed
+                    held = time.monotonic()
+                    while not self.running.wait(0.1):
+                        if stop.is_set():
+                            break
+                    if stop.is_set():
+                        break
+                    t0_wall += time.monotonic() - held
                 if not self.config.fast:
                     if t0_log is None:
                         t0_log = rec.log_time_ns

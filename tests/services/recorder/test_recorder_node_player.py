@@ -72,3 +72,31 @@ def test_replay_starts_later_in_the_recording(recording):
     assert [decode(p, RobotState).t for _, _, p in out] == [3, 4]  # messages at 0.3 and 0.4 s
     with pytest.raises(ValueError, match="start_s"):
         ReplayConfig(file=str(recording), start_s=-1)
+
+
+@pytest.mark.unit
+def test_remap_moves_keys_by_whole_chunks_after_the_rig_and_bad_rules_are_refused(recording):
+    cfg = ReplayConfig(file=str(recording), fast=True, rig="robot-3",
+                       remap=("veg/robot-3/camera=veg/robot-3/cam2", "veg/robot-3/camera/front=veg/robot-3/left"))
+    assert sorted(Player(cfg).keys()) == ["veg/robot-3/left/meta", "veg/robot-3/sim/robot/state"]  # the longest rule wins
+    assert {k for _, k, _ in play(cfg)} == {"veg/robot-3/left/meta", "veg/robot-3/sim/robot/state"}
+    chunk = ReplayConfig(file=str(recording), fast=True, remap=("veg/robot/sim/rob=veg/x",))
+    assert "veg/robot/sim/robot/state" in Player(chunk).keys()  # 'rob' is no whole chunk of 'robot'
+    for rule, words in (("veg/a", "OLD=NEW"), ("veg/*=veg/b", "not a pattern"), ("veg//a=veg/b", "not a Zenoh key expression")):
+        with pytest.raises(ValueError, match=words):
+            ReplayConfig(file=str(recording), remap=(rule,))
+
+
+@pytest.mark.unit
+def test_pause_holds_everything_until_resumed_and_the_pacing_goes_on_from_there(recording):
+    player = Player(ReplayConfig(file=str(recording), pause=True))
+    out: list[float] = []
+    t = threading.Thread(target=player.run, args=(lambda k, p, e: out.append(time.monotonic()), threading.Event()), daemon=True)
+    t.start()
+    time.sleep(0.5)
+    assert out == []  # held from the start
+    resumed = time.monotonic()
+    player.resume()
+    t.join(10)
+    assert len(out) == 5 and out[0] - resumed < 0.3
+    assert out[-1] - out[0] >= 0.4 - 0.01  # the recording's own spacing after the hold, not squeezed

@@ -36,3 +36,20 @@ def test_a_recorder_joining_a_replay_late_still_gets_its_first_messages(bus, pro
     assert rec.returncode == 0, out
     got = list(read(b))
     assert sorted((r.key, r.payload) for r in got) == sorted((keys.remap_rig(r.key, "other"), r.payload) for r in read(a)), [r.key for r in got]
+
+
+def test_a_paused_replay_sends_nothing_until_veg_call_resumes_it_on_the_remapped_keys(bus, procs, tmp_path):
+    a = tmp_path / "a.mcap"
+    with McapSink(a) as sink:
+        for i in range(5):
+            sink.write(keys.sim_robot_state("robot"), encode(RobotState(header=Header(10**9 + i, "table", i), t=i)), RobotState.encoding(), 10**9 + i * 10**7)
+    got: list[RobotState] = []
+    bus.subscribe("veg/robot/arm/**", RobotState, got.append, mode="reliable")
+    replay = procs.veg("replay", str(a), "--pause", "--remap", "veg/robot/sim/robot=veg/robot/arm/one", "--wait-s", "5")
+    assert wait_for(lambda: any(t.service == "replay" for t in bus.alive()), timeout=60)
+    assert not wait_for(lambda: bool(got), timeout=2.0)  # held
+    r = procs.run_veg("call", "replay.resume", timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert wait_for(lambda: len(got) == 5, timeout=30), len(got)
+    assert [m.t for m in got] == list(range(5))
+    assert replay.wait(timeout=60) == 0
