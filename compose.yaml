@@ -64,7 +64,8 @@ services:
   objects:
     <<: [*veg, *gpu]
     profiles: [perception]
-    command: ["objects", "--rig", "robot", "--model", "/recordings/objects.pt", "--device", "auto"]
+    # --replicas 0: copies split the frames by membership (their liveliness tokens), so --scale objects=N just works
+    command: ["objects", "--rig", "robot", "--model", "/recordings/objects.pt", "--device", "auto", "--replicas", "0"]
     volumes:
       - recordings:/recordings
 

@@ -13,6 +13,10 @@ pair results with frames::
 * **Replicas.** Several processes may share one stream: replica ``i`` of ``n`` takes the frames
   whose header ``seq % n == i`` (read before decoding, :func:`common.recording.header.read_seq`),
   so each frame is processed once with no coordination; the others are ``skipped`` at once.
+  ``i`` and ``n`` are given (flags, ``veg up``'s numbering) or, by membership, follow the live
+  replicas' liveliness tokens (:meth:`Perception.set_membership`: ``docker compose --scale``);
+  while one joins or leaves, a frame may be taken by two replicas or by none, for as long as the
+  token takes to reach the others (milliseconds on one host).
 * **Bad input.** A payload that is not an RGB-D frame is counted (``malformed``) and dropped; a
   frame ``process`` raises on is counted (``errors``) and dropped; either way the service goes on,
   with one log line per kind of failure, rate-limited.
@@ -98,7 +102,21 @@ class Perception:
 
     def mine(self, seq: int) -> bool:
         """Whether this replica takes the frame numbered ``seq``."""
-        return seq % self.replicas == self.replica
+        replica, replicas = self.replica, self.replicas  # one pair: set_membership may swap it from another thread
+        return seq % replicas == replica
+
+    def set_membership(self, instances: list[str], me: str) -> tuple[int, int] | None:
+        """Replicas by membership: this process is ``me`` among the live ``instances`` of its service on
+        its rig (their liveliness tokens); the k-th of n in sorted order takes ``seq % n == k``. None (no
+        change) while ``me`` is not among them yet: until then it takes every frame."""
+        live = sorted(set(instances))
+        if me not in live:
+            return None
+        pair = (live.index(me), len(live))
+        if pair == (self.replica, self.replicas):
+            return None
+        self.replica, self.replicas = pair
+        return pair
 
     # ---------------------------------------------------------------- a bus thread: never blocks
 

@@ -170,10 +170,26 @@ class ServiceRuntime:
         (declared request and reply types, once-only where the table says so)."""
         return [self.bus.serve_procedure(self.rig, p, getattr(service, p.name)) for p in procedures]
 
-    def perceive(self, pipeline: Perception, source_key: str, out_key: str, stats_every: float = 10.0) -> None:
+    def perceive(self, pipeline: Perception, source_key: str, out_key: str, stats_every: float = 10.0, membership: bool = False) -> None:
         """Run a frame -> message pipeline until stopped: its frames from ``source_key`` (raw, every
         one handed over, so the replica filter sees them all), its messages on ``out_key`` with the
-        source frame's header, one worker thread, ``rt.ready()``, the stats logged now and then."""
+        source frame's header, one worker thread, ``rt.ready()``, the stats logged now and then.
+        ``membership``: the replica index and count follow the live instances of this service on this
+        rig (their liveliness tokens), so copies started without numbers split the frames."""
+        if membership:
+            live: set[str] = set()
+            lock = threading.Lock()
+
+            def on_token(tok, alive: bool) -> None:
+                if tok.service != self.service or tok.rig != self.rig:
+                    return
+                with lock:
+                    (live.add if alive else live.discard)(tok.instance)
+                    changed = pipeline.set_membership(list(live), self.instance)
+                if changed:
+                    self.log.info("replica %d of %d (by membership: %s)", changed[0], changed[1], ", ".join(sorted(live)))
+
+            self._owned_watch = self.bus.watch_alive(on_token, rig=self.rig)
         pub = self.bus.publisher(out_key, pipeline.output)
         self.bus.subscribe(source_key, None, pipeline.offer, mode="reliable", capacity=64, history=False)
         worker = threading.Thread(target=pipeline.run, args=(lambda m: pub.publish(m, keep_header=True), self.stop),

@@ -54,3 +54,13 @@ def test_graph_and_controller_read_one_demonstration_and_the_detector_a_model():
     assert flag("objects", "--model").startswith("/recordings/")
     for name in ("graph", "controller", "objects"):
         assert any(v.endswith(":/recordings") for v in SERVICES[name]["volumes"]), name
+
+
+def test_scaled_objects_copies_split_frames_by_membership():
+    """``docker compose up --scale objects=2`` starts identical containers: the command must not fix
+    an index (both said "replica 0 of 1" and detected every frame twice), and its flags must parse."""
+    from services.objects.config import ObjectsConfig
+
+    cmd = SERVICES["objects"]["command"]
+    assert cmd[cmd.index("--replicas") + 1] == "0" and "--replica" not in cmd
+    ObjectsConfig(model="m.pt", replicas=0)  # by membership: accepted

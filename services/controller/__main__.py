@@ -82,7 +82,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
         # Before any work: a second run on these rigs would drive the first's simulators. Peers are
         # found by gossip, one by one: ask once none new has come for 1 s (none at all: 3 s), as veg list.
         rt.bus.wait_peers(3.0, settle=1.0)
-        busy = rigs_in_use(rt.bus.alive(), config.rigs)
+        busy = rigs_in_use(rt.bus.alive(), config.rigs, workers.remote)
         if busy:
             print(f"veg imitate: {busy}", file=sys.stderr)
             return 2

@@ -18,6 +18,7 @@ from common.tasks import EdgeWeights, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
 
 COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
+REMOTE_SERVICES = ("objects", "descriptors", "graph")  # veg imitate --remote: may run on another host
 PERCEPTIONS = ("learned", "groundtruth")  # groundtruth: a NAMED ORACLE, only when asked
 
 
@@ -154,10 +155,17 @@ class WorkersConfig:
     workers: int = field(default=2, metadata={"help": "simulator processes to start (rigs robot-0 ...)"})
     sim_args: str = field(default="", metadata={"help": "extra flags for each simulator, e.g. \"--substeps 48\""})
     worker_restarts: int = field(default=3, metadata={"help": "crashes of one worker (within 60 s) that are restarted; the run goes on without a worker past them"})
+    remote: tuple[str, ...] = field(default=(), metadata={
+        "help": "services of each worker's chain that run elsewhere (objects, descriptors, graph: e.g. perception on a GPU host, "
+                "`veg objects --rig robot-0 --model M` there): not started here; the run waits for them on the bus"})
 
     def __post_init__(self) -> None:
         if not 1 <= self.workers <= 8:
             raise ValueError(f"workers {self.workers}: 1 to 8")
+        object.__setattr__(self, "remote", tuple(x for r in self.remote for x in r.split(",") if x))  # --remote objects,descriptors too
+        bad = [r for r in self.remote if r not in REMOTE_SERVICES]
+        if bad:
+            raise ValueError(f"remote {', '.join(bad)}: a service of the chain that may run elsewhere is one of {', '.join(REMOTE_SERVICES)}")
         if self.worker_restarts < 0:
             raise ValueError(f"worker_restarts {self.worker_restarts}: 0 or more")
 
@@ -166,11 +174,12 @@ class WorkersConfig:
         return tuple(f"robot-{i}" for i in range(self.workers))
 
 
-def rigs_in_use(alive: list, rigs: tuple[str, ...]) -> str | None:
+def rigs_in_use(alive: list, rigs: tuple[str, ...], remote: tuple[str, ...] = ()) -> str | None:
     """What ``veg imitate`` must not share: services already up on the rigs it is about to start
-    (``alive``: the bus's liveliness tokens, ``common.keys.AliveToken``). Two runs on one bus with
-    the same rig names would step and reset each other's simulators; None when the rigs are free."""
-    taken = [t for t in alive if t.rig in rigs]
+    (``alive``: the bus's liveliness tokens, ``common.keys.AliveToken``), less the ``remote`` ones it
+    waits for instead of starting. Two runs on one bus with the same rig names would step and reset
+    each other's simulators; None when the rigs are free."""
+    taken = [t for t in alive if t.rig in rigs and t.service not in remote]
     if not taken:
         return None
     names = ", ".join(f"{t.service}@{t.rig} ({t.instance})" for t in taken)
@@ -198,4 +207,7 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
         if config.edge_weights().point > 0:
             extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
                                       "--point-rigid-threshold", str(config.point_rigid_threshold)]
+    if workers.remote:  # run elsewhere: waited for on the bus (graph_envs), not started
+        specs = [sp for sp in specs if sp.partition("@")[0] not in workers.remote]
+        extra = {k: v for k, v in extra.items() if k.partition("@")[0] not in workers.remote}
     return specs, extra

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def build(a) -> tuple[ObjectsConfig, ObjectsService]:  # a bad flag, VEG_REPLICA or model file: exit 2
         config = dataclass_from_args(ObjectsConfig, a)
-        replica, replicas = replica_of(config.replica, a.replicas)
+        replica, replicas = (0, 1) if config.replicas == 0 else replica_of(config.replica, a.replicas)  # 0: by membership
         set_threads(config.threads)
         node = ObjectsNode.from_file(config.model, choose_device(config.device), camera=config.camera,
                                      cfg=DetectConfig(min_score=config.min_score))
@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     args, (config, svc) = parse(parser, argv, build)
     with ServiceRuntime.from_args("objects", args) as rt:
         warm = svc.node.warm_up()  # before the liveliness token: the first frame of a chain step is then served in time
-        rt.log.info("objects %s from %s; replica %d of %d; warm-up %.2f s", ", ".join(svc.node.names), config.model, svc.replica,
-                    svc.replicas, warm)
-        rt.perceive(svc, keys.camera_rgbd(rt.rig, config.camera), keys.objects_detections(rt.rig, config.camera))
+        rt.log.info("objects %s from %s; %s; warm-up %.2f s", ", ".join(svc.node.names), config.model,
+                    "replicas by membership" if config.replicas == 0 else f"replica {svc.replica} of {svc.replicas}", warm)
+        rt.perceive(svc, keys.camera_rgbd(rt.rig, config.camera), keys.objects_detections(rt.rig, config.camera), membership=config.replicas == 0)
     return 0
 
 

@@ -71,7 +71,9 @@ class ObjectsConfig:
     model: str = field(default="", metadata={"help": "model file written by `veg train objects`"})
     camera: str = field(default="front", metadata={"help": "reads veg/<rig>/camera/<camera>/rgbd"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda or auto", "choices": ("cpu", "cuda", "auto")})
-    replicas: int = field(default=1, metadata={"help": "replicas sharing the stream: this one takes frames with seq % replicas == replica"})
+    replicas: int = field(default=1, metadata={"help": "replicas sharing the stream: this one takes frames with seq % replicas == replica; "
+                                                        "0: by membership, index and count from the live copies' liveliness tokens "
+                                                        "(docker compose --scale objects=N)"})
     replica: int = field(default=-1, metadata={"help": "this replica's index (-1: from VEG_REPLICA, set by `veg up objects objects`, else 0)"})
     threads: int = field(default=1, metadata={"help": "torch CPU threads (0: one per core; 1 is faster on a shared, loaded CPU)"})
     min_score: float = field(default=0.5, metadata={"help": "drop detections scoring less"})
@@ -81,9 +83,11 @@ class ObjectsConfig:
         if not self.model:
             raise ValueError("--model is required (a file written by `veg train objects`)")
         keys.stream("robot", "camera", self.camera, "rgbd")
-        if self.replicas < 1:
-            raise ValueError(f"replicas {self.replicas}: must be at least 1")
-        if self.replica >= self.replicas:
+        if self.replicas < 0:
+            raise ValueError(f"replicas {self.replicas}: must be at least 1, or 0 (by membership)")
+        if self.replicas == 0 and self.replica >= 0:
+            raise ValueError(f"replica {self.replica} with replicas 0: by membership the index is not given")
+        if self.replicas and self.replica >= self.replicas:
             raise ValueError(f"replica {self.replica}: must be below replicas {self.replicas}")
         if not 0.0 <= self.min_score <= 1.0:
             raise ValueError(f"min_score {self.min_score}: must be in [0, 1]")
@@ -98,7 +102,7 @@ class TrainConfig:
     steps: int = field(default=200, metadata={"help": "training steps"})
     batch: int = field(default=16, metadata={"help": "synthetic images (windows of them with --crop) per step"})
     lr: float = field(default=5e-3, metadata={"help": "learning rate"})
-    crop: int = field(default=128, metadata={"help": "train on CROP x CROP windows of the synthetic frames (around an object 70 %% of the time; 0: whole frames)"})
+    crop: int = field(default=128, metadata={"help": "train on CROP x CROP windows of the synthetic frames (around an object 70 % of the time; 0: whole frames)"})
     dice: float = field(default=1.0, metadata={"help": "weight of the object classes' soft Dice loss added to the cross-entropy"})
     object_weight: float = field(default=1.0, metadata={"help": "cross-entropy weight of the object classes against the background's 1"})
     width: int = field(default=8, metadata={"help": "U-Net channels of the first level"})

@@ -63,6 +63,37 @@ def test_two_replicas_share_one_stream_each_frame_once(procs, bus, model):
 
 
 @pytest.mark.process
+def test_copies_started_alike_split_the_stream_by_membership_as_compose_scale_starts_them(procs, bus, model):
+    """``docker compose up --scale objects=2`` starts two identical containers: with ``--replicas 0``
+    each takes its index and the count from the live copies' liveliness tokens."""
+    got = _collect(bus)
+    copies = [procs.veg("objects", "--model", str(model), "--rig", "robot", "--replicas", "0") for _ in range(2)]
+    assert wait_for(_live(bus, 2), timeout=60)
+    lines: list[list[str]] = [[], []]
+    for i, c in enumerate(copies):
+        threading.Thread(target=lambda c=c, i=i: lines[i].extend(c.stdout), daemon=True).start()
+    assert wait_for(lambda: all(any("of 2 (by membership" in x for x in ls) for ls in lines), timeout=30), lines
+    pub = procs.start("-m", "tests.helpers.publish_frames", keys.camera_rgbd("robot", "front"), "40")
+    assert pub.wait(timeout=60) == 0
+    assert wait_for(lambda: {38, 39} <= {m.header.seq for m in got}, timeout=30)
+    seqs = [m.header.seq for m in got]
+    assert len(seqs) == len(set(seqs)) and {s % 2 for s in seqs} == {0, 1}  # each frame once, both copies at work
+    said = sorted(next(x for x in ls if "by membership" in x and "of 2" in x).split("replica ")[1][:6] for ls in lines)
+    assert said == ["0 of 2", "1 of 2"], said
+
+
+@pytest.mark.unit
+def test_membership_gives_each_live_copy_its_own_index_and_none_before_it_is_seen():
+    from common.perception import Perception
+
+    p = Perception()
+    assert p.set_membership(["b", "c"], "a") is None and p.mine(7)  # not seen yet: takes every frame
+    assert p.set_membership(["c", "a", "b"], "b") == (1, 3) and [s for s in range(6) if p.mine(s)] == [1, 4]
+    assert p.set_membership(["a", "b", "c"], "b") is None  # no change
+    assert p.set_membership(["b"], "b") == (0, 1)
+
+
+@pytest.mark.process
 def test_a_damaged_model_file_stops_the_service_with_a_clear_error(procs, model, tmp_path):
     bad = tmp_path / "cut.pt"
     bad.write_bytes(model.read_bytes()[:300])
