@@ -12,9 +12,12 @@ access control by certificate common name (:func:`access_control`):
   perception streams; only ``sim`` and ``camera`` camera frames;
 * a liveliness token ``veg/<rig>/@alive/<service>/...`` only by that service's role.
 
-Not restricted yet: who may *read* a stream (every authenticated role may subscribe to frames),
-the demo rig's procedures, and ``replay`` (it republishes anything). Everything else is allowed
-to every authenticated role.
+* camera frames are delivered only to the roles that use them (:data:`FRAME_READERS`): a subscription
+  to ``veg/*/camera/**`` from any other (the simulator, the camera, replay) is refused, and no frame
+  is sent to it.
+
+Not restricted yet: who may read the other streams, the demo rig's procedures, and ``replay`` (it
+republishes anything). Everything else is allowed to every authenticated role.
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ OWNED: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "descriptors": (("put",), (f"{ANY_RIG}/descriptors/**",), ("descriptors", "replay")),
     "frames": (("put",), (f"{ANY_RIG}/camera/**",), ("sim", "camera", "replay")),
 }
+# Who may read camera frames: the services that use them, the recorder and the controller (its final
+# rollouts' recording), and a person at the CLI (veg echo, veg view); the simulator and the camera
+# publish them and have no business subscribing.
+FRAME_READERS = ("objects", "hands", "descriptors", "graph", "recorder", "controller", "veg")
 TOKEN_OWNERS = ("sim", "camera", "objects", "hands", "descriptors", "graph", "recorder", "controller", "replay")
 
 
@@ -73,6 +80,11 @@ def access_control() -> dict:
     for rule_id, (messages, key_exprs, owners) in OWNED.items():
         rules.append({"id": rule_id, "messages": list(messages), "flows": ["ingress"], "permission": "deny", "key_exprs": list(key_exprs)})
         policies.append({"rules": [rule_id], "subjects": [r for r in ROLES if r not in owners]})
+    # reading frames: neither a subscription from, nor a frame to, a role that does not use them
+    rules.append({"id": "frames-subscribe", "messages": ["declare_subscriber"], "flows": ["ingress"], "permission": "deny",
+                  "key_exprs": [f"{ANY_RIG}/camera/**"]})
+    rules.append({"id": "frames-deliver", "messages": ["put"], "flows": ["egress"], "permission": "deny", "key_exprs": [f"{ANY_RIG}/camera/**"]})
+    policies.append({"rules": ["frames-subscribe", "frames-deliver"], "subjects": [r for r in ROLES if r not in FRAME_READERS and r != "router"]})
     for owner in TOKEN_OWNERS:
         rule_id = f"token-{owner}"
         rules.append({"id": rule_id, "messages": ["liveliness_token"], "flows": ["ingress"], "permission": "deny",

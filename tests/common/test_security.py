@@ -40,7 +40,7 @@ def test_only_authenticated_roles_join_and_each_does_only_its_part(procs, certs)
     def bus(role):
         return Bus(BusConfig(mode="client", connect=(ep,), certs=certs, role=role, router_wait_s=30)).open()
 
-    sim, ctl, objs, graph = bus("sim"), bus("controller"), bus("objects"), bus("graph")
+    sim, ctl, objs, graph, cam = bus("sim"), bus("controller"), bus("objects"), bus("graph"), bus("camera")
     try:
         # No certificate of the CA: cannot join at all.
         with pytest.raises(BusOpenError, match="no Zenoh router answers"):
@@ -70,6 +70,15 @@ def test_only_authenticated_roles_join_and_each_does_only_its_part(procs, certs)
         objs.publisher(keys.graph_state("robot"), m.GraphState, reliable=True).publish(m.GraphState(step=99))
         graph.publisher(keys.graph_state("robot"), m.GraphState, reliable=True).publish(m.GraphState(step=1))
         assert wait_for(lambda: len(states) >= 1, timeout=10)
+        # Frames: the objects service gets them, the camera role (which only publishes frames) gets none.
+        seen, peeked = [], []
+        objs.subscribe(keys.camera_rgbd("robot", "front"), None, seen.append, mode="reliable", history=False)
+        cam.subscribe(keys.camera_rgbd("robot", "front"), None, peeked.append, mode="reliable", history=False)
+        frames = sim.publisher(keys.camera_rgbd("robot", "front"), m.RGBDFrame, reliable=True)
+        assert frames.wait_matched(10)
+        for _ in range(3):
+            frames.publish(m.RGBDFrame(header=m.Header.now("front")))
+        assert wait_for(lambda: len(seen) >= 3, timeout=10)
         # A rogue liveliness token: objects posing as a simulator is not seen.
         objs.declare_alive("robot", "sim", "rogue")
         sim.declare_alive("robot", "sim", "real")
@@ -81,8 +90,9 @@ def test_only_authenticated_roles_join_and_each_does_only_its_part(procs, certs)
         assert len(steps) == 1, "a forged step ran"
         assert [s.step for s in states] == [1], "a forged graph state reached the controller"
         assert not any(t.instance == "rogue" for t in ctl.alive("robot", timeout=1.0)), "a rogue sim token is listed"
+        assert peeked == [], "a frame reached a role that does not read frames"
     finally:
-        for b in (sim, ctl, objs, graph):
+        for b in (sim, ctl, objs, graph, cam):
             b.close()
         router.terminate()
         out, _ = router.communicate(timeout=30)
