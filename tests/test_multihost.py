@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -16,57 +15,18 @@ import time
 import pytest
 
 from tests.conftest import ROOT, wait_for
+from tools.netns import ROUTER_TO_CONTROL, ROUTER_TO_PERCEPTION, Hosts, unavailable
 
 pytestmark = [pytest.mark.process, pytest.mark.train]
 
 NAMES = ("purple_ring", "yellow_octagon")
 
 
-def _ip(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
-
-
-class Hosts:
-    """Three namespaces ``<tag>-r`` (router), ``<tag>-p`` (perception), ``<tag>-c`` (control), two
-    veth links (10.77.1.0/24 router-perception, 10.77.2.0/24 router-control)."""
-
-    def __init__(self, tag: str):
-        self.r, self.p, self.c = f"{tag}-r", f"{tag}-p", f"{tag}-c"
-        self.made: list[str] = []
-        for ns in (self.r, self.p, self.c):
-            r = _ip("netns", "add", ns)
-            if r.returncode:
-                raise RuntimeError(f"ip netns add {ns}: {r.stderr.strip()}")
-            self.made.append(ns)
-            self._ok("-n", ns, "link", "set", "lo", "up")
-        for i, (ns, name) in enumerate(((self.p, "p"), (self.c, "c")), start=1):
-            a, b = f"{tag[-6:]}{name}r", f"{tag[-6:]}{name}h"  # interface names: at most 15 characters
-            self._ok("link", "add", a, "type", "veth", "peer", "name", b)
-            self._ok("link", "set", a, "netns", self.r)
-            self._ok("link", "set", b, "netns", ns)
-            self._ok("-n", self.r, "addr", "add", f"10.77.{i}.1/24", "dev", a)
-            self._ok("-n", ns, "addr", "add", f"10.77.{i}.2/24", "dev", b)
-            self._ok("-n", self.r, "link", "set", a, "up")
-            self._ok("-n", ns, "link", "set", b, "up")
-
-    def _ok(self, *args: str) -> None:
-        r = _ip(*args)
-        if r.returncode:
-            raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
-
-    def cmd(self, ns: str, *argv: str) -> list[str]:
-        return ["ip", "netns", "exec", ns, *argv]
-
-    def close(self) -> None:
-        for ns in self.made:
-            _ip("netns", "del", ns)  # its veth ends go with it
-
-
 @pytest.fixture
 def hosts():
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("network namespaces need root and iproute2's ip (here: "
-                    f"{'not root' if os.geteuid() else 'no ip command'})")
+    why = unavailable()
+    if why:
+        pytest.skip(f"cannot make network namespaces here: {why}")
     try:
         h = Hosts(f"veg{os.getpid() % 100000}")
     except RuntimeError as e:
@@ -120,12 +80,12 @@ def test_a_learned_imitate_goes_through_a_router_with_perception_on_another_host
         assert wait_for(lambda: reach(hosts, hosts.c, "10.77.2.1", 7447) == "ok", timeout=30)
         assert reach(hosts, hosts.c, "10.77.1.2", 7447) == "unreachable"
         objects = start(hosts.p, "objects", "--rig", "robot-0", "--model", model, "--camera", "front",
-                        "--mode", "client", "--connect", "tcp/10.77.1.1:7447", log="objects.log")
+                        "--mode", "client", "--connect", ROUTER_TO_PERCEPTION, log="objects.log")
         out = tmp_path / "run"
         run = subprocess.run(hosts.cmd(hosts.c, *veg, "imitate", "--task", "push-straight", "--demo-groundtruth", "--objects-model", model,
                                        "--remote", "objects", "--workers", "1", "--iterations", "1", "--rollouts", "2",
                                        "--sim-args", "--substeps 48", "--out", str(out), "--no-progress",
-                                       "--mode", "client", "--connect", "tcp/10.77.2.1:7447"),
+                                       "--mode", "client", "--connect", ROUTER_TO_CONTROL),
                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
         logs = {p.name: p.read_text()[-2000:] for p in tmp_path.glob("*.log")}
         assert run.returncode == 0, run.stderr[-4000:] + json.dumps(logs, indent=1)
