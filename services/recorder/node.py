@@ -274,7 +274,7 @@ class Player:
         return list(dict.fromkeys(self._remap(key) for f in self.files for key, _ in channels(f) if self._wanted(key)))
 
     def _wanted(self, key: str) -> bool:
-        if key.startswith(UNDECODABLE) or key.startswith(VIEW_PREFIX):  # undecodable payloads; Foxglove views
+        if key.startswith(("@", VIEW_PREFIX)):  # @undecodable/, veg rerun's @rerun/ (no bus keys); Foxglove views
             return False
         return not self._filters or any(f.intersects(zenoh.KeyExpr(key)) for f in self._filters)
 
