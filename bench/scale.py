@@ -38,6 +38,7 @@ from common import keys  # noqa: E402
 from common.bus import Bus, BusConfig  # noqa: E402
 from common.messages import CameraCalibration, Header, ObjectDetections, RawImage, RGBDFrame  # noqa: E402
 from tools import netns  # noqa: E402
+from tools.procs import stop_all  # noqa: E402
 
 W, H = 320, 240
 
@@ -97,14 +98,7 @@ def run(layout: str, replicas: int, m: Path, rate: float, seconds: float, tmp: P
             return _measure_in(hosts, layout, replicas, rate, seconds, tmp, env)
         return _measure(mine, replicas, rate, seconds)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs)
         if hosts is not None:
             hosts.close()
 

@@ -10,17 +10,15 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
 from tests.conftest import ROOT, wait_for
+from tests.helpers.objects_model import small_push_model
 from tools.netns import ROUTER_TO_CONTROL, ROUTER_TO_PERCEPTION, Hosts, unavailable
+from tools.procs import stop_all
 
 pytestmark = [pytest.mark.process, pytest.mark.train]
-
-NAMES = ("purple_ring", "yellow_octagon")
-
 
 @pytest.fixture
 def hosts():
@@ -37,15 +35,7 @@ def hosts():
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    """A small push-straight objects model (the trainer's recipe, fewer steps)."""
-    from services.objects.config import TrainConfig
-    from services.objects.fitting import train_and_save
-    from services.objects.frames import sim_scenes
-
-    out = tmp_path_factory.mktemp("objects") / "push.pt"
-    path, _, names = train_and_save(sim_scenes("push-straight"), TrainConfig(out=str(out), steps=100, batch=8, names=NAMES, progress=False))
-    assert tuple(names) == NAMES
-    return str(path)
+    return small_push_model(tmp_path_factory.mktemp("objects"))
 
 
 PROBE = """
@@ -96,13 +86,4 @@ def test_a_learned_imitate_goes_through_a_router_with_perception_on_another_host
         assert s["step_ms"]["infer_ms"]["median"] > 0, s["step_ms"]  # every step's detections came from the perception host
         assert objects.poll() is None, logs["objects.log"]
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        wait_for(lambda: all(p.poll() is not None for p in procs), timeout=10)
-        time.sleep(0.2)
+        stop_all(procs)

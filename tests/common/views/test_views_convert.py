@@ -58,14 +58,20 @@ def messages():
     return out
 
 
+def write(path, views: bool = True, metadata=None):
+    """``messages()`` into ``path``, 0.1 s of log time apart, with their views or without."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with McapSink(path, metadata=metadata) as sink:
+        for i, (key, msg) in enumerate(messages()):
+            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i * 10**8)
+            if views:
+                sink.write_views(key, msg, 10_000 + i * 10**8)
+    return path
+
+
 @pytest.fixture
 def recording(tmp_path):
-    path = tmp_path / "r.mcap"
-    with McapSink(path) as sink:
-        for i, (key, msg) in enumerate(messages()):
-            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i)
-            sink.write_views(key, msg, 10_000 + i)
-    return path
+    return write(tmp_path / "r.mcap")
 
 
 def test_every_view_decodes_with_its_registered_schema_and_images_match_the_frames(recording):
@@ -140,16 +146,13 @@ def test_a_message_without_views_gets_none_and_a_bad_graph_is_refused_by_its_che
 
 
 def test_veg_export_foxglove_adds_views_to_a_recording_without_them(tmp_path, veg):
-    src = tmp_path / "plain.mcap"
-    with McapSink(src, metadata={"veg.run": {"task": "push-straight"}}) as sink:
-        for i, (key, msg) in enumerate(messages()):
-            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i)
+    src = write(tmp_path / "plain.mcap", views=False, metadata={"veg.run": {"task": "push-straight"}})
     assert info(src).views == 0
     out = tmp_path / "fox.mcap"
     run = veg("export", "foxglove", str(src), str(out))
     assert run.returncode == 0, run.stderr
     assert f"{len(messages())} messages" in run.stdout
-    assert read_views(out).keys() == read_views_of_sink(tmp_path).keys()
+    assert read_views(out).keys() == read_views(write(tmp_path / "direct.mcap")).keys()
     inf = info(out)
     assert inf.messages == len(messages()) and inf.metadata["veg.run"] == {"task": "push-straight"}
     again = veg("export", "foxglove", str(src), str(out))
@@ -160,12 +163,3 @@ def test_veg_export_foxglove_adds_views_to_a_recording_without_them(tmp_path, ve
     bad = veg("export", "foxglove", str(not_mcap), str(tmp_path / "y.mcap"))
     assert bad.returncode == 2 and "not an MCAP recording" in bad.stderr and not (tmp_path / "y.mcap").exists()
     assert json.loads(veg("info", "--json", str(out)).stdout)["views"] == inf.views
-
-
-def read_views_of_sink(folder):
-    path = folder / "direct.mcap"
-    with McapSink(path) as sink:
-        for i, (key, msg) in enumerate(messages()):
-            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i)
-            sink.write_views(key, msg, 10_000 + i)
-    return read_views(path)

@@ -13,6 +13,7 @@ import pytest
 
 from common import keys
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame, RobotState
+from tests.helpers.ws import connect
 from tests.conftest import free_port
 from common.views.read import message_class
 
@@ -27,17 +28,8 @@ def frame(seq: int) -> RGBDFrame:
 
 
 async def client(port: int, want: set[str], timeout: float = 30.0) -> tuple[dict[str, dict], bytes]:
-    import websockets
-
     deadline = time.monotonic() + timeout
-    while True:
-        try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5, max_size=None)
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.2)
+    ws = await connect(port, timeout)
     async with ws:
         channels: dict[str, dict] = {}
         subscribed = False

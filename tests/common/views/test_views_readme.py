@@ -11,10 +11,9 @@ import time
 
 import pytest
 
-from common.messages import encode
 from common.recording.info import info
-from common.recording.sink import McapSink
-from tests.common.views.test_views_convert import messages
+from tests.common.views.test_views_convert import write
+from tests.helpers.ws import connect
 from tests.conftest import ROOT, free_port
 
 
@@ -25,27 +24,9 @@ def lines() -> list[list[str]]:
     return [shlex.split(line.split("  #")[0].strip())[1:] for line in block.splitlines() if line.startswith("veg ")]
 
 
-def write(path, views: bool):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with McapSink(path) as sink:
-        for i, (key, msg) in enumerate(messages()):
-            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i * 10**8)
-            if views:
-                sink.write_views(key, msg, 10_000 + i * 10**8)
-
-
 async def advertised(port: int, timeout: float = 30.0) -> set[str]:
-    import websockets
-
     deadline = time.monotonic() + timeout
-    while True:
-        try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5, max_size=None)
-            break
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.2)
+    ws = await connect(port, timeout)
     topics: set[str] = set()
     async with ws:
         while time.monotonic() < deadline and "/veg/robot-0/graph/state/scene" not in topics:

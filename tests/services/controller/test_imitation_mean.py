@@ -10,20 +10,9 @@ from services.controller.imitation import execute_mean
 from services.controller.node import initial_policy
 from services.controller.rollout import InvalidStep
 from services.controller.toy import PointMassEnv
+from tests.helpers.clock import Clock
 
 pytestmark = pytest.mark.unit
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, s):
-        assert s >= 0
-        self.t += s
 
 
 class Paused(PointMassEnv):

@@ -17,16 +17,9 @@ from common.graph.nodes import ObjectNode
 from services.graph.node import GraphService
 from common.graph.state import full_state, robot_frame
 from tests.helpers.graph_scenes import NAMES, demo_graph
+from tests.helpers.clock import Clock
 
 pytestmark = pytest.mark.unit
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
 
 
 

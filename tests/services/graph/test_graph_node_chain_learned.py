@@ -16,24 +16,16 @@ from common.messages import GraphState, GroundTruth, ObjectDetections
 from common.robot_features import ROBOT_DIM, robot_features
 from services.controller.rollout import GraphEnv, GraphStates, InvalidStep, SimWorker, StageTimes
 from tests.conftest import wait_for
+from tests.helpers.objects_model import NAMES, small_push_model
 from tests.helpers.sim_recording import Recording
 
 pytestmark = [pytest.mark.process, pytest.mark.train]
 
-NAMES = ("purple_ring", "yellow_octagon")
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    """A small push-straight objects model (the trainer's recipe, fewer steps): finds both objects."""
-    from services.objects.config import TrainConfig
-    from services.objects.fitting import train_and_save
-    from services.objects.frames import sim_scenes
-
-    out = tmp_path_factory.mktemp("objects") / "push.pt"
-    path, _, names = train_and_save(sim_scenes("push-straight"), TrainConfig(out=str(out), steps=100, batch=8, names=NAMES, progress=False))
-    assert tuple(names) == NAMES
-    return str(path)
+    return small_push_model(tmp_path_factory.mktemp("objects"))
 
 
 def test_learned_chain_returns_the_right_steps_state_and_a_lost_objects_service_marks_the_step_invalid(bus, procs, model, tmp_path):
