@@ -4,10 +4,11 @@ lease) and SIGKILLed once, its supervisor left to restart it.
 The run: ``veg imitate --task push-straight --record-demo`` (learned perception both sides, 2
 workers), with ``veg up recorder`` recording the workers' streams beside it. Once learning has
 started, in turn for objects@robot-0, graph@robot-0, sim@robot-1 and the recorder: SIGSTOP, 12 s,
-SIGCONT, wait until it works again; then SIGKILL, wait until its restarted copy works. "Works" is
-seen on the bus: a new detection (objects), graph state (graph), robot state (sim) after the
-fault, or the recorder's token back and its file growing. Recovery time is from SIGCONT (or the
-kill) to then. From the run's ``summary.json``: whether it completed, its ``faults`` (rollouts and
+SIGCONT, wait until it works again; then SIGKILL, wait until its restarted copy works. Recovery
+time (``recovery_s``) is from SIGCONT (or the kill) until the service is back on the bus (its
+liveliness token; a new instance after a kill); ``working_s`` until its output flows again: a new
+detection (objects), graph state (graph), robot state (sim) heard after the fault, or the
+recorder's file growing, which includes when the controller next uses that worker. From the run's ``summary.json``: whether it completed, its ``faults`` (rollouts and
 mean executions redone, services lost and back). Frames lost from the recording: the frames the
 simulators say they published (``sim.status``) minus those in the recording's series.
 
@@ -154,19 +155,26 @@ def main() -> None:
                         os.kill(pid, signal.SIGKILL)
                     t_fault = time.monotonic()
                     deadline = t_fault + 60.0
-                    ok = False
-                    while time.monotonic() < deadline and imitate.poll() is None:
+                    service, _, rig = name.partition("@")
+                    before = {t.instance for t in bus.alive(timeout=0.5) if t.service == service and t.rig == (rig or "robot")}
+                    up_s = working_s = None
+                    while time.monotonic() < deadline and imitate.poll() is None and working_s is None:
                         if kind == "kill" and lines.pid(name, n_before) is None:
                             time.sleep(0.05)
                             continue  # not restarted yet
-                        ok = recorder_works(bus, rec, t_fault) if key is None else heard.since(key, t_fault)
-                        if ok:
-                            break
+                        if up_s is None:  # the service back on the bus: its token (a new instance after a kill)
+                            now = {t.instance for t in bus.alive(timeout=0.5) if t.service == service and t.rig == (rig or "robot")}
+                            if now and (kind == "stop" or now - before):
+                                up_s = time.monotonic() - t_fault
+                        if up_s is not None and (recorder_works(bus, rec, t_fault) if key is None else heard.since(key, t_fault)):
+                            working_s = time.monotonic() - t_fault  # and its output flowing again (the controller's use of it included)
                         time.sleep(0.05)
+                    ok = up_s is not None and working_s is not None
                     r = {"service": name, "fault": "SIGSTOP 12 s" if kind == "stop" else "SIGKILL", "injected": True, "recovered": ok,
-                         "recovery_s": round(time.monotonic() - t_fault, 2) if ok else None}
+                         "recovery_s": round(up_s, 2) if up_s is not None else None, "working_s": round(working_s, 2) if working_s is not None else None}
                     results.append(r)
-                    print(f"{name:>16} {r['fault']:>12}: {'recovered in %.2f s' % r['recovery_s'] if ok else 'NOT recovered'}", flush=True)
+                    print(f"{name:>16} {r['fault']:>12}: " + (f"back on the bus in {r['recovery_s']:.2f} s, its output again after {r['working_s']:.2f} s"
+                                                            if ok else f"NOT recovered ({r})"), flush=True)
                     time.sleep(3.0)
             code = imitate.wait(timeout=3600)
     finally:
