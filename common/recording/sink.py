@@ -99,13 +99,13 @@ class McapSink:
             self._last_flush = log_time_ns
             self.flush()
 
-    def write_views(self, key: str, msg: Any, log_time_ns: int) -> None:
+    def write_views(self, key: str, msg: Any, log_time_ns: int, images: str = "raw") -> None:
         """The Foxglove views of ``msg`` (received on ``key``: :func:`common.views.convert.views_of`),
         each on its view channel, at the source message's log time."""
         from common.views.convert import schema_record, views_of
 
         stamp = msg.header.stamp_ns or log_time_ns
-        for v in views_of(key, msg):
+        for v in views_of(key, msg, images):
             ch = self._view_channels.get((v.topic, v.schema))
             if ch is None:
                 if v.schema not in self._schemas:
@@ -119,7 +119,7 @@ class McapSink:
             self.bytes += len(v.data)
         self._unflushed = True
 
-    def write_views_of(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> bool | None:
+    def write_views_of(self, key: str, payload: bytes, encoding: str, log_time_ns: int, images: str = "raw") -> bool | None:
         """The Foxglove views of a payload not yet decoded: None when its schema has no views, False
         when it does not decode or cannot be drawn (nothing written), True when written."""
         from common.messages import DecodeError, decode
@@ -132,7 +132,7 @@ class McapSink:
         if parsed[1] != cls.VERSION:
             return False
         try:
-            self.write_views(key, decode(payload, cls, key=key), log_time_ns)
+            self.write_views(key, decode(payload, cls, key=key), log_time_ns, images)
         except (DecodeError, ValueError, TypeError):
             return False
         return True

@@ -9,7 +9,7 @@ message's header stamp, so an annotation lands on the image it was computed from
 
 | veg message | views |
 |---|---|
-| `RGBDFrame` | `<key>/color`, `<key>/depth` (`RawImage`), `<key>/calibration` (`CameraCalibration`), `/tf` (`FrameTransforms`: table -> camera) |
+| `RGBDFrame` | `<key>/color` (`RawImage`, or `CompressedImage` with ``images`` "jpeg"/"png"), `<key>/depth` (`RawImage`), `<key>/calibration` (`CameraCalibration`), `/tf` (`FrameTransforms`: table -> camera) |
 | `RobotState` | `/tf` (table -> gripper), `<key>/plot` (JSON: gripper opening, end-effector xyz) |
 | `HandKeypoints` | `<key>/annotations` (`ImageAnnotations`: keypoints, grasp state) |
 | `ObjectDetections` | `<key>/annotations` (`ImageAnnotations`: boxes and names; masks are not drawn) |
@@ -101,7 +101,21 @@ def _image(fm, stamp, frame: str, img) -> Any:
                        step=int(img.step), data=data.tobytes())
 
 
-def _rgbd(fm, key: str, msg) -> list[View]:
+IMAGES = ("raw", "jpeg", "png")  # how the colour image goes into its view
+
+
+def _compressed(fm, stamp, frame: str, img, fmt: str):
+    import cv2  # here: only a recorder asked for compressed views loads OpenCV
+
+    rgb = np.ascontiguousarray(img.data)
+    ok, buf = cv2.imencode("." + fmt, rgb[..., ::-1] if img.encoding == "rgb8" else rgb,
+                           [cv2.IMWRITE_JPEG_QUALITY, 90] if fmt == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {img.width}x{img.height} {img.encoding} image as {fmt}")
+    return fm.CompressedImage(timestamp=stamp, frame_id=frame, data=buf.tobytes(), format=fmt)
+
+
+def _rgbd(fm, key: str, msg, images: str = "raw") -> list[View]:
     rig, stamp = rig_of(key), _stamp(fm, msg.header.stamp_ns)
     cam = f"{rig}/{msg.header.frame_id or 'camera'}"
     depth = msg.depth
@@ -114,7 +128,9 @@ def _rgbd(fm, key: str, msg) -> list[View]:
                                  D=[float(v) for v in c.D], K=[float(v) for v in np.ravel(c.K)], R=[float(v) for v in np.ravel(c.R)],
                                  P=[float(v) for v in np.ravel(c.P)])
     tf = fm.FrameTransforms(transforms=[_transform(fm, stamp, f"{rig}/table", cam, c.pose)])
-    return [View(f"/{key}/color", "RawImage", _image(fm, stamp, cam, msg.color).encode()),
+    color = (View(f"/{key}/color", "RawImage", _image(fm, stamp, cam, msg.color).encode()) if images == "raw" else
+             View(f"/{key}/color", "CompressedImage", _compressed(fm, stamp, cam, msg.color, images).encode()))
+    return [color,
             View(f"/{key}/depth", "RawImage", _image(fm, stamp, cam, depth).encode()),
             View(f"/{key}/calibration", "CameraCalibration", calib.encode()),
             View(TF_TOPIC, "FrameTransforms", tf.encode())]
@@ -210,10 +226,15 @@ def has_views(schema: str) -> bool:
     return schema in CONVERTERS
 
 
-def views_of(key: str, msg: Message) -> list[View]:
-    """The Foxglove views of ``msg`` received on ``key`` (empty for a message without views)."""
+def views_of(key: str, msg: Message, images: str = "raw") -> list[View]:
+    """The Foxglove views of ``msg`` received on ``key`` (empty for a message without views);
+    ``images``: the colour image as it is, or compressed ("jpeg", "png": smaller files)."""
+    if images not in IMAGES:
+        raise ValueError(f"images {images!r}: expected one of {', '.join(IMAGES)}")
     conv = CONVERTERS.get(type(msg).SCHEMA)
-    return conv(_fm(), key, msg) if conv else []
+    if conv is None:
+        return []
+    return conv(_fm(), key, msg, images) if conv is _rgbd else conv(_fm(), key, msg)
 
 
 def schema_record(schema: str) -> tuple[str, str, bytes]:

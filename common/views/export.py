@@ -49,7 +49,7 @@ def check(src: str, out: str, overwrite: bool = False) -> list[Path]:
     return parts
 
 
-def export(src: str, out: str, overwrite: bool = False, progress: bool = False) -> Exported:
+def export(src: str, out: str, overwrite: bool = False, progress: bool = False, images: str = "raw") -> Exported:
     """Write ``out``: every message of ``src``'s series with the views of those that have them."""
     from common.recording.channel import UNDECODABLE
 
@@ -70,7 +70,7 @@ def export(src: str, out: str, overwrite: bool = False, progress: bool = False) 
                 continue
             sink.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns, rec.publish_time_ns)
             result.messages += 1
-            if sink.write_views_of(rec.key, rec.payload, rec.encoding, rec.log_time_ns) is False:
+            if sink.write_views_of(rec.key, rec.payload, rec.encoding, rec.log_time_ns, images) is False:
                 result.undrawn += 1
                 if result.undrawn == 1:
                     log.warning("%s: no views of a message (it does not decode as its schema's current version, or cannot be drawn)", rec.key)
@@ -91,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     fox.add_argument("file", help="the recording (with the rest of its series)")
     fox.add_argument("out", help="the MCAP file to write")
     fox.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    fox.add_argument("--images", choices=("raw", "jpeg", "png"), default="raw", help="the colour image in the views: as it is, or compressed")
     lay = sub.add_parser("layout", help="the Foxglove layout of a run (Layouts, Import from file)")
     lay.add_argument("out", help="the JSON file to write")
     lay.add_argument("--rig", default="robot-0", help="the robot rig the panels show (veg imitate's first worker: robot-0)")
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"wrote {path}")
         return 0
-    got = export(args.file, args.out, args.overwrite, progress=sys.stderr.isatty())
+    got = export(args.file, args.out, args.overwrite, progress=sys.stderr.isatty(), images=args.images)
     extra = f", {got.undrawn} without views" if got.undrawn else ""
     print(f"wrote {got.path}: {got.messages} messages and {got.views} Foxglove view messages{extra}"
           + (f", {got.undecodable} undecodable copied as they were" if got.undecodable else ""))

@@ -57,7 +57,12 @@ def render_still(src: str | Path, out: str | Path, rig: str = "robot-0", camera:
 
     ax = fig.add_subplot(grid[0, 0])
     img = _at(views[f"{rgbd}/color"], t_ns)
-    ax.imshow(np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3))
+    if hasattr(img, "format"):  # a foxglove.CompressedImage (veg record --view-images jpeg|png)
+        import cv2
+
+        ax.imshow(cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1])
+    else:
+        ax.imshow(np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3))
     if ann_t in views:
         a = _at(views[ann_t], t_ns)
         for p in a.points:

@@ -33,6 +33,8 @@ class RecorderConfig:
     split_s: float = field(default=0.0, metadata={"help": "start the next file of the series after this many seconds (0: never)"})
     views: bool = field(default=True, metadata={"help": "write Foxglove views beside the msgpack channels (camera images, calibration, transforms, "
                                                          "annotations, the graph in 3D, the cost as JSON: common/views/convert.py); --no-views: the bus traffic only"})
+    view_images: str = field(default="raw", metadata={"help": "the colour image in the views: as it is, or compressed (jpeg, png) to keep files small",
+                                                       "choices": ("raw", "jpeg", "png")})
     compression: str = field(default="lz4", metadata={"help": "chunk compression", "choices": tuple(COMPRESSIONS)})
     chunk_size: int = field(default=4 * 1024 * 1024, metadata={"help": "bytes per MCAP chunk"})
     queue: int = field(default=512, metadata={"help": "messages held while the writer catches up; beyond it they are dropped and counted"})

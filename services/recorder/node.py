@@ -186,7 +186,7 @@ class RecorderNode:
         self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, msg.header.stamp_ns)
         if self.config.views and has_views(cls.SCHEMA):
             try:
-                self._sink.write_views(sample.key, msg, sample.recv_ns)
+                self._sink.write_views(sample.key, msg, sample.recv_ns, self.config.view_images)
             except (ValueError, TypeError) as e:  # a message that decodes but cannot be drawn: counted, the recording goes on
                 self.view_errors += 1
                 self._warn("views", f"{sample.key}: no Foxglove view of this message ({type(e).__name__}: {e}; {self.view_errors} so far)")

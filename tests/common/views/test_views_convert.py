@@ -163,3 +163,33 @@ def test_veg_export_foxglove_adds_views_to_a_recording_without_them(tmp_path, ve
     bad = veg("export", "foxglove", str(not_mcap), str(tmp_path / "y.mcap"))
     assert bad.returncode == 2 and "not an MCAP recording" in bad.stderr and not (tmp_path / "y.mcap").exists()
     assert json.loads(veg("info", "--json", str(out)).stdout)["views"] == inf.views
+
+
+def test_compressed_colour_views_decode_to_the_frame_and_are_smaller(tmp_path):
+    import cv2
+
+    path = tmp_path / "c.mcap"
+    with McapSink(path) as sink:
+        for i, (key, msg) in enumerate(messages()):
+            sink.write(key, encode(msg), type(msg).encoding(), 10_000 + i)
+            sink.write_views(key, msg, 10_000 + i, images="png")
+    views = read_views(path)
+    frames = [m for k, m in messages() if k == RGBD]
+    for (_, c), f in zip(views[f"/{RGBD}/color"], frames):
+        assert c.format == "png" and c.frame_id == f"{RIG}/front_optical"
+        assert np.array_equal(cv2.imdecode(np.frombuffer(c.data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1], f.color.data)  # lossless
+    _, d = views[f"/{RGBD}/depth"][0]
+    assert d.encoding == "16UC1"  # depth stays exact
+    with pytest.raises(ValueError, match="images 'gif'"):
+        views_of(RGBD, frames[0], images="gif")
+    # a rendered-looking 320x240 scene (smooth table, one block): both compressed forms are far smaller
+    yy, xx = np.mgrid[0:240, 0:320]
+    img = np.stack([100 + xx // 8, 120 + yy // 8, np.full_like(xx, 90)], -1).astype(np.uint8)
+    img[100:140, 150:190] = (200, 40, 40)
+    big = RGBDFrame(header=Header(1, "front_optical", 0), color=RawImage.of(img, "rgb8"),
+                    depth=RawImage.of(np.full((240, 320), 700, np.uint16), "16UC1"),
+                    calibration=CameraCalibration.pinhole(np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]), 320, 240, POSE))
+    raw = len(views_of(RGBD, big)[0].data)
+    assert raw > img.nbytes
+    for fmt in ("png", "jpeg"):
+        assert len(views_of(RGBD, big, images=fmt)[0].data) < raw / 4, fmt
