@@ -119,15 +119,17 @@ class Cache:
 
 
 def record_demonstration(config: RunConfig, say: Callable[[str], None], stop: threading.Event | None = None, echo=None) -> Path:
-    """``veg demo record`` by the simulated hand at the run's seed -> ``<out>/demo.mcap`` (and ``demo.png``), in place
+    """``veg demo record`` by the simulated hand at the run's seed and scene variation -> ``<out>/demo.mcap`` (and ``demo.png``), in place
     of an earlier run's (the recorder never overwrites: it would start ``demo.1.mcap`` beside it)."""
     out = Path(config.out_dir) / "demo.mcap"
     out.parent.mkdir(parents=True, exist_ok=True)
     for old in [out, *out.parent.glob("demo.[0-9]*.mcap")]:  # an earlier run's, with the parts the recorder split it into
         old.unlink(missing_ok=True)
-    say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed} -> {out}")
-    veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--out", str(out),
-                "--preview", str(out.with_suffix(".png")), stop=stop, echo=echo)
+    what = f" with {json.dumps(config.variation)}" if config.variation else ""
+    say(f"recording the demonstration of {config.task} by the simulated hand at seed {config.seed}{what} -> {out}")
+    # the run's scene variation too (the square block, the tall can): the hand demonstrates in the scene the robot imitates in
+    veg_command("demo", "record", "--task", config.task, "--seed", str(config.seed), "--variation", json.dumps(config.variation),
+                "--out", str(out), "--preview", str(out.with_suffix(".png")), stop=stop, echo=echo)
     return out
 
 

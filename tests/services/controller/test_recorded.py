@@ -87,6 +87,19 @@ def test_a_recorded_demonstration_replaces_an_earlier_runs(tmp_path, monkeypatch
     assert seen == [["demo.png", "keep.mcap"]]  # the recording and its parts gone, nothing else
 
 
+def test_the_demonstration_is_recorded_in_the_runs_scene_variation(monkeypatch, tmp_path):
+    """Seen: --record-demo with --variation '{"block": "square"}' recorded the hand pushing the octagon."""
+    from services.controller import recorded
+
+    argvs = []
+    monkeypatch.setattr(recorded, "veg_command", lambda *argv, stop=None, echo=None: argvs.append(argv) or {})
+    recorded.record_demonstration(RunConfig(task="stack", seed=3, variation={"block": "square"}, record_demo=True, out=str(tmp_path)),
+                                  lambda m: None)
+    (argv,) = argvs
+    assert argv[:2] == ("demo", "record") and json.loads(argv[argv.index("--variation") + 1]) == {"block": "square"}
+    assert argv[argv.index("--seed") + 1] == "3"
+
+
 def test_a_stages_progress_bar_is_drawn_live_and_its_errors_read_as_a_person_sees_them():
     import io
     import os
