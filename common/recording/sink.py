@@ -60,6 +60,7 @@ class McapSink:
         self._flush_every_ns = int(flush_every_s * 1e9)
         self._last_flush = 0
         self._unflushed = False
+        self.flushes = 0  # chunks written out by flush()
         self.messages = 0
         self.bytes = 0
 
@@ -143,6 +144,7 @@ class McapSink:
         if self._unflushed and not self._file.closed:
             self._writer.flush()
             self._unflushed = False
+            self.flushes += 1
 
     def write_undecodable(self, key: str, payload: bytes, encoding: str, log_time_ns: int) -> None:
         """A payload received on ``key`` that is no veg message: on channel ``@undecodable/<key>``."""

@@ -30,6 +30,17 @@ log = logging.getLogger("veg.recorder")
 # s: the chunk in progress is written out at least this often (by log time while messages flow, and
 # when the queue idles), so a SIGKILL loses about a second of every stream, not a 4 MiB chunk
 FLUSH_S = 1.0
+# A recorder restarted within RESUME_S of its predecessor's last flush (a supervisor's restart) skips, for its
+# first SKIP_S, the messages it is handed that its predecessor had already flushed: the publishers' histories
+# (zenoh.ext) hand a late joiner what they hold, the frames before the kill included.
+RESUME_S = 120.0
+SKIP_S = 15.0
+
+
+def flushed_path(out: str | Path) -> Path:
+    """Where a recorder notes, at each flush, the newest header stamp per key it has written out (its series' ``.flushed.json``)."""
+    out = Path(out)
+    return out.with_name(out.name + ".flushed.json")
 
 
 class RecorderNode:
@@ -81,6 +92,10 @@ class RecorderNode:
         self.on_error: Callable[[BaseException], None] | None = None
         self._warned: dict[str, float] = {}
         self.started = time.monotonic()
+        self._stamps: dict[str, int] = {}  # per key the newest header stamp written
+        self._flushes = 0
+        self._resume = self._predecessor() if self.index and not config.overwrite else {}
+        self.skipped = 0  # messages the predecessor had flushed, handed over again from publishers' histories
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
 
@@ -99,6 +114,31 @@ class RecorderNode:
             if cut_off(before):
                 log.warning("%s was cut off (no summary): `veg recover %s OUT` makes a complete copy", before, before)
         return path, index
+
+    def _predecessor(self) -> dict[str, int]:
+        """The newest stamp per key a recorder of this series flushed, if it did so within RESUME_S (a restart)."""
+        p = flushed_path(self.config.out)
+        try:
+            got = json.loads(p.read_text())
+            age = time.time() - float(got["written_at"])
+            stamps = {str(k): int(v) for k, v in got["stamps"].items()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return {}
+        if not 0 <= age <= RESUME_S:
+            return {}
+        log.info("restarted %.1f s after the last flush of %s: messages it had written are not recorded again", age, got.get("file", "?"))
+        return stamps
+
+    def _note_flushed(self) -> None:
+        """After a flush: the newest stamps written out, for a restarted successor (write, then rename)."""
+        self._flushes = self._sink.flushes
+        p = flushed_path(self.config.out)
+        tmp = p.with_name(p.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps({"written_at": time.time(), "file": str(self.path), "stamps": {**self._resume, **self._stamps}}))
+            tmp.replace(p)
+        except OSError as e:  # the recording itself goes on
+            self._warn("flushed", f"could not write {p}: {e}")
 
     def patterns(self) -> list[str]:
         """What the recorder subscribes to: ``topics``, else every rig's streams."""
@@ -149,10 +189,12 @@ class RecorderNode:
                     self._queued_bytes -= len(sample.payload)
             if idle:
                 self._sink.flush()
+                if self._sink.flushes != self._flushes:
+                    self._note_flushed()
                 continue
             try:
                 self._write(sample)
-                self._maybe_split()
+                self._after_write()
             except Exception as e:  # noqa: BLE001 - a failed write (disk full, say) ends the recording
                 log.exception("writing %s failed", self.path)
                 self.error = e
@@ -182,14 +224,25 @@ class RecorderNode:
             self._warn("undecodable", f"{sample.key}: {problem}: recorded on {UNDECODABLE}{sample.key} ({sum(self.undecodable.values())} so far)")
             self._sink.write_undecodable(sample.key, sample.payload, sample.encoding, sample.recv_ns)
             return
+        stamp = msg.header.stamp_ns
+        if self._resume and 0 < stamp <= self._resume.get(sample.key, 0) and time.monotonic() - self.started < SKIP_S:
+            self.skipped += 1  # in the file the predecessor flushed
+            return
         self.gaps.see(sample.key, msg.header.seq)
-        self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, msg.header.stamp_ns)
+        self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, stamp)
+        if stamp > self._stamps.get(sample.key, 0):
+            self._stamps[sample.key] = stamp
         if self.config.views and has_views(cls.SCHEMA):
             try:
                 self._sink.write_views(sample.key, msg, sample.recv_ns, self.config.view_images)
             except (ValueError, TypeError) as e:  # a message that decodes but cannot be drawn: counted, the recording goes on
                 self.view_errors += 1
                 self._warn("views", f"{sample.key}: no Foxglove view of this message ({type(e).__name__}: {e}; {self.view_errors} so far)")
+
+    def _after_write(self) -> None:
+        if self._sink.flushes != self._flushes:
+            self._note_flushed()
+        self._maybe_split()
 
     def _maybe_split(self) -> None:
         """Finish this file and go on in the next of its series once ``split_mb`` or ``split_s`` is reached."""
@@ -204,6 +257,7 @@ class RecorderNode:
         meta = {**self._meta, "veg.series": {"first": c.out, "index": str(self.index)}}
         self._sink = McapSink(self.path, compression=c.compression, chunk_size=c.chunk_size, metadata=meta, flush_every_s=FLUSH_S)
         self.parts.append(self.path)
+        self._flushes = 0
         self._part_started = time.monotonic()
         log.info("recording goes on in %s (split)", self.path)
 
@@ -222,7 +276,7 @@ class RecorderNode:
         written = self._before[1] + self._sink.bytes
         return {"messages": self.messages, "mb": round(written / 1e6, 1), "mb_s": round(written / 1e6 / secs, 1),
                 "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
-                "missed": self.missed, "views": self._sink.views + self._views_before, **({"view_errors": self.view_errors} if self.view_errors else {}), **({"excluded": self.excluded} if self._exclude else {})}
+                "missed": self.missed, "views": self._sink.views + self._views_before, **({"skipped_flushed": self.skipped} if self.skipped else {}), **({"view_errors": self.view_errors} if self.view_errors else {}), **({"excluded": self.excluded} if self._exclude else {})}
 
     def close(self, final: dict | None = None) -> dict:
         """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata
@@ -244,6 +298,7 @@ class RecorderNode:
         if not self._sink.closed:
             self._sink.add_metadata("veg.recorder.stats", meta)
             self._sink.close()
+            self._note_flushed()
         return stats
 
 

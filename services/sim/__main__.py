@@ -20,7 +20,6 @@ from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS, get_task
 from services.sim.config import SimConfig, SimServiceConfig
 
-FRAME_HISTORY = 8  # frames kept per camera for recovery (8 x 0.4 MB at 320x240, 8 x 1.5 MB at 640x480)
 
 
 @contextlib.contextmanager
@@ -48,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = service_parser("sim", "The simulated workspace: reset/step/demo_step/render/status over RPC, frames and state as streams.")
     with quiet_fds(1, 2):  # nothing but pybullet's banner is printed while it is imported
         from services.sim.node import SimNode
-        from services.sim.service import SimService
+        from services.sim.service import SimService, frame_history
     add_dataclass_arguments(parser, SimConfig)
     add_dataclass_arguments(parser, SimServiceConfig, skip=("rig",))
     parser.add_argument("--task", default=None, help=f"start an episode of this task at once ({', '.join(TASKS)})")
@@ -71,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                 # stream keeps a short history (zenoh.ext AdvancedPublisher): a frame dropped on a congested
                 # link is recovered from it by the recorder's reliable subscription, or counted there as
                 # missed. With block_streams (veg demo record) a put waits for the link and drops nothing.
-                history = FRAME_HISTORY if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
+                history = frame_history(msg, service_config.frame_history_mb) if isinstance(msg, RGBDFrame) else 32 if isinstance(msg, Episode) else 8
                 pubs[key] = rt.bus.publisher(key, type(msg), reliable=True, block=service_config.block_streams, history=history)
                 if service_config.wait_subscribers_s and not pubs[key].wait_matched(service_config.wait_subscribers_s):
                     rt.log.warning("no subscriber on %s after %g s: publishing anyway", key, service_config.wait_subscribers_s)

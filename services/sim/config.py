@@ -306,6 +306,10 @@ class SimServiceConfig:
                                                                  "record: the recording is the product, not a control loop; a subscriber "
                                                                  "stopped for Zenoh's wait_before_close, 5 s, has its link closed). "
                                                                  "Default: drop, so a frozen subscriber never holds up a step"})
+    frame_history_mb: float = field(default=48.0, metadata={"help": "MB of camera frames kept per camera (zenoh.ext history) for a "
+                                                                  "subscriber that missed them (a recorder paused or restarted fetches them "
+                                                                  "again): 48 MB holds 125 frames at 320x240, about 20 s of a robot rig; "
+                                                                  "at least 8 frames"})
     action_max_age_s: float = field(default=1.0, metadata={"help": "an action on the action stream stamped longer ago than this (or "
                                                                     "unstamped) is not applied: the robot holds still, and it is counted. "
                                                                     "Assumes the senders' clocks agree within it (NTP across hosts); 0: no check"})
@@ -314,6 +318,8 @@ class SimServiceConfig:
         kind = keys.rig_kind(self.rig)
         if not 0 <= self.action_max_age_s <= 3600:
             raise ValueError(f"action_max_age_s {self.action_max_age_s}: 0 (no check) to 3600 s")
+        if not (math.isfinite(self.frame_history_mb) and 0 <= self.frame_history_mb <= 4096):
+            raise ValueError(f"frame_history_mb {self.frame_history_mb}: 0 (8 frames) to 4096 MB")
         if not 0 <= self.wait_subscribers_s <= 600:
             raise ValueError(f"wait_subscribers_s {self.wait_subscribers_s}: 0 to 600 s")
         if not (self.fps >= 0 and self.fps < 1000):

@@ -62,6 +62,13 @@ from services.sim.config import SceneConfig, SimServiceConfig  # noqa: F401 - Si
 from services.sim.node import SimNode
 
 DEPTH_SCALE = 0.001  # published depth: uint16 millimetres, like a RealSense
+MIN_FRAME_HISTORY = 8  # frames kept per camera for recovery at least (8 x 0.4 MB at 320x240, 8 x 1.5 MB at 640x480)
+
+
+def frame_history(frame: RGBDFrame, mb: float) -> int:
+    """Frames of ``frame``'s size that fit in ``mb`` MB (``SimServiceConfig.frame_history_mb``), at least MIN_FRAME_HISTORY."""
+    size = frame.color.data.nbytes + frame.depth.data.nbytes
+    return max(MIN_FRAME_HISTORY, int(mb * 1e6 // max(size, 1)))
 
 
 def frame_message(frame: Frame, stamp_ns: int) -> RGBDFrame:

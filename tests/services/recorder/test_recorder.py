@@ -256,3 +256,43 @@ def test_garbage_on_a_recorded_key_goes_on_its_own_channel(procs, tmp_path):
     assert chans[UNDECODABLE + KEY].count == 1
     assert all(decode(r.payload, RGBDFrame) for r in read(out, topics=[KEY]))
     assert info(out).metadata["veg.recorder.stats"]["undecodable"] == "1"
+
+
+def test_sigstopped_recorder_loses_no_frame_of_a_publisher_whose_history_outlasts_the_pause(procs, tmp_path, monkeypatch):
+    """The sim's frame history is sized to outlast a recorder's pause (SimServiceConfig.frame_history_mb):
+    with a history longer than the frames sent while the recorder is stopped, each frame the
+    congested link dropped is fetched again after SIGCONT: every frame is in the file, once, in order."""
+    small_links(monkeypatch, tmp_path)
+    out = tmp_path / "k.mcap"
+    rec = start_recorder(procs, out, "--from-start")
+    pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "100", "5", "160", "120", str(4 * PAUSE_FRAMES))
+    sent, log = pause_while_publishing(procs, rec, pub)
+    seqs = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out, [KEY])]
+    stats = info(out).metadata["veg.recorder.stats"]
+    assert seqs == list(range(sent)), (len(seqs), sent, stats)
+    assert int(stats["gaps"]) == int(stats["missed"]) == 0
+
+
+def test_a_sigkilled_recorder_restarted_by_veg_up_loses_no_frame_of_a_publisher_with_history_and_records_none_twice(procs, tmp_path):
+    """As bench/faults.py saw: the recorder SIGKILLed mid-run lost the frames of its unflushed last
+    second and of its restart. Frames published as the sim publishes them (a history longer than
+    that): the restarted recorder fetches them from the history, and skips those its predecessor
+    had flushed, so the series holds every frame once."""
+    out = tmp_path / "r.mcap"
+    up = procs.veg("up", "recorder", "--restart-delay", "0.05", "--args", f"recorder=--out {out} --from-start")
+    log = drain(up)
+    pub = procs.start("-m", "tests.helpers.publish_steady", KEY, "50", "8", "64", "48", "1000")
+    assert wait_for(lambda: out.exists() and sum(1 for _ in read(out)) >= 100, timeout=60), log
+    (first,) = children(up.pid)
+    os.kill(first, signal.SIGKILL)
+    assert pub.wait(timeout=60) == 0
+    sent = int(pub.stdout.read().split()[-1])
+    part = tmp_path / "r.1.mcap"
+    assert wait_for(lambda: part.exists(), timeout=30), log
+    up.send_signal(signal.SIGINT)
+    assert up.wait(timeout=30) == 0, "".join(log)
+    before = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(out)]
+    after = [int(decode(r.payload, RGBDFrame).depth.data[0, 0]) for r in read(part)]
+    assert before + after == list(range(sent)), (len(before), len(after), sent)
+    stats = info(part).metadata["veg.recorder.stats"]
+    assert int(stats["skipped_flushed"]) > 0 and int(stats["missed"]) == 0, stats

@@ -247,3 +247,22 @@ def test_a_stale_or_unstamped_action_is_not_applied_and_is_counted(node):
     unchecked = SimService(node, SimServiceConfig(rig="robot", publish_frames=False, action_max_age_s=0), lambda k, m: None)
     unchecked.on_action(Action(header=Header(stamp_ns=0), u=u))
     assert node.t == 2
+
+
+@pytest.mark.unit
+def test_the_frame_history_is_sized_in_mb_to_outlast_a_recorders_pause():
+    from common.messages import CameraCalibration, Header, RawImage, RGBDFrame
+    from services.sim.config import SimServiceConfig
+    from services.sim.service import MIN_FRAME_HISTORY, frame_history
+
+    def of(w, h):
+        return RGBDFrame(header=Header(1, "front", 0), color=RawImage.of(np.zeros((h, w, 3), np.uint8), "rgb8"),
+                         depth=RawImage.of(np.zeros((h, w), np.uint16), "16UC1"),
+                         calibration=CameraCalibration.pinhole(np.eye(3), w, h, np.eye(4)))
+
+    mb = SimServiceConfig().frame_history_mb
+    assert frame_history(of(320, 240), mb) == 125  # 384 KB a frame: ~20 s of a robot rig at 6 frames/s
+    assert frame_history(of(640, 480), mb) == 31
+    assert frame_history(of(640, 480), 0) == MIN_FRAME_HISTORY
+    with pytest.raises(ValueError, match="frame_history_mb -1"):
+        SimServiceConfig(frame_history_mb=-1)
