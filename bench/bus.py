@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -36,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common.bus import Bus, BusConfig  # noqa: E402
 from common.service import tune_malloc  # noqa: E402
 from common.messages import CameraCalibration, Header, RawImage, RGBDFrame, RobotState  # noqa: E402
+from common.bus_config import free_port  # noqa: E402
 
 W, H = 640, 480
 KEY = "veg/bench/camera/front/rgbd"
@@ -139,12 +139,6 @@ def run_case(kind: str, n: int, rate: float | None, port: int) -> dict:
     res.update(kind=kind, sent=n, rate="full" if rate is None else f"{rate:g} Hz", lost=n - res["received"], send_fps=n / send_s,
                pub_cpu_us=pub_cpu_s / n * 1e6)
     return res
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main() -> None:

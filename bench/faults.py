@@ -26,7 +26,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -38,16 +37,11 @@ sys.path.insert(0, str(ROOT))
 
 from common import keys  # noqa: E402
 from common.bus import Bus, BusConfig  # noqa: E402
+from common.bus_config import free_port  # noqa: E402
 
 PAUSE_S = 12.0  # longer than Zenoh's 10 s lease
 TARGETS = (("objects@robot-0", keys.objects_detections("robot-0", "front")), ("graph@robot-0", keys.graph_state("robot-0")),
            ("sim@robot-1", keys.sim_robot_state("robot-1")), ("recorder", None))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Lines:

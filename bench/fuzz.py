@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -46,12 +45,7 @@ from common.bus import Bus, BusConfig  # noqa: E402
 from common.messages import (Action, CameraCalibration, Empty, GraphState, HandKeypoints, Header, ObjectDetection,  # noqa: E402
                              ObjectDetections, RawImage, ResetRequest, RGBDFrame, RobotState, StepRequest, encode)
 from common.procedures import SIM  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from common.bus_config import free_port  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -242,7 +236,6 @@ def targets() -> list[tuple[str, str, bytes, bytes, str]]:
             ("hands", keys.camera_rgbd("demo", "front"), fr, st, "pub"),
             ("graph", keys.sim_robot_state("robot-1"), st, det, "pub"),
             ("graph", keys.groundtruth_objects("robot-1", "front"), det, st, "pub")]
-
 
 
 def main() -> None:

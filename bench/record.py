@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -43,6 +42,7 @@ from common.recording.reader import read  # noqa: E402
 from common.recording.sink import McapSink  # noqa: E402
 from common.service import tune_malloc  # noqa: E402
 from common.messages import CameraCalibration, GroundTruth, Header, RawImage, RGBDFrame, RobotState, encode  # noqa: E402
+from common.bus_config import free_port  # noqa: E402
 
 W, H = 640, 480
 
@@ -55,12 +55,6 @@ def camera_like_frame(rng: np.random.Generator, t: int, camera: str) -> RGBDFram
     depth = (800 + yy * 2 + rng.normal(0, 3, (H, W))).astype(np.uint16)
     K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
     return RGBDFrame(header=Header.now(camera), color=RawImage.of(color, "rgb8"), depth=RawImage.of(depth, "16UC1"), calibration=CameraCalibration.pinhole(K, W, H))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def live(seconds: float, tmp: Path, pause: float = 0.0, views: bool = True) -> dict:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,16 +36,11 @@ sys.path.insert(0, str(ROOT))
 from common import keys  # noqa: E402
 from common.bus import Bus, BusConfig  # noqa: E402
 from common.messages import CameraCalibration, Header, ObjectDetections, RawImage, RGBDFrame  # noqa: E402
+from common.bus_config import free_port  # noqa: E402
 from tools import netns  # noqa: E402
 from tools.procs import stop_all  # noqa: E402
 
 W, H = 320, 240
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def model(folder: Path) -> Path:

@@ -198,3 +198,12 @@ def _parse_flag(name: str, s: str) -> bool:
     if low in ("0", "false", "no", "off", ""):
         return False
     raise ValueError(f"{name}={s!r}: expected 1 or 0")
+
+
+def free_port() -> int:
+    """A TCP port free on this host now (for a bus of its own: ``VEG_BUS_PORT``)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

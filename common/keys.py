@@ -135,6 +135,11 @@ def hands_keypoints(rig: str, camera: str) -> str:
     return stream(rig, "hands", camera, "keypoints")
 
 
+def tcn_embedding(rig: str, camera: str) -> str:
+    """The TCN baseline's embedding of each frame of one camera (``Embedding``, services/tcn)."""
+    return stream(rig, "tcn", camera, "embedding")
+
+
 def descriptors_image(rig: str, camera: str) -> str:
     """Dense descriptor images of one camera (``DescriptorImage``), one per frame the service took."""
     return stream(rig, "descriptors", camera, "image")

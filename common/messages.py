@@ -381,6 +381,23 @@ class DescriptorImage(Message):
         return out
 
 
+@message("veg.Embedding")
+class Embedding(Message):
+    """The TCN baseline's embedding of one camera frame (services/tcn; Sermanet et al.'s
+    time-contrastive network): ``z`` (D,), unit length. The header is the source frame's, so the
+    graph service joins it with the step's robot state. ``model`` names the model file (the first
+    12 hex digits of its sha256); ``infer_ms`` the service's own time on the frame."""
+
+    camera: str = ""
+    z: np.ndarray = array("float32", (None,))
+    model: str = ""
+    infer_ms: float = 0.0
+
+    def validate(self) -> None:
+        if not np.all(np.isfinite(self.z)):
+            raise ValueError("z: need finite values")
+
+
 @message("veg.GraphState", 2)
 class GraphState(Message):
     """The graph service's output for one step of a robot episode (services/graph).

@@ -52,6 +52,9 @@ SERVICES: tuple[Service, ...] = (
         "descriptors": Command("services.descriptors.__main__:main", "dense descriptor images of camera frames (veg train descriptors makes the model)"),
         "collect": Command("services.descriptors.collect:main", "collect training data (veg collect views: wrist-camera views of the workspace)"),
     }),
+    Service("tcn", "services.tcn", {
+        "tcn": Command("services.tcn.__main__:main", "the TCN baseline: a time-contrastive embedding of each camera frame (veg train tcn makes the model)"),
+    }),
     Service("graph", "services.graph", {
         "graph": Command("services.graph.__main__:main", "the visual entity graph: a robot rig's state and perception per step -> GraphState"),
     }, help="the visual entity graph"),

@@ -8,7 +8,7 @@ access control by certificate common name (:func:`access_control`):
 
 * only the ``controller`` (and ``replay``) may publish actions or call the simulator's
   state-changing procedures (``reset``, ``step``, ``demo_step``) on robot rigs;
-* only the ``graph`` may publish graph states; only ``objects``, ``hands``, ``descriptors`` their
+* only the ``graph`` may publish graph states; only ``objects``, ``hands``, ``descriptors``, ``tcn`` their
   perception streams; only ``sim`` and ``camera`` camera frames;
 * a liveliness token ``veg/<rig>/@alive/<service>/...`` only by that service's role.
 
@@ -28,7 +28,7 @@ from typing import Any
 
 # The roles a certificate can be made for (``veg certs make``), each with its rights below; "veg" is
 # a person at the CLI, "router" the router's own.
-ROLES = ("router", "controller", "sim", "camera", "objects", "hands", "descriptors", "graph", "recorder", "replay", "veg")
+ROLES = ("router", "controller", "sim", "camera", "objects", "hands", "descriptors", "tcn", "graph", "recorder", "replay", "veg")
 
 ROBOT_RIGS = "veg/robot$*"  # robot, robot-1, ... (a Zenoh key expression's chunk wildcard)
 ANY_RIG = "veg/*"
@@ -41,13 +41,14 @@ OWNED: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
     "objects": (("put",), (f"{ANY_RIG}/objects/**",), ("objects", "replay")),
     "hands": (("put",), (f"{ANY_RIG}/hands/**",), ("hands", "replay")),
     "descriptors": (("put",), (f"{ANY_RIG}/descriptors/**",), ("descriptors", "replay")),
+    "tcn": (("put",), (f"{ANY_RIG}/tcn/**",), ("tcn", "replay")),
     "frames": (("put",), (f"{ANY_RIG}/camera/**",), ("sim", "camera", "replay")),
 }
 # Who may read camera frames: the services that use them, the recorder and the controller (its final
 # rollouts' recording), and a person at the CLI (veg echo, veg view); the simulator and the camera
 # publish them and have no business subscribing.
-FRAME_READERS = ("objects", "hands", "descriptors", "graph", "recorder", "controller", "veg")
-TOKEN_OWNERS = ("sim", "camera", "objects", "hands", "descriptors", "graph", "recorder", "controller", "replay")
+FRAME_READERS = ("objects", "hands", "descriptors", "tcn", "graph", "recorder", "controller", "veg")
+TOKEN_OWNERS = ("sim", "camera", "objects", "hands", "descriptors", "tcn", "graph", "recorder", "controller", "replay")
 
 
 def check_certs(folder: str, role: str | None = None) -> None:

@@ -1,6 +1,6 @@
 """What every service that trains a network shares: the device, the training loop, model files.
 
-Three services train networks (``objects``, ``hands``, ``descriptors``); this module is the one
+Four services train networks (``objects``, ``hands``, ``descriptors``, ``tcn``); this module is the one
 place for:
 
 * :func:`choose_device` - ``"cpu"`` by default, ``"cuda"`` only when asked (``"auto"`` takes
@@ -33,7 +33,7 @@ from typing import Any
 FORMAT = "veg-model"
 FORMAT_VERSION = 1
 DEVICES = ("cpu", "cuda", "auto")
-TRAINABLE = ("objects", "hands", "descriptors")  # services with a ``train`` module (``veg train <service>``)
+TRAINABLE = ("objects", "hands", "descriptors", "tcn")  # services with a ``train`` module (``veg train <service>``)
 
 
 class ModelFileError(ValueError):

@@ -71,9 +71,11 @@ METHODS: tuple[Method, ...] = (
     Method("no-hand", ("--edge-weight", "hand=0"), "VEG without the hand edges"),
     Method("lqr", ("--algorithm", "lqr"), "VEG's cost, LQR alone (no PI2)"),
     Method("pi2", ("--algorithm", "pi2"), "VEG's cost, PI2 alone (no LQR)"),
+    Method("tcn", ("--cost", "tcn"), "the TCN baseline (services/tcn: a time-contrastive embedding trained on 5 + 5 simulated "
+                                    "videos of the task, EfficientNet-Lite0 trunk in place of the paper's Inception), PILQR on its cost"),
 )
 METHOD = {m.name: m for m in METHODS}
-# Not here yet (issue 25): the TCN baseline (`veg imitate --cost tcn`) and a fixed anchor in place of motion saliency.
+# Not here yet: a fixed anchor in place of motion saliency.
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.bus_config import free_port
 from common.experiments.plan import METHOD, METHODS, SEED0, VARIANT, VARIANTS, Run, parse_list, plan
 
 RUN_COLUMNS = ("variant", "task", "method", "seed", "success", "status", "first_success_iteration", "iterations",
@@ -42,7 +43,9 @@ def _veg(argv: list[str], log: Path) -> int:
     with open(log, "a") as f:
         f.write(f"\n$ veg {shlex.join(argv)}\n")
         f.flush()
-        p = subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=f, stderr=subprocess.STDOUT)
+        # each run on a bus of its own: nothing else on this host's default bus (another run, a demonstration) is mixed in
+        env = {**os.environ, "VEG_BUS_PORT": str(free_port())}
+        p = subprocess.Popen([sys.executable, "-m", "common.cli", *argv], stdout=f, stderr=subprocess.STDOUT, env=env)
         try:
             return p.wait()
         except KeyboardInterrupt:
@@ -133,7 +136,7 @@ def write_outputs(out: Path, rows: list[dict], skipped: list, extra: tuple[str, 
     lines = ["# Table 1 in simulation (`veg experiment table1`)", "",
              f"Simulated Panda, learned perception unless the method says otherwise; seeds from {rows[0]['seed'] if rows else SEED0} "
              "(the 6 cm start perturbation of the paper's section 4). The paper's figures are of a real Baxter, 5 runs each; its "
-             "TCN column is of the paper's TCN, not one run here." + (f" Extra `veg imitate` flags: `{shlex.join(extra)}`." if extra else ""), "",
+             "TCN column is the paper's TCN; the method `tcn` is this project's (an EfficientNet-Lite0 trunk in place of Inception)." + (f" Extra `veg imitate` flags: `{shlex.join(extra)}`." if extra else ""), "",
              "| variant | method | successes | mean first success iteration | mean wall s | errors | paper VEG | paper TCN |",
              "|---|---|---|---|---|---|---|---|"]
     for r in t:

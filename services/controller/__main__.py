@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def build(a) -> RunConfig:
         config = run_config(a)
-        if config.cost == "graph" and not config.demo.endswith(".npz"):
+        if config.graph_chain and not config.demo.endswith(".npz"):
             raise ValueError("cost graph: name the demonstration graph file the graph services read (--demo F.npz; veg imitate "
                              "takes a recording R.mcap)")
         if config.record_demo:
@@ -87,7 +87,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
             print(f"veg imitate: {busy}", file=sys.stderr)
             return 2
         stages: dict[str, float] = {}
-        if config.cost == "graph":
+        if config.graph_chain:
             import time
 
             from services.controller.app import write_stopped_summary

@@ -35,7 +35,7 @@ from common.recording.sink import McapSink
 from common.samples import RawSample
 from common.service import ServiceRuntime
 from services.controller.prepare import resolve_gripper
-from services.controller.run_config import RunConfig
+from services.controller.run_config import TCN_DIM, RunConfig
 from services.controller.cost import StandInEndEffectorCost
 from services.controller.imitation import LoopHooks, action_override, learn
 from services.controller.faults import FaultLog
@@ -124,7 +124,7 @@ def run(rt: ServiceRuntime, config: RunConfig, *, progress: bool = True, failed:
     costs: list[float] = []
     t_start = time.perf_counter() - sum((stages or {}).values())
     try:
-        if config.cost == "graph":
+        if config.graph_chain:
             return _learn_graph(rt, config, out, presence, costs, progress, failed, stages or {}, faults)
         return _learn(rt, config, out, presence, costs, progress, failed)
     except BaseException as e:
@@ -152,14 +152,14 @@ def stopped_summary(config: RunConfig, out: Path, reason: str, costs: list[float
                     t_start: float, faults: list[dict] | None = None) -> dict:
     """``summary.json`` of a run that ended early: every fact a finished run's has, those not known None."""
     demo_perception = None
-    if config.cost == "graph" and config.demo.endswith(".npz") and Path(config.demo).is_file():
+    if config.graph_chain and config.demo.endswith(".npz") and Path(config.demo).is_file():
         try:
             demo_perception = ImitationDemo.load(config.demo).perception
         except (OSError, ValueError, KeyError):
             pass
     return {
         "task": config.task, "success": None, "seed": config.seed, "cost": config.cost,
-        "perception": config.perception if config.cost == "graph" else None, "demo_perception": demo_perception,
+        "perception": config.perception if config.graph_chain else None, "demo_perception": demo_perception,
         "status": "stopped", "reason": reason, "iterations": max(len(costs) - 1, 0), "iterations_done": len(costs),
         "first_success_iteration": None, "final_cost": costs[-1] if costs else None, "final_object_error_m": None,
         "wall_s": round(time.perf_counter() - t_start, 1), "stage_s": {k: round(v, 2) for k, v in stages.items()},
@@ -232,15 +232,25 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     if demo.task != config.task:
         raise ValueError(f"demonstration graph {config.demo} is of task {demo.task}, the run's is {config.task}")
     settings = config.imitation
+    tcn = config.cost == "tcn"
+    if tcn:  # the TCN baseline: nothing of VEG's parse (tcn.py)
+        from services.controller.tcn import ProjectedEnv, keep_indices, load_targets, targets_path, tcn_cost, tcn_settings
+
+        settings = tcn_settings(settings)
+        w = load_targets(targets_path(config), demo.T)
     ccfg = settings.controller_config(config.task, config.seed, workers=len(config.rigs))
     gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
-    override = action_override(settings, demo, gripper.override)
+    override = None if tcn and not config.gripper_schedule else action_override(settings, demo, gripper.override)
     t0 = time.perf_counter()
     envs = graph_envs(rt, config, demo, presence, times, failed)
+    if tcn:
+        envs = [ProjectedEnv(e, keep_indices(demo.dim)) for e in envs]
+    cost = tcn_cost(w) if tcn else demo.cost()
     times.add("start", time.perf_counter() - t0)
-    rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: GRAPH (demonstration %s, perception %s%s), state dim %d",
-                config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), config.demo, config.perception,
-                ", a NAMED ORACLE" if config.perception == "groundtruth" else "", demo.dim)
+    rt.log.info("task %s: %s, %d iterations x %d rollouts on %d worker(s), cost: %s (demonstration %s, perception %s%s), state dim %d",
+                config.task, ccfg.algorithm, ccfg.iterations, ccfg.rollouts, len(envs), "TCN (the baseline)" if tcn else "GRAPH",
+                config.demo, config.perception, ", a NAMED ORACLE" if config.perception == "groundtruth" else "",
+                len(keep_indices(demo.dim)) if tcn else demo.dim)
     report = rt.bus.publisher(keys.stream(rt.rig, "controller", "iteration"), IterationReport, reliable=True, block=False, history=64)
     meta = {"veg.imitate": to_metadata(config), "veg.perception": {"perception": config.perception, "oracle": str(config.perception == "groundtruth").lower()}}
     final = FinalRecording(rt, out / "final_rollouts.mcap", config.rigs, meta, arm_now=False) if config.record_final else None
@@ -248,7 +258,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     class Hooks(LoopHooks):
         def iteration(self, i: int, rollout_cost: float, step_mult: float, row: dict) -> None:
             costs.append(rollout_cost)
-            report.publish(IterationReport(header=Header.now("controller"), task=config.task, algorithm=ccfg.algorithm, cost_name="graph",
+            report.publish(IterationReport(header=Header.now("controller"), task=config.task, algorithm=ccfg.algorithm, cost_name=config.cost,
                                            iteration=i, mean_cost=rollout_cost, step_mult=step_mult))
             rt.log.info("iteration %d: rollouts' cost %.3f, mean execution cost %.3f, success %s, final objects vs demo %.1f cm",
                         i, rollout_cost, row["mean_execution_cost"], row["success"], 100 * row["final_object_error_m"])
@@ -267,15 +277,16 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
             if final is not None:
                 final.close()
 
-    result = learn(settings, ccfg, envs, demo.cost(), demo, override, Hooks(), times, progress, faults)
+    result = learn(settings, ccfg, envs, cost, demo, override, Hooks(), times, progress, faults)
     if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png", demo, config.camera) is None:
         rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
     summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,
                                 wall_s=time.perf_counter() - t_start, workers=len(envs), demo=config.demo,
                                 gripper_schedule=gripper.text or None, gripper_schedule_source=gripper.source,
                                 run=to_dict(config), status="done", worker_events=presence.event_dicts(),
-                                faults=faults.rows() if faults is not None else [], fault_counts=faults.counts() if faults is not None else {})
-    write_outputs(out, summary, result, f"{config.task} seed {config.seed}: graph cost, perception={config.perception}")
+                                faults=faults.rows() if faults is not None else [], fault_counts=faults.counts() if faults is not None else {},
+                                cost=config.cost)
+    write_outputs(out, summary, result, f"{config.task} seed {config.seed}: {config.cost} cost, perception={config.perception}")
     ms = summary["step_ms"]
     rt.log.info("success %s (kept iteration %s, first success %s), final cost %.3f, %.0f s; per step (median ms): %s; wrote %s",
                 summary["success"], result.kept, result.first_success, summary["final_cost"], summary["wall_s"],
@@ -287,7 +298,7 @@ def graph_envs(rt: ServiceRuntime, config: RunConfig, demo: ImitationDemo, prese
                failed: Callable[[], str | None] = lambda: None) -> list[GraphEnv]:
     """One ``GraphEnv`` per worker of ``config.rigs``, once every process of its chain is up (liveliness)
     and a reset's graph state has come through (:func:`_chain_ready`)."""
-    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ())  # the chain's processes per rig
+    services = ("sim", "graph") + (("objects",) if config.perception == "learned" else ()) + (("tcn",) if config.cost == "tcn" else ())
     if config.perception == "learned" and demo.weights.point > 0:
         services += ("descriptors",)
     rt.bus.wait_alive([(r, s) for r in config.rigs for s in services], WORKERS_TIMEOUT_S, stop=rt.stop,
@@ -303,7 +314,8 @@ def graph_envs(rt: ServiceRuntime, config: RunConfig, demo: ImitationDemo, prese
             return rt.bus.call_procedure(rig, SIM.status, Empty(), timeout=config.step_timeout_s)
 
         envs.append(GraphEnv(SimWorker(rt.bus.call, rig, config.step_timeout_s, presence, stop=rt.stop), states, rig, config.task,
-                             config.seed, demo.robot_variation(config.variation), demo.dim, config.graph_timeout_s, times, status,
+                             config.seed, demo.robot_variation(config.variation), demo.dim + (TCN_DIM if config.cost == "tcn" else 0),
+                             config.graph_timeout_s, times, status,
                              stop=rt.stop, state_key=keys.graph_state(rig), perception=config.perception))
     _chain_ready(envs, rt.log)
     return envs
@@ -336,7 +348,7 @@ def run_and_report(rt: ServiceRuntime, config: RunConfig, progress: bool, failed
         rt.log.error("%s (summary.json has the reason)", e)
         return 1
     print(json.dumps(summary))
-    if config.cost == "graph":
+    if config.graph_chain:
         before = dict(stages or {})
         wall = float(summary.get("wall_s") or 0.0)
         stage_s = ", ".join(f"{k} {v:.0f} s" for k, v in {**before, "learning": wall - sum(before.values())}.items())

@@ -59,7 +59,7 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
 
     if config.gripper_schedule:
         return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
-    if get_task(config.task).action_space is not ActionSpace.STACK or config.cost != "graph" or not config.demo:
+    if get_task(config.task).action_space is not ActionSpace.STACK or not config.graph_chain or not config.demo:
         return GripperPlan(None, None)
     demo = ImitationDemo.load(config.demo)
     dg = demo.frames
@@ -97,10 +97,10 @@ def check_demo(config: RunConfig) -> None:
     from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
 
     point = get_task(config.task).edge_weights.point
-    if config.cost == "graph" and point > 0 and (config.perception == "groundtruth" or config.demo_groundtruth):
+    if config.graph_chain and point > 0 and (config.perception == "groundtruth" or config.demo_groundtruth):
         raise ValueError(f"task {config.task}: its point edges weigh {point}, and point nodes come from the descriptors service on "
                          "learned perception; ground truth has none: give --demo R.mcap or --record-demo")
-    if config.cost == "graph" and point > 0 and Path(config.demo).suffix == ".npz":
+    if config.graph_chain and point > 0 and Path(config.demo).suffix == ".npz":
         from common.graph.demo import ImitationDemo
 
         demo = ImitationDemo.load(config.demo)
@@ -110,7 +110,7 @@ def check_demo(config: RunConfig) -> None:
         if not config.descriptors_model:
             raise ValueError(f"demo {config.demo}: a parsed demonstration of {config.task} needs the descriptor model it was parsed "
                              "with on the robot side too: --descriptors-model M.pt")
-    if config.cost == "graph" and Path(config.demo).suffix == ".mcap":
+    if config.graph_chain and Path(config.demo).suffix == ".mcap":
         from common.recording.info import demonstration_run
 
         run = demonstration_run(config.demo)
@@ -120,7 +120,7 @@ def check_demo(config: RunConfig) -> None:
             raise ValueError(f"demo {config.demo}: no frames of camera {config.camera!r} (it has {', '.join(run['cameras']) or 'none'}); "
                              "--camera names the one perception reads")
         return  # its gripper sequence is known once it is parsed
-    if config.cost == "graph" and config.demo:
+    if config.graph_chain and config.demo:
         demo = ImitationDemo.load(config.demo)
         if demo.task != config.task:
             raise ValueError(f"demo {config.demo}: a demonstration of {demo.task}, the run's task is {config.task}")
@@ -135,17 +135,20 @@ def check_run(config: RunConfig) -> None:
                              ("--demo-groundtruth", config.demo_groundtruth)) if on]
     if len(given) > 1:
         raise ValueError(f"{' and '.join(given)}: give one of them")
-    if config.cost == "graph" and config.perception == "learned" and not given:
+    if config.graph_chain and config.perception == "learned" and not given:
         raise ValueError("learned perception needs a demonstration: --demo R.mcap (a recording: veg demo record --task T --out R.mcap), "
                          "--record-demo (the simulated hand records one at the run's seed), --demo D.npz (veg demo parse) with "
                          "--objects-model; or --demo-groundtruth, the simulated hand's demonstration from ground truth (a NAMED ORACLE "
                          "for the demonstration side only)")
-    if config.record_demo and (config.perception != "learned" or config.cost != "graph"):
+    if config.cost == "tcn" and not config.record_demo and Path(config.demo).suffix != ".mcap":
+        raise ValueError("cost tcn: the TCN baseline embeds the demonstration's frames: give the recording (--demo R.mcap) or "
+                         "--record-demo")
+    if config.record_demo and (config.perception != "learned" or not config.graph_chain):
         raise ValueError("--record-demo: the recording is parsed with learned perception; --perception groundtruth records its own")
     if config.perception == "groundtruth" and Path(config.demo).suffix == ".mcap":
         raise ValueError(f"--demo {config.demo}: a recording is parsed with learned perception; --perception groundtruth takes a "
                          "demonstration file (veg demo parse R.mcap --perception groundtruth --out D.npz) or records its own")
-    if config.cost == "graph" and config.perception == "learned" and Path(config.demo).suffix == ".npz" and not config.objects_model:
+    if config.graph_chain and config.perception == "learned" and Path(config.demo).suffix == ".npz" and not config.objects_model:
         raise ValueError("learned perception with --demo D.npz: name the objects service's model the file was parsed with "
                          "(--objects-model M.pt); or give the recording (--demo R.mcap) and the run trains its detector and parses it")
     if config.objects_model and not Path(config.objects_model).is_file():
@@ -153,7 +156,7 @@ def check_run(config: RunConfig) -> None:
     if config.descriptors_model and not Path(config.descriptors_model).is_file():
         raise OSError(f"descriptors_model {config.descriptors_model}: no such file")
     check_demo(config)
-    if config.cost == "graph" and not config.demo and not config.record_demo:
+    if config.graph_chain and not config.demo and not config.record_demo:
         if config.task not in ROLES:
             raise ValueError(f"task {config.task}: the ground-truth demonstration graph is recorded for {', '.join(ROLES)} "
                              "only; name one with --demo F.npz")
@@ -188,6 +191,7 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None, echo=No
     if config.record_demo:
         config = replace(config, demo=str(record_demonstration(config, _say, stop, echo)))
         stages["record_demo"] = time.perf_counter() - t0
+    recording = config.demo if Path(config.demo).suffix == ".mcap" else ""
     if Path(config.demo).suffix == ".mcap":
         check_demo(config)
         # The detector is trained before the parse (which needs it) on the robot scene of the run's own variation: the cloned
@@ -231,4 +235,15 @@ def prepare_demo(config: RunConfig, stop: threading.Event | None = None, echo=No
         demo = replace(demo, weights=config.edge_weights())
     demo.save(path)
     stages["register"] = time.perf_counter() - t1
-    return replace(config, demo=str(path)), stages
+    config = replace(config, demo=str(path))
+    if config.cost == "tcn":  # the baseline's embedding of this task and scene, and the demonstration's per step
+        from services.controller.tcn import make_targets, train_tcn
+
+        t1 = time.perf_counter()
+        if not config.tcn_model:
+            config = replace(config, tcn_model=str(train_tcn(config, _say, stop, echo)))
+        stages["tcn_train"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        make_targets(config, recording, demo.T, _say, stop)
+        stages["tcn_targets"] = time.perf_counter() - t1
+    return config, stages

@@ -17,7 +17,8 @@ from common.gripper import gripper_schedule
 from common.tasks import EdgeWeights, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
 
-COSTS = ("graph", "stand-in")  # stand-in: tests of the loop only
+COSTS = ("graph", "tcn", "stand-in")  # tcn: the TCN baseline (paper section 4); stand-in: tests of the loop only
+TCN_DIM = 32  # the TCN embedding's size (services/tcn)
 REMOTE_SERVICES = ("objects", "descriptors", "graph")  # veg imitate --remote: may run on another host
 PERCEPTIONS = ("learned", "groundtruth")  # groundtruth: a NAMED ORACLE, only when asked
 
@@ -32,6 +33,9 @@ class RunConfig:
     rigs: tuple[str, ...] = field(default=("robot",), metadata={"help": "simulator workers' rigs (veg controller)"})
     cost: str = field(default="graph", metadata={
         "help": "'graph': the graph cost (Eq. 1, services/graph) on the state the graph service publishes per step; "
+                "'tcn': the TCN baseline (services/tcn, a time-contrastive embedding of the frames trained for the task, "
+                "alpha |z - w|^2 + beta sqrt(gamma + |z - w|^2) to the demonstration's embedding; PILQR on the robot's state and z, "
+                "nothing cloned from the demonstration); "
                 "'stand-in': a cost from the robot's own state, for tests of the loop only (says nothing about imitation)",
         "choices": COSTS})
     perception: str = field(default="learned", metadata={
@@ -70,6 +74,9 @@ class RunConfig:
         "help": "an ablation: edge weights in this run's cost instead of the task's, e.g. \"hand=0,point=2\" (kinds: object, hand, "
                 "point; point=0: no point nodes and no descriptors service on the robot side; the demonstration is parsed as for "
                 "the task); empty: the task's"})
+    tcn_model: str = field(default="", metadata={
+        "help": "--cost tcn: the TCN model file (veg train tcn); empty: trained for the run's task and scene (cached)"})
+    tcn_steps: int = field(default=1500, metadata={"help": "--cost tcn without --tcn-model: training steps of its head"})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -108,6 +115,10 @@ class RunConfig:
         self.edge_weights()  # checks the ablation's weights
         if not 0 < self.descriptors_seconds <= 3600:
             raise ValueError(f"descriptors_seconds {self.descriptors_seconds}: must be in (0, 3600]")
+        if self.tcn_steps < 1:
+            raise ValueError(f"tcn_steps {self.tcn_steps}: at least 1")
+        if self.cost == "tcn" and self.perception != "learned":
+            raise ValueError("cost tcn: the TCN baseline runs with learned perception (its graph service reports the objects)")
         if self.objects_steps < 0:
             raise ValueError(f"objects_steps {self.objects_steps}: 0 (the trainer's default) or more")
         if not self.step_timeout_s > 0:
@@ -135,6 +146,12 @@ class RunConfig:
         if out.object + out.hand + out.point <= 0:
             raise ValueError(f"edge_weight {self.edge_weight!r}: every edge would weigh 0")
         return out
+
+    @property
+    def graph_chain(self) -> bool:
+        """Whether each worker's chain has a graph service (the graph cost, and the TCN baseline, whose graph
+        service appends the embedding to the state and keeps reporting the objects)."""
+        return self.cost in ("graph", "tcn")
 
     @property
     def out_dir(self) -> str:
@@ -193,8 +210,8 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
     sim = shlex.split(workers.sim_args)
     for rig in config.rigs:
         specs.append(f"sim@{rig}")
-        extra[f"sim@{rig}"] = sim + (["--perception", "groundtruth"] if config.cost == "graph" and config.perception == "groundtruth" else [])
-        if config.cost != "graph":
+        extra[f"sim@{rig}"] = sim + (["--perception", "groundtruth"] if config.graph_chain and config.perception == "groundtruth" else [])
+        if not config.graph_chain:
             continue
         if config.perception == "learned":
             specs.append(f"objects@{rig}")
@@ -202,8 +219,13 @@ def worker_specs(config: RunConfig, workers: WorkersConfig) -> tuple[list[str], 
             if config.edge_weights().point > 0:  # point nodes: the robot frames' descriptor images
                 specs.append(f"descriptors@{rig}")
                 extra[f"descriptors@{rig}"] = ["--model", config.descriptors_model, "--camera", config.camera]
+        if config.cost == "tcn":
+            specs.append(f"tcn@{rig}")
+            extra[f"tcn@{rig}"] = ["--model", config.tcn_model, "--camera", config.camera]
         specs.append(f"graph@{rig}")
         extra[f"graph@{rig}"] = ["--demo", config.demo, "--perception", config.perception, "--camera", config.camera]
+        if config.cost == "tcn":
+            extra[f"graph@{rig}"] += ["--embedding", str(TCN_DIM)]
         if config.edge_weights().point > 0:
             extra[f"graph@{rig}"] += ["--n-points", str(config.n_points), "--match-max-distance", str(config.match_max_distance),
                                       "--point-rigid-threshold", str(config.point_rigid_threshold)]

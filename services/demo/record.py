@@ -96,6 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     sim_flags = ["--cameras", *cameras, "--fps", str(args.fps)] + SIM_RECORDING_FLAGS + ["--wait-subscribers-s", str(min(args.timeout, 600.0))] + (["--no-ground-truth"] if args.no_ground_truth else []) + shlex.split(args.sim_args)
     recorder_flags = ["--out", str(out), "--rigs", RIG, "--metadata", meta, "--from-start"]  # up before the sim publishes: seq 0 is due first
     children = build_children([f"sim@{RIG}", f"recorder@{RIG}"], {f"sim@{RIG}": sim_flags, f"recorder@{RIG}": recorder_flags}, args.bus_config)
+    with Bus(args.bus_config) as bus:  # before any work: another demonstration on this bus would be recorded into this one's file
+        bus.wait_peers(3.0, settle=1.0)
+        taken = [t for t in bus.alive() if t.rig == RIG]
+    if taken:
+        print(f"veg demo record: this bus already has services on the {RIG} rig: "
+              f"{', '.join(f'{t.service} ({t.instance})' for t in taken)}. Another veg demo record (a veg imitate recording its "
+              "demonstration)? Its frames would be recorded into this file: wait for it, or give this one a bus of its own "
+              "(VEG_BUS_PORT=N)", file=sys.stderr)
+        return 2
     with launched(children, join_s=60, max_restarts=0, out=sys.stderr) as launcher:
         try:
             with Bus(args.bus_config) as bus:

@@ -1,6 +1,6 @@
 """Descriptor networks on pretrained trunks whose weights come inside installed packages (NOTICE):
 
-* ``lite0``: EfficientNet-Lite0 with ImageNet weights (``services.descriptors.lite0``); taps: block 2
+* ``lite0``: EfficientNet-Lite0 with ImageNet weights (``common.lite0``); taps: block 2
   (24 channels, stride 4) and block 4 (40 channels, stride 8).
 * ``xfeat``: XFeat's local-feature network, trained for image matching on MegaDepth
   (``services.descriptors.xfeat``); taps: block 2 (24 channels, stride 4) and its fused 64-channel
@@ -21,7 +21,8 @@ from torch import nn
 
 from typing import Any
 
-from services.descriptors import lite0, xfeat
+from common import lite0
+from services.descriptors import xfeat
 
 PRETRAINED = {"lite0": 64, "xfeat": 88}  # trunks read from a package's weights file: the channels of their taps
 MEAN = (0.485, 0.456, 0.406)  # ImageNet's, which the descriptor network normalises its input with

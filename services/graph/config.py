@@ -28,6 +28,9 @@ class GraphServiceConfig:
     point_rigid_threshold: float = field(default=RIGID_THRESHOLD, metadata={
         "help": "m: point matches vote on their object's rigid motion, pairs within this agreeing (a wrong match is "
                 "outvoted); 0: the best matches as they are (another instance of the object on the robot side)"})
+    embedding: int = field(default=0, metadata={
+        "help": "the TCN baseline (veg imitate --cost tcn): also join the tcn service's embedding of each frame "
+                "(veg/<rig>/tcn/<camera>/embedding) and append its this many values to the state; 0: none"})
     timeout_s: float = field(default=2.0, metadata={
         "help": "how long a step's robot state waits for its perception results; then the step is published invalid, "
                 "naming the missing stream"})
@@ -39,6 +42,8 @@ class GraphServiceConfig:
             raise ValueError(f"perception {self.perception!r}: expected one of {', '.join(PERCEPTIONS)}")
         if not (math.isfinite(self.timeout_s) and 0 < self.timeout_s <= 600):
             raise ValueError(f"timeout_s {self.timeout_s}: must be in (0, 600] s")
+        if not 0 <= self.embedding <= 1024:
+            raise ValueError(f"embedding {self.embedding}: 0 (none) to 1024 values")
         self.points()  # checks the point settings
         if not self.camera or not self.camera.replace("_", "").replace("-", "").isalnum():
             raise ValueError(f"camera {self.camera!r}: expected a camera name such as front or wrist")

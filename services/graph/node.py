@@ -29,7 +29,7 @@ from collections.abc import Callable
 import numpy as np
 
 from common import keys
-from common.messages import DescriptorImage, GraphState, Header, Message, ObjectDetections, RGBDFrame, RobotState
+from common.messages import DescriptorImage, Embedding, GraphState, Header, Message, ObjectDetections, RGBDFrame, RobotState
 from common.robot_features import robot_features
 from common.finite import nonfinite_fields
 from common.workers import LogThrottle
@@ -43,7 +43,7 @@ from common.graph.points import live_point_feature, sample_demo_points
 from common.graph.state import full_state, robot_frame
 
 ROBOT = "robot"
-STREAM_TYPES = {"objects": ObjectDetections, "descriptors": DescriptorImage, "frame": RGBDFrame}  # what each joined stream carries
+STREAM_TYPES = {"objects": ObjectDetections, "descriptors": DescriptorImage, "frame": RGBDFrame, "embedding": Embedding}  # what each joined stream carries
 
 
 def stream_keys(rig: str, config: GraphServiceConfig, points: bool = False) -> dict[str, str]:
@@ -53,6 +53,8 @@ def stream_keys(rig: str, config: GraphServiceConfig, points: bool = False) -> d
     out = {"objects": objects(rig, config.camera)}
     if points:
         out.update(descriptors=keys.descriptors_image(rig, config.camera), frame=keys.camera_rgbd(rig, config.camera))
+    if config.embedding:  # the TCN baseline's
+        out["embedding"] = keys.tcn_embedding(rig, config.camera)
     return out
 
 
@@ -180,6 +182,13 @@ class GraphService:
         if self.points and "objects" in s.streams:
             phi = self._phi(s, objs, robot.t)
         x = full_state(robot_features(robot), frame, lay, phi)
+        if self.config.embedding:  # the TCN baseline's state: the embedding after the graph's (NaN while it is missing)
+            e = s.streams.get("embedding")
+            z = np.asarray(e.z, np.float64) if e is not None else np.full(self.config.embedding, np.nan)
+            if z.shape != (self.config.embedding,):
+                missing.append(f"embedding of {self.config.embedding} values (got {z.size})")
+                z = np.full(self.config.embedding, np.nan)
+            x = np.concatenate([x, z])
         if "objects" in s.streams:
             gone = [o for o in lay.objects if o not in objs]
             if gone:

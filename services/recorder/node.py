@@ -298,7 +298,7 @@ class RecorderNode:
         if not self._sink.closed:
             self._sink.add_metadata("veg.recorder.stats", meta)
             self._sink.close()
-            self._note_flushed()
+        flushed_path(self.config.out).unlink(missing_ok=True)  # a finished recording: no successor to tell
         return stats
 
 

@@ -86,7 +86,7 @@ def test_refusals_come_before_any_run(tmp_path, monkeypatch, capsys):
     calls = []
     monkeypatch.setattr(table1, "_veg", fake_veg(calls))
     out = str(tmp_path / "t")
-    for args, said in ((["--tasks", "push"], "unknown push"), (["--methods", "tcn"], "unknown tcn"), (["--runs", "0"], "--runs 0"),
+    for args, said in ((["--tasks", "push"], "unknown push"), (["--methods", "tcn2"], "unknown tcn2"), (["--runs", "0"], "--runs 0"),
                        (["--tasks", "stack", "--methods", "no-points"], "nothing to run")):
         assert table1.main(["table1", "--out", out, *args]) == 2
         assert said in capsys.readouterr().err

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.descriptors import lite0
+from common import lite0
 from services.descriptors.net import DescriptorNet, NetConfig, describe, describe_at
 
 # ImageNet classes a person would accept for a rendered soda can: cylindrical containers
