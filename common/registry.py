@@ -69,7 +69,7 @@ TOOLS: dict[str, Command] = {
     "export": Command("common.views.export:main", "veg export foxglove IN.mcap OUT.mcap: a recording with its Foxglove views; veg export layout OUT.json; veg export still IN.mcap OUT.png"),
     "view": Command("common.views.live:view_main", "serve the Foxglove views over a WebSocket (Foxglove/Lichtblick: Open connection, ws://localhost:8765), live or from --file"),
     "rerun": Command("common.rerun:main", "a recording's frames through live perception services again, outputs beside the originals (--check compares)"),
-    "experiment": Command("common.experiments.table1:main", "veg experiment table1: the paper's Table 1 in simulation, every task variant x method (resumes)"),
+    "experiment": Command("tools.experiment:main", "veg experiment table1|fig3: the paper's Table 1 (every task variant x method, resumes) and Figure 3 (VEG against TCN) in simulation"),
     "recover": Command("common.cli:recover_main", "rewrite a recording cut off mid-write as a complete MCAP file"),
     "echo": Command("common.cli:echo_main", "print the messages on a key"),
     "hz": Command("common.cli:hz_main", "measure the rate of messages on a key"),
