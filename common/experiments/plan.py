@@ -69,13 +69,14 @@ METHODS: tuple[Method, ...] = (
            record_demo=False),
     Method("no-points", ("--edge-weight", "point=0"), "VEG without point nodes (point edges weigh 0; no descriptors service)"),
     Method("no-hand", ("--edge-weight", "hand=0"), "VEG without the hand edges"),
+    Method("fixed-anchor", ("--anchor", "fixed"), "VEG with one anchor for every frame (the object that travels farthest) "
+                                                   "in place of motion saliency"),
     Method("lqr", ("--algorithm", "lqr"), "VEG's cost, LQR alone (no PI2)"),
     Method("pi2", ("--algorithm", "pi2"), "VEG's cost, PI2 alone (no LQR)"),
     Method("tcn", ("--cost", "tcn"), "the TCN baseline (services/tcn: a time-contrastive embedding trained on 5 + 5 simulated "
                                     "videos of the task, EfficientNet-Lite0 trunk in place of the paper's Inception), PILQR on its cost"),
 )
 METHOD = {m.name: m for m in METHODS}
-# Not here yet: a fixed anchor in place of motion saliency.
 
 
 @dataclass(frozen=True)

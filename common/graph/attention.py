@@ -74,13 +74,22 @@ def moving(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphCo
 def anchors(tracks: np.ndarray, stamps: np.ndarray, config: GraphConfig = GraphConfig(),
             names: tuple[str, ...] | None = None) -> np.ndarray:
     """(T_D, n) bool anchor mask: the moving objects, else the closest-in-the-future mover, else
-    the last mover. ValueError when no object ever moves (no anchor, no graph)."""
+    the last mover. ValueError when no object ever moves (no anchor, no graph). With
+    ``config.anchor == "fixed"`` (an ablation): the mover whose smoothed track travels farthest,
+    at every frame."""
     m = moving(tracks, stamps, config)
     if not m.any():
         what = f" ({', '.join(names)})" if names else ""
         raise ValueError(f"no demonstration object{what} moves faster than motion_threshold="
                          f"{config.motion_threshold} m/s: attention has no anchor")
     T, n = m.shape
+    if config.anchor == "fixed":
+        pos, _ = _smoothed(tracks, stamps, config)
+        step = np.nan_to_num(np.linalg.norm(np.diff(pos, axis=0), axis=2), nan=0.0)  # (T-1, n)
+        travel = np.where(m.any(axis=0), step.sum(axis=0), -1.0)  # only objects that move at all
+        out = np.zeros((T, n), bool)
+        out[:, int(np.argmax(travel))] = True
+        return out
     out = m.copy()
     frames = np.flatnonzero(m.any(axis=1))
     for t in range(T):

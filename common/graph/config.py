@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 TIP_PAIRINGS = ("nearest", "thumb-left", "thumb-right")
+ANCHORS = ("saliency", "fixed")
 CENTRE_MATCHES = ("wrist", "pinch")
 
 
@@ -43,7 +44,14 @@ class GraphConfig:
                 "(per step, the pairing with the smaller cost: the parallel gripper is symmetric)",
         "choices": TIP_PAIRINGS})
 
+    anchor: str = field(default="saliency", metadata={
+        "help": "how the anchors are chosen: 'saliency', per frame the objects in motion (the paper's motion saliency); "
+                "'fixed', an ablation: the object that travels farthest in the demonstration, the anchor of every frame",
+        "choices": ANCHORS})
+
     def __post_init__(self) -> None:
+        if self.anchor not in ANCHORS:
+            raise ValueError(f"anchor {self.anchor!r}: expected one of {', '.join(ANCHORS)}")
         if not (math.isfinite(self.savgol_window_s) and self.savgol_window_s > 0):
             raise ValueError(f"savgol_window_s {self.savgol_window_s}: must be a positive duration (s)")
         if not 0 <= self.savgol_order <= 5:

@@ -198,6 +198,8 @@ def parse_recording(config: RunConfig, robot_variation: dict, say: Callable[[str
         stages["descriptors_train"] = time.perf_counter() - t2
     t1 = time.perf_counter()
     argv = ["demo", "parse", recording, "--objects-model", config.objects_model, "--camera", config.camera]
+    if config.anchor != "saliency":  # an ablation (the default's cache key stays as it was)
+        argv += ["--anchor", config.anchor]
     inputs = {"recording_sha256": rec_sha, "objects_sha256": file_sha256(config.objects_model),
               "hands_sha256": file_sha256(HANDS_MODEL), "command": argv[:3] + argv[4:5] + argv[6:]}
     if get_task(config.task).edge_weights.point > 0:  # point nodes: the demonstration's descriptor images

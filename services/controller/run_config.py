@@ -77,6 +77,9 @@ class RunConfig:
     tcn_model: str = field(default="", metadata={
         "help": "--cost tcn: the TCN model file (veg train tcn); empty: trained for the run's task and scene (cached)"})
     tcn_steps: int = field(default=1500, metadata={"help": "--cost tcn without --tcn-model: training steps of its head"})
+    anchor: str = field(default="saliency", metadata={
+        "help": "an ablation: 'fixed' parses the demonstration with one anchor for every frame (the object that travels "
+                "farthest) instead of motion saliency (veg demo parse --anchor); 'saliency': the paper's", "choices": ("saliency", "fixed")})
     camera: str = field(default="front", metadata={"help": "graph cost: the camera whose perception the graph joins"})
     graph_timeout_s: float = field(default=5.0, metadata={
         "help": "graph cost: seconds a step waits for its graph state after the simulator's reply; then the step is invalid "
@@ -115,6 +118,8 @@ class RunConfig:
         self.edge_weights()  # checks the ablation's weights
         if not 0 < self.descriptors_seconds <= 3600:
             raise ValueError(f"descriptors_seconds {self.descriptors_seconds}: must be in (0, 3600]")
+        if self.anchor not in ("saliency", "fixed"):
+            raise ValueError(f"anchor {self.anchor!r}: expected saliency or fixed")
         if self.tcn_steps < 1:
             raise ValueError(f"tcn_steps {self.tcn_steps}: at least 1")
         if self.cost == "tcn" and self.perception != "learned":

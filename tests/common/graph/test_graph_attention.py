@@ -33,6 +33,19 @@ def test_attention_picks_the_object_about_to_move_while_the_hand_reaches():
     assert a[-1, 1] and not a[-1, 0]  # after the last motion: the last mover
 
 
+def test_the_fixed_anchor_ablation_anchors_every_frame_on_the_object_that_travels_farthest():
+    T = 60  # the block moves 10 cm in frames 15-25, the ring 5 cm in 40-50
+    stamps = np.arange(T) * 0.1
+    tracks = np.tile([[-0.1, 0.0, 0.02], [0.15, 0.0, 0.01]], (T, 1, 1))
+    tracks[:, 0, 0] += 0.1 * np.clip((np.arange(T) - 15) / 10, 0, 1)
+    tracks[:, 1, 1] += 0.05 * np.clip((np.arange(T) - 40) / 10, 0, 1)
+    a = anchors(tracks, stamps, GraphConfig(anchor="fixed"))
+    assert a[:, 0].all() and not a[:, 1].any()
+    assert anchors(tracks, stamps)[42:49, 1].all()  # motion saliency: the ring while it moves
+    with pytest.raises(ValueError, match="anchor 'none'"):
+        GraphConfig(anchor="none")
+
+
 def test_detector_jitter_is_not_motion():
     rng = np.random.default_rng(0)
     still = np.tile([0.1, 0.0, 0.02], (40, 2, 1)) + 0.002 * rng.standard_normal((40, 2, 3))
