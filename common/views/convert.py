@@ -12,7 +12,7 @@ message's header stamp, so an annotation lands on the image it was computed from
 | `RGBDFrame` | `<key>/color` (`RawImage`, or `CompressedImage` with ``images`` "jpeg"/"png"), `<key>/depth` (`RawImage`), `<key>/calibration` (`CameraCalibration`), `/tf` (`FrameTransforms`: table -> camera) |
 | `RobotState` | `/tf` (table -> gripper), `<key>/plot` (JSON: gripper opening, end-effector xyz) |
 | `HandKeypoints` | `<key>/annotations` (`ImageAnnotations`: keypoints, grasp state) |
-| `ObjectDetections` | `<key>/annotations` (`ImageAnnotations`: boxes and names; masks are not drawn) |
+| `ObjectDetections` | `<key>/annotations` (`ImageAnnotations`: boxes, names, and each mask's outline as a filled polygon) |
 | `GraphState` | `<key>/scene` (`SceneUpdate`: nodes by kind, the anchor red, attended edges), `<key>/cost` (JSON: Eq. 1 and its terms) |
 | `IterationReport` | `<key>/plot` (JSON: iteration, mean cost) |
 
@@ -167,12 +167,27 @@ def _hands(fm, key: str, msg) -> list[View]:
     return [View(f"/{key}/annotations", "ImageAnnotations", fm.ImageAnnotations(points=points, texts=texts).encode())]
 
 
+def mask_outlines(mask: np.ndarray | None, min_area: float = 4.0, tolerance_px: float = 1.0) -> list[np.ndarray]:
+    """The outer outlines of a (H, W) mask's parts as (N, 2) pixel polygons (x, y), simplified within
+    ``tolerance_px`` (OpenCV's findContours and approxPolyDP); parts under ``min_area`` px are left out."""
+    if mask is None or not np.any(mask):
+        return []
+    import cv2  # here: only a message with a mask loads OpenCV
+
+    contours, _ = cv2.findContours(np.ascontiguousarray(mask > 0, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return [cv2.approxPolyDP(c, tolerance_px, True).reshape(-1, 2) for c in contours if cv2.contourArea(c) >= min_area]
+
+
 def _objects(fm, key: str, msg) -> list[View]:
     stamp = _stamp(fm, msg.header.stamp_ns)
     points, texts = [], []
     for o in msg.objects:
         x0, y0, x1, y1 = (float(v) for v in o.box)
         rgb = (0.6, 0.6, 0.6) if o.stale else NODE_RGB["object"]
+        for outline in mask_outlines(o.mask):  # the visible part, filled see-through
+            points.append(fm.PointsAnnotation(timestamp=stamp, type=fm.PointsAnnotationType.LineLoop, thickness=1.0,
+                                              outline_color=_color(fm, rgb), fill_color=_color(fm, rgb, 0.3),
+                                              points=[fm.Point2(x=float(x), y=float(y)) for x, y in outline]))
         points.append(fm.PointsAnnotation(timestamp=stamp, type=fm.PointsAnnotationType.LineLoop, thickness=2.0, outline_color=_color(fm, rgb),
                                           points=[fm.Point2(x=x0, y=y0), fm.Point2(x=x1, y=y0), fm.Point2(x=x1, y=y1), fm.Point2(x=x0, y=y1)]))
         texts.append(fm.TextAnnotation(timestamp=stamp, position=fm.Point2(x=x0, y=max(y0 - 4.0, 10.0)), font_size=11.0,

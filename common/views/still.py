@@ -68,6 +68,8 @@ def render_still(src: str | Path, out: str | Path, rig: str = "robot-0", camera:
         for p in a.points:
             xy = np.array([[q.x, q.y] for q in p.points])
             if len(xy):
+                if p.fill_color.a > 0:  # a mask's outline: filled see-through, as Foxglove draws it
+                    ax.fill(*xy.T, color=_rgb(p.fill_color), alpha=p.fill_color.a, lw=0)
                 ax.plot(*np.vstack([xy, xy[:1]]).T, color=_rgb(p.outline_color), lw=1.5)
         for tx in a.texts:
             ax.text(tx.position.x, tx.position.y, tx.text, color=_rgb(tx.text_color), fontsize=8,

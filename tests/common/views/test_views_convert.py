@@ -193,3 +193,24 @@ def test_compressed_colour_views_decode_to_the_frame_and_are_smaller(tmp_path):
     assert raw > img.nbytes
     for fmt in ("png", "jpeg"):
         assert len(views_of(RGBD, big, images=fmt)[0].data) < raw / 4, fmt
+
+
+def test_an_objects_mask_is_drawn_as_its_outline_filled(tmp_path):
+    from common.views.convert import mask_outlines
+
+    mask = np.zeros((24, 32), np.uint8)
+    mask[5:15, 8:20] = 1  # a 12 x 10 rectangle
+    mask[20:22, 0:1] = 1  # a speck of 2 px: left out
+    (outline,) = mask_outlines(mask)
+    assert sorted(map(tuple, outline.tolist())) == [(8, 5), (8, 14), (19, 5), (19, 14)]
+    assert mask_outlines(None) == [] and mask_outlines(np.zeros((4, 4), np.uint8)) == []
+    det = ObjectDetections(header=Header(1_000, "front_optical", 0), camera="front",
+                           objects=[ObjectDetection(name="block", score=0.9, centroid=np.zeros(3), box=np.array([8.0, 5.0, 20.0, 15.0]), mask=mask)])
+    key = f"veg/{RIG}/objects/front/detections"
+    path = tmp_path / "m.mcap"
+    with McapSink(path) as sink:
+        sink.write(key, encode(det), ObjectDetections.encoding(), 10_000)
+        sink.write_views(key, det, 10_000)
+    ((_, ann),) = read_views(path)[f"/{key}/annotations"]
+    filled = [p for p in ann.points if p.fill_color.a > 0]
+    assert len(ann.points) == 2 and len(filled) == 1 and len(filled[0].points) == 4  # the box, and the mask's outline
