@@ -40,6 +40,7 @@ from common.bus import Bus, BusConfig  # noqa: E402
 from common.bus_config import free_port  # noqa: E402
 
 PAUSE_S = 12.0  # longer than Zenoh's 10 s lease
+RECORDED_RIGS = ("robot-0", "robot-1")
 TARGETS = (("objects@robot-0", keys.objects_detections("robot-0", "front")), ("graph@robot-0", keys.graph_state("robot-0")),
            ("sim@robot-1", keys.sim_robot_state("robot-1")), ("recorder", None))
 
@@ -78,7 +79,9 @@ class Heard:
         for _, key in TARGETS:
             if key:
                 bus.subscribe(key, None, lambda s, key=key: self.last.__setitem__(key, time.monotonic()), mode="reliable", history=False)
-        bus.subscribe("veg/*/camera/*/rgbd", None, lambda s: self.frames.add((s.key, read_seq(s.payload))), mode="reliable", history=False)
+        for rig in RECORDED_RIGS:  # the rigs the recorder records (not the demonstration's, which veg demo record keeps)
+            bus.subscribe(f"veg/{rig}/camera/*/rgbd", None, lambda s: self.frames.add((s.key, read_seq(s.payload))), mode="reliable",
+                          history=False)
 
     def since(self, key: str, t: float) -> bool:
         return self.last.get(key, 0.0) > t
@@ -118,7 +121,7 @@ def main() -> None:
     imitate = subprocess.Popen([*veg, "imitate", "--task", "push-straight", "--record-demo", "--out", str(out / "run"), "--cache", str(out / "cache"),
                                 "--iterations", iterations, "--no-progress"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run_lines = Lines(imitate, out / "imitate.log")
-    recorder = subprocess.Popen([*veg, "up", "recorder", "--args", f"recorder=--out {rec} --rigs robot-0 robot-1 --no-views"], cwd=ROOT, env=env,
+    recorder = subprocess.Popen([*veg, "up", "recorder", "--args", f"recorder=--out {rec} --rigs {' '.join(RECORDED_RIGS)} --no-views"], cwd=ROOT, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     rec_lines = Lines(recorder, out / "recorder.log")
     results: list[dict] = []
