@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+
+from common.lazy import lazy_getattr
 
 from common.digest import file_sha256
 
@@ -66,11 +67,7 @@ def weights_path() -> Path:
     return path
 
 
-def __getattr__(name: str) -> Any:
-    if name in __all__:
-        _build()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(globals(), __all__, lambda: _build())
 
 
 def _build() -> None:

@@ -20,16 +20,13 @@ made, at the first use of one of them (module ``__getattr__``).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+
+from common.lazy import lazy_getattr
 
 __all__ = ["conv_block", "UNetTrunk", "fold_batchnorm"]  # noqa: F822 - made by _build() at first use (module __getattr__)
 
 
-def __getattr__(name: str) -> Any:
-    if name in __all__:
-        _build()
-        return globals()[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(globals(), __all__, lambda: _build())
 
 
 def _build() -> None:
