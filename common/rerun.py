@@ -1,5 +1,7 @@
 """``veg rerun IN.mcap --services objects,hands --out OUT.mcap``: a recording's frames through live
 perception services again, their outputs recorded beside the originals; ``--check`` compares them.
+``--services objects,graph --demo D.npz``: the graph too, the recorded robot state of each frame's
+step sent with it (a run's ``final_rollouts.mcap`` against its ``imitation_demo.npz``).
 
 The services run as their own processes (``veg objects``, ``veg hands``, ``veg descriptors``) on a
 bus of this command's own (a free loopback port: nothing else hears the replay). The recording's
@@ -31,10 +33,24 @@ from common import keys
 
 RERUN = "@rerun/"  # topic prefix of the re-run outputs in OUT
 PERCEPTION = ("objects", "hands", "descriptors")
+SERVICES = (*PERCEPTION, "graph")  # graph: the recording's robot states go out with their frames, and it joins them with objects'
 
 
 def out_key(service: str, rig: str, camera: str) -> str:
+    if service == "graph":
+        return keys.graph_state(rig)
     return {"objects": keys.objects_detections, "hands": keys.hands_keypoints, "descriptors": keys.descriptors_image}[service](rig, camera)
+
+
+def robot_states(path: str, rigs) -> dict[tuple[str, int], tuple[bytes, str]]:
+    """(rig, header stamp) -> the recorded robot state (payload, encoding): what the graph joins a frame with."""
+    from common.recording.header import read_header
+    from common.recording.reader import read
+
+    out = {}
+    for r in read(path, topics=[keys.sim_robot_state(rig) for rig in rigs]):
+        out[(r.key.split("/")[1], int(read_header(r.payload).get("stamp_ns", 0)))] = (r.payload, r.encoding)
+    return out
 
 
 def frames_of(path: str, camera: str) -> dict[str, int]:
@@ -117,7 +133,11 @@ def rerun(src: str, out: str, services: list[str], camera: str, extra: dict[str,
                 bus.subscribe(out_key(svc, rig, camera), None, on, mode="reliable", history=False)
         bus.wait_alive([(rig, svc) for rig in rigs for svc in services], 120, failed=launcher.failure)
         pubs = {rig: bus.publisher(keys.camera_rgbd(rig, camera), None, reliable=True) for rig in rigs}
-        for p in pubs.values():
+        states, state_pubs = {}, {}
+        if "graph" in services:
+            states = robot_states(src, rigs)
+            state_pubs = {rig: bus.publisher(keys.sim_robot_state(rig), None, reliable=True) for rig in rigs}
+        for p in [*pubs.values(), *state_pubs.values()]:
             p.wait_matched(30)
         time.sleep(0.5)
         bar = None
@@ -143,9 +163,12 @@ def rerun(src: str, out: str, services: list[str], camera: str, extra: dict[str,
                     time.sleep(delay)
             with cond:
                 current[0] = rec.log_time_ns
+            state = states.get((rig, stamp))
+            if state is not None:  # the graph's step: its robot state, then its frame
+                state_pubs[rig].put_raw(*state)
             pubs[rig].put_raw(rec.payload, rec.encoding)
             counts["frames"] += 1
-            want = [(out_key(svc, rig, camera), stamp, seq) for svc in services]
+            want = [(out_key(svc, rig, camera), stamp, seq) for svc in services if svc != "graph" or state is not None]
             if not paced:
                 with cond:
                     ok = cond.wait_for(lambda want=want: all(w in answers for w in want), timeout=timeout_s)
@@ -197,12 +220,13 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="veg rerun", description=__doc__.split("\n\n")[0])
     parser.add_argument("file", help="the recording whose frames go through the services")
-    parser.add_argument("--services", required=True, help="comma-separated: objects, hands, descriptors")
+    parser.add_argument("--services", required=True, help="comma-separated: objects, hands, descriptors, graph (with objects and --demo)")
     parser.add_argument("--out", required=True, help="the MCAP file to write (IN's messages and the new outputs on @rerun/<key>)")
     parser.add_argument("--camera", default="front", help="the camera whose frames are re-run")
     parser.add_argument("--objects-model", default="", help="objects: the model (veg train objects)")
     parser.add_argument("--descriptors-model", default="", help="descriptors: the model (veg train descriptors)")
     parser.add_argument("--hands-model", default="", help="hands: a model other than the shipped one")
+    parser.add_argument("--demo", default="", help="graph: the demonstration file the run's graph read (its <out>/imitation_demo.npz)")
     parser.add_argument("--paced", action="store_true", help="at the recording's pace (frames may be skipped) instead of one frame at a time")
     parser.add_argument("--timeout-s", type=float, default=30.0, help="seconds to wait for a frame's outputs")
     parser.add_argument("--check", action="store_true", help="compare the new outputs with the recorded ones; exit 1 if any differ")
@@ -213,9 +237,13 @@ def main(argv: list[str] | None = None) -> int:
         from common.recording.info import MCAP_MAGIC
 
         services = [s for s in a.services.split(",") if s]
-        bad = [s for s in services if s not in PERCEPTION]
+        bad = [s for s in services if s not in SERVICES]
         if bad or not services:
-            raise ValueError(f"--services {a.services}: name some of {', '.join(PERCEPTION)}")
+            raise ValueError(f"--services {a.services}: name some of {', '.join(SERVICES)}")
+        if "graph" in services and (not a.demo or not Path(a.demo).is_file()):
+            raise ValueError(f"--services graph: name the demonstration file the graph reads (--demo D.npz{': no such file' if a.demo else ''})")
+        if "graph" in services and "objects" not in services:
+            raise ValueError("--services graph: with learned perception it joins the objects service's detections: add objects")
         p = Path(a.file)
         if not p.is_file():
             raise ValueError(f"{p}: no such recording")
@@ -235,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
                 if not Path(model).is_file():
                     raise ValueError(f"--{svc}-model {model}: no such file")
                 extra[svc] = ["--model", model]
+        if "graph" in services:
+            extra["graph"] = ["--demo", a.demo, "--perception", "learned"]
         if not frames_of(str(p), a.camera):
             raise ValueError(f"{p}: no frames of camera {a.camera!r} (veg/<rig>/camera/{a.camera}/rgbd)")
         if not a.timeout_s > 0:

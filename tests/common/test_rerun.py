@@ -83,3 +83,51 @@ def test_rerun_refuses_before_work_and_differences_name_the_field(veg, tmp_path,
     b = ObjectDetections(camera="side", infer_ms=9.0)
     assert differences(a, b, 1e-5, 1e-6) == ["camera: 'front' -> 'side'"]  # timing is no result
     assert differences(np.array([1.0, 2.0]), np.array([1.0, 2.5]), 1e-5, 1e-6)[0].startswith(": 1 of 2 values differ")
+
+
+@pytest.mark.process
+def test_rerun_of_the_graph_joins_each_frame_with_its_recorded_robot_state_and_checks_identical(procs, tmp_path):
+    """Frames, robot states, the detections and the graph states of a run as its services made them (here in
+    this process, with their own logic): re-run through veg objects and veg graph, every output identical."""
+    from common.messages import GraphState, RobotState
+    from services.graph.config import GraphServiceConfig
+    from services.graph.node import GraphService
+    from services.objects.node import ObjectsNode
+    from tests.helpers.graph_scenes import NAMES, demo_graph
+
+    import torch
+
+    from services.objects.config import UNetSettings
+    from services.objects.detector import UNet
+
+    torch.manual_seed(2)
+    s = UNetSettings(n_objects=2, width=4, levels=2)
+    m = save_model(tmp_path / "m.pt", UNet(s), s, meta={"names": list(NAMES), "depth_offset_m": {n: 0.01 for n in NAMES}})
+    demo = demo_graph().save(tmp_path / "demo.npz")
+    node = ObjectsNode.from_file(m, "cpu", camera=CAMERA)
+    graphs: list = []
+    graph = GraphService(demo_graph(), GraphServiceConfig(demo=str(demo), perception="learned", timeout_s=60.0), RIG, graphs.append)
+    src = tmp_path / "run.mcap"
+    with McapSink(src) as sink:
+        for i, f in enumerate(frames()):
+            t = f.header.stamp_ns
+            state = RobotState(header=Header(t, "table", i), t=i, joint_positions=np.arange(7) * 0.1, ee_position=np.array([-0.2, 0.0, 0.05]),
+                               ee_quaternion=np.array([1.0, 0.0, 0.0, 0.0]), gripper=0.04)
+            sink.write(keys.sim_robot_state(RIG), encode(state), RobotState.encoding(), t)
+            sink.write(keys.camera_rgbd(RIG, CAMERA), encode(f), RGBDFrame.encoding(), t + 1)
+            det = node.process(f)
+            det.header = f.header
+            sink.write(keys.objects_detections(RIG, CAMERA), encode(det), ObjectDetections.encoding(), t + 2)
+            graph.on_robot(state)
+            graph.on_stream("objects")(det)
+            (g,) = graphs[-1:]
+            sink.write(keys.graph_state(RIG), encode(g), GraphState.encoding(), t + 3)
+    assert len(graphs) == 6
+    out = tmp_path / "out.mcap"
+    r = procs.run_veg("rerun", str(src), "--services", "objects,graph", "--objects-model", str(m), "--demo", str(demo), "--out", str(out),
+                      "--check", timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    assert "6 frames (robot-0: 6) through objects, graph: 12 outputs, 0 unanswered" in r.stdout
+    assert json.loads(r.stdout.strip().splitlines()[-1].split(": ", 1)[1]) == {"compared": 12, "equal": 12, "differ": 0, "missing_original": 0}
+    bad = procs.run_veg("rerun", str(src), "--services", "graph", "--demo", str(demo), "--out", str(tmp_path / "x.mcap"), timeout=60)
+    assert bad.returncode == 2 and "add objects" in bad.stderr
