@@ -191,3 +191,16 @@ def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path, monkeypatch
     before_last = max(seqs) + 1 - got
     assert json.loads(stats["gaps_by_key"]).get(key, 0) == before_last, stats
     assert (int(stats["missed"]) > 0) == (before_last > 0), stats
+
+
+@pytest.mark.process
+def test_a_second_demo_record_on_a_bus_whose_demo_rig_is_taken_is_refused_before_any_work(procs, tmp_path):
+    """Seen: two runs on one bus, each recording its demonstration at once: one recorded the other's
+    hand pushing the square block into its own file."""
+    sim = procs.veg("sim", "--rig", "demo")
+    assert wait_for(lambda: procs.run_veg("list", timeout=30).stdout.count("sim") >= 1, timeout=60)
+    r = procs.run_veg("demo", "record", "--task", "push-straight", "--out", str(tmp_path / "d.mcap"), timeout=120)
+    assert r.returncode == 2 and "already has services on the demo rig: sim" in r.stderr, r.stderr[-2000:]
+    assert not (tmp_path / "d.mcap").exists()
+    sim.send_signal(signal.SIGINT)
+    assert sim.wait(timeout=30) == 0
