@@ -35,10 +35,13 @@ FLUSH_S = 1.0
 # (zenoh.ext) hand a late joiner what they hold, the frames before the kill included.
 RESUME_S = 120.0
 SKIP_S = 15.0
+RECENT = 160  # per key, the (stamp, seq) of the messages last written that a successor may be handed again (a frame history: 125)
 
 
 def flushed_path(out: str | Path) -> Path:
-    """Where a recorder notes, at each flush, the newest header stamp per key it has written out (its series' ``.flushed.json``)."""
+    """Where a recorder notes, at each flush, the (header stamp, seq) of the messages per key it has written
+    out last (its series' ``.flushed.json``). Not the newest stamp alone: a robot episode's frames are stamped
+    in simulated time from its reset, so the next episode's first frames can be stamped before the last one's."""
     out = Path(out)
     return out.with_name(out.name + ".flushed.json")
 
@@ -92,7 +95,7 @@ class RecorderNode:
         self.on_error: Callable[[BaseException], None] | None = None
         self._warned: dict[str, float] = {}
         self.started = time.monotonic()
-        self._stamps: dict[str, int] = {}  # per key the newest header stamp written
+        self._recent: dict[str, collections.deque] = {}  # per key the (stamp, seq) of the last RECENT messages written
         self._flushes = 0
         self._resume = self._predecessor() if self.index and not config.overwrite else {}
         self.skipped = 0  # messages the predecessor had flushed, handed over again from publishers' histories
@@ -115,19 +118,19 @@ class RecorderNode:
                 log.warning("%s was cut off (no summary): `veg recover %s OUT` makes a complete copy", before, before)
         return path, index
 
-    def _predecessor(self) -> dict[str, int]:
-        """The newest stamp per key a recorder of this series flushed, if it did so within RESUME_S (a restart)."""
+    def _predecessor(self) -> dict[str, set[tuple[int, int]]]:
+        """Per key the (stamp, seq) a recorder of this series flushed last, if it did so within RESUME_S (a restart)."""
         p = flushed_path(self.config.out)
         try:
             got = json.loads(p.read_text())
             age = time.time() - float(got["written_at"])
-            stamps = {str(k): int(v) for k, v in got["stamps"].items()}
+            recent = {str(k): {(int(a), int(b)) for a, b in v} for k, v in got["recent"].items()}
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             return {}
         if not 0 <= age <= RESUME_S:
             return {}
         log.info("restarted %.1f s after the last flush of %s: messages it had written are not recorded again", age, got.get("file", "?"))
-        return stamps
+        return recent
 
     def _note_flushed(self) -> None:
         """After a flush: the newest stamps written out, for a restarted successor (write, then rename)."""
@@ -135,7 +138,8 @@ class RecorderNode:
         p = flushed_path(self.config.out)
         tmp = p.with_name(p.name + ".tmp")
         try:
-            tmp.write_text(json.dumps({"written_at": time.time(), "file": str(self.path), "stamps": {**self._resume, **self._stamps}}))
+            recent = {**{k: sorted(v) for k, v in self._resume.items()}, **{k: list(v) for k, v in self._recent.items()}}
+            tmp.write_text(json.dumps({"written_at": time.time(), "file": str(self.path), "recent": recent}))
             tmp.replace(p)
         except OSError as e:  # the recording itself goes on
             self._warn("flushed", f"could not write {p}: {e}")
@@ -224,14 +228,16 @@ class RecorderNode:
             self._warn("undecodable", f"{sample.key}: {problem}: recorded on {UNDECODABLE}{sample.key} ({sum(self.undecodable.values())} so far)")
             self._sink.write_undecodable(sample.key, sample.payload, sample.encoding, sample.recv_ns)
             return
-        stamp = msg.header.stamp_ns
-        if self._resume and 0 < stamp <= self._resume.get(sample.key, 0) and time.monotonic() - self.started < SKIP_S:
+        stamp, seq = msg.header.stamp_ns, msg.header.seq
+        if self._resume and (stamp, seq) in self._resume.get(sample.key, ()) and time.monotonic() - self.started < SKIP_S:
             self.skipped += 1  # in the file the predecessor flushed
             return
-        self.gaps.see(sample.key, msg.header.seq)
+        self.gaps.see(sample.key, seq)
         self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, stamp)
-        if stamp > self._stamps.get(sample.key, 0):
-            self._stamps[sample.key] = stamp
+        recent = self._recent.get(sample.key)
+        if recent is None:
+            recent = self._recent[sample.key] = collections.deque(maxlen=RECENT)
+        recent.append((int(stamp), int(seq)))
         if self.config.views and has_views(cls.SCHEMA):
             try:
                 self._sink.write_views(sample.key, msg, sample.recv_ns, self.config.view_images)

@@ -271,3 +271,30 @@ def read_seq_of(rec) -> int:
     from common.recording.header import read_seq
 
     return read_seq(rec.payload)
+
+
+@pytest.mark.unit
+def test_a_restarted_recorder_skips_what_its_predecessor_flushed_but_not_a_new_episode_stamped_earlier(tmp_path):
+    """A robot episode's frames are stamped in simulated time from its reset: the next episode's first
+    frames can be stamped before the last one's. Seen: skipping by the newest stamp flushed dropped them."""
+
+    def sample(stamp: int, seq: int) -> RawSample:
+        return RawSample(STATE, encode(RobotState(header=Header(stamp_ns=stamp, seq=seq), t=seq)), RobotState.encoding(), 10**9 + seq)
+
+    out = tmp_path / "r.mcap"
+    first = RecorderNode(RecorderConfig(out=str(out)))
+    for seq in range(10):  # an episode reset at 100 s, 0.4 s of simulated time a step
+        first.on_sample(sample(100 * 10**9 + seq * 4 * 10**8, seq))
+    first.close()
+    first._note_flushed()  # as a SIGKILL after its last flush leaves it (a clean close removes the note)
+    second = RecorderNode(RecorderConfig(out=str(out)))
+    for seq in range(6, 10):  # the publisher's history handed over again
+        second.on_sample(sample(100 * 10**9 + seq * 4 * 10**8, seq))
+    for seq in range(10, 14):  # the next episode, reset at 101 s of wall time: stamped before the last one's end
+        second.on_sample(sample(101 * 10**9 + (seq - 10) * 4 * 10**8, seq))
+    stats = second.close()
+    assert stats["skipped_flushed"] == 4 and stats["messages"] == 4
+    from common.recording.header import read_header
+
+    assert [read_header(r.payload)["seq"] for r in read(second.path)] == [10, 11, 12, 13]
+    assert not (tmp_path / "r.mcap.flushed.json").exists()  # a clean close leaves no note behind
