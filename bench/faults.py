@@ -75,12 +75,12 @@ class Heard:
         from common.recording.header import read_seq
 
         self.last: dict[str, float] = {}
-        self.frames: set[tuple[str, int]] = set()  # (key, seq) of every frame this process heard
+        self.frames: dict[tuple[str, int], float] = {}  # (key, seq) of every frame this process heard -> when (monotonic s)
         for _, key in TARGETS:
             if key:
                 bus.subscribe(key, None, lambda s, key=key: self.last.__setitem__(key, time.monotonic()), mode="reliable", history=False)
         for rig in RECORDED_RIGS:  # the rigs the recorder records (not the demonstration's, which veg demo record keeps)
-            bus.subscribe(f"veg/{rig}/camera/*/rgbd", None, lambda s: self.frames.add((s.key, read_seq(s.payload))), mode="reliable",
+            bus.subscribe(f"veg/{rig}/camera/*/rgbd", None, lambda s: self.frames.setdefault((s.key, read_seq(s.payload)), time.monotonic()), mode="reliable",
                           history=False)
 
     def since(self, key: str, t: float) -> bool:
@@ -168,6 +168,7 @@ def main() -> None:
                         time.sleep(0.05)
                     ok = up_s is not None and working_s is not None
                     r = {"service": name, "fault": "SIGSTOP 12 s" if kind == "stop" else "SIGKILL", "injected": True, "recovered": ok,
+                         "at_s": round(t_fault - t0, 1),
                          "recovery_s": round(up_s, 2) if up_s is not None else None, "working_s": round(working_s, 2) if working_s is not None else None}
                     results.append(r)
                     print(f"{name:>16} {r['fault']:>12}: " + (f"back on the bus in {r['recovery_s']:.2f} s, its output again after {r['working_s']:.2f} s"
@@ -188,14 +189,17 @@ def main() -> None:
     counts = s.get("fault_counts", {})
     invalid = counts.get("rollout_redone", 0) + counts.get("mean_execution_redone", 0)
     recorded = recorded_frames(rec)
-    lost = len(heard.frames - recorded)  # frames on the bus while the recorder ran that its files lack
+    missing = sorted((t - t0, k, q) for (k, q), t in heard.frames.items() if (k, q) not in recorded)
+    lost = len(missing)  # frames on the bus while the recorder ran that its files lack
+    for t, k, q in missing[:40]:  # when, against the faults' times (at_s), to say which fault lost them
+        print(f"  not recorded: {k} seq {q}, heard at {t:.1f} s")
     injected = [r for r in results if r["injected"]]
     rec_s = [r["recovery_s"] for r in injected if r["recovery_s"] is not None]
     print(f"run: exit {code}, status {s.get('status')}, success {s.get('success')}, faults {counts}")
     print(f"recording: {len(recorded)} frames in {rec} and its series; this process heard {len(heard.frames)} on the bus, "
           f"{lost} of them are not in the recording")
     print(json.dumps({"recovered": bool(injected) and all(r["recovered"] for r in injected) and len(injected) == len(results),
-                      "max_recovery_s": max(rec_s) if rec_s else None, "invalid_rollouts": invalid, "lost_frames_recorded": lost,
+                      "max_recovery_s": max(rec_s) if rec_s else None, "invalid_rollouts": invalid, "lost_frames_recorded": lost, "lost_at_s": [round(t, 1) for t, _, _ in missing[:200]],
                       "completed": code == 0 and s.get("status") == "done", "faults": results, "fault_counts": counts,
                       "seconds": round(time.monotonic() - t0, 1), "quick": args.quick}))
 
