@@ -124,9 +124,11 @@ def info(path: str | os.PathLike) -> RecordingInfo:
             if rec.key.startswith(VIEW_PREFIX):  # a Foxglove view: no veg header, not a bus message
                 continue
             if rec.schema:
-                c.gaps += gaps.see(rec.key, read_seq(rec.payload))
+                gaps.see(rec.key, read_seq(rec.payload))
             pinfo.messages += 1
         result.parts.append(pinfo)
+    for key, c in chans.items():  # what is missing at the end (a late one arrived is not)
+        c.gaps = gaps.by_key.get(key, 0)
     result.channels = sorted(chans.values(), key=lambda c: (c.view, c.key))  # the bus's channels, then the views
     result.metadata = result.parts[0].metadata
     return result
