@@ -32,10 +32,10 @@ from tools import scripted as gt
 
 VARIANTS = ("correct", "cluttered", "held", "halfway", "wrong")
 SEEDS = (401, 402)  # the executions' scene seeds: used by nothing else
-ALPHA, BETA, GAMMA = 1.0, 0.001, 1e-5  # the paper's TCN cost (services/controller/tcn.py)
-
-
 def tcn_cost(z: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Per step the paper's TCN cost, with the constants the controller's TCN cost uses."""
+    from services.controller.tcn import ALPHA, BETA, GAMMA
+
     d2 = np.sum((z - w) ** 2, axis=1)
     return ALPHA * d2 + BETA * np.sqrt(GAMMA + d2)
 
