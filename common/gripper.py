@@ -231,6 +231,55 @@ def demo_gripper_schedule(states: list[str], task: str, stamps=None, times=None)
     return text, gripper_schedule(text, task)
 
 
+# A change of the gripper command waits, at most ARRIVE_STEPS actions, until the grip point has come
+# within ARRIVE_M of where it is lowest over the next ARRIVE_STEPS states: the place it closes (or opens) at.
+ARRIVE_STEPS = 4
+ARRIVE_M = 0.01
+
+
+def wait_for_arrival(commands, positions, steps: int = ARRIVE_STEPS, within: float = ARRIVE_M) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """A gripper schedule (``commands``: (T,) 1 open / 0 closed per action) with each change delayed
+    until the grip point is where the change happens: ``positions`` (T + 1, 3) is where the grip point
+    is at each state on the path the gripper follows (state 0 at reset, action k moves it from
+    state k to k + 1). A change at action k is moved to the first action j >= k (at most ``steps``
+    later) whose end state lies within ``within`` of the lowest point of states k + 1 .. k + steps.
+
+    Why: a person's hand closes as soon as it is round the object, and the grasp read from it is
+    dated at that onset (or a frame early where the aperture is read short), while the robot's
+    grip point, speed-limited, comes down onto the object a step or two after the hand did; closed
+    while still descending, the fingers land on the block's top and press it into the table
+    (docs/measurements/imitation.md). Returns the schedule and the moves made, (from, to) per change."""
+    cmd = np.asarray(commands, float).copy()
+    pos = np.asarray(positions, float)
+    T = len(cmd)
+    if pos.shape != (T + 1, 3):
+        raise ValueError(f"wait for arrival: positions must be ({T + 1}, 3) for {T} actions, got {pos.shape}")
+    moved: list[tuple[int, int]] = []
+    k = 1
+    while k < T:
+        if not (np.isfinite(cmd[k]) and np.isfinite(cmd[k - 1])) or cmd[k] == cmd[k - 1]:
+            k += 1
+            continue
+        ahead = pos[k + 1:min(k + 1 + steps, T + 1)]
+        ok = np.all(np.isfinite(ahead), axis=1)
+        if not ok.any():
+            k += 1
+            continue
+        low = ahead[ok][int(np.argmin(ahead[ok, 2]))]
+        there = np.flatnonzero(ok & (np.linalg.norm(ahead - low, axis=1) <= within))
+        j = k + int(there[0])
+        new = cmd[k]
+        end = k + 1
+        while end < T and cmd[end] == new:
+            end += 1
+        j = min(j, end - 1)  # the new state keeps at least one action
+        if j > k:
+            cmd[k:j] = cmd[k - 1]
+            moved.append((k, j))
+        k = end
+    return cmd, moved
+
+
 _SCHEDULE = re.compile(r"^\s*(open|closed|[01](?:\.\d+)?)\s*\*\s*(\d+)\s*$")
 
 

@@ -240,6 +240,9 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
         w = load_targets(targets_path(config), demo.T)
     ccfg = settings.controller_config(config.task, config.seed, workers=len(config.rigs))
     gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
+    if gripper.moved:
+        rt.log.info("gripper schedule %s (read from the demonstration: %s): %s", gripper.text, gripper.as_read,
+                    "; ".join(f"the change at step {a} waits until the gripper is there, step {b}" for a, b in gripper.moved))
     override = None if tcn and not config.gripper_schedule else action_override(settings, demo, gripper.override)
     t0 = time.perf_counter()
     envs = graph_envs(rt, config, demo, presence, times, failed)
@@ -283,6 +286,7 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,
                                 wall_s=time.perf_counter() - t_start, workers=len(envs), demo=config.demo,
                                 gripper_schedule=gripper.text or None, gripper_schedule_source=gripper.source,
+                                gripper_schedule_as_read=gripper.as_read or gripper.text or None,
                                 run=to_dict(config), status="done", worker_events=presence.event_dicts(),
                                 faults=faults.rows() if faults is not None else [], fault_counts=faults.counts() if faults is not None else {},
                                 cost=config.cost)

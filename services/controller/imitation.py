@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 from common.graph.cloning import clone_tilt_steps, clone_yaw_steps, final_object_error, follow_steps
 from common.graph.timing import NEAR_M, hand_shift, pinch_points
 from common.graph.demo import ImitationDemo
+from common.gripper import wait_for_arrival
 from common.tasks import ActionSpace, get_task
 from services.controller.config import ControllerConfig, ImitationSettings
 from services.controller.cost import Cost, FinalWeightedCost, evaluate_samples
@@ -86,6 +87,21 @@ def hand_path(demo: ImitationDemo) -> np.ndarray | None:
     return out
 
 
+def on_arrival(demo: ImitationDemo, gripper: np.ndarray | None) -> tuple[np.ndarray | None, list[tuple[int, int]]]:
+    """The demonstration's gripper schedule (``gripper``: (T, 4), the command in column 3) with each
+    change waiting until the grip point, following the hand's path (:func:`hand_path`), is where
+    the change happens (``common.gripper.wait_for_arrival``); and the changes moved, (from, to).
+    Unchanged where the plan gives no hand path."""
+    moves = hand_path(demo) if gripper is not None else None
+    if moves is None:
+        return gripper, []
+    start = np.asarray(demo.timing["grip_start"], float)
+    pos = np.vstack([start, start + np.cumsum(moves[:, :3], axis=0)])
+    out = np.array(gripper, float)
+    out[:, 3], moved = wait_for_arrival(out[:, 3], pos)
+    return out, moved
+
+
 def initial_actions(settings: ImitationSettings, demo: ImitationDemo) -> np.ndarray | None:
     """The initial policy's mean actions where they are not zero, (T, 4) NaN elsewhere: pour's tilt
     (``tilt`` 'warm') from the demonstrator's hand turn, the moves along the hand's path (``path``
@@ -123,7 +139,7 @@ class LoopResult:
     history: list[dict]  # per iteration (0: the initial policy) its mean execution, and its rollouts' mean cost
     rollout_costs: list[float]  # the noisy rollouts' mean cost per update
     kept: int  # the iteration whose policy was kept
-    first_success: int | None  # the first iteration whose mean execution succeeded
+    first_success: int | None  # the first iteration whose mean execution succeeded (0: the initial policy's)
     judged: dict  # the kept policy's mean execution, judged
     noisy: list[bool]  # the final noisy rollouts' success checks
     noisy_cost: float  # their mean total cost
@@ -202,7 +218,8 @@ def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, c
             best.offer(i, node.policy, c if settings.select == "cost" else row["final_object_error_m"] + 1e-6 * c)
         return row
 
-    history, rollout_costs, first_success = [evaluate(0)], [], None
+    history, rollout_costs = [evaluate(0)], []
+    first_success = 0 if history[0]["success"] else None  # 0: the initial policy, from the demonstration, succeeds as it is
     bar = tqdm(total=settings.iterations, desc=f"{ccfg.algorithm} {demo.task}", disable=not progress)
     for i in range(1, settings.iterations + 1):
         if faults is not None:

@@ -35,7 +35,7 @@ from common.graph.state import full_state, robot_frame
 from common.gripper import demo_gripper_schedule, demo_states
 from common.robot_features import ROBOT_DIM, robot_features
 from common.tasks import ActionSpace, get_task
-from services.controller.imitation import ImitationSettings, LoopHooks, LoopResult, action_override, learn, summary
+from services.controller.imitation import ImitationSettings, LoopHooks, LoopResult, action_override, learn, on_arrival, summary
 from services.controller.rollout import StageTimes
 from services.sim import api as sim_api
 
@@ -129,11 +129,13 @@ def onto_robot(sim, demo: ImitationDemo, scene_seed: int) -> tuple[ImitationDemo
 
 def gripper_override(demo: ImitationDemo, apertures: np.ndarray | None) -> np.ndarray | None:
     """Stack tasks: the gripper schedule cloned from the demonstration's per-frame ground-truth
-    ``apertures`` (``common.gripper.demo_states``) on the demonstration's (retimed) time axis."""
+    ``apertures`` (``common.gripper.demo_states``) on the demonstration's (retimed) time axis, each
+    change once the gripper is there (``imitation.on_arrival``)."""
     if get_task(demo.task).action_space is not ActionSpace.STACK or apertures is None:
         return None
     states, _ = demo_states(apertures)
-    return demo_gripper_schedule(states, demo.task, None, demo.timing["times"] if demo.timing else None)[1]
+    override = demo_gripper_schedule(states, demo.task, None, demo.timing["times"] if demo.timing else None)[1]
+    return on_arrival(demo, override)[0]  # each change once the gripper is there, as a bus run's (prepare.resolve_gripper)
 
 
 def record_groundtruth(task: str, scene_seed: int, log=None, align: bool = True) -> ImitationDemo:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.gripper import demo_gripper_schedule, gripper_schedule
+from common.gripper import demo_gripper_schedule, gripper_schedule, schedule_text
 from common.tasks import ActionSpace, get_task
 from services.controller.recorded import parse_recording, record_demonstration, veg_command
 from services.controller.run_config import RunConfig
@@ -44,6 +44,8 @@ class GripperPlan:
     override: np.ndarray | None
     source: str | None
     text: str = ""
+    as_read: str = ""  # the demonstration's schedule before its changes waited for the gripper to arrive (``moved``)
+    moved: tuple[tuple[int, int], ...] = ()
 
 
 def resolve_gripper(config: "RunConfig") -> GripperPlan:
@@ -56,6 +58,7 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
     hands service measured no thumb-index aperture in any frame - is a ValueError naming the file and the
     ``--gripper-schedule`` way out: no silent fallback to an open (or policy-driven) gripper."""
     from common.graph.demo import ImitationDemo  # scipy: only once the flags are parsed (veg imitate --bad-flag stays quick)
+    from services.controller.imitation import on_arrival
 
     if config.gripper_schedule:
         return GripperPlan(gripper_schedule(config.gripper_schedule, config.task), "--gripper-schedule", config.gripper_schedule)
@@ -71,8 +74,10 @@ def resolve_gripper(config: "RunConfig") -> GripperPlan:
         raise ValueError(f"demo {config.demo}: no gripper sequence: the hands service measured no thumb-index aperture in any of "
                          f"its {len(dg.stamps)} frames; name the schedule: --gripper-schedule open*N,closed*M,...")
     times = demo.timing["times"] if demo.timing else None  # a retimed plan: the schedule on its axis
-    text, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps, times)
-    return GripperPlan(override, "demonstration", text)
+    read, override = demo_gripper_schedule(dg.gripper_states(), config.task, dg.stamps, times)
+    override, moved = on_arrival(demo, override)
+    text = schedule_text(["open" if c > 0.5 else "closed" for c in override[:, 3]])
+    return GripperPlan(override, "demonstration", text, read, tuple(moved))
 
 
 def retime(demo, grip_start: np.ndarray, say=None):

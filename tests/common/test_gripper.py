@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.gripper import (Hysteresis, demo_gripper_schedule, demo_states, episode_states, event_step_error, grasp_events,
-                                  measured_apertures, schedule_text)
+                                  measured_apertures, schedule_text, wait_for_arrival)
 
 pytestmark = pytest.mark.unit
 
@@ -159,3 +159,39 @@ def test_the_relative_band_finds_releases_an_under_reading_network_hides_from_th
     assert RELATIVE_BAND.band(cm(PINCHED_PUSH)) == (0.079, 0.084)
     assert RELATIVE_BAND.band([0.05]) == (0.079, 0.084)  # too few readings: the absolute band
 
+
+
+def _descent(T: int = 12) -> np.ndarray:
+    """(T + 1, 3) a grip point coming down 2.4 cm a step from 15 cm onto a block at 1.5 cm (state 6 on), then held."""
+    z = np.maximum(0.15 - 0.024 * np.arange(T + 1), 0.015)
+    return np.stack([np.zeros(T + 1), np.zeros(T + 1), z], axis=1)
+
+
+def test_a_close_waits_until_the_gripper_has_come_down_onto_the_object():
+    pos = _descent()  # z: .150 .126 .102 .078 .054 .030 .015 ...: down by the end of action 5
+    cmd = np.array([1.0] * 3 + [0.0] * 9)  # read from the hand: closed from action 3, 7.8 cm above the block
+    out, moved = wait_for_arrival(cmd, pos)
+    assert moved == [(3, 5)]  # action 5 ends at z 0.015; action 4 ends at 0.030, 1.5 cm short
+    assert out.tolist() == [1.0] * 5 + [0.0] * 7
+
+
+def test_a_close_where_the_gripper_is_already_down_is_left_alone_and_a_wait_is_bounded():
+    pos = _descent()
+    cmd = np.array([1.0] * 7 + [0.0] * 5)
+    assert wait_for_arrival(cmd, pos)[1] == []  # at rest on the block from state 6
+    early = np.array([1.0] + [0.0] * 11)  # closed 5 actions before it is down: waits ARRIVE_STEPS at most
+    out, moved = wait_for_arrival(early, pos, steps=3)
+    assert moved == [(1, 3)] and out[:3].tolist() == [1.0, 1.0, 1.0] and out[3:].tolist() == [0.0] * 9
+    short = np.array([1.0] * 2 + [0.0] + [1.0] * 9)  # a one-action grasp keeps its one action
+    assert wait_for_arrival(short, pos)[0][:3].tolist() == [1.0, 1.0, 0.0]
+
+
+def test_a_release_waits_for_the_place_and_bad_positions_are_refused():
+    T = 10
+    z = np.concatenate([np.full(4, 0.08), [0.06, 0.04, 0.035, 0.035, 0.035, 0.035, 0.035]])  # lowered onto the ring
+    pos = np.stack([np.zeros(T + 1), np.zeros(T + 1), z], axis=1)
+    cmd = np.array([0.0] * 3 + [1.0] * 7)  # opened at action 3, 4.5 cm above where it sets the block down
+    out, moved = wait_for_arrival(cmd, pos)
+    assert moved == [(3, 4)] and out.tolist() == [0.0] * 4 + [1.0] * 6  # action 4 ends at 0.04: within 1 cm of 0.035
+    with pytest.raises(ValueError, match=r"positions must be \(11, 3\)"):
+        wait_for_arrival(cmd, pos[:-1])
