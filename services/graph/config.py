@@ -31,6 +31,9 @@ class GraphServiceConfig:
     embedding: int = field(default=0, metadata={
         "help": "the TCN baseline (veg imitate --cost tcn): also join the tcn service's embedding of each frame "
                 "(veg/<rig>/tcn/<camera>/embedding) and append its this many values to the state; 0: none"})
+    carry: bool = field(default=True, metadata={
+        "help": "a stale object node the closed gripper holds moves with the gripper (from the robot's own state: "
+                "common/graph/carry.py); off: it stays where the detector last saw it (an ablation)"})
     timeout_s: float = field(default=2.0, metadata={
         "help": "how long a step's robot state waits for its perception results; then the step is published invalid, "
                 "naming the missing stream"})

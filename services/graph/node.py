@@ -34,6 +34,7 @@ from common.robot_features import robot_features
 from common.finite import nonfinite_fields
 from common.workers import LogThrottle
 from common.graph.attention import active_blocks, demo_frame
+from common.graph.carry import HeldObjects
 from common.graph.drawing import drawn_graph
 from services.graph.config import GraphServiceConfig
 from common.graph.demo import ImitationDemo
@@ -94,6 +95,7 @@ class GraphService:
         self.published = self.invalid = self.rejected = 0
         self._seen_episode: int | None = None
         self._seen: set[str] = set()  # objects detected fresh (not stale) in that episode
+        self._held = HeldObjects()
         self._term_names = [f"{b.kind}:{b.node}-{b.anchor}" for b in demo.layout.blocks]
         self._active = np.stack([active_blocks(demo.layout, row) for row in demo.plan.anchors])
 
@@ -125,7 +127,8 @@ class GraphService:
                 self.publish(self.state(s))
 
     def stats(self) -> dict:
-        out = {"published": self.published, "invalid": self.invalid, "rejected": self.rejected, **self.joiner.stats.as_dict()}
+        out = {"published": self.published, "invalid": self.invalid, "rejected": self.rejected, "carried": self._held.carried,
+               **self.joiner.stats.as_dict()}
         if self.points and self.point_pairs:
             out["point_pairs_median"] = float(np.median(self.point_pairs[-200:]))
         return out
@@ -177,6 +180,8 @@ class GraphService:
                            "step %d of episode %s: no %s message on %s within %.1f s of the robot state: step marked invalid",
                            robot.t, s.episode, name, self.keys[name], self.config.timeout_s)
         objs = self._this_episodes(object_nodes(s.streams["objects"], masks=self.points), s.episode) if "objects" in s.streams else {}
+        if self.config.carry:  # a stale object in the closed gripper moves with it (common/graph/carry.py)
+            objs = self._held.update(objs, robot.ee_position, robot.gripper, s.episode)
         frame = robot_frame(objs, robot)
         phi = {b.anchor: 0.0 for b in lay.point_blocks()}  # where point edges weigh 0: no point nodes
         if self.points and "objects" in s.streams:

@@ -148,6 +148,32 @@ def test_a_stale_object_from_the_previous_episode_is_not_this_episodes_node():
     assert frame(4_000, 3, 1).valid and frame(5_000, 4, 2, stale=("ring",)).valid  # seen fresh in this episode at t=1
 
 
+def test_a_block_hidden_in_the_closed_gripper_moves_with_it_in_the_published_state():
+    """The held block, stale while the fingers hide it, is placed with the grip point (common/graph/carry.py);
+    with --no-carry it stays where it was seen last."""
+    for carry in (True, False):
+        sent, clock = [], Clock()
+        svc = GraphService(demo_graph(), GraphServiceConfig(demo="d.npz", perception="groundtruth", timeout_s=0.5, carry=carry),
+                           "robot-0", sent.append, clock=clock)
+
+        def step(t, grip, stale, svc=svc, sent=sent):
+            d = detections(1_000 + t, t)
+            for o in d.objects:
+                o.stale = o.name in stale
+            r = robot(t, 1_000 + t)
+            r.ee_position, r.gripper = np.array(grip, float), 0.054  # closed on something
+            svc.on_robot(r)
+            svc.on_stream("objects")(d)
+            return sent[-1]
+
+        step(0, [-0.1, 0.0, 0.03], ())  # the block seen 1 cm below the grip point
+        g = step(1, [0.0, 0.0, 0.10], ("block",))  # lifted 7 cm and carried 10 cm, hidden
+        i = g.node_names.index("block")
+        want = [0.0, 0.0, 0.09] if carry else [-0.1, 0.0, 0.02]
+        assert g.valid and np.allclose(g.nodes[i], want), (carry, g.nodes[i])
+        assert svc.stats()["carried"] == (1 if carry else 0)
+
+
 def test_joiner_keeps_order_checks_the_frame_and_drops_orphans():
     j = StepJoiner(("objects", "descriptors"), timeout_s=1.0)
     j.add_robot(robot(0, 10), 0.0)
