@@ -98,8 +98,23 @@ def default_instance() -> str:
     return f"{clean}-{os.getpid()}"
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's, but lines are not broken inside hyphenated names (``stack-simple``, ``--init-var-scale``)."""
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        import textwrap
+
+        return textwrap.wrap(self._whitespace_matcher.sub(" ", text).strip(), width, break_on_hyphens=False)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        import textwrap
+
+        return textwrap.fill(self._whitespace_matcher.sub(" ", text).strip(), width, initial_indent=indent,
+                             subsequent_indent=indent, break_on_hyphens=False)
+
+
 def service_parser(name: str, description: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"veg {name}", description=description)
+    parser = argparse.ArgumentParser(prog=f"veg {name}", description=description, formatter_class=HelpFormatter)
     parser.add_argument("--rig", default=None, help="workspace: demo or robot (default: robot, or VEG_RIG)")
     parser.add_argument("--instance", default=None, help="instance name for liveliness (default: <host>-<pid>)")
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default: INFO, or VEG_LOG)")
