@@ -140,9 +140,11 @@ def write_outputs(out: Path, rows: list[dict], skipped: list, extra: tuple[str, 
              "| variant | method | successes | mean first success iteration | mean wall s | errors | paper VEG | paper TCN |",
              "|---|---|---|---|---|---|---|---|"]
     for r in t:
-        lines.append(f"| {r['variant']} | {r['method']} | {r['successes']}/{r['runs']} | {r['mean_first_success_iteration'] or '-'} | "
-                     f"{r['mean_wall_s'] or '-'} | {r['errors']} | {r['paper_veg']} | {r['paper_tcn']} |")
+        lines.append(f"| {r['variant']} | {r['method']} | {r['successes']}/{r['runs']} | {'-' if r['mean_first_success_iteration'] is None else r['mean_first_success_iteration']} | "
+                     f"{'-' if r['mean_wall_s'] is None else r['mean_wall_s']} | {r['errors']} | {r['paper_veg']} | {r['paper_tcn']} |")
     used = dict.fromkeys(r["method"] for r in rows)
+    lines += ["", "Iteration 0 is the initial policy, made from the demonstration (where the task starts along the hand's path, "
+              "with the gripper cloned): a first success at 0 came before any PILQR update."]
     lines += ["", "Methods: " + "; ".join(f"`{m}`: {METHOD[m].about}" for m in used if m in METHOD) + "."]
     if skipped:
         lines += ["", "Not run: " + "; ".join(f"{v.name} with {m.name} ({why})" for v, m, why in skipped) + "."]
@@ -205,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     t1.add_argument("--cache", default="", help="veg imitate --cache (default <out>/cache: detectors and parses kept per recording)")
     t1.add_argument("--seed0", type=int, default=SEED0, help="the first run's seed (run k: seed0 + k)")
     t1.add_argument("--imitate-args", default="", help='more flags for every veg imitate, e.g. "--iterations 6"')
+    t1.add_argument("--report", action="store_true", help="run nothing: write the tables from the runs of --tasks x --methods "
+                                                          "that --out holds finished (rows without a finished run are left out)")
     a = ap.parse_args(argv)
     try:
         variants = parse_list(a.tasks, VARIANT, "tasks")
@@ -223,6 +227,14 @@ def main(argv: list[str] | None = None) -> int:
     if not runs:
         print("veg experiment table1: nothing to run: " + "; ".join(w for _, _, w in skipped), file=sys.stderr)
         return 2
+    if a.report:
+        rows = [r for r in (done(run, out) for run in runs) if r is not None]
+        if not rows:
+            print(f"veg experiment table1 --report: {out} holds no finished run of these tasks and methods", file=sys.stderr)
+            return 2
+        write_outputs(out, rows, skipped, extra)
+        print(f"veg experiment table1: {len(rows)} of {len(runs)} runs finished; {out / 'table1.md'}", file=sys.stderr)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     (out / "experiment.json").write_text(json.dumps({"imitate_args": list(extra), "seed0": a.seed0}))
     for v, m, w in skipped:

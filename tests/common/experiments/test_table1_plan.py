@@ -94,3 +94,20 @@ def test_refusals_come_before_any_run(tmp_path, monkeypatch, capsys):
     assert table1.main(["table1", "--runs", "1", "--tasks", "stack", "--out", out, "--imitate-args", "--iterations 3"]) == 2
     assert "would mix them" in capsys.readouterr().err
     assert len(calls) == 1
+
+
+def test_report_writes_the_table_of_the_finished_runs_and_runs_nothing(tmp_path, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr(table1, "_veg", fake_veg(calls))
+    out = str(tmp_path / "t")
+    assert table1.main(["table1", "--runs", "1", "--tasks", "push-straight", "--methods", "veg", "--out", out]) == 0
+    assert table1.main(["table1", "--runs", "1", "--tasks", "stack", "--methods", "lqr", "--out", out]) == 0
+    assert "| stack | lqr |" in (tmp_path / "t" / "table1.md").read_text()
+    assert "| push-straight | veg |" not in (tmp_path / "t" / "table1.md").read_text()  # a run's table has its own rows only
+    calls.clear()
+    assert table1.main(["table1", "--runs", "2", "--tasks", "push-straight,stack", "--methods", "veg,lqr", "--out", out, "--report"]) == 0
+    assert calls == []
+    rows = list(csv.DictReader(open(tmp_path / "t" / "table1.csv")))
+    assert [(r["variant"], r["method"], r["runs"]) for r in rows] == [("push-straight", "veg", "1"), ("stack", "lqr", "1")]
+    assert "2 of 8 runs finished" in capsys.readouterr().err
+    assert table1.main(["table1", "--tasks", "pour", "--out", out, "--report"]) == 2
