@@ -116,7 +116,10 @@ TASKS: dict[str, TaskSettings] = {
             EdgeWeights(hand=1.0, object=1.0, point=0.0),
             _STACK_GAINS,
             description="grasp the yellow octagon and place it on the purple ring",
-            imitation=_UNTUNED,
+            # started along the hand's path with each gripper change once the gripper is there (common.gripper.wait_for_arrival),
+            # seed 301's start itself stacks; PILQR's updates then lowered the cost while dropping the block, so the policy
+            # kept is the one ending nearest the demonstration's arrangement (docs/measurements/imitation.md)
+            imitation={"init_var_scale": 1.0, "select": "objects", "path": "hand"},
         ),
         TaskSettings(
             "stack-simple",

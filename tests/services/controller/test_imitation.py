@@ -59,7 +59,7 @@ def test_a_tasks_departures_are_named_in_the_task_table_and_printed():
         for k, v in task.imitation.items():
             assert getattr(settings, k) == v
             assert f"{name}: " in text and f"{k} {v}" in text
-    assert TASKS["stack"].imitation == {"init_var_scale": 1.0, "select": "cost"}
+    assert TASKS["stack"].imitation == {"init_var_scale": 1.0, "select": "objects", "path": "hand"}
     assert not TASKS["push-straight"].imitation  # the defaults are the push tasks'
     assert RunConfig(task="stack").imitation == ImitationSettings.for_task("stack")
 
@@ -112,7 +112,7 @@ def test_pour_starts_tilting_as_the_hand_turned_and_the_other_tasks_do_not():
     np.testing.assert_array_equal(action_override(clone, demo), warm)
     assert initial_actions(clone, demo) is None
     assert initial_actions(ImitationSettings.for_task("pour", tilt="learn"), demo) is None
-    assert initial_actions(ImitationSettings.for_task("stack"), SimpleNamespace(task="stack", plan=demo.plan)) is None
+    assert initial_actions(ImitationSettings.for_task("stack"), SimpleNamespace(task="stack", plan=demo.plan, timing=None, registration=None)) is None
     with pytest.raises(ValueError, match="tilt"):
         ImitationSettings(tilt="spin")
 
@@ -144,7 +144,7 @@ def test_the_hand_path_start_moves_the_gripper_to_the_hand_or_along_it_when_hold
                            timing={"by": "block", "grip_start": [0.0, 0.0, 0.06], "speed_m": 0.024})
     np.testing.assert_allclose(hand_path(held)[:-1, :3], np.diff(pinch, axis=0), atol=1e-12)  # holding: only the moves
     assert initial_actions(ImitationSettings(), demo) is None  # 'hold', the default
-    assert ImitationSettings.for_task("stack-simple").path == "hand" and ImitationSettings.for_task("stack").path == "hold"
+    assert ImitationSettings.for_task("stack-simple").path == "hand" and ImitationSettings.for_task("stack").path == "hand"
     np.testing.assert_array_equal(initial_actions(ImitationSettings(path="hand"), demo), moves)
     assert hand_path(SimpleNamespace(task="push-straight", plan=plan, registration=reg, timing=None)) is None
     with pytest.raises(ValueError, match="path"):

@@ -189,3 +189,13 @@ def test_the_harness_stacks_with_the_demonstrations_gripper_on_the_retimed_clock
 
     pol = LinearGaussianPolicy.load(tmp_path / "policy.npz")
     np.testing.assert_array_equal(pol.k[:, 3], override[:, 3])  # the schedule, not learned
+
+
+def test_stack_started_along_the_hands_path_stacks_before_any_update_and_counts_as_first_success_0(tmp_path):
+    """stack's defaults (path hand; each gripper change once the gripper is there): the initial policy's mean
+    execution, on the seed of Table 1's first run, picks the octagon up and sets it on the ring (named oracle:
+    the harness's ground-truth graph); a success at iteration 0 is the first success, 0."""
+    loop = replace(ImitationSettings.for_task("stack"), iterations=1, rollouts=2)
+    s = oi.run(oi.OracleRun(task="stack", seed=301, demo_seed=301, loop=loop), tmp_path, log=None)
+    assert s["history"][0]["success"], s["history"][0]["failed"]
+    assert s["first_success_iteration"] == 0 and s["settings"]["path"] == "hand"
