@@ -234,11 +234,14 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
     settings = config.imitation
     tcn = config.cost == "tcn"
     if tcn:  # the TCN baseline: nothing of VEG's parse (tcn.py)
-        from services.controller.tcn import ProjectedEnv, keep_indices, load_targets, targets_path, tcn_cost, tcn_settings
+        from services.controller.tcn import (ProjectedEnv, gripper_at_reset, keep_indices, load_targets, targets_path, tcn_cost,
+                                             tcn_gripper, tcn_settings)
 
         settings = tcn_settings(settings)
         w = load_targets(targets_path(config), demo.T)
     ccfg = settings.controller_config(config.task, config.seed, workers=len(config.rigs))
+    if tcn:
+        ccfg = tcn_gripper(ccfg, config.task)
     gripper = resolve_gripper(config)  # stack tasks: the demonstration's open/close sequence, unless --gripper-schedule
     if gripper.moved:
         rt.log.info("gripper schedule %s (read from the demonstration: %s): %s", gripper.text, gripper.as_read,
@@ -280,7 +283,8 @@ def _learn_graph(rt: ServiceRuntime, config: RunConfig, out: Path, presence: Wor
             if final is not None:
                 final.close()
 
-    result = learn(settings, ccfg, envs, cost, demo, override, Hooks(), times, progress, faults)
+    start_from = (lambda x0: gripper_at_reset(config.task, x0)) if tcn and override is None else None
+    result = learn(settings, ccfg, envs, cost, demo, override, Hooks(), times, progress, faults, start_from)
     if final is not None and final.started and rollout_sheet(final.path, config.rigs[0], out / "final_rollout.png", demo, config.camera) is None:
         rt.log.warning("no camera frames in the final rollouts: no final_rollout.png")
     summary = imitation_summary(result, settings, demo, seed=config.seed, perception=config.perception, times=times,

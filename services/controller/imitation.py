@@ -195,15 +195,22 @@ def _mean_execution(envs: Sequence, node: ControllerNode, cost: Cost, demo: Imit
 
 def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, cost: Cost, demo: ImitationDemo,
           override: np.ndarray | None = None, hooks: LoopHooks | None = None, times: StageTimes | None = None,
-          progress: bool = False, faults: FaultLog | None = None) -> LoopResult:
+          progress: bool = False, faults: FaultLog | None = None,
+          start_from: Callable[[np.ndarray], np.ndarray | None] | None = None) -> LoopResult:
     """The loop over ``envs`` (``RolloutEnv``s that keep ``outcomes``, the simulator's success check per finished
-    episode, and ``last_state``, the state after the episode's last action)."""
+    episode, and ``last_state``, the state after the episode's last action). ``start_from(x0)``: more initial
+    mean actions ((T, 4), NaN where none), from the first reset's state."""
     hooks, times = hooks or LoopHooks(), times or StageTimes()
     if settings.final_weight != 1.0:
         cost = FinalWeightedCost(cost, settings.final_weight)
     t0 = time.perf_counter()
     _, x0 = on_live_worker(list(envs), lambda e: np.asarray(e.reset(ccfg.seed), float), settings, "the first reset (the initial policy's x0)", faults)
-    node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=initial_actions(settings, demo), x0=x0)
+    start = initial_actions(settings, demo)
+    if start_from is not None:  # the caller's own start (TCN's gripper as it is at reset) where the settings give none
+        more = start_from(x0)
+        if more is not None:
+            start = more if start is None else np.where(np.isnan(start), more, start)
+    node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=start, x0=x0)
     if faults is not None:
         node.on_lost = lambda e, k: faults.add("rollout_redone", e.worker, str(e), rollout=k)
     times.add("rollouts", time.perf_counter() - t0)

@@ -8,7 +8,11 @@ to the state (``veg graph --embedding``); PILQR sees the robot's features and ``
 the cost is the paper's ``alpha |z - w_t|^2 + beta sqrt(gamma + |z - w_t|^2)`` with alpha 1, beta
 0.001, gamma 1e-5 (:func:`tcn_cost`). Nothing is cloned from the demonstration (no gripper
 schedule, yaw, tilt or hand path: TCN has none of VEG's parse); the kept policy is the one of lowest
-mean-execution cost (``select cost``), as TCN knows no objects.
+mean-execution cost (``select cost``), as TCN knows no objects. On the stacking tasks, where VEG's
+gripper is the demonstration's schedule, TCN's gripper is learned: its command starts as the gripper
+is at reset (open; closed on the block stack-simple starts with) and PILQR explores it with the
+variance the task's limits allow a command in [0, 1] (0.25², :func:`tcn_gripper`); the appendix's
+gains give it none, and with none the gripper never let go.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from common.robot_features import ROBOT_DIM
+from common.tasks import ActionSpace, get_task
 from services.controller.cost import CostGroup, StateTargetCost
 from services.controller.recorded import Cache, veg_command
 from services.controller.run_config import TCN_DIM, RunConfig
@@ -31,6 +36,33 @@ ALPHA, BETA, GAMMA = 1.0, 0.001, 1e-5  # the paper's TCN cost
 def tcn_settings(settings):
     """The loop's settings for TCN: nothing taken from VEG's parse of the demonstration."""
     return replace(settings, yaw="learn", tilt="learn", path="hold", select="cost")
+
+
+GRIPPER_VAR = 0.25 ** 2  # common.tasks.TaskSettings.exploration_var's cap for a command in [0, 1]
+OPEN_M = 0.075  # a finger opening above this at reset: the gripper starts open
+GRIPPER = 12  # the gripper opening's index in the robot features (common.robot_features)
+
+
+def tcn_gripper(ccfg, task: str):
+    """TCN's controller settings: on a stacking task the gripper command explored (:data:`GRIPPER_VAR`
+    times the loop's scale of the task's variance, as the other dimensions); else ``ccfg`` as it is."""
+    if get_task(task).action_space is not ActionSpace.STACK:
+        return ccfg
+    var = list(ccfg.init_var)
+    scale = max((v / t for v, t in zip(var[:3], get_task(task).exploration_var()[:3]) if t > 0), default=1.0)
+    var[3] = GRIPPER_VAR * scale
+    return replace(ccfg, init_var=tuple(var))
+
+
+def gripper_at_reset(task: str, x0: np.ndarray) -> np.ndarray | None:
+    """(T, 4) NaN but the gripper column: the command that keeps the gripper as it is at reset (1 open; 0 closed
+    on what it holds), TCN's start on a stacking task; None on the others."""
+    settings = get_task(task)
+    if settings.action_space is not ActionSpace.STACK:
+        return None
+    out = np.full((settings.episode_length, settings.action_dim), np.nan)
+    out[:, 3] = 1.0 if float(x0[GRIPPER]) > OPEN_M else 0.0
+    return out
 
 
 def train_tcn(config: RunConfig, say: Callable[[str], None], stop: threading.Event | None = None, echo=None) -> Path:

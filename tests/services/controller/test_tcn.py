@@ -51,3 +51,24 @@ def test_the_workers_of_a_tcn_run_and_its_refusals():
 
     with pytest.raises(ValueError, match="cost tcn: the TCN baseline embeds the demonstration's frames"):
         check_run(RunConfig(task="push-straight", cost="tcn", demo="d.npz", objects_model="o.pt", rigs=("robot-0",)))
+
+
+def test_tcns_gripper_on_the_stacking_tasks_is_explored_from_where_it_is_at_reset():
+    """No gripper schedule from VEG's parse: TCN's gripper command starts as the gripper is at reset and is explored
+    (the appendix's gains give it no variance, and a gripper never explored never lets go)."""
+    from services.controller.config import ImitationSettings
+    from services.controller.tcn import GRIPPER_VAR, gripper_at_reset, tcn_gripper, tcn_settings
+
+    for task in ("stack", "stack-simple", "push-straight", "pour"):
+        ccfg = tcn_settings(ImitationSettings.for_task(task)).controller_config(task, 1, workers=2)
+        got = tcn_gripper(ccfg, task)
+        if task.startswith("stack"):
+            assert ccfg.init_var[3] == 0.0 and got.init_var[3] == GRIPPER_VAR and got.init_var[:3] == ccfg.init_var[:3]
+        else:
+            assert got == ccfg and gripper_at_reset(task, np.zeros(13)) is None
+    x0 = np.zeros(13 + 32)
+    x0[12] = 0.08  # open at reset (stack)
+    start = gripper_at_reset("stack", x0)
+    assert start.shape == (30, 4) and np.all(start[:, 3] == 1.0) and np.isnan(start[:, :3]).all()
+    x0[12] = 0.054  # closed on the octagon (stack-simple)
+    assert np.all(gripper_at_reset("stack-simple", x0)[:, 3] == 0.0)
