@@ -191,6 +191,8 @@ def test_the_harness_stacks_with_the_demonstrations_gripper_on_the_retimed_clock
     np.testing.assert_array_equal(pol.k[:, 3], override[:, 3])  # the schedule, not learned
 
 
+@pytest.mark.unit
+@pytest.mark.slow
 def test_stack_started_along_the_hands_path_stacks_before_any_update_and_counts_as_first_success_0(tmp_path):
     """stack's defaults (path hand; each gripper change once the gripper is there): the initial policy's mean
     execution, on the seed of Table 1's first run, picks the octagon up and sets it on the ring (named oracle:
