@@ -20,7 +20,7 @@ from common.config import add_dataclass_arguments, dataclass_from_args
 from common.service import ServiceRuntime, parse, service_parser
 from common.tasks import TASKS
 from services.controller.config import ImitationSettings
-from services.controller.run_config import RunConfig, WorkersConfig, rigs_in_use, worker_specs
+from services.controller.run_config import ALIVE_TIMEOUT_S, RunConfig, WorkersConfig, rigs_in_use, worker_specs
 from services.controller.prepare import check_demo, check_run, prepare_demo
 
 
@@ -82,7 +82,7 @@ def imitate_main(argv: list[str] | None = None) -> int:
         # Before any work: a second run on these rigs would drive the first's simulators. Peers are
         # found by gossip, one by one: ask once none new has come for 1 s (none at all: 3 s), as veg list.
         rt.bus.wait_peers(3.0, settle=1.0)
-        busy = rigs_in_use(rt.bus.alive(), config.rigs, workers.remote)
+        busy = rigs_in_use(rt.bus.alive(timeout=ALIVE_TIMEOUT_S), config.rigs, workers.remote)
         if busy:
             print(f"veg imitate: {busy}", file=sys.stderr)
             return 2

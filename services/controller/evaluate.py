@@ -88,7 +88,7 @@ def eval_main(argv: list[str] | None = None) -> int:
 
     from common.config import parse
     from common.service import ServiceRuntime, service_parser
-    from services.controller.run_config import WorkersConfig, rigs_in_use, worker_specs
+    from services.controller.run_config import ALIVE_TIMEOUT_S, WorkersConfig, rigs_in_use, worker_specs
 
     parser = service_parser("eval", "Run a saved policy noise-free (as veg imitate judges its kept policy) and report the simulator's "
                             "success check. The run it came from is read from the summary.json beside it.")
@@ -121,7 +121,7 @@ def eval_main(argv: list[str] | None = None) -> int:
 
     with ServiceRuntime.from_args("controller", args) as rt:
         rt.bus.wait_peers(3.0, settle=1.0)
-        busy = rigs_in_use(rt.bus.alive(), config.rigs)
+        busy = rigs_in_use(rt.bus.alive(timeout=ALIVE_TIMEOUT_S), config.rigs)
         if busy:
             print(f"veg eval: {busy}", file=sys.stderr)
             return 2

@@ -196,6 +196,11 @@ class WorkersConfig:
         return tuple(f"robot-{i}" for i in range(self.workers))
 
 
+# s: how long the check for rigs in use waits for the bus's liveliness replies (they come at once on a quiet
+# machine; at load 8 a 1 s wait missed a simulator that `veg list` had seen, and the second run started)
+ALIVE_TIMEOUT_S = 5.0
+
+
 def rigs_in_use(alive: list, rigs: tuple[str, ...], remote: tuple[str, ...] = ()) -> str | None:
     """What ``veg imitate`` must not share: services already up on the rigs it is about to start
     (``alive``: the bus's liveliness tokens, ``common.keys.AliveToken``), less the ``remote`` ones it

@@ -189,7 +189,8 @@ def test_demo_record_reports_frames_lost_on_the_way(procs, tmp_path, monkeypatch
     # that outlasts the blocking closes the recorder's link and can end with no frame after it: then
     # the loss is the tail, which only the run's count sees.
     before_last = max(seqs) + 1 - got
-    assert json.loads(stats["gaps_by_key"]).get(key, 0) == before_last, stats
+    # the seqs in the order written, to tell a repeat from a gap (seen once at load 8: 60 frames, 0-59, 1 gap counted)
+    assert json.loads(stats["gaps_by_key"]).get(key, 0) == before_last, (stats, seqs)
     assert (int(stats["missed"]) > 0) == (before_last > 0), stats
 
 
