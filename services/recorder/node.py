@@ -99,6 +99,7 @@ class RecorderNode:
         self._flushes = 0
         self._resume = self._predecessor() if self.index and not config.overwrite else {}
         self.skipped = 0  # messages the predecessor had flushed, handed over again from publishers' histories
+        self.repeated = 0  # messages already written, handed over again (same key, header stamp and seq)
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._thread.start()
 
@@ -232,11 +233,14 @@ class RecorderNode:
         if self._resume and (stamp, seq) in self._resume.get(sample.key, ()) and time.monotonic() - self.started < SKIP_S:
             self.skipped += 1  # in the file the predecessor flushed
             return
-        self.gaps.see(sample.key, seq)
-        self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, stamp)
         recent = self._recent.get(sample.key)
         if recent is None:
             recent = self._recent[sample.key] = collections.deque(maxlen=RECENT)
+        if seq and (int(stamp), int(seq)) in recent:  # handed over twice (a publisher's history after a lost link): in the file once
+            self.repeated += 1
+            return
+        self.gaps.see(sample.key, seq)
+        self._sink.write(sample.key, sample.payload, sample.encoding, sample.recv_ns, stamp)
         recent.append((int(stamp), int(seq)))
         if self.config.views and has_views(cls.SCHEMA):
             try:
@@ -282,7 +286,7 @@ class RecorderNode:
         written = self._before[1] + self._sink.bytes
         return {"messages": self.messages, "mb": round(written / 1e6, 1), "mb_s": round(written / 1e6 / secs, 1),
                 "dropped": self.dropped, "oversized": self.oversized, "undecodable": sum(self.undecodable.values()), "gaps": self.gaps.total,
-                "missed": self.missed, "views": self._sink.views + self._views_before, **({"skipped_flushed": self.skipped} if self.skipped else {}), **({"view_errors": self.view_errors} if self.view_errors else {}), **({"excluded": self.excluded} if self._exclude else {})}
+                "missed": self.missed, "views": self._sink.views + self._views_before, **({"skipped_flushed": self.skipped} if self.skipped else {}), **({"repeated": self.repeated} if self.repeated else {}), **({"view_errors": self.view_errors} if self.view_errors else {}), **({"excluded": self.excluded} if self._exclude else {})}
 
     def close(self, final: dict | None = None) -> dict:
         """Write what is queued, then the stats (``final``, else :meth:`stats`) as metadata

@@ -298,3 +298,22 @@ def test_a_restarted_recorder_skips_what_its_predecessor_flushed_but_not_a_new_e
 
     assert [read_header(r.payload)["seq"] for r in read(second.path)] == [10, 11, 12, 13]
     assert not (tmp_path / "r.mcap.flushed.json").exists()  # a clean close leaves no note behind
+
+
+def test_a_message_handed_over_twice_is_recorded_once_and_the_gap_it_leaves_is_counted(tmp_path):
+    """Seen in CI (veg demo record, its recorder SIGSTOPped until the link closed): frames written in the order
+    0, 1, 32, 3, ..., 31, 32, 33, ...: seq 32 handed over twice, seq 2 never. The file has 32 once, the
+    gap count says 2 is missing, and the repeat is counted."""
+
+    def sample(seq: int) -> RawSample:
+        return RawSample(STATE, encode(RobotState(header=Header(stamp_ns=10**9 + seq, seq=seq), t=seq)), RobotState.encoding(), 10**9 + seq)
+
+    node = RecorderNode(RecorderConfig(out=str(tmp_path / "r.mcap"), from_start=True))
+    for seq in [0, 1, 32, *range(3, 32), 32, 33, 34]:
+        node.on_sample(sample(seq))
+    stats = node.close()
+    from common.recording.header import read_header
+
+    seqs = [read_header(r.payload)["seq"] for r in read(node.path)]
+    assert sorted(seqs) == [0, 1, *range(3, 35)] and len(seqs) == len(set(seqs))
+    assert stats["repeated"] == 1 and stats["gaps"] == 1 and stats["messages"] == 34
