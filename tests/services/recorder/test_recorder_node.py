@@ -300,6 +300,7 @@ def test_a_restarted_recorder_skips_what_its_predecessor_flushed_but_not_a_new_e
     assert not (tmp_path / "r.mcap.flushed.json").exists()  # a clean close leaves no note behind
 
 
+@pytest.mark.unit
 def test_a_message_handed_over_twice_is_recorded_once_and_the_gap_it_leaves_is_counted(tmp_path):
     """Seen in CI (veg demo record, its recorder SIGSTOPped until the link closed): frames written in the order
     0, 1, 32, 3, ..., 31, 32, 33, ...: seq 32 handed over twice, seq 2 never. The file has 32 once, the
