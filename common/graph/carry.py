@@ -20,8 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from common.graph.nodes import ObjectNode
-
-NEAR_M = 0.05  # an object's centre this close to the grip point can be in the gripper
+from common.graph.timing import NEAR_M  # an object's centre this close to the grip point: at it, can be in the gripper
 CLOSED_BELOW_M = 0.01  # a finger opening below this: closed on nothing
 OPEN_ABOVE_M = 0.075  # ... above it: open (the Panda's 8 cm less a margin)
 

@@ -40,6 +40,13 @@ from services.controller.rollout import StageTimes
 log = logging.getLogger("veg.controller")
 T_ = TypeVar("T_")
 
+def overlay(base: np.ndarray | None, top: np.ndarray | None) -> np.ndarray | None:
+    """(T, 4) action plans with NaN where they say nothing: ``top`` where it says something, else ``base``."""
+    if top is None or base is None:
+        return base if top is None else top
+    return np.where(np.isnan(top), base, top)
+
+
 def cloned_tilt(demo: ImitationDemo) -> np.ndarray:
     """(T, 4) NaN but the tilt column: the demonstrator's hand turn per step, within the tilt limit."""
     task = get_task(demo.task)
@@ -59,9 +66,7 @@ def action_override(settings: ImitationSettings, demo: ImitationDemo, gripper: n
         override[:, 3] = np.clip(clone_yaw_steps(demo.plan.hand), -task.max_rotation, task.max_rotation)
     if settings.tilt == "clone" and task.action_space is ActionSpace.POUR:
         override = cloned_tilt(demo)
-    if gripper is not None:
-        override = gripper if override is None else np.where(np.isnan(gripper), override, gripper)
-    return override
+    return overlay(override, gripper)
 
 
 def hand_path(demo: ImitationDemo) -> np.ndarray | None:
@@ -112,7 +117,7 @@ def initial_actions(settings: ImitationSettings, demo: ImitationDemo) -> np.ndar
     if settings.path == "hand":
         moves = hand_path(demo)
         if moves is not None:
-            out = moves if out is None else np.where(np.isnan(moves), out, moves)
+            out = overlay(out, moves)
     return out
 
 
@@ -207,9 +212,7 @@ def learn(settings: ImitationSettings, ccfg: ControllerConfig, envs: Sequence, c
     _, x0 = on_live_worker(list(envs), lambda e: np.asarray(e.reset(ccfg.seed), float), settings, "the first reset (the initial policy's x0)", faults)
     start = initial_actions(settings, demo)
     if start_from is not None:  # the caller's own start (TCN's gripper as it is at reset) where the settings give none
-        more = start_from(x0)
-        if more is not None:
-            start = more if start is None else np.where(np.isnan(start), more, start)
+        start = overlay(start_from(x0), start)
     node = ControllerNode(ccfg, list(envs), cost, action_override=override, initial_actions=start, x0=x0)
     if faults is not None:
         node.on_lost = lambda e, k: faults.add("rollout_redone", e.worker, str(e), rollout=k)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.graph.carry import OPEN_ABOVE_M
 from common.robot_features import ROBOT_DIM
 from common.tasks import ActionSpace, get_task
 from services.controller.cost import CostGroup, StateTargetCost
@@ -39,7 +40,7 @@ def tcn_settings(settings):
 
 
 GRIPPER_VAR = 0.25 ** 2  # common.tasks.TaskSettings.exploration_var's cap for a command in [0, 1]
-OPEN_M = 0.075  # a finger opening above this at reset: the gripper starts open
+OPEN_M = OPEN_ABOVE_M  # a finger opening above this at reset: the gripper starts open
 GRIPPER = 12  # the gripper opening's index in the robot features (common.robot_features)
 
 
